@@ -1,0 +1,299 @@
+"""The Spherical Harmonic Basis Morphable Model (SHBMM): build, save, load.
+
+An SHBMM (Zhang, Wang & Samaras 2005, Sec. 2.2) holds two linear models learnt from ``m``
+exemplar faces in dense correspondence:
+
+* shape: ``s = s_mean + S @ alpha`` over shape vectors ``(X1, Y1, Z1, ..., Xn, Yn, Zn)`` (mm);
+* spherical-harmonic basis (SHB): ``b = b_mean + B @ beta`` over SHB vectors, vertex-major,
+  ``(b_1^1 .. b_1^T, ..., b_n^1 .. b_n^T)`` with ``b_i^k = albedo_i * Y_k(normal_i)`` in the
+  canonical SH order of :mod:`shbmm.sh` (``T`` = 1, 4 or 9 for SH order 0, 1, 2).
+
+Both are PCA models: the columns of ``S`` and ``B`` are orthonormal principal directions and
+``shape_sigma``, ``shb_sigma`` the standard deviations of the exemplars along them, so the
+priors are ``alpha ~ N(0, diag(shape_sigma**2))`` and ``beta ~ N(0, diag(shb_sigma**2))``.
+
+A model file is one ``.npz`` (no pickle) with a ``format_version`` and a ``provenance`` JSON
+that names everything that built it (exemplar seeds and name space, mesh resolution, SH order,
+component counts, dtype, package version and a hash of the face generator's source); its
+SHA-256 is the model's ``hash``, the key under which fits are cached.
+
+References
+----------
+.. [1] L. Zhang, S. Wang, D. Samaras, "Face Synthesis and Recognition from a Single Image under
+   Arbitrary Unknown Lighting using a Spherical Harmonic Basis Morphable Model", CVPR 2005.
+.. [2] V. Blanz, T. Vetter, "A morphable model for the synthesis of 3D faces", SIGGRAPH 1999.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shbmm import __version__, sh
+from shbmm.mesh import face_mesh, vertex_normals
+from shbmm.scene.faces import EXEMPLAR, make_face
+
+__all__ = ["FORMAT_VERSION", "SHBMM", "build_model", "exemplar_vectors", "load_model", "pca"]
+
+FORMAT_VERSION = 1
+
+
+def _generator_hash() -> str:
+    """SHA-256 of the source files that define the faces (mesh, faces, sh)."""
+    from shbmm import mesh as m1
+    from shbmm.scene import faces as m2
+
+    h = hashlib.sha256()
+    for mod in (m1, m2, sh):
+        h.update(Path(mod.__file__).read_bytes())
+    return h.hexdigest()
+
+
+def pca(data: np.ndarray, n_components: int | None = None):
+    """Principal components of the rows of ``data``.
+
+    Parameters
+    ----------
+    data : (m, d) ndarray
+        One sample per row.
+    n_components : int, optional
+        How many to keep, at most ``m - 1`` (default: all ``m - 1``).
+
+    Returns
+    -------
+    mean : (d,) ndarray
+    basis : (d, k) ndarray
+        Orthonormal principal directions, by decreasing variance.
+    sigma : (k,) ndarray
+        Standard deviation of the samples along each direction (``ddof=1``).
+    """
+    x = np.asarray(data, dtype=float)
+    m = len(x)
+    if x.ndim != 2 or m < 2:
+        raise ValueError(f"data: expected at least 2 samples in a 2-D array, got shape {x.shape}")
+    k = m - 1 if n_components is None else int(n_components)
+    if not 1 <= k <= m - 1:
+        raise ValueError(f"n_components: expected 1 to {m - 1} for {m} exemplars, got {k}")
+    mean = x.mean(0)
+    # SVD of the small m x m Gram matrix: the data are short and very wide.
+    xc = x - mean
+    gram = xc @ xc.T
+    evals, evecs = np.linalg.eigh(gram)
+    order = np.argsort(evals)[::-1][:k]
+    evals = np.maximum(evals[order], 0.0)
+    sv = np.sqrt(evals)
+    basis = (xc.T @ evecs[:, order]) / np.where(sv > 0, sv, 1.0)
+    # One more Gram-Schmidt pass (QR) keeps the columns orthonormal to machine precision.
+    q, r = np.linalg.qr(basis)
+    basis = q * np.sign(np.diag(r))
+    return mean, basis, sv / np.sqrt(m - 1)
+
+
+def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace: int = EXEMPLAR):
+    """Shape and SHB vectors of exemplar faces.
+
+    Returns
+    -------
+    shapes : (m, 3n) ndarray
+    shbs : (m, T n) ndarray
+        ``albedo * sh_basis(normals)``, vertex-major.
+    """
+    faces = [make_face(int(s), namespace=namespace, resolution=resolution) for s in seeds]
+    shapes = np.stack([f.vertices.ravel() for f in faces])
+    shbs = np.stack([sh.sh_basis(f.normals, order=order, albedo=f.albedo).ravel() for f in faces])
+    return shapes, shbs
+
+
+@dataclass(frozen=True)
+class SHBMM:
+    """A built model (see the module docstring). Arrays are read-only by convention.
+
+    Attributes
+    ----------
+    mean_shape : (n, 3) ndarray
+    shape_basis : (3n, ks) ndarray
+    shape_sigma : (ks,) ndarray
+    mean_shb : (n, T) ndarray
+    shb_basis : (T n, kb) ndarray
+    shb_sigma : (kb,) ndarray
+    order : int
+        SH order 0, 1 or 2.
+    resolution : int
+        Mesh resolution of :func:`shbmm.mesh.face_mesh`.
+    provenance : dict
+        What built the model.
+    """
+
+    mean_shape: np.ndarray
+    shape_basis: np.ndarray
+    shape_sigma: np.ndarray
+    mean_shb: np.ndarray
+    shb_basis: np.ndarray
+    shb_sigma: np.ndarray
+    order: int
+    resolution: int
+    provenance: dict = field(repr=False)
+
+    @property
+    def mesh(self):
+        """The shared :class:`shbmm.mesh.FaceMesh`."""
+        return face_mesh(self.resolution)
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(t, 3) triangles."""
+        return self.mesh.triangles
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.mean_shape)
+
+    @property
+    def n_terms(self) -> int:
+        """SH terms per vertex (1, 4 or 9)."""
+        return self.mean_shb.shape[1]
+
+    @property
+    def hash(self) -> str:
+        """SHA-256 of the provenance: the model's identity for caches."""
+        blob = json.dumps(self.provenance, sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+    def shape(self, alpha: np.ndarray | None = None) -> np.ndarray:
+        """Vertices ``(n, 3)`` of ``s_mean + S alpha`` (``alpha`` may be shorter than ``ks``)."""
+        if alpha is None:
+            return self.mean_shape.copy()
+        a = np.asarray(alpha, dtype=float)
+        return self.mean_shape + (self.shape_basis[:, : len(a)] @ a).reshape(-1, 3)
+
+    def shb(self, beta: np.ndarray | None = None) -> np.ndarray:
+        """Per-vertex SH basis ``(n, T)`` of ``b_mean + B beta``."""
+        if beta is None:
+            return self.mean_shb.copy()
+        b = np.asarray(beta, dtype=float)
+        return self.mean_shb + (self.shb_basis[:, : len(b)] @ b).reshape(self.mean_shb.shape)
+
+    def normals(self, alpha: np.ndarray | None = None) -> np.ndarray:
+        """Unit vertex normals ``(n, 3)`` of a model shape."""
+        return vertex_normals(self.shape(alpha), self.triangles)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the model atomically to ``path`` (.npz, no pickle); returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {k: getattr(self, k) for k in _ARRAYS}
+        meta = {"order": self.order, "resolution": self.resolution, "provenance": self.provenance}
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, format_version=np.int64(FORMAT_VERSION),
+                         meta=np.array(json.dumps(meta)), **arrays)  # fmt: skip
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+        return path
+
+
+_ARRAYS = ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma")
+
+
+def load_model(path: str | os.PathLike) -> SHBMM:
+    """Read a model written by :meth:`SHBMM.save`.
+
+    Raises
+    ------
+    ValueError
+        If the file is not a model, misses a key, or has another format version; the message
+        names the file.
+    """
+    path = Path(path)
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable .npz model file ({exc})") from None
+    with data:
+        if "format_version" not in data:
+            raise ValueError(f"{path}: not an shbmm model (no 'format_version' key)")
+        version = int(data["format_version"])
+        if version != FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: model format version {version}, this shbmm {__version__} reads version "
+                f"{FORMAT_VERSION}; rebuild the model with this version"
+            )
+        missing = [k for k in (*_ARRAYS, "meta") if k not in data]
+        if missing:
+            raise ValueError(f"{path}: model file lacks key(s) {missing}")
+        meta = json.loads(str(data["meta"]))
+        arrays = {k: data[k] for k in _ARRAYS}
+    return SHBMM(**arrays, order=int(meta["order"]), resolution=int(meta["resolution"]),
+                 provenance=meta["provenance"])  # fmt: skip
+
+
+def build_model(
+    n_exemplars: int = 100,
+    *,
+    resolution: int = 113,
+    order: int = 2,
+    n_shape: int | None = None,
+    n_shb: int | None = None,
+    first_seed: int = 0,
+    dtype: type = np.float32,
+) -> SHBMM:
+    """Build an SHBMM from synthetic exemplar faces.
+
+    Parameters
+    ----------
+    n_exemplars : int
+        ``m``, the number of exemplars (>= 2). Their seeds are ``first_seed ..
+        first_seed + m - 1`` in the :data:`shbmm.scene.faces.EXEMPLAR` name space, which no
+        test subject uses.
+    resolution : int
+        Mesh resolution.
+    order : {0, 1, 2}
+        SH order of the basis (1, 4 or 9 terms per vertex).
+    n_shape, n_shb : int, optional
+        Components kept (default all, ``m - 1``).
+    dtype : numpy dtype
+        Storage type of means and bases (float32 halves the file; float64 for exact tests).
+
+    Returns
+    -------
+    SHBMM
+    """
+    if not isinstance(n_exemplars, int | np.integer) or n_exemplars < 2:
+        raise ValueError(f"n_exemplars: expected an integer >= 2, got {n_exemplars!r}")
+    sh.n_terms(order)  # validates
+    seeds = range(first_seed, first_seed + n_exemplars)
+    shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order)
+    s_mean, s_basis, s_sigma = pca(shapes, n_shape)
+    b_mean, b_basis, b_sigma = pca(shbs, n_shb)
+    provenance = {
+        "format_version": FORMAT_VERSION,
+        "shbmm": __version__,
+        "generator_sha256": _generator_hash(),
+        "exemplars": {"namespace": EXEMPLAR, "first_seed": first_seed, "count": n_exemplars},
+        "resolution": resolution,
+        "order": order,
+        "n_shape": len(s_sigma),
+        "n_shb": len(b_sigma),
+        "dtype": np.dtype(dtype).name,
+    }
+    t = sh.n_terms(order)
+    return SHBMM(
+        mean_shape=s_mean.reshape(-1, 3).astype(dtype),
+        shape_basis=s_basis.astype(dtype),
+        shape_sigma=s_sigma,
+        mean_shb=b_mean.reshape(-1, t).astype(dtype),
+        shb_basis=b_basis.astype(dtype),
+        shb_sigma=b_sigma,
+        order=order,
+        resolution=resolution,
+        provenance=provenance,
+    )

@@ -1,0 +1,1 @@
+"""Synthetic face scene: identities, rigs (cameras and lights), renderer and sensor."""
