@@ -152,8 +152,8 @@ class Camera:
         if self.center is not None:
             return np.asarray(self.center, dtype=float)
         h, w = self.shape
-        # The face spans about y in [-85, 118] mm around the subnasale origin: centre it.
-        return np.array([(w - 1) / 2.0, (h - 1) / 2.0 - 16.0 * self.scale])
+        # The face spans y in [-86, 123] mm around the subnasale origin: centre y = 18.5 mm.
+        return np.array([(w - 1) / 2.0, (h - 1) / 2.0 + 18.5 * self.scale])
 
     def screen(self, points: np.ndarray) -> np.ndarray:
         """(n, 3) screen coordinates (u, v, z) of model points."""

@@ -49,11 +49,22 @@ CANONICAL_LANDMARKS: dict[str, tuple[float, float]] = {
 # Lateral semi-axis ax(y) (mm) of the elliptic cylinder the face wraps around: (y, ax).
 _AXIS_KNOTS = np.array(
     [
-        (-86.0, 14.0), (-78.0, 25.0), (-68.0, 37.0), (-55.0, 47.0), (-40.0, 55.0), (-20.0, 61.0),
-        (0.0, 66.0), (20.0, 69.5), (36.0, 70.5), (55.0, 68.0), (80.0, 63.0), (100.0, 56.0),
-        (113.0, 48.0), (123.0, 38.0),
+        (-86.0, 14.0),
+        (-78.0, 25.0),
+        (-68.0, 37.0),
+        (-55.0, 47.0),
+        (-40.0, 55.0),
+        (-20.0, 61.0),
+        (0.0, 66.0),
+        (20.0, 69.5),
+        (36.0, 70.5),
+        (55.0, 68.0),
+        (80.0, 63.0),
+        (100.0, 56.0),
+        (113.0, 48.0),
+        (123.0, 38.0),
     ]
-)  # fmt: skip
+)
 Y_MIN, Y_MAX = float(_AXIS_KNOTS[0, 0]), float(_AXIS_KNOTS[-1, 0])
 PHI_MAX = 1.9
 """Wrap angle (rad) at the mesh's lateral edge: the surface reaches past the ear line (109°)."""

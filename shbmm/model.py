@@ -192,8 +192,12 @@ class SHBMM:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, format_version=np.int64(FORMAT_VERSION),
-                         meta=np.array(json.dumps(meta)), **arrays)  # fmt: skip
+                np.savez(
+                    fh,
+                    format_version=np.int64(FORMAT_VERSION),
+                    meta=np.array(json.dumps(meta)),
+                    **arrays,
+                )
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
@@ -232,8 +236,12 @@ def load_model(path: str | os.PathLike) -> SHBMM:
             raise ValueError(f"{path}: model file lacks key(s) {missing}")
         meta = json.loads(str(data["meta"]))
         arrays = {k: data[k] for k in _ARRAYS}
-    return SHBMM(**arrays, order=int(meta["order"]), resolution=int(meta["resolution"]),
-                 provenance=meta["provenance"])  # fmt: skip
+    return SHBMM(
+        **arrays,
+        order=int(meta["order"]),
+        resolution=int(meta["resolution"]),
+        provenance=meta["provenance"],
+    )
 
 
 def build_model(

@@ -40,8 +40,10 @@ def brute_rasterize(vertices, triangles, shape):
                 if not np.isfinite([a, b, d]).all():
                     continue
                 area = _area(a, b, d)
-                side = max(max(a[0], b[0], d[0]) - min(a[0], b[0], d[0]),
-                           max(a[1], b[1], d[1]) - min(a[1], b[1], d[1]))  # fmt: skip
+                side = max(
+                    max(a[0], b[0], d[0]) - min(a[0], b[0], d[0]),
+                    max(a[1], b[1], d[1]) - min(a[1], b[1], d[1]),
+                )
                 if abs(area) <= DEGENERATE * side**2:
                     continue
                 p = (c, r)
@@ -111,7 +113,9 @@ def grid(n, lo=-1.0, hi=1.0, height=None):
     vertices = np.stack([x, y, z], -1).reshape(-1, 3)
     i = np.arange(n - 1)
     a = (i[:, None] * n + i[None, :]).ravel()
-    triangles = np.concatenate([np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)])
+    triangles = np.concatenate(
+        [np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)]
+    )
     return vertices, triangles
 
 
@@ -133,7 +137,7 @@ def test_rasterize_matches_brute_force(seed):
     assert r.shape == shape and r.bary.shape == (*shape, 3)
     np.testing.assert_array_equal(r.mask, tri >= 0)
     assert r.mask.sum() > 100
-    clear = (tri >= 0) & (depth - second > 1e-6)
+    clear = (tri >= 0) & (depth > second + 1e-6)
     np.testing.assert_array_equal(r.tri[clear], tri[clear])
     same = r.tri == tri
     np.testing.assert_allclose(r.bary[same], bary[same], atol=1e-5)
@@ -162,7 +166,9 @@ def test_rasterize_chunked_equals_unchunked(monkeypatch):
     vertices, triangles = random_triangles(5)
     big = np.array([[-30, -30, 0.5], [80, 5, 9], [5, 70, 3]])
     vertices = np.concatenate([vertices, big])
-    triangles = np.concatenate([triangles, [[len(vertices) - 3, len(vertices) - 2, len(vertices) - 1]]])
+    triangles = np.concatenate(
+        [triangles, [[len(vertices) - 3, len(vertices) - 2, len(vertices) - 1]]]
+    )
     ref = rasterize(vertices, triangles, (20, 24))
     monkeypatch.setattr(raster, "_CHUNK", 7)
     small = rasterize(vertices, triangles, (20, 24))
@@ -219,7 +225,9 @@ def test_interpolate_reproduces_affine_attributes():
 
 
 def bumpy_scene():
-    vertices, triangles = grid(12, height=lambda x, y: 0.3 * np.sin(3 * x) * np.cos(2 * y) + 0.2 * x * y)
+    vertices, triangles = grid(
+        12, height=lambda x, y: 0.3 * np.sin(3 * x) * np.cos(2 * y) + 0.2 * x * y
+    )
     floater = np.array([[-0.6, -0.5, 0.8], [0.7, -0.3, 0.6], [0.0, 0.8, 1.0]])
     n = len(vertices)
     return np.concatenate([vertices, floater]), np.concatenate([triangles, [[n, n + 1, n + 2]]])

@@ -66,18 +66,74 @@ MEASURES: dict[str, tuple[str, str, float]] = {
 #: Group "a" is the Kenyan-African adult sample of REFERENCE.md; the others shift the means the
 #: way published group differences go (narrower nose and mouth, wider or narrower face).
 GROUPS: tuple[tuple[str, float, float, dict[str, float]], ...] = (
-    ("a", 0.25, 0.22, {"en-en": 32.2, "ex-ex": 98.2, "al-al": 43.2, "ch-ch": 55.9, "zy-zy": 133.8,
-                       "go-go": 106.6, "n-sn": 51.0, "sn-me": 76.4, "sn-sto": 25.5}),
-    ("b", 0.35, 0.52, {"en-en": 31.4, "ex-ex": 91.0, "al-al": 35.0, "ch-ch": 51.0, "zy-zy": 130.0,
-                       "go-go": 100.0, "n-sn": 53.0, "sn-me": 71.0, "sn-sto": 21.5}),
-    ("c", 0.25, 0.45, {"en-en": 36.4, "ex-ex": 95.0, "al-al": 38.5, "ch-ch": 49.5, "zy-zy": 139.0,
-                       "go-go": 108.0, "n-sn": 50.0, "sn-me": 70.0, "sn-sto": 21.0}),
-    ("d", 0.15, 0.38, {"en-en": 32.3, "ex-ex": 93.0, "al-al": 37.5, "ch-ch": 52.0, "zy-zy": 134.0,
-                       "go-go": 104.0, "n-sn": 52.0, "sn-me": 73.0, "sn-sto": 23.0}),
-)  # fmt: skip
+    (
+        "a",
+        0.25,
+        0.28,
+        {
+            "en-en": 32.2,
+            "ex-ex": 98.2,
+            "al-al": 43.2,
+            "ch-ch": 55.9,
+            "zy-zy": 133.8,
+            "go-go": 106.6,
+            "n-sn": 51.0,
+            "sn-me": 76.4,
+            "sn-sto": 25.5,
+        },
+    ),
+    (
+        "b",
+        0.35,
+        0.52,
+        {
+            "en-en": 31.4,
+            "ex-ex": 91.0,
+            "al-al": 35.0,
+            "ch-ch": 51.0,
+            "zy-zy": 130.0,
+            "go-go": 100.0,
+            "n-sn": 53.0,
+            "sn-me": 71.0,
+            "sn-sto": 21.5,
+        },
+    ),
+    (
+        "c",
+        0.25,
+        0.45,
+        {
+            "en-en": 36.4,
+            "ex-ex": 95.0,
+            "al-al": 38.5,
+            "ch-ch": 49.5,
+            "zy-zy": 139.0,
+            "go-go": 108.0,
+            "n-sn": 50.0,
+            "sn-me": 70.0,
+            "sn-sto": 21.0,
+        },
+    ),
+    (
+        "d",
+        0.15,
+        0.38,
+        {
+            "en-en": 32.3,
+            "ex-ex": 93.0,
+            "al-al": 37.5,
+            "ch-ch": 52.0,
+            "zy-zy": 134.0,
+            "go-go": 104.0,
+            "n-sn": 52.0,
+            "sn-me": 73.0,
+            "sn-sto": 23.0,
+        },
+    ),
+)
 
-_SEX_SIZE = 0.035  # +-3.5 % overall size between the sexes
-_SIZE_CV = 0.02  # shared size factor within a sex and group
+_SEX_SIZE = 0.02  # +-2 % overall size between the sexes
+_SIZE_CV = 0.015  # shared size factor within a sex and group
 
 
 @dataclass(frozen=True)
@@ -134,8 +190,9 @@ def _draw_measures(rng: np.random.Generator) -> tuple[str, int, dict[str, float]
     means = GROUPS[gi][3]
     out = {}
     for name, (_, _, cv) in MEASURES.items():
-        # The shared size factor carries part of the variance; the rest is individual.
-        own = np.sqrt(max(cv**2 - _SIZE_CV**2, (0.5 * cv) ** 2))
+        # Sex and the shared size factor carry part of the published variance (the samples mix
+        # sexes); the rest is individual to the measure.
+        own = np.sqrt(max(cv**2 - _SIZE_CV**2 - _SEX_SIZE**2, (0.4 * cv) ** 2))
         out[name] = float(means[name] * size * (1.0 + own * rng.standard_normal()))
     return GROUPS[gi][0], sex, out
 
@@ -189,7 +246,7 @@ def _relief_params(rng) -> dict[str, float]:
         "forehead_slope": 0.12 * (1 + 0.4 * n()),
         "forehead_curve": 75.0 * (1 + 0.15 * n()),
         "chin_curve": 11.0 * (1 + 0.15 * n()),
-        "nose_protrusion": 19.0 * (1 + 0.13 * n()),
+        "nose_protrusion": 17.0 * (1 + 0.13 * n()),
         "nasion_height": 2.5 + 1.2 * n(),
         "bridge_hump": 1.0 + 1.2 * n(),
         "bridge_width": 10.0 * (1 + 0.12 * n()),
@@ -198,7 +255,7 @@ def _relief_params(rng) -> dict[str, float]:
         "ala": 4.5 * (1 + 0.2 * n()),
         "socket_depth": 9.0 * (1 + 0.15 * n()),
         "eyeball": 4.0 * (1 + 0.15 * n()),
-        "brow_ridge": 3.5 * (1 + 0.3 * n()),
+        "brow_ridge": 5.0 * (1 + 0.25 * n()),
         "cheekbone": 4.0 * (1 + 0.3 * n()),
         "cheek_hollow": 2.0 * (1 + 0.4 * n()),
         "muzzle": 8.0 * (1 + 0.2 * n()),

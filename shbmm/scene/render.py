@@ -183,8 +183,9 @@ def prepare(face: Face, camera: Camera) -> Geometry:
     vals = interpolate(raster, attrs, tris)[pix[:, 0], pix[:, 1]]
     nrm = vals[:, 3:6] / np.linalg.norm(vals[:, 3:6], axis=1, keepdims=True)
     visible = visible_vertices(screen, tris, camera.shape, normals=ncam)
-    return Geometry(face, camera, screen, vcam, ncam, raster, pix, vals[:, :3], nrm, vals[:, 6],
-                    visible)  # fmt: skip
+    return Geometry(
+        face, camera, screen, vcam, ncam, raster, pix, vals[:, :3], nrm, vals[:, 6], visible
+    )
 
 
 def _validate_lights(directions, intensities) -> tuple[np.ndarray, np.ndarray]:
@@ -247,8 +248,9 @@ def shade(
     h, w = geom.camera.shape
     cos = geom.normals @ d.T  # (p, k)
     if o.cast_shadows and len(d):
-        shadow_px = cast_shadow(geom.points, geom.normals, geom.vertices_cam,
-                                geom.face.mesh.triangles, d)  # fmt: skip
+        shadow_px = cast_shadow(
+            geom.points, geom.normals, geom.vertices_cam, geom.face.mesh.triangles, d
+        )
     else:
         shadow_px = np.zeros(cos.shape, dtype=bool)
     lit = np.maximum(cos, 0.0) * ~shadow_px
@@ -297,8 +299,9 @@ def render(
 
     Parameters are those of :func:`prepare` and :func:`shade`.
     """
-    return shade(prepare(face, camera), directions, intensities, ambient, options=options,
-                 seed=seed)  # fmt: skip
+    return shade(
+        prepare(face, camera), directions, intensities, ambient, options=options, seed=seed
+    )
 
 
 def render_rig(

@@ -1,0 +1,183 @@
+"""The ``shbmm`` command.
+
+Bad input ends with one line on stderr naming the file, row or key and what was expected, and
+exit status 2; finished files are never lost (every file is written atomically).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+class _Progress:
+    """A one-line progress counter on stderr, silent when stderr is not a terminal."""
+
+    def __init__(self, total: int, label: str):
+        self.total, self.label, self.t0 = total, label, time.perf_counter()
+        self.on = sys.stderr.isatty()
+
+    def __call__(self, done: int) -> None:
+        if self.on:
+            el = time.perf_counter() - self.t0
+            eta = el / max(done, 1) * (self.total - done)
+            sys.stderr.write(f"\r{self.label}: {done}/{self.total}  {el:5.0f}s  eta {eta:4.0f}s")
+            sys.stderr.flush()
+            if done >= self.total:
+                sys.stderr.write("\n")
+
+
+def _cmd_synth(args) -> int:
+    from shbmm.data.synthetic import synthetic_table, write_synthetic
+    from shbmm.scene.render import RenderOptions
+
+    opts = RenderOptions(
+        cast_shadows=not args.no_shadows, specular=args.specular, noise=not args.no_noise
+    )
+    poses = args.poses.split(",") if args.poses else None
+    ills = args.illuminations.split(",") if args.illuminations else None
+    total = len(synthetic_table(args.rig, args.subjects, poses=poses, illuminations=ills))
+    t = time.perf_counter()
+    man = write_synthetic(
+        args.out,
+        args.rig,
+        args.subjects,
+        poses=poses,
+        illuminations=ills,
+        options=opts,
+        truth=args.truth,
+        progress=_Progress(total, "rendering"),
+    )
+    print(
+        f"wrote {len(man)} images and {Path(args.out) / 'manifest.csv'} "
+        f"in {time.perf_counter() - t:.1f} s"
+    )
+    return 0
+
+
+def _cmd_model(args) -> int:
+    from shbmm.model import build_model
+
+    t = time.perf_counter()
+    m = build_model(
+        args.exemplars,
+        resolution=args.resolution,
+        order=args.order,
+        n_shape=args.n_shape,
+        n_shb=args.n_shb,
+    )
+    path = m.save(args.out)
+    print(
+        f"built SHBMM from {args.exemplars} exemplars in {time.perf_counter() - t:.1f} s: "
+        f"{m.n_vertices} vertices, {m.shape_basis.shape[1]} shape and {m.shb_basis.shape[1]} "
+        f"SHB components, order {m.order}; wrote {path} (hash {m.hash[:12]})"
+    )
+    return 0
+
+
+def _cmd_figure(args) -> int:
+    from shbmm.figures import scene_figure
+
+    path = scene_figure(Path(args.out))
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_stats(args) -> int:
+    from shbmm.model import exemplar_vectors
+    from shbmm.report import markdown_table
+    from shbmm.scene.stats import anthropometry, identity_spread, image_spread, pca_shares
+
+    seeds = range(args.subjects)
+    print(f"## Anthropometry of {args.subjects} synthetic subjects (mm) beside the reference\n")
+    print(markdown_table(anthropometry(seeds)))
+    spread = identity_spread(seeds)
+    print("\n## Identity spread (front of the face)\n")
+    for k, v in spread.items():
+        print(f"- {k}: {v:.4f}")
+    img = image_spread(range(min(args.subjects, 20)))
+    print("\n## Raw-image correlation distance 1 - r (PIE frontal, 21 flashes)\n")
+    print(f"- between identities, same light: {img['between']:.3f}")
+    print(f"- within an identity, across lights: {img['within']:.3f}")
+    shapes, shbs = exemplar_vectors(range(args.exemplars))
+    shares = pca_shares(shapes, shbs)
+    print(f"\n## PCA of {args.exemplars} exemplars\n")
+    print(f"- first 10 shape components hold {shares['shape_top_k']:.1%} of the variance")
+    print(
+        f"- first 10 SHB components hold {shares['shb_top_k']:.1%} "
+        f"(the first alone {shares['shb_first']:.1%}: mostly overall skin tone)"
+    )
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from shbmm.bench import bench_scene
+
+    res = bench_scene(args.repeats, model_repeats=args.model_repeats)
+    print(f"machine: {res.pop('machine')}")
+    print(f"median over {args.repeats} repeats (model build: {args.model_repeats})\n")
+    print("| stage | median |\n|---|---|")
+    for k, v in res.items():
+        print(f"| {k} | {v * 1e3:.1f} ms |" if v < 1 else f"| {k} | {v:.2f} s |")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a rig's images to PNG with a CSV manifest")
+    s.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
+    s.add_argument("--subjects", type=int, default=4, help="number of subjects (seeds 0..N-1)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--poses", help="comma-separated pose names (default all)")
+    s.add_argument("--illuminations", help="comma-separated illumination names (default all)")
+    s.add_argument("--no-shadows", action="store_true", help="turn cast shadows off")
+    s.add_argument("--specular", action="store_true", help="add specular highlights")
+    s.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
+    s.add_argument("--truth", action="store_true", help="also write per-image ground truth .npz")
+    s.set_defaults(func=_cmd_synth)
+
+    m = sub.add_parser("model", help="build an SHBMM from synthetic exemplars")
+    m.add_argument("--exemplars", type=int, default=100)
+    m.add_argument("--resolution", type=int, default=113)
+    m.add_argument("--order", type=int, choices=[0, 1, 2], default=2)
+    m.add_argument("--n-shape", type=int, default=None)
+    m.add_argument("--n-shb", type=int, default=None)
+    m.add_argument("--out", default="shbmm_model.npz")
+    m.set_defaults(func=_cmd_model)
+
+    f = sub.add_parser("figure", help="regenerate a figure")
+    f.add_argument("name", choices=["scene"])
+    f.add_argument("--out", default="reports/scene.png")
+    f.set_defaults(func=_cmd_figure)
+
+    st = sub.add_parser("stats", help="how synthetic identities differ (anthropometry, PCA)")
+    st.add_argument("--subjects", type=int, default=200)
+    st.add_argument("--exemplars", type=int, default=100)
+    st.set_defaults(func=_cmd_stats)
+
+    b = sub.add_parser("bench", help="benchmark the scene and model stages")
+    b.add_argument("--repeats", type=int, default=7)
+    b.add_argument("--model-repeats", type=int, default=3)
+    b.set_defaults(func=_cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``shbmm`` command; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError, KeyError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"shbmm {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

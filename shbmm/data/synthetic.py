@@ -1,0 +1,232 @@
+"""The synthetic default data set: rig images of synthetic subjects, as an image table.
+
+One row per image with the columns every adapter provides (``image_id, subject, pose,
+illumination, kind``), the rig's light metadata (``azimuth, elevation, subset``), the subject's
+``seed`` and, after rendering, ``path`` and the landmark columns ``lm_<name>_u``/``lm_<name>_v``
+(NaN where the landmark is hidden in that view). ``kind`` is ``single`` (one flash plus ambient)
+or ``ambient`` (no flash); multi-light rows are made by :mod:`shbmm.protocol`.
+
+Every image is a pure function of (subject seed, pose, illumination, render options, noise
+seed): the noise generator of each image is seeded from those names, so images come out the same
+whatever order or number of workers renders them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from shbmm.io import atomic_write, write_png
+from shbmm.scene.faces import SUBJECT, make_face
+from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
+from shbmm.scene.rigs import Rig, get_rig
+
+__all__ = [
+    "image_seed",
+    "landmark_columns",
+    "render_subject",
+    "subject_name",
+    "synthetic_table",
+    "write_synthetic",
+]
+
+
+def subject_name(seed: int) -> str:
+    """Name of the synthetic subject with identity ``seed``: ``s000``, ``s001``, ..."""
+    return f"s{int(seed):03d}"
+
+
+def image_seed(seed: int, pose: str, illumination: str, noise_seed: int = 0) -> np.random.Generator:
+    """Noise generator of one image, derived from its names only."""
+    key = hashlib.sha256(f"{seed}/{pose}/{illumination}/{noise_seed}".encode()).digest()
+    return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
+
+
+def _subjects(subjects: int | Iterable[int]) -> list[int]:
+    if isinstance(subjects, int | np.integer):
+        if subjects < 1:
+            raise ValueError(f"subjects: expected a positive count, got {subjects}")
+        return list(range(int(subjects)))
+    out = [int(s) for s in subjects]
+    if not out or min(out) < 0 or len(set(out)) != len(out):
+        raise ValueError("subjects: expected distinct non-negative seeds")
+    return out
+
+
+def _check_names(values, allowed, what: str) -> list[str]:
+    if values is None:
+        return list(allowed)
+    values = [values] if isinstance(values, str) else list(values)
+    bad = [v for v in values if v not in allowed]
+    if bad:
+        raise ValueError(f"{what}: unknown {bad}; expected names from {list(allowed)[:8]}...")
+    return values
+
+
+def synthetic_table(
+    rig: str | Rig,
+    subjects: int | Iterable[int],
+    *,
+    poses: Sequence[str] | None = None,
+    illuminations: Sequence[str] | None = None,
+) -> pd.DataFrame:
+    """The image table of a rig for some subjects (nothing rendered yet).
+
+    Parameters
+    ----------
+    rig : str or Rig
+        ``'pie'`` or ``'yaleb'``.
+    subjects : int or iterable of int
+        A count (seeds ``0 .. N-1``) or explicit subject seeds.
+    poses, illuminations : sequence of str, optional
+        Subsets of the rig's names (default all).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (subject, pose, illumination).
+    """
+    rig = get_rig(rig) if isinstance(rig, str) else rig
+    seeds = _subjects(subjects)
+    poses = _check_names(poses, rig.poses, "poses")
+    ills = _check_names(illuminations, rig.illuminations, "illuminations")
+    rows = []
+    for s in seeds:
+        for p in poses:
+            for name in ills:
+                ill = rig.illuminations[name]
+                rows.append(
+                    {
+                        "image_id": f"{rig.name}_{subject_name(s)}_{p}_{name}",
+                        "subject": subject_name(s),
+                        "seed": s,
+                        "pose": p,
+                        "illumination": name,
+                        "kind": "ambient" if ill.direction is None else "single",
+                        "azimuth": ill.azimuth,
+                        "elevation": ill.elevation,
+                        "subset": ill.subset,
+                        "rig": rig.name,
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def landmark_columns(names: Sequence[str]) -> list[str]:
+    """Manifest column names of landmarks: ``lm_<name>_u, lm_<name>_v`` for each name."""
+    return [f"lm_{n}_{c}" for n in names for c in ("u", "v")]
+
+
+def render_subject(
+    seed: int,
+    rig: Rig,
+    pose: str,
+    illuminations: Sequence[str],
+    *,
+    options: RenderOptions | None = None,
+    noise_seed: int = 0,
+    resolution: int = 113,
+) -> list[Rendering]:
+    """Render one subject in one pose under several illuminations (one raster, many shadings)."""
+    face = make_face(seed, namespace=SUBJECT, resolution=resolution)
+    geom = prepare(face, rig_camera(rig, pose))
+    return [
+        render_rig(
+            face,
+            rig,
+            pose,
+            ill,
+            options=options,
+            geometry=geom,
+            seed=image_seed(seed, pose, ill, noise_seed),
+        )
+        for ill in illuminations
+    ]
+
+
+def write_synthetic(
+    out: str | os.PathLike,
+    rig: str | Rig,
+    subjects: int | Iterable[int],
+    *,
+    poses: Sequence[str] | None = None,
+    illuminations: Sequence[str] | None = None,
+    options: RenderOptions | None = None,
+    noise_seed: int = 0,
+    truth: bool = False,
+    progress=None,
+) -> pd.DataFrame:
+    """Render a rig's images to PNG files and write ``manifest.csv`` beside them.
+
+    Parameters
+    ----------
+    out : path-like
+        Output folder; images go to ``out/<subject>/<image_id>.png``.
+    truth : bool
+        Also write ``<image_id>.truth.npz`` with the per-pixel triangle, barycentrics, cast-shadow
+        masks, visible vertices, landmarks and SH lighting of each image.
+    progress : callable, optional
+        Called with the number of images finished after each subject and pose.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The manifest (also written, atomically, to ``out/manifest.csv``).
+    """
+    rig = get_rig(rig) if isinstance(rig, str) else rig
+    table = synthetic_table(rig, subjects, poses=poses, illuminations=illuminations)
+    out = Path(out)
+    records = []
+    done = 0
+    for (seed, pose), grp in table.groupby(["seed", "pose"], sort=False):
+        renders = render_subject(
+            int(seed),
+            rig,
+            str(pose),
+            list(grp["illumination"]),
+            options=options,
+            noise_seed=noise_seed,
+        )
+        names = renders[0].geometry.face.mesh.landmark_names
+        cols = landmark_columns(names)
+        for (_, row), r in zip(grp.iterrows(), renders, strict=True):
+            rel = Path(row["subject"]) / f"{row['image_id']}.png"
+            write_png(out / rel, r.image)
+            if truth:
+                _write_truth(out / rel.with_suffix(".truth.npz"), r)
+            rec = row.to_dict() | {"path": rel.as_posix()}
+            rec.update(zip(cols, r.landmarks.ravel(), strict=True))
+            records.append(rec)
+        done += len(grp)
+        if progress is not None:
+            progress(done)
+    manifest = pd.DataFrame(records)
+    front = ["path", "image_id", "subject", "pose", "illumination", "kind"]
+    manifest = manifest[front + [c for c in manifest.columns if c not in front]]
+    atomic_write(out / "manifest.csv", manifest.to_csv(index=False, float_format="%.3f"))
+    return manifest
+
+
+def _write_truth(path: Path, r: Rendering) -> None:
+    g = r.geometry
+    atomic_write(
+        path,
+        lambda fh: np.savez_compressed(
+            fh,
+            tri=g.raster.tri,
+            bary=g.raster.bary,
+            shadow=r.shadow,
+            visible=g.visible,
+            landmarks=r.landmarks,
+            ell=r.ell,
+            directions=r.directions,
+            intensities=r.intensities,
+            ambient=np.float64(r.ambient),
+            linear=r.linear,
+        ),
+    )

@@ -1,0 +1,63 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from shbmm.cli import main
+from shbmm.data.synthetic import landmark_columns, render_subject, synthetic_table, write_synthetic
+from shbmm.io import read_png
+from shbmm.scene.rigs import get_rig
+
+
+def test_table_covers_the_rig():
+    t = synthetic_table("pie", 2)
+    assert len(t) == 2 * 3 * 22
+    assert set(t["kind"]) == {"single", "ambient"}
+    assert t["image_id"].is_unique
+    y = synthetic_table("yaleb", [5], illuminations=["A+000E+00", "A+110E+15"])
+    assert list(y["subset"]) == [1, 5] and list(y["subject"]) == ["s005", "s005"]
+
+
+def test_synth_writes_pngs_and_a_manifest_that_match_the_renderer(tmp_path):
+    ills = ["f01", "f08", "f03"]
+    man = write_synthetic(tmp_path, "pie", [1], poses=["frontal", "profile"], illuminations=ills)
+    disk = pd.read_csv(tmp_path / "manifest.csv")
+    assert len(disk) == 6 and list(disk.columns[:6]) == ["path", "image_id", "subject", "pose",
+                                                        "illumination", "kind"]  # fmt: skip
+    rig = get_rig("pie")
+    r = render_subject(1, rig, "profile", ills)
+    row = disk[disk["image_id"] == "pie_s001_profile_f03"].iloc[0]
+    assert np.array_equal(read_png(tmp_path / row["path"]), r[2].image)
+    names = r[2].geometry.face.mesh.landmark_names
+    cols = landmark_columns(names)
+    got = row[cols].to_numpy(dtype=float).reshape(-1, 2)
+    assert np.allclose(got, r[2].landmarks, atol=1e-3, equal_nan=True)
+    assert np.isnan(got[names.index("zy_r")]).all()  # hidden in profile: empty cells
+    assert len(man) == 6
+
+
+def test_synth_is_deterministic(tmp_path):
+    a = write_synthetic(tmp_path / "a", "yaleb", [2], illuminations=["A+050E+00"])
+    b = write_synthetic(tmp_path / "b", "yaleb", [2], illuminations=["A+050E+00"])
+    pa, pb = (tmp_path / d / a["path"][0] for d in "ab")
+    assert pa.read_bytes() == pb.read_bytes()
+    assert a.equals(b)
+
+
+def test_cli_synth_and_bad_input(tmp_path, capsys):
+    assert main(["synth", "--rig", "yaleb", "--subjects", "1", "--illuminations",
+                 "A+000E+00", "--out", str(tmp_path)]) == 0  # fmt: skip
+    assert (tmp_path / "s000" / "yaleb_s000_frontal_A+000E+00.png").is_file()
+    assert main(["synth", "--rig", "pie", "--subjects", "1", "--poses", "upside",
+                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "poses" in err[0] and "upside" in err[0]
+    assert main(["synth", "--subjects", "0", "--out", str(tmp_path)]) == 2
+    assert "subjects" in capsys.readouterr().err
+
+
+def test_read_png_names_the_bad_file(tmp_path):
+    (tmp_path / "x.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match=r"x\.png: not a readable image"):
+        read_png(tmp_path / "x.png")
+    with pytest.raises(ValueError, match=r"missing\.png"):
+        read_png(tmp_path / "missing.png")

@@ -1,0 +1,94 @@
+import numpy as np
+import pytest
+
+from shbmm import model as model_mod
+from shbmm.model import FORMAT_VERSION, build_model, exemplar_vectors, load_model, pca
+from shbmm.scene.faces import EXEMPLAR, SUBJECT, make_face
+
+
+def test_pca_with_all_components_reconstructs_exemplars(small_model):
+    shapes, shbs = exemplar_vectors(range(12), resolution=41)
+    m = small_model
+    for data, mean, basis in [(shbs, m.mean_shb.ravel(), m.shb_basis),
+                              (shapes, m.mean_shape.ravel(), m.shape_basis)]:  # fmt: skip
+        coef = (data - mean) @ basis
+        rec = mean + coef @ basis.T
+        assert np.linalg.norm(rec - data) / np.linalg.norm(data) < 1e-8
+    # the model API rebuilds exemplar 3 from its coefficients
+    beta = (shbs[3] - m.mean_shb.ravel()) @ m.shb_basis
+    assert np.allclose(m.shb(beta).ravel(), shbs[3], atol=1e-8)
+
+
+def test_pca_basis_is_orthonormal_and_sigma_is_the_spread(small_model):
+    b = small_model.shb_basis
+    assert np.allclose(b.T @ b, np.eye(b.shape[1]), atol=1e-10)
+    s = small_model.shb_sigma
+    assert np.all(np.diff(s) <= 1e-9) and len(s) == 11
+    _, shbs = exemplar_vectors(range(12), resolution=41)
+    total = ((shbs - shbs.mean(0)) ** 2).sum() / (len(shbs) - 1)
+    assert (s**2).sum() == pytest.approx(total, rel=1e-9)
+
+
+def test_shb_vectors_are_albedo_times_sh_of_normals(small_model):
+    from shbmm import sh
+
+    f = make_face(0, namespace=EXEMPLAR, resolution=41)
+    _, shbs = exemplar_vectors([0], resolution=41)
+    want = sh.sh_basis(f.normals, order=2, albedo=f.albedo)
+    assert np.allclose(shbs[0].reshape(-1, 9), want)
+    # vertex-major: the first 9 numbers belong to vertex 0
+    assert np.allclose(shbs[0][:9], want[0])
+
+
+def test_exemplars_are_not_test_subjects():
+    a = make_face(0, namespace=EXEMPLAR, resolution=41)
+    b = make_face(0, namespace=SUBJECT, resolution=41)
+    assert not np.allclose(a.vertices, b.vertices)
+
+
+@pytest.mark.parametrize(("order", "terms"), [(0, 1), (1, 4)])
+def test_lower_orders(order, terms):
+    m = build_model(4, resolution=21, order=order, n_shb=2)
+    assert m.mean_shb.shape[1] == terms and m.shb_basis.shape == (m.n_vertices * terms, 2)
+
+
+def test_save_load_round_trip_and_hash(tmp_path, small_model):
+    p = small_model.save(tmp_path / "m.npz")
+    m2 = load_model(p)
+    assert m2.hash == small_model.hash
+    for k in ("mean_shape", "shape_basis", "mean_shb", "shb_basis", "shb_sigma"):
+        assert np.array_equal(getattr(m2, k), getattr(small_model, k))
+    other = build_model(4, resolution=21, order=1)
+    assert other.hash != small_model.hash
+    assert not list(tmp_path.glob("*.tmp"))  # atomic write leaves no temporary file
+
+
+def test_load_rejects_other_versions_and_non_models(tmp_path, small_model):
+    p = small_model.save(tmp_path / "m.npz")
+    with np.load(p) as d:
+        arrays = dict(d)
+    arrays["format_version"] = np.int64(FORMAT_VERSION + 1)
+    np.savez(tmp_path / "v2.npz", **arrays)
+    with pytest.raises(ValueError, match=r"v2\.npz: model format version 2"):
+        load_model(tmp_path / "v2.npz")
+    np.savez(tmp_path / "junk.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match=r"junk\.npz: not an shbmm model"):
+        load_model(tmp_path / "junk.npz")
+    del arrays["shb_basis"]
+    arrays["format_version"] = np.int64(FORMAT_VERSION)
+    np.savez(tmp_path / "short.npz", **arrays)
+    with pytest.raises(ValueError, match=r"short\.npz: model file lacks key\(s\) \['shb_basis'\]"):
+        load_model(tmp_path / "short.npz")
+    (tmp_path / "text.npz").write_text("hello")
+    with pytest.raises(ValueError, match=r"text\.npz: not a readable"):
+        load_model(tmp_path / "text.npz")
+
+
+def test_bad_build_arguments():
+    with pytest.raises(ValueError, match="n_exemplars"):
+        build_model(1)
+    with pytest.raises(ValueError, match="n_components"):
+        pca(np.random.default_rng(0).normal(size=(5, 8)), 5)
+    with pytest.raises(ValueError, match="order"):
+        build_model(3, order=3)
+    assert model_mod.FORMAT_VERSION == 1

@@ -1,0 +1,163 @@
+"""The renderer against analytic truth: SH irradiance bound, brute-force shadows, sensor."""
+
+import numpy as np
+import pytest
+
+from shbmm import sh
+from shbmm.camera import Camera
+from shbmm.scene.faces import make_face
+from shbmm.scene.render import RenderOptions, prepare, render, render_rig, rig_camera, shade
+from shbmm.scene.rigs import get_rig, light_direction
+
+IDEAL = RenderOptions.ideal()
+
+
+@pytest.fixture(scope="module")
+def geom(face):
+    return prepare(face, Camera())
+
+
+def _pixels(r):
+    g = r.geometry
+    return r.image[g.pixels[:, 0], g.pixels[:, 1]]
+
+
+@pytest.mark.parametrize(("az", "el"), [(0, 0), (40, 20), (-70, -10), (95, 0)])
+def test_ideal_image_is_albedo_times_sh_irradiance_within_kernel_bound(geom, az, el):
+    d = light_direction(az, el)[None]
+    e, amb = np.array([200.0]), 20.0
+    r = shade(geom, d, e, amb, options=IDEAL)
+    img = _pixels(r)
+    exact = geom.albedo * (amb + e[0] * np.maximum(geom.normals @ d[0], 0))
+    assert np.allclose(img, exact, rtol=1e-5, atol=1e-3)  # no effect but Lambert + ambient
+    approx = geom.albedo * (sh.sh_basis(geom.normals) @ r.ell)
+    err = np.abs(img - approx)
+    bound = geom.albedo * 0.09375 * e[0]
+    assert (err <= bound + 1e-3).all()
+    assert err.max() > 0.2 * bound.max()  # the bound is not vacuous: truncation shows
+
+
+def test_ambient_alone_is_exact_in_band_zero(geom):
+    r = shade(geom, np.zeros((0, 3)), np.zeros(0), 50.0, options=IDEAL)
+    assert np.allclose(_pixels(r), 50.0 * geom.albedo, rtol=1e-5)
+    assert np.allclose(r.ell[1:], 0) and r.ell[0] == pytest.approx(50 * np.sqrt(4 * np.pi))
+
+
+def _moller_trumbore(points, d, v, tris, eps):
+    """Brute force: does the ray points + t d (t > eps) hit any triangle? (p,) bool."""
+    a, b, c = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    e1, e2 = b - a, c - a
+    pvec = np.cross(d, e2)
+    det = (e1 * pvec).sum(1)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1 / np.where(ok, det, 1), 0)
+    s = points[:, None, :] - a[None]
+    u = (s * pvec[None]).sum(-1) * inv
+    q = np.cross(s, e1[None])
+    w = (q @ d) * inv
+    t = (q * e2[None]).sum(-1) * inv
+    tol = 1e-9
+    hit = ok & (u >= -tol) & (w >= -tol) & (u + w <= 1 + tol) & (t > eps)
+    return hit.any(1)
+
+
+def test_cast_shadows_equal_brute_force_ray_tests():
+    face = make_face(3, resolution=31)
+    geom = prepare(face, Camera(yaw=20))
+    d = light_direction(70, 15) @ Camera(yaw=20).rotation.T
+    r = shade(geom, d[None], [200.0], 10.0, options=RenderOptions.ideal(cast_shadows=True))
+    mask = r.shadow[0][geom.pixels[:, 0], geom.pixels[:, 1]]
+    assert mask.sum() > 20  # the nose shadows the cheek
+    eps = 1e-3 * np.linalg.norm(np.ptp(geom.vertices_cam, axis=0))
+    facing = geom.normals @ d > 0
+    brute = _moller_trumbore(geom.points, d, geom.vertices_cam, face.mesh.triangles, eps) & facing
+    assert (mask == brute).mean() > 0.998  # equal up to points within eps of an edge
+    assert (mask & ~brute).sum() + (~mask & brute).sum() <= 3
+    # a shadowed pixel keeps only its ambient term
+    img = _pixels(r)
+    assert np.allclose(img[mask], 10.0 * geom.albedo[mask], rtol=1e-5)
+
+
+def test_side_light_shadows_fall_away_from_the_light(geom):
+    d = light_direction(-55, 5)[None]  # from the subject's left: image right
+    r = shade(geom, d, [200.0], 10.0, options=RenderOptions.ideal(cast_shadows=True))
+    _, cols = np.nonzero(r.shadow[0])
+    nose_u = geom.screen[geom.face.mesh.landmarks["prn"], 0]
+    assert len(cols) > 30 and np.median(cols) < nose_u  # the nose shadow lies on the image left
+    frontal = shade(
+        geom,
+        light_direction(0, 0)[None],
+        [200.0],
+        10.0,
+        options=RenderOptions.ideal(cast_shadows=True),
+    )
+    assert frontal.shadow.sum() < 0.2 * r.shadow.sum()
+
+
+def test_specular_adds_highlights_only_where_lit(geom):
+    d = light_direction(20, 20)[None]
+    base = shade(geom, d, [200.0], 10.0, options=IDEAL)
+    spec = shade(geom, d, [200.0], 10.0, options=RenderOptions.ideal(specular=True))
+    diff = _pixels(spec) - _pixels(base)
+    assert diff.min() >= -1e-4 and diff.max() > 5
+    assert np.all(diff[geom.normals @ d[0] <= 0] <= 1e-6)
+
+
+def test_sensor_quantises_saturates_and_is_seeded(geom):
+    d = light_direction(0, 0)[None]
+    hot = shade(geom, d, [900.0], 30.0, options=RenderOptions(), seed=1)
+    assert hot.image.max() == 255 and hot.saturated.any()
+    assert np.array_equal(hot.image, np.round(hot.image))
+    a = shade(geom, d, [200.0], 30.0, seed=5).image
+    b = shade(geom, d, [200.0], 30.0, seed=5).image
+    c = shade(geom, d, [200.0], 30.0, seed=6).image
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    clean = shade(geom, d, [200.0], 30.0, options=IDEAL).image
+    noisy = shade(geom, d, [200.0], 30.0, options=RenderOptions.ideal(noise=True), seed=2).image
+    m = geom.raster.mask
+    expected = np.sqrt(1.0 + 0.05 * clean[m])
+    assert np.std((noisy - clean)[m] / expected) == pytest.approx(1.0, abs=0.05)
+
+
+def test_gamma_is_the_display_power_law(geom):
+    d = light_direction(0, 0)[None]
+    lin = shade(geom, d, [200.0], 30.0, options=IDEAL).image
+    gam = shade(geom, d, [200.0], 30.0, options=RenderOptions.ideal(gamma=2.2)).image
+    assert np.allclose(gam, 255 * (lin / 255) ** (1 / 2.2), atol=1e-3)
+
+
+def test_landmarks_hide_on_the_far_side_in_profile(face):
+    rig = get_rig("pie")
+    names = face.mesh.landmark_names
+    front = render_rig(face, rig, "frontal", "f08").landmarks
+    prof = render_rig(face, rig, "profile", "f08").landmarks
+    assert np.isfinite(front[: face.mesh.n_major]).all()
+    assert np.isnan(prof[names.index("zy_r")]).all()
+    assert (
+        np.isfinite(prof[names.index("zy_l")]).all() and np.isfinite(prof[names.index("prn")]).all()
+    )
+    # the nose tip moves toward image left when the face turns to the camera's left
+    assert prof[names.index("prn"), 0] < front[names.index("prn"), 0]
+
+
+def test_lights_stay_in_the_room_when_the_head_turns(face):
+    # the same flash lights the same side of the face from every camera (PIE), so the shading of
+    # a vertex, with model-frame normals and room-frame light, matches across poses
+    rig = get_rig("pie")
+    g0 = prepare(face, rig_camera(rig, "frontal"))
+    g1 = prepare(face, rig_camera(rig, "profile"))
+    d0, _, _ = rig.lights("frontal", "f05")
+    d1, _, _ = rig.lights("profile", "f05")
+    assert np.allclose(g0.normals_cam @ d0[0], g1.normals_cam @ d1[0])
+
+
+def test_render_validates_lights(face):
+    cam = Camera()
+    with pytest.raises(ValueError, match="directions"):
+        render(face, cam, [[0, 0, 2.0]], [1.0])
+    with pytest.raises(ValueError, match="intensities"):
+        render(face, cam, [[0, 0, 1.0]], [-1.0])
+    with pytest.raises(ValueError, match="ambient"):
+        render(face, cam, [[0, 0, 1.0]], [1.0], ambient=-2)
+    with pytest.raises(ValueError, match="pose"):
+        rig_camera(get_rig("pie"), "upside-down")
