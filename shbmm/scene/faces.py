@@ -377,7 +377,7 @@ def _albedo_params(rng, skin: float) -> dict[str, float]:
         "iris": float(rng.uniform(0.06, 0.35)),
         "sclera": float(np.clip(0.72 + 0.05 * n(), 0.55, 0.85)),
         "n_spots": float(rng.lognormal(np.log(14.0), 0.9)),
-        "grain": 0.03,
+        "grain": 0.01,
     }
 
 
