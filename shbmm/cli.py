@@ -126,6 +126,104 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _model(args):
+    from shbmm.model import cached_model, load_model
+
+    return load_model(args.model) if args.model else cached_model()
+
+
+def _load_image_and_landmarks(image_path, landmark_path, model, gamma):
+    from shbmm.data.landmarks import read_landmarks
+    from shbmm.io import read_png
+
+    img = read_png(image_path)
+    if gamma:
+        img = 255.0 * (img / 255.0) ** gamma  # undo the camera's display gamma
+    lms = read_landmarks(landmark_path, model.mesh.landmark_names, image=image_path)
+    return img, lms
+
+
+def _fit_one(image_path, landmark_path, model, gamma):
+    from shbmm.fit import fit_image
+
+    img, lms = _load_image_and_landmarks(image_path, landmark_path, model, gamma)
+    return img, lms, fit_image(img, lms, model)
+
+
+def _cmd_fit(args) -> int:
+    import numpy as np
+
+    from shbmm.figures import fit_overview
+    from shbmm.io import atomic_write, write_png
+    from shbmm.relight import delight
+
+    model = _model(args)
+    img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
+    out = Path(args.out)
+    atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **fit.arrays()))
+    fit_overview(img, lms, fit, model, out / "overview.png")
+    write_png(out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img)))
+    y, p, r = fit.pose.angles if fit.pose else (np.nan,) * 3
+    print(f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
+          f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
+          f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
+          f" wrote {out / 'fit.npz'}, overview.png, delit.png")  # fmt: skip
+    return 0
+
+
+def _cmd_relight(args) -> int:
+    import numpy as np
+
+    from shbmm.figures import relight_figure
+    from shbmm.io import write_png
+    from shbmm.relight import delight, frontal_frame, relight
+
+    model = _model(args)
+    lm_t = args.target_landmarks or args.landmarks
+    img_s, _, fit_s = _fit_one(args.input, args.landmarks, model, args.gamma)
+    img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
+    out = Path(args.out)
+    panels = {"input": img_s, "target": img_t}
+    for cs, eq in ((False, "9"), (True, "13")):
+        d = 255.0 * np.nan_to_num(delight(fit_s, model, image=img_s, cast_shadows=cs))
+        write_png(out / f"delit_eq{eq}.png", d)
+        panels[f"de-lit (Eq. {eq})"] = d
+    for cs, eq in ((False, "12"), (True, "14")):
+        rl = np.nan_to_num(relight(fit_s, fit_t, model, image=img_s, cast_shadows=cs))
+        write_png(out / f"relit_eq{eq}.png", rl)
+        panels[f"re-lit (Eq. {eq})"] = rl
+    fr = frontal_frame(model)
+    d = delight(fit_s, model, frame=fr)
+    write_png(out / "delit_frontal.png", 255.0 * np.nan_to_num(d))
+    relight_figure(panels, out / "relight.png",
+                   title=f"{Path(args.input).name} re-lit as {Path(args.target).name}")  # fmt: skip
+    print(
+        f"input converged={fit_s.converged}, target converged={fit_t.converged}; wrote "
+        f"delit_eq9/13.png, relit_eq12/14.png, delit_frontal.png, relight.png to {out}"
+    )
+    return 0
+
+
+def _cmd_delight(args) -> int:
+    from shbmm.synthesis_eval import delighting_variance
+
+    model = _model(args)
+    res = delighting_variance(model, args.subject, pose=args.pose)
+    p = res["paper"]
+    print(
+        f"per-pixel SD across {res['n_images']} lightings of subject {args.subject} "
+        f"({args.pose}), mean over {res['n_pixels']} face pixels, intensity levels:"
+    )
+    print("| | original | de-lit (Eq. 13) | ratio |\n|---|---|---|---|")
+    print(
+        f"| shbmm, synthetic PIE | {res['original']:.2f} | {res['delit']:.2f} | "
+        f"{res['ratio']:.3f} |"
+    )
+    print(f"| paper, CMU-PIE | {p['original']:.2f} | {p['delit']:.2f} | {p['ratio']:.3f} |")
+    print(f"fits converged: {res['converged']}/{res['n_images']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -160,6 +258,32 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--subjects", type=int, default=200)
     st.add_argument("--exemplars", type=int, default=100)
     st.set_defaults(func=_cmd_stats)
+
+    ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image")
+    ft.add_argument("image")
+    ft.add_argument("--landmarks", required=True, help="CSV: name,u,v rows or a synth manifest")
+    ft.add_argument("--model", help="model .npz (default: the cached default model)")
+    ft.add_argument("--gamma", type=float, default=None, help="undo this display gamma first")
+    ft.add_argument("--out", required=True)
+    ft.set_defaults(func=_cmd_fit)
+
+    rl = sub.add_parser("relight", help="de-light INPUT and re-light it as TARGET")
+    rl.add_argument("input")
+    rl.add_argument("target")
+    rl.add_argument("--landmarks", required=True, help="landmarks of INPUT (and TARGET)")
+    rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
+    rl.add_argument("--model")
+    rl.add_argument("--gamma", type=float, default=None)
+    rl.add_argument("--out", required=True)
+    rl.set_defaults(func=_cmd_relight)
+
+    dv = sub.add_parser(
+        "delight-variance", help="per-pixel variation over 40 lightings, before/after de-lighting"
+    )
+    dv.add_argument("--subject", type=int, default=0)
+    dv.add_argument("--pose", default="frontal")
+    dv.add_argument("--model")
+    dv.set_defaults(func=_cmd_delight)
 
     b = sub.add_parser("bench", help="benchmark the scene and model stages")
     b.add_argument("--repeats", type=int, default=7)

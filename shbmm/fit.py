@@ -65,8 +65,10 @@ class FitSettings:
     n_beta, n_alpha : int or None
         β and α components used (default all of the model's).
     noise_sigma : float
-        Image noise SD (levels) of the MAP likelihood; with ``prior_weight`` it sets how strongly
-        β is pulled toward the mean face.
+        SD (levels) of what the model cannot explain, the MAP likelihood's noise. It is larger
+        than sensor noise because unmodelled texture and shape errors are spatially correlated;
+        with ``prior_weight`` it sets how strongly β is pulled toward the mean face, and so how
+        little β can absorb shading or shadows.
     prior_weight : float
         Multiplies the prior precision ``1/σ_b²`` (0 gives plain least squares).
     gauge : bool
@@ -81,6 +83,9 @@ class FitSettings:
         highlight and leaves the solves.
     floor : float
         The thresholds never come closer to zero than this many levels.
+    reweight_iter : int
+        The thresholds are re-applied after each of the first ``reweight_iter`` iterations, then
+        the sample set is frozen so that the iteration converges.
     dark_level, saturation_level : float
         Samples at or below / at or above these levels never enter the solves.
     min_cos : float
@@ -93,7 +98,7 @@ class FitSettings:
     order: int = 2
     n_beta: int | None = None
     n_alpha: int | None = None
-    noise_sigma: float = 2.0
+    noise_sigma: float = 10.0
     prior_weight: float = 1.0
     gauge: bool = True
     max_iter: int = 30
@@ -102,6 +107,7 @@ class FitSettings:
     shadow_k: float = 3.0
     highlight_k: float = 3.0
     floor: float = 6.0
+    reweight_iter: int = 4
     dark_level: float = 1.0
     saturation_level: float = 254.5
     min_cos: float = 0.2
@@ -137,6 +143,8 @@ class Fit:
         Why not converged ('' when converged).
     cond_ell, cond_beta : float
         Condition numbers of the last ℓ and β systems.
+    thresholds : (float, float)
+        Residual levels below −low / above +high that marked cast shadows / highlights.
     timings : dict
         Seconds per stage: pose, sample, solve.
     settings : FitSettings
@@ -161,6 +169,7 @@ class Fit:
     reason: str
     cond_ell: float
     cond_beta: float
+    thresholds: tuple[float, float] = (np.inf, np.inf)
     timings: dict = field(default_factory=dict)
     settings: FitSettings = field(default_factory=FitSettings)
     pose: PoseShape | None = field(default=None, repr=False)
@@ -175,7 +184,7 @@ class Fit:
         out = {k: np.asarray(getattr(self, k)) for k in (
             "alpha", "beta", "ell", "ell_model", "scale", "rotation", "t2d", "visible", "inliers",
             "samples", "rendered", "residual_rms", "residual_rms_all", "used_share", "iterations",
-            "converged", "cond_ell", "cond_beta")}  # fmt: skip
+            "converged", "cond_ell", "cond_beta", "thresholds")}  # fmt: skip
         out["reason"] = np.array(self.reason)
         out.update({f"time_{k}": np.float64(v) for k, v in self.timings.items()})
         return out
@@ -273,36 +282,50 @@ def estimate_beta_ell(
     prior = null.T @ (prec[:, None] * null)
     beta = np.zeros(k)
     inl = usable.copy()
-    res_prev, converged, reason, it = np.inf, False, "", 0
+    r_prev = None
+    converged, reason, it = False, "", 0
+    trace: list[tuple[float, float, int]] = []  # (residual, step, inliers) per iteration
     cond_ell = cond_beta = np.nan
     ell = np.zeros(t)
     flat = basis.reshape(v * t, k)  # b = b̄ + B β as one matrix product
     by_term = basis.transpose(1, 0, 2).reshape(t, v * k)  # (T, v k): A = (B δβ) ℓ as one GEMV
+    prior_scale = np.linalg.norm(np.asarray(sigma, float))
+    low = high = np.inf
     for it in range(1, s.max_iter + 1):
         b = mean_basis + (flat @ beta.astype(flat.dtype)).reshape(v, t)
         if inl.sum() < max(3 * t, 20):
             reason = f"only {int(inl.sum())} usable samples (need {max(3 * t, 20)})"
             break
-        ell, *_, sv = np.linalg.lstsq(b[inl], y[inl], rcond=None)
+        ell, *_, sv = np.linalg.lstsq(b[inl], y[inl], rcond=None)  # step 2: b ℓ = I
         cond_ell = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
-        r = y - b @ ell
+        r = y - b @ ell  # step 3: δI
         res = float(np.sqrt(np.mean(r[inl] ** 2)))
-        a = (ell.astype(by_term.dtype) @ by_term).reshape(v, k)[inl]  # δI = (B δβ) ℓ
-        gram = (a.T @ a).astype(float)
+        if r_prev is not None:
+            change = abs(float(np.sqrt(np.mean(r_prev[inl] ** 2))) - res)
+            if change <= s.xi_image * max(res, 1e-9):
+                converged = True
+                break
+        # δI = (B δβ) ℓ, solved with the prior and with ℓ re-fitted to the new basis (Wiberg):
+        # the columns of A are taken orthogonal to b, so δβ does not redo what ℓ already did.
+        a = (ell.astype(by_term.dtype) @ by_term).reshape(v, k)[inl]  # (v', k), model dtype
+        q, _ = np.linalg.qr(b[inl])
+        qa = (q.T.astype(a.dtype) @ a).astype(float)
+        gram = (a.T @ a).astype(float) - qa.T @ qa
         lhs = null.T @ gram @ null + prior
         rhs = null.T @ (a.T @ r[inl].astype(a.dtype)).astype(float) - prior @ (null.T @ beta)
         cond_beta = float(np.linalg.cond(lhs))
         dbeta = null @ np.linalg.solve(lhs, rhs)
-        beta = beta + dbeta
-        # thresholds for the next round: cast shadows below, highlights above
-        sd = max(_robust_sd(r[inl]), 1e-6)
-        low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
-        inl = usable & (r > -low) & (r < high)
-        step = np.linalg.norm(dbeta) / np.linalg.norm(np.asarray(sigma, float))
-        if abs(res_prev - res) <= s.xi_image * max(res, 1e-9) or step < s.xi_beta:
+        beta = beta + dbeta  # step 4
+        step = float(np.linalg.norm(dbeta) / prior_scale)
+        trace.append((res, step, int(inl.sum())))
+        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
+            sd = max(_robust_sd(r[inl]), 1e-6)
+            low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
+            inl = usable & (r > -low) & (r < high)
+        r_prev = r
+        if step < s.xi_beta:
             converged = True
             break
-        res_prev = res
     else:
         reason = f"no convergence in {s.max_iter} iterations"
     b = mean_basis + (flat @ beta.astype(flat.dtype)).reshape(v, t)
@@ -311,7 +334,7 @@ def estimate_beta_ell(
     return {
         "beta": beta, "ell": ell, "inliers": inl, "rendered": b @ ell, "iterations": it,
         "converged": converged and not reason, "reason": reason, "cond_ell": cond_ell,
-        "cond_beta": cond_beta,
+        "cond_beta": cond_beta, "trace": trace, "thresholds": (float(low), float(high)),
     }  # fmt: skip
 
 
@@ -431,7 +454,8 @@ def fit_image(
         else np.nan,
         residual_rms_all=float(np.sqrt(np.mean(r**2))), used_share=float(est["inliers"].mean()),
         iterations=est["iterations"], converged=est["converged"], reason=est["reason"],
-        cond_ell=est["cond_ell"], cond_beta=est["cond_beta"], timings=timings, settings=s,
+        cond_ell=est["cond_ell"], cond_beta=est["cond_beta"], thresholds=est["thresholds"],
+        timings=timings, settings=s,
         pose=pose,
     )  # fmt: skip
 

@@ -39,7 +39,16 @@ from shbmm import __version__, sh
 from shbmm.mesh import face_mesh, vertex_normals
 from shbmm.scene.faces import EXEMPLAR, make_face
 
-__all__ = ["FORMAT_VERSION", "SHBMM", "build_model", "exemplar_vectors", "load_model", "pca"]
+__all__ = [
+    "FORMAT_VERSION",
+    "SHBMM",
+    "build_model",
+    "cached_model",
+    "exemplar_vectors",
+    "load_model",
+    "model_provenance",
+    "pca",
+]
 
 FORMAT_VERSION = 1
 
@@ -244,6 +253,54 @@ def load_model(path: str | os.PathLike) -> SHBMM:
     )
 
 
+def model_provenance(
+    n_exemplars: int = 100,
+    *,
+    resolution: int = 113,
+    order: int = 2,
+    n_shape: int | None = None,
+    n_shb: int | None = None,
+    first_seed: int = 0,
+    dtype: type = np.float32,
+) -> dict:
+    """What :func:`build_model` with these arguments records as provenance (validated)."""
+    if not isinstance(n_exemplars, int | np.integer) or n_exemplars < 2:
+        raise ValueError(f"n_exemplars: expected an integer >= 2, got {n_exemplars!r}")
+    sh.n_terms(order)  # validates
+    for name, k in (("n_shape", n_shape), ("n_shb", n_shb)):
+        if k is not None and not 1 <= k <= n_exemplars - 1:
+            raise ValueError(f"{name}: expected 1 to {n_exemplars - 1}, got {k}")
+    return {
+        "format_version": FORMAT_VERSION,
+        "shbmm": __version__,
+        "generator_sha256": _generator_hash(),
+        "exemplars": {"namespace": EXEMPLAR, "first_seed": first_seed, "count": n_exemplars},
+        "resolution": resolution,
+        "order": order,
+        "n_shape": n_exemplars - 1 if n_shape is None else int(n_shape),
+        "n_shb": n_exemplars - 1 if n_shb is None else int(n_shb),
+        "dtype": np.dtype(dtype).name,
+    }
+
+
+def cached_model(cache: str | os.PathLike | None = None, **kwargs) -> SHBMM:
+    """Load the model built with ``kwargs`` (see :func:`build_model`) from the cache, building
+    and saving it first when absent. The file name carries the provenance hash, so changing any
+    argument or the face generator builds a new model.
+
+    The cache folder is ``cache``, else ``$SHBMM_CACHE``, else ``~/.cache/shbmm``.
+    """
+    prov = model_provenance(**kwargs)
+    key = hashlib.sha256(json.dumps(prov, sort_keys=True).encode()).hexdigest()[:16]
+    root = Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+    path = root / "models" / f"shbmm-{key}.npz"
+    if path.is_file():
+        return load_model(path)
+    model = build_model(**kwargs)
+    model.save(path)
+    return model
+
+
 def build_model(
     n_exemplars: int = 100,
     *,
@@ -275,24 +332,13 @@ def build_model(
     -------
     SHBMM
     """
-    if not isinstance(n_exemplars, int | np.integer) or n_exemplars < 2:
-        raise ValueError(f"n_exemplars: expected an integer >= 2, got {n_exemplars!r}")
-    sh.n_terms(order)  # validates
+    provenance = model_provenance(n_exemplars, resolution=resolution, order=order,
+                                  n_shape=n_shape, n_shb=n_shb, first_seed=first_seed,
+                                  dtype=dtype)  # fmt: skip
     seeds = range(first_seed, first_seed + n_exemplars)
     shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order)
     s_mean, s_basis, s_sigma = pca(shapes, n_shape)
     b_mean, b_basis, b_sigma = pca(shbs, n_shb)
-    provenance = {
-        "format_version": FORMAT_VERSION,
-        "shbmm": __version__,
-        "generator_sha256": _generator_hash(),
-        "exemplars": {"namespace": EXEMPLAR, "first_seed": first_seed, "count": n_exemplars},
-        "resolution": resolution,
-        "order": order,
-        "n_shape": len(s_sigma),
-        "n_shb": len(b_sigma),
-        "dtype": np.dtype(dtype).name,
-    }
     t = sh.n_terms(order)
     return SHBMM(
         mean_shape=s_mean.reshape(-1, 3).astype(dtype),

@@ -1,0 +1,150 @@
+"""Checks of face synthesis on synthetic scenes with truth (Sec. 5.1 of Zhang et al. 2005).
+
+* :func:`delighting_variance`: over the 40 lightings of one subject in one pose (22 single-light
+  images with ambient and 18 multi-light sums, as the paper's data), the per-pixel standard
+  deviation across the images, in intensity levels, averaged over face pixels, before and after
+  de-lighting; the de-lit images are scaled to the inputs' mean intensity. The paper reports
+  24.55 before and 6.34 after (ratio 0.258) on CMU-PIE.
+* :func:`shadow_agreement`: on side-lit images, the intersection over union of ``E_cast < 0`` with
+  the true cast-shadow mask, and whether Eq. 13 brings the de-lit image closer to the true albedo
+  than Eq. 9.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shbmm.data.multilight import combine, draw_combinations
+from shbmm.data.synthetic import image_seed
+from shbmm.fit import Fit, fit_image
+from shbmm.model import SHBMM
+from shbmm.relight import SHADOW_RATIO, cast_error, delight, frame_of_fit, vertex_terms
+from shbmm.scene.faces import make_face
+from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
+from shbmm.scene.rigs import get_rig
+
+__all__ = ["PAPER_DELIGHT", "delighting_variance", "shadow_agreement", "subject_lightings"]
+
+#: Sec. 5.1 of the paper: per-pixel variation before / after de-lighting, intensity levels.
+PAPER_DELIGHT = {"original": 24.55, "delit": 6.34, "ratio": 6.34 / 24.55}
+
+
+def subject_lightings(
+    seed: int,
+    *,
+    pose: str = "frontal",
+    n_multi: int = 18,
+    mix_seed: int = 0,
+    options: RenderOptions | None = None,
+    resolution: int = 113,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str], Rendering]:
+    """The paper's 40 lightings of one PIE-like subject and pose.
+
+    Returns
+    -------
+    images : (22 + n_multi, H, W) ndarray
+        The 21 flashes and the ambient image, then ``n_multi`` random 2-4 light sums.
+    shadows : (22 + n_multi, H, W) ndarray of bool
+        True cast-shadow masks (union over the lights used).
+    albedo : (H, W) ndarray
+        True albedo under each face pixel (NaN off the face).
+    names : list of str
+        Illumination names (``multi00 = f03+f11``-style for the sums).
+    first : Rendering
+        The first rendering (for the geometry and landmarks).
+    """
+    rig = get_rig("pie")
+    face = make_face(seed, resolution=resolution)
+    geom = prepare(face, rig_camera(rig, pose))
+    names = list(rig.illuminations)
+    renders = {n: render_rig(face, rig, pose, n, options=options, geometry=geom,
+                             seed=image_seed(seed, pose, n)) for n in names}  # fmt: skip
+    flashes = [n for n in names if rig.illuminations[n].direction is not None]
+    amb = renders["f01"].image
+    images = [renders[n].image for n in names]
+    shadows = [renders[n].shadow.any(0) for n in names]
+    labels = list(names)
+    rng = np.random.default_rng([seed, mix_seed, 0x4D31])
+    for i, (used, w) in enumerate(draw_combinations(flashes, n_multi, rng)):
+        images.append(combine(np.stack([renders[n].image for n in used]), amb, w))
+        shadows.append(np.logical_or.reduce([renders[n].shadow.any(0) for n in used]))
+        labels.append(f"multi{i:02d}=" + "+".join(used))
+    albedo = np.full(geom.raster.shape, np.nan)
+    albedo[geom.pixels[:, 0], geom.pixels[:, 1]] = geom.albedo
+    return np.stack(images), np.stack(shadows), albedo, labels, renders["f08"]
+
+
+def delighting_variance(
+    model: SHBMM,
+    seed: int = 0,
+    *,
+    pose: str = "frontal",
+    cast_shadows: bool = True,
+    options: RenderOptions | None = None,
+) -> dict:
+    """Per-pixel variation across one subject's 40 lightings, before and after de-lighting.
+
+    Returns
+    -------
+    dict
+        ``original``, ``delit`` (mean per-pixel SD, levels), ``ratio``, ``n_images``,
+        ``n_pixels``, ``converged`` (how many fits converged), ``paper`` (the paper's numbers).
+    """
+    images, _, _, _, first = subject_lightings(seed, pose=pose, options=options,
+                                               resolution=model.resolution)  # fmt: skip
+    lms = first.landmarks
+    fits = [fit_image(img, lms, model) for img in images]
+    delit = np.stack([delight(f, model, image=img, cast_shadows=cast_shadows)
+                      for f, img in zip(fits, images, strict=True)])  # fmt: skip
+    mask = first.mask & np.isfinite(delit).all(0)
+    target = images[:, mask].mean()
+    scaled = delit[:, mask] * (target / delit[:, mask].mean(1, keepdims=True))
+    orig = float(images[:, mask].std(0).mean())
+    out = float(scaled.std(0).mean())
+    return {
+        "original": orig, "delit": out, "ratio": out / orig, "n_images": len(images),
+        "n_pixels": int(mask.sum()), "converged": int(sum(f.converged for f in fits)),
+        "paper": PAPER_DELIGHT,
+    }  # fmt: skip
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Rendering) -> dict:
+    """Compare the fit's cast-shadow error with the truth of a rendering.
+
+    Returns
+    -------
+    dict
+        ``iou`` of (E_cast < 0) with the true cast-shadow mask over the face pixels seen by the
+        fit; ``albedo_error_eq9`` and ``albedo_error_eq13``: relative RMS difference of the de-lit
+        image from the true albedo (after the best scale) on those pixels.
+    """
+    fr = frame_of_fit(fit, model, np.shape(image))
+    shading = fr.draw(vertex_terms(fit, model)["shading"], model.triangles)
+    seen = np.isfinite(fr.draw(np.where(fit.visible, 0.0, np.nan), model.triangles))
+    seen &= render.mask
+    e_cast = np.nan_to_num(cast_error(np.asarray(image, float) - shading, fit, shading), nan=0) < 0
+    g = render.geometry
+    rows, cols = g.pixels[:, 0], g.pixels[:, 1]
+    # share of each pixel's irradiance that its cast shadows take away
+    direct = np.maximum(g.normals @ render.directions.T, 0.0) * render.intensities  # (p, k)
+    lost = (direct * render.shadow[:, rows, cols].T).sum(1) / (render.ambient + direct.sum(1))
+    truth = render.shadow.any(0)
+    strong = np.zeros_like(truth)
+    strong[rows, cols] = lost >= 1.0 - SHADOW_RATIO
+    albedo = np.zeros(render.mask.shape)
+    albedo[rows, cols] = g.albedo
+    errs = {}
+    for name, cs in (("eq9", False), ("eq13", True)):
+        d = delight(fit, model, image=image, cast_shadows=cs)
+        ok = seen & np.isfinite(d)
+        x, y = d[ok], albedo[ok]
+        c = (x @ y) / (x @ x)
+        errs[f"albedo_error_{name}"] = float(np.linalg.norm(c * x - y) / np.linalg.norm(y))
+    return {"iou": _iou(e_cast & seen, truth & seen), "shadow_pixels": int((truth & seen).sum()),
+            "iou_visible": _iou(e_cast & seen, strong & seen),
+            "visible_shadow_pixels": int((strong & seen).sum()), **errs}  # fmt: skip
