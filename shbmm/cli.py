@@ -164,10 +164,12 @@ def _cmd_fit(args) -> int:
     fit_overview(img, lms, fit, model, out / "overview.png")
     write_png(out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img)))
     y, p, r = fit.pose.angles if fit.pose else (np.nan,) * 3
-    print(f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
-          f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
-          f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
-          f" wrote {out / 'fit.npz'}, overview.png, delit.png")  # fmt: skip
+    print(
+        f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
+        f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
+        f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
+        f" wrote {out / 'fit.npz'}, overview.png, delit.png"
+    )
     return 0
 
 
@@ -195,8 +197,11 @@ def _cmd_relight(args) -> int:
     fr = frontal_frame(model)
     d = delight(fit_s, model, frame=fr)
     write_png(out / "delit_frontal.png", 255.0 * np.nan_to_num(d))
-    relight_figure(panels, out / "relight.png",
-                   title=f"{Path(args.input).name} re-lit as {Path(args.target).name}")  # fmt: skip
+    relight_figure(
+        panels,
+        out / "relight.png",
+        title=f"{Path(args.input).name} re-lit as {Path(args.target).name}",
+    )
     print(
         f"input converged={fit_s.converged}, target converged={fit_t.converged}; wrote "
         f"delit_eq9/13.png, relit_eq12/14.png, delit_frontal.png, relight.png to {out}"

@@ -101,8 +101,13 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
     lm = np.asarray(landmarks, dtype=float)
     ax.plot(lm[:, 0], lm[:, 1], "r.", ms=2)
     ax = fig.add_subplot(grid[:, 1])
-    _show(ax, img, f"initial fit (pose {fit.pose.angles[0]:+.1f}° yaw)" if fit.pose else "fit",
-          vmin=0, vmax=255)  # fmt: skip
+    _show(
+        ax,
+        img,
+        f"initial fit (pose {fit.pose.angles[0]:+.1f}° yaw)" if fit.pose else "fit",
+        vmin=0,
+        vmax=255,
+    )
     shape = fr.screen
     ax.plot(shape[fit.visible, 0][::7], shape[fit.visible, 1][::7], ",", color="lime", alpha=0.6)
     if fit.pose is not None:
@@ -115,8 +120,11 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
     ax = fig.add_subplot(grid[:, -1])
     title = f"rendering (b̄+Bβ)ℓ\nresidual {fit.residual_rms:.1f} levels"
     _show(ax, fr.draw(terms["shading"] + seen, model.triangles), title, vmin=0, vmax=255)
-    fig.suptitle(f"SHBMM fit: converged={fit.converged} {fit.reason} iterations={fit.iterations} "
-                 f"samples used {fit.used_share:.0%}", fontsize=8)  # fmt: skip
+    fig.suptitle(
+        f"SHBMM fit: converged={fit.converged} {fit.reason} iterations={fit.iterations} "
+        f"samples used {fit.used_share:.0%}",
+        fontsize=8,
+    )
     fig.tight_layout()
     return save_figure(fig, path)
 

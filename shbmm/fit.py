@@ -64,11 +64,12 @@ class FitSettings:
         SH order used (at most the model's).
     n_beta, n_alpha : int or None
         β and α components used (default all of the model's).
-    noise_sigma : float
-        SD (levels) of what the model cannot explain, the MAP likelihood's noise. It is larger
-        than sensor noise because unmodelled texture and shape errors are spatially correlated;
-        with ``prior_weight`` it sets how strongly β is pulled toward the mean face, and so how
-        little β can absorb shading or shadows.
+    noise_share : float
+        SD of what the model cannot explain (the MAP likelihood's noise) as a share of the median
+        sample. It is much larger than sensor noise because unmodelled texture and shape errors
+        are spatially correlated; with ``prior_weight`` it sets how strongly β is pulled toward
+        the mean face, and so how little β can absorb shading or shadows. Being relative, it
+        keeps the fit equivariant: twice the image gives twice ℓ and the same β.
     prior_weight : float
         Multiplies the prior precision ``1/σ_b²`` (0 gives plain least squares).
     gauge : bool
@@ -98,7 +99,7 @@ class FitSettings:
     order: int = 2
     n_beta: int | None = None
     n_alpha: int | None = None
-    noise_sigma: float = 10.0
+    noise_share: float = 0.1
     prior_weight: float = 1.0
     gauge: bool = True
     max_iter: int = 30
@@ -185,6 +186,7 @@ class Fit:
             "alpha", "beta", "ell", "ell_model", "scale", "rotation", "t2d", "visible", "inliers",
             "samples", "rendered", "residual_rms", "residual_rms_all", "used_share", "iterations",
             "converged", "cond_ell", "cond_beta", "thresholds")}  # fmt: skip
+        out["translation"] = np.asarray(self.t2d)  # Eq. 4's t2d under the name users expect
         out["reason"] = np.array(self.reason)
         out.update({f"time_{k}": np.float64(v) for k, v in self.timings.items()})
         return out
@@ -211,8 +213,12 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     u0 = np.clip(np.floor(u), 0, w - 2).astype(int)
     v0 = np.clip(np.floor(v), 0, h - 2).astype(int)
     fu, fv = np.clip(u - u0, 0, 1), np.clip(v - v0, 0, 1)
-    val = (img[v0, u0] * (1 - fu) * (1 - fv) + img[v0, u0 + 1] * fu * (1 - fv)
-           + img[v0 + 1, u0] * (1 - fu) * fv + img[v0 + 1, u0 + 1] * fu * fv)  # fmt: skip
+    val = (
+        img[v0, u0] * (1 - fu) * (1 - fv)
+        + img[v0, u0 + 1] * fu * (1 - fv)
+        + img[v0 + 1, u0] * (1 - fu) * fv
+        + img[v0 + 1, u0 + 1] * fu * fv
+    )
     return np.where(ok, val, np.nan)
 
 
@@ -224,12 +230,32 @@ def gauge_vector(model: SHBMM, n_beta: int | None = None) -> np.ndarray:
     return np.sqrt(4 * np.pi) * b00.mean(0).astype(float)
 
 
-def lighting_error(ell: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+def lighting_error(
+    ell: np.ndarray, truth: np.ndarray, *, normals: np.ndarray | None = None
+) -> tuple[float, float]:
     """Relative error of an estimated lighting vector: ``(up to scale, raw)``.
 
-    The scale-free error is ``min_c ‖c·ell − truth‖ / ‖truth‖``, the part an image can determine.
+    Parameters
+    ----------
+    ell, truth : (T,) ndarray
+        Estimated and true lighting in the same frame (``truth`` may have more terms).
+    normals : (p, 3) ndarray, optional
+        Measure the error as irradiance on these normals (e.g. the visible face's): over the
+        normals a face shows, several lighting vectors give nearly the same shading, so the
+        coefficient error overstates what matters. Without normals the error is taken on the
+        coefficients.
+
+    Returns
+    -------
+    (float, float)
+        ``min_c ‖c·e − t‖ / ‖t‖`` (the part an image can determine, the global scale being
+        unknowable from one image) and ``‖e − t‖ / ‖t‖``, where ``e, t`` are the coefficients or
+        the irradiances.
     """
     e, t = np.asarray(ell, float), np.asarray(truth, float)[: len(ell)]
+    if normals is not None:
+        y = sh.sh_basis(np.asarray(normals, float))[:, : len(e)]
+        e, t = y @ e, y @ t
     c = (e @ t) / max(e @ e, 1e-300)
     nt = np.linalg.norm(t)
     return float(np.linalg.norm(c * e - t) / nt), float(np.linalg.norm(e - t) / nt)
@@ -278,7 +304,8 @@ def estimate_beta_ell(
         null = q[:, 1:k]
     else:
         null = np.eye(k)
-    prec = s.prior_weight * s.noise_sigma**2 / np.asarray(sigma, float) ** 2  # in level² units
+    noise = s.noise_share * float(np.median(y[usable])) if usable.any() else 1.0
+    prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2  # in level² units
     prior = null.T @ (prec[:, None] * null)
     beta = np.zeros(k)
     inl = usable.copy()
@@ -345,15 +372,28 @@ def _failed(reason: str, model: SHBMM, s: FitSettings, pose: PoseShape | None, t
     t = sh.n_terms(s.order)
     return Fit(
         alpha=pose.alpha if pose is not None else np.zeros(model.shape_basis.shape[1]),
-        beta=np.zeros(kb), ell=np.zeros(t), ell_model=np.zeros(t),
+        beta=np.zeros(kb),
+        ell=np.zeros(t),
+        ell_model=np.zeros(t),
         scale=pose.scale if pose is not None else np.nan,
         rotation=pose.rotation if pose is not None else np.eye(3),
         t2d=pose.t2d if pose is not None else np.full(2, np.nan),
-        visible=np.zeros(n, bool), inliers=np.zeros(n, bool), samples=nan, rendered=nan,
-        residual_rms=np.nan, residual_rms_all=np.nan, used_share=0.0, iterations=0,
-        converged=False, reason=reason, cond_ell=np.nan, cond_beta=np.nan, timings=timings,
-        settings=s, pose=pose,
-    )  # fmt: skip
+        visible=np.zeros(n, bool),
+        inliers=np.zeros(n, bool),
+        samples=nan,
+        rendered=nan,
+        residual_rms=np.nan,
+        residual_rms_all=np.nan,
+        used_share=0.0,
+        iterations=0,
+        converged=False,
+        reason=reason,
+        cond_ell=np.nan,
+        cond_beta=np.nan,
+        timings=timings,
+        settings=s,
+        pose=pose,
+    )
 
 
 def _image_problem(img: np.ndarray, s: FitSettings) -> str:
@@ -411,8 +451,9 @@ def fit_image(
         return _failed(problem, model, s, None, timings)
     t0 = time.perf_counter()
     if pose is None:
-        pose = fit_pose_shape(np.asarray(landmarks, float), model, n_shape=s.n_alpha,
-                              landmark_sigma=s.landmark_sigma)  # fmt: skip
+        pose = fit_pose_shape(
+            np.asarray(landmarks, float), model, n_shape=s.n_alpha, landmark_sigma=s.landmark_sigma
+        )
     timings["pose"] = time.perf_counter() - t0
     if not pose.converged and pose.n_used < 4:
         return _failed(f"pose: {pose.reason}", model, s, pose, timings)
@@ -434,8 +475,14 @@ def fit_image(
     b3 = model.shb_basis.reshape(model.n_vertices, mt, -1)
     mean_v = model.mean_shb[idx, :t].astype(float)
     basis_v = np.ascontiguousarray(b3[idx, :t, :kb])  # float32 models stay float32: half the bytes
-    est = estimate_beta_ell(vals[idx], mean_v, basis_v, model.shb_sigma[:kb], settings=s,
-                            gauge=gauge_vector(model, kb) if s.gauge else None)  # fmt: skip
+    est = estimate_beta_ell(
+        vals[idx],
+        mean_v,
+        basis_v,
+        model.shb_sigma[:kb],
+        settings=s,
+        gauge=gauge_vector(model, kb) if s.gauge else None,
+    )
     timings["solve"] = time.perf_counter() - t0
     n = model.n_vertices
     samples = np.full(n, np.nan)
@@ -447,17 +494,32 @@ def fit_image(
     r = samples[idx] - rendered[idx]
     ell_model = est["ell"]
     return Fit(
-        alpha=pose.alpha, beta=est["beta"], ell=d @ ell_model, ell_model=ell_model,
-        scale=pose.scale, rotation=pose.rotation, t2d=pose.t2d, visible=vis, inliers=inl,
-        samples=samples, rendered=rendered,
-        residual_rms=float(np.sqrt(np.mean(r[est["inliers"]] ** 2))) if est["inliers"].any()
+        alpha=pose.alpha,
+        beta=est["beta"],
+        ell=d @ ell_model,
+        ell_model=ell_model,
+        scale=pose.scale,
+        rotation=pose.rotation,
+        t2d=pose.t2d,
+        visible=vis,
+        inliers=inl,
+        samples=samples,
+        rendered=rendered,
+        residual_rms=float(np.sqrt(np.mean(r[est["inliers"]] ** 2)))
+        if est["inliers"].any()
         else np.nan,
-        residual_rms_all=float(np.sqrt(np.mean(r**2))), used_share=float(est["inliers"].mean()),
-        iterations=est["iterations"], converged=est["converged"], reason=est["reason"],
-        cond_ell=est["cond_ell"], cond_beta=est["cond_beta"], thresholds=est["thresholds"],
-        timings=timings, settings=s,
+        residual_rms_all=float(np.sqrt(np.mean(r**2))),
+        used_share=float(est["inliers"].mean()),
+        iterations=est["iterations"],
+        converged=est["converged"],
+        reason=est["reason"],
+        cond_ell=est["cond_ell"],
+        cond_beta=est["cond_beta"],
+        thresholds=est["thresholds"],
+        timings=timings,
+        settings=s,
         pose=pose,
-    )  # fmt: skip
+    )
 
 
 def with_settings(settings: FitSettings, **changes) -> FitSettings:

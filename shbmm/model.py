@@ -332,9 +332,15 @@ def build_model(
     -------
     SHBMM
     """
-    provenance = model_provenance(n_exemplars, resolution=resolution, order=order,
-                                  n_shape=n_shape, n_shb=n_shb, first_seed=first_seed,
-                                  dtype=dtype)  # fmt: skip
+    provenance = model_provenance(
+        n_exemplars,
+        resolution=resolution,
+        order=order,
+        n_shape=n_shape,
+        n_shb=n_shb,
+        first_seed=first_seed,
+        dtype=dtype,
+    )
     seeds = range(first_seed, first_seed + n_exemplars)
     shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order)
     s_mean, s_basis, s_sigma = pca(shapes, n_shape)

@@ -57,8 +57,10 @@ def vertex_terms(fit: Fit, model: SHBMM) -> dict[str, np.ndarray]:
     """Model terms at every vertex (n,): ``albedo`` λ_e, ``shading`` b_s ℓ_s (model frame)."""
     t = len(fit.ell_model)
     k = len(fit.beta)
-    b = model.mean_shb[:, :t] + (model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
-                                  [:, :t, :k] @ fit.beta.astype(model.shb_basis.dtype))  # fmt: skip
+    b = model.mean_shb[:, :t] + (
+        model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)[:, :t, :k]
+        @ fit.beta.astype(model.shb_basis.dtype)
+    )
     return {"basis": b.astype(float), "albedo": np.sqrt(4 * np.pi) * b[:, 0].astype(float),
             "shading": b.astype(float) @ fit.ell_model}  # fmt: skip
 

@@ -90,12 +90,17 @@ def delighting_variance(
         ``original``, ``delit`` (mean per-pixel SD, levels), ``ratio``, ``n_images``,
         ``n_pixels``, ``converged`` (how many fits converged), ``paper`` (the paper's numbers).
     """
-    images, _, _, _, first = subject_lightings(seed, pose=pose, options=options,
-                                               resolution=model.resolution)  # fmt: skip
+    images, _, _, _, first = subject_lightings(
+        seed, pose=pose, options=options, resolution=model.resolution
+    )
     lms = first.landmarks
     fits = [fit_image(img, lms, model) for img in images]
-    delit = np.stack([delight(f, model, image=img, cast_shadows=cast_shadows)
-                      for f, img in zip(fits, images, strict=True)])  # fmt: skip
+    delit = np.stack(
+        [
+            delight(f, model, image=img, cast_shadows=cast_shadows)
+            for f, img in zip(fits, images, strict=True)
+        ]
+    )
     mask = first.mask & np.isfinite(delit).all(0)
     target = images[:, mask].mean()
     scaled = delit[:, mask] * (target / delit[:, mask].mean(1, keepdims=True))

@@ -26,3 +26,18 @@ def small_model():
 def population():
     """Subjects 0..59."""
     return [make_face(s) for s in range(60)]
+
+
+@pytest.fixture(scope="session")
+def default_model(tmp_path_factory):
+    """The default SHBMM (100 exemplars, resolution 113), built once per test session."""
+    from shbmm.model import cached_model
+
+    return cached_model(cache=tmp_path_factory.mktemp("cache"))
+
+
+@pytest.fixture(scope="session")
+def pie():
+    from shbmm.scene.rigs import get_rig
+
+    return get_rig("pie")

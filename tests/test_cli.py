@@ -19,3 +19,70 @@ def test_scene_figure_is_written(tmp_path):
     p = scene_figure(tmp_path / "scene.png", subjects=(0,), yale_subjects=(1,))
     img = read_png(p)
     assert img.shape[0] > 100 and img.shape[1] > 1000 and np.ptp(img) > 100
+
+
+def test_fit_and_relight_commands(tmp_path, default_model, capsys):
+    from shbmm.data.synthetic import write_synthetic
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f05", "f08"])
+    mpath = default_model.save(tmp_path / "m.npz")
+    img = str(data / "s003" / "pie_s003_frontal_f05.png")
+    man = str(data / "manifest.csv")
+    assert (
+        main(
+            ["fit", img, "--landmarks", man, "--model", str(mpath), "--out", str(tmp_path / "fit")]
+        )
+        == 0
+    )
+    with np.load(tmp_path / "fit" / "fit.npz") as z:
+        for k in (
+            "alpha",
+            "beta",
+            "ell",
+            "scale",
+            "rotation",
+            "translation",
+            "converged",
+            "residual_rms",
+        ):
+            assert k in z.files, k
+        assert bool(z["converged"]) and z["ell"].shape == (9,)
+    assert (tmp_path / "fit" / "overview.png").is_file()
+    target = str(data / "s003" / "pie_s003_frontal_f08.png")
+    assert (
+        main(
+            [
+                "relight",
+                img,
+                target,
+                "--landmarks",
+                man,
+                "--model",
+                str(mpath),
+                "--out",
+                str(tmp_path / "rl"),
+            ]
+        )
+        == 0
+    )
+    for name in ("delit_eq9", "delit_eq13", "relit_eq12", "relit_eq14", "relight"):
+        assert read_png(tmp_path / "rl" / f"{name}.png").max() > 50, name
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "fit",
+                img,
+                "--landmarks",
+                str(tmp_path / "none.csv"),
+                "--model",
+                str(mpath),
+                "--out",
+                str(tmp_path / "x"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.csv: landmark file not found" in err[0]

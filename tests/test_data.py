@@ -44,11 +44,39 @@ def test_synth_is_deterministic(tmp_path):
 
 
 def test_cli_synth_and_bad_input(tmp_path, capsys):
-    assert main(["synth", "--rig", "yaleb", "--subjects", "1", "--illuminations",
-                 "A+000E+00", "--out", str(tmp_path)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "synth",
+                "--rig",
+                "yaleb",
+                "--subjects",
+                "1",
+                "--illuminations",
+                "A+000E+00",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     assert (tmp_path / "s000" / "yaleb_s000_frontal_A+000E+00.png").is_file()
-    assert main(["synth", "--rig", "pie", "--subjects", "1", "--poses", "upside",
-                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "synth",
+                "--rig",
+                "pie",
+                "--subjects",
+                "1",
+                "--poses",
+                "upside",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "poses" in err[0] and "upside" in err[0]
     assert main(["synth", "--subjects", "0", "--out", str(tmp_path)]) == 2

@@ -9,8 +9,10 @@ from shbmm.scene.faces import EXEMPLAR, SUBJECT, make_face
 def test_pca_with_all_components_reconstructs_exemplars(small_model):
     shapes, shbs = exemplar_vectors(range(12), resolution=41)
     m = small_model
-    for data, mean, basis in [(shbs, m.mean_shb.ravel(), m.shb_basis),
-                              (shapes, m.mean_shape.ravel(), m.shape_basis)]:  # fmt: skip
+    for data, mean, basis in [
+        (shbs, m.mean_shb.ravel(), m.shb_basis),
+        (shapes, m.mean_shape.ravel(), m.shape_basis),
+    ]:
         coef = (data - mean) @ basis
         rec = mean + coef @ basis.T
         assert np.linalg.norm(rec - data) / np.linalg.norm(data) < 1e-8

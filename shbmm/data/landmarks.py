@@ -43,8 +43,10 @@ def read_landmarks(
         index = {n: i for i, n in enumerate(names)}
         for row, (name, u, v) in enumerate(df[["name", "u", "v"]].itertuples(index=False), 2):
             if name not in index:
-                raise ValueError(f"{path}, row {row}: unknown landmark name {name!r}; expected "
-                                 f"one of {names[:6]}... ({len(names)} names)")  # fmt: skip
+                raise ValueError(
+                    f"{path}, row {row}: unknown landmark name {name!r}; expected "
+                    f"one of {names[:6]}... ({len(names)} names)"
+                )
             try:
                 out[index[name]] = float(u), float(v)
             except (TypeError, ValueError):
@@ -52,8 +54,9 @@ def read_landmarks(
         return out
     cols = [f"lm_{n}_{c}" for n in names for c in ("u", "v")]
     if not any(c in df.columns for c in cols):
-        raise ValueError(f"{path}: expected columns name,u,v or manifest columns lm_<name>_u, "
-                         f"lm_<name>_v")  # fmt: skip
+        raise ValueError(
+            f"{path}: expected columns name,u,v or manifest columns lm_<name>_u, lm_<name>_v"
+        )
     if len(df) > 1:
         if image is None:
             raise ValueError(
@@ -63,8 +66,14 @@ def read_landmarks(
         hit = np.zeros(len(df), dtype=bool)
         for c in ("path", "image_id"):
             if c in df.columns:
-                hit |= df[c].astype(str).map(lambda p: Path(p).name == key or Path(p).stem == key
-                                             or p == Path(key).stem).to_numpy()  # fmt: skip
+                hit |= (
+                    df[c]
+                    .astype(str)
+                    .map(
+                        lambda p: Path(p).name == key or Path(p).stem == key or p == Path(key).stem
+                    )
+                    .to_numpy()
+                )
         if hit.sum() != 1:
             raise ValueError(f"{path}: {int(hit.sum())} rows match image {key!r} (expected 1)")
         df = df[hit]

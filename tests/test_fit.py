@@ -1,0 +1,171 @@
+"""Fitting (α, β, ℓ) against the truth of synthetic scenes; subjects are never exemplars."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from shbmm import sh
+from shbmm.fit import (
+    FitSettings,
+    bilinear_sample,
+    estimate_beta_ell,
+    fit_image,
+    gauge_vector,
+    lighting_error,
+)
+from shbmm.pose import rotation_error
+from shbmm.scene.faces import make_face
+from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
+
+IDEAL = RenderOptions.ideal()
+
+
+def _face_error(fit, render):
+    """Scale-free relative error of the fitted lighting as irradiance on the face's normals."""
+    n = render.geometry.normals_cam[fit.visible]
+    return lighting_error(fit.ell, render.ell, normals=n)[0]
+
+
+@pytest.fixture(scope="module")
+def ideal_fits(default_model, pie):
+    out = {}
+    for s in (0, 1, 2):
+        face = make_face(s)
+        for pose in ("frontal", "side", "profile"):
+            geom = prepare(face, rig_camera(pie, pose))
+            for ill in ("f08", "f12", "f16"):
+                r = render_rig(face, pie, pose, ill, options=IDEAL, geometry=geom)
+                out[s, pose, ill] = (r, fit_image(r.image, r.landmarks, default_model))
+    return out
+
+
+def test_ideal_fits_converge_with_small_residual(ideal_fits):
+    res = np.array([f.residual_rms for _, f in ideal_fits.values()])
+    assert all(f.converged for _, f in ideal_fits.values())
+    assert np.median(res) < 2.6 and res.max() < 3.5  # levels; README gives the measured spread
+    assert min(f.used_share for _, f in ideal_fits.values()) > 0.85
+
+
+def test_pose_from_exact_landmarks(ideal_fits, pie):
+    err = {p: [] for p in pie.poses}
+    for (_, pose, _), (_, f) in ideal_fits.items():
+        err[pose].append(rotation_error(f.rotation, pie.rotation(pose)))
+    assert max(err["frontal"]) < 1.0
+    assert max(err["side"]) < 3.0 and max(err["profile"]) < 3.0
+
+
+def test_lighting_matches_the_truth_on_the_face(ideal_fits):
+    e = {k: _face_error(f, r) for k, (r, f) in ideal_fits.items()}
+    frontal = [v for (_, p, _), v in e.items() if p == "frontal"]
+    side = [v for (_, p, _), v in e.items() if p == "side"]
+    assert np.median(frontal) < 0.05 and max(frontal) < 0.08
+    assert np.median(side) < 0.06
+    assert max(e.values()) < 0.15
+
+
+def test_gauge_fixes_the_albedo_light_ambiguity(default_model, pie):
+    face = make_face(4)
+    r = render_rig(face, pie, "frontal", "f11", options=RenderOptions.ideal(gain=0.5))
+    a = fit_image(r.image, r.landmarks, default_model)
+    b = fit_image(2.0 * r.image, r.landmarks, default_model, settings=FitSettings(floor=12.0))
+    g = gauge_vector(default_model)
+    assert abs(g @ a.beta) < 1e-6 * np.linalg.norm(g) * np.linalg.norm(a.beta) + 1e-9
+    # a brighter image means a brighter light, not a different face
+    assert np.allclose(b.ell, 2.0 * a.ell, rtol=0.02, atol=0.02 * np.abs(a.ell).max())
+    assert np.linalg.norm(b.beta - a.beta) < 0.05 * np.linalg.norm(a.beta)
+
+
+def test_camera_and_model_frame_lighting_agree(ideal_fits):
+    _, f = ideal_fits[0, "profile", "f08"]
+    d = sh.sh_rotation(f.rotation)
+    assert np.allclose(f.ell, d @ f.ell_model)
+
+
+@pytest.mark.parametrize("sigma", [1.0, 2.0])
+def test_landmark_noise_does_not_break_the_fit(default_model, pie, sigma):
+    rng = np.random.default_rng(int(sigma * 10))
+    errs = []
+    for s in (5, 6):
+        r = render_rig(make_face(s), pie, "frontal", "f08")
+        lm = r.landmarks + sigma * rng.standard_normal(r.landmarks.shape)
+        f = fit_image(r.image, lm, default_model, settings=FitSettings(landmark_sigma=sigma))
+        assert f.converged, f.reason
+        errs.append(_face_error(f, r))
+    assert max(errs) < 0.10
+
+
+def test_lower_orders_and_fewer_components(default_model, pie):
+    r = render_rig(make_face(7), pie, "frontal", "f08", options=IDEAL)
+    full = fit_image(r.image, r.landmarks, default_model)
+    for order, k in [(0, 10), (1, 20), (2, 5)]:
+        f = fit_image(
+            r.image, r.landmarks, default_model, settings=FitSettings(order=order, n_beta=k)
+        )
+        assert f.converged and f.ell.shape == (sh.n_terms(order),) and f.beta.shape == (k,)
+    low = fit_image(r.image, r.landmarks, default_model, settings=FitSettings(order=1))
+    assert low.residual_rms > full.residual_rms  # order 1 keeps less of the lighting
+
+
+@pytest.mark.parametrize(
+    ("image", "word"),
+    [
+        (np.zeros((128, 128)), "dark"),
+        (np.full((128, 128), 255.0), "saturated"),
+        (np.full((128, 128), 90.0), "flat"),
+    ],
+)
+def test_bad_images_fail_softly(default_model, pie, image, word):
+    lm = render_rig(make_face(0), pie, "frontal", "f08").landmarks
+    f = fit_image(image, lm, default_model)
+    assert not f.converged and word in f.reason
+    assert np.isnan(f.residual_rms)
+
+
+def test_missing_landmarks_fail_softly(default_model, pie):
+    r = render_rig(make_face(0), pie, "frontal", "f08")
+    f = fit_image(r.image, np.full_like(r.landmarks, np.nan), default_model)
+    assert not f.converged and f.reason.startswith("pose")
+
+
+def test_settings_the_model_cannot_meet(default_model):
+    img = np.zeros((16, 16))
+    with pytest.raises(ValueError, match="n_beta"):
+        fit_image(img, np.zeros((49, 2)), default_model, settings=FitSettings(n_beta=500))
+    low = dataclasses.replace(default_model, order=1)
+    with pytest.raises(ValueError, match="order"):
+        fit_image(img, np.zeros((49, 2)), low, settings=FitSettings(order=2))
+
+
+def test_estimate_recovers_an_exact_bilinear_model():
+    rng = np.random.default_rng(0)
+    v, t, k = 400, 9, 6
+    mean = rng.uniform(0.2, 1.0, (v, t))
+    basis = 0.05 * rng.standard_normal((v, t, k))
+    beta = rng.standard_normal(k)
+    ell = rng.uniform(20, 60, t)
+    y = (mean + basis @ beta) @ ell
+    est = estimate_beta_ell(
+        y,
+        mean,
+        basis,
+        np.ones(k),
+        settings=FitSettings(prior_weight=0.0, dark_level=-1e9, floor=1e9, max_iter=60),
+    )
+    assert est["converged"]
+    assert np.allclose(est["beta"], beta, atol=1e-4) and np.allclose(est["ell"], ell, rtol=1e-5)
+
+
+def test_bilinear_sample_is_exact_on_affine_images():
+    h, w = 20, 30
+    vv, uu = np.mgrid[0:h, 0:w]
+    img = 3.0 * uu - 2.0 * vv + 5.0
+    uv = np.array([[0.0, 0.0], [3.25, 7.5], [28.9, 18.1], [29.0, 19.0], [-0.5, 3.0]])
+    got = bilinear_sample(img, uv)
+    assert np.allclose(got[:4], 3 * uv[:4, 0] - 2 * uv[:4, 1] + 5) and np.isnan(got[4])
+
+
+def test_lighting_error_is_scale_free():
+    t = np.arange(1.0, 10.0)
+    assert lighting_error(3.0 * t, t)[0] == pytest.approx(0.0, abs=1e-12)
+    assert lighting_error(3.0 * t, t)[1] == pytest.approx(2.0)
