@@ -78,3 +78,62 @@ def bench_scene(repeats: int = 7, *, model_repeats: int = 3, exemplars: int = 10
         lambda: build_model(exemplars), model_repeats, warmup=0
     )
     return out
+
+
+def solve_flops(n_samples: int, n_terms: int, n_beta: int, iterations: int) -> float:
+    """Floating-point operations of the β/ℓ solve of :func:`shbmm.fit.estimate_beta_ell`.
+
+    Per iteration: ``b = b̄ + Bβ`` (2 v T k), ``A = ℓ·B`` (2 T v k), the Gram matrix ``AᵀA``
+    (2 v k²), the Wiberg projection ``QᵀA`` (2 T v k), the QR and least squares of the (v, T)
+    basis (about 6 v T²) and the small k-sized solves (about 4 k³).
+    """
+    v, t, k = n_samples, n_terms, n_beta
+    per = 2 * v * t * k + 2 * t * v * k + 2 * v * k * k + 2 * t * v * k + 6 * v * t * t + 4 * k**3
+    return float(iterations * per)
+
+
+def gemm_rate(n: int = 10000, k: int = 99, dtype=np.float32, repeats: int = 7) -> float:
+    """FLOP/s of this machine's ``AᵀA`` for an (n, k) matrix, the solve's largest product."""
+    a = np.random.default_rng(0).standard_normal((n, k)).astype(dtype)
+    return 2 * n * k * k / median_time(lambda: a.T @ a, repeats)
+
+
+def bench_fit(repeats: int = 7, model=None) -> dict:
+    """Time :func:`shbmm.fit.fit_image` at the default model, by stage, with its FLOPs.
+
+    Returns
+    -------
+    dict
+        Per case (``frontal``, ``profile``): median total and per-stage seconds, samples,
+        iterations, the solve's GFLOP and the share of the machine's matmul rate it reaches.
+    """
+    from shbmm.fit import fit_image
+    from shbmm.model import cached_model
+    from shbmm.scene.faces import make_face
+    from shbmm.scene.render import render_rig
+    from shbmm.scene.rigs import get_rig
+
+    model = model or cached_model()
+    rig = get_rig("pie")
+    rate = gemm_rate()
+    out: dict[str, object] = {"machine": machine(), "gemm_gflops": rate / 1e9}
+    for pose, ill in [("frontal", "f05"), ("profile", "f05")]:
+        r = render_rig(make_face(0), rig, pose, ill)
+        fits = []
+
+        def run(r=r, fits=fits):
+            fits.append(fit_image(r.image, r.landmarks, model))
+
+        total = median_time(run, repeats)
+        f = fits[-1]
+        stages = {k: float(np.median([x.timings[k] for x in fits])) for k in f.timings}
+        flops = solve_flops(int(f.visible.sum()), len(f.ell), len(f.beta), f.iterations)
+        out[pose] = {
+            "total_s": total,
+            **{f"{k}_s": v for k, v in stages.items()},
+            "samples": int(f.visible.sum()),
+            "iterations": f.iterations,
+            "solve_gflop": flops / 1e9,
+            "solve_share_of_gemm_rate": flops / stages["solve"] / rate,
+        }
+    return out

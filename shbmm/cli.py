@@ -115,8 +115,19 @@ def _cmd_stats(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from shbmm.bench import bench_scene
+    from shbmm.bench import bench_fit, bench_scene
 
+    if args.what == "fit":
+        res = bench_fit(args.repeats, model=_model(args))
+        print(f"machine: {res.pop('machine')}")
+        print(f"float32 AᵀA (10000 x 99) rate: {res.pop('gemm_gflops'):.1f} GFLOP/s")
+        print(f"median over {args.repeats} fits (subject 0, flash f05)\n")
+        keys = list(next(iter(res.values())))
+        print("| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
+        for case, row in res.items():
+            cells = [f"{row[k]:.3f}" if isinstance(row[k], float) else str(row[k]) for k in keys]
+            print(f"| {case} | " + " | ".join(cells) + " |")
+        return 0
     res = bench_scene(args.repeats, model_repeats=args.model_repeats)
     print(f"machine: {res.pop('machine')}")
     print(f"median over {args.repeats} repeats (model build: {args.model_repeats})\n")
@@ -229,6 +240,30 @@ def _cmd_delight(args) -> int:
     return 0
 
 
+def _cmd_fit_report(args) -> int:
+    from shbmm.report import markdown_table
+    from shbmm.scene.render import RenderOptions
+    from shbmm.synthesis_eval import fit_accuracy
+
+    model = _model(args)
+    opts = RenderOptions() if args.effects else RenderOptions.ideal()
+    df = fit_accuracy(model, range(args.subjects), options=opts, landmark_noise=args.noise)
+    label = "default render (shadows, noise, 8 bit)" if args.effects else "ideal render"
+    print(
+        f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px: "
+        "median (max) per pose and flash\n"
+    )
+    cols = ["rotation_error", "ell_error", "ell_error_coef", "residual_rms", "fit_s"]
+    g = df.groupby(["pose", "illumination"], sort=False)[cols]
+    med, mx = g.median(), g.max()
+    table = med.copy().astype(object)
+    for c in cols:
+        table[c] = [f"{a:.3f} ({b:.3f})" for a, b in zip(med[c], mx[c], strict=True)]
+    print(markdown_table(table))
+    print(f"\nconverged: {int(df['converged'].sum())}/{len(df)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -290,8 +325,17 @@ def build_parser() -> argparse.ArgumentParser:
     dv.add_argument("--model")
     dv.set_defaults(func=_cmd_delight)
 
+    fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
+    fr.add_argument("--subjects", type=int, default=3)
+    fr.add_argument("--effects", action="store_true", help="render with shadows and noise")
+    fr.add_argument("--noise", type=float, default=0.0, help="landmark noise SD in pixels")
+    fr.add_argument("--model")
+    fr.set_defaults(func=_cmd_fit_report)
+
     b = sub.add_parser("bench", help="benchmark the scene and model stages")
+    b.add_argument("what", nargs="?", choices=["scene", "fit"], default="scene")
     b.add_argument("--repeats", type=int, default=7)
+    b.add_argument("--model", help="model .npz for 'fit' (default: the cached default model)")
     b.add_argument("--model-repeats", type=int, default=3)
     b.set_defaults(func=_cmd_bench)
     return p

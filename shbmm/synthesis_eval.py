@@ -5,6 +5,8 @@
   deviation across the images, in intensity levels, averaged over face pixels, before and after
   de-lighting; the de-lit images are scaled to the inputs' mean intensity. The paper reports
   24.55 before and 6.34 after (ratio 0.258) on CMU-PIE.
+* :func:`fit_accuracy`: pose, lighting and residual of fits against the truth, per pose and
+  illumination.
 * :func:`shadow_agreement`: on side-lit images, the intersection over union of ``E_cast < 0`` with
   the true cast-shadow mask, and whether Eq. 13 brings the de-lit image closer to the true albedo
   than Eq. 9.
@@ -12,7 +14,10 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
+import pandas as pd
 
 from shbmm.data.multilight import combine, draw_combinations
 from shbmm.data.synthetic import image_seed
@@ -23,7 +28,13 @@ from shbmm.scene.faces import make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["PAPER_DELIGHT", "delighting_variance", "shadow_agreement", "subject_lightings"]
+__all__ = [
+    "PAPER_DELIGHT",
+    "delighting_variance",
+    "fit_accuracy",
+    "shadow_agreement",
+    "subject_lightings",
+]
 
 #: Sec. 5.1 of the paper: per-pixel variation before / after de-lighting, intensity levels.
 PAPER_DELIGHT = {"original": 24.55, "delit": 6.34, "ratio": 6.34 / 24.55}
@@ -153,3 +164,47 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
     return {"iou": _iou(e_cast & seen, truth & seen), "shadow_pixels": int((truth & seen).sum()),
             "iou_visible": _iou(e_cast & seen, strong & seen),
             "visible_shadow_pixels": int((strong & seen).sum()), **errs}  # fmt: skip
+
+
+def fit_accuracy(
+    model: SHBMM,
+    subjects=(0, 1, 2),
+    *,
+    poses=("frontal", "side", "profile"),
+    illuminations=("f08", "f04", "f12", "f16"),
+    options: RenderOptions | None = None,
+    landmark_noise: float = 0.0,
+) -> pd.DataFrame:
+    """Fit accuracy against the truth, one row per (subject, pose, illumination).
+
+    Columns: ``rotation_error`` (degrees), ``ell_error`` (scale-free, as irradiance on the
+    visible face's normals), ``ell_error_coef`` (scale-free, on the 9 coefficients),
+    ``residual_rms``, ``used_share``, ``converged``, ``iterations``, ``fit_s``.
+    """
+    from shbmm.fit import lighting_error
+    from shbmm.pose import rotation_error
+
+    rig = get_rig("pie")
+    rows = []
+    for s in subjects:
+        face = make_face(int(s), resolution=model.resolution)
+        rng = np.random.default_rng([int(s), 0x1A4D])
+        for pose in poses:
+            geom = prepare(face, rig_camera(rig, pose))
+            for ill in illuminations:
+                r = render_rig(face, rig, pose, ill, options=options, geometry=geom,
+                               seed=image_seed(int(s), pose, ill))  # fmt: skip
+                lm = r.landmarks + landmark_noise * rng.standard_normal(r.landmarks.shape)
+                t = time.perf_counter()
+                f = fit_image(r.image, lm, model)
+                dt = time.perf_counter() - t
+                normals = geom.normals_cam[f.visible]
+                rows.append({
+                    "subject": int(s), "pose": pose, "illumination": ill,
+                    "rotation_error": rotation_error(f.rotation, rig.rotation(pose)),
+                    "ell_error": lighting_error(f.ell, r.ell, normals=normals)[0],
+                    "ell_error_coef": lighting_error(f.ell, r.ell)[0],
+                    "residual_rms": f.residual_rms, "used_share": f.used_share,
+                    "converged": f.converged, "iterations": f.iterations, "fit_s": dt,
+                })  # fmt: skip
+    return pd.DataFrame(rows)
