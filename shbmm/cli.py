@@ -264,6 +264,38 @@ def _cmd_fit_report(args) -> int:
     return 0
 
 
+def _cmd_shadow_report(args) -> int:
+    import pandas as pd
+
+    from shbmm.fit import fit_image
+    from shbmm.report import markdown_table
+    from shbmm.scene.faces import make_face
+    from shbmm.scene.render import render_rig
+    from shbmm.scene.rigs import get_rig
+    from shbmm.synthesis_eval import shadow_agreement
+
+    model = _model(args)
+    rig = get_rig("pie")
+    rows = []
+    for s in range(args.subjects):
+        face = make_face(s, resolution=model.resolution)
+        for pose in ("frontal", "side"):
+            for ill in ("f04", "f05", "f11", "f12"):
+                r = render_rig(face, rig, pose, ill)
+                f = fit_image(r.image, r.landmarks, model)
+                rows.append({"pose": pose, "flash": ill, **shadow_agreement(f, model, r.image, r)})
+    df = pd.DataFrame(rows)
+    print(f"cast shadows on side-lit images, {args.subjects} subjects: median per pose and flash\n")
+    print(markdown_table(df.groupby(["pose", "flash"]).median()))
+    better = (df["albedo_error_eq13"] < df["albedo_error_eq9"]).mean()
+    print(
+        f"\nEq. 13 closer to the true albedo than Eq. 9 in {better:.0%} of {len(df)} images; "
+        f"median IoU {df['iou'].median():.3f} (all true shadow pixels), "
+        f"{df['iou_visible'].median():.3f} (pixels losing >= 40 % of their light)"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -331,6 +363,11 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--noise", type=float, default=0.0, help="landmark noise SD in pixels")
     fr.add_argument("--model")
     fr.set_defaults(func=_cmd_fit_report)
+
+    sr = sub.add_parser("shadow-report", help="cast-shadow detection (E_cast) against the truth")
+    sr.add_argument("--subjects", type=int, default=3)
+    sr.add_argument("--model")
+    sr.set_defaults(func=_cmd_shadow_report)
 
     b = sub.add_parser("bench", help="benchmark the scene and model stages")
     b.add_argument("what", nargs="?", choices=["scene", "fit"], default="scene")

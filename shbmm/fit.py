@@ -84,6 +84,9 @@ class FitSettings:
         highlight and leaves the solves.
     floor : float
         The thresholds never come closer to zero than this many levels.
+    shadow_ratio : float
+        A sample darker than this share of the model's prediction is a cast shadow whatever its
+        absolute residual (a shadow takes a light away; in dim regions that is few levels).
     reweight_iter : int
         The thresholds are re-applied after each of the first ``reweight_iter`` iterations, then
         the sample set is frozen so that the iteration converges.
@@ -99,7 +102,7 @@ class FitSettings:
     order: int = 2
     n_beta: int | None = None
     n_alpha: int | None = None
-    noise_share: float = 0.1
+    noise_share: float = 0.3
     prior_weight: float = 1.0
     gauge: bool = True
     max_iter: int = 30
@@ -109,6 +112,7 @@ class FitSettings:
     highlight_k: float = 3.0
     floor: float = 6.0
     reweight_iter: int = 4
+    shadow_ratio: float = 0.6
     dark_level: float = 1.0
     saturation_level: float = 254.5
     min_cos: float = 0.2
@@ -332,6 +336,10 @@ def estimate_beta_ell(
             if change <= s.xi_image * max(res, 1e-9):
                 converged = True
                 break
+        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
+            sd = max(_robust_sd(r[inl]), 1e-6)
+            low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
+            inl = usable & (r > -low) & (r < high) & (y >= s.shadow_ratio * (y - r))
         # δI = (B δβ) ℓ, solved with the prior and with ℓ re-fitted to the new basis (Wiberg):
         # the columns of A are taken orthogonal to b, so δβ does not redo what ℓ already did.
         a = (ell.astype(by_term.dtype) @ by_term).reshape(v, k)[inl]  # (v', k), model dtype
@@ -345,10 +353,6 @@ def estimate_beta_ell(
         beta = beta + dbeta  # step 4
         step = float(np.linalg.norm(dbeta) / prior_scale)
         trace.append((res, step, int(inl.sum())))
-        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
-            sd = max(_robust_sd(r[inl]), 1e-6)
-            low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
-            inl = usable & (r > -low) & (r < high)
         r_prev = r
         if step < s.xi_beta:
             converged = True

@@ -49,8 +49,6 @@ __all__ = [
 
 #: Below this share of the model's median shading a ratio is unreliable and fades out.
 DARK_SHARE = 0.15
-#: A cast shadow leaves at most this share of the model's shading (it removes a light).
-SHADOW_RATIO = 0.6
 
 
 def vertex_terms(fit: Fit, model: SHBMM) -> dict[str, np.ndarray]:
@@ -67,9 +65,9 @@ def vertex_terms(fit: Fit, model: SHBMM) -> dict[str, np.ndarray]:
 
 def cast_error(error: np.ndarray, fit: Fit, shading: np.ndarray) -> np.ndarray:
     """``E_cast``: the error where the image is darker than the model by more than the fit's
-    shadow threshold *and* by at least ``1 - SHADOW_RATIO`` of the model's shading, 0 elsewhere
-    (NaN stays NaN). The second test tells a cast shadow, which takes away a light, from dark
-    texture the model does not hold (freckles, moles), which dims by a smaller share.
+    shadow threshold *and* by at least ``1 - settings.shadow_ratio`` of the model's shading, 0
+    elsewhere (NaN stays NaN). The second test tells a cast shadow, which takes away a light,
+    from dark texture the model does not hold (freckles, moles), which dims by a smaller share.
 
     Parameters
     ----------
@@ -77,7 +75,9 @@ def cast_error(error: np.ndarray, fit: Fit, shading: np.ndarray) -> np.ndarray:
         ``E = I − b ℓ`` and ``b ℓ``, same shape (per vertex or per pixel).
     """
     e = np.asarray(error, dtype=float)
-    cut = np.maximum(fit.thresholds[0], (1.0 - SHADOW_RATIO) * np.asarray(shading, dtype=float))
+    cut = np.maximum(
+        fit.thresholds[0], (1.0 - fit.settings.shadow_ratio) * np.asarray(shading, float)
+    )
     return np.where(np.isnan(e), np.nan, np.where(e < -cut, e, 0.0))
 
 

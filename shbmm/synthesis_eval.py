@@ -21,9 +21,9 @@ import pandas as pd
 
 from shbmm.data.multilight import combine, draw_combinations
 from shbmm.data.synthetic import image_seed
-from shbmm.fit import Fit, fit_image
+from shbmm.fit import Fit, FitSettings, fit_image
 from shbmm.model import SHBMM
-from shbmm.relight import SHADOW_RATIO, cast_error, delight, frame_of_fit, vertex_terms
+from shbmm.relight import cast_error, delight, frame_of_fit, vertex_terms
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig
@@ -92,6 +92,7 @@ def delighting_variance(
     pose: str = "frontal",
     cast_shadows: bool = True,
     options: RenderOptions | None = None,
+    settings: FitSettings | None = None,
 ) -> dict:
     """Per-pixel variation across one subject's 40 lightings, before and after de-lighting.
 
@@ -105,7 +106,7 @@ def delighting_variance(
         seed, pose=pose, options=options, resolution=model.resolution
     )
     lms = first.landmarks
-    fits = [fit_image(img, lms, model) for img in images]
+    fits = [fit_image(img, lms, model, settings=settings) for img in images]
     delit = np.stack(
         [
             delight(f, model, image=img, cast_shadows=cast_shadows)
@@ -151,7 +152,7 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
     lost = (direct * render.shadow[:, rows, cols].T).sum(1) / (render.ambient + direct.sum(1))
     truth = render.shadow.any(0)
     strong = np.zeros_like(truth)
-    strong[rows, cols] = lost >= 1.0 - SHADOW_RATIO
+    strong[rows, cols] = lost >= 1.0 - fit.settings.shadow_ratio
     albedo = np.zeros(render.mask.shape)
     albedo[rows, cols] = g.albedo
     errs = {}
@@ -174,6 +175,7 @@ def fit_accuracy(
     illuminations=("f08", "f04", "f12", "f16"),
     options: RenderOptions | None = None,
     landmark_noise: float = 0.0,
+    settings: FitSettings | None = None,
 ) -> pd.DataFrame:
     """Fit accuracy against the truth, one row per (subject, pose, illumination).
 
@@ -196,7 +198,7 @@ def fit_accuracy(
                                seed=image_seed(int(s), pose, ill))  # fmt: skip
                 lm = r.landmarks + landmark_noise * rng.standard_normal(r.landmarks.shape)
                 t = time.perf_counter()
-                f = fit_image(r.image, lm, model)
+                f = fit_image(r.image, lm, model, settings=settings)
                 dt = time.perf_counter() - t
                 normals = geom.normals_cam[f.visible]
                 rows.append({
