@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from shbmm.bench import median_time
 from shbmm.model import build_model
 from shbmm.pose import fit_pose_shape, rotation_error
 from shbmm.scene.faces import make_face
@@ -21,12 +22,7 @@ from shbmm.scene.rigs import get_rig
 
 
 def median_ms(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    return 1e3 * median_time(fn, repeats, warmup=0)
 
 
 def main(argv=None):

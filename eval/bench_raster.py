@@ -10,10 +10,10 @@ occluded < 40 ms.
 """
 
 import argparse
-import time
 
 import numpy as np
 
+from shbmm.bench import median_time
 from shbmm.raster import interpolate, occluded, rasterize, visible_vertices
 
 
@@ -35,12 +35,7 @@ def grid_mesh(n=90, shape=(128, 128)):
 
 
 def median_ms(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    return 1e3 * median_time(fn, repeats, warmup=0)
 
 
 def main(argv=None):

@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 #: Below this share of the model's median shading a ratio is unreliable and fades out.
-DARK_SHARE = 0.15
+DARK_SHARE = 0.3
 
 
 def vertex_terms(fit: Fit, model: SHBMM) -> dict[str, np.ndarray]:
