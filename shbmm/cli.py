@@ -296,6 +296,37 @@ def _cmd_shadow_report(args) -> int:
     return 0
 
 
+def _cmd_run(args) -> int:
+    from shbmm.experiment import load_experiment, run_experiment
+
+    exp = load_experiment(args.experiment)
+    out = Path(args.out) if args.out else Path("reports") / exp.name
+    t = time.perf_counter()
+    res = run_experiment(exp, out, cache=args.cache, workers=args.workers,
+                         progress=lambda n: _Progress(n, "images"))
+    prov = res["provenance"]
+    print(f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
+          f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
+          f"results.json, per_probe.csv, {exp.name}.md/.csv/.tex, cmc.png, per_illumination.png,"
+          f" report.html")
+    print((out / f"{exp.name}.md").read_text())
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from shbmm.check import check_results, make_baseline
+    from shbmm.report import markdown_table
+
+    if args.update:
+        path = make_baseline(args.results, args.baseline)
+        print(f"wrote baseline {path}")
+        return 0
+    ok, table = check_results(args.results, args.baseline, alpha=args.alpha)
+    print(markdown_table(table, index=False))
+    print("OK: no cell below its baseline" if ok else "FAIL: some cells fell below the baseline")
+    return 0 if ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -356,6 +387,20 @@ def build_parser() -> argparse.ArgumentParser:
     dv.add_argument("--pose", default="frontal")
     dv.add_argument("--model")
     dv.set_defaults(func=_cmd_delight)
+
+    rn = sub.add_parser("run", help="run an experiment file (eval/*.toml) end to end")
+    rn.add_argument("experiment")
+    rn.add_argument("--out", help="output folder (default reports/<name>)")
+    rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    rn.add_argument("--workers", type=int, default=None, help="override [run] workers")
+    rn.set_defaults(func=_cmd_run)
+
+    ck = sub.add_parser("check", help="compare results.json with a baseline")
+    ck.add_argument("results")
+    ck.add_argument("--baseline", required=True)
+    ck.add_argument("--update", action="store_true", help="write the baseline from the results")
+    ck.add_argument("--alpha", type=float, default=0.05, help="paired-test significance level")
+    ck.set_defaults(func=_cmd_check)
 
     fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
     fr.add_argument("--subjects", type=int, default=3)

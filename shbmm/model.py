@@ -44,6 +44,7 @@ __all__ = [
     "SHBMM",
     "build_model",
     "cached_model",
+    "cached_model_path",
     "exemplar_vectors",
     "load_model",
     "model_provenance",
@@ -283,8 +284,8 @@ def model_provenance(
     }
 
 
-def cached_model(cache: str | os.PathLike | None = None, **kwargs) -> SHBMM:
-    """Load the model built with ``kwargs`` (see :func:`build_model`) from the cache, building
+def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
+    """Path of the model built with ``kwargs`` (see :func:`build_model`) in the cache, building
     and saving it first when absent. The file name carries the provenance hash, so changing any
     argument or the face generator builds a new model.
 
@@ -294,11 +295,14 @@ def cached_model(cache: str | os.PathLike | None = None, **kwargs) -> SHBMM:
     key = hashlib.sha256(json.dumps(prov, sort_keys=True).encode()).hexdigest()[:16]
     root = Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
     path = root / "models" / f"shbmm-{key}.npz"
-    if path.is_file():
-        return load_model(path)
-    model = build_model(**kwargs)
-    model.save(path)
-    return model
+    if not path.is_file():
+        build_model(**kwargs).save(path)
+    return path
+
+
+def cached_model(cache: str | os.PathLike | None = None, **kwargs) -> SHBMM:
+    """The model of :func:`cached_model_path`, loaded."""
+    return load_model(cached_model_path(cache, **kwargs))
 
 
 def build_model(

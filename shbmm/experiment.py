@@ -1,0 +1,324 @@
+"""Experiment files: protocol + model + fit settings + recognizers + report, run end to end.
+
+An experiment TOML (eval/*.toml)::
+
+    name = "quick"
+    protocol = "../protocols/quick.toml"     # relative to the experiment file
+    recognizers = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation"]
+    [model]                                   # keywords of shbmm.model.build_model
+    exemplars = 100
+    [fit]                                     # fields of shbmm.fit.FitSettings
+    [render]                                  # fields of shbmm.scene.render.RenderOptions
+    [report]
+    paper = "table1"                          # published numbers to print beside ours, or "none"
+    bootstrap = 1000                          # subject-bootstrap resamples per cell
+    seed = 0
+    [run]
+    workers = 2
+
+:func:`run_experiment` builds or loads the model (cached), renders and fits every image (fits
+cached), recognises every split's probes with every recognizer, and writes ``results.json``
+(schema 1, DESIGN.md), ``per_probe.csv``, the tables and figures of :mod:`shbmm.report`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from shbmm import __version__
+from shbmm.bench import machine
+from shbmm.fit import FitSettings
+from shbmm.io import atomic_write
+from shbmm.model import cached_model_path, load_model
+from shbmm.scene.render import RenderOptions
+
+__all__ = ["Experiment", "load_experiment", "run_experiment"]
+
+_TOP = {"name", "description", "protocol", "recognizers", "model", "fit", "render", "report", "run"}
+_MODEL = {"exemplars", "resolution", "order", "n_shape", "n_shb"}
+_REPORT = {"paper", "bootstrap", "seed", "cmc_rank"}
+_RUN = {"workers"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """A parsed experiment file (see the module docstring)."""
+
+    name: str
+    path: Path
+    protocol: Path
+    recognizers: tuple[str, ...]
+    model: dict
+    fit: FitSettings
+    render: RenderOptions
+    report: dict
+    workers: int
+    sha256: str
+
+
+def _fail(path, key, msg):
+    raise ValueError(f"{path}: {key}: {msg}")
+
+
+def _table(doc, key, allowed, path):
+    t = doc.get(key, {})
+    if not isinstance(t, dict):
+        _fail(path, key, "expected a table")
+    bad = sorted(set(t) - set(allowed))
+    if bad:
+        _fail(path, f"{key}.{bad[0]}", f"unknown key; allowed: {', '.join(sorted(allowed))}")
+    return t
+
+
+def load_experiment(path: str | os.PathLike) -> Experiment:
+    """Read and validate an experiment TOML; ValueError naming the file and dotted key."""
+    from shbmm.recognize import RECOGNIZERS
+
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        doc = tomllib.loads(raw.decode())
+    except FileNotFoundError:
+        raise ValueError(f"{path}: experiment file not found") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not valid TOML ({exc})") from None
+    bad = sorted(set(doc) - _TOP)
+    if bad:
+        _fail(path, bad[0], f"unknown key; allowed: {', '.join(sorted(_TOP))}")
+    for key in ("name", "protocol", "recognizers"):
+        if key not in doc:
+            _fail(path, key, "missing")
+    protocol = (path.parent / doc["protocol"]).resolve()
+    recs = doc["recognizers"]
+    if not isinstance(recs, list) or not recs:
+        _fail(path, "recognizers", "expected a non-empty list like ['beta-nn/cosine']")
+    for r in recs:
+        base = str(r).split("/")[0]
+        if base not in RECOGNIZERS:
+            _fail(path, "recognizers", f"unknown recognizer {r!r}; allowed: {sorted(RECOGNIZERS)}")
+    model = _table(doc, "model", _MODEL, path)
+    model = {("n_exemplars" if k == "exemplars" else k): v for k, v in model.items()}
+    fields = {f.name for f in dataclasses.fields(FitSettings)}
+    fit = _table(doc, "fit", fields, path)
+    rfields = {f.name for f in dataclasses.fields(RenderOptions)}
+    render = _table(doc, "render", rfields, path)
+    report = {"paper": "table1", "bootstrap": 1000, "seed": 0, "cmc_rank": 10}
+    report |= _table(doc, "report", _REPORT, path)
+    if report["paper"] not in ("table1", "none"):
+        _fail(path, "report.paper", "expected 'table1' or 'none'")
+    run = _table(doc, "run", _RUN, path)
+    workers = run.get("workers", 1)
+    if not isinstance(workers, int) or workers < 1:
+        _fail(path, "run.workers", f"expected a positive integer, got {workers!r}")
+    return Experiment(
+        name=str(doc["name"]),
+        path=path,
+        protocol=protocol,
+        recognizers=tuple(map(str, recs)),
+        model=model,
+        fit=FitSettings(**fit),
+        render=RenderOptions(**render),
+        report=report,
+        workers=workers,
+        sha256=hashlib.sha256(raw).hexdigest(),
+    )
+
+
+def _git() -> str:
+    try:
+        here = Path(__file__).resolve().parent
+        out = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _features(kind: str, feats, model, idx) -> np.ndarray:
+    """Feature matrix of the images ``idx`` for a recognizer's feature kind."""
+    from shbmm.recognize import delit_features
+
+    kb, ks = feats.beta.shape[1], feats.alpha.shape[1]
+    if kind == "beta":
+        return feats.beta[idx].astype(float)
+    if kind == "beta_alpha":  # both whitened by their PCA SDs, so neither dominates by units
+        return np.hstack(
+            [feats.beta[idx] / model.shb_sigma[:kb], feats.alpha[idx] / model.shape_sigma[:ks]]
+        )
+    if kind == "delit":
+        return delit_features(feats.delit[idx])
+    return feats.raw[idx].astype(np.float32)  # already flattened (m, H*W) images
+
+
+def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.DataFrame:
+    """Per-probe results of every recognizer on every split."""
+    from shbmm.metrics import true_rank
+    from shbmm.recognize import RECOGNIZERS, make_recognizer
+
+    row_of = feats.index()
+    subj = table.set_index("image_id")["subject"]
+    out = []
+    for spec in exp.recognizers:
+        base, _, metric = spec.partition("/")
+        info = RECOGNIZERS[base]
+        metric = metric or info.metric
+        params = {}
+        if metric == "mahalanobis" and info.features == "beta":
+            params["scale"] = model.shb_sigma[: feats.beta.shape[1]]  # whitened by the PCA SDs
+        for sp in splits:
+            probes = sp.probes
+            if info.features == "delit" and "pose" in sp.gallery_conditions:
+                probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]  # as the paper
+            if probes.empty:
+                continue
+            gi = [row_of[i] for i in sp.gallery["image_id"]]
+            pi = [row_of[i] for i in probes["image_id"]]
+            rec = make_recognizer(base, metric=metric, **params)
+            t = time.perf_counter()
+            gallery_labels = subj.loc[sp.gallery["image_id"]].to_numpy()
+            rec.fit(_features(info.features, feats, model, gi), gallery_labels)
+            dist = rec.decision_distances(_features(info.features, feats, model, pi))
+            labels = subj.loc[probes["image_id"]].to_numpy()
+            ranks = true_rank(dist, rec.labels_, labels)
+            ms = 1e3 * (time.perf_counter() - t) / len(pi)
+            best = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
+            for j, (_, p) in enumerate(probes.iterrows()):
+                out.append(
+                    {
+                        "recognizer": f"{base}/{metric}",
+                        "split": sp.name,
+                        "group": sp.group,
+                        **{f"gallery_{k}": v for k, v in sp.gallery_conditions.items()},
+                        "probe": p["image_id"],
+                        "subject": p["subject"],
+                        **{
+                            f"probe_{k}": p[k]
+                            for k in ("pose", "illumination", "kind", "subset")
+                            if k in p
+                        },
+                        "predicted": rec.labels_[best[j]],
+                        "rank": int(ranks[j]),
+                        "correct": bool(ranks[j] == 1),
+                        "distance": float(dist[j, best[j]]),
+                        "ms_per_probe": ms,
+                    }
+                )
+    return pd.DataFrame(out)
+
+
+def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict:
+    """The results.json document (schema 1) from per-probe rows."""
+    from shbmm.metrics import bootstrap_ci
+
+    rows = [f"gallery_{c}" for c in protocol.cells_rows]
+    cols = [f"probe_{c}" for c in protocol.cells_cols]
+    recs = {}
+    fit_ms = 1e3 * float(np.median(feats.fit_seconds))
+    for spec, g in per_probe.groupby("recognizer", sort=False):
+        cells = []
+        for key, c in g.groupby(rows + cols, sort=False):
+            key = key if isinstance(key, tuple) else (key,)
+            lo, hi = bootstrap_ci(
+                c,
+                correct="correct",
+                subject="subject",
+                n_boot=exp.report["bootstrap"],
+                seed=exp.report["seed"],
+            )
+            cells.append(
+                {
+                    "gallery": {r[8:]: _py(v) for r, v in zip(rows, key[: len(rows)], strict=True)},
+                    "probe": {r[6:]: _py(v) for r, v in zip(cols, key[len(rows) :], strict=True)},
+                    "accuracy": float(c["correct"].mean()),
+                    "ci95": [float(lo), float(hi)],
+                    "n_probes": len(c),
+                    "ms_per_probe": float(c["ms_per_probe"].mean()),
+                }
+            )
+        recs[spec] = {
+            "cells": cells,
+            "timing": {
+                "fit_ms_per_image": fit_ms,
+                "match_ms_per_probe": float(g["ms_per_probe"].mean()),
+            },
+        }
+    skipped = [
+        {"image": i, "reason": r}
+        for i, r, c in zip(feats.image_ids, feats.reasons, feats.converged, strict=True)
+        if not c
+    ]
+    return {"schema_version": 1, "experiment": exp.name, "recognizers": recs, "skipped": skipped}
+
+
+def _py(v):
+    return v.item() if isinstance(v, np.generic) else v
+
+
+def run_experiment(
+    exp: Experiment,
+    out: str | os.PathLike,
+    *,
+    cache: str | os.PathLike | None = None,
+    workers: int | None = None,
+    progress=None,
+) -> dict:
+    """Run an experiment end to end and write its results under ``out``; returns results.json."""
+    from shbmm.protocol import image_table, load_protocol, splits
+    from shbmm.report import PAPER_TABLE1, write_tables
+    from shbmm.run import compute_features
+
+    t0 = time.perf_counter()
+    protocol = load_protocol(exp.protocol)
+    table = image_table(protocol)
+    model_path = cached_model_path(cache, **exp.model)
+    model = load_model(model_path)
+    fit_cache = Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+    n_workers = workers or exp.workers
+    feats = compute_features(
+        table,
+        model_path,
+        settings=exp.fit,
+        options=exp.render,
+        cache=fit_cache,
+        workers=n_workers,
+        progress=progress(len(table)) if progress else None,
+    )
+    t_fit = time.perf_counter() - t0
+    per_probe = recognise(exp, splits(protocol, table), table, feats, model)
+    results = summarise(exp, protocol, per_probe, feats)
+    results["provenance"] = {
+        "shbmm": __version__,
+        "git": _git(),
+        "config_sha256": exp.sha256,
+        "protocol_sha256": protocol.sha256,
+        "model_sha256": model.hash,
+        "experiment_file": str(exp.path),
+        "seeds": {"bootstrap": exp.report["seed"]},
+        "machine": machine(),
+        "python": platform.python_version(),
+        "workers": n_workers,
+        "images": len(table),
+        "fits_cached": int(feats.cached.sum()),
+        "seconds": {"images_and_fits": t_fit, "total": time.perf_counter() - t0},
+    }
+    out = Path(out)
+    atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
+    atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
+    paper = PAPER_TABLE1 if exp.report["paper"] == "table1" else None
+    write_tables(results, per_probe, out, stem=exp.name, paper=paper)
+    return results

@@ -1,0 +1,226 @@
+"""Experiment runner: images → fits (cached) → features, in parallel.
+
+One work item is one (subject, pose) of a protocol's image table: its single-light images are
+rendered (one raster, many shadings), its multi-light images composed from them (ambient counted
+once), every image fitted and its recognition features computed. A fit is a pure function of
+(image bytes, landmarks, model hash, fit settings) and is cached under the SHA-256 of those
+(``<cache>/fits/<key[:2]>/<key>.npz``, written atomically), so a rerun that changes only a
+recognizer or a distance metric refits nothing, and an interrupted run resumes.
+
+Work items run under joblib (``workers``); each image's noise is seeded from its names, so the
+features, and every number computed from them, are identical for any number of workers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from shbmm.data.multilight import combine
+from shbmm.data.synthetic import render_subject
+from shbmm.fit import FitSettings, fit_image
+from shbmm.io import atomic_write
+from shbmm.model import load_model
+from shbmm.relight import delight
+from shbmm.scene.render import RenderOptions
+from shbmm.scene.rigs import get_rig
+
+__all__ = ["AMBIENT", "Features", "compute_features", "fit_key", "work_items"]
+
+#: The ambient-only illumination of each rig (multi-light sums count it once).
+AMBIENT = {"pie": "f01", "yaleb": "ambient"}
+
+
+@dataclasses.dataclass
+class Features:
+    """Recognition features of every image of a table, row-aligned with ``image_ids``.
+
+    Attributes
+    ----------
+    image_ids : list of str
+    beta, alpha : (m, kb), (m, ks) ndarray
+    delit : (m, n) float32 ndarray
+        De-lit value (Eq. 13) per model vertex, NaN where the vertex was not seen.
+    raw : (m, H*W) float32 ndarray
+        The image itself (for raw-pixel baselines).
+    converged : (m,) bool ndarray
+    reasons : list of str
+    fit_seconds : (m,) ndarray
+        Time the fit took when it was computed (also for fits now read from the cache).
+    cached : (m,) bool ndarray
+    """
+
+    image_ids: list[str]
+    beta: np.ndarray
+    alpha: np.ndarray
+    delit: np.ndarray
+    raw: np.ndarray
+    converged: np.ndarray
+    reasons: list[str]
+    fit_seconds: np.ndarray
+    cached: np.ndarray
+
+    def index(self) -> dict[str, int]:
+        """image_id -> row."""
+        return {k: i for i, k in enumerate(self.image_ids)}
+
+
+def fit_key(
+    image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings: FitSettings
+) -> str:
+    """The cache key of a fit: SHA-256 of everything the fit depends on."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(image, dtype=np.float32).tobytes())
+    h.update(np.ascontiguousarray(landmarks, dtype=np.float64).tobytes())
+    h.update(model_hash.encode())
+    h.update(json.dumps(dataclasses.asdict(settings), sort_keys=True).encode())
+    return h.hexdigest()
+
+
+@lru_cache(maxsize=2)
+def _model(path: str):
+    return load_model(path)
+
+
+def _fit_features(image, landmarks, model, settings, cache: Path | None):
+    """Fit one image (or load the cached fit); returns a dict of its features."""
+    key = fit_key(image, landmarks, model.hash, settings)
+    path = cache / "fits" / key[:2] / f"{key}.npz" if cache is not None else None
+    if path is not None and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files} | {"cached": True}
+        except (OSError, ValueError):
+            path.unlink(missing_ok=True)  # a damaged entry is refitted
+    t = time.perf_counter()
+    fit = fit_image(image, landmarks, model, settings=settings)
+    seconds = time.perf_counter() - t
+    ok = fit.pose is not None and np.isfinite(fit.residual_rms)
+    n = model.n_vertices
+    out = {
+        "beta": fit.beta.astype(np.float32),
+        "alpha": np.asarray(fit.alpha, dtype=np.float32),
+        "delit": (delight(fit, model) if ok else np.full(n, np.nan)).astype(np.float32),
+        "converged": np.bool_(fit.converged),
+        "reason": np.array(fit.reason),
+        "seconds": np.float64(seconds),
+    }
+    if path is not None:
+        atomic_write(path, lambda fh: np.savez(fh, **out))
+    return out | {"cached": False}
+
+
+def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache):
+    """Render, fit and featurise the images of one (subject, pose)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
+        model = _model(model_path)
+        rig = get_rig(item["rig"])
+        seed, pose = item["seed"], item["pose"]
+        names = sorted(set(item["singles"]) | {AMBIENT[rig.name]})
+        renders = render_subject(
+            seed, rig, pose, names, options=options, resolution=model.resolution
+        )
+        by_name = dict(zip(names, renders, strict=True))
+        landmarks = renders[0].landmarks
+        out = []
+        for row in item["rows"]:
+            if row["kind"] == "multi":
+                singles = np.stack([by_name[p].image for p in row["parents"]])
+                img = combine(singles, by_name[AMBIENT[rig.name]].image, row["weights"])
+            else:
+                img = by_name[row["illumination"]].image
+            img = np.asarray(img, dtype=np.float32)
+            feats = _fit_features(img, landmarks, model, settings, cache)
+            out.append((row["image_id"], feats, img.ravel()))
+        return out
+
+
+def work_items(table: pd.DataFrame) -> list[dict]:
+    """Group an image table into (subject, pose) work items, in a fixed order."""
+    items = []
+    for (seed, pose), grp in table.groupby(["seed", "pose"], sort=True):
+        rows = grp.to_dict("records")
+        singles = sorted({p for r in rows for p in r.get("parents", (r["illumination"],))})
+        items.append(
+            {
+                "seed": int(seed),
+                "pose": str(pose),
+                "rig": str(grp["rig"].iloc[0]),
+                "singles": singles,
+                "rows": rows,
+            }
+        )
+    return items
+
+
+def compute_features(
+    table: pd.DataFrame,
+    model_path: str | os.PathLike,
+    *,
+    settings: FitSettings | None = None,
+    options: RenderOptions | None = None,
+    cache: str | os.PathLike | None = None,
+    workers: int = 1,
+    progress=None,
+) -> Features:
+    """Render, fit and featurise every image of a synthetic image table.
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        From :func:`shbmm.protocol.image_table` (columns image_id, seed, pose, rig, kind,
+        illumination, and parents/weights for multi-light rows).
+    model_path : path-like
+        The model file (workers load it themselves).
+    settings, options : FitSettings, RenderOptions
+    cache : path-like, optional
+        Fit cache folder.
+    workers : int
+        joblib processes (1 runs in this process).
+    progress : callable, optional
+        Called with the number of images done.
+    """
+    from joblib import Parallel, delayed
+
+    settings = settings or FitSettings()
+    options = options or RenderOptions()
+    cache_dir = Path(cache) if cache is not None else None
+    items = work_items(table)
+    args = (str(model_path), settings, options, cache_dir)
+    results: list = []
+    done = 0
+    if workers == 1:
+        chunks = (_work(it, *args) for it in items)
+    else:
+        chunks = Parallel(n_jobs=workers, return_as="generator")(
+            delayed(_work)(it, *args) for it in items
+        )
+    for chunk in chunks:
+        results.extend(chunk)
+        done += len(chunk)
+        if progress is not None:
+            progress(done)
+    order = {k: i for i, k in enumerate(table["image_id"])}
+    results.sort(key=lambda r: order[r[0]])
+    feats = [r[1] for r in results]
+    return Features(
+        image_ids=[r[0] for r in results],
+        beta=np.stack([f["beta"] for f in feats]),
+        alpha=np.stack([f["alpha"] for f in feats]),
+        delit=np.stack([f["delit"] for f in feats]),
+        raw=np.stack([r[2] for r in results]),
+        converged=np.array([bool(f["converged"]) for f in feats]),
+        reasons=[str(f["reason"]) for f in feats],
+        fit_seconds=np.array([float(f["seconds"]) for f in feats]),
+        cached=np.array([bool(f["cached"]) for f in feats]),
+    )
