@@ -257,12 +257,49 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict
                 "match_ms_per_probe": float(g["ms_per_probe"].mean()),
             },
         }
+    _paired_tests(recs, per_probe, rows + cols)
     skipped = [
         {"image": i, "reason": r}
         for i, r, c in zip(feats.image_ids, feats.reasons, feats.converged, strict=True)
         if not c
     ]
     return {"schema_version": 1, "experiment": exp.name, "recognizers": recs, "skipped": skipped}
+
+
+#: The paper's nearest-neighbour choice: plain Euclidean distance ("the closest").
+REFERENCE_METRIC = "euclidean"
+
+
+def _paired_tests(recs: dict, per_probe: pd.DataFrame, keys: list[str]) -> None:
+    """Add McNemar's test against ``<base>/euclidean`` to each cell of the other metrics."""
+    from shbmm.metrics import mcnemar
+
+    for spec, rec in recs.items():
+        base, _, metric = spec.partition("/")
+        ref = f"{base}/{REFERENCE_METRIC}"
+        if metric == REFERENCE_METRIC or ref not in recs:
+            continue
+        a = per_probe[per_probe["recognizer"] == ref].set_index(["split", "probe"])
+        b = per_probe[per_probe["recognizer"] == spec].set_index(["split", "probe"])
+        ref_ok = a[["correct"]].rename(columns={"correct": "correct_ref"})
+        joined = b[[*keys, "correct"]].join(ref_ok, how="inner")
+        groups = {
+            tuple(map(str, k if isinstance(k, tuple) else (k,))): g
+            for k, g in joined.groupby(keys, sort=False)
+        }
+        for cell in rec["cells"]:
+            key = tuple(map(str, [*cell["gallery"].values(), *cell["probe"].values()]))
+            if key not in groups:
+                continue
+            grp = groups[key]
+            t = mcnemar(grp["correct_ref"].to_numpy(), grp["correct"].to_numpy())
+            cell["mcnemar"] = {
+                "reference": ref,
+                "b": int(t["b"]),
+                "c": int(t["c"]),
+                "p_value": float(t["p_value"]),
+                "method": t["method"],
+            }
 
 
 def _py(v):

@@ -16,7 +16,13 @@ import pandas as pd
 
 from shbmm.io import atomic_write
 
-__all__ = ["PAPER_TABLE1", "cell_table", "markdown_table", "write_tables"]
+__all__ = [
+    "PAPER_TABLE1",
+    "cell_table",
+    "markdown_table",
+    "mcnemar_table",
+    "write_tables",
+]
 
 #: The paper's Table 1 (per cent): recognizer -> (gallery pose, probe pose) -> rank-1 accuracy.
 PAPER_TABLE1 = {
@@ -77,6 +83,18 @@ def cell_table(results: dict, *, paper: dict | None = None) -> pd.DataFrame:
     return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
 
 
+def mcnemar_table(results: dict) -> pd.DataFrame:
+    """Recognizer x cell table of McNemar p-values against the reference metric (may be empty)."""
+    rows = {}
+    for name, rec in results["recognizers"].items():
+        row = {f"{_key(c['gallery'])} → {_key(c['probe'])}":
+               f"{c['mcnemar']['p_value']:.3g} ({c['mcnemar']['b']}/{c['mcnemar']['c']})"
+               for c in rec["cells"] if "mcnemar" in c}  # fmt: skip
+        if row:
+            rows[name] = row
+    return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
+
+
 def _latex(df: pd.DataFrame) -> str:
     cols = "l" + "c" * len(df.columns)
     esc = {"&": r"\&", "%": r"\%", "_": r"\_", "→": r"$\to$", "–": "--"}
@@ -95,9 +113,24 @@ def _latex(df: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _png(fig) -> bytes:
+def _subplots(figsize):
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt.subplots(figsize=figsize)
+
+
+def _finish(fig, ax, ylabel: str) -> bytes:
+    """Common axes dressing, then the PNG bytes of the figure (closed)."""
+    import matplotlib.pyplot as plt
+
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(0, 1.01)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     plt.close(fig)
@@ -106,44 +139,24 @@ def _png(fig) -> bytes:
 
 def cmc_figure(per_probe: pd.DataFrame, k_max: int = 10) -> bytes:
     """PNG of the CMC curve of every recognizer (all probes pooled)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.6))
+    fig, ax = _subplots((5, 3.6))
     ks = np.arange(1, k_max + 1)
     for name, g in per_probe.groupby("recognizer", sort=False):
         r = g["rank"].to_numpy()
         ax.plot(ks, [(r <= k).mean() for k in ks], marker="o", ms=3, label=name)
     ax.set_xlabel("rank")
-    ax.set_ylabel("identification rate")
-    ax.set_ylim(0, 1.01)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _png(fig)
+    return _finish(fig, ax, "identification rate")
 
 
 def illumination_figure(per_probe: pd.DataFrame) -> bytes:
     """PNG of rank-1 accuracy per probe illumination for every recognizer."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     acc = per_probe.groupby(["probe_illumination", "recognizer"], sort=True)["correct"].mean()
     table = acc.unstack("recognizer")
-    fig, ax = plt.subplots(figsize=(max(5, 0.28 * len(table)), 3.6))
+    fig, ax = _subplots((max(5, 0.28 * len(table)), 3.6))
     for name in table.columns:
         ax.plot(range(len(table)), table[name].to_numpy(), marker=".", label=name)
     ax.set_xticks(range(len(table)), table.index, rotation=90, fontsize=6)
-    ax.set_ylabel("rank-1 accuracy")
-    ax.set_ylim(0, 1.01)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _png(fig)
+    return _finish(fig, ax, "rank-1 accuracy")
 
 
 def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
@@ -159,6 +172,13 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
         + "\n"
         + (f"\n{notes}\n" if notes else "")
     )
+    tests = mcnemar_table(results)
+    if not tests.empty:
+        md += (
+            "\nMcNemar's paired test of each metric against the paper's nearest neighbour "
+            "(Euclidean) on the same probes: p-value (probes right only with Euclidean / only "
+            "with this metric)\n\n" + markdown_table(tests.rename_axis("recognizer")) + "\n"
+        )
     paths = {
         "md": atomic_write(out / f"{stem}.md", md),
         "csv": atomic_write(out / f"{stem}.csv", table.rename_axis("recognizer").to_csv()),

@@ -65,7 +65,9 @@ def runs(tmp_path_factory):
     cache = tmp / "cache"
     one = run_experiment(exp, tmp / "one", cache=cache, workers=1)
     two = run_experiment(exp, tmp / "two", cache=tmp / "cache2", workers=2)
-    exp2 = load_experiment(_write(tmp, '["beta-nn/euclidean", "delit-nn/cosine"]'))
+    exp2 = load_experiment(
+        _write(tmp, '["beta-nn/euclidean", "beta-nn/cosine", "delit-nn/cosine"]')
+    )
     again = run_experiment(exp2, tmp / "again", cache=cache, workers=1)
     return tmp, one, two, again
 
@@ -108,7 +110,16 @@ def test_changing_the_metric_refits_nothing(runs):
     _, one, _, again = runs
     assert one["provenance"]["fits_cached"] == 0
     assert again["provenance"]["fits_cached"] == again["provenance"]["images"]
-    assert set(again["recognizers"]) == {"beta-nn/euclidean", "delit-nn/cosine"}
+    assert set(again["recognizers"]) == {"beta-nn/euclidean", "beta-nn/cosine", "delit-nn/cosine"}
+
+
+def test_metrics_are_compared_with_the_papers_euclidean_by_mcnemar(runs):
+    tmp, _, _, again = runs
+    cells = again["recognizers"]["beta-nn/cosine"]["cells"]
+    assert all(c["mcnemar"]["reference"] == "beta-nn/euclidean" for c in cells)
+    assert all(0 <= c["mcnemar"]["p_value"] <= 1 for c in cells)
+    assert "mcnemar" not in again["recognizers"]["beta-nn/euclidean"]["cells"][0]
+    assert "McNemar" in (tmp / "again" / "tiny.md").read_text()
 
 
 def test_check_passes_on_itself_and_fails_on_a_drop(runs, capsys):
