@@ -154,8 +154,8 @@ def _features(kind: str, feats, model, idx) -> np.ndarray:
     from shbmm.recognize import delit_features
 
     kb, ks = feats.beta.shape[1], feats.alpha.shape[1]
-    if kind == "beta":
-        return feats.beta[idx].astype(float)
+    if kind == "beta":  # in units of the prior SD: the model's own metric for β
+        return feats.beta[idx] / model.shb_sigma[:kb]
     if kind == "beta_alpha":  # both whitened by their PCA SDs, so neither dominates by units
         return np.hstack(
             [feats.beta[idx] / model.shb_sigma[:kb], feats.alpha[idx] / model.shape_sigma[:ks]]
@@ -177,9 +177,7 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.
         base, _, metric = spec.partition("/")
         info = RECOGNIZERS[base]
         metric = metric or info.metric
-        params = {}
-        if metric == "mahalanobis" and info.features == "beta":
-            params["scale"] = model.shb_sigma[: feats.beta.shape[1]]  # whitened by the PCA SDs
+        whitened = metric == "mahalanobis" and info.features in ("beta", "beta_alpha")
         for sp in splits:
             probes = sp.probes
             if info.features == "delit" and "pose" in sp.gallery_conditions:
@@ -188,10 +186,13 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.
                 continue
             gi = [row_of[i] for i in sp.gallery["image_id"]]
             pi = [row_of[i] for i in probes["image_id"]]
+            xg = _features(info.features, feats, model, gi)
+            # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
+            params = {"scale": np.ones(xg.shape[1])} if whitened else {}
             rec = make_recognizer(base, metric=metric, **params)
             t = time.perf_counter()
             gallery_labels = subj.loc[sp.gallery["image_id"]].to_numpy()
-            rec.fit(_features(info.features, feats, model, gi), gallery_labels)
+            rec.fit(xg, gallery_labels)
             dist = rec.decision_distances(_features(info.features, feats, model, pi))
             labels = subj.loc[probes["image_id"]].to_numpy()
             ranks = true_rank(dist, rec.labels_, labels)

@@ -26,6 +26,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | byte
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make shared reports unreadable
     try:
         with os.fdopen(fd, "wb") as fh:
             if callable(write):

@@ -23,6 +23,7 @@ References
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -131,7 +132,11 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
         self : NearestNeighborRecognizer
         """
         X, y = validate_data(self, X, y, **_CHECK)
-        check_classification_targets(y)
+        with warnings.catch_warnings():
+            # one gallery image per subject is the normal case in face identification, not a
+            # sign of a regression target
+            warnings.filterwarnings("ignore", message="The number of unique classes is greater")
+            check_classification_targets(y)
         y = column_or_1d(y, warn=True)
         self.classes_, self._class_of = np.unique(y, return_inverse=True)
         self.labels_ = y
