@@ -302,13 +302,16 @@ def _cmd_run(args) -> int:
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
     t = time.perf_counter()
-    res = run_experiment(exp, out, cache=args.cache, workers=args.workers,
-                         progress=lambda n: _Progress(n, "images"))
+    res = run_experiment(
+        exp, out, cache=args.cache, workers=args.workers, progress=lambda n: _Progress(n, "images")
+    )
     prov = res["provenance"]
-    print(f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
-          f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
-          f"results.json, per_probe.csv, {exp.name}.md/.csv/.tex, cmc.png, per_illumination.png,"
-          f" report.html")
+    print(
+        f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
+        f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
+        f"results.json, per_probe.csv, {exp.name}.md/.csv/.tex, cmc.png, per_illumination.png,"
+        f" report.html"
+    )
     print((out / f"{exp.name}.md").read_text())
     return 0
 
