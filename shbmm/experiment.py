@@ -180,8 +180,9 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.
         whitened = metric == "mahalanobis" and info.features in ("beta", "beta_alpha")
         for sp in splits:
             probes = sp.probes
-            if info.features == "delit" and "pose" in sp.gallery_conditions:
-                probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]  # as the paper
+            if base == "delit-nn" and "pose" in sp.gallery_conditions:
+                # same pose only, as the paper; "delit-nn-any-pose" compares across poses
+                probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]
             if probes.empty:
                 continue
             gi = [row_of[i] for i in sp.gallery["image_id"]]
@@ -346,7 +347,12 @@ def run_experiment(
         "protocol_sha256": protocol.sha256,
         "model_sha256": model.hash,
         "experiment_file": str(exp.path),
-        "seeds": {"bootstrap": exp.report["seed"]},
+        "seeds": {
+            "bootstrap": exp.report["seed"],
+            "subjects": list(protocol.subjects),
+            "multilight": protocol.multilight.seed if protocol.multilight else None,
+            "gallery": protocol.gallery_seed,
+        },
         "machine": machine(),
         "python": platform.python_version(),
         "workers": n_workers,

@@ -66,7 +66,11 @@ def runs(tmp_path_factory):
     one = run_experiment(exp, tmp / "one", cache=cache, workers=1)
     two = run_experiment(exp, tmp / "two", cache=tmp / "cache2", workers=2)
     exp2 = load_experiment(
-        _write(tmp, '["beta-nn/euclidean", "beta-nn/cosine", "delit-nn/cosine"]')
+        _write(
+            tmp,
+            '["beta-nn/euclidean", "beta-nn/cosine", "delit-nn/cosine", '
+            '"delit-nn-any-pose/correlation"]',
+        )
     )
     again = run_experiment(exp2, tmp / "again", cache=cache, workers=1)
     return tmp, one, two, again
@@ -110,7 +114,15 @@ def test_changing_the_metric_refits_nothing(runs):
     _, one, _, again = runs
     assert one["provenance"]["fits_cached"] == 0
     assert again["provenance"]["fits_cached"] == again["provenance"]["images"]
-    assert set(again["recognizers"]) == {"beta-nn/euclidean", "beta-nn/cosine", "delit-nn/cosine"}
+    assert set(again["recognizers"]) == {
+        "beta-nn/euclidean",
+        "beta-nn/cosine",
+        "delit-nn/cosine",
+        "delit-nn-any-pose/correlation",
+    }
+    # de-lit NN across poses compares the vertices seen in both images
+    cells = again["recognizers"]["delit-nn-any-pose/correlation"]["cells"]
+    assert any(c["gallery"]["pose"] != c["probe"]["pose"] for c in cells)
 
 
 def test_metrics_are_compared_with_the_papers_euclidean_by_mcnemar(runs):

@@ -237,6 +237,7 @@ def test_registry():
     assert kinds == {
         "beta-nn": ("beta", "cosine"),
         "delit-nn": ("delit", "correlation"),
+        "delit-nn-any-pose": ("delit", "correlation"),
         "beta-alpha-nn": ("beta_alpha", "cosine"),
         "raw-pixels": ("raw", "correlation"),
     }

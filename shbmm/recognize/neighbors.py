@@ -284,6 +284,9 @@ class RecognizerSpec:
 RECOGNIZERS = MappingProxyType({
     "beta-nn": RecognizerSpec("beta", "cosine", "nearest neighbour on whitened SHB parameters β"),
     "delit-nn": RecognizerSpec("delit", "correlation", "nearest neighbour on de-lit vertices"),
+    "delit-nn-any-pose": RecognizerSpec(
+        "delit", "correlation", "de-lit NN across poses, on the vertices seen in both images"
+    ),
     "beta-alpha-nn": RecognizerSpec("beta_alpha", "cosine", "nearest neighbour on whitened β, α"),
     "raw-pixels": RecognizerSpec("raw", "correlation", "nearest neighbour on raw pixels"),
 })  # fmt: skip
