@@ -252,6 +252,8 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict
                     "ms_per_probe": float(c["ms_per_probe"].mean()),
                 }
             )
+        seen = list(pd.unique(g.filter(regex="^(gallery|probe)_").astype(str).to_numpy().ravel()))
+        cells.sort(key=lambda c: _order([*c["gallery"].values(), *c["probe"].values()], seen))
         recs[spec] = {
             "cells": cells,
             "timing": {
@@ -302,6 +304,16 @@ def _paired_tests(recs: dict, per_probe: pd.DataFrame, keys: list[str]) -> None:
                 "p_value": float(t["p_value"]),
                 "method": t["method"],
             }
+
+
+def _order(values: list, seen: list[str]) -> tuple:
+    """Sort key of a cell: numbers numerically, names in the order they first appear."""
+    return tuple(
+        (0, float(v))
+        if isinstance(v, int | float) and not isinstance(v, bool)
+        else (1, float(seen.index(str(v)) if str(v) in seen else len(seen)))
+        for v in values
+    )
 
 
 def _py(v):
