@@ -32,7 +32,7 @@ References
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -315,7 +315,6 @@ def estimate_beta_ell(
     inl = usable.copy()
     r_prev = None
     converged, reason, it = False, "", 0
-    trace: list[tuple[float, float, int]] = []  # (residual, step, inliers) per iteration
     cond_ell = cond_beta = np.nan
     ell = np.zeros(t)
     flat = basis.reshape(v * t, k)  # b = b̄ + B β as one matrix product
@@ -352,7 +351,6 @@ def estimate_beta_ell(
         dbeta = null @ np.linalg.solve(lhs, rhs)
         beta = beta + dbeta  # step 4
         step = float(np.linalg.norm(dbeta) / prior_scale)
-        trace.append((res, step, int(inl.sum())))
         r_prev = r
         if step < s.xi_beta:
             converged = True
@@ -365,7 +363,7 @@ def estimate_beta_ell(
     return {
         "beta": beta, "ell": ell, "inliers": inl, "rendered": b @ ell, "iterations": it,
         "converged": converged and not reason, "reason": reason, "cond_ell": cond_ell,
-        "cond_beta": cond_beta, "trace": trace, "thresholds": (float(low), float(high)),
+        "cond_beta": cond_beta, "thresholds": (float(low), float(high)),
     }  # fmt: skip
 
 
@@ -524,8 +522,3 @@ def fit_image(
         settings=s,
         pose=pose,
     )
-
-
-def with_settings(settings: FitSettings, **changes) -> FitSettings:
-    """A copy of ``settings`` with some fields changed."""
-    return replace(settings, **changes)

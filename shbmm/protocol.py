@@ -57,7 +57,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm.data.multilight import draw_combinations
-from shbmm.data.synthetic import subject_name, synthetic_table
+from shbmm.data.synthetic import named_rng, subject_name, synthetic_table
 from shbmm.scene.rigs import get_rig
 
 __all__ = [
@@ -305,7 +305,7 @@ def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
 
     img = _table(src, top.get("images", {}), "images")
     poses = _pick(src, "images.poses", img.get("poses", "all"), list(rig.poses))
-    info = {n: (_kind(i), i.subset) for n, i in rig.illuminations.items()}
+    info = {n: (i.kind, i.subset) for n, i in rig.illuminations.items()}
     ills = _illuminations(
         src, "images.illuminations", img.get("illuminations", "all"), info, KINDS[:2]
     )
@@ -386,19 +386,10 @@ def load_protocol(path: str | Path) -> Protocol:
 
 
 # --- tables and splits -----------------------------------------------------------------------
-def _rng(*parts) -> np.random.Generator:
-    key = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
-    return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
-
-
-def _kind(illumination) -> str:
-    return "ambient" if illumination.direction is None else "single"
-
-
 def _flashes(protocol: Protocol) -> list[str]:
     """The single-light set: the flashes among ``images.illuminations``, in rig order."""
     ills = get_rig(protocol.rig).illuminations
-    return [n for n in protocol.images_illuminations if _kind(ills[n]) == "single"]
+    return [n for n in protocol.images_illuminations if ills[n].kind == "single"]
 
 
 def image_table(protocol: Protocol) -> pd.DataFrame:
@@ -427,7 +418,7 @@ def image_table(protocol: Protocol) -> pd.DataFrame:
     pool, rows = _flashes(protocol), []
     for s in protocol.subjects:
         for p in protocol.images_poses:
-            rng = _rng("multilight", ml.seed, s, p)
+            rng = named_rng("multilight", ml.seed, s, p)
             combos = draw_combinations(
                 pool, ml.per_subject_pose, rng, n_lights=ml.lights, weights=ml.weights
             )
@@ -490,7 +481,7 @@ def splits(protocol: Protocol, table: pd.DataFrame) -> list[Split]:
                 for p in poses:
                     names = [ill]
                     if ill == "random":
-                        pick = _rng("gallery", protocol.gallery_seed, seed, p).choice(
+                        pick = named_rng("gallery", protocol.gallery_seed, seed, p).choice(
                             len(flashes), k, replace=False
                         )
                         names = [flashes[i] for i in sorted(pick)]

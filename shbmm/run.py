@@ -33,10 +33,7 @@ from shbmm.relight import delight
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["AMBIENT", "Features", "compute_features", "fit_key", "work_items"]
-
-#: The ambient-only illumination of each rig (multi-light sums count it once).
-AMBIENT = {"pie": "f01", "yaleb": "ambient"}
+__all__ = ["Features", "compute_features", "fit_key", "work_items"]
 
 
 @dataclasses.dataclass
@@ -126,7 +123,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
         model = _model(model_path)
         rig = get_rig(item["rig"])
         seed, pose = item["seed"], item["pose"]
-        names = sorted(set(item["singles"]) | {AMBIENT[rig.name]})
+        names = sorted(set(item["singles"]) | {rig.ambient})
         renders = render_subject(
             seed, rig, pose, names, options=options, resolution=model.resolution
         )
@@ -136,7 +133,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
         for row in item["rows"]:
             if row["kind"] == "multi":
                 singles = np.stack([by_name[p].image for p in row["parents"]])
-                img = combine(singles, by_name[AMBIENT[rig.name]].image, row["weights"])
+                img = combine(singles, by_name[rig.ambient].image, row["weights"])
             else:
                 img = by_name[row["illumination"]].image
             img = np.asarray(img, dtype=np.float32)

@@ -71,7 +71,7 @@ def subject_lightings(
     renders = {n: render_rig(face, rig, pose, n, options=options, geometry=geom,
                              seed=image_seed(seed, pose, n)) for n in names}  # fmt: skip
     flashes = [n for n in names if rig.illuminations[n].direction is not None]
-    amb = renders["f01"].image
+    amb = renders[rig.ambient].image
     images = [renders[n].image for n in names]
     shadows = [renders[n].shadow.any(0) for n in names]
     labels = list(names)

@@ -29,6 +29,7 @@ from shbmm.scene.rigs import Rig, get_rig
 __all__ = [
     "image_seed",
     "landmark_columns",
+    "named_rng",
     "render_subject",
     "subject_name",
     "synthetic_table",
@@ -41,10 +42,16 @@ def subject_name(seed: int) -> str:
     return f"s{int(seed):03d}"
 
 
+def named_rng(*parts) -> np.random.Generator:
+    """A generator seeded from names only (SHA-256 of ``'/'.join(parts)``), so a draw never
+    depends on what else is drawn, in which order, or by how many workers."""
+    key = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
+    return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
+
+
 def image_seed(seed: int, pose: str, illumination: str, noise_seed: int = 0) -> np.random.Generator:
     """Noise generator of one image, derived from its names only."""
-    key = hashlib.sha256(f"{seed}/{pose}/{illumination}/{noise_seed}".encode()).digest()
-    return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
+    return named_rng(seed, pose, illumination, noise_seed)
 
 
 def _subjects(subjects: int | Iterable[int]) -> list[int]:
@@ -107,7 +114,7 @@ def synthetic_table(
                         "seed": s,
                         "pose": p,
                         "illumination": name,
-                        "kind": "ambient" if ill.direction is None else "single",
+                        "kind": ill.kind,
                         "azimuth": ill.azimuth,
                         "elevation": ill.elevation,
                         "subset": ill.subset,

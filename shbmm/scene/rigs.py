@@ -64,6 +64,11 @@ class Illumination:
     subset: int = 0
 
     @property
+    def kind(self) -> str:
+        """``'ambient'`` (no directional light) or ``'single'`` (one light plus ambient)."""
+        return "ambient" if self.direction is None else "single"
+
+    @property
     def angle(self) -> float:
         """Angle (degrees) between the light and the frontal camera axis."""
         if self.direction is None:
@@ -80,6 +85,11 @@ class Rig:
     illuminations: dict[str, Illumination]
     scale: float = 0.58
     shape: tuple[int, int] = (128, 128)
+
+    @property
+    def ambient(self) -> str:
+        """Name of the rig's ambient-only illumination (multi-light sums count it once)."""
+        return next(n for n, ill in self.illuminations.items() if ill.kind == "ambient")
 
     def rotation(self, pose: str) -> np.ndarray:
         """(3, 3) model-to-camera rotation of a named pose."""
