@@ -246,9 +246,13 @@ def _cmd_fit_report(args) -> int:
     from shbmm.synthesis_eval import fit_accuracy
 
     model = _model(args)
-    opts = RenderOptions() if args.effects else RenderOptions.ideal()
+    if args.effects:
+        opts, label = RenderOptions(), "default render (shadows, noise, 8 bit)"
+    elif args.band_limited:
+        opts, label = RenderOptions.ideal(band_limited=True), "ideal render, order-2 SH shading"
+    else:
+        opts, label = RenderOptions.ideal(), "ideal render"
     df = fit_accuracy(model, range(args.subjects), options=opts, landmark_noise=args.noise)
-    label = "default render (shadows, noise, 8 bit)" if args.effects else "ideal render"
     print(
         f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px: "
         "median (max) per pose and flash\n"
@@ -408,6 +412,11 @@ def build_parser() -> argparse.ArgumentParser:
     fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
     fr.add_argument("--subjects", type=int, default=3)
     fr.add_argument("--effects", action="store_true", help="render with shadows and noise")
+    fr.add_argument(
+        "--band-limited",
+        action="store_true",
+        help="ideal render shaded with the lights' order-2 SH irradiance (no terminator)",
+    )
     fr.add_argument("--noise", type=float, default=0.0, help="landmark noise SD in pixels")
     fr.add_argument("--model")
     fr.set_defaults(func=_cmd_fit_report)

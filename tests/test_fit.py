@@ -27,24 +27,48 @@ def _face_error(fit, render):
     return lighting_error(fit.ell, render.ell, normals=n)[0]
 
 
-@pytest.fixture(scope="module")
-def ideal_fits(default_model, pie):
+def _fits(model, pie, options):
     out = {}
     for s in (0, 1, 2):
         face = make_face(s)
         for pose in ("frontal", "side", "profile"):
             geom = prepare(face, rig_camera(pie, pose))
             for ill in ("f08", "f12", "f16"):
-                r = render_rig(face, pie, pose, ill, options=IDEAL, geometry=geom)
-                out[s, pose, ill] = (r, fit_image(r.image, r.landmarks, default_model))
+                r = render_rig(face, pie, pose, ill, options=options, geometry=geom)
+                out[s, pose, ill] = (r, fit_image(r.image, r.landmarks, model))
     return out
+
+
+@pytest.fixture(scope="module")
+def ideal_fits(default_model, pie):
+    return _fits(default_model, pie, IDEAL)
+
+
+@pytest.fixture(scope="module")
+def band_limited_fits(default_model, pie):
+    """Shading in the model's lighting class: order-2 SH irradiance, no terminator."""
+    return _fits(default_model, pie, RenderOptions.ideal(band_limited=True))
 
 
 def test_ideal_fits_converge_with_small_residual(ideal_fits):
     res = np.array([f.residual_rms for _, f in ideal_fits.values()])
     assert all(f.converged for _, f in ideal_fits.values())
+    # The clamped cosine is outside the order-2 model: at the TRUE albedo, normals and order-2
+    # lighting the image is still off by 3.5-4.3 levels; the fit absorbs part of that in beta.
     assert np.median(res) < 2.6 and res.max() < 3.5  # levels; README gives the measured spread
     assert min(f.used_share for _, f in ideal_fits.values()) > 0.85
+
+
+def test_residual_floor_is_texture_once_shading_is_in_the_model_class(band_limited_fits):
+    """What is left is identity texture outside the 99-d SHB span (grain, freckles, moles)."""
+    res = np.array([f.residual_rms for _, f in band_limited_fits.values()])
+    assert all(f.converged for _, f in band_limited_fits.values())
+    assert np.median(res) < 2.0 and res.max() < 2.3  # measured: median 1.6, max 2.12
+
+
+def test_lighting_within_five_percent_once_shading_is_in_the_model_class(band_limited_fits):
+    e = [_face_error(f, r) for r, f in band_limited_fits.values()]
+    assert max(e) < 0.05  # measured max 0.037 (f04 in profile, lit from the hidden side: 0.08)
 
 
 def test_pose_from_exact_landmarks(ideal_fits, pie):
@@ -53,6 +77,30 @@ def test_pose_from_exact_landmarks(ideal_fits, pie):
         err[pose].append(rotation_error(f.rotation, pie.rotation(pose)))
     assert max(err["frontal"]) < 1.0
     assert max(err["side"]) < 3.0 and max(err["profile"]) < 3.0
+
+
+def test_pose_error_is_the_shape_estimate_not_the_model_or_solver(default_model, pie):
+    """The 1-2 degrees off-frontal come from alpha as landmarks alone can tell it (depth trades
+    against yaw and pitch in one weak-perspective view): with alpha the subject's shape
+    projected onto the model's span (0.1-0.3 mm RMS away), the same solver is within 0.35
+    degrees in every pose, so neither the 99-component span nor the pose solve is the limit."""
+    import types
+
+    from shbmm.pose import fit_pose_shape
+
+    m = default_model
+    basis, mean = m.shape_basis.astype(float), m.mean_shape.astype(float).ravel()
+    for s in (0, 1):
+        face = make_face(s)
+        a = np.linalg.lstsq(basis, face.vertices.ravel() - mean, rcond=None)[0]
+        span = (mean + basis @ a).reshape(-1, 3)
+        assert np.sqrt(np.mean(np.sum((span - face.vertices) ** 2, 1))) < 0.5  # mm
+        fixed = types.SimpleNamespace(mean_shape=span, shape_basis=basis[:, :0],
+                                      shape_sigma=m.shape_sigma[:0], mesh=m.mesh)  # fmt: skip
+        for pose in ("frontal", "side", "profile"):
+            lm = prepare(face, rig_camera(pie, pose)).landmarks
+            oracle = fit_pose_shape(lm, fixed, n_shape=0)
+            assert rotation_error(oracle.rotation, pie.rotation(pose)) < 0.35
 
 
 def test_lighting_matches_the_truth_on_the_face(ideal_fits):

@@ -37,6 +37,16 @@ def test_ideal_image_is_albedo_times_sh_irradiance_within_kernel_bound(geom, az,
     assert err.max() > 0.2 * bound.max()  # the bound is not vacuous: truncation shows
 
 
+@pytest.mark.parametrize(("az", "el"), [(0, 0), (-70, -10)])
+def test_band_limited_shading_is_exactly_the_order_two_irradiance(geom, az, el):
+    d = light_direction(az, el)[None]
+    r = shade(geom, d, np.array([200.0]), 20.0, options=RenderOptions.ideal(band_limited=True))
+    exact = geom.albedo * (sh.sh_basis(geom.normals) @ r.ell)
+    assert np.allclose(_pixels(r), exact, rtol=1e-5, atol=1e-3)
+    clamped = shade(geom, d, np.array([200.0]), 20.0, options=IDEAL)
+    assert np.abs(_pixels(clamped) - exact).max() > 5.0  # the terminator is what changed
+
+
 def test_ambient_alone_is_exact_in_band_zero(geom):
     r = shade(geom, np.zeros((0, 3)), np.zeros(0), 50.0, options=IDEAL)
     assert np.allclose(_pixels(r), 50.0 * geom.albedo, rtol=1e-5)

@@ -51,6 +51,13 @@ class RenderOptions:
     ----------
     cast_shadows : bool
         Exact cast shadows from the face onto itself.
+    band_limited : bool
+        Shade with the order-2 SH irradiance of the lights (``sh_basis(n) @ ell``) instead of
+        the exact clamped cosine: no attached-shadow terminator, so the shading lies in the
+        SHBMM's lighting class and only texture and geometry are left for a fit to miss
+        (a diagnostic scene; on a directional light the order-2 irradiance is off the exact one
+        by up to 0.094 of the light at the terminator and +6 % facing it). Cast shadows and
+        highlights, when on, still apply.
     specular : bool
         Blinn–Phong highlights with the face's own strength and exponent.
     gain : float
@@ -68,6 +75,7 @@ class RenderOptions:
     """
 
     cast_shadows: bool = True
+    band_limited: bool = False
     specular: bool = False
     gain: float = 1.0
     gamma: float | None = None
@@ -254,6 +262,8 @@ def shade(
     else:
         shadow_px = np.zeros(cos.shape, dtype=bool)
     lit = np.maximum(cos, 0.0) * ~shadow_px
+    if o.band_limited and len(d):  # order-2 irradiance of each light, the same shadows
+        lit = (sh.sh_basis(geom.normals) @ sh.directional_ell(d, 1.0).T) * ~shadow_px
     radiance = geom.albedo * (ambient + lit @ e)
     if o.specular and len(d):
         ks, shininess = geom.face.specular
