@@ -257,7 +257,7 @@ def _cmd_fit_report(args) -> int:
         f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px: "
         "median (max) per pose and flash\n"
     )
-    cols = ["rotation_error", "ell_error", "ell_error_coef", "residual_rms", "fit_s"]
+    cols = ["rotation_error", "rotation_sd", "ell_error", "ell_error_coef", "residual_rms", "fit_s"]
     g = df.groupby(["pose", "illumination"], sort=False)[cols]
     med, mx = g.median(), g.max()
     table = med.copy().astype(object)

@@ -191,6 +191,7 @@ class Fit:
             "samples", "rendered", "residual_rms", "residual_rms_all", "used_share", "iterations",
             "converged", "cond_ell", "cond_beta", "thresholds")}  # fmt: skip
         out["translation"] = np.asarray(self.t2d)  # Eq. 4's t2d under the name users expect
+        out["rotation_sd"] = np.float64(self.pose.rotation_sd if self.pose else np.nan)
         out["reason"] = np.array(self.reason)
         out.update({f"time_{k}": np.float64(v) for k, v in self.timings.items()})
         return out

@@ -179,7 +179,8 @@ def fit_accuracy(
 ) -> pd.DataFrame:
     """Fit accuracy against the truth, one row per (subject, pose, illumination).
 
-    Columns: ``rotation_error`` (degrees), ``ell_error`` (scale-free, as irradiance on the
+    Columns: ``rotation_error`` (degrees), ``rotation_sd`` (the pose fit's posterior SD,
+    degrees), ``ell_error`` (scale-free, as irradiance on the
     visible face's normals), ``ell_error_coef`` (scale-free, on the 9 coefficients),
     ``residual_rms``, ``used_share``, ``converged``, ``iterations``, ``fit_s``.
     """
@@ -204,6 +205,7 @@ def fit_accuracy(
                 rows.append({
                     "subject": int(s), "pose": pose, "illumination": ill,
                     "rotation_error": rotation_error(f.rotation, rig.rotation(pose)),
+                    "rotation_sd": f.pose.rotation_sd if f.pose else np.nan,
                     "ell_error": lighting_error(f.ell, r.ell, normals=normals)[0],
                     "ell_error_coef": lighting_error(f.ell, r.ell)[0],
                     "residual_rms": f.residual_rms, "used_share": f.used_share,

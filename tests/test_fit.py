@@ -101,6 +101,15 @@ def test_pose_error_is_the_shape_estimate_not_the_model_or_solver(default_model,
             lm = prepare(face, rig_camera(pie, pose)).landmarks
             oracle = fit_pose_shape(lm, fixed, n_shape=0)
             assert rotation_error(oracle.rotation, pie.rotation(pose)) < 0.35
+            # The posterior SD says so too. With landmarks good to 0.3 px the known shape pins
+            # the pose to 0.3-0.7 degrees; under the shape prior it stays at 1.5-1.9 off-frontal.
+            known = fit_pose_shape(lm, fixed, n_shape=0, landmark_sigma=0.3).rotation_sd
+            prior = fit_pose_shape(lm, m, landmark_sigma=0.3).rotation_sd
+            assert known < 0.7 and prior > known
+            if pose != "frontal":
+                assert prior > 1.2
+            fit = fit_pose_shape(lm, m)
+            assert rotation_error(fit.rotation, pie.rotation(pose)) < 2.0 * fit.rotation_sd
 
 
 def test_lighting_matches_the_truth_on_the_face(ideal_fits):

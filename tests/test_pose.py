@@ -240,3 +240,18 @@ def test_bad_input_names_the_argument(model, landmarks):
         fit_pose_shape(x, model, tol=-1.0)
     with pytest.raises(ValueError, match="method"):
         fit_pose_shape(x, model, method="newton")
+
+
+def test_rotation_sd_is_the_laplace_posterior_of_the_pose(model, landmarks):
+    x = landmarks[0, "side"]
+    one = fit_pose_shape(x, model, n_shape=0)
+    two = fit_pose_shape(x, model, n_shape=0, landmark_sigma=2.0)
+    # pose only: the Hessian scales as 1 / sigma^2, so the SD is linear in the landmark SD
+    assert two.rotation_sd == pytest.approx(2.0 * one.rotation_sd, rel=1e-3)
+    full = fit_pose_shape(x, model)
+    assert full.rotation_sd > one.rotation_sd  # shape uncertainty widens the pose posterior
+    fewer = x.copy()
+    fewer[::2] = np.nan
+    assert fit_pose_shape(fewer, model).rotation_sd > full.rotation_sd
+    front = fit_pose_shape(landmarks[0, "frontal"], model)
+    assert front.rotation_sd < full.rotation_sd
