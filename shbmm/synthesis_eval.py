@@ -7,9 +7,10 @@
   24.55 before and 6.34 after (ratio 0.258) on CMU-PIE.
 * :func:`fit_accuracy`: pose, lighting and residual of fits against the truth, per pose and
   illumination.
-* :func:`shadow_agreement`: on side-lit images, the intersection over union of ``E_cast < 0`` with
-  the true cast-shadow mask, and whether Eq. 13 brings the de-lit image closer to the true albedo
-  than Eq. 9.
+* :func:`shadow_agreement`: on side-lit images, the intersection over union of the detected cast
+  shadows (:func:`shbmm.shadows.cast_shadow_mask`; ``E_cast < 0`` beside it) with the true
+  cast-shadow mask, and whether Eq. 13 brings the de-lit image closer to the true albedo than
+  Eq. 9.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from shbmm.relight import cast_error, delight, frame_of_fit, vertex_terms
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig
+from shbmm.shadows import cast_shadow_mask
 
 __all__ = [
     "PAPER_DELIGHT",
@@ -131,28 +133,52 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Rendering) -> dict:
-    """Compare the fit's cast-shadow error with the truth of a rendering.
+    """Compare the fit's cast-shadow detection with the truth of a rendering.
+
+    The detection is :func:`shbmm.shadows.cast_shadow_mask` (ray-cast prior from the fitted
+    light decomposition, checked by the expected shadow loss); the Sec. 4.1 error test
+    ``E_cast < 0`` (:func:`shbmm.relight.cast_error`) is kept as ``iou_ecast`` for comparison.
 
     Returns
     -------
     dict
-        ``iou`` of (E_cast < 0) with the true cast-shadow mask over the face pixels seen by the
-        fit; ``albedo_error_eq9`` and ``albedo_error_eq13``: relative RMS difference of the de-lit
-        image from the true albedo (after the best scale) on those pixels.
+        Over the face pixels seen by the fit: ``iou``, ``precision``, ``recall`` of the detected
+        mask against the true cast-shadow mask (``shadow_pixels`` of them); ``iou_visible``
+        against the pixels losing at least ``1 - settings.shadow_ratio`` of their light
+        (``visible_shadow_pixels``); ``iou_ecast``; ``undetectable_share``: share of the true
+        shadow pixels whose true loss is below 2 sensor-noise SDs (no photometric test can see
+        them; a diagnostic, the truth is unchanged); ``light_error_deg``: angle between the
+        fitted light direction and the true light (NaN unless exactly one light);
+        ``shadow_s``: seconds of the detection; ``albedo_error_eq9`` and ``albedo_error_eq13``:
+        relative RMS difference of the de-lit image from the true albedo (after the best scale).
     """
     fr = frame_of_fit(fit, model, np.shape(image))
     shading = fr.draw(vertex_terms(fit, model)["shading"], model.triangles)
     seen = np.isfinite(fr.draw(np.where(fit.visible, 0.0, np.nan), model.triangles))
     seen &= render.mask
     e_cast = np.nan_to_num(cast_error(np.asarray(image, float) - shading, fit, shading), nan=0) < 0
+    found = cast_shadow_mask(fit, model, image, frame=fr)
+    det = found.mask & seen
     g = render.geometry
     rows, cols = g.pixels[:, 0], g.pixels[:, 1]
     # share of each pixel's irradiance that its cast shadows take away
     direct = np.maximum(g.normals @ render.directions.T, 0.0) * render.intensities  # (p, k)
-    lost = (direct * render.shadow[:, rows, cols].T).sum(1) / (render.ambient + direct.sum(1))
+    taken = (direct * render.shadow[:, rows, cols].T).sum(1)
+    lost = taken / (render.ambient + direct.sum(1))
     truth = render.shadow.any(0)
     strong = np.zeros_like(truth)
     strong[rows, cols] = lost >= 1.0 - fit.settings.shadow_ratio
+    o = render.options
+    faint = np.zeros_like(truth)
+    lit = g.albedo * (render.ambient + direct.sum(1)) * o.gain
+    noise_sd = np.sqrt(o.read_noise**2 + o.shot_noise * lit) if o.noise else np.full_like(lit, 0.5)
+    faint[rows, cols] = g.albedo * taken * o.gain < 2.0 * noise_sd
+    t = truth & seen
+    if len(render.directions) == 1:
+        cos = np.clip(found.light.direction @ render.directions[0], -1.0, 1.0)
+        light_error = float(np.degrees(np.arccos(cos)))
+    else:
+        light_error = float("nan")
     albedo = np.zeros(render.mask.shape)
     albedo[rows, cols] = g.albedo
     errs = {}
@@ -162,9 +188,15 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
         x, y = d[ok], albedo[ok]
         c = (x @ y) / (x @ x)
         errs[f"albedo_error_{name}"] = float(np.linalg.norm(c * x - y) / np.linalg.norm(y))
-    return {"iou": _iou(e_cast & seen, truth & seen), "shadow_pixels": int((truth & seen).sum()),
-            "iou_visible": _iou(e_cast & seen, strong & seen),
-            "visible_shadow_pixels": int((strong & seen).sum()), **errs}  # fmt: skip
+    hit = int((det & t).sum())
+    return {"iou": _iou(det, t), "shadow_pixels": int(t.sum()),
+            "iou_visible": _iou(det, strong & seen),
+            "visible_shadow_pixels": int((strong & seen).sum()),
+            "precision": hit / det.sum() if det.any() else 1.0,
+            "recall": hit / t.sum() if t.any() else 1.0,
+            "iou_ecast": _iou(e_cast & seen, t),
+            "undetectable_share": float((faint & t).sum() / t.sum()) if t.any() else 0.0,
+            "light_error_deg": light_error, "shadow_s": found.seconds, **errs}  # fmt: skip
 
 
 def fit_accuracy(

@@ -1,0 +1,221 @@
+"""Cast-shadow detection from a fit: a geometric prior checked against photometric evidence.
+
+The fit's lighting ``ℓ`` (order 2) is explained as one directional light plus ambient
+(:func:`light_from_ell`). Rays from the fitted surface toward that light give the shadows the
+fitted shape would cast (the *prior*). The fitted light decomposition also says what each pixel
+would look like in full shadow: ``I ≈ λ_e · a`` (the ambient share), against ``S = b ℓ`` when lit,
+so the *expected loss* ``S − λ_e a`` is known per pixel. :func:`cast_shadow_mask` then marks
+
+* *seeds*: pixels within a few pixels of the prior whose expected loss is above the noise and
+  whose value falls well below ``S`` (``I < S − w·loss``);
+* pixels of the prior whose expected loss is below the noise (grazing light: no photometric test
+  can tell them) that are also darker than ``S − w·loss`` and connected to a seed.
+
+The fitted mesh is the mean shape plus the landmark-driven α, so its nose and eye-socket depth
+are off and the prior alone is a poor mask; the photometric test corrects it where the loss is
+measurable, the prior decides only where it is not.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from shbmm import sh
+from shbmm.fit import Fit
+from shbmm.mesh import vertex_normals
+from shbmm.model import SHBMM
+from shbmm.raster import cast_shadow
+from shbmm.relight import frame_of_fit, vertex_terms
+
+__all__ = ["CastShadows", "Light", "cast_shadow_mask", "light_from_ell"]
+
+
+@dataclass(frozen=True)
+class Light:
+    """One directional light plus ambient, the closest to an SH lighting on given normals.
+
+    Attributes
+    ----------
+    direction : (3,) ndarray
+        Unit vector toward the light, in the frame of the normals given.
+    intensity, ambient : float
+        Irradiance of the light on a surface facing it and the uniform ambient irradiance, in the
+        units of ``ℓ`` (the model's albedo gauge).
+    residual : float
+        RMS irradiance difference on the normals (units of ``ℓ``).
+    """
+
+    direction: np.ndarray
+    intensity: float
+    ambient: float
+    residual: float
+
+
+def _fibonacci(n: int) -> np.ndarray:
+    """(n, 3) near-uniform unit vectors on the sphere."""
+    i = np.arange(n) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / n)
+    azim = np.pi * (1.0 + 5.0**0.5) * i
+    return np.column_stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar),
+                            np.cos(polar)])  # fmt: skip
+
+
+def _solve(ell: np.ndarray, gram: np.ndarray, dirs: np.ndarray):
+    """Best ``(ambient, intensity)`` per candidate direction (closed form, 2×2 normal equations).
+
+    Returns (k,) arrays ambient, intensity and the squared residual (infinite where the light
+    would be negative).
+    """
+    amb = sh.ambient_ell(1.0, order=2)
+    lit = sh.directional_ell(dirs, order=2).reshape(-1, 9)
+    aa, al = amb @ gram @ amb, lit @ gram @ amb
+    ll = np.einsum("ki,ij,kj->k", lit, gram, lit)
+    ba, bl = amb @ gram @ ell, lit @ gram @ ell
+    det = aa * ll - al**2
+    a = (ll * ba - al * bl) / det
+    e = (aa * bl - al * ba) / det
+    res = ell @ gram @ ell - a * ba - e * bl
+    return a, e, np.where((e > 0) & (a >= 0), res, np.inf)
+
+
+def light_from_ell(ell: np.ndarray, normals: np.ndarray, *, n_directions: int = 4000) -> Light:
+    """Directional light + ambient whose order-2 irradiance best matches ``ell`` on ``normals``.
+
+    Least squares of the irradiance ``Y(n) (ℓ − a ℓ_amb − e ℓ_dir(d))`` over the normals: for each
+    candidate direction ``d`` the amounts ``a, e`` are linear (closed form), so the direction is
+    searched on a near-uniform grid of the sphere (``n_directions``) and refined on three finer
+    local 7×7 grids (steps 0.05, 0.015, 0.004 rad), all vectorised.
+
+    Parameters
+    ----------
+    ell : (9,) array_like
+        Order-2 lighting (``Fit.ell`` in the camera frame, or ``Fit.ell_model``).
+    normals : (m, 3) array_like
+        Unit normals of the lit surface in the same frame (e.g. the fit's visible vertices).
+    n_directions : int
+        Size of the coarse grid.
+
+    Returns
+    -------
+    Light
+    """
+    ell = np.asarray(ell, dtype=float)
+    if ell.shape != (9,):
+        raise ValueError(f"ell: expected an order-2 lighting of shape (9,), got {ell.shape}")
+    y = sh.sh_basis(np.asarray(normals, dtype=float), order=2)
+    gram = y.T @ y / len(y)
+    dirs = _fibonacci(n_directions)
+    a, e, res = _solve(ell, gram, dirs)
+    i = int(np.argmin(res))
+    d = dirs[i]
+    g = np.linspace(-3.0, 3.0, 7)
+    for step in (0.05, 0.015, 0.004):
+        helper = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        ex = np.cross(d, helper)
+        ex /= np.linalg.norm(ex)
+        ey = np.cross(d, ex)
+        cand = (d + step * (g[:, None, None] * ex + g[None, :, None] * ey)).reshape(-1, 3)
+        cand /= np.linalg.norm(cand, axis=1, keepdims=True)
+        a, e, res = _solve(ell, gram, cand)
+        i = int(np.argmin(res))
+        d = cand[i]
+    return Light(d, float(e[i]), float(a[i]), float(np.sqrt(max(res[i], 0.0))))
+
+
+@dataclass(frozen=True)
+class CastShadows:
+    """Result of :func:`cast_shadow_mask`; images are (H, W).
+
+    Attributes
+    ----------
+    mask : ndarray of bool
+        Detected cast shadows.
+    predicted : ndarray of bool
+        Shadows the fitted shape casts under ``light`` (the geometric prior).
+    detectable : ndarray of bool
+        Pixels whose expected loss if shadowed exceeds ``k_noise`` residual SDs.
+    loss : ndarray of float
+        Expected loss if shadowed, ``S − λ_e a`` (levels; NaN off the fitted face).
+    light : Light
+        Camera-frame light decomposition of ``fit.ell``.
+    seconds : float
+        Time taken.
+    """
+
+    mask: np.ndarray
+    predicted: np.ndarray
+    detectable: np.ndarray
+    loss: np.ndarray
+    light: Light
+    seconds: float = field(default=0.0)
+
+
+def _reconstruct(seeds: np.ndarray, allowed: np.ndarray) -> np.ndarray:
+    """Pixels of ``allowed`` 8-connected to a seed (morphological reconstruction), (H, W) bool."""
+    n, labels = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=8)
+    keep = np.zeros(n, dtype=bool)
+    keep[np.unique(labels[seeds & allowed])] = True
+    keep[0] = False
+    return keep[labels]
+
+
+def cast_shadow_mask(
+    fit: Fit,
+    model: SHBMM,
+    image: np.ndarray,
+    *,
+    frame=None,
+    depth: float = 0.7,
+    k_noise: float = 3.0,
+    radius: int = 2,
+) -> CastShadows:
+    """Cast shadows of a fitted image: ray-cast prior, checked by the expected shadow loss.
+
+    Parameters
+    ----------
+    fit : Fit
+    model : SHBMM
+    image : (H, W) array_like
+        The fitted image.
+    frame : shbmm.relight.Frame, optional
+        ``frame_of_fit(fit, model, image.shape)`` if already at hand.
+    depth : float
+        A pixel is dark enough for a shadow when ``I < S − depth · loss`` (0: any darkening,
+        1: down to the full-shadow level ``λ_e a``).
+    k_noise : float
+        Loss needed for the photometric test, in the fit's robust residual SDs
+        (``thresholds[0] / settings.shadow_k``).
+    radius : int
+        Seeds may lie this many pixels outside the prior (its geometric error).
+
+    Returns
+    -------
+    CastShadows
+    """
+    t0 = time.perf_counter()
+    img = np.asarray(image, dtype=float)
+    fr = frame if frame is not None else frame_of_fit(fit, model, img.shape)
+    tris = model.triangles
+    vcam = model.shape(fit.alpha).astype(float) @ np.asarray(fit.rotation, float).T
+    ncam = vertex_normals(vcam, tris)
+    light = light_from_ell(fit.ell, ncam[fit.visible])
+    terms = vertex_terms(fit, model)
+    shading = fr.draw(terms["shading"], tris)
+    loss = shading - fr.draw(terms["albedo"], tris) * light.ambient
+    points, normals = fr.draw(vcam, tris), fr.draw(ncam, tris)
+    on = np.isfinite(points).all(-1) & np.isfinite(normals).all(-1) & np.isfinite(loss)
+    predicted = np.zeros(img.shape, dtype=bool)
+    predicted[on] = cast_shadow(points[on], normals[on], vcam, tris, light.direction)[:, 0]
+    sd = fit.thresholds[0] / fit.settings.shadow_k
+    with np.errstate(invalid="ignore"):
+        detectable = on & (loss > k_noise * sd)
+        dark = on & (img < shading - depth * loss)
+    size = 2 * int(radius) + 1
+    zone = cv2.dilate(predicted.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    seeds = dark & detectable & zone
+    mask = _reconstruct(seeds, seeds | (predicted & dark & ~detectable))
+    return CastShadows(mask, predicted, detectable, loss, light, time.perf_counter() - t0)
