@@ -9,7 +9,9 @@ so the *expected loss* ``S − λ_e a`` is known per pixel. :func:`cast_shadow_m
 * *seeds*: pixels within a few pixels of the prior whose expected loss is above the noise and
   whose value falls well below ``S`` (``I < S − w·loss``);
 * pixels of the prior whose expected loss is below the noise (grazing light: no photometric test
-  can tell them) that are also darker than ``S − w·loss`` and connected to a seed.
+  can tell them) that are also darker than ``S − w·loss`` and connected to a seed;
+* the dark pixels of every connected piece of the prior in which fewer than ``faint_share`` of
+  the pixels are detectable: there the image cannot confirm or refute the prior, so it stands.
 
 The fitted mesh is the mean shape plus the landmark-driven α, so its nose and eye-socket depth
 are off and the prior alone is a poor mask; the photometric test corrects it where the loss is
@@ -172,6 +174,7 @@ def cast_shadow_mask(
     depth: float = 0.7,
     k_noise: float = 3.0,
     radius: int = 2,
+    faint_share: float = 0.2,
 ) -> CastShadows:
     """Cast shadows of a fitted image: ray-cast prior, checked by the expected shadow loss.
 
@@ -191,6 +194,9 @@ def cast_shadow_mask(
         (``thresholds[0] / settings.shadow_k``).
     radius : int
         Seeds may lie this many pixels outside the prior (its geometric error).
+    faint_share : float
+        A 4-connected piece of the prior with fewer detectable pixels than this share is kept
+        where dark, seeds or not.
 
     Returns
     -------
@@ -218,4 +224,10 @@ def cast_shadow_mask(
     zone = cv2.dilate(predicted.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
     seeds = dark & detectable & zone
     mask = _reconstruct(seeds, seeds | (predicted & dark & ~detectable))
+    n, pieces = cv2.connectedComponents(predicted.astype(np.uint8), connectivity=4)
+    faint = np.bincount(pieces[detectable], minlength=n) < faint_share * np.bincount(
+        pieces.ravel(), minlength=n
+    )
+    faint[0] = False
+    mask |= faint[pieces] & dark
     return CastShadows(mask, predicted, detectable, loss, light, time.perf_counter() - t0)
