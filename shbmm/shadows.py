@@ -8,8 +8,9 @@ so the *expected loss* ``S − λ_e a`` is known per pixel. :func:`cast_shadow_m
 
 * *seeds*: pixels within a few pixels of the prior whose expected loss is above the noise and
   whose value falls well below ``S`` (``I < S − w·loss``);
-* pixels of the prior whose expected loss is below the noise (grazing light: no photometric test
-  can tell them) that are also darker than ``S − w·loss`` and connected to a seed;
+* pixels connected to a seed through dark pixels that are either in the prior with an expected
+  loss below the noise (grazing light: no photometric test can tell them) or anywhere with a
+  clearly measurable loss (``k_grow`` SDs: the shadow runs on where the prior stops short);
 * the dark pixels of every connected piece of the prior in which fewer than ``faint_share`` of
   the pixels are detectable: there the image cannot confirm or refute the prior, so it stands.
 
@@ -173,7 +174,8 @@ def cast_shadow_mask(
     frame=None,
     depth: float = 0.7,
     k_noise: float = 3.0,
-    radius: int = 2,
+    radius: int = 1,
+    k_grow: float | None = 4.0,
     faint_share: float = 0.2,
 ) -> CastShadows:
     """Cast shadows of a fitted image: ray-cast prior, checked by the expected shadow loss.
@@ -194,6 +196,9 @@ def cast_shadow_mask(
         (``thresholds[0] / settings.shadow_k``).
     radius : int
         Seeds may lie this many pixels outside the prior (its geometric error).
+    k_grow : float or None
+        From the seeds the mask grows, without the prior, through dark pixels whose expected loss
+        exceeds ``k_grow`` SDs (None: no such growth).
     faint_share : float
         A 4-connected piece of the prior with fewer detectable pixels than this share is kept
         where dark, seeds or not.
@@ -223,7 +228,11 @@ def cast_shadow_mask(
     size = 2 * int(radius) + 1
     zone = cv2.dilate(predicted.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
     seeds = dark & detectable & zone
-    mask = _reconstruct(seeds, seeds | (predicted & dark & ~detectable))
+    allowed = seeds | (predicted & dark & ~detectable)
+    if k_grow is not None:
+        with np.errstate(invalid="ignore"):
+            allowed |= dark & (loss > k_grow * sd)
+    mask = _reconstruct(seeds, allowed)
     n, pieces = cv2.connectedComponents(predicted.astype(np.uint8), connectivity=4)
     faint = np.bincount(pieces[detectable], minlength=n) < faint_share * np.bincount(
         pieces.ravel(), minlength=n
