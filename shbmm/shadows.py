@@ -34,7 +34,7 @@ from shbmm.model import SHBMM
 from shbmm.raster import cast_shadow
 from shbmm.relight import frame_of_fit, vertex_terms
 
-__all__ = ["CastShadows", "Light", "cast_shadow_mask", "light_from_ell"]
+__all__ = ["CastShadows", "Light", "cast_shadow_mask", "classify_shadows", "light_from_ell"]
 
 
 @dataclass(frozen=True)
@@ -166,12 +166,63 @@ def _reconstruct(seeds: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     return keep[labels]
 
 
+def classify_shadows(
+    image: np.ndarray,
+    shading: np.ndarray,
+    loss: np.ndarray,
+    predicted: np.ndarray,
+    noise_sd: float,
+    *,
+    depth: float = 0.7,
+    k_noise: float = 3.0,
+    radius: int = 1,
+    k_grow: float | None = 4.0,
+    faint_share: float = 0.2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The decision of :func:`cast_shadow_mask` on images (all (H, W), NaN off the face).
+
+    Parameters
+    ----------
+    image, shading, loss : ndarray of float
+        Input ``I``, lit model ``S`` and expected loss if shadowed.
+    predicted : ndarray of bool
+        Geometric prior.
+    noise_sd : float
+        SD of what the model does not explain (levels).
+    depth, k_noise, radius, k_grow, faint_share
+        As for :func:`cast_shadow_mask`.
+
+    Returns
+    -------
+    mask, detectable : ndarray of bool
+    """
+    img = np.asarray(image, dtype=float)
+    predicted = np.asarray(predicted, dtype=bool)
+    on = np.isfinite(loss) & np.isfinite(shading)
+    with np.errstate(invalid="ignore"):
+        detectable = on & (loss > k_noise * noise_sd)
+        dark = on & (img < shading - depth * loss)
+        clear = on & (loss > (np.inf if k_grow is None else k_grow) * noise_sd)
+    size = 2 * int(radius) + 1
+    zone = cv2.dilate(predicted.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    seeds = dark & detectable & zone
+    mask = _reconstruct(seeds, seeds | (predicted & dark & ~detectable) | (dark & clear))
+    n, pieces = cv2.connectedComponents(predicted.astype(np.uint8), connectivity=4)
+    faint = np.bincount(pieces[detectable], minlength=n) < faint_share * np.bincount(
+        pieces.ravel(), minlength=n
+    )
+    faint[0] = False
+    return mask | (faint[pieces] & dark), detectable
+
+
 def cast_shadow_mask(
     fit: Fit,
     model: SHBMM,
     image: np.ndarray,
     *,
     frame=None,
+    light: Light | None = None,
+    shape: np.ndarray | None = None,
     depth: float = 0.7,
     k_noise: float = 3.0,
     radius: int = 1,
@@ -188,6 +239,12 @@ def cast_shadow_mask(
         The fitted image.
     frame : shbmm.relight.Frame, optional
         ``frame_of_fit(fit, model, image.shape)`` if already at hand.
+    light : Light, optional
+        Camera-frame light to cast the prior with; default :func:`light_from_ell` of ``fit.ell``
+        on the fitted shape's visible normals.
+    shape : (n, 3) array_like, optional
+        Model-frame vertices to cast the prior from (e.g. a better shape estimate); default
+        ``model.shape(fit.alpha)``. Drawn through ``frame``'s raster, in the fitted pose.
     depth : float
         A pixel is dark enough for a shadow when ``I < S − depth · loss`` (0: any darkening,
         1: down to the full-shadow level ``λ_e a``).
@@ -211,9 +268,11 @@ def cast_shadow_mask(
     img = np.asarray(image, dtype=float)
     fr = frame if frame is not None else frame_of_fit(fit, model, img.shape)
     tris = model.triangles
-    vcam = model.shape(fit.alpha).astype(float) @ np.asarray(fit.rotation, float).T
+    verts = model.shape(fit.alpha) if shape is None else shape
+    vcam = np.asarray(verts, dtype=float) @ np.asarray(fit.rotation, float).T
     ncam = vertex_normals(vcam, tris)
-    light = light_from_ell(fit.ell, ncam[fit.visible])
+    if light is None:
+        light = light_from_ell(fit.ell, ncam[fit.visible])
     terms = vertex_terms(fit, model)
     shading = fr.draw(terms["shading"], tris)
     loss = shading - fr.draw(terms["albedo"], tris) * light.ambient
@@ -221,22 +280,8 @@ def cast_shadow_mask(
     on = np.isfinite(points).all(-1) & np.isfinite(normals).all(-1) & np.isfinite(loss)
     predicted = np.zeros(img.shape, dtype=bool)
     predicted[on] = cast_shadow(points[on], normals[on], vcam, tris, light.direction)[:, 0]
-    sd = fit.thresholds[0] / fit.settings.shadow_k
-    with np.errstate(invalid="ignore"):
-        detectable = on & (loss > k_noise * sd)
-        dark = on & (img < shading - depth * loss)
-    size = 2 * int(radius) + 1
-    zone = cv2.dilate(predicted.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-    seeds = dark & detectable & zone
-    allowed = seeds | (predicted & dark & ~detectable)
-    if k_grow is not None:
-        with np.errstate(invalid="ignore"):
-            allowed |= dark & (loss > k_grow * sd)
-    mask = _reconstruct(seeds, allowed)
-    n, pieces = cv2.connectedComponents(predicted.astype(np.uint8), connectivity=4)
-    faint = np.bincount(pieces[detectable], minlength=n) < faint_share * np.bincount(
-        pieces.ravel(), minlength=n
-    )
-    faint[0] = False
-    mask |= faint[pieces] & dark
+    mask, detectable = classify_shadows(
+        img, shading, loss, predicted, fit.thresholds[0] / fit.settings.shadow_k, depth=depth,
+        k_noise=k_noise, radius=radius, k_grow=k_grow, faint_share=faint_share,
+    )  # fmt: skip
     return CastShadows(mask, predicted, detectable, loss, light, time.perf_counter() - t0)
