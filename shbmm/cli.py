@@ -288,8 +288,10 @@ def _cmd_shadow_report(args) -> int:
     print(f"cast shadows on side-lit images, {args.subjects} subjects: median per pose and flash\n")
     print(markdown_table(df.groupby(["pose", "flash"]).median()))
     better = (df["albedo_error_eq13"] < df["albedo_error_eq9"]).mean()
+    better_mask = (df["albedo_error_eq13_mask"] < df["albedo_error_eq9"]).mean()
     print(
-        f"\nEq. 13 closer to the true albedo than Eq. 9 in {better:.0%} of {len(df)} images; "
+        f"\nEq. 13 closer to the true albedo than Eq. 9 in {better:.0%} of {len(df)} images "
+        f"({better_mask:.0%} removing the detected mask); "
         f"median IoU {df['iou'].median():.3f} (all true shadow pixels), "
         f"{df['iou_visible'].median():.3f} (pixels losing >= 40 % of their light)"
     )

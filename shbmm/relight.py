@@ -132,6 +132,7 @@ def delight(
     cast_shadows: bool = True,
     image: np.ndarray | None = None,
     frame: Frame | None = None,
+    cast_mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """De-lit face: Eq. 13 (``cast_shadows=True``) or Eq. 9.
 
@@ -146,6 +147,10 @@ def delight(
         full pixel resolution.
     frame : Frame, optional
         Draw the per-vertex result into this frame (e.g. :func:`frontal_frame`).
+    cast_mask : (H, W) ndarray of bool, optional
+        With ``image`` (input frame) and ``cast_shadows``: the cast shadows to remove, e.g.
+        ``shbmm.shadows.cast_shadow_mask(...).mask``; ``E_cast = E`` there and 0 elsewhere,
+        instead of the threshold test of :func:`cast_error`.
 
     Returns
     -------
@@ -164,7 +169,12 @@ def delight(
         shading = fr.draw(terms["shading"], tris)
         albedo = fr.draw(terms["albedo"], tris)
         img = np.asarray(image, dtype=float)
-        num = img - cast_error(img - shading, fit, shading) if cast_shadows else img
+        if cast_shadows and cast_mask is not None:
+            num = np.where(np.asarray(cast_mask, dtype=bool), shading, img)
+        elif cast_shadows:
+            num = img - cast_error(img - shading, fit, shading)
+        else:
+            num = img
         return albedo * _ratio(num, shading, dark)
     samples = fit.samples
     num = samples - cast_error(fit.error, fit, terms["shading"]) if cast_shadows else samples

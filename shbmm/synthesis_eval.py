@@ -149,7 +149,8 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
         shadow pixels whose true loss is below 2 sensor-noise SDs (no photometric test can see
         them; a diagnostic, the truth is unchanged); ``light_error_deg``: angle between the
         fitted light direction and the true light (NaN unless exactly one light);
-        ``shadow_s``: seconds of the detection; ``albedo_error_eq9`` and ``albedo_error_eq13``:
+        ``shadow_s``: seconds of the detection; ``albedo_error_eq9``, ``albedo_error_eq13`` and
+        ``albedo_error_eq13_mask`` (Eq. 13 removing the detected mask rather than ``E_cast``):
         relative RMS difference of the de-lit image from the true albedo (after the best scale).
     """
     fr = frame_of_fit(fit, model, np.shape(image))
@@ -182,8 +183,9 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
     albedo = np.zeros(render.mask.shape)
     albedo[rows, cols] = g.albedo
     errs = {}
-    for name, cs in (("eq9", False), ("eq13", True)):
-        d = delight(fit, model, image=image, cast_shadows=cs)
+    for name, cs, cm in (("eq9", False, None), ("eq13", True, None),
+                         ("eq13_mask", True, found.mask)):  # fmt: skip
+        d = delight(fit, model, image=image, cast_shadows=cs, cast_mask=cm)
         ok = seen & np.isfinite(d)
         x, y = d[ok], albedo[ok]
         c = (x @ y) / (x @ x)

@@ -92,6 +92,9 @@ def test_detected_cast_shadows_overlap_the_truth(side_lit8):
 def test_eq13_still_beats_eq9_with_the_new_detector(side_lit8):
     better = [a["albedo_error_eq13"] < a["albedo_error_eq9"] for a in side_lit8.values()]
     assert np.mean(better) >= 0.75
+    # Eq. 13 removing the detected mask instead of E_cast: measured better than Eq. 9 in 8/8
+    masked = [a["albedo_error_eq13_mask"] < a["albedo_error_eq9"] for a in side_lit8.values()]
+    assert np.mean(masked) >= 0.75
 
 
 def test_detection_is_empty_without_cast_shadows(pie, default_model):
