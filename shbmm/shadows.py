@@ -6,8 +6,8 @@ fitted shape would cast (the *prior*). The fitted light decomposition also says 
 would look like in full shadow: ``I ≈ λ_e · a`` (the ambient share), against ``S = b ℓ`` when lit,
 so the *expected loss* ``S − λ_e a`` is known per pixel. :func:`cast_shadow_mask` then marks
 
-* *seeds*: pixels within a few pixels of the prior whose expected loss is above the noise and
-  whose value falls well below ``S`` (``I < S − w·loss``);
+* *seeds*: pixels within ``radius`` (1) pixel of the prior whose expected loss is above
+  ``k_noise`` (3) residual SDs and that are *dark*, ``I < S − depth·loss`` (depth 0.7);
 * pixels connected to a seed through dark pixels that are either in the prior with an expected
   loss below the noise (grazing light: no photometric test can tell them) or anywhere with a
   clearly measurable loss (``k_grow`` SDs: the shadow runs on where the prior stops short);
@@ -17,6 +17,11 @@ so the *expected loss* ``S − λ_e a`` is known per pixel. :func:`cast_shadow_m
 The fitted mesh is the mean shape plus the landmark-driven α, so its nose and eye-socket depth
 are off and the prior alone is a poor mask; the photometric test corrects it where the loss is
 measurable, the prior decides only where it is not.
+
+On the shadow report (PIE-like side flashes, subjects 0-2, frontal and side poses) this gives a
+median IoU of 0.58 against the true cast shadows, against 0.29 for ``E_cast`` alone; the light
+direction is 1-4° off. With the true shape in the fitted pose the same rule gives 0.63-0.64 and
+with the true shadow mask as the prior 0.80, so the fitted shape is what limits it.
 """
 
 from __future__ import annotations
