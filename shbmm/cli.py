@@ -161,6 +161,17 @@ def _fit_one(image_path, landmark_path, model, gamma):
     return img, lms, fit_image(img, lms, model)
 
 
+def _detect_shadows(fit, model, img):
+    """The fit's cast shadows (shbmm.shadows) when it has an order-2 lighting, else None."""
+    import numpy as np
+
+    from shbmm.shadows import cast_shadow_mask
+
+    if fit.pose is None or len(fit.ell) != 9 or not np.isfinite(fit.residual_rms):
+        return None
+    return cast_shadow_mask(fit, model, img)
+
+
 def _cmd_fit(args) -> int:
     import numpy as np
 
@@ -171,15 +182,35 @@ def _cmd_fit(args) -> int:
     model = _model(args)
     img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
     out = Path(args.out)
-    atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **fit.arrays()))
+    found = _detect_shadows(fit, model, img)
+    arrays = fit.arrays()
+    light = ""
+    if found is not None:
+        arrays |= {"cast_shadow_mask": found.mask, "light_direction": found.light.direction,
+                   "light_intensity": np.float64(found.light.intensity),
+                   "light_ambient": np.float64(found.light.ambient)}  # fmt: skip
+        az, el = found.light.azimuth_elevation
+        share = found.light.ambient / max(found.light.intensity, 1e-12)
+        light = (
+            f" light az {az:+.0f} el {el:+.0f}, ambient/light {share:.2f},"
+            f" {int(found.mask.sum())} shadow pixels;"
+        )
+        tint = np.repeat(img[..., None], 3, axis=2) * 0.8
+        tint[found.mask] = [40.0, 40.0, 255.0]  # BGR: cast shadows in red
+        write_png(out / "shadows.png", tint)
+    atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
     fit_overview(img, lms, fit, model, out / "overview.png")
-    write_png(out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img)))
+    mask = None if found is None else found.mask
+    write_png(
+        out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img, cast_mask=mask))
+    )
     y, p, r = fit.pose.angles if fit.pose else (np.nan,) * 3
     print(
         f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
         f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
         f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
-        f" wrote {out / 'fit.npz'}, overview.png, delit.png"
+        f"{light} wrote {out / 'fit.npz'}, overview.png, delit.png"
+        + (", shadows.png" if found is not None else "")
     )
     return 0
 
@@ -197,12 +228,18 @@ def _cmd_relight(args) -> int:
     img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
     out = Path(args.out)
     panels = {"input": img_s, "target": img_t}
+    found = _detect_shadows(fit_s, model, img_s)
+    mask = None if found is None else found.mask
     for cs, eq in ((False, "9"), (True, "13")):
-        d = 255.0 * np.nan_to_num(delight(fit_s, model, image=img_s, cast_shadows=cs))
+        d = 255.0 * np.nan_to_num(
+            delight(fit_s, model, image=img_s, cast_shadows=cs, cast_mask=mask)
+        )
         write_png(out / f"delit_eq{eq}.png", d)
         panels[f"de-lit (Eq. {eq})"] = d
     for cs, eq in ((False, "12"), (True, "14")):
-        rl = np.nan_to_num(relight(fit_s, fit_t, model, image=img_s, cast_shadows=cs))
+        rl = np.nan_to_num(
+            relight(fit_s, fit_t, model, image=img_s, cast_shadows=cs, cast_mask=mask)
+        )
         write_png(out / f"relit_eq{eq}.png", rl)
         panels[f"re-lit (Eq. {eq})"] = rl
     fr = frontal_frame(model)

@@ -81,6 +81,16 @@ def cast_error(error: np.ndarray, fit: Fit, shading: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(e), np.nan, np.where(e < -cut, e, 0.0))
 
 
+def _shadow_free(img, shading, fit, cast_shadows, cast_mask):
+    """``I − E_cast`` in the input frame: E_cast from ``cast_mask`` (E there, 0 elsewhere) when
+    given, else from the threshold test of :func:`cast_error`; ``I`` without ``cast_shadows``."""
+    if not cast_shadows:
+        return img
+    if cast_mask is not None:
+        return np.where(np.asarray(cast_mask, dtype=bool), shading, img)
+    return img - cast_error(img - shading, fit, shading)
+
+
 def _ratio(num: np.ndarray, den: np.ndarray, dark: float) -> np.ndarray:
     """``num / den`` where ``den`` is well lit, fading to 1 as ``den`` falls below ``dark``."""
     w = np.clip(den / dark, 0.0, 1.0) if dark > 0 else np.ones_like(den)
@@ -169,13 +179,9 @@ def delight(
         shading = fr.draw(terms["shading"], tris)
         albedo = fr.draw(terms["albedo"], tris)
         img = np.asarray(image, dtype=float)
-        if cast_shadows and cast_mask is not None:
-            num = np.where(np.asarray(cast_mask, dtype=bool), shading, img)
-        elif cast_shadows:
-            num = img - cast_error(img - shading, fit, shading)
-        else:
-            num = img
-        return albedo * _ratio(num, shading, dark)
+        return albedo * _ratio(
+            _shadow_free(img, shading, fit, cast_shadows, cast_mask), shading, dark
+        )
     samples = fit.samples
     num = samples - cast_error(fit.error, fit, terms["shading"]) if cast_shadows else samples
     out = terms["albedo"] * _ratio(num, terms["shading"], dark)
@@ -190,12 +196,14 @@ def relight(
     cast_shadows: bool = True,
     image: np.ndarray | None = None,
     frame: Frame | None = None,
+    cast_mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """Re-lit face: the input of ``fit`` under the lighting of ``target``, Eq. 14 or Eq. 12.
 
     Parameters are those of :func:`delight`; ``target`` is the fit of the target image (any
-    subject, any pose). With ``cast_shadows`` the input's cast shadows are removed and the
-    target's added (through the vertex correspondence; hidden target vertices add none).
+    subject, any pose). With ``cast_shadows`` the input's cast shadows are removed (``cast_mask``
+    as in :func:`delight`) and the target's ``E_cast`` added (through the vertex
+    correspondence; hidden target vertices add none).
 
     Returns
     -------
@@ -217,7 +225,7 @@ def relight(
         tris = model.triangles
         shading, new_px = fr.draw(terms["shading"], tris), fr.draw(new, tris)
         img = np.asarray(image, dtype=float)
-        num = img - cast_error(img - shading, fit, shading) if cast_shadows else img
+        num = _shadow_free(img, shading, fit, cast_shadows, cast_mask)
         add = fr.draw(np.broadcast_to(e_t, new.shape), tris) if cast_shadows else 0.0
         return new_px * _ratio(num, shading, dark) + add
     samples = fit.samples

@@ -62,6 +62,13 @@ class Light:
     ambient: float
     residual: float
 
+    @property
+    def azimuth_elevation(self) -> tuple[float, float]:
+        """Degrees, as :func:`shbmm.scene.rigs.light_direction` takes them (camera frame:
+        positive azimuth toward the image left, positive elevation up)."""
+        x, y, z = np.asarray(self.direction, dtype=float)
+        return float(np.degrees(np.arctan2(-x, z))), float(np.degrees(np.arcsin(np.clip(y, -1, 1))))
+
 
 def _fibonacci(n: int) -> np.ndarray:
     """(n, 3) near-uniform unit vectors on the sphere."""

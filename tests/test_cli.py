@@ -48,7 +48,16 @@ def test_fit_and_relight_commands(tmp_path, default_model, capsys):
         ):
             assert k in z.files, k
         assert bool(z["converged"]) and z["ell"].shape == (9,)
-    assert (tmp_path / "fit" / "overview.png").is_file()
+        # the fitted light is the rig's f05 flash (camera frame = room frame when frontal)
+        from shbmm.scene.rigs import get_rig
+
+        d = get_rig("pie").lights("frontal", "f05")[0][0]
+        assert np.degrees(np.arccos(np.clip(z["light_direction"] @ d, -1, 1))) < 4.0
+        assert z["cast_shadow_mask"].shape == (128, 128) and z["cast_shadow_mask"].dtype == bool
+        assert 0 < z["rotation_sd"] < 2.0
+    assert "light az" in capsys.readouterr().out
+    for name in ("overview", "shadows", "delit"):
+        assert (tmp_path / "fit" / f"{name}.png").is_file(), name
     target = str(data / "s003" / "pie_s003_frontal_f08.png")
     assert (
         main(
