@@ -87,7 +87,10 @@ def _shadow_free(img, shading, fit, cast_shadows, cast_mask):
     if not cast_shadows:
         return img
     if cast_mask is not None:
-        return np.where(np.asarray(cast_mask, dtype=bool), shading, img)
+        mask = np.asarray(cast_mask, dtype=bool)
+        if mask.shape != img.shape:
+            raise ValueError(f"cast_mask: expected the image's shape {img.shape}, got {mask.shape}")
+        return np.where(mask, shading, img)
     return img - cast_error(img - shading, fit, shading)
 
 

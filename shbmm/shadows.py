@@ -121,7 +121,12 @@ def light_from_ell(ell: np.ndarray, normals: np.ndarray, *, n_directions: int = 
     ell = np.asarray(ell, dtype=float)
     if ell.shape != (9,):
         raise ValueError(f"ell: expected an order-2 lighting of shape (9,), got {ell.shape}")
-    y = sh.sh_basis(np.asarray(normals, dtype=float), order=2)
+    normals = np.asarray(normals, dtype=float)
+    if normals.ndim != 2 or normals.shape[1] != 3 or len(normals) < 9:
+        raise ValueError(f"normals: expected (m, 3) unit normals with m >= 9, got {normals.shape}")
+    if not (np.isfinite(ell).all() and np.isfinite(normals).all()):
+        raise ValueError("ell, normals: expected finite values")
+    y = sh.sh_basis(normals, order=2)
     gram = y.T @ y / len(y)
     dirs = _fibonacci(n_directions)
     a, e, res = _solve(ell, gram, dirs)
@@ -278,6 +283,10 @@ def cast_shadow_mask(
     """
     t0 = time.perf_counter()
     img = np.asarray(image, dtype=float)
+    if img.ndim != 2:
+        raise ValueError(f"image: expected a 2-D grey image, got shape {img.shape}")
+    if len(fit.ell) != 9 or fit.pose is None:
+        raise ValueError("fit: expected a fit with a pose and an order-2 lighting (9 terms)")
     fr = frame if frame is not None else frame_of_fit(fit, model, img.shape)
     tris = model.triangles
     verts = model.shape(fit.alpha) if shape is None else shape

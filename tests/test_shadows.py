@@ -41,6 +41,30 @@ def test_light_from_ell_recovers_an_exact_directional_light(az, el):
 def test_light_from_ell_rejects_a_lighting_of_the_wrong_order():
     with pytest.raises(ValueError, match="order-2"):
         light_from_ell(np.zeros(4), _hemisphere())
+    with pytest.raises(ValueError, match="normals"):
+        light_from_ell(np.ones(9), np.ones((5, 3)))
+    with pytest.raises(ValueError, match="finite"):
+        light_from_ell(np.full(9, np.nan), _hemisphere())
+
+
+def test_azimuth_elevation_inverts_the_rig_convention():
+    from shbmm.scene.rigs import light_direction
+    from shbmm.shadows import Light
+
+    for az, el in [(0, 0), (60, 10), (-75, -20), (135, 30)]:
+        light = Light(light_direction(az, el), 1.0, 0.0, 0.0)
+        assert light.azimuth_elevation == pytest.approx((az, el), abs=1e-9)
+
+
+def test_bad_inputs_to_the_detector_and_the_mask_name_the_argument(pie, default_model):
+    from shbmm.relight import delight
+
+    r = render_rig(make_face(8), pie, "frontal", "f04")
+    f = fit_image(r.image, r.landmarks, default_model)
+    with pytest.raises(ValueError, match="image"):
+        cast_shadow_mask(f, default_model, r.image[None])
+    with pytest.raises(ValueError, match="cast_mask"):
+        delight(f, default_model, image=r.image, cast_mask=np.zeros((4, 4), bool))
 
 
 @pytest.fixture(scope="module")
