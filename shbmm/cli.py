@@ -306,35 +306,25 @@ def _cmd_fit_report(args) -> int:
 
 
 def _cmd_shadow_report(args) -> int:
-    import pandas as pd
-
-    from shbmm.fit import fit_image
     from shbmm.report import markdown_table
-    from shbmm.scene.faces import make_face
-    from shbmm.scene.render import render_rig
-    from shbmm.scene.rigs import get_rig
-    from shbmm.synthesis_eval import shadow_agreement
+    from shbmm.synthesis_eval import shadow_report
 
     model = _model(args)
-    rig = get_rig("pie")
-    rows = []
-    for s in range(args.subjects):
-        face = make_face(s, resolution=model.resolution)
-        for pose in ("frontal", "side"):
-            for ill in ("f04", "f05", "f11", "f12"):
-                r = render_rig(face, rig, pose, ill)
-                f = fit_image(r.image, r.landmarks, model)
-                rows.append({"pose": pose, "flash": ill, **shadow_agreement(f, model, r.image, r)})
-    df = pd.DataFrame(rows)
-    print(f"cast shadows on side-lit images, {args.subjects} subjects: median per pose and flash\n")
-    print(markdown_table(df.groupby(["pose", "flash"]).median()))
+    df = shadow_report(model, range(args.subjects), rig=args.rig)
+    print(
+        f"cast shadows on side-lit images ({args.rig}), {args.subjects} subjects: "
+        "median per pose and light\n"
+    )
+    cols = [c for c in df.columns if c not in ("subject", "light", "pose", "group")]
+    print(markdown_table(df.groupby(["pose", "group"], sort=False)[cols].median()))
     better = (df["albedo_error_eq13"] < df["albedo_error_eq9"]).mean()
     better_mask = (df["albedo_error_eq13_mask"] < df["albedo_error_eq9"]).mean()
     print(
         f"\nEq. 13 closer to the true albedo than Eq. 9 in {better:.0%} of {len(df)} images "
         f"({better_mask:.0%} removing the detected mask); "
         f"median IoU {df['iou'].median():.3f} (all true shadow pixels), "
-        f"{df['iou_visible'].median():.3f} (pixels losing >= 40 % of their light)"
+        f"{df['iou_visible'].median():.3f} (pixels losing >= 40 % of their light); "
+        f"E_cast alone {df['iou_ecast'].median():.3f}"
     )
     return 0
 
@@ -462,6 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sr = sub.add_parser("shadow-report", help="cast-shadow detection (E_cast) against the truth")
     sr.add_argument("--subjects", type=int, default=3)
+    sr.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
     sr.add_argument("--model")
     sr.set_defaults(func=_cmd_shadow_report)
 

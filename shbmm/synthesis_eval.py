@@ -32,11 +32,20 @@ from shbmm.shadows import cast_shadow_mask
 
 __all__ = [
     "PAPER_DELIGHT",
+    "SHADOW_CASES",
     "delighting_variance",
     "fit_accuracy",
     "shadow_agreement",
+    "shadow_report",
     "subject_lightings",
 ]
+
+#: Side-lit cases of :func:`shadow_report` per rig: poses and the lights (PIE flashes at ±45° and
+#: ±60°; Yale-B every light of subsets 3 and 4, 20-77° off the camera axis).
+SHADOW_CASES = {
+    "pie": (("frontal", "side"), ("f04", "f05", "f11", "f12")),
+    "yaleb": (("frontal",), "subsets 3 and 4"),
+}
 
 #: Sec. 5.1 of the paper: per-pixel variation before / after de-lighting, intensity levels.
 PAPER_DELIGHT = {"original": 24.55, "delit": 6.34, "ratio": 6.34 / 24.55}
@@ -199,6 +208,34 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
             "iou_ecast": _iou(e_cast & seen, t),
             "undetectable_share": float((faint & t).sum() / t.sum()) if t.any() else 0.0,
             "light_error_deg": light_error, "shadow_s": found.seconds, **errs}  # fmt: skip
+
+
+def shadow_report(model: SHBMM, subjects=(0, 1, 2), *, rig: str = "pie") -> pd.DataFrame:
+    """:func:`shadow_agreement` over the side-lit cases of a rig (:data:`SHADOW_CASES`).
+
+    Images are rendered with the default options (cast shadows, noise, 8 bit), their noise
+    seeded from their names. Returns one row per image: ``subject, pose, light, group`` (the
+    flash for PIE, the subset for Yale-B) and the columns of :func:`shadow_agreement`.
+    """
+    if rig not in SHADOW_CASES:
+        raise ValueError(f"rig: expected one of {sorted(SHADOW_CASES)}, got {rig!r}")
+    r_ = get_rig(rig)
+    poses, lights = SHADOW_CASES[rig]
+    if rig == "yaleb":
+        lights = [n for n, i in r_.illuminations.items() if i.subset in (3, 4)]
+    rows = []
+    for s in subjects:
+        face = make_face(int(s), resolution=model.resolution)
+        for pose in poses:
+            geom = prepare(face, rig_camera(r_, pose))
+            for ill in lights:
+                r = render_rig(face, r_, pose, ill, geometry=geom,
+                               seed=image_seed(int(s), pose, ill))  # fmt: skip
+                f = fit_image(r.image, r.landmarks, model)
+                group = ill if rig == "pie" else f"subset {r_.illuminations[ill].subset}"
+                rows.append({"subject": int(s), "pose": pose, "light": ill, "group": group,
+                             **shadow_agreement(f, model, r.image, r)})  # fmt: skip
+    return pd.DataFrame(rows)
 
 
 def fit_accuracy(

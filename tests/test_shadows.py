@@ -129,3 +129,19 @@ def test_detection_is_empty_without_cast_shadows(pie, default_model):
     assert found.predicted.any()  # the fitted shape would cast some
     # but the image shows none: measured 18 of 195 predicted pixels kept
     assert found.mask.sum() < 0.2 * found.predicted.sum()
+
+
+def test_shadow_report_names_a_bad_rig(default_model):
+    from shbmm.synthesis_eval import shadow_report
+
+    with pytest.raises(ValueError, match="rig"):
+        shadow_report(default_model, [0], rig="multipie")
+
+
+def test_shadow_report_command_prints_the_medians(default_model, tmp_path, capsys):
+    from shbmm.cli import main
+
+    path = default_model.save(tmp_path / "m.npz")
+    assert main(["shadow-report", "--subjects", "1", "--model", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "median IoU" in out and "| side | f04 |" in out and "8 images" in out
