@@ -450,7 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
     fr.add_argument("--model")
     fr.set_defaults(func=_cmd_fit_report)
 
-    sr = sub.add_parser("shadow-report", help="cast-shadow detection (E_cast) against the truth")
+    sr = sub.add_parser(
+        "shadow-report", help="cast-shadow detection against the truth (IoU, Eq. 13 vs Eq. 9)"
+    )
     sr.add_argument("--subjects", type=int, default=3)
     sr.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
     sr.add_argument("--model")

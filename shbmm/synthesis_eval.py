@@ -40,11 +40,11 @@ __all__ = [
     "subject_lightings",
 ]
 
-#: Side-lit cases of :func:`shadow_report` per rig: poses and the lights (PIE flashes at ±45° and
-#: ±60°; Yale-B every light of subsets 3 and 4, 20-77° off the camera axis).
+#: Side-lit cases of :func:`shadow_report` per rig: poses, and lights by name or by Yale subset
+#: (PIE flashes at ±45° and ±60°; Yale-B every light of subsets 3 and 4, 20-77° off axis).
 SHADOW_CASES = {
-    "pie": (("frontal", "side"), ("f04", "f05", "f11", "f12")),
-    "yaleb": (("frontal",), "subsets 3 and 4"),
+    "pie": {"poses": ("frontal", "side"), "lights": ("f04", "f05", "f11", "f12")},
+    "yaleb": {"poses": ("frontal",), "subsets": (3, 4)},
 }
 
 #: Sec. 5.1 of the paper: per-pixel variation before / after de-lighting, intensity levels.
@@ -219,20 +219,20 @@ def shadow_report(model: SHBMM, subjects=(0, 1, 2), *, rig: str = "pie") -> pd.D
     """
     if rig not in SHADOW_CASES:
         raise ValueError(f"rig: expected one of {sorted(SHADOW_CASES)}, got {rig!r}")
-    r_ = get_rig(rig)
-    poses, lights = SHADOW_CASES[rig]
-    if rig == "yaleb":
-        lights = [n for n, i in r_.illuminations.items() if i.subset in (3, 4)]
+    r_, case = get_rig(rig), SHADOW_CASES[rig]
+    lights = case.get("lights") or [
+        n for n, i in r_.illuminations.items() if i.subset in case["subsets"]
+    ]
     rows = []
     for s in subjects:
         face = make_face(int(s), resolution=model.resolution)
-        for pose in poses:
+        for pose in case["poses"]:
             geom = prepare(face, rig_camera(r_, pose))
             for ill in lights:
                 r = render_rig(face, r_, pose, ill, geometry=geom,
                                seed=image_seed(int(s), pose, ill))  # fmt: skip
                 f = fit_image(r.image, r.landmarks, model)
-                group = ill if rig == "pie" else f"subset {r_.illuminations[ill].subset}"
+                group = ill if "lights" in case else f"subset {r_.illuminations[ill].subset}"
                 rows.append({"subject": int(s), "pose": pose, "light": ill, "group": group,
                              **shadow_agreement(f, model, r.image, r)})  # fmt: skip
     return pd.DataFrame(rows)
