@@ -54,7 +54,7 @@ def test_ideal_fits_converge_with_small_residual(ideal_fits):
     res = np.array([f.residual_rms for _, f in ideal_fits.values()])
     assert all(f.converged for _, f in ideal_fits.values())
     # The clamped cosine is outside the order-2 model: at the TRUE albedo, normals and order-2
-    # lighting the image is still off by 3.5-4.3 levels; the fit absorbs part of that in beta.
+    # lighting the image is still off by 2.4-4.3 levels; the fit absorbs part of that in beta.
     assert np.median(res) < 2.6 and res.max() < 3.5  # levels; README gives the measured spread
     assert min(f.used_share for _, f in ideal_fits.values()) > 0.85
 
