@@ -98,42 +98,53 @@ def gemm_rate(n: int = 10000, k: int = 99, dtype=np.float32, repeats: int = 7) -
     return 2 * n * k * k / median_time(lambda: a.T @ a, repeats)
 
 
-def bench_fit(repeats: int = 7, model=None) -> dict:
+def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
     """Time :func:`shbmm.fit.fit_image` at the default model, by stage, with its FLOPs.
+
+    ``threads`` limits the BLAS threads (1, as each worker of ``shbmm run`` has; None leaves
+    the library's default), for the fits and the matmul rate alike.
 
     Returns
     -------
     dict
         Per case (``frontal``, ``profile``): median total and per-stage seconds, samples,
-        iterations, the solve's GFLOP and the share of the machine's matmul rate it reaches.
+        iterations, the solve's GFLOP and the share of the machine's matmul rate it reaches, and
+        the seconds of the cast-shadow detection that ``shbmm fit`` runs after the fit
+        (``shadows_s``, not part of the total).
     """
+    from threadpoolctl import threadpool_limits
+
     from shbmm.fit import fit_image
     from shbmm.model import cached_model
     from shbmm.scene.faces import make_face
     from shbmm.scene.render import render_rig
     from shbmm.scene.rigs import get_rig
+    from shbmm.shadows import cast_shadow_mask
 
     model = model or cached_model()
     rig = get_rig("pie")
-    rate = gemm_rate()
-    out: dict[str, object] = {"machine": machine(), "gemm_gflops": rate / 1e9}
-    for pose, ill in [("frontal", "f05"), ("profile", "f05")]:
-        r = render_rig(make_face(0), rig, pose, ill)
-        fits = []
+    with threadpool_limits(threads):
+        rate = gemm_rate()
+        out: dict[str, object] = {"machine": machine(), "gemm_gflops": rate / 1e9}
+        for pose, ill in [("frontal", "f05"), ("profile", "f05")]:
+            r = render_rig(make_face(0), rig, pose, ill)
+            fits = []
 
-        def run(r=r, fits=fits):
-            fits.append(fit_image(r.image, r.landmarks, model))
+            def run(r=r, fits=fits):
+                fits.append(fit_image(r.image, r.landmarks, model))
 
-        total = median_time(run, repeats)
-        f = fits[-1]
-        stages = {k: float(np.median([x.timings[k] for x in fits])) for k in f.timings}
-        flops = solve_flops(int(f.visible.sum()), len(f.ell), len(f.beta), f.iterations)
-        out[pose] = {
-            "total_s": total,
-            **{f"{k}_s": v for k, v in stages.items()},
-            "samples": int(f.visible.sum()),
-            "iterations": f.iterations,
-            "solve_gflop": flops / 1e9,
-            "solve_share_of_gemm_rate": flops / stages["solve"] / rate,
-        }
+            total = median_time(run, repeats)
+            f = fits[-1]
+            stages = {k: float(np.median([x.timings[k] for x in fits])) for k in f.timings}
+            flops = solve_flops(int(f.visible.sum()), len(f.ell), len(f.beta), f.iterations)
+            shadows = median_time(lambda f=f, r=r: cast_shadow_mask(f, model, r.image), repeats)
+            out[pose] = {
+                "total_s": total,
+                **{f"{k}_s": v for k, v in stages.items()},
+                "shadows_s": shadows,
+                "samples": int(f.visible.sum()),
+                "iterations": f.iterations,
+                "solve_gflop": flops / 1e9,
+                "solve_share_of_gemm_rate": flops / stages["solve"] / rate,
+            }
     return out
