@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from shbmm.cli import main
 from shbmm.figures import scene_figure
@@ -95,3 +96,19 @@ def test_fit_and_relight_commands(tmp_path, default_model, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "none.csv: landmark file not found" in err[0]
+
+
+def test_bench_fit_reports_stages_and_flops(default_model):
+    from shbmm.bench import bench_fit, solve_flops
+
+    res = bench_fit(1, model=default_model)
+    assert res["gemm_gflops"] > 0 and "cores" in res["machine"]
+    for case in ("frontal", "profile"):
+        row = res[case]
+        assert row["total_s"] >= row["solve_s"] > 0 and row["shadows_s"] > 0
+        assert row["samples"] > 1000 and 1 <= row["iterations"] <= 30
+        expected = solve_flops(
+            row["samples"], 9, default_model.shb_basis.shape[1], row["iterations"]
+        )
+        assert row["solve_gflop"] == pytest.approx(expected / 1e9)
+        assert 0 < row["solve_share_of_gemm_rate"] < 1.5
