@@ -80,9 +80,10 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_figure(args) -> int:
-    from shbmm.figures import scene_figure
+    from shbmm.figures import scene_figure, shadow_figure
 
-    path = scene_figure(Path(args.out))
+    out = Path(args.out or f"reports/{args.name}.png")
+    path = scene_figure(out) if args.name == "scene" else shadow_figure(out, _model(args))
     print(f"wrote {path}")
     return 0
 
@@ -389,8 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=_cmd_model)
 
     f = sub.add_parser("figure", help="regenerate a figure")
-    f.add_argument("name", choices=["scene"])
-    f.add_argument("--out", default="reports/scene.png")
+    f.add_argument("name", choices=["scene", "shadows"])
+    f.add_argument("--out", help="default reports/NAME.png")
+    f.add_argument("--model", help="model file (shadows); default: the cached default model")
     f.set_defaults(func=_cmd_figure)
 
     st = sub.add_parser("stats", help="how synthetic identities differ (anthropometry, PCA)")

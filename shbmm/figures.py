@@ -1,5 +1,5 @@
 """Figures (matplotlib, Agg backend): the synthetic scene overview, fit overviews (the paper's
-Figure 1) and de-lighting / re-lighting rows (Figures 3-5)."""
+Figure 1), de-lighting / re-lighting rows (Figures 3-5) and cast-shadow detection rows."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ from shbmm.data.synthetic import render_subject, subject_name
 from shbmm.io import atomic_write
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["fit_overview", "relight_figure", "save_figure", "scene_figure"]
+__all__ = ["fit_overview", "relight_figure", "save_figure", "scene_figure", "shadow_figure"]
 
 #: Lights of the overview: frontal, 60° to each side, and grazing (90°) from the side.
 SCENE_LIGHTS = ("f08", "f04", "f12", "f02")
@@ -136,4 +136,76 @@ def relight_figure(panels: dict[str, np.ndarray], path, *, title: str = "") -> P
         _show(ax, img, name, vmin=0, vmax=255)
     fig.suptitle(title, fontsize=8)
     fig.tight_layout()
+    return save_figure(fig, path)
+
+
+#: Cases of :func:`shadow_figure`: (rig, subject, pose, light).
+SHADOW_FIGURE_CASES = (
+    ("pie", 0, "frontal", "f04"),
+    ("pie", 1, "frontal", "f12"),
+    ("pie", 2, "side", "f12"),
+    ("yaleb", 0, "frontal", "A-070E+45"),
+)
+
+
+def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) -> Path:
+    """Cast shadows found on fitted images, one row per case.
+
+    Columns: the input; the error image E = I − b ℓ; the paper's threshold E_cast; the detected
+    cast shadows (:func:`shbmm.shadows.cast_shadow_mask`) in red over the input, with the ray-cast
+    prior's outline; the true cast-shadow mask; the de-lit image by Eq. 9 and by Eq. 13 with the
+    detected shadows removed; the true albedo. Each row's title gives the IoU of both masks.
+    """
+    from shbmm.data.synthetic import image_seed
+    from shbmm.fit import fit_image
+    from shbmm.relight import cast_error, delight, frame_of_fit, vertex_terms
+    from shbmm.scene.faces import make_face
+    from shbmm.scene.render import render_rig
+    from shbmm.shadows import cast_shadow_mask
+    from shbmm.synthesis_eval import shadow_agreement
+
+    cols = ("input", "E = I - bl", "E_cast (threshold)", "detected (red)", "true cast shadows",
+            "de-lit, Eq. 9", "de-lit, Eq. 13", "true albedo")  # fmt: skip
+    fig, axes = plt.subplots(len(cases), len(cols), figsize=(1.5 * len(cols), 1.75 * len(cases)))
+    axes = np.atleast_2d(axes)
+    for i, (rig_name, s, pose, light) in enumerate(cases):
+        rig = get_rig(rig_name)
+        r = render_rig(make_face(s, resolution=model.resolution), rig, pose, light,
+                       seed=image_seed(s, pose, light))  # fmt: skip
+        f = fit_image(r.image, r.landmarks, model)
+        fr = frame_of_fit(f, model, r.image.shape)
+        shading = fr.draw(vertex_terms(f, model)["shading"], model.triangles)
+        err = r.image - shading
+        e_cast = np.nan_to_num(cast_error(err, f, shading), nan=0.0) < 0
+        found = cast_shadow_mask(f, model, r.image, frame=fr)
+        truth = r.shadow.any(0)
+        tint = np.repeat(np.clip(r.image, 0, 255)[..., None] / 255.0, 3, axis=2) * 0.85
+        tint[found.mask] = (1.0, 0.15, 0.15)
+        albedo = np.full(r.image.shape, np.nan)
+        g = r.geometry
+        albedo[g.pixels[:, 0], g.pixels[:, 1]] = g.albedo
+        d9 = delight(f, model, image=r.image, cast_shadows=False)
+        d13 = delight(f, model, image=r.image, cast_mask=found.mask)
+        top = np.nanpercentile(
+            np.concatenate([d9[np.isfinite(d9)], albedo[np.isfinite(albedo)]]), 99.5
+        )
+        lim = max(float(np.nanpercentile(np.abs(err), 99)), 1.0)
+        score = shadow_agreement(f, model, r.image, r)  # the numbers of shbmm shadow-report
+        panels = [(r.image, dict(vmin=0, vmax=255)),
+                  (err, dict(cmap="RdBu_r", vmin=-lim, vmax=lim)),
+                  (e_cast, dict(vmin=0, vmax=1)), (tint, {}), (truth, dict(vmin=0, vmax=1)),
+                  (d9, dict(vmin=0, vmax=top)), (d13, dict(vmin=0, vmax=top)),
+                  (albedo, dict(vmin=0, vmax=top))]  # fmt: skip
+        for j, (img, kw) in enumerate(panels):
+            _show(axes[i, j], img, cols[j] if i == 0 else "", **kw)
+        axes[i, 3].contour(found.predicted, levels=[0.5], colors="yellow", linewidths=0.4)
+        axes[i, 0].set_title(f"{rig_name} s{s:03d} {pose} {light}", fontsize=6)
+        axes[i, 3].set_title(
+            (cols[3] + "\n" if i == 0 else "")
+            + f"IoU {score['iou']:.2f}, E_cast {score['iou_ecast']:.2f}",
+            fontsize=6,
+        )
+    fig.suptitle("cast shadows of fitted images (yellow: ray-cast prior); regenerate with "
+                 "`shbmm figure shadows`", fontsize=8)  # fmt: skip
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
     return save_figure(fig, path)

@@ -112,3 +112,11 @@ def test_bench_fit_reports_stages_and_flops(default_model):
         )
         assert row["solve_gflop"] == pytest.approx(expected / 1e9)
         assert 0 < row["solve_share_of_gemm_rate"] < 1.5
+
+
+def test_shadow_figure_is_written(tmp_path, default_model):
+    from shbmm.figures import shadow_figure
+
+    p = shadow_figure(tmp_path / "shadows.png", default_model, cases=[("pie", 8, "frontal", "f04")])
+    img = read_png(p)
+    assert img.shape[1] > 800 and np.ptp(img) > 100
