@@ -19,9 +19,10 @@ are off and the prior alone is a poor mask; the photometric test corrects it whe
 measurable, the prior decides only where it is not.
 
 On the shadow report (PIE-like side flashes, subjects 0-2, frontal and side poses) this gives a
-median IoU of 0.58 against the true cast shadows, against 0.29 for ``E_cast`` alone; the light
-direction is 1-4° off. With the true shape in the fitted pose the same rule gives 0.63-0.64 and
-with the true shadow mask as the prior 0.80, so the fitted shape is what limits it.
+median IoU of 0.56 against the true cast shadows (0.59 over 12 subjects), against 0.31 (0.45)
+for ``E_cast`` alone; the light direction is 1-4° off. With the true shape in the fitted pose
+the same rule gives 0.63-0.64 and with the true shadow mask as the prior 0.80, so the fitted
+shape is what limits it.
 """
 
 from __future__ import annotations
