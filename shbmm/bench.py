@@ -101,8 +101,15 @@ def gemm_rate(n: int = 10000, k: int = 99, dtype=np.float32, repeats: int = 7) -
 def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
     """Time :func:`shbmm.fit.fit_image` at the default model, by stage, with its FLOPs.
 
-    ``threads`` limits the BLAS threads (1, as each worker of ``shbmm run`` has; None leaves
-    the library's default), for the fits and the matmul rate alike.
+    Parameters
+    ----------
+    repeats : int
+        Fits per case; medians are reported.
+    model : SHBMM, optional
+        Default: the cached default model.
+    threads : int or None
+        BLAS threads for the fits and the matmul rate alike (1, as each worker of ``shbmm run``
+        has; None leaves the library's default).
 
     Returns
     -------

@@ -442,8 +442,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
     fr.add_argument("--subjects", type=int, default=3)
-    fr.add_argument("--effects", action="store_true", help="render with shadows and noise")
-    fr.add_argument(
+    kind = fr.add_mutually_exclusive_group()
+    kind.add_argument("--effects", action="store_true", help="render with shadows and noise")
+    kind.add_argument(
         "--band-limited",
         action="store_true",
         help="ideal render shaded with the lights' order-2 SH irradiance (no terminator)",

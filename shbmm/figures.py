@@ -151,6 +151,19 @@ SHADOW_FIGURE_CASES = (
 def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) -> Path:
     """Cast shadows found on fitted images, one row per case.
 
+    Parameters
+    ----------
+    path : path-like
+        PNG to write (atomically).
+    model : SHBMM
+    cases : sequence of (rig, subject, pose, light)
+        Default :data:`SHADOW_FIGURE_CASES`; each image is rendered with the default options and
+        its noise seeded from its names.
+
+    Returns
+    -------
+    Path
+
     Columns: the input; the error image E = I − b ℓ; the paper's threshold E_cast; the detected
     cast shadows (:func:`shbmm.shadows.cast_shadow_mask`) in red over the input, with the ray-cast
     prior's outline; the true cast-shadow mask; the de-lit image by Eq. 9 and by Eq. 13 with the
@@ -190,7 +203,7 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
             np.concatenate([d9[np.isfinite(d9)], albedo[np.isfinite(albedo)]]), 99.5
         )
         lim = max(float(np.nanpercentile(np.abs(err), 99)), 1.0)
-        score = shadow_agreement(f, model, r.image, r)  # the numbers of shbmm shadow-report
+        score = shadow_agreement(f, model, r.image, r, found=found)  # shbmm shadow-report's
         panels = [(r.image, dict(vmin=0, vmax=255)),
                   (err, dict(cmap="RdBu_r", vmin=-lim, vmax=lim)),
                   (e_cast, dict(vmin=0, vmax=1)), (tint, {}), (truth, dict(vmin=0, vmax=1)),

@@ -48,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from shbmm.camera import angles_from_rotation, to_screen
 
@@ -87,8 +88,10 @@ class PoseShape:
     rotation_sd : float
         Posterior SD (degrees) of the rotation angle, ``sqrt(trace)`` of the rotation block of
         the inverse Gauss-Newton Hessian (Laplace approximation, ``alpha`` marginalised under
-        its prior): how far the landmarks and the shape prior pin the pose down. Off-frontal
-        it is 2-4 degrees on the synthetic scene, because depth trades against yaw and pitch.
+        its prior), at the *assumed* ``landmark_sigma`` (not the residual): how far landmarks
+        of that accuracy and the shape prior pin the pose down. At 1 px it is about 1 degree
+        frontally and 2-4 off-frontal on the synthetic scene (depth trades against yaw and
+        pitch). Infinite when the Hessian is not positive definite.
     """
 
     scale: float
@@ -389,8 +392,10 @@ def fit_pose_shape(
     rms = float(np.sqrt(np.sum(r * r) / n_used))
     H, _ = _normal_equations(x, mean + basis @ alpha, basis, prior, sig2, state, r)
     try:  # rotation block of the inverse Hessian: alpha marginalised under its prior
-        cov = np.linalg.inv(H)[1:4, 1:4]
-        sd = float(np.rad2deg(np.sqrt(max(np.trace(cov), 0.0))))
-    except np.linalg.LinAlgError:
+        c = scipy.linalg.cho_factor(H)
+        cov = scipy.linalg.cho_solve(c, np.eye(len(H))[:, 1:4])[1:4]
+        tr = float(np.trace(cov))
+        sd = float(np.rad2deg(np.sqrt(tr))) if np.isfinite(tr) and tr > 0 else float("inf")
+    except np.linalg.LinAlgError:  # not positive definite: the pose is not determined
         sd = float("inf")
     return PoseShape(float(scale), R, t, alpha, rms, n_used, it, converged, reason, cond, sd)

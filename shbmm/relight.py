@@ -185,6 +185,8 @@ def delight(
         return albedo * _ratio(
             _shadow_free(img, shading, fit, cast_shadows, cast_mask), shading, dark
         )
+    if cast_mask is not None:
+        raise ValueError("cast_mask: an image-frame mask needs image= (and no frame=)")
     samples = fit.samples
     num = samples - cast_error(fit.error, fit, terms["shading"]) if cast_shadows else samples
     out = terms["albedo"] * _ratio(num, terms["shading"], dark)
@@ -231,6 +233,8 @@ def relight(
         num = _shadow_free(img, shading, fit, cast_shadows, cast_mask)
         add = fr.draw(np.broadcast_to(e_t, new.shape), tris) if cast_shadows else 0.0
         return new_px * _ratio(num, shading, dark) + add
+    if cast_mask is not None:
+        raise ValueError("cast_mask: an image-frame mask needs image= (and no frame=)")
     samples = fit.samples
     num = samples - cast_error(fit.error, fit, terms["shading"]) if cast_shadows else samples
     out = new * _ratio(num, terms["shading"], dark) + e_t

@@ -83,8 +83,9 @@ def _fibonacci(n: int) -> np.ndarray:
 def _solve(ell: np.ndarray, gram: np.ndarray, dirs: np.ndarray):
     """Best ``(ambient, intensity)`` per candidate direction (closed form, 2×2 normal equations).
 
-    Returns (k,) arrays ambient, intensity and the squared residual (infinite where the light
-    would be negative).
+    ``ell`` (9,), ``gram`` (9, 9) the SH Gram matrix of the normals, ``dirs`` (k, 3). Returns
+    (k,) arrays ambient, intensity and the squared residual (infinite where the light would be
+    negative or the 2×2 system singular).
     """
     amb = sh.ambient_ell(1.0, order=2)
     lit = sh.directional_ell(dirs, order=2).reshape(-1, 9)
@@ -95,7 +96,7 @@ def _solve(ell: np.ndarray, gram: np.ndarray, dirs: np.ndarray):
     a = (ll * ba - al * bl) / det
     e = (aa * bl - al * ba) / det
     res = ell @ gram @ ell - a * ba - e * bl
-    return a, e, np.where((e > 0) & (a >= 0), res, np.inf)
+    return a, e, np.where((e > 0) & (a >= 0) & (det > 0), res, np.inf)
 
 
 def light_from_ell(ell: np.ndarray, normals: np.ndarray, *, n_directions: int = 4000) -> Light:
@@ -127,10 +128,20 @@ def light_from_ell(ell: np.ndarray, normals: np.ndarray, *, n_directions: int = 
         raise ValueError(f"normals: expected (m, 3) unit normals with m >= 9, got {normals.shape}")
     if not (np.isfinite(ell).all() and np.isfinite(normals).all()):
         raise ValueError("ell, normals: expected finite values")
+    if np.abs(np.linalg.norm(normals, axis=1) - 1.0).max() > 1e-3:
+        raise ValueError("normals: expected unit vectors")
+    if int(n_directions) < 1:
+        raise ValueError(f"n_directions: expected a positive integer, got {n_directions!r}")
     y = sh.sh_basis(normals, order=2)
     gram = y.T @ y / len(y)
-    dirs = _fibonacci(n_directions)
-    a, e, res = _solve(ell, gram, dirs)
+    dirs = _fibonacci(int(n_directions))
+    with np.errstate(divide="ignore", invalid="ignore"):  # singular 2x2 systems give inf below
+        a, e, res = _solve(ell, gram, dirs)
+    if not np.isfinite(res).any():
+        raise ValueError(
+            "ell: no directional light with positive intensity plus non-negative ambient "
+            "explains it on these normals (dark or inverted lighting, or normals all alike)"
+        )
     i = int(np.argmin(res))
     d = dirs[i]
     g = np.linspace(-3.0, 3.0, 7)
@@ -141,7 +152,8 @@ def light_from_ell(ell: np.ndarray, normals: np.ndarray, *, n_directions: int = 
         ey = np.cross(d, ex)
         cand = (d + step * (g[:, None, None] * ex + g[None, :, None] * ey)).reshape(-1, 3)
         cand /= np.linalg.norm(cand, axis=1, keepdims=True)
-        a, e, res = _solve(ell, gram, cand)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, e, res = _solve(ell, gram, cand)
         i = int(np.argmin(res))
         d = cand[i]
     return Light(d, float(e[i]), float(a[i]), float(np.sqrt(max(res[i], 0.0))))
@@ -197,25 +209,35 @@ def classify_shadows(
     k_grow: float | None = 4.0,
     faint_share: float = 0.2,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The decision of :func:`cast_shadow_mask` on images (all (H, W), NaN off the face).
+    """The decision of :func:`cast_shadow_mask` on images.
 
     Parameters
     ----------
-    image, shading, loss : ndarray of float
-        Input ``I``, lit model ``S`` and expected loss if shadowed.
-    predicted : ndarray of bool
+    image, shading, loss : (H, W) ndarray of float
+        Input ``I``, lit model ``S`` and expected loss if shadowed (NaN off the face).
+    predicted : (H, W) ndarray of bool
         Geometric prior.
     noise_sd : float
-        SD of what the model does not explain (levels).
+        SD of what the model does not explain (levels, > 0).
     depth, k_noise, radius, k_grow, faint_share
         As for :func:`cast_shadow_mask`.
 
     Returns
     -------
-    mask, detectable : ndarray of bool
+    mask, detectable : (H, W) ndarray of bool
     """
     img = np.asarray(image, dtype=float)
     predicted = np.asarray(predicted, dtype=bool)
+    shading, loss = np.asarray(shading, dtype=float), np.asarray(loss, dtype=float)
+    if img.ndim != 2 or not img.shape == shading.shape == loss.shape == predicted.shape:
+        raise ValueError(
+            f"image, shading, loss, predicted: expected one (H, W) shape, got {img.shape}, "
+            f"{shading.shape}, {loss.shape}, {predicted.shape}"
+        )
+    if not np.isfinite(noise_sd) or noise_sd <= 0:
+        raise ValueError(f"noise_sd: expected a positive number, got {noise_sd!r}")
+    if int(radius) != radius or radius < 0:
+        raise ValueError(f"radius: expected a non-negative integer, got {radius!r}")
     on = np.isfinite(loss) & np.isfinite(shading)
     with np.errstate(invalid="ignore"):
         detectable = on & (loss > k_noise * noise_sd)
@@ -267,8 +289,9 @@ def cast_shadow_mask(
         A pixel is dark enough for a shadow when ``I < S − depth · loss`` (0: any darkening,
         1: down to the full-shadow level ``λ_e a``).
     k_noise : float
-        Loss needed for the photometric test, in the fit's robust residual SDs
-        (``thresholds[0] / settings.shadow_k``).
+        Loss needed for the photometric test, in units of the fit's noise estimate
+        ``thresholds[0] / settings.shadow_k`` (its robust residual SD, but never below
+        ``settings.floor / settings.shadow_k``, 2 levels by default).
     radius : int
         Seeds may lie this many pixels outside the prior (its geometric error).
     k_grow : float or None

@@ -41,7 +41,7 @@ __all__ = [
 ]
 
 #: Side-lit cases of :func:`shadow_report` per rig: poses, and lights by name or by Yale subset
-#: (PIE flashes at ±45° and ±60°; Yale-B every light of subsets 3 and 4, 20-77° off axis).
+#: (PIE flashes at ±45° and ±60°; Yale-B every light of subsets 3 and 4, 35-76° off axis).
 SHADOW_CASES = {
     "pie": {"poses": ("frontal", "side"), "lights": ("f04", "f05", "f11", "f12")},
     "yaleb": {"poses": ("frontal",), "subsets": (3, 4)},
@@ -141,8 +141,14 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Rendering) -> dict:
+def shadow_agreement(
+    fit: Fit, model: SHBMM, image: np.ndarray, render: Rendering, *, found=None
+) -> dict:
     """Compare the fit's cast-shadow detection with the truth of a rendering.
+
+    ``found`` is the :class:`shbmm.shadows.CastShadows` of this fit if already at hand. The
+    light each true shadow takes away is computed with the exact clamped cosine, as the default
+    renderer shades (on a ``band_limited`` render it is approximate).
 
     The detection is :func:`shbmm.shadows.cast_shadow_mask` (ray-cast prior from the fitted
     light decomposition, checked by the expected shadow loss); the Sec. 4.1 error test
@@ -167,7 +173,7 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
     seen = np.isfinite(fr.draw(np.where(fit.visible, 0.0, np.nan), model.triangles))
     seen &= render.mask
     e_cast = np.nan_to_num(cast_error(np.asarray(image, float) - shading, fit, shading), nan=0) < 0
-    found = cast_shadow_mask(fit, model, image, frame=fr)
+    found = found if found is not None else cast_shadow_mask(fit, model, image, frame=fr)
     det = found.mask & seen
     g = render.geometry
     rows, cols = g.pixels[:, 0], g.pixels[:, 1]
@@ -213,9 +219,19 @@ def shadow_agreement(fit: Fit, model: SHBMM, image: np.ndarray, render: Renderin
 def shadow_report(model: SHBMM, subjects=(0, 1, 2), *, rig: str = "pie") -> pd.DataFrame:
     """:func:`shadow_agreement` over the side-lit cases of a rig (:data:`SHADOW_CASES`).
 
-    Images are rendered with the default options (cast shadows, noise, 8 bit), their noise
-    seeded from their names. Returns one row per image: ``subject, pose, light, group`` (the
-    flash for PIE, the subset for Yale-B) and the columns of :func:`shadow_agreement`.
+    Parameters
+    ----------
+    model : SHBMM
+    subjects : iterable of int
+        Subject seeds (never exemplars).
+    rig : {'pie', 'yaleb'}
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per image, rendered with the default options (cast shadows, noise, 8 bit) and
+        its noise seeded from its names: ``subject, pose, light, group`` (the flash for PIE, the
+        subset for Yale-B) and the columns of :func:`shadow_agreement`.
     """
     if rig not in SHADOW_CASES:
         raise ValueError(f"rig: expected one of {sorted(SHADOW_CASES)}, got {rig!r}")

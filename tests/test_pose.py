@@ -255,3 +255,21 @@ def test_rotation_sd_is_the_laplace_posterior_of_the_pose(model, landmarks):
     assert fit_pose_shape(fewer, model).rotation_sd > full.rotation_sd
     front = fit_pose_shape(landmarks[0, "frontal"], model)
     assert front.rotation_sd < full.rotation_sd
+
+
+def test_rotation_sd_matches_the_spread_of_errors_over_the_prior(model):
+    """Monte Carlo: shapes drawn from the model's own prior, 1 px landmark noise; the RMS
+    rotation error over the draws should equal the SD the fits report (Laplace approximation)."""
+    rng = np.random.default_rng(11)
+    cam = Camera(yaw=30.0)
+    ks = model.shape_basis.shape[1]
+    lm = model.mesh.landmark_vertices
+    err, sd = [], []
+    for _ in range(60):
+        alpha = rng.standard_normal(ks) * model.shape_sigma
+        x = cam.screen(model.shape(alpha))[lm, :2] + rng.standard_normal((len(lm), 2))
+        fit = fit_pose_shape(x, model)
+        err.append(rotation_error(fit.rotation, cam.rotation))
+        sd.append(fit.rotation_sd)
+    ratio = np.sqrt(np.mean(np.square(err))) / np.median(sd)
+    assert 0.7 < ratio < 1.35  # measured 0.94 (median SD 1.7 degrees)

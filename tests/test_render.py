@@ -41,7 +41,9 @@ def test_ideal_image_is_albedo_times_sh_irradiance_within_kernel_bound(geom, az,
 def test_band_limited_shading_is_exactly_the_order_two_irradiance(geom, az, el):
     d = light_direction(az, el)[None]
     r = shade(geom, d, np.array([200.0]), 20.0, options=RenderOptions.ideal(band_limited=True))
-    exact = geom.albedo * (sh.sh_basis(geom.normals) @ r.ell)
+    # closed form of the order-2 clamped cosine: 1/4 + t/2 + (5/32)(3t² − 1), t = n·d
+    t = geom.normals @ d[0]
+    exact = geom.albedo * (20.0 + 200.0 * (0.25 + 0.5 * t + 5.0 / 32.0 * (3.0 * t * t - 1.0)))
     assert np.allclose(_pixels(r), exact, rtol=1e-5, atol=1e-3)
     clamped = shade(geom, d, np.array([200.0]), 20.0, options=IDEAL)
     assert np.abs(_pixels(clamped) - exact).max() > 5.0  # the terminator is what changed

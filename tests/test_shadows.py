@@ -145,3 +145,37 @@ def test_shadow_report_command_prints_the_medians(default_model, tmp_path, capsy
     assert main(["shadow-report", "--subjects", "1", "--model", str(path)]) == 0
     out = capsys.readouterr().out
     assert "median IoU" in out and "| side | f04 |" in out and "8 images" in out
+
+
+def test_light_from_ell_says_when_no_light_explains_ell():
+    with pytest.raises(ValueError, match="no directional light"):
+        light_from_ell(-sh.ambient_ell(30.0), _hemisphere())
+    with pytest.raises(ValueError, match="unit"):
+        light_from_ell(sh.ambient_ell(30.0), 2.0 * _hemisphere())
+    with pytest.raises(ValueError, match="n_directions"):
+        light_from_ell(sh.ambient_ell(30.0), _hemisphere(), n_directions=0)
+
+
+def test_classify_shadows_checks_its_arrays():
+    from shbmm.shadows import classify_shadows
+
+    z, p = np.zeros((8, 8)), np.zeros((8, 8), bool)
+    with pytest.raises(ValueError, match="one"):
+        classify_shadows(z, z, np.zeros((4, 4)), p, 1.0)
+    with pytest.raises(ValueError, match="noise_sd"):
+        classify_shadows(z, z, z, p, float("nan"))
+    with pytest.raises(ValueError, match="radius"):
+        classify_shadows(z, z, z, p, 1.0, radius=-1)
+
+
+def test_detector_refuses_a_failed_fit_and_a_per_vertex_mask(pie, default_model):
+    from shbmm.relight import delight
+
+    r = render_rig(make_face(8), pie, "frontal", "f04")
+    failed = fit_image(np.zeros_like(r.image), r.landmarks, default_model)  # too dark: no pose
+    assert not failed.converged
+    with pytest.raises(ValueError, match="fit"):
+        cast_shadow_mask(failed, default_model, r.image)
+    f = fit_image(r.image, r.landmarks, default_model)
+    with pytest.raises(ValueError, match="cast_mask"):
+        delight(f, default_model, cast_mask=np.zeros(r.image.shape, bool))

@@ -269,7 +269,7 @@ def shade(
         ks, shininess = geom.face.specular
         half = d + np.array([0.0, 0.0, 1.0])
         half /= np.linalg.norm(half, axis=1, keepdims=True)
-        spec = np.maximum(geom.normals @ half.T, 0.0) ** shininess * (lit > 0)
+        spec = np.maximum(geom.normals @ half.T, 0.0) ** shininess * ((cos > 0) & ~shadow_px)
         radiance = radiance + ks * spec @ e
     linear = np.full((h, w), o.background, dtype=float)
     rows, cols = geom.pixels[:, 0], geom.pixels[:, 1]
