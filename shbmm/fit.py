@@ -46,11 +46,13 @@ from shbmm.raster import visible_vertices
 __all__ = [
     "Fit",
     "FitSettings",
+    "Sampling",
     "bilinear_sample",
     "estimate_beta_ell",
     "fit_image",
     "gauge_vector",
     "lighting_error",
+    "prepare_sampling",
 ]
 
 
@@ -368,6 +370,71 @@ def estimate_beta_ell(
     }  # fmt: skip
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """Stages 1 and 2 of :func:`fit_image` without the image values: the pose and which vertices
+    are sampled where. Every image with the same landmarks, model, settings and size shares it
+    (the lightings of one subject and pose), so a batch prepares it once.
+
+    Attributes
+    ----------
+    pose : PoseShape
+    screen : (n, 3) ndarray or None
+        Vertex (u, v, z) of the fitted shape; None when no pose could be fitted.
+    visible : (n,) ndarray of bool or None
+        Vertices in the image, facing the camera, not hidden and not grazing (``min_cos``).
+    shape : (int, int)
+        Image size it was prepared for.
+    seconds : dict
+        Time of the ``pose`` and ``sample`` (geometry) stages.
+    settings : FitSettings
+        The settings it was prepared with (``n_alpha``, ``landmark_sigma``, ``min_cos`` matter).
+    """
+
+    pose: PoseShape
+    screen: np.ndarray | None
+    visible: np.ndarray | None
+    shape: tuple[int, int]
+    seconds: dict
+    settings: FitSettings
+
+
+def _pose_failed(pose: PoseShape) -> bool:
+    return not pose.converged and pose.n_used < 4
+
+
+def prepare_sampling(
+    landmarks: np.ndarray,
+    model: SHBMM,
+    shape: tuple[int, int],
+    *,
+    settings: FitSettings | None = None,
+    pose: PoseShape | None = None,
+) -> Sampling:
+    """Pose, shape and the sampled vertices for images of size ``shape`` with these landmarks.
+
+    Parameters are those of :func:`fit_image`; ``shape`` is the images' (H, W).
+    """
+    s = settings or FitSettings()
+    t0 = time.perf_counter()
+    if pose is None:
+        pose = fit_pose_shape(
+            np.asarray(landmarks, float), model, n_shape=s.n_alpha, landmark_sigma=s.landmark_sigma
+        )
+    seconds = {"pose": time.perf_counter() - t0}
+    shape = tuple(int(x) for x in shape)
+    if _pose_failed(pose):
+        return Sampling(pose, None, None, shape, seconds, s)
+    t0 = time.perf_counter()
+    verts = model.shape(pose.alpha)
+    screen = to_screen(verts, scale=pose.scale, rotation=pose.rotation, t2d=pose.t2d)
+    ncam = vertex_normals(verts, model.triangles) @ pose.rotation.T
+    vis = visible_vertices(screen, model.triangles, shape, normals=ncam)
+    vis &= ncam[:, 2] >= s.min_cos
+    seconds["sample"] = time.perf_counter() - t0
+    return Sampling(pose, screen, vis, shape, seconds, s)
+
+
 def _failed(reason: str, model: SHBMM, s: FitSettings, pose: PoseShape | None, timings) -> Fit:
     n = model.n_vertices
     kb = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta
@@ -413,6 +480,14 @@ def _image_problem(img: np.ndarray, s: FitSettings) -> str:
     return ""
 
 
+def _check_sampling(sampling: Sampling, shape, s: FitSettings) -> None:
+    if sampling.shape != tuple(shape):
+        raise ValueError(f"sampling: prepared for images of {sampling.shape}, got {tuple(shape)}")
+    for k in ("n_alpha", "landmark_sigma", "min_cos"):
+        if getattr(sampling.settings, k) != getattr(s, k):
+            raise ValueError(f"sampling: prepared with another settings.{k}")
+
+
 def fit_image(
     image: np.ndarray,
     landmarks: np.ndarray,
@@ -420,6 +495,7 @@ def fit_image(
     *,
     settings: FitSettings | None = None,
     pose: PoseShape | None = None,
+    sampling: Sampling | None = None,
 ) -> Fit:
     """Fit (α, β, ℓ) and the pose to one image.
 
@@ -434,6 +510,10 @@ def fit_image(
     settings : FitSettings, optional
     pose : PoseShape, optional
         A pose and shape already fitted to these landmarks (skips stage 1).
+    sampling : Sampling, optional
+        From :func:`prepare_sampling` for these landmarks, model, settings and image size
+        (skips stage 1 and the geometry of stage 2; ``timings`` then count only this image's
+        work). The result is the same as without it.
 
     Returns
     -------
@@ -452,23 +532,19 @@ def fit_image(
     problem = _image_problem(img, s)
     if problem:
         return _failed(problem, model, s, None, timings)
-    t0 = time.perf_counter()
-    if pose is None:
-        pose = fit_pose_shape(
-            np.asarray(landmarks, float), model, n_shape=s.n_alpha, landmark_sigma=s.landmark_sigma
-        )
-    timings["pose"] = time.perf_counter() - t0
-    if not pose.converged and pose.n_used < 4:
+    if sampling is None:
+        sampling = prepare_sampling(landmarks, model, img.shape, settings=s, pose=pose)
+        timings = dict(sampling.seconds)
+    else:
+        _check_sampling(sampling, img.shape, s)
+        timings = {"pose": 0.0, "sample": 0.0}
+    pose = sampling.pose
+    if _pose_failed(pose):
         return _failed(f"pose: {pose.reason}", model, s, pose, timings)
     t0 = time.perf_counter()
-    shape = model.shape(pose.alpha)
-    screen = to_screen(shape, scale=pose.scale, rotation=pose.rotation, t2d=pose.t2d)
-    ncam = vertex_normals(shape, model.triangles) @ pose.rotation.T
-    vis = visible_vertices(screen, model.triangles, img.shape, normals=ncam)
-    vis &= ncam[:, 2] >= s.min_cos
-    vals = bilinear_sample(img, screen[:, :2])
-    vis &= np.isfinite(vals)
-    timings["sample"] = time.perf_counter() - t0
+    vals = bilinear_sample(img, sampling.screen[:, :2])
+    vis = sampling.visible & np.isfinite(vals)
+    timings["sample"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     t = sh.n_terms(s.order)
     kb = kb_max if s.n_beta is None else s.n_beta

@@ -26,7 +26,7 @@ import pandas as pd
 
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
-from shbmm.fit import FitSettings, fit_image
+from shbmm.fit import FitSettings, fit_image, prepare_sampling
 from shbmm.io import atomic_write
 from shbmm.model import load_model
 from shbmm.relight import delight
@@ -87,8 +87,12 @@ def _model(path: str):
     return load_model(path)
 
 
-def _fit_features(image, landmarks, model, settings, cache: Path | None):
-    """Fit one image (or load the cached fit); returns a dict of its features."""
+def _fit_features(image, landmarks, model, settings, cache: Path | None, sampling=None):
+    """Fit one image (or load the cached fit); returns a dict of its features.
+
+    ``sampling`` is a callable giving the :class:`shbmm.fit.Sampling` these landmarks share
+    (prepared only when a fit is actually run).
+    """
     key = fit_key(image, landmarks, model.hash, settings)
     path = cache / "fits" / key[:2] / f"{key}.npz" if cache is not None else None
     if path is not None and path.is_file():
@@ -98,7 +102,8 @@ def _fit_features(image, landmarks, model, settings, cache: Path | None):
         except (OSError, ValueError):
             path.unlink(missing_ok=True)  # a damaged entry is refitted
     t = time.perf_counter()
-    fit = fit_image(image, landmarks, model, settings=settings)
+    shared = sampling() if sampling is not None else None
+    fit = fit_image(image, landmarks, model, settings=settings, sampling=shared)
     seconds = time.perf_counter() - t
     ok = fit.pose is not None and np.isfinite(fit.residual_rms)
     n = model.n_vertices
@@ -129,6 +134,14 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
         )
         by_name = dict(zip(names, renders, strict=True))
         landmarks = renders[0].landmarks
+        shared: list = []  # one pose fit and one visibility raster for all images of the item
+
+        def sampling():
+            if not shared:
+                shared.append(prepare_sampling(landmarks, model, renders[0].image.shape,
+                                               settings=settings))  # fmt: skip
+            return shared[0]
+
         out = []
         for row in item["rows"]:
             if row["kind"] == "multi":
@@ -137,7 +150,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
             else:
                 img = by_name[row["illumination"]].image
             img = np.asarray(img, dtype=np.float32)
-            feats = _fit_features(img, landmarks, model, settings, cache)
+            feats = _fit_features(img, landmarks, model, settings, cache, sampling)
             out.append((row["image_id"], feats, img.ravel()))
         return out
 

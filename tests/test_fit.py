@@ -226,3 +226,29 @@ def test_lighting_error_is_scale_free():
     t = np.arange(1.0, 10.0)
     assert lighting_error(3.0 * t, t)[0] == pytest.approx(0.0, abs=1e-12)
     assert lighting_error(3.0 * t, t)[1] == pytest.approx(2.0)
+
+
+def test_shared_sampling_gives_the_same_fit_and_checks_what_it_was_made_for(default_model, pie):
+    from shbmm.fit import prepare_sampling
+
+    face = make_face(9)
+    geom = prepare(face, rig_camera(pie, "side"))
+    renders = [render_rig(face, pie, "side", i, geometry=geom) for i in ("f04", "f08", "f16")]
+    lm = renders[0].landmarks
+    shared = prepare_sampling(lm, default_model, renders[0].image.shape)
+    for r in renders:
+        alone, batch = (
+            fit_image(r.image, lm, default_model),
+            fit_image(r.image, lm, default_model, sampling=shared),
+        )
+        for k, v in alone.arrays().items():
+            if not k.startswith("time_"):
+                np.testing.assert_array_equal(v, batch.arrays()[k], err_msg=k)
+    with pytest.raises(ValueError, match="sampling: prepared for images of"):
+        fit_image(renders[0].image[:64], lm, default_model, sampling=shared)
+    with pytest.raises(ValueError, match="min_cos"):
+        fit_image(renders[0].image, lm, default_model, sampling=shared,
+                  settings=FitSettings(min_cos=0.3))  # fmt: skip
+    hopeless = prepare_sampling(np.full_like(lm, np.nan), default_model, (128, 128))
+    f = fit_image(renders[0].image, lm, default_model, sampling=hopeless)
+    assert not f.converged and f.reason.startswith("pose:")
