@@ -163,14 +163,14 @@ def _fit_one(image_path, landmark_path, model, gamma):
 
 
 def _detect_shadows(fit, model, img):
-    """The fit's cast shadows (shbmm.shadows) when it has an order-2 lighting, else None."""
-    import numpy as np
-
+    """``(CastShadows, "")`` for the fit, or ``(None, why)`` when the detector refuses it (no
+    pose, no order-2 lighting, or no light that explains ℓ)."""
     from shbmm.shadows import cast_shadow_mask
 
-    if fit.pose is None or len(fit.ell) != 9 or not np.isfinite(fit.residual_rms):
-        return None
-    return cast_shadow_mask(fit, model, img)
+    try:
+        return cast_shadow_mask(fit, model, img), ""
+    except ValueError as e:
+        return None, str(e)
 
 
 def _cmd_fit(args) -> int:
@@ -183,9 +183,9 @@ def _cmd_fit(args) -> int:
     model = _model(args)
     img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
     out = Path(args.out)
-    found = _detect_shadows(fit, model, img)
+    found, why = _detect_shadows(fit, model, img)
     arrays = fit.arrays()
-    light = ""
+    light = f" no shadow detection ({why});" if why else ""
     if found is not None:
         arrays |= {"cast_shadow_mask": found.mask, "light_direction": found.light.direction,
                    "light_intensity": np.float64(found.light.intensity),
@@ -229,7 +229,7 @@ def _cmd_relight(args) -> int:
     img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
     out = Path(args.out)
     panels = {"input": img_s, "target": img_t}
-    found = _detect_shadows(fit_s, model, img_s)
+    found, _ = _detect_shadows(fit_s, model, img_s)
     mask = None if found is None else found.mask
     for cs, eq in ((False, "9"), (True, "13")):
         d = 255.0 * np.nan_to_num(

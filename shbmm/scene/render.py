@@ -261,9 +261,10 @@ def shade(
         )
     else:
         shadow_px = np.zeros(cos.shape, dtype=bool)
-    lit = np.maximum(cos, 0.0) * ~shadow_px
     if o.band_limited and len(d):  # order-2 irradiance of each light, the same shadows
         lit = (sh.sh_basis(geom.normals) @ sh.directional_ell(d, 1.0).T) * ~shadow_px
+    else:
+        lit = np.maximum(cos, 0.0) * ~shadow_px
     radiance = geom.albedo * (ambient + lit @ e)
     if o.specular and len(d):
         ks, shininess = geom.face.specular
