@@ -162,6 +162,11 @@ def _fit_one(image_path, landmark_path, model, gamma):
     return img, lms, fit_image(img, lms, model)
 
 
+def _unfitted(fit) -> bool:
+    """No pose could be fitted (dark, saturated or flat image, too few landmarks)."""
+    return fit.pose is None or not fit.scale > 0
+
+
 def _detect_shadows(fit, model, img):
     """``(CastShadows, "")`` for the fit, or ``(None, why)`` when the detector refuses it (no
     pose, no order-2 lighting, or no light that explains ℓ)."""
@@ -183,6 +188,10 @@ def _cmd_fit(args) -> int:
     model = _model(args)
     img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
     out = Path(args.out)
+    if _unfitted(fit):  # nothing to draw: say why, keep fit.npz
+        atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **fit.arrays()))
+        print(f"{args.image}: not fitted ({fit.reason}); wrote {out / 'fit.npz'}", file=sys.stderr)
+        return 1
     found, why = _detect_shadows(fit, model, img)
     arrays = fit.arrays()
     light = f" no shadow detection ({why});" if why else ""
@@ -227,6 +236,10 @@ def _cmd_relight(args) -> int:
     lm_t = args.target_landmarks or args.landmarks
     img_s, _, fit_s = _fit_one(args.input, args.landmarks, model, args.gamma)
     img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
+    for name, f in ((args.input, fit_s), (args.target, fit_t)):
+        if _unfitted(f):
+            print(f"{name}: not fitted ({f.reason}); nothing written", file=sys.stderr)
+            return 1
     out = Path(args.out)
     panels = {"input": img_s, "target": img_t}
     found, _ = _detect_shadows(fit_s, model, img_s)

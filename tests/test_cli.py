@@ -131,3 +131,26 @@ def test_fit_report_kinds_are_exclusive(capsys):
     with pytest.raises(SystemExit) as e:
         main(["fit-report", "--effects", "--band-limited"])
     assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+def test_fit_command_on_a_black_image_says_why_and_keeps_the_fit(tmp_path, default_model, capsys):
+    from shbmm.data.synthetic import write_synthetic
+    from shbmm.io import write_png
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f08"])
+    img = data / "s003" / "pie_s003_frontal_f08.png"
+    write_png(img, np.zeros((128, 128)))  # same file, so the manifest row still applies
+    mpath = default_model.save(tmp_path / "m.npz")
+    out = tmp_path / "fit"
+    args = ["fit", str(img), "--landmarks", str(data / "manifest.csv"), "--model", str(mpath)]
+    assert main([*args, "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "not fitted (image too dark" in err and err.count("\n") == 1
+    with np.load(out / "fit.npz") as z:
+        assert not bool(z["converged"]) and "too dark" in str(z["reason"])
+    assert not (out / "overview.png").exists()
+    target = str(data / "s003" / "pie_s003_frontal_f08.png")
+    rl = ["relight", str(img), target, "--landmarks", str(data / "manifest.csv")]
+    assert main([*rl, "--model", str(mpath), "--out", str(tmp_path / "rl")]) == 1
+    assert "not fitted (image too dark" in capsys.readouterr().err
