@@ -40,7 +40,7 @@ from shbmm import __version__
 from shbmm.bench import machine
 from shbmm.fit import FitSettings
 from shbmm.io import atomic_write
-from shbmm.model import cached_model_path, load_model
+from shbmm.model import cache_root, cached_model_path, load_model
 from shbmm.scene.render import RenderOptions
 
 __all__ = ["Experiment", "load_experiment", "run_experiment"]
@@ -338,7 +338,7 @@ def run_experiment(
     table = image_table(protocol)
     model_path = cached_model_path(cache, **exp.model)
     model = load_model(model_path)
-    fit_cache = Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+    fit_cache = cache_root(cache)
     n_workers = workers or exp.workers
     feats = compute_features(
         table,

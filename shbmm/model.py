@@ -43,6 +43,7 @@ __all__ = [
     "FORMAT_VERSION",
     "SHBMM",
     "build_model",
+    "cache_root",
     "cached_model",
     "cached_model_path",
     "exemplar_vectors",
@@ -284,17 +285,22 @@ def model_provenance(
     }
 
 
+def cache_root(cache: str | os.PathLike | None = None) -> Path:
+    """The cache folder of models and fits: ``cache``, else ``$SHBMM_CACHE``, else
+    ``~/.cache/shbmm``."""
+    return Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+
+
 def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
     """Path of the model built with ``kwargs`` (see :func:`build_model`) in the cache, building
     and saving it first when absent. The file name carries the provenance hash, so changing any
     argument or the face generator builds a new model.
 
-    The cache folder is ``cache``, else ``$SHBMM_CACHE``, else ``~/.cache/shbmm``.
+    The cache folder is :func:`cache_root` of ``cache``.
     """
     prov = model_provenance(**kwargs)
     key = hashlib.sha256(json.dumps(prov, sort_keys=True).encode()).hexdigest()[:16]
-    root = Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
-    path = root / "models" / f"shbmm-{key}.npz"
+    path = cache_root(cache) / "models" / f"shbmm-{key}.npz"
     if not path.is_file():
         build_model(**kwargs).save(path)
     return path
