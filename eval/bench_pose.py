@@ -1,4 +1,4 @@
-"""Benchmark of :func:`shbmm.pose.fit_pose_shape` at the default model.
+"""Benchmark of :func:`shbmm.fitting.pose.fit_pose_shape` at the default model.
 
 Builds the default model (``build_model(100)``, mesh resolution 113, 99 shape components; about
 15 s), takes the true landmarks of subject 0 in the PIE rig's frontal and profile poses (hidden
@@ -13,9 +13,9 @@ import time
 
 import numpy as np
 
-from shbmm.bench import median_time
+from shbmm.diagnostics.bench import median_time
+from shbmm.fitting.pose import fit_pose_shape, rotation_error
 from shbmm.model import build_model
-from shbmm.pose import fit_pose_shape, rotation_error
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import prepare, rig_camera
 from shbmm.scene.rigs import get_rig

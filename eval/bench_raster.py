@@ -1,4 +1,4 @@
-"""Benchmark of :mod:`shbmm.raster` on a face-sized mesh.
+"""Benchmark of :mod:`shbmm.geometry.raster` on a face-sized mesh.
 
 A 90 × 90 grid (8100 vertices, 15842 triangles) with a smooth bumpy surface is projected to fill
 about 100 × 110 pixels of a 128 × 128 image.  Prints the median wall time over repeats of
@@ -13,8 +13,8 @@ import argparse
 
 import numpy as np
 
-from shbmm.bench import median_time
-from shbmm.raster import interpolate, occluded, rasterize, visible_vertices
+from shbmm.diagnostics.bench import median_time
+from shbmm.geometry.raster import interpolate, occluded, rasterize, visible_vertices
 
 
 def grid_mesh(n=90, shape=(128, 128)):

@@ -80,7 +80,7 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_figure(args) -> int:
-    from shbmm.figures import scene_figure, shadow_figure
+    from shbmm.diagnostics.figures import scene_figure, shadow_figure
 
     out = Path(args.out or f"reports/{args.name}.png")
     path = scene_figure(out) if args.name == "scene" else shadow_figure(out, _model(args))
@@ -89,9 +89,9 @@ def _cmd_figure(args) -> int:
 
 
 def _cmd_stats(args) -> int:
+    from shbmm.diagnostics.stats import anthropometry, identity_spread, image_spread, pca_shares
+    from shbmm.evaluation.report import markdown_table
     from shbmm.model import exemplar_vectors
-    from shbmm.report import markdown_table
-    from shbmm.scene.stats import anthropometry, identity_spread, image_spread, pca_shares
 
     seeds = range(args.subjects)
     print(f"## Anthropometry of {args.subjects} synthetic subjects (mm) beside the reference\n")
@@ -116,7 +116,7 @@ def _cmd_stats(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from shbmm.bench import bench_fit, bench_scene
+    from shbmm.diagnostics.bench import bench_fit, bench_scene
 
     if args.what == "fit":
         res = bench_fit(args.repeats, model=_model(args))
@@ -145,8 +145,8 @@ def _model(args):
 
 
 def _load_image_and_landmarks(image_path, landmark_path, model, gamma):
+    from shbmm._util.io import read_png
     from shbmm.data.landmarks import read_landmarks
-    from shbmm.io import read_png
 
     img = read_png(image_path)
     if gamma:
@@ -156,7 +156,7 @@ def _load_image_and_landmarks(image_path, landmark_path, model, gamma):
 
 
 def _fit_one(image_path, landmark_path, model, gamma):
-    from shbmm.fit import fit_image
+    from shbmm.fitting.fit import fit_image
 
     img, lms = _load_image_and_landmarks(image_path, landmark_path, model, gamma)
     return img, lms, fit_image(img, lms, model)
@@ -170,7 +170,7 @@ def _unfitted(fit) -> bool:
 def _detect_shadows(fit, model, img):
     """``(CastShadows, "")`` for the fit, or ``(None, why)`` when the detector refuses it (no
     pose, no order-2 lighting, or no light that explains ℓ)."""
-    from shbmm.shadows import cast_shadow_mask
+    from shbmm.fitting.shadows import cast_shadow_mask
 
     try:
         return cast_shadow_mask(fit, model, img), ""
@@ -181,9 +181,9 @@ def _detect_shadows(fit, model, img):
 def _cmd_fit(args) -> int:
     import numpy as np
 
-    from shbmm.figures import fit_overview
-    from shbmm.io import atomic_write, write_png
-    from shbmm.relight import delight
+    from shbmm._util.io import atomic_write, write_png
+    from shbmm.diagnostics.figures import fit_overview
+    from shbmm.fitting.lighting import delight
 
     model = _model(args)
     img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
@@ -228,9 +228,9 @@ def _cmd_fit(args) -> int:
 def _cmd_relight(args) -> int:
     import numpy as np
 
-    from shbmm.figures import relight_figure
-    from shbmm.io import write_png
-    from shbmm.relight import delight, frontal_frame, relight
+    from shbmm._util.io import write_png
+    from shbmm.diagnostics.figures import relight_figure
+    from shbmm.fitting.lighting import delight, frontal_frame, relight
 
     model = _model(args)
     lm_t = args.target_landmarks or args.landmarks
@@ -272,7 +272,7 @@ def _cmd_relight(args) -> int:
 
 
 def _cmd_delight(args) -> int:
-    from shbmm.synthesis_eval import delighting_variance
+    from shbmm.diagnostics.truth import delighting_variance
 
     model = _model(args)
     res = delighting_variance(model, args.subject, pose=args.pose)
@@ -292,9 +292,9 @@ def _cmd_delight(args) -> int:
 
 
 def _cmd_fit_report(args) -> int:
-    from shbmm.report import markdown_table
+    from shbmm.diagnostics.truth import fit_accuracy
+    from shbmm.evaluation.report import markdown_table
     from shbmm.scene.render import RenderOptions
-    from shbmm.synthesis_eval import fit_accuracy
 
     model = _model(args)
     if args.effects:
@@ -320,8 +320,8 @@ def _cmd_fit_report(args) -> int:
 
 
 def _cmd_shadow_report(args) -> int:
-    from shbmm.report import markdown_table
-    from shbmm.synthesis_eval import shadow_report
+    from shbmm.diagnostics.truth import shadow_report
+    from shbmm.evaluation.report import markdown_table
 
     model = _model(args)
     df = shadow_report(model, range(args.subjects), rig=args.rig)
@@ -344,7 +344,7 @@ def _cmd_shadow_report(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from shbmm.experiment import load_experiment, run_experiment
+    from shbmm.evaluation.experiment import load_experiment, run_experiment
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
@@ -364,8 +364,8 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    from shbmm.check import check_results, make_baseline
-    from shbmm.report import markdown_table
+    from shbmm.evaluation.gate import check_results, make_baseline
+    from shbmm.evaluation.report import markdown_table
 
     if args.update:
         path = make_baseline(args.results, args.baseline)

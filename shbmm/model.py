@@ -6,7 +6,7 @@ exemplar faces in dense correspondence:
 * shape: ``s = s_mean + S @ alpha`` over shape vectors ``(X1, Y1, Z1, ..., Xn, Yn, Zn)`` (mm);
 * spherical-harmonic basis (SHB): ``b = b_mean + B @ beta`` over SHB vectors, vertex-major,
   ``(b_1^1 .. b_1^T, ..., b_n^1 .. b_n^T)`` with ``b_i^k = albedo_i * Y_k(normal_i)`` in the
-  canonical SH order of :mod:`shbmm.sh` (``T`` = 1, 4 or 9 for SH order 0, 1, 2).
+  canonical SH order of :mod:`shbmm.geometry.sh` (``T`` = 1, 4 or 9 for SH order 0, 1, 2).
 
 Both are PCA models: the columns of ``S`` and ``B`` are orthonormal principal directions and
 ``shape_sigma``, ``shb_sigma`` the standard deviations of the exemplars along them, so the
@@ -35,15 +35,16 @@ from pathlib import Path
 
 import numpy as np
 
-from shbmm import __version__, sh
-from shbmm.mesh import face_mesh, vertex_normals
+from shbmm import __version__
+from shbmm._util.provenance import cache_root
+from shbmm.geometry import sh
+from shbmm.geometry.mesh import face_mesh, vertex_normals
 from shbmm.scene.faces import EXEMPLAR, make_face
 
 __all__ = [
     "FORMAT_VERSION",
     "SHBMM",
     "build_model",
-    "cache_root",
     "cached_model",
     "cached_model_path",
     "exemplar_vectors",
@@ -57,7 +58,7 @@ FORMAT_VERSION = 1
 
 def _generator_hash() -> str:
     """SHA-256 of the source files that define the faces (mesh, faces, sh)."""
-    from shbmm import mesh as m1
+    from shbmm.geometry import mesh as m1
     from shbmm.scene import faces as m2
 
     h = hashlib.sha256()
@@ -136,7 +137,7 @@ class SHBMM:
     order : int
         SH order 0, 1 or 2.
     resolution : int
-        Mesh resolution of :func:`shbmm.mesh.face_mesh`.
+        Mesh resolution of :func:`shbmm.geometry.mesh.face_mesh`.
     provenance : dict
         What built the model.
     """
@@ -153,7 +154,7 @@ class SHBMM:
 
     @property
     def mesh(self):
-        """The shared :class:`shbmm.mesh.FaceMesh`."""
+        """The shared :class:`shbmm.geometry.mesh.FaceMesh`."""
         return face_mesh(self.resolution)
 
     @property
@@ -283,12 +284,6 @@ def model_provenance(
         "n_shb": n_exemplars - 1 if n_shb is None else int(n_shb),
         "dtype": np.dtype(dtype).name,
     }
-
-
-def cache_root(cache: str | os.PathLike | None = None) -> Path:
-    """The cache folder of models and fits: ``cache``, else ``$SHBMM_CACHE``, else
-    ``~/.cache/shbmm``."""
-    return Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
 
 
 def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:

@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from shbmm.camera import Camera, angles_from_rotation, project, rotation_matrix, to_screen
+from shbmm.geometry.camera import Camera, angles_from_rotation, project, rotation_matrix, to_screen
 
 angles = st.floats(-80, 80)
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from shbmm._util.io import read_png
 from shbmm.cli import main
-from shbmm.figures import scene_figure
-from shbmm.io import read_png
+from shbmm.diagnostics.figures import scene_figure
 from shbmm.model import load_model
 
 
@@ -99,7 +99,7 @@ def test_fit_and_relight_commands(tmp_path, default_model, capsys):
 
 
 def test_bench_fit_reports_stages_and_flops(default_model):
-    from shbmm.bench import bench_fit
+    from shbmm.diagnostics.bench import bench_fit
 
     res = bench_fit(1, model=default_model)
     assert res["gemm_gflops"] > 0 and "cores" in res["machine"]
@@ -112,7 +112,7 @@ def test_bench_fit_reports_stages_and_flops(default_model):
 
 
 def test_shadow_figure_is_written(tmp_path, default_model):
-    from shbmm.figures import shadow_figure
+    from shbmm.diagnostics.figures import shadow_figure
 
     p = shadow_figure(tmp_path / "shadows.png", default_model, cases=[("pie", 8, "frontal", "f04")])
     img = read_png(p)
@@ -120,7 +120,7 @@ def test_shadow_figure_is_written(tmp_path, default_model):
 
 
 def test_solve_flops_counts_the_five_products_by_hand():
-    from shbmm.bench import solve_flops
+    from shbmm.diagnostics.bench import solve_flops
 
     v, t, k = 100, 9, 10  # b (2vtk) + A (2tvk) + AᵀA (2vk²) + QᵀA (2tvk) + QR (6vt²) + 4k³
     per = 2 * 100 * 9 * 10 * 3 + 2 * 100 * 10 * 10 + 6 * 100 * 81 + 4 * 1000
@@ -134,8 +134,8 @@ def test_fit_report_kinds_are_exclusive(capsys):
 
 
 def test_fit_command_on_a_black_image_says_why_and_keeps_the_fit(tmp_path, default_model, capsys):
+    from shbmm._util.io import write_png
     from shbmm.data.synthetic import write_synthetic
-    from shbmm.io import write_png
 
     data = tmp_path / "data"
     write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f08"])

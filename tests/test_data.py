@@ -2,9 +2,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from shbmm._util.io import read_png
 from shbmm.cli import main
 from shbmm.data.synthetic import landmark_columns, render_subject, synthetic_table, write_synthetic
-from shbmm.io import read_png
 from shbmm.scene.rigs import get_rig
 
 

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from shbmm.check import check_results, make_baseline
 from shbmm.cli import main
-from shbmm.experiment import load_experiment, run_experiment
+from shbmm.evaluation.experiment import load_experiment, run_experiment
+from shbmm.evaluation.gate import check_results, make_baseline
 
 PROTOCOL = """
 name = "tiny"

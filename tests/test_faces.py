@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from shbmm.diagnostics.stats import REFERENCE_MEASURES, image_spread
 from shbmm.scene.faces import EXEMPLAR, GROUPS, MEASURES, SUBJECT, make_face, measure_face
-from shbmm.scene.stats import REFERENCE_MEASURES, image_spread
 
 
 def test_same_seed_same_face_and_namespaces_differ():

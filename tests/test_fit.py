@@ -5,8 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from shbmm import sh
-from shbmm.fit import (
+from shbmm.fitting.fit import (
     FitSettings,
     bilinear_sample,
     estimate_beta_ell,
@@ -14,7 +13,8 @@ from shbmm.fit import (
     gauge_vector,
     lighting_error,
 )
-from shbmm.pose import rotation_error
+from shbmm.fitting.pose import rotation_error
+from shbmm.geometry import sh
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
 
@@ -86,7 +86,7 @@ def test_pose_error_is_the_shape_estimate_not_the_model_or_solver(default_model,
     degrees in every pose, so neither the 99-component span nor the pose solve is the limit."""
     import types
 
-    from shbmm.pose import fit_pose_shape
+    from shbmm.fitting.pose import fit_pose_shape
 
     m = default_model
     basis, mean = m.shape_basis.astype(float), m.mean_shape.astype(float).ravel()
@@ -229,7 +229,7 @@ def test_lighting_error_is_scale_free():
 
 
 def test_shared_sampling_gives_the_same_fit_and_checks_what_it_was_made_for(default_model, pie):
-    from shbmm.fit import prepare_sampling
+    from shbmm.fitting.fit import prepare_sampling
 
     face = make_face(9)
     geom = prepare(face, rig_camera(pie, "side"))

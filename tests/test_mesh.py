@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from shbmm.mesh import CANONICAL_LANDMARKS, face_mesh, vertex_normals
+from shbmm.geometry.mesh import CANONICAL_LANDMARKS, face_mesh, vertex_normals
 
 
 def test_grid_topology_is_consistent():

@@ -1,4 +1,4 @@
-"""Tests for shbmm.metrics against hand-made cases and slow reference implementations."""
+"""Tests for shbmm.evaluation.metrics against hand-made cases and slow reference implementations."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from shbmm.metrics import (
+from shbmm.evaluation.metrics import (
     accuracy_table,
     bootstrap_ci,
     cmc,

@@ -32,7 +32,7 @@ def test_pca_basis_is_orthonormal_and_sigma_is_the_spread(small_model):
 
 
 def test_shb_vectors_are_albedo_times_sh_of_normals(small_model):
-    from shbmm import sh
+    from shbmm.geometry import sh
 
     f = make_face(0, namespace=EXEMPLAR, resolution=41)
     _, shbs = exemplar_vectors([0], resolution=41)

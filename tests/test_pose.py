@@ -1,4 +1,4 @@
-"""Pose and shape from landmarks (shbmm.pose), against the truth of synthetic scenes.
+"""Pose and shape from landmarks (shbmm.fitting.pose), against the truth of synthetic scenes.
 
 Measured on this scene (30-exemplar model, mesh 61, subjects 0-4, 128 px images at 0.58 px/mm):
 with exact landmarks the rotation error is 0.3-1.2° frontal, 1.1-3.0° side (yaw 30), 0.3-1.7°
@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shbmm.camera import Camera, to_screen
+from shbmm.fitting.pose import _affine_pose, fit_pose_shape, rotation_error
+from shbmm.geometry.camera import Camera, to_screen
 from shbmm.model import build_model
-from shbmm.pose import _affine_pose, fit_pose_shape, rotation_error
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shbmm.protocol import (
+from shbmm.evaluation.protocol import (
     MultiLight,
     Protocol,
     image_table,

@@ -1,12 +1,12 @@
-"""Tests of shbmm.raster against brute-force references and analytic ground truth."""
+"""Tests of shbmm.geometry.raster against brute-force references and analytic ground truth."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shbmm import raster
-from shbmm.raster import (
+from shbmm.geometry import raster
+from shbmm.geometry.raster import (
     Raster,
     cast_shadow,
     interpolate,

@@ -217,7 +217,7 @@ def test_feature_builders():
 
 
 def test_beta_features_read_real_fit_objects():
-    from shbmm.fit import Fit
+    from shbmm.fitting.fit import Fit
 
     n = 4
     fields = dict(ell=np.zeros(9), ell_model=np.zeros(9), scale=1.0, rotation=np.eye(3),

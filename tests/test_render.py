@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from shbmm import sh
-from shbmm.camera import Camera
+from shbmm.geometry import sh
+from shbmm.geometry.camera import Camera
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render, render_rig, rig_camera, shade
 from shbmm.scene.rigs import get_rig, light_direction

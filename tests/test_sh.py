@@ -1,4 +1,5 @@
-"""Tests of shbmm.sh against analytic truth (quadrature, closed forms, other tools' formulas)."""
+"""Tests of shbmm.geometry.sh against analytic truth (quadrature, closed forms, other tools'
+formulas)."""
 
 import math
 
@@ -8,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import legendre
 
-from shbmm import sh
+from shbmm.geometry import sh
 
 PI = math.pi
 BANDS = [slice(0, 1), slice(1, 4), slice(4, 9)]

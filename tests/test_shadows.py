@@ -1,14 +1,14 @@
-"""Cast-shadow detection (shbmm.shadows) against the truth of synthetic scenes."""
+"""Cast-shadow detection (shbmm.fitting.shadows) against the truth of synthetic scenes."""
 
 import numpy as np
 import pytest
 
-from shbmm import sh
-from shbmm.fit import fit_image
+from shbmm.diagnostics.truth import shadow_agreement
+from shbmm.fitting.fit import fit_image
+from shbmm.fitting.shadows import cast_shadow_mask, light_from_ell
+from shbmm.geometry import sh
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
-from shbmm.shadows import cast_shadow_mask, light_from_ell
-from shbmm.synthesis_eval import shadow_agreement
 
 SIDE_FLASHES = ("f04", "f05", "f11", "f12")
 
@@ -48,8 +48,8 @@ def test_light_from_ell_rejects_a_lighting_of_the_wrong_order():
 
 
 def test_azimuth_elevation_inverts_the_rig_convention():
+    from shbmm.fitting.shadows import Light
     from shbmm.scene.rigs import light_direction
-    from shbmm.shadows import Light
 
     for az, el in [(0, 0), (60, 10), (-75, -20), (135, 30)]:
         light = Light(light_direction(az, el), 1.0, 0.0, 0.0)
@@ -57,7 +57,7 @@ def test_azimuth_elevation_inverts_the_rig_convention():
 
 
 def test_bad_inputs_to_the_detector_and_the_mask_name_the_argument(pie, default_model):
-    from shbmm.relight import delight
+    from shbmm.fitting.lighting import delight
 
     r = render_rig(make_face(8), pie, "frontal", "f04")
     f = fit_image(r.image, r.landmarks, default_model)
@@ -132,7 +132,7 @@ def test_detection_is_empty_without_cast_shadows(pie, default_model):
 
 
 def test_shadow_report_names_a_bad_rig(default_model):
-    from shbmm.synthesis_eval import shadow_report
+    from shbmm.diagnostics.truth import shadow_report
 
     with pytest.raises(ValueError, match="rig"):
         shadow_report(default_model, [0], rig="multipie")
@@ -157,7 +157,7 @@ def test_light_from_ell_says_when_no_light_explains_ell():
 
 
 def test_classify_shadows_checks_its_arrays():
-    from shbmm.shadows import classify_shadows
+    from shbmm.fitting.shadows import classify_shadows
 
     z, p = np.zeros((8, 8)), np.zeros((8, 8), bool)
     with pytest.raises(ValueError, match="one"):
@@ -169,7 +169,7 @@ def test_classify_shadows_checks_its_arrays():
 
 
 def test_detector_refuses_a_failed_fit_and_a_per_vertex_mask(pie, default_model):
-    from shbmm.relight import delight
+    from shbmm.fitting.lighting import delight
 
     r = render_rig(make_face(8), pie, "frontal", "f04")
     failed = fit_image(np.zeros_like(r.image), r.landmarks, default_model)  # too dark: no pose

@@ -20,7 +20,7 @@ def read_landmarks(
     Two layouts are read:
 
     * one landmark per row with columns ``name, u, v`` (names as in
-      :attr:`shbmm.mesh.FaceMesh.landmark_names`);
+      :attr:`shbmm.geometry.mesh.FaceMesh.landmark_names`);
     * a manifest as written by ``shbmm synth``: one image per row with columns
       ``lm_<name>_u, lm_<name>_v``; the row is the one whose ``path`` or ``image_id`` matches
       ``image`` (its file name), or the only row.

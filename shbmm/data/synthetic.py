@@ -4,7 +4,7 @@ One row per image with the columns every adapter provides (``image_id, subject, 
 illumination, kind``), the rig's light metadata (``azimuth, elevation, subset``), the subject's
 ``seed`` and, after rendering, ``path`` and the landmark columns ``lm_<name>_u``/``lm_<name>_v``
 (NaN where the landmark is hidden in that view). ``kind`` is ``single`` (one flash plus ambient)
-or ``ambient`` (no flash); multi-light rows are made by :mod:`shbmm.protocol`.
+or ``ambient`` (no flash); multi-light rows are made by :mod:`shbmm.evaluation.protocol`.
 
 Every image is a pure function of (subject seed, pose, illumination, render options, noise
 seed): the noise generator of each image is seeded from those names, so images come out the same
@@ -13,7 +13,6 @@ whatever order or number of workers renders them.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -21,15 +20,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from shbmm.io import atomic_write, write_png
+from shbmm._util.io import atomic_write, write_png
+from shbmm._util.rng import image_seed
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = [
-    "image_seed",
     "landmark_columns",
-    "named_rng",
     "render_subject",
     "subject_name",
     "synthetic_table",
@@ -40,18 +38,6 @@ __all__ = [
 def subject_name(seed: int) -> str:
     """Name of the synthetic subject with identity ``seed``: ``s000``, ``s001``, ..."""
     return f"s{int(seed):03d}"
-
-
-def named_rng(*parts) -> np.random.Generator:
-    """A generator seeded from names only (SHA-256 of ``'/'.join(parts)``), so a draw never
-    depends on what else is drawn, in which order, or by how many workers."""
-    key = hashlib.sha256("/".join(map(str, parts)).encode()).digest()
-    return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
-
-
-def image_seed(seed: int, pose: str, illumination: str, noise_seed: int = 0) -> np.random.Generator:
-    """Noise generator of one image, derived from its names only."""
-    return named_rng(seed, pose, illumination, noise_seed)
 
 
 def _subjects(subjects: int | Iterable[int]) -> list[int]:

@@ -1,31 +1,25 @@
-"""Face recognizers: NaN-aware nearest neighbour on β, de-lit images and baselines (Sec. 4.2)."""
+"""Face recognizers: NaN-aware nearest neighbour on beta, de-lit images and baselines (paper Sec.
+4.2)."""
 
-from shbmm.recognize.features import (
-    METRICS,
-    beta_alpha_features,
-    beta_features,
-    delit_features,
-    pairwise_distances,
-    raw_pixel_features,
-)
-from shbmm.recognize.neighbors import (
-    RECOGNIZERS,
-    NearestNeighborRecognizer,
-    RecognizerSpec,
-    make_recognizer,
-    recognizer_name,
-)
+from shbmm._util.exports import lazy_exports
 
-__all__ = [
-    "METRICS",
-    "RECOGNIZERS",
-    "NearestNeighborRecognizer",
-    "RecognizerSpec",
-    "beta_alpha_features",
-    "beta_features",
-    "delit_features",
-    "make_recognizer",
-    "pairwise_distances",
-    "raw_pixel_features",
-    "recognizer_name",
-]
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    {
+        "features": [
+            "METRICS",
+            "beta_alpha_features",
+            "beta_features",
+            "delit_features",
+            "pairwise_distances",
+            "raw_pixel_features",
+        ],
+        "neighbors": [
+            "RECOGNIZERS",
+            "NearestNeighborRecognizer",
+            "RecognizerSpec",
+            "make_recognizer",
+            "recognizer_name",
+        ],
+    },
+)

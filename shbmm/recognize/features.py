@@ -70,7 +70,7 @@ def beta_features(fits, sigma, *, whiten=True):
     Parameters
     ----------
     fits : sequence of Fit, or (m, kb) array_like
-        :class:`shbmm.fit.Fit` results (their ``beta``), or the β themselves.
+        :class:`shbmm.fitting.fit.Fit` results (their ``beta``), or the β themselves.
     sigma : (kb,) array_like or None
         ``SHBMM.shb_sigma``. Only the leading ``kb`` entries are used, so fits that used fewer
         components (``FitSettings.n_beta``) still whiten correctly. May be None if not whitened.
@@ -85,8 +85,8 @@ def beta_features(fits, sigma, *, whiten=True):
     -----
     β is not free of scale by itself: the bilinear model ``(b̄ + Bβ) ℓ`` confuses a brighter
     albedo with a dimmer light. The fit fixes that gauge (mean albedo held at the mean face's,
-    ``g·β = 0``, :func:`shbmm.fit.gauge_vector`), and the default metric of ``beta-nn``, cosine on
-    whitened β, is in addition invariant to any remaining overall positive scale of β.
+    ``g·β = 0``, :func:`shbmm.fitting.fit.gauge_vector`), and the default metric of ``beta-nn``,
+    cosine on whitened β, is in addition invariant to any remaining overall positive scale of β.
     """
     beta = _stack(fits, "beta", "fits", arrays=True)
     if not whiten:
@@ -125,7 +125,7 @@ def delit_features(delit_per_vertex):
     Parameters
     ----------
     delit_per_vertex : (m, n) array_like or sequence of (n,) arrays
-        :func:`shbmm.relight.delight` per vertex, NaN where the vertex was not seen.
+        :func:`shbmm.fitting.lighting.delight` per vertex, NaN where the vertex was not seen.
 
     Returns
     -------

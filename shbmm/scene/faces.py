@@ -1,7 +1,7 @@
 """Synthetic face identities: shape and albedo in dense correspondence.
 
-A face is the canonical grid mesh of :func:`shbmm.mesh.face_mesh` with its vertices moved and
-coloured by one identity. Shape varies the way faces vary:
+A face is the canonical grid mesh of :func:`shbmm.geometry.mesh.face_mesh` with its vertices moved
+and coloured by one identity. Shape varies the way faces vary:
 
 * **Proportions** (in the image plane): a thin-plate-spline warp takes the canonical landmarks to
   the identity's, drawn from anthropometric means and spreads (REFERENCE.md): intercanthal,
@@ -31,7 +31,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.interpolate import RBFInterpolator
 
-from shbmm.mesh import CANONICAL_LANDMARKS, FaceMesh, face_mesh, lateral_axis, vertex_normals
+from shbmm._util.rng import identity_rngs
+from shbmm.geometry.mesh import (
+    CANONICAL_LANDMARKS,
+    FaceMesh,
+    face_mesh,
+    lateral_axis,
+    vertex_normals,
+)
 
 __all__ = [
     "EXEMPLAR",
@@ -392,7 +399,7 @@ def make_face(seed: int, *, namespace: int = SUBJECT, resolution: int = 113) -> 
     namespace : int
         :data:`SUBJECT` for the scene's people, :data:`EXEMPLAR` for model exemplars.
     resolution : int
-        Mesh resolution (see :func:`shbmm.mesh.face_mesh`).
+        Mesh resolution (see :func:`shbmm.geometry.mesh.face_mesh`).
 
     Returns
     -------
@@ -401,8 +408,7 @@ def make_face(seed: int, *, namespace: int = SUBJECT, resolution: int = 113) -> 
     if not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
     mesh = face_mesh(resolution)
-    root = np.random.SeedSequence([int(namespace), int(seed)])
-    r_meas, r_warp, r_rel, r_def, r_alb, r_tex = (np.random.default_rng(s) for s in root.spawn(6))
+    r_meas, r_warp, r_rel, r_def, r_alb, r_tex = identity_rngs(namespace, seed, 6)
     group, sex, meas = _draw_measures(r_meas)
     relief = _relief_params(r_rel)
     targets = _targets(meas, relief)

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shbmm import sh
-from shbmm.camera import Camera
-from shbmm.raster import Raster, cast_shadow, interpolate, rasterize, visible_vertices
+from shbmm.geometry import sh
+from shbmm.geometry.camera import Camera
+from shbmm.geometry.raster import Raster, cast_shadow, interpolate, rasterize, visible_vertices
 from shbmm.scene.faces import Face
 from shbmm.scene.rigs import Rig
 

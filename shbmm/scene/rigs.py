@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shbmm.camera import rotation_matrix
+from shbmm.geometry.camera import rotation_matrix
 
 __all__ = ["RIGS", "Illumination", "Rig", "get_rig", "light_direction"]
 

@@ -32,10 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shbmm.camera import Camera, to_screen
-from shbmm.fit import Fit
+from shbmm.fitting.fit import Fit
+from shbmm.geometry.camera import Camera, to_screen
+from shbmm.geometry.raster import interpolate, rasterize
 from shbmm.model import SHBMM
-from shbmm.raster import interpolate, rasterize
 
 __all__ = [
     "Frame",
@@ -110,7 +110,7 @@ class Frame:
     screen : (n, 3) ndarray
         Vertex (u, v, z).
     shape : (int, int)
-    raster : shbmm.raster.Raster
+    raster : shbmm.geometry.raster.Raster
     """
 
     screen: np.ndarray
@@ -162,7 +162,7 @@ def delight(
         Draw the per-vertex result into this frame (e.g. :func:`frontal_frame`).
     cast_mask : (H, W) ndarray of bool, optional
         With ``image`` (input frame) and ``cast_shadows``: the cast shadows to remove, e.g.
-        ``shbmm.shadows.cast_shadow_mask(...).mask``; ``E_cast = E`` there and 0 elsewhere,
+        ``shbmm.fitting.shadows.cast_shadow_mask(...).mask``; ``E_cast = E`` there and 0 elsewhere,
         instead of the threshold test of :func:`cast_error`.
 
     Returns

@@ -33,12 +33,12 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from shbmm import sh
-from shbmm.fit import Fit
-from shbmm.mesh import vertex_normals
+from shbmm.fitting.fit import Fit
+from shbmm.fitting.lighting import frame_of_fit, vertex_terms
+from shbmm.geometry import sh
+from shbmm.geometry.mesh import vertex_normals
+from shbmm.geometry.raster import cast_shadow
 from shbmm.model import SHBMM
-from shbmm.raster import cast_shadow
-from shbmm.relight import frame_of_fit, vertex_terms
 
 __all__ = ["CastShadows", "Light", "cast_shadow_mask", "classify_shadows", "light_from_ell"]
 
@@ -277,7 +277,7 @@ def cast_shadow_mask(
     model : SHBMM
     image : (H, W) array_like
         The fitted image.
-    frame : shbmm.relight.Frame, optional
+    frame : shbmm.fitting.lighting.Frame, optional
         ``frame_of_fit(fit, model, image.shape)`` if already at hand.
     light : Light, optional
         Camera-frame light to cast the prior with; default :func:`light_from_ell` of ``fit.ell``

@@ -13,8 +13,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from shbmm._util.io import atomic_write
 from shbmm.data.synthetic import render_subject, subject_name
-from shbmm.io import atomic_write
 from shbmm.scene.rigs import get_rig
 
 __all__ = ["fit_overview", "relight_figure", "save_figure", "scene_figure", "shadow_figure"]
@@ -87,7 +87,7 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
     """The paper's Figure 1 for one fit: input with landmarks; initial fit (mean face at the
     fitted pose, over the input); the recovered SH basis images b00..b22o; the rendering
     ``(b̄ + Bβ) ℓ`` in the input frame."""
-    from shbmm.relight import frame_of_fit, vertex_terms
+    from shbmm.fitting.lighting import frame_of_fit, vertex_terms
 
     img = np.asarray(image, dtype=float)
     fr = frame_of_fit(fit, model, img.shape)
@@ -165,17 +165,18 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
     Path
 
     Columns: the input; the error image E = I − b ℓ; the paper's threshold E_cast; the detected
-    cast shadows (:func:`shbmm.shadows.cast_shadow_mask`) in red over the input, with the ray-cast
-    prior's outline; the true cast-shadow mask; the de-lit image by Eq. 9 and by Eq. 13 with the
+    cast shadows (:func:`shbmm.fitting.shadows.cast_shadow_mask`) in red over the input, with the
+    ray-cast prior's outline; the true cast-shadow mask; the de-lit image by Eq. 9 and by Eq. 13
+    with the
     detected shadows removed; the true albedo. Each row's title gives the IoU of both masks.
     """
-    from shbmm.data.synthetic import image_seed
-    from shbmm.fit import fit_image
-    from shbmm.relight import cast_error, delight, frame_of_fit, vertex_terms
+    from shbmm._util.rng import image_seed
+    from shbmm.diagnostics.truth import shadow_agreement
+    from shbmm.fitting.fit import fit_image
+    from shbmm.fitting.lighting import cast_error, delight, frame_of_fit, vertex_terms
+    from shbmm.fitting.shadows import cast_shadow_mask
     from shbmm.scene.faces import make_face
     from shbmm.scene.render import render_rig
-    from shbmm.shadows import cast_shadow_mask
-    from shbmm.synthesis_eval import shadow_agreement
 
     cols = ("input", "E = I - bl", "E_cast (threshold)", "detected (red)", "true cast shadows",
             "de-lit, Eq. 9", "de-lit, Eq. 13", "true albedo")  # fmt: skip

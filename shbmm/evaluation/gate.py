@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from shbmm.io import atomic_write
-from shbmm.metrics import mcnemar
+from shbmm._util.io import atomic_write
+from shbmm.evaluation.metrics import mcnemar
 
 __all__ = ["check_results", "make_baseline"]
 

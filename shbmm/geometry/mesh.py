@@ -1,8 +1,9 @@
 """Grid topology of the face region, vertex normals and landmark vertex sets.
 
 Every synthetic face shares one topology: the vertices of a regular grid over a canonical face
-region (millimetres, model frame of :mod:`shbmm.camera`, origin at the subnasale), two triangles
-per grid cell, wound counter-clockwise seen from +z so that normals point out of the face. A face
+region (millimetres, model frame of :mod:`shbmm.geometry.camera`, origin at the subnasale), two
+triangles per grid cell, wound counter-clockwise seen from +z so that normals point out of the face.
+A face
 identity moves the vertices; it never changes the topology, so vertex ``i`` of every face is the
 same anatomical point (dense correspondence).
 

@@ -56,8 +56,9 @@ from typing import Any, NoReturn
 import numpy as np
 import pandas as pd
 
+from shbmm._util.rng import named_rng
 from shbmm.data.multilight import draw_combinations
-from shbmm.data.synthetic import named_rng, subject_name, synthetic_table
+from shbmm.data.synthetic import subject_name, synthetic_table
 from shbmm.scene.rigs import get_rig
 
 __all__ = [

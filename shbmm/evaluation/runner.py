@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from shbmm._util.io import atomic_write
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
-from shbmm.fit import FitSettings, fit_image, prepare_sampling
-from shbmm.io import atomic_write
+from shbmm.fitting.fit import FitSettings, fit_image, prepare_sampling
+from shbmm.fitting.lighting import delight
 from shbmm.model import load_model
-from shbmm.relight import delight
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
@@ -90,7 +90,7 @@ def _model(path: str):
 def _fit_features(image, landmarks, model, settings, cache: Path | None, sampling=None):
     """Fit one image (or load the cached fit); returns a dict of its features.
 
-    ``sampling`` is a callable giving the :class:`shbmm.fit.Sampling` these landmarks share
+    ``sampling`` is a callable giving the :class:`shbmm.fitting.fit.Sampling` these landmarks share
     (prepared only when a fit is actually run).
     """
     key = fit_key(image, landmarks, model.hash, settings)
@@ -188,7 +188,7 @@ def compute_features(
     Parameters
     ----------
     table : pandas.DataFrame
-        From :func:`shbmm.protocol.image_table` (columns image_id, seed, pose, rig, kind,
+        From :func:`shbmm.evaluation.protocol.image_table` (columns image_id, seed, pose, rig, kind,
         illumination, and parents/weights for multi-light rows).
     model_path : path-like
         The model file (workers load it themselves).

@@ -3,11 +3,18 @@
 import numpy as np
 import pytest
 
-from shbmm.fit import fit_image, lighting_error
-from shbmm.relight import cast_error, delight, frame_of_fit, frontal_frame, relight, vertex_terms
+from shbmm.diagnostics.truth import PAPER_DELIGHT, delighting_variance, shadow_agreement
+from shbmm.fitting.fit import fit_image, lighting_error
+from shbmm.fitting.lighting import (
+    cast_error,
+    delight,
+    frame_of_fit,
+    frontal_frame,
+    relight,
+    vertex_terms,
+)
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
-from shbmm.synthesis_eval import PAPER_DELIGHT, delighting_variance, shadow_agreement
 
 
 @pytest.fixture(scope="module")

@@ -2,8 +2,9 @@
 
 Stages
 ------
-1. **Pose and shape** from 2D landmarks (:func:`shbmm.pose.fit_pose_shape`, Eq. 4-5).
-2. **Sampling**: the fitted shape is rasterised into the image with :func:`shbmm.raster.rasterize`;
+1. **Pose and shape** from 2D landmarks (:func:`shbmm.fitting.pose.fit_pose_shape`, Eq. 4-5).
+2. **Sampling**: the fitted shape is rasterised into the image with
+   :func:`shbmm.geometry.raster.rasterize`;
    every model vertex that is visible (in the image, facing the camera, not hidden) and not seen
    at a grazing angle takes the image value at its projection (bilinear).
 3. **β and ℓ** (Sec. 3.2) by the paper's iteration: β₀ = 0; ℓᵢ by least squares from
@@ -36,12 +37,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shbmm import sh
-from shbmm.camera import to_screen
-from shbmm.mesh import vertex_normals
+from shbmm.fitting.pose import PoseShape, fit_pose_shape
+from shbmm.geometry import sh
+from shbmm.geometry.camera import to_screen
+from shbmm.geometry.mesh import vertex_normals
+from shbmm.geometry.raster import visible_vertices
 from shbmm.model import SHBMM
-from shbmm.pose import PoseShape, fit_pose_shape
-from shbmm.raster import visible_vertices
 
 __all__ = [
     "Fit",
@@ -206,7 +207,7 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     ----------
     image : (H, W) ndarray
     uv : (p, 2) ndarray
-        (u, v) positions, pixel centres at integers (``shbmm.raster`` convention).
+        (u, v) positions, pixel centres at integers (``shbmm.geometry.raster`` convention).
 
     Returns
     -------

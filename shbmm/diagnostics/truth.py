@@ -8,7 +8,7 @@
 * :func:`fit_accuracy`: pose, lighting and residual of fits against the truth, per pose and
   illumination.
 * :func:`shadow_agreement`: on side-lit images, the intersection over union of the detected cast
-  shadows (:func:`shbmm.shadows.cast_shadow_mask`; ``E_cast < 0`` beside it) with the true
+  shadows (:func:`shbmm.fitting.shadows.cast_shadow_mask`; ``E_cast < 0`` beside it) with the true
   cast-shadow mask, and whether Eq. 13 brings the de-lit image closer to the true albedo than
   Eq. 9.
 """
@@ -20,15 +20,15 @@ import time
 import numpy as np
 import pandas as pd
 
+from shbmm._util.rng import image_seed
 from shbmm.data.multilight import combine, draw_combinations
-from shbmm.data.synthetic import image_seed
-from shbmm.fit import Fit, FitSettings, fit_image
+from shbmm.fitting.fit import Fit, FitSettings, fit_image
+from shbmm.fitting.lighting import cast_error, delight, frame_of_fit, vertex_terms
+from shbmm.fitting.shadows import cast_shadow_mask
 from shbmm.model import SHBMM
-from shbmm.relight import cast_error, delight, frame_of_fit, vertex_terms
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig
-from shbmm.shadows import cast_shadow_mask
 
 __all__ = [
     "PAPER_DELIGHT",
@@ -146,13 +146,14 @@ def shadow_agreement(
 ) -> dict:
     """Compare the fit's cast-shadow detection with the truth of a rendering.
 
-    ``found`` is the :class:`shbmm.shadows.CastShadows` of this fit if already at hand. The
+    ``found`` is the :class:`shbmm.fitting.shadows.CastShadows` of this fit if already at hand. The
     light each true shadow takes away is computed with the exact clamped cosine, as the default
     renderer shades (on a ``band_limited`` render it is approximate).
 
-    The detection is :func:`shbmm.shadows.cast_shadow_mask` (ray-cast prior from the fitted
+    The detection is :func:`shbmm.fitting.shadows.cast_shadow_mask` (ray-cast prior from the fitted
     light decomposition, checked by the expected shadow loss); the Sec. 4.1 error test
-    ``E_cast < 0`` (:func:`shbmm.relight.cast_error`) is kept as ``iou_ecast`` for comparison.
+    ``E_cast < 0`` (:func:`shbmm.fitting.lighting.cast_error`) is kept as ``iou_ecast`` for
+    comparison.
 
     Returns
     -------
@@ -271,8 +272,8 @@ def fit_accuracy(
     visible face's normals), ``ell_error_coef`` (scale-free, on the 9 coefficients),
     ``residual_rms``, ``used_share``, ``converged``, ``iterations``, ``fit_s``.
     """
-    from shbmm.fit import lighting_error
-    from shbmm.pose import rotation_error
+    from shbmm.fitting.fit import lighting_error
+    from shbmm.fitting.pose import rotation_error
 
     rig = get_rig("pie")
     rows = []

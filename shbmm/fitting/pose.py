@@ -1,6 +1,6 @@
 """Pose and shape from 2D landmarks: the scaled-orthographic fit of Sec. 3.1 (Eq. 4-5) of [1]_.
 
-Model (Eq. 4, with the projection of :mod:`shbmm.camera`, image v pointing down)::
+Model (Eq. 4, with the projection of :mod:`shbmm.geometry.camera`, image v pointing down)::
 
     x_i = f P R (s_mean_i + S_i alpha) + t2d,        P = [[1, 0, 0], [0, -1, 0]]
 
@@ -50,7 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from shbmm.camera import angles_from_rotation, to_screen
+from shbmm.geometry.camera import angles_from_rotation, to_screen
 
 __all__ = ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"]
 
@@ -108,7 +108,7 @@ class PoseShape:
 
     @property
     def angles(self) -> tuple[float, float, float]:
-        """(yaw, pitch, roll) in degrees, conventions of :mod:`shbmm.camera`."""
+        """(yaw, pitch, roll) in degrees, conventions of :mod:`shbmm.geometry.camera`."""
         return angles_from_rotation(self.rotation)
 
     def screen(self, model) -> np.ndarray:
@@ -296,7 +296,7 @@ def fit_pose_shape(
 
     Examples
     --------
-    >>> from shbmm.camera import Camera
+    >>> from shbmm.geometry.camera import Camera
     >>> from shbmm.model import build_model
     >>> model = build_model(8, resolution=31)
     >>> camera = Camera(yaw=30)

@@ -7,7 +7,7 @@ An experiment TOML (eval/*.toml)::
     recognizers = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation"]
     [model]                                   # keywords of shbmm.model.build_model
     exemplars = 100
-    [fit]                                     # fields of shbmm.fit.FitSettings
+    [fit]                                     # fields of shbmm.fitting.fit.FitSettings
     [render]                                  # fields of shbmm.scene.render.RenderOptions
     [report]
     paper = "table1"                          # published numbers to print beside ours, or "none"
@@ -18,7 +18,7 @@ An experiment TOML (eval/*.toml)::
 
 :func:`run_experiment` builds or loads the model (cached), renders and fits every image (fits
 cached), recognises every split's probes with every recognizer, and writes ``results.json``
-(schema 1, DESIGN.md), ``per_probe.csv``, the tables and figures of :mod:`shbmm.report`.
+(schema 1, DESIGN.md), ``per_probe.csv``, the tables and figures of :mod:`shbmm.evaluation.report`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import hashlib
 import json
 import os
 import platform
-import subprocess
 import time
 import tomllib
 from pathlib import Path
@@ -37,10 +36,10 @@ import numpy as np
 import pandas as pd
 
 from shbmm import __version__
-from shbmm.bench import machine
-from shbmm.fit import FitSettings
-from shbmm.io import atomic_write
-from shbmm.model import cache_root, cached_model_path, load_model
+from shbmm._util.io import atomic_write
+from shbmm._util.provenance import cache_root, git_revision, machine
+from shbmm.fitting.fit import FitSettings
+from shbmm.model import cached_model_path, load_model
 from shbmm.scene.render import RenderOptions
 
 __all__ = ["Experiment", "load_experiment", "run_experiment"]
@@ -135,20 +134,6 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
     )
 
 
-def _git() -> str:
-    try:
-        here = Path(__file__).resolve().parent
-        out = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return out.stdout.strip() or "unknown"
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
 def _features(kind: str, feats, model, idx) -> np.ndarray:
     """Feature matrix of the images ``idx`` for a recognizer's feature kind."""
     from shbmm.recognize import delit_features
@@ -167,7 +152,7 @@ def _features(kind: str, feats, model, idx) -> np.ndarray:
 
 def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.DataFrame:
     """Per-probe results of every recognizer on every split."""
-    from shbmm.metrics import true_rank
+    from shbmm.evaluation.metrics import true_rank
     from shbmm.recognize import RECOGNIZERS, make_recognizer
 
     row_of = feats.index()
@@ -225,7 +210,7 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats, model) -> pd.
 
 def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict:
     """The results.json document (schema 1) from per-probe rows."""
-    from shbmm.metrics import bootstrap_ci
+    from shbmm.evaluation.metrics import bootstrap_ci
 
     rows = [f"gallery_{c}" for c in protocol.cells_rows]
     cols = [f"probe_{c}" for c in protocol.cells_cols]
@@ -276,7 +261,7 @@ REFERENCE_METRIC = "euclidean"
 
 def _paired_tests(recs: dict, per_probe: pd.DataFrame, keys: list[str]) -> None:
     """Add McNemar's test against ``<base>/euclidean`` to each cell of the other metrics."""
-    from shbmm.metrics import mcnemar
+    from shbmm.evaluation.metrics import mcnemar
 
     for spec, rec in recs.items():
         base, _, metric = spec.partition("/")
@@ -329,9 +314,9 @@ def run_experiment(
     progress=None,
 ) -> dict:
     """Run an experiment end to end and write its results under ``out``; returns results.json."""
-    from shbmm.protocol import image_table, load_protocol, splits
-    from shbmm.report import PAPER_TABLE1, write_tables
-    from shbmm.run import compute_features
+    from shbmm.evaluation.protocol import image_table, load_protocol, splits
+    from shbmm.evaluation.report import PAPER_TABLE1, write_tables
+    from shbmm.evaluation.runner import compute_features
 
     t0 = time.perf_counter()
     protocol = load_protocol(exp.protocol)
@@ -354,7 +339,7 @@ def run_experiment(
     results = summarise(exp, protocol, per_probe, feats)
     results["provenance"] = {
         "shbmm": __version__,
-        "git": _git(),
+        "git": git_revision(),
         "config_sha256": exp.sha256,
         "protocol_sha256": protocol.sha256,
         "model_sha256": model.hash,

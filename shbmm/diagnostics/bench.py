@@ -5,34 +5,14 @@ Run with ``shbmm bench``. Speed goals live here, never in tests.
 
 from __future__ import annotations
 
-import os
-import platform
 import time
 from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["bench_scene", "machine", "median_time"]
+from shbmm._util.provenance import machine
 
-
-def machine() -> str:
-    """One line naming this machine: CPU, cores, Python, numpy and its BLAS."""
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            cpu = next(ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    try:
-        from threadpoolctl import threadpool_info
-
-        blas = ",".join(sorted({f"{i['internal_api']} {i['version']}" for i in threadpool_info()}))
-    except Exception:  # pragma: no cover - threadpoolctl comes with scikit-learn
-        blas = "unknown BLAS"
-    return (
-        f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-        f"numpy {np.__version__} ({blas})"
-    )
+__all__ = ["bench_scene", "median_time"]
 
 
 def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
@@ -81,7 +61,7 @@ def bench_scene(repeats: int = 7, *, model_repeats: int = 3, exemplars: int = 10
 
 
 def solve_flops(n_samples: int, n_terms: int, n_beta: int, iterations: int) -> float:
-    """Floating-point operations of the β/ℓ solve of :func:`shbmm.fit.estimate_beta_ell`.
+    """Floating-point operations of the β/ℓ solve of :func:`shbmm.fitting.fit.estimate_beta_ell`.
 
     Per iteration: ``b = b̄ + Bβ`` (2 v T k), ``A = ℓ·B`` (2 T v k), the Gram matrix ``AᵀA``
     (2 v k²), the Wiberg projection ``QᵀA`` (2 T v k), the QR and least squares of the (v, T)
@@ -99,7 +79,7 @@ def gemm_rate(n: int = 10000, k: int = 99, dtype=np.float32, repeats: int = 7) -
 
 
 def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
-    """Time :func:`shbmm.fit.fit_image` at the default model, by stage, with its FLOPs.
+    """Time :func:`shbmm.fitting.fit.fit_image` at the default model, by stage, with its FLOPs.
 
     Parameters
     ----------
@@ -121,12 +101,12 @@ def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
     """
     from threadpoolctl import threadpool_limits
 
-    from shbmm.fit import fit_image
+    from shbmm.fitting.fit import fit_image
+    from shbmm.fitting.shadows import cast_shadow_mask
     from shbmm.model import cached_model
     from shbmm.scene.faces import make_face
     from shbmm.scene.render import render_rig
     from shbmm.scene.rigs import get_rig
-    from shbmm.shadows import cast_shadow_mask
 
     model = model or cached_model()
     rig = get_rig("pie")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from shbmm.io import atomic_write
+from shbmm._util.io import atomic_write
 
 __all__ = [
     "PAPER_TABLE1",
