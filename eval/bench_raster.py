@@ -14,7 +14,8 @@ import argparse
 import numpy as np
 
 from shbmm.diagnostics.bench import median_time
-from shbmm.geometry.raster import interpolate, occluded, rasterize, visible_vertices
+from shbmm.geometry.occlusion import occluded, visible_vertices
+from shbmm.geometry.raster import interpolate, rasterize
 
 
 def grid_mesh(n=90, shape=(128, 128)):

@@ -37,89 +37,24 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shbmm.fitting.pose import PoseShape, fit_pose_shape
+from shbmm.fitting.pose import PoseShape
+from shbmm.fitting.sampling import (
+    Sampling,
+    bilinear_sample,
+    check_sampling,
+    pose_failed,
+    prepare_sampling,
+)
+from shbmm.fitting.settings import FitSettings
+from shbmm.fitting.solver import estimate_beta_ell, gauge_vector
 from shbmm.geometry import sh
-from shbmm.geometry.camera import to_screen
-from shbmm.geometry.mesh import vertex_normals
-from shbmm.geometry.raster import visible_vertices
 from shbmm.model import SHBMM
 
 __all__ = [
     "Fit",
-    "FitSettings",
-    "Sampling",
-    "bilinear_sample",
-    "estimate_beta_ell",
     "fit_image",
-    "gauge_vector",
     "lighting_error",
-    "prepare_sampling",
 ]
-
-
-@dataclass(frozen=True)
-class FitSettings:
-    """Settings of :func:`fit_image` (all keyword; defaults are the project's).
-
-    Parameters
-    ----------
-    order : {0, 1, 2}
-        SH order used (at most the model's).
-    n_beta, n_alpha : int or None
-        β and α components used (default all of the model's).
-    noise_share : float
-        SD of what the model cannot explain (the MAP likelihood's noise) as a share of the median
-        sample. It is much larger than sensor noise because unmodelled texture and shape errors
-        are spatially correlated; with ``prior_weight`` it sets how strongly β is pulled toward
-        the mean face, and so how little β can absorb shading or shadows. Being relative, it
-        keeps the fit equivariant: twice the image gives twice ℓ and the same β.
-    prior_weight : float
-        Multiplies the prior precision ``1/σ_b²`` (0 gives plain least squares).
-    gauge : bool
-        Hold the reconstruction's mean albedo at the mean face's (removes the scale ambiguity).
-    max_iter : int
-        Iterations of the ℓ / β alternation.
-    xi_image, xi_beta : float
-        Stopping thresholds ξ_I (relative change of the residual norm) and ξ_β (‖δβ‖ relative to
-        the prior scale ‖σ_b‖).
-    shadow_k, highlight_k : float
-        Thresholds, in robust residual SDs, below / above which a sample is a cast shadow /
-        highlight and leaves the solves.
-    floor : float
-        The thresholds never come closer to zero than this many levels.
-    shadow_ratio : float
-        A sample darker than this share of the model's prediction is a cast shadow whatever its
-        absolute residual (a shadow takes a light away; in dim regions that is few levels).
-    reweight_iter : int
-        The thresholds are re-applied after each of the first ``reweight_iter`` iterations, then
-        the sample set is frozen so that the iteration converges.
-    dark_level, saturation_level : float
-        Samples at or below / at or above these levels never enter the solves.
-    min_cos : float
-        Vertices whose camera-frame normal makes cos < ``min_cos`` with the view axis are not
-        sampled (grazing silhouettes).
-    landmark_sigma : float
-        Landmark noise SD (pixels) for the shape prior of stage 1.
-    """
-
-    order: int = 2
-    n_beta: int | None = None
-    n_alpha: int | None = None
-    noise_share: float = 0.3
-    prior_weight: float = 1.0
-    gauge: bool = True
-    max_iter: int = 30
-    xi_image: float = 1e-4
-    xi_beta: float = 1e-4
-    shadow_k: float = 3.0
-    highlight_k: float = 3.0
-    floor: float = 6.0
-    reweight_iter: int = 4
-    shadow_ratio: float = 0.6
-    dark_level: float = 1.0
-    saturation_level: float = 254.5
-    min_cos: float = 0.2
-    landmark_sigma: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -200,44 +135,6 @@ class Fit:
         return out
 
 
-def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Bilinear image values at sub-pixel positions.
-
-    Parameters
-    ----------
-    image : (H, W) ndarray
-    uv : (p, 2) ndarray
-        (u, v) positions, pixel centres at integers (``shbmm.geometry.raster`` convention).
-
-    Returns
-    -------
-    (p,) ndarray
-        NaN where a position lies outside the image's pixel centres.
-    """
-    img = np.asarray(image, dtype=float)
-    h, w = img.shape
-    u, v = uv[:, 0], uv[:, 1]
-    ok = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    u0 = np.clip(np.floor(u), 0, w - 2).astype(int)
-    v0 = np.clip(np.floor(v), 0, h - 2).astype(int)
-    fu, fv = np.clip(u - u0, 0, 1), np.clip(v - v0, 0, 1)
-    val = (
-        img[v0, u0] * (1 - fu) * (1 - fv)
-        + img[v0, u0 + 1] * fu * (1 - fv)
-        + img[v0 + 1, u0] * (1 - fu) * fv
-        + img[v0 + 1, u0 + 1] * fu * fv
-    )
-    return np.where(ok, val, np.nan)
-
-
-def gauge_vector(model: SHBMM, n_beta: int | None = None) -> np.ndarray:
-    """(kb,) vector g with ``g·β`` = change of the mean reconstructed albedo ``√(4π) b00``."""
-    k = model.shb_basis.shape[1] if n_beta is None else n_beta
-    t = model.n_terms
-    b00 = model.shb_basis[0::t, :k]  # rows of the b00 term of every vertex
-    return np.sqrt(4 * np.pi) * b00.mean(0).astype(float)
-
-
 def lighting_error(
     ell: np.ndarray, truth: np.ndarray, *, normals: np.ndarray | None = None
 ) -> tuple[float, float]:
@@ -267,173 +164,6 @@ def lighting_error(
     c = (e @ t) / max(e @ e, 1e-300)
     nt = np.linalg.norm(t)
     return float(np.linalg.norm(c * e - t) / nt), float(np.linalg.norm(e - t) / nt)
-
-
-def _robust_sd(r: np.ndarray) -> float:
-    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if len(r) else 0.0
-
-
-def estimate_beta_ell(
-    samples: np.ndarray,
-    mean_basis: np.ndarray,
-    basis: np.ndarray,
-    sigma: np.ndarray,
-    *,
-    settings: FitSettings = FitSettings(),
-    gauge: np.ndarray | None = None,
-) -> dict:
-    """The paper's alternation for β and ℓ on sampled vertices (Sec. 3.2, Eq. 7).
-
-    Parameters
-    ----------
-    samples : (v,) ndarray
-        Image values at the sampled vertices.
-    mean_basis : (v, T) ndarray
-        ``b̄`` at those vertices (in the frame ℓ is wanted in).
-    basis : (v, T, k) ndarray
-        ``B`` at those vertices.
-    sigma : (k,) ndarray
-        Prior SDs of β.
-    gauge : (k,) ndarray, optional
-        Constraint ``gauge·β = 0`` (see :func:`gauge_vector`).
-
-    Returns
-    -------
-    dict
-        ``beta, ell, inliers (v,), rendered (v,), iterations, converged, reason, cond_ell,
-        cond_beta``.
-    """
-    s = settings
-    y = np.asarray(samples, dtype=float)
-    v, t, k = basis.shape
-    usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
-    if gauge is not None and np.linalg.norm(gauge) > 0:  # β = N γ spans {g·β = 0}
-        q, _ = np.linalg.qr(np.column_stack([gauge, np.eye(k)]))
-        null = q[:, 1:k]
-    else:
-        null = np.eye(k)
-    noise = s.noise_share * float(np.median(y[usable])) if usable.any() else 1.0
-    prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2  # in level² units
-    prior = null.T @ (prec[:, None] * null)
-    beta = np.zeros(k)
-    inl = usable.copy()
-    r_prev = None
-    converged, reason, it = False, "", 0
-    cond_ell = cond_beta = np.nan
-    ell = np.zeros(t)
-    flat = basis.reshape(v * t, k)  # b = b̄ + B β as one matrix product
-    by_term = basis.transpose(1, 0, 2).reshape(t, v * k)  # (T, v k): A = (B δβ) ℓ as one GEMV
-    prior_scale = np.linalg.norm(np.asarray(sigma, float))
-    low = high = np.inf
-    for it in range(1, s.max_iter + 1):
-        b = mean_basis + (flat @ beta.astype(flat.dtype)).reshape(v, t)
-        if inl.sum() < max(3 * t, 20):
-            reason = f"only {int(inl.sum())} usable samples (need {max(3 * t, 20)})"
-            break
-        ell, *_, sv = np.linalg.lstsq(b[inl], y[inl], rcond=None)  # step 2: b ℓ = I
-        cond_ell = float(sv[0] / sv[-1]) if sv[-1] > 0 else np.inf
-        r = y - b @ ell  # step 3: δI
-        res = float(np.sqrt(np.mean(r[inl] ** 2)))
-        if r_prev is not None:
-            change = abs(float(np.sqrt(np.mean(r_prev[inl] ** 2))) - res)
-            if change <= s.xi_image * max(res, 1e-9):
-                converged = True
-                break
-        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
-            sd = max(_robust_sd(r[inl]), 1e-6)
-            low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
-            inl = usable & (r > -low) & (r < high) & (y >= s.shadow_ratio * (y - r))
-        # δI = (B δβ) ℓ, solved with the prior and with ℓ re-fitted to the new basis (Wiberg):
-        # the columns of A are taken orthogonal to b, so δβ does not redo what ℓ already did.
-        a = (ell.astype(by_term.dtype) @ by_term).reshape(v, k)[inl]  # (v', k), model dtype
-        q, _ = np.linalg.qr(b[inl])
-        qa = (q.T.astype(a.dtype) @ a).astype(float)
-        gram = (a.T @ a).astype(float) - qa.T @ qa
-        lhs = null.T @ gram @ null + prior
-        rhs = null.T @ (a.T @ r[inl].astype(a.dtype)).astype(float) - prior @ (null.T @ beta)
-        cond_beta = float(np.linalg.cond(lhs))
-        dbeta = null @ np.linalg.solve(lhs, rhs)
-        beta = beta + dbeta  # step 4
-        step = float(np.linalg.norm(dbeta) / prior_scale)
-        r_prev = r
-        if step < s.xi_beta:
-            converged = True
-            break
-    else:
-        reason = f"no convergence in {s.max_iter} iterations"
-    b = mean_basis + (flat @ beta.astype(flat.dtype)).reshape(v, t)
-    if inl.sum() > t:
-        ell = np.linalg.lstsq(b[inl], y[inl], rcond=None)[0]
-    return {
-        "beta": beta, "ell": ell, "inliers": inl, "rendered": b @ ell, "iterations": it,
-        "converged": converged and not reason, "reason": reason, "cond_ell": cond_ell,
-        "cond_beta": cond_beta, "thresholds": (float(low), float(high)),
-    }  # fmt: skip
-
-
-@dataclass(frozen=True)
-class Sampling:
-    """Stages 1 and 2 of :func:`fit_image` without the image values: the pose and which vertices
-    are sampled where. Every image with the same landmarks, model, settings and size shares it
-    (the lightings of one subject and pose), so a batch prepares it once.
-
-    Attributes
-    ----------
-    pose : PoseShape
-    screen : (n, 3) ndarray or None
-        Vertex (u, v, z) of the fitted shape; None when no pose could be fitted.
-    visible : (n,) ndarray of bool or None
-        Vertices in the image, facing the camera, not hidden and not grazing (``min_cos``).
-    shape : (int, int)
-        Image size it was prepared for.
-    seconds : dict
-        Time of the ``pose`` and ``sample`` (geometry) stages.
-    settings : FitSettings
-        The settings it was prepared with (``n_alpha``, ``landmark_sigma``, ``min_cos`` matter).
-    """
-
-    pose: PoseShape
-    screen: np.ndarray | None
-    visible: np.ndarray | None
-    shape: tuple[int, int]
-    seconds: dict
-    settings: FitSettings
-
-
-def _pose_failed(pose: PoseShape) -> bool:
-    return not pose.converged and pose.n_used < 4
-
-
-def prepare_sampling(
-    landmarks: np.ndarray,
-    model: SHBMM,
-    shape: tuple[int, int],
-    *,
-    settings: FitSettings | None = None,
-    pose: PoseShape | None = None,
-) -> Sampling:
-    """Pose, shape and the sampled vertices for images of size ``shape`` with these landmarks.
-
-    Parameters are those of :func:`fit_image`; ``shape`` is the images' (H, W).
-    """
-    s = settings or FitSettings()
-    t0 = time.perf_counter()
-    if pose is None:
-        pose = fit_pose_shape(
-            np.asarray(landmarks, float), model, n_shape=s.n_alpha, landmark_sigma=s.landmark_sigma
-        )
-    seconds = {"pose": time.perf_counter() - t0}
-    shape = tuple(int(x) for x in shape)
-    if _pose_failed(pose):
-        return Sampling(pose, None, None, shape, seconds, s)
-    t0 = time.perf_counter()
-    verts = model.shape(pose.alpha)
-    screen = to_screen(verts, scale=pose.scale, rotation=pose.rotation, t2d=pose.t2d)
-    ncam = vertex_normals(verts, model.triangles) @ pose.rotation.T
-    vis = visible_vertices(screen, model.triangles, shape, normals=ncam)
-    vis &= ncam[:, 2] >= s.min_cos
-    seconds["sample"] = time.perf_counter() - t0
-    return Sampling(pose, screen, vis, shape, seconds, s)
 
 
 def _failed(reason: str, model: SHBMM, s: FitSettings, pose: PoseShape | None, timings) -> Fit:
@@ -481,12 +211,21 @@ def _image_problem(img: np.ndarray, s: FitSettings) -> str:
     return ""
 
 
-def _check_sampling(sampling: Sampling, shape, s: FitSettings) -> None:
-    if sampling.shape != tuple(shape):
-        raise ValueError(f"sampling: prepared for images of {sampling.shape}, got {tuple(shape)}")
-    for k in ("n_alpha", "landmark_sigma", "min_cos"):
-        if getattr(sampling.settings, k) != getattr(s, k):
-            raise ValueError(f"sampling: prepared with another settings.{k}")
+def _solve(values: np.ndarray, idx: np.ndarray, model: SHBMM, s: FitSettings, kb: int) -> dict:
+    """Stage 3 on the sampled vertices ``idx`` with image ``values`` (see
+    :func:`shbmm.fitting.solver.estimate_beta_ell`), in the model frame."""
+    t = sh.n_terms(s.order)
+    b3 = model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
+    mean_v = model.mean_shb[idx, :t].astype(float)
+    basis_v = np.ascontiguousarray(b3[idx, :t, :kb])  # float32 models stay float32: half the bytes
+    return estimate_beta_ell(
+        values,
+        mean_v,
+        basis_v,
+        model.shb_sigma[:kb],
+        settings=s,
+        gauge=gauge_vector(model, kb) if s.gauge else None,
+    )
 
 
 def fit_image(
@@ -537,32 +276,19 @@ def fit_image(
         sampling = prepare_sampling(landmarks, model, img.shape, settings=s, pose=pose)
         timings = dict(sampling.seconds)
     else:
-        _check_sampling(sampling, img.shape, s)
+        check_sampling(sampling, img.shape, s)
         timings = {"pose": 0.0, "sample": 0.0}
     pose = sampling.pose
-    if _pose_failed(pose):
+    if pose_failed(pose):
         return _failed(f"pose: {pose.reason}", model, s, pose, timings)
     t0 = time.perf_counter()
     vals = bilinear_sample(img, sampling.screen[:, :2])
     vis = sampling.visible & np.isfinite(vals)
     timings["sample"] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    t = sh.n_terms(s.order)
     kb = kb_max if s.n_beta is None else s.n_beta
-    d = sh.sh_rotation(pose.rotation, order=s.order)  # Y(R n) = D Y(n)
     idx = np.flatnonzero(vis)
-    mt = model.n_terms
-    b3 = model.shb_basis.reshape(model.n_vertices, mt, -1)
-    mean_v = model.mean_shb[idx, :t].astype(float)
-    basis_v = np.ascontiguousarray(b3[idx, :t, :kb])  # float32 models stay float32: half the bytes
-    est = estimate_beta_ell(
-        vals[idx],
-        mean_v,
-        basis_v,
-        model.shb_sigma[:kb],
-        settings=s,
-        gauge=gauge_vector(model, kb) if s.gauge else None,
-    )
+    est = _solve(vals[idx], idx, model, s, kb)
     timings["solve"] = time.perf_counter() - t0
     n = model.n_vertices
     samples = np.full(n, np.nan)
@@ -573,6 +299,7 @@ def fit_image(
     rendered[idx] = est["rendered"]
     r = samples[idx] - rendered[idx]
     ell_model = est["ell"]
+    d = sh.sh_rotation(pose.rotation, order=s.order)  # Y(R n) = D Y(n)
     return Fit(
         alpha=pose.alpha,
         beta=est["beta"],

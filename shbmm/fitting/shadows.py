@@ -37,7 +37,7 @@ from shbmm.fitting.fit import Fit
 from shbmm.fitting.lighting import frame_of_fit, vertex_terms
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import vertex_normals
-from shbmm.geometry.raster import cast_shadow
+from shbmm.geometry.occlusion import cast_shadow
 from shbmm.model import SHBMM
 
 __all__ = ["CastShadows", "Light", "cast_shadow_mask", "classify_shadows", "light_from_ell"]

@@ -27,7 +27,8 @@ import numpy as np
 
 from shbmm.geometry import sh
 from shbmm.geometry.camera import Camera
-from shbmm.geometry.raster import Raster, cast_shadow, interpolate, rasterize, visible_vertices
+from shbmm.geometry.occlusion import cast_shadow, visible_vertices
+from shbmm.geometry.raster import Raster, interpolate, rasterize
 from shbmm.scene.faces import Face
 from shbmm.scene.rigs import Rig
 

@@ -1,0 +1,72 @@
+"""Settings of the image fit (:func:`shbmm.fitting.fit.fit_image`): one frozen dataclass."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["FitSettings"]
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Settings of :func:`fit_image` (all keyword; defaults are the project's).
+
+    Parameters
+    ----------
+    order : {0, 1, 2}
+        SH order used (at most the model's).
+    n_beta, n_alpha : int or None
+        β and α components used (default all of the model's).
+    noise_share : float
+        SD of what the model cannot explain (the MAP likelihood's noise) as a share of the median
+        sample. It is much larger than sensor noise because unmodelled texture and shape errors
+        are spatially correlated; with ``prior_weight`` it sets how strongly β is pulled toward
+        the mean face, and so how little β can absorb shading or shadows. Being relative, it
+        keeps the fit equivariant: twice the image gives twice ℓ and the same β.
+    prior_weight : float
+        Multiplies the prior precision ``1/σ_b²`` (0 gives plain least squares).
+    gauge : bool
+        Hold the reconstruction's mean albedo at the mean face's (removes the scale ambiguity).
+    max_iter : int
+        Iterations of the ℓ / β alternation.
+    xi_image, xi_beta : float
+        Stopping thresholds ξ_I (relative change of the residual norm) and ξ_β (‖δβ‖ relative to
+        the prior scale ‖σ_b‖).
+    shadow_k, highlight_k : float
+        Thresholds, in robust residual SDs, below / above which a sample is a cast shadow /
+        highlight and leaves the solves.
+    floor : float
+        The thresholds never come closer to zero than this many levels.
+    shadow_ratio : float
+        A sample darker than this share of the model's prediction is a cast shadow whatever its
+        absolute residual (a shadow takes a light away; in dim regions that is few levels).
+    reweight_iter : int
+        The thresholds are re-applied after each of the first ``reweight_iter`` iterations, then
+        the sample set is frozen so that the iteration converges.
+    dark_level, saturation_level : float
+        Samples at or below / at or above these levels never enter the solves.
+    min_cos : float
+        Vertices whose camera-frame normal makes cos < ``min_cos`` with the view axis are not
+        sampled (grazing silhouettes).
+    landmark_sigma : float
+        Landmark noise SD (pixels) for the shape prior of stage 1.
+    """
+
+    order: int = 2
+    n_beta: int | None = None
+    n_alpha: int | None = None
+    noise_share: float = 0.3
+    prior_weight: float = 1.0
+    gauge: bool = True
+    max_iter: int = 30
+    xi_image: float = 1e-4
+    xi_beta: float = 1e-4
+    shadow_k: float = 3.0
+    highlight_k: float = 3.0
+    floor: float = 6.0
+    reweight_iter: int = 4
+    shadow_ratio: float = 0.6
+    dark_level: float = 1.0
+    saturation_level: float = 254.5
+    min_cos: float = 0.2
+    landmark_sigma: float = 1.0
