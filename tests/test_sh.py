@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from numpy.polynomial import legendre
 
-from shbmm.geometry import sh
+from shbmm.geometry import sh, sh_convert
 
 PI = math.pi
 BANDS = [slice(0, 1), slice(1, 4), slice(4, 9)]
@@ -352,34 +352,34 @@ def test_conversion_gives_same_irradiance(name):
     n = unit(rng, 300)
     ell = sh.directional_ell(unit(rng, 4), rng.uniform(0.2, 1, 4), sum=True) + sh.ambient_ell(0.3)
     ours = sh.sh_basis(n) @ ell
-    theirs = sh.convert_ell(ell, "bj", name)
+    theirs = sh_convert.convert_ell(ell, "bj", name)
     assert np.allclose(SHADERS[name](n, theirs), ours, atol=1e-12)
-    assert np.allclose(sh.convention_basis(n, name) @ theirs, ours, atol=1e-12)
-    assert np.allclose(sh.conversion_matrix(name, "bj") @ theirs, ell, atol=1e-12)
+    assert np.allclose(sh_convert.convention_basis(n, name) @ theirs, ours, atol=1e-12)
+    assert np.allclose(sh_convert.conversion_matrix(name, "bj") @ theirs, ell, atol=1e-12)
 
 
 def test_conversion_round_trips_and_identity():
     names = sorted(sh.CONVENTIONS)
     assert set(names) >= {"bj", "standard", "deca", "dpr"}
-    assert np.array_equal(sh.conversion_matrix("bj", "bj"), np.eye(9))
+    assert np.array_equal(sh_convert.conversion_matrix("bj", "bj"), np.eye(9))
     ell = np.random.default_rng(12).normal(size=(5, 9))
     for a in names:
         for b in names:
-            m = sh.conversion_matrix(a, b)
+            m = sh_convert.conversion_matrix(a, b)
             off = sh.BAND_OF_TERM[:, None] != sh.BAND_OF_TERM[None, :]
             assert np.all(m[off] == 0)
-            back = sh.convert_ell(sh.convert_ell(ell, a, b), b, a)
+            back = sh_convert.convert_ell(sh_convert.convert_ell(ell, a, b), b, a)
             assert np.allclose(back, ell, atol=1e-12)
-    assert sh.convert_ell(ell[:, :4], "bj", "dpr").shape == (5, 4)
+    assert sh_convert.convert_ell(ell[:, :4], "bj", "dpr").shape == (5, 4)
 
 
 def test_known_entries_of_conversions():
     # our ℓ_0 = π L_0 (standard); DECA keeps ℓ_0 itself (no π in its band-0 constant)
     amb = sh.ambient_ell(1.0)
-    assert sh.convert_ell(amb, "bj", "standard")[0] == pytest.approx(math.sqrt(4 * PI) / PI)
-    assert sh.convert_ell(amb, "bj", "deca")[0] == pytest.approx(math.sqrt(4 * PI))
+    assert sh_convert.convert_ell(amb, "bj", "standard")[0] == pytest.approx(math.sqrt(4 * PI) / PI)
+    assert sh_convert.convert_ell(amb, "bj", "deca")[0] == pytest.approx(math.sqrt(4 * PI))
     # a light toward the camera (+z ours) is along −y in DPR's frame: DPR term 1 (y) < 0
-    dpr = sh.convert_ell(sh.directional_ell([0, 0, 1.0]), "bj", "dpr")
+    dpr = sh_convert.convert_ell(sh.directional_ell([0, 0, 1.0]), "bj", "dpr")
     assert dpr[1] < 0 and abs(dpr[2]) < 1e-12 and abs(dpr[3]) < 1e-12
 
 
@@ -405,10 +405,10 @@ def test_known_entries_of_conversions():
         (lambda: sh.ell_to_radiance(np.zeros((2, 3))), "ell"),
         (lambda: sh.sh_rotation(np.eye(2)), "R"),
         (lambda: sh.sh_rotation(2 * np.eye(3)), "R"),
-        (lambda: sh.conversion_matrix("bj", "sfs"), "dst"),
-        (lambda: sh.conversion_matrix("nope", "bj"), "src"),
-        (lambda: sh.convert_ell(np.zeros(9), "bj", "Deca"), "dst"),
-        (lambda: sh.convention_basis(np.zeros((1, 3)), "x"), "convention"),
+        (lambda: sh_convert.conversion_matrix("bj", "sfs"), "dst"),
+        (lambda: sh_convert.conversion_matrix("nope", "bj"), "src"),
+        (lambda: sh_convert.convert_ell(np.zeros(9), "bj", "Deca"), "dst"),
+        (lambda: sh_convert.convention_basis(np.zeros((1, 3)), "x"), "convention"),
     ],
 )
 def test_bad_input_names_the_argument(call, word):

@@ -6,17 +6,7 @@ from shbmm._util.exports import lazy_exports
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
-        "fit": [
-            "Fit",
-            "FitSettings",
-            "Sampling",
-            "bilinear_sample",
-            "estimate_beta_ell",
-            "fit_image",
-            "gauge_vector",
-            "lighting_error",
-            "prepare_sampling",
-        ],
+        "fit": ["Fit", "fit_image", "lighting_error"],
         "lighting": [
             "Frame",
             "cast_error",
@@ -27,6 +17,14 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "vertex_terms",
         ],
         "pose": ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"],
+        "sampling": [
+            "Sampling",
+            "bilinear_sample",
+            "check_sampling",
+            "pose_failed",
+            "prepare_sampling",
+        ],
+        "settings": ["FitSettings"],
         "shadows": [
             "CastShadows",
             "Light",
@@ -34,5 +32,6 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "classify_shadows",
             "light_from_ell",
         ],
+        "solver": ["estimate_beta_ell", "gauge_vector"],
     },
 )

@@ -243,6 +243,79 @@ def _check_int(name, value, low, high=None):
     return int(value)
 
 
+def _checked_args(landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol,
+                  method):  # fmt: skip
+    """Validated arguments of :func:`fit_pose_shape`: ``(x_all, idx, ks, sigma_l, max_iter)``."""
+    x_all = _as_float(landmarks, "landmarks")
+    if x_all.ndim != 2 or x_all.shape[1] != 2:
+        raise ValueError(f"landmarks: expected shape (L, 2), got {x_all.shape}")
+    n_vert = len(model.mean_shape)
+    ks_all = model.shape_basis.shape[1]
+    if landmark_vertices is None:
+        idx = np.asarray(model.mesh.landmark_vertices)
+    else:
+        idx = np.asarray(landmark_vertices)
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"landmark_vertices: expected a 1-D integer array, got {idx!r}")
+        if idx.size and (idx.min() < 0 or idx.max() >= n_vert):
+            raise ValueError(f"landmark_vertices: expected indices in [0, {n_vert - 1}]")
+    if len(idx) != len(x_all):
+        raise ValueError(
+            f"landmark_vertices: expected one vertex per landmark row ({len(x_all)}), "
+            f"got {len(idx)}"
+        )
+    ks = ks_all if n_shape is None else _check_int("n_shape", n_shape, 0, ks_all)
+    sigma_l = _as_float(landmark_sigma, "landmark_sigma")
+    if sigma_l.ndim or not np.isfinite(sigma_l) or sigma_l <= 0:
+        raise ValueError(f"landmark_sigma: expected a positive number, got {landmark_sigma!r}")
+    sigma_l = float(sigma_l)
+    max_iter = _check_int("max_iter", max_iter, 1)
+    if method not in ("joint", "alternate"):
+        raise ValueError(f"method: expected 'joint' or 'alternate', got {method!r}")
+    if _as_float(tol, "tol").ndim or not np.isfinite(tol) or tol < 0:
+        raise ValueError(f"tol: expected a non-negative number, got {tol!r}")
+
+    return x_all, idx, ks, sigma_l, max_iter
+
+
+def _alternate(x, mean, basis, prior, sig2, state, obj, *, n_iter, tol):
+    """The paper's alternation of step 2: (b) α with the pose fixed, (a) the pose with α fixed.
+
+    Returns ``(state, objective, iterations, converged)``.
+    """
+    ks = basis.shape[2]
+    alpha = state[3]
+    converged = False
+    for it in range(1, n_iter + 1):  # noqa: B007 (the count is reported)
+        scale, R, t, _ = state
+        if ks:  # (b) alpha with the pose fixed: regularised normal equations of Eq. 5
+            A, H = _alpha_system(scale, R, basis, prior, sig2)
+            b = (x - (scale * (mean @ R.T) @ _P.T + t)).ravel()
+            alpha = np.linalg.solve(H, A.T @ b / sig2)
+        pose = (scale, R, t, alpha)  # (a) pose with alpha fixed
+        state, new, *_ = _levenberg_marquardt(
+            x, mean, basis, prior, sig2, pose, free_alpha=False, n_iter=10, tol=1e-12
+        )
+        change, obj = abs(obj - new) / max(obj, 1e-300), new
+        if change < tol or obj < 1e-24:
+            converged = True
+            break
+    return state, obj, it, converged
+
+
+def _rotation_sd(H: np.ndarray) -> float:
+    """Posterior SD (degrees) of the rotation from the Gauss-Newton Hessian over (scale,
+    rotation, translation, α): the square root of the trace of the rotation block of its inverse
+    (α marginalised under its prior); ``inf`` when the pose is not determined."""
+    try:
+        c = scipy.linalg.cho_factor(H)
+        cov = scipy.linalg.cho_solve(c, np.eye(len(H))[:, 1:4])[1:4]
+        tr = float(np.trace(cov))
+        return float(np.rad2deg(np.sqrt(tr))) if np.isfinite(tr) and tr > 0 else float("inf")
+    except np.linalg.LinAlgError:  # not positive definite: the pose is not determined
+        return float("inf")
+
+
 def fit_pose_shape(
     landmarks: np.ndarray,
     model,
@@ -305,35 +378,9 @@ def fit_pose_shape(
     >>> fit.converged, round(fit.angles[0], 6), round(fit.scale, 6)
     (True, 30.0, 0.58)
     """
-    x_all = _as_float(landmarks, "landmarks")
-    if x_all.ndim != 2 or x_all.shape[1] != 2:
-        raise ValueError(f"landmarks: expected shape (L, 2), got {x_all.shape}")
-    n_vert = len(model.mean_shape)
-    ks_all = model.shape_basis.shape[1]
-    if landmark_vertices is None:
-        idx = np.asarray(model.mesh.landmark_vertices)
-    else:
-        idx = np.asarray(landmark_vertices)
-        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
-            raise ValueError(f"landmark_vertices: expected a 1-D integer array, got {idx!r}")
-        if idx.size and (idx.min() < 0 or idx.max() >= n_vert):
-            raise ValueError(f"landmark_vertices: expected indices in [0, {n_vert - 1}]")
-    if len(idx) != len(x_all):
-        raise ValueError(
-            f"landmark_vertices: expected one vertex per landmark row ({len(x_all)}), "
-            f"got {len(idx)}"
-        )
-    ks = ks_all if n_shape is None else _check_int("n_shape", n_shape, 0, ks_all)
-    sigma_l = _as_float(landmark_sigma, "landmark_sigma")
-    if sigma_l.ndim or not np.isfinite(sigma_l) or sigma_l <= 0:
-        raise ValueError(f"landmark_sigma: expected a positive number, got {landmark_sigma!r}")
-    sigma_l = float(sigma_l)
-    max_iter = _check_int("max_iter", max_iter, 1)
-    if method not in ("joint", "alternate"):
-        raise ValueError(f"method: expected 'joint' or 'alternate', got {method!r}")
-    if _as_float(tol, "tol").ndim or not np.isfinite(tol) or tol < 0:
-        raise ValueError(f"tol: expected a non-negative number, got {tol!r}")
-
+    x_all, idx, ks, sigma_l, max_iter = _checked_args(
+        landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol, method
+    )
     used = np.isfinite(x_all).all(1)
     n_used = int(used.sum())
     x, vid = x_all[used], idx[used]
@@ -370,32 +417,14 @@ def fit_pose_shape(
             x, mean, basis, prior, sig2, state, free_alpha=True, n_iter=max_iter, tol=tol
         )
     else:
-        converged = False
-        for it in range(1, max_iter + 1):  # noqa: B007 (the count is reported)
-            scale, R, t, _ = state
-            if ks:  # (b) alpha with the pose fixed: regularised normal equations of Eq. 5
-                A, H = _alpha_system(scale, R, basis, prior, sig2)
-                b = (x - (scale * (mean @ R.T) @ _P.T + t)).ravel()
-                alpha = np.linalg.solve(H, A.T @ b / sig2)
-            pose = (scale, R, t, alpha)  # (a) pose with alpha fixed
-            state, new, *_ = _levenberg_marquardt(
-                x, mean, basis, prior, sig2, pose, free_alpha=False, n_iter=10, tol=1e-12
-            )
-            change, obj = abs(obj - new) / max(obj, 1e-300), new
-            if change < tol or obj < 1e-24:
-                converged = True
-                break
+        state, obj, it, converged = _alternate(
+            x, mean, basis, prior, sig2, state, obj, n_iter=max_iter, tol=tol
+        )
     scale, R, t, alpha = state
     _, r = _objective(x, mean + basis @ alpha, scale, R, t, alpha, prior, sig2)
     cond = float(np.linalg.cond(_alpha_system(scale, R, basis, prior, sig2)[1])) if ks else np.nan
     reason = "" if converged else f"max_iter={max_iter} reached before the objective settled"
     rms = float(np.sqrt(np.sum(r * r) / n_used))
     H, _ = _normal_equations(x, mean + basis @ alpha, basis, prior, sig2, state, r)
-    try:  # rotation block of the inverse Hessian: alpha marginalised under its prior
-        c = scipy.linalg.cho_factor(H)
-        cov = scipy.linalg.cho_solve(c, np.eye(len(H))[:, 1:4])[1:4]
-        tr = float(np.trace(cov))
-        sd = float(np.rad2deg(np.sqrt(tr))) if np.isfinite(tr) and tr > 0 else float("inf")
-    except np.linalg.LinAlgError:  # not positive definite: the pose is not determined
-        sd = float("inf")
+    sd = _rotation_sd(H)
     return PoseShape(float(scale), R, t, alpha, rms, n_used, it, converged, reason, cond, sd)

@@ -17,14 +17,8 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "triangle_normals",
             "vertex_normals",
         ],
-        "raster": [
-            "Raster",
-            "cast_shadow",
-            "interpolate",
-            "occluded",
-            "rasterize",
-            "visible_vertices",
-        ],
+        "occlusion": ["cast_shadow", "occluded", "visible_vertices"],
+        "raster": ["Raster", "interpolate", "rasterize"],
         "sh": [
             "BAND_OF_TERM",
             "CONVENTIONS",
@@ -33,9 +27,6 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "SHConvention",
             "ambient_ell",
             "clamped_cosine",
-            "convention_basis",
-            "conversion_matrix",
-            "convert_ell",
             "directional_ell",
             "ell_to_radiance",
             "kernel_factors",
@@ -45,5 +36,6 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "sh_basis",
             "sh_rotation",
         ],
+        "sh_convert": ["convention_basis", "conversion_matrix", "convert_ell"],
     },
 )
