@@ -115,26 +115,45 @@ def _cmd_stats(args) -> int:
     return 0
 
 
+def _print_rows(rows: dict) -> None:
+    """A markdown table of ``{case: {column: value}}``."""
+    keys = list(next(iter(rows.values())))
+    print("| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
+    for case, row in rows.items():
+        cells = [f"{row[k]:.3f}" if isinstance(row[k], float) else str(row[k]) for k in keys]
+        print(f"| {case} | " + " | ".join(cells) + " |")
+
+
+def _print_stages(res: dict) -> None:
+    print("| stage | median |\n|---|---|")
+    for k, v in res.items():
+        print(f"| {k} | {v * 1e3:.2f} ms |" if v < 1 else f"| {k} | {v:.2f} s |")
+
+
 def _cmd_bench(args) -> int:
-    from shbmm.diagnostics.bench import bench_fit, bench_scene
+    from shbmm.diagnostics import bench
 
     if args.what == "fit":
-        res = bench_fit(args.repeats, model=_model(args))
+        res = bench.bench_fit(args.repeats, model=_model(args))
         print(f"machine: {res.pop('machine')}")
         print(f"float32 AᵀA (10000 x 99) rate: {res.pop('gemm_gflops'):.1f} GFLOP/s")
         print(f"median over {args.repeats} fits (subject 0, flash f05)\n")
-        keys = list(next(iter(res.values())))
-        print("| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
-        for case, row in res.items():
-            cells = [f"{row[k]:.3f}" if isinstance(row[k], float) else str(row[k]) for k in keys]
-            print(f"| {case} | " + " | ".join(cells) + " |")
-        return 0
-    res = bench_scene(args.repeats, model_repeats=args.model_repeats)
-    print(f"machine: {res.pop('machine')}")
-    print(f"median over {args.repeats} repeats (model build: {args.model_repeats})\n")
-    print("| stage | median |\n|---|---|")
-    for k, v in res.items():
-        print(f"| {k} | {v * 1e3:.1f} ms |" if v < 1 else f"| {k} | {v:.2f} s |")
+        _print_rows(res)
+    elif args.what == "pose":
+        res = bench.bench_pose(args.repeats, model=_model(args), noise=args.noise)
+        print(f"machine: {res.pop('machine')}")
+        print(f"fit_pose_shape, median over {args.repeats} (subject 0, {args.noise} px noise)\n")
+        _print_rows(res)
+    elif args.what == "raster":
+        res = bench.bench_raster(args.repeats)
+        print(f"machine: {res.pop('machine')}\nmesh: {res.pop('mesh')}")
+        print(f"median over {args.repeats} repeats\n")
+        _print_stages(res)
+    else:
+        res = bench.bench_scene(args.repeats, model_repeats=args.model_repeats)
+        print(f"machine: {res.pop('machine')}")
+        print(f"median over {args.repeats} repeats (model build: {args.model_repeats})\n")
+        _print_stages(res)
     return 0
 
 
@@ -144,27 +163,15 @@ def _model(args):
     return load_model(args.model) if args.model else cached_model()
 
 
-def _load_image_and_landmarks(image_path, landmark_path, model, gamma):
-    from shbmm._util.io import read_png
-    from shbmm.data.landmarks import read_landmarks
-
-    img = read_png(image_path)
-    if gamma:
-        img = 255.0 * (img / 255.0) ** gamma  # undo the camera's display gamma
-    lms = read_landmarks(landmark_path, model.mesh.landmark_names, image=image_path)
-    return img, lms
-
-
 def _fit_one(image_path, landmark_path, model, gamma):
+    """Read an image (linearised) and its landmarks, and fit it."""
+    from shbmm.data.images import read_image
+    from shbmm.data.landmarks import read_landmarks
     from shbmm.fitting.fit import fit_image
 
-    img, lms = _load_image_and_landmarks(image_path, landmark_path, model, gamma)
+    img = read_image(image_path, gamma=gamma)
+    lms = read_landmarks(landmark_path, model.mesh.landmark_names, image=image_path)
     return img, lms, fit_image(img, lms, model)
-
-
-def _unfitted(fit) -> bool:
-    """No pose could be fitted (dark, saturated or flat image, too few landmarks)."""
-    return fit.pose is None or not fit.scale > 0
 
 
 def _detect_shadows(fit, model, img):
@@ -178,48 +185,48 @@ def _detect_shadows(fit, model, img):
         return None, str(e)
 
 
+def _light_line(found, why: str) -> str:
+    if found is None:
+        return f" no shadow detection ({why});"
+    az, el = found.light.azimuth_elevation
+    share = found.light.ambient / max(found.light.intensity, 1e-12)
+    return (
+        f" light az {az:+.0f} el {el:+.0f}, ambient/light {share:.2f},"
+        f" {int(found.mask.sum())} shadow pixels;"
+    )
+
+
 def _cmd_fit(args) -> int:
     import numpy as np
 
     from shbmm._util.io import atomic_write, write_png
-    from shbmm.diagnostics.figures import fit_overview
+    from shbmm.diagnostics.figures import fit_overview, shadow_overlay
     from shbmm.fitting.lighting import delight
 
     model = _model(args)
     img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
     out = Path(args.out)
-    if _unfitted(fit):  # nothing to draw: say why, keep fit.npz
-        atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **fit.arrays()))
+    arrays = fit.arrays()
+    if not fit.posed:  # nothing to draw: say why, keep fit.npz
+        atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
         print(f"{args.image}: not fitted ({fit.reason}); wrote {out / 'fit.npz'}", file=sys.stderr)
         return 1
     found, why = _detect_shadows(fit, model, img)
-    arrays = fit.arrays()
-    light = f" no shadow detection ({why});" if why else ""
     if found is not None:
-        arrays |= {"cast_shadow_mask": found.mask, "light_direction": found.light.direction,
-                   "light_intensity": np.float64(found.light.intensity),
-                   "light_ambient": np.float64(found.light.ambient)}  # fmt: skip
-        az, el = found.light.azimuth_elevation
-        share = found.light.ambient / max(found.light.intensity, 1e-12)
-        light = (
-            f" light az {az:+.0f} el {el:+.0f}, ambient/light {share:.2f},"
-            f" {int(found.mask.sum())} shadow pixels;"
-        )
-        tint = np.repeat(img[..., None], 3, axis=2) * 0.8
-        tint[found.mask] = [40.0, 40.0, 255.0]  # BGR: cast shadows in red
-        write_png(out / "shadows.png", tint)
+        arrays |= found.arrays()
+        write_png(out / "shadows.png", shadow_overlay(img, found.mask))
     atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
     fit_overview(img, lms, fit, model, out / "overview.png")
     mask = None if found is None else found.mask
     write_png(
         out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img, cast_mask=mask))
     )
-    y, p, r = fit.pose.angles if fit.pose else (np.nan,) * 3
+    y, p, r = fit.pose.angles
     print(
         f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
         f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
         f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
-        f"{light} wrote {out / 'fit.npz'}, overview.png, delit.png"
+        f"{_light_line(found, why)} wrote {out / 'fit.npz'}, overview.png, delit.png"
         + (", shadows.png" if found is not None else "")
     )
     return 0
@@ -237,7 +244,7 @@ def _cmd_relight(args) -> int:
     img_s, _, fit_s = _fit_one(args.input, args.landmarks, model, args.gamma)
     img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
     for name, f in ((args.input, fit_s), (args.target, fit_t)):
-        if _unfitted(f):
+        if not f.posed:
             print(f"{name}: not fitted ({f.reason}); nothing written", file=sys.stderr)
             return 1
     out = Path(args.out)
@@ -256,8 +263,7 @@ def _cmd_relight(args) -> int:
         )
         write_png(out / f"relit_eq{eq}.png", rl)
         panels[f"re-lit (Eq. {eq})"] = rl
-    fr = frontal_frame(model)
-    d = delight(fit_s, model, frame=fr)
+    d = delight(fit_s, model, frame=frontal_frame(model))
     write_png(out / "delit_frontal.png", 255.0 * np.nan_to_num(d))
     relight_figure(
         panels,
@@ -292,7 +298,7 @@ def _cmd_delight(args) -> int:
 
 
 def _cmd_fit_report(args) -> int:
-    from shbmm.diagnostics.truth import fit_accuracy
+    from shbmm.diagnostics.truth import fit_accuracy, fit_accuracy_table
     from shbmm.evaluation.report import markdown_table
     from shbmm.scene.render import RenderOptions
 
@@ -308,37 +314,28 @@ def _cmd_fit_report(args) -> int:
         f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px: "
         "median (max) per pose and flash\n"
     )
-    cols = ["rotation_error", "rotation_sd", "ell_error", "ell_error_coef", "residual_rms", "fit_s"]
-    g = df.groupby(["pose", "illumination"], sort=False)[cols]
-    med, mx = g.median(), g.max()
-    table = med.copy().astype(object)
-    for c in cols:
-        table[c] = [f"{a:.3f} ({b:.3f})" for a, b in zip(med[c], mx[c], strict=True)]
-    print(markdown_table(table))
+    print(markdown_table(fit_accuracy_table(df)))
     print(f"\nconverged: {int(df['converged'].sum())}/{len(df)}")
     return 0
 
 
 def _cmd_shadow_report(args) -> int:
-    from shbmm.diagnostics.truth import shadow_report
+    from shbmm.diagnostics.truth import shadow_report, shadow_summary
     from shbmm.evaluation.report import markdown_table
 
     model = _model(args)
-    df = shadow_report(model, range(args.subjects), rig=args.rig)
+    table, s = shadow_summary(shadow_report(model, range(args.subjects), rig=args.rig))
     print(
         f"cast shadows on side-lit images ({args.rig}), {args.subjects} subjects: "
         "median per pose and light\n"
     )
-    cols = [c for c in df.columns if c not in ("subject", "light", "pose", "group")]
-    print(markdown_table(df.groupby(["pose", "group"], sort=False)[cols].median()))
-    better = (df["albedo_error_eq13"] < df["albedo_error_eq9"]).mean()
-    better_mask = (df["albedo_error_eq13_mask"] < df["albedo_error_eq9"]).mean()
+    print(markdown_table(table))
     print(
-        f"\nEq. 13 closer to the true albedo than Eq. 9 in {better:.0%} of {len(df)} images "
-        f"({better_mask:.0%} removing the detected mask); "
-        f"median IoU {df['iou'].median():.3f} (all true shadow pixels), "
-        f"{df['iou_visible'].median():.3f} (pixels losing >= 40 % of their light); "
-        f"E_cast alone {df['iou_ecast'].median():.3f}"
+        f"\nEq. 13 closer to the true albedo than Eq. 9 in {s['eq13_better']:.0%} of {s['n']} "
+        f"images ({s['eq13_mask_better']:.0%} removing the detected mask); "
+        f"median IoU {s['iou']:.3f} (all true shadow pixels), "
+        f"{s['iou_visible']:.3f} (pixels losing >= 40 % of their light); "
+        f"E_cast alone {s['iou_ecast']:.3f}"
     )
     return 0
 
@@ -475,10 +472,11 @@ def build_parser() -> argparse.ArgumentParser:
     sr.set_defaults(func=_cmd_shadow_report)
 
     b = sub.add_parser("bench", help="benchmark the scene and model stages")
-    b.add_argument("what", nargs="?", choices=["scene", "fit"], default="scene")
+    b.add_argument("what", nargs="?", choices=["scene", "fit", "pose", "raster"], default="scene")
     b.add_argument("--repeats", type=int, default=7)
-    b.add_argument("--model", help="model .npz for 'fit' (default: the cached default model)")
+    b.add_argument("--model", help="model .npz for fit/pose (default: the cached default model)")
     b.add_argument("--model-repeats", type=int, default=3)
+    b.add_argument("--noise", type=float, default=0.0, help="landmark noise SD (pose), pixels")
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -29,13 +29,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from shbmm import __version__
+from shbmm._util.io import atomic_write
 from shbmm._util.provenance import cache_root
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import face_mesh, vertex_normals
@@ -196,25 +196,17 @@ class SHBMM:
         return vertex_normals(self.shape(alpha), self.triangles)
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model atomically to ``path`` (.npz, no pickle); returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+        """Write the model atomically to ``path`` (.npz, no pickle; readable by every user the
+        umask allows, so a shared cache works); returns the path."""
         arrays = {k: getattr(self, k) for k in _ARRAYS}
         meta = {"order": self.order, "resolution": self.resolution, "provenance": self.provenance}
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(
-                    fh,
-                    format_version=np.int64(FORMAT_VERSION),
-                    meta=np.array(json.dumps(meta)),
-                    **arrays,
-                )
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_write(
+            path,
+            lambda fh: np.savez(
+                fh, format_version=np.int64(FORMAT_VERSION), meta=np.array(json.dumps(meta)),
+                **arrays,
+            ),
+        )  # fmt: skip
 
 
 _ARRAYS = ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma")

@@ -11,8 +11,18 @@ from collections.abc import Callable
 import numpy as np
 
 from shbmm._util.provenance import machine
+from shbmm._util.rng import named_rng
 
-__all__ = ["bench_scene", "median_time"]
+__all__ = [
+    "bench_fit",
+    "bench_pose",
+    "bench_raster",
+    "bench_scene",
+    "gemm_rate",
+    "grid_mesh",
+    "median_time",
+    "solve_flops",
+]
 
 
 def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
@@ -74,7 +84,7 @@ def solve_flops(n_samples: int, n_terms: int, n_beta: int, iterations: int) -> f
 
 def gemm_rate(n: int = 10000, k: int = 99, dtype=np.float32, repeats: int = 7) -> float:
     """FLOP/s of this machine's ``AᵀA`` for an (n, k) matrix, the solve's largest product."""
-    a = np.random.default_rng(0).standard_normal((n, k)).astype(dtype)
+    a = named_rng("bench", "gemm", n, k).standard_normal((n, k)).astype(dtype)
     return 2 * n * k * k / median_time(lambda: a.T @ a, repeats)
 
 
@@ -134,4 +144,110 @@ def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
                 "solve_gflop": flops / 1e9,
                 "solve_share_of_gemm_rate": flops / stages["solve"] / rate,
             }
+    return out
+
+
+def grid_mesh(n: int = 90, shape: tuple[int, int] = (128, 128)):
+    """A bumpy height-field grid in image coordinates, for the geometry benchmarks.
+
+    Returns
+    -------
+    vertices : (n*n, 3) ndarray
+        (u, v, z) covering most of an image of ``shape``.
+    triangles : (2 (n-1)², 3) ndarray of int
+    """
+    s = np.linspace(-1.0, 1.0, n)
+    x, y = np.meshgrid(s, s)
+    z = 0.6 * np.exp(-(x**2 + y**2) * 1.5) + 0.15 * np.sin(3 * x) * np.cos(4 * y)
+    h, w = shape
+    u = w / 2 - 0.5 + 50.0 * x
+    v = h / 2 - 0.5 - 55.0 * y
+    vertices = np.stack([u, v, 40.0 * z], axis=-1).reshape(-1, 3)
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    triangles = np.concatenate(
+        [np.stack([a, a + 1, a + n + 1], 1), np.stack([a, a + n + 1, a + n], 1)]
+    )
+    return vertices, triangles
+
+
+def bench_raster(repeats: int = 15) -> dict:
+    """Median seconds of the rasteriser, interpolation and ray occlusion on :func:`grid_mesh`.
+
+    Returns
+    -------
+    dict
+        Stage -> median seconds, plus ``mesh`` (a description) and ``machine``.
+    """
+    from shbmm.geometry.occlusion import occluded, visible_vertices
+    from shbmm.geometry.raster import interpolate, rasterize
+
+    shape = (128, 128)
+    vertices, triangles = grid_mesh(shape=shape)
+    raster = rasterize(vertices, triangles, shape)
+    rows, cols = np.nonzero(raster.mask)
+    points = np.stack([cols, rows, raster.depth[rows, cols]], axis=1).astype(np.float64)
+    colour = named_rng("bench", "colour").random((len(vertices), 3)).astype(np.float32)
+    theta = np.deg2rad(60.0)
+    light = np.array([np.sin(theta), 0.0, np.cos(theta)])
+    stages = {
+        "rasterize": lambda: rasterize(vertices, triangles, shape),
+        "interpolate (3 channels)": lambda: interpolate(raster, colour, triangles),
+        "occluded (every pixel, light at 60°)": lambda: occluded(
+            points, vertices, triangles, light
+        ),
+        "visible_vertices": lambda: visible_vertices(vertices, triangles, shape),
+    }
+    out: dict[str, object] = {
+        "machine": machine(),
+        "mesh": f"{len(vertices)} vertices, {len(triangles)} triangles, "
+        f"{int(raster.mask.sum())} covered pixels of {shape}",
+    }
+    out |= {k: median_time(fn, repeats) for k, fn in stages.items()}
+    return out
+
+
+def bench_pose(repeats: int = 15, model=None, *, noise: float = 0.0) -> dict:
+    """Median seconds of :func:`shbmm.fitting.pose.fit_pose_shape` on subject 0's landmarks.
+
+    Parameters
+    ----------
+    repeats : int
+    model : SHBMM, optional
+        Default: the cached default model.
+    noise : float
+        Landmark noise SD in pixels (seeded from the pose's name); the fit assumes
+        ``max(noise, 1)``.
+
+    Returns
+    -------
+    dict
+        Per pose (``frontal``, ``profile``): ``seconds``, ``landmarks`` used, ``iterations``,
+        ``rotation_error`` (degrees), ``converged``; plus ``machine``.
+    """
+    from shbmm.fitting.pose import fit_pose_shape, rotation_error
+    from shbmm.model import cached_model
+    from shbmm.scene.faces import make_face
+    from shbmm.scene.render import prepare, rig_camera
+    from shbmm.scene.rigs import get_rig
+
+    model = model or cached_model()
+    rig = get_rig("pie")
+    face = make_face(0, resolution=model.resolution)
+    sigma = max(noise, 1.0)
+    out: dict[str, object] = {"machine": machine()}
+    for pose in ("frontal", "profile"):
+        camera = rig_camera(rig, pose)
+        x = prepare(face, camera).landmarks
+        x = x + noise * named_rng("bench", "landmark-noise", pose).standard_normal(x.shape)
+        fit = fit_pose_shape(x, model, landmark_sigma=sigma)
+        out[pose] = {
+            "seconds": median_time(
+                lambda x=x: fit_pose_shape(x, model, landmark_sigma=sigma), repeats
+            ),
+            "landmarks": fit.n_used,
+            "iterations": fit.iterations,
+            "rotation_error": rotation_error(fit.rotation, camera.rotation),
+            "converged": fit.converged,
+        }
     return out

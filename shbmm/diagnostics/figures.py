@@ -1,36 +1,30 @@
-"""Figures (matplotlib, Agg backend): the synthetic scene overview, fit overviews (the paper's
-Figure 1), de-lighting / re-lighting rows (Figures 3-5) and cast-shadow detection rows."""
+"""Figures: the synthetic scene overview, fit overviews (the paper's Figure 1), de-lighting /
+re-lighting rows (Figures 3-5), cast-shadow detection rows and overlays. All are written by
+:mod:`shbmm._util.plotting` (no pyplot, no backend change)."""
 
 from __future__ import annotations
 
-import io
 import os
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
-from shbmm._util.io import atomic_write
+from shbmm._util.plotting import new_figure, save_figure
 from shbmm.data.synthetic import render_subject, subject_name
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["fit_overview", "relight_figure", "save_figure", "scene_figure", "shadow_figure"]
+__all__ = [
+    "fit_overview",
+    "relight_figure",
+    "scene_figure",
+    "shadow_figure",
+    "shadow_overlay",
+]
 
 #: Lights of the overview: frontal, 60° to each side, and grazing (90°) from the side.
 SCENE_LIGHTS = ("f08", "f04", "f12", "f02")
 #: One Yale light per subset, moving away from the axis: subsets 1..5.
 YALE_LIGHTS = ("A+000E+00", "A+020E+10", "A+050E+00", "A+070E+00", "A+110E+15")
-
-
-def save_figure(fig, path: str | os.PathLike, *, dpi: int = 110) -> Path:
-    """Save a matplotlib figure atomically (PNG) and close it."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    plt.close(fig)
-    return atomic_write(path, buf.getvalue())
 
 
 def scene_figure(path: str | os.PathLike, *, subjects=(0, 1, 2, 3), yale_subjects=(4, 5)) -> Path:
@@ -45,7 +39,7 @@ def scene_figure(path: str | os.PathLike, *, subjects=(0, 1, 2, 3), yale_subject
     poses = list(pie.poses)
     n_cols = len(poses) * len(SCENE_LIGHTS)
     n_rows = len(subjects) + len(yale_subjects)
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(1.45 * n_cols, 1.6 * n_rows + 0.6))
+    fig, axes = new_figure(n_rows, n_cols, figsize=(1.45 * n_cols, 1.6 * n_rows + 0.6))
     for ax in axes.flat:
         ax.axis("off")
     for i, s in enumerate(subjects):
@@ -77,6 +71,28 @@ def scene_figure(path: str | os.PathLike, *, subjects=(0, 1, 2, 3), yale_subject
     return save_figure(fig, path)
 
 
+def shadow_overlay(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The image dimmed to 80 % in grey with the pixels of ``mask`` in red.
+
+    Parameters
+    ----------
+    image : (H, W) ndarray
+        0-255 grey levels.
+    mask : (H, W) ndarray of bool
+
+    Returns
+    -------
+    (H, W, 3) ndarray
+        BGR (OpenCV order, for :func:`shbmm._util.io.write_png`).
+    """
+    img = np.asarray(image, dtype=float)
+    if np.shape(mask) != img.shape:
+        raise ValueError(f"mask: expected shape {img.shape}, got {np.shape(mask)}")
+    tint = np.repeat(img[..., None], 3, axis=2) * 0.8
+    tint[np.asarray(mask, dtype=bool)] = [40.0, 40.0, 255.0]
+    return tint
+
+
 def _show(ax, img, title, **kw):
     ax.imshow(np.ma.masked_invalid(img), cmap=kw.pop("cmap", "gray"), **kw)
     ax.set_title(title, fontsize=7)
@@ -94,7 +110,7 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
     terms = vertex_terms(fit, model)
     seen = np.where(fit.visible, 0.0, np.nan)
     t = terms["basis"].shape[1]
-    fig = plt.figure(figsize=(2.0 * (3 + (t + 1) // 2 * 0.5 + 1), 4.4))
+    fig, _ = new_figure(0, figsize=(2.0 * (3 + (t + 1) // 2 * 0.5 + 1), 4.4))
     grid = fig.add_gridspec(2, 3 + (t + 1) // 2 + 1)
     ax = fig.add_subplot(grid[:, 0])
     _show(ax, img, "input + landmarks", vmin=0, vmax=255)
@@ -131,7 +147,7 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
 
 def relight_figure(panels: dict[str, np.ndarray], path, *, title: str = "") -> Path:
     """A row of images (name -> image on the 0-255 scale), like the paper's Figures 3-5."""
-    fig, axes = plt.subplots(1, len(panels), figsize=(2.1 * len(panels), 2.6))
+    fig, axes = new_figure(1, len(panels), figsize=(2.1 * len(panels), 2.6))
     for ax, (name, img) in zip(np.atleast_1d(axes), panels.items(), strict=True):
         _show(ax, img, name, vmin=0, vmax=255)
     fig.suptitle(title, fontsize=8)
@@ -180,7 +196,7 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
 
     cols = ("input", "E = I - bl", "E_cast (threshold)", "detected (red)", "true cast shadows",
             "de-lit, Eq. 9", "de-lit, Eq. 13", "true albedo")  # fmt: skip
-    fig, axes = plt.subplots(len(cases), len(cols), figsize=(1.5 * len(cols), 1.75 * len(cases)))
+    fig, axes = new_figure(len(cases), len(cols), figsize=(1.5 * len(cols), 1.75 * len(cases)))
     axes = np.atleast_2d(axes)
     for i, (rig_name, s, pose, light) in enumerate(cases):
         rig = get_rig(rig_name)

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pandas as pd
 
-from shbmm._util.rng import image_seed
+from shbmm._util.rng import image_seed, named_rng
 from shbmm.data.multilight import combine, draw_combinations
 from shbmm.fitting.fit import Fit, FitSettings, fit_image
 from shbmm.fitting.lighting import cast_error, delight, frame_of_fit, vertex_terms
@@ -35,8 +35,10 @@ __all__ = [
     "SHADOW_CASES",
     "delighting_variance",
     "fit_accuracy",
+    "fit_accuracy_table",
     "shadow_agreement",
     "shadow_report",
+    "shadow_summary",
     "subject_lightings",
 ]
 
@@ -86,7 +88,7 @@ def subject_lightings(
     images = [renders[n].image for n in names]
     shadows = [renders[n].shadow.any(0) for n in names]
     labels = list(names)
-    rng = np.random.default_rng([seed, mix_seed, 0x4D31])
+    rng = named_rng("truth-multilight", mix_seed, seed, pose)
     for i, (used, w) in enumerate(draw_combinations(flashes, n_multi, rng)):
         images.append(combine(np.stack([renders[n].image for n in used]), amb, w))
         shadows.append(np.logical_or.reduce([renders[n].shadow.any(0) for n in used]))
@@ -279,13 +281,15 @@ def fit_accuracy(
     rows = []
     for s in subjects:
         face = make_face(int(s), resolution=model.resolution)
-        rng = np.random.default_rng([int(s), 0x1A4D])
         for pose in poses:
             geom = prepare(face, rig_camera(rig, pose))
             for ill in illuminations:
                 r = render_rig(face, rig, pose, ill, options=options, geometry=geom,
                                seed=image_seed(int(s), pose, ill))  # fmt: skip
-                lm = r.landmarks + landmark_noise * rng.standard_normal(r.landmarks.shape)
+                noise = named_rng("landmark-noise", int(s), pose, ill).standard_normal(
+                    r.landmarks.shape
+                )
+                lm = r.landmarks + landmark_noise * noise
                 t = time.perf_counter()
                 f = fit_image(r.image, lm, model, settings=settings)
                 dt = time.perf_counter() - t
@@ -300,3 +304,42 @@ def fit_accuracy(
                     "converged": f.converged, "iterations": f.iterations, "fit_s": dt,
                 })  # fmt: skip
     return pd.DataFrame(rows)
+
+
+FIT_COLUMNS = ("rotation_error", "rotation_sd", "ell_error", "ell_error_coef", "residual_rms",
+               "fit_s")  # fmt: skip
+
+
+def fit_accuracy_table(df: pd.DataFrame) -> pd.DataFrame:
+    """``"median (max)"`` of each :func:`fit_accuracy` error column per (pose, illumination)."""
+    cols = list(FIT_COLUMNS)
+    g = df.groupby(["pose", "illumination"], sort=False)[cols]
+    med, mx = g.median(), g.max()
+    table = med.copy().astype(object)
+    for c in cols:
+        table[c] = [f"{a:.3f} ({b:.3f})" for a, b in zip(med[c], mx[c], strict=True)]
+    return table
+
+
+def shadow_summary(df: pd.DataFrame) -> tuple[pd.DataFrame, dict]:
+    """Medians of :func:`shadow_report` per (pose, light group), and the headline figures.
+
+    Returns
+    -------
+    table : pandas.DataFrame
+    summary : dict
+        ``eq13_better`` and ``eq13_mask_better`` (share of images whose Eq. 13 de-lit albedo is
+        closer to the truth than Eq. 9's, with E_cast / with the detected mask), ``iou``,
+        ``iou_visible``, ``iou_ecast`` (medians), ``n`` (images).
+    """
+    cols = [c for c in df.columns if c not in ("subject", "light", "pose", "group")]
+    table = df.groupby(["pose", "group"], sort=False)[cols].median()
+    summary = {
+        "n": len(df),
+        "eq13_better": float((df["albedo_error_eq13"] < df["albedo_error_eq9"]).mean()),
+        "eq13_mask_better": float((df["albedo_error_eq13_mask"] < df["albedo_error_eq9"]).mean()),
+        "iou": float(df["iou"].median()),
+        "iou_visible": float(df["iou_visible"].median()),
+        "iou_ecast": float(df["iou_ecast"].median()),
+    }
+    return table, summary

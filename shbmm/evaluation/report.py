@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from shbmm._util.io import atomic_write
+from shbmm._util.plotting import figure_png, new_figure
 
 __all__ = [
     "PAPER_TABLE1",
@@ -113,33 +113,19 @@ def _latex(df: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _subplots(figsize):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(figsize=figsize)
-
-
 def _finish(fig, ax, ylabel: str) -> bytes:
-    """Common axes dressing, then the PNG bytes of the figure (closed)."""
-    import matplotlib.pyplot as plt
-
+    """Common axes dressing, then the PNG bytes of the figure."""
     ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1.01)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return buf.getvalue()
+    return figure_png(fig)
 
 
 def cmc_figure(per_probe: pd.DataFrame, k_max: int = 10) -> bytes:
     """PNG of the CMC curve of every recognizer (all probes pooled)."""
-    fig, ax = _subplots((5, 3.6))
+    fig, ax = new_figure(figsize=(5, 3.6))
     ks = np.arange(1, k_max + 1)
     for name, g in per_probe.groupby("recognizer", sort=False):
         r = g["rank"].to_numpy()
@@ -152,7 +138,7 @@ def illumination_figure(per_probe: pd.DataFrame) -> bytes:
     """PNG of rank-1 accuracy per probe illumination for every recognizer."""
     acc = per_probe.groupby(["probe_illumination", "recognizer"], sort=True)["correct"].mean()
     table = acc.unstack("recognizer")
-    fig, ax = _subplots((max(5, 0.28 * len(table)), 3.6))
+    fig, ax = new_figure(figsize=(max(5, 0.28 * len(table)), 3.6))
     for name in table.columns:
         ax.plot(range(len(table)), table[name].to_numpy(), marker=".", label=name)
     ax.set_xticks(range(len(table)), table.index, rotation=90, fontsize=6)

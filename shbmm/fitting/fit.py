@@ -122,6 +122,12 @@ class Fit:
         """(n,) error image E = I − (b̄ + Bβ) ℓ at the vertices (NaN where not sampled)."""
         return self.samples - self.rendered
 
+    @property
+    def posed(self) -> bool:
+        """A pose was fitted (False for dark, saturated or flat images and too few landmarks):
+        the fit can be drawn, de-lit and re-lit."""
+        return self.pose is not None and bool(self.scale > 0)
+
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything as arrays, for ``fit.npz``."""
         out = {k: np.asarray(getattr(self, k)) for k in (

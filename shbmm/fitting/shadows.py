@@ -186,6 +186,15 @@ class CastShadows:
     light: Light
     seconds: float = field(default=0.0)
 
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The detected mask and light as arrays, for ``fit.npz`` beside :meth:`Fit.arrays`."""
+        return {
+            "cast_shadow_mask": self.mask,
+            "light_direction": self.light.direction,
+            "light_intensity": np.float64(self.light.intensity),
+            "light_ambient": np.float64(self.light.ambient),
+        }
+
 
 def _reconstruct(seeds: np.ndarray, allowed: np.ndarray) -> np.ndarray:
     """Pixels of ``allowed`` 8-connected to a seed (morphological reconstruction), (H, W) bool."""

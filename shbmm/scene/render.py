@@ -36,11 +36,13 @@ __all__ = [
     "Geometry",
     "RenderOptions",
     "Rendering",
+    "apply_gamma",
     "prepare",
     "render",
     "render_rig",
     "rig_camera",
     "shade",
+    "undo_gamma",
 ]
 
 
@@ -207,12 +209,51 @@ def _validate_lights(directions, intensities) -> tuple[np.ndarray, np.ndarray]:
     return d, e
 
 
+def apply_gamma(linear: np.ndarray, gamma: float) -> np.ndarray:
+    """A display gamma on the 0-255 scale: ``255 (x / 255) ** (1 / gamma)`` (negatives to 0).
+
+    Parameters
+    ----------
+    linear : ndarray
+        Linear intensities, any shape.
+    gamma : float
+        Display gamma (> 0).
+
+    Returns
+    -------
+    ndarray
+        Same shape; :func:`undo_gamma` inverts it.
+    """
+    return 255.0 * (np.maximum(linear, 0.0) / 255.0) ** (1.0 / gamma)
+
+
+def undo_gamma(image: np.ndarray, gamma: float) -> np.ndarray:
+    """Linear intensities of an image a camera wrote with display gamma ``gamma`` (inverse of
+    :func:`apply_gamma`; fits and multi-light sums need linear values).
+
+    Parameters
+    ----------
+    image : ndarray
+        0-255 values, any shape.
+    gamma : float
+        The camera's display gamma (> 0).
+
+    Returns
+    -------
+    ndarray
+        Same shape, float.
+    """
+    if not gamma > 0:
+        raise ValueError(f"gamma: expected a positive number, got {gamma!r}")
+    return 255.0 * (np.maximum(np.asarray(image, dtype=float), 0.0) / 255.0) ** gamma
+
+
 def _sensor(x: np.ndarray, o: RenderOptions, rng: np.random.Generator) -> np.ndarray:
     if o.noise:
         sd = np.sqrt(o.read_noise**2 + o.shot_noise * np.maximum(x, 0.0))
         x = x + sd * rng.standard_normal(x.shape)
     if o.gamma is not None:
-        x = 255.0 * (np.maximum(x, 0.0) / 255.0) ** (1.0 / o.gamma)
+        x = apply_gamma(x, o.gamma)
     if o.quantize:
         x = np.round(x)
     if o.saturate:
