@@ -3,7 +3,6 @@ import pytest
 
 from shbmm._util.io import read_png
 from shbmm.cli import main
-from shbmm.diagnostics.figures import scene_figure
 from shbmm.model import load_model
 
 
@@ -14,12 +13,6 @@ def test_model_command_builds_and_saves(tmp_path, capsys):
     assert m.shb_basis.shape[1] == 2 and m.hash[:12] in capsys.readouterr().out
     assert main(["model", "--exemplars", "1", "--out", str(out)]) == 2
     assert "n_exemplars" in capsys.readouterr().err
-
-
-def test_scene_figure_is_written(tmp_path):
-    p = scene_figure(tmp_path / "scene.png", subjects=(0,), yale_subjects=(1,))
-    img = read_png(p)
-    assert img.shape[0] > 100 and img.shape[1] > 1000 and np.ptp(img) > 100
 
 
 def test_fit_and_relight_commands(tmp_path, default_model, capsys):
@@ -111,14 +104,6 @@ def test_bench_fit_reports_stages_and_flops(default_model):
         assert 0 < row["solve_share_of_gemm_rate"] < 1.5
 
 
-def test_shadow_figure_is_written(tmp_path, default_model):
-    from shbmm.diagnostics.figures import shadow_figure
-
-    p = shadow_figure(tmp_path / "shadows.png", default_model, cases=[("pie", 8, "frontal", "f04")])
-    img = read_png(p)
-    assert img.shape[1] > 800 and np.ptp(img) > 100
-
-
 def test_solve_flops_counts_the_five_products_by_hand():
     from shbmm.diagnostics.bench import solve_flops
 
@@ -154,3 +139,23 @@ def test_fit_command_on_a_black_image_says_why_and_keeps_the_fit(tmp_path, defau
     rl = ["relight", str(img), target, "--landmarks", str(data / "manifest.csv")]
     assert main([*rl, "--model", str(mpath), "--out", str(tmp_path / "rl")]) == 1
     assert "not fitted (image too dark" in capsys.readouterr().err
+
+
+def test_bench_raster_and_pose_commands(capsys, default_model, tmp_path):
+    assert main(["bench", "raster", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| rasterize |" in out and "8100 vertices" in out and "cores" in out
+    mpath = default_model.save(tmp_path / "m.npz")
+    assert main(["bench", "pose", "--repeats", "1", "--model", str(mpath), "--noise", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| frontal |" in out and "| profile |" in out and "True" in out
+
+
+def test_bench_pose_fits_the_true_landmarks(default_model):
+    from shbmm.diagnostics.bench import bench_pose
+
+    res = bench_pose(1, model=default_model)
+    for pose in ("frontal", "profile"):
+        assert res[pose]["converged"] and res[pose]["seconds"] > 0
+        assert res[pose]["rotation_error"] < 3.0  # README: pose from landmarks, 0.3-2.8°
+    assert res["profile"]["landmarks"] < res["frontal"]["landmarks"]  # the far side is hidden

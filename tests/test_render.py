@@ -173,3 +173,15 @@ def test_render_validates_lights(face):
         render(face, cam, [[0, 0, 1.0]], [1.0], ambient=-2)
     with pytest.raises(ValueError, match="pose"):
         rig_camera(get_rig("pie"), "upside-down")
+
+
+def test_undo_gamma_inverts_apply_gamma():
+    from shbmm.scene.render import apply_gamma, undo_gamma
+
+    x = np.linspace(0.0, 255.0, 101)
+    for g in (1.0, 1.8, 2.2):
+        np.testing.assert_allclose(undo_gamma(apply_gamma(x, g), g), x, atol=1e-9)
+    # the display curve brightens mid-tones: 255 (1/2) ** (1/2.2) = 186.1
+    assert apply_gamma(np.array([127.5]), 2.2)[0] == pytest.approx(255 * 0.5 ** (1 / 2.2))
+    with pytest.raises(ValueError, match="gamma: expected a positive number, got 0"):
+        undo_gamma(x, 0)
