@@ -12,7 +12,7 @@ def test_figures_are_made_without_pyplot_and_keep_the_backend():
     import matplotlib.pyplot as plt
 
     n_open = len(plt.get_fignums())
-    fig, axes = new_figure(2, 3, figsize=(3, 2))
+    _fig, axes = new_figure(2, 3, figsize=(3, 2))
     assert axes.shape == (2, 3)
     assert len(plt.get_fignums()) == n_open  # not registered with pyplot: nothing to close
     assert matplotlib.get_backend() == before
