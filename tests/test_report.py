@@ -1,0 +1,171 @@
+"""Reports for people: Markdown tables and the table files written from a results document."""
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from shbmm._util.io import read_png
+from shbmm.evaluation.report import (
+    PAPER_TABLE1,
+    cell_table,
+    markdown_table,
+    mcnemar_table,
+    write_tables,
+)
+
+
+def _rows(md: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip()[1:-1].split("|")] for line in md.splitlines()]
+
+
+def test_markdown_table_has_header_rule_and_one_line_per_row():
+    df = pd.DataFrame(
+        {"acc": [0.123456, 2.5], "n": [7, 12], "name": ["beta", "delit"]},
+        index=pd.Index(["a", "b"], name="rec"),
+    )
+    rows = _rows(markdown_table(df))
+    assert rows[0] == ["rec", "acc", "n", "name"]
+    assert all(set(c) == {"-"} for c in rows[1]) and len(rows[1]) == 4
+    assert rows[2] == ["a", "0.123", "7", "beta"]  # floats by floatfmt, ints as they are
+    assert rows[3] == ["b", "2.500", "12", "delit"]
+    assert len(rows) == 4
+
+
+def test_markdown_table_options():
+    df = pd.DataFrame({"x": np.array([0.25, 1.0], dtype=np.float32)})
+    assert _rows(markdown_table(df, index=False, floatfmt="{:.1f}")) == [
+        ["x"], ["---"], ["0.2"], ["1.0"]
+    ]  # fmt: skip
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="markdown_table does not escape '|' inside a cell, so a value such as 'a|b' adds a "
+    "column and breaks the GitHub-flavoured table",
+)
+def test_markdown_table_escapes_pipes():
+    rows = _rows(markdown_table(pd.DataFrame({"x": ["a|b"]}), index=False))
+    assert all(len(r) == 1 for r in rows), rows
+
+
+ACC = {  # recognizer -> (gallery pose, probe pose) -> (accuracy, lo, hi, n)
+    "beta-nn/cosine": {("frontal", "frontal"): (0.9375, 0.875, 1.0, 16),
+                       ("frontal", "side"): (0.8125, 0.6875, 0.9375, 16)},
+    "raw-pixels/correlation": {("frontal", "frontal"): (0.5, 0.25, 0.75, 16)},
+}  # fmt: skip
+
+
+@pytest.fixture
+def results():
+    recs = {}
+    for name, cells in ACC.items():
+        recs[name] = {
+            "cells": [
+                {"gallery": {"pose": g}, "probe": {"pose": p}, "accuracy": a, "ci95": [lo, hi],
+                 "n_probes": n, "ms_per_probe": 0.1}
+                for (g, p), (a, lo, hi, n) in cells.items()
+            ],
+            "timing": {"fit_ms_per_image": 100.0, "match_ms_per_probe": 0.1},
+        }  # fmt: skip
+    recs["beta-nn/cosine"]["cells"][1]["mcnemar"] = {
+        "reference": "beta-nn/euclidean", "b": 4, "c": 1, "p_value": 0.375, "method": "exact"
+    }  # fmt: skip
+    return {
+        "schema_version": 1,
+        "experiment": "hand<made>",
+        "provenance": {"shbmm": "0.1.0", "git": "abc1234", "config_sha256": "0" * 64,
+                       "machine": "test machine", "experiment_file": "eval/x.toml"},
+        "recognizers": recs,
+        "skipped": [{"image": "pie_s000_frontal_f02", "reason": "no convergence"}],
+    }  # fmt: skip
+
+
+@pytest.fixture
+def per_probe():
+    rng = np.random.default_rng(1)
+    rows = []
+    for rec in ACC:
+        for i in range(16):
+            rank = int(rng.integers(1, 6))
+            rows.append({"recognizer": rec, "probe_illumination": f"f{i % 4:02d}",
+                         "rank": rank, "correct": rank == 1})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+CELL = re.compile(r"^(\d+\.\d{2}) \[(\d+\.\d), (\d+\.\d)\](?: \((\d+(?:\.\d+)?)\))?$")
+
+
+def _parse(table: pd.DataFrame) -> dict:
+    """recognizer -> column -> (ours, lo, hi, paper or None), all per cent."""
+    out = {}
+    for rec, row in table.iterrows():
+        for col, txt in row.items():
+            if txt == "–":
+                continue
+            m = CELL.match(txt)
+            assert m, txt
+            ours, lo, hi, ref = m.groups()
+            out.setdefault(rec, {})[col] = (float(ours), float(lo), float(hi),
+                                            None if ref is None else float(ref))  # fmt: skip
+    return out
+
+
+def _expected(paper: bool) -> dict:
+    out = {}
+    for rec, cells in ACC.items():
+        base = rec.split("/")[0]
+        for (g, p), (a, lo, hi, _) in cells.items():
+            ref = PAPER_TABLE1.get(base, {}).get((g, p)) if paper else None
+            out.setdefault(rec, {})[f"{g} → {p}"] = (100 * a, 100 * lo, 100 * hi, ref)
+    return out
+
+
+def _close(got: dict, expected: dict):
+    assert got.keys() == expected.keys()
+    for rec in expected:
+        assert got[rec].keys() == expected[rec].keys(), rec
+        for col, (a, lo, hi, ref) in expected[rec].items():
+            g = got[rec][col]
+            assert g[0] == pytest.approx(a, abs=0.005), (rec, col)
+            assert g[1:3] == pytest.approx((lo, hi), abs=0.05), (rec, col)
+            assert g[3] == ref, (rec, col)
+
+
+@pytest.mark.parametrize("paper", [False, True])
+def test_cell_table_shows_accuracy_in_per_cent_with_the_paper(results, paper):
+    table = cell_table(results, paper=PAPER_TABLE1 if paper else None)
+    assert list(table.index) == list(ACC)
+    _close(_parse(table), _expected(paper))
+    assert table.loc["raw-pixels/correlation", "frontal → side"] == "–"  # no such cell
+
+
+def test_mcnemar_table_lists_only_tested_cells(results):
+    table = mcnemar_table(results)
+    assert list(table.index) == ["beta-nn/cosine"]
+    assert table.loc["beta-nn/cosine", "frontal → side"] == "0.375 (4/1)"
+    del results["recognizers"]["beta-nn/cosine"]["cells"][1]["mcnemar"]
+    assert mcnemar_table(results).empty
+
+
+def test_write_tables_writes_every_file_with_the_input_numbers(results, per_probe, tmp_path):
+    paths = write_tables(results, per_probe, tmp_path / "out", stem="hand", paper=PAPER_TABLE1)
+    names = {"hand.md", "hand.csv", "hand.tex", "cmc.png", "per_illumination.png", "report.html"}
+    assert {p.name for p in paths.values()} == names
+    assert {p.name for p in (tmp_path / "out").iterdir()} == names  # no temporary files left
+    csv = pd.read_csv(paths["csv"], index_col=0, keep_default_na=False)
+    _close(_parse(csv), _expected(True))
+    md = paths["md"].read_text()
+    body = [ln for ln in md.splitlines() if ln.startswith("| beta-nn/cosine")]
+    assert len(body) == 2  # the accuracy table and the McNemar table
+    assert "93.75 [87.5, 100.0] (96.5)" in body[0] and "0.375 (4/1)" in body[1]
+    tex = paths["tex"].read_text()
+    assert r"\begin{tabular}{lcc}" in tex and r"frontal $\to$ side" in tex
+    assert "93.75 [87.5, 100.0] (96.5)" in tex
+    html = paths["html"].read_text()
+    assert "hand&lt;made&gt;" in html and "<made>" not in html  # names are escaped
+    assert "Skipped images: 1" in html and "eval/x.toml" in html
+    for name in ("cmc", "illumination"):
+        img = read_png(paths[name])
+        assert img.shape[0] > 200 and np.ptp(img) > 100, name
