@@ -49,11 +49,6 @@ def test_median_time_is_robust_to_one_outlier(monkeypatch):
     assert median_time(clock.work, 7, warmup=0) == 1.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="median_time(repeats=0) returns NaN with numpy's 'Mean of empty slice' warning; "
-    "STYLE: a ValueError naming the argument",
-)
 def test_median_time_needs_a_repeat():
     with pytest.raises(ValueError, match="repeats"):
         median_time(lambda: None, 0)

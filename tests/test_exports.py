@@ -41,6 +41,7 @@ def test_every_exported_name_resolves_and_is_listed_by_dir(name):
 def test_exported_names_are_the_modules_own_public_names(name):
     pkg = importlib.import_module(f"shbmm.{name}")
     owners = {}
+    submodules = {m.name for m in pkgutil.iter_modules(pkg.__path__)}
     for mod in pkgutil.iter_modules(pkg.__path__):
         if mod.name.startswith("_"):
             continue
@@ -49,6 +50,8 @@ def test_exported_names_are_the_modules_own_public_names(name):
         assert hasattr(module, "__all__"), f"{full} has no __all__"
         for attr in module.__all__:
             assert hasattr(module, attr), f"{full}.__all__ names missing {attr!r}"
+            if attr in submodules:  # e.g. scene.render.render: the package name is the module
+                continue
             if full not in NOT_YET_REEXPORTED:
                 owners.setdefault(attr, []).append(full)
     assert {a: m for a, m in owners.items() if len(m) > 1} == {}  # one home per name
@@ -84,18 +87,7 @@ def shadowed():
     return json.loads(out.stdout)
 
 
-@pytest.mark.parametrize(
-    "name",
-    [
-        pytest.param(n, marks=pytest.mark.xfail(
-            strict=True,
-            reason="shbmm.scene exports the function render, but importing the submodule "
-            "shbmm.scene.render (as every 'from shbmm.scene.render import ...' does) binds the "
-            "module to that name first, so 'from shbmm.scene import render' gives the module",
-        )) if n == "scene" else n
-        for n in PUBLIC
-    ],
-)  # fmt: skip
+@pytest.mark.parametrize("name", PUBLIC)
 def test_exported_names_are_the_objects_their_modules_define(name, shadowed):
     assert shadowed[name] == []
 
@@ -121,3 +113,10 @@ def test_importing_a_subpackage_imports_none_of_its_modules():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_an_export_named_like_a_submodule_is_refused():
+    from shbmm._util.exports import lazy_exports
+
+    with pytest.raises(ValueError, match=r"pkg: exported names equal to a submodule's name: \['b'\]"):
+        lazy_exports("pkg", {"a": ["x"], "b": ["b", "y"]})

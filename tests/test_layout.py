@@ -80,19 +80,6 @@ def test_only_a_handful_of_top_level_modules():
     assert top == ["__init__.py", "cli.py", "model.py"]
 
 
-@pytest.mark.parametrize("package", [x for x in LAYERS if x not in ("model", "cli", "_util")])
-def test_public_api_is_reexported(package):
-    import importlib
-
-    pkg = importlib.import_module(f"shbmm.{package}")
-    assert pkg.__all__, package
-    for name in pkg.__all__:
-        assert getattr(pkg, name) is not None
-    assert set(dir(pkg)) >= set(pkg.__all__)
-    with pytest.raises(AttributeError, match="no attribute 'not_a_name'"):
-        pkg.not_a_name  # noqa: B018
-
-
 def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     code = (
         "import matplotlib; matplotlib.use('svg'); "

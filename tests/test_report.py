@@ -17,7 +17,11 @@ from shbmm.evaluation.report import (
 
 
 def _rows(md: str) -> list[list[str]]:
-    return [[c.strip() for c in line.strip()[1:-1].split("|")] for line in md.splitlines()]
+    """Cells of each line, split as GitHub-flavoured Markdown does: on '|' not escaped by '\\'."""
+    return [
+        [c.strip().replace("\\|", "|") for c in re.split(r"(?<!\\)\|", line.strip()[1:-1])]
+        for line in md.splitlines()
+    ]
 
 
 def test_markdown_table_has_header_rule_and_one_line_per_row():
@@ -40,14 +44,9 @@ def test_markdown_table_options():
     ]  # fmt: skip
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="markdown_table does not escape '|' inside a cell, so a value such as 'a|b' adds a "
-    "column and breaks the GitHub-flavoured table",
-)
 def test_markdown_table_escapes_pipes():
-    rows = _rows(markdown_table(pd.DataFrame({"x": ["a|b"]}), index=False))
-    assert all(len(r) == 1 for r in rows), rows
+    rows = _rows(markdown_table(pd.DataFrame({"x|y": ["a|b"]}), index=False))
+    assert rows == [["x|y"], ["---"], ["a|b"]], rows
 
 
 ACC = {  # recognizer -> (gallery pose, probe pose) -> (accuracy, lo, hi, n)

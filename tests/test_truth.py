@@ -104,12 +104,6 @@ def test_fit_accuracy_one_row_per_image_close_to_the_truth(small_model):
     assert ((df["used_share"] > 0.5) & (df["used_share"] <= 1)).all()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="rng: fit_accuracy draws landmark noise from one generator per subject in loop order "
-    "(default_rng([s, 0x1A4D])), so an image's noise depends on which other poses and "
-    "illuminations are evaluated; _util.rng says the truth checks' landmark noise is named",
-)
 def test_fit_accuracy_landmark_noise_depends_only_on_the_image(small_model):
     kw = {"subjects": (0,), "poses": ("frontal",), "landmark_noise": 2.0}
     alone = fit_accuracy(small_model, illuminations=("f08",), **kw)

@@ -22,6 +22,9 @@ def lazy_exports(package: str, modules: dict[str, list[str]]):
         Submodule name (relative, e.g. ``"fit"``) -> the public names it defines.
     """
     where = {name: mod for mod, names in modules.items() for name in names}
+    clash = sorted(set(where) & set(modules))
+    if clash:  # importing the submodule binds its name on the package first, hiding the export
+        raise ValueError(f"{package}: exported names equal to a submodule's name: {clash}")
     public = sorted(where)
 
     def __getattr__(name: str):

@@ -6,6 +6,7 @@ from shbmm._util.exports import lazy_exports
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
+        "images": ["read_image"],
         "landmarks": ["read_landmarks"],
         "multilight": ["combine", "draw_combinations"],
         "synthetic": [

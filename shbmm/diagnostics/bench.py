@@ -27,6 +27,8 @@ __all__ = [
 
 def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
     """Median wall time (s) of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats: expected an integer >= 1, got {repeats!r}")
     for _ in range(warmup):
         fn()
     times = []

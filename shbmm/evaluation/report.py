@@ -41,10 +41,10 @@ def markdown_table(df: pd.DataFrame, *, floatfmt: str = "{:.3f}", index: bool = 
     """A GitHub-flavoured Markdown table of ``df`` (no extra dependency such as tabulate)."""
     frame = df.reset_index() if index else df
 
-    def cell(v) -> str:
-        return floatfmt.format(v) if isinstance(v, float) else str(v)
+    def cell(v) -> str:  # a literal '|' would start a new column
+        return (floatfmt.format(v) if isinstance(v, float) else str(v)).replace("|", "\\|")
 
-    head = "| " + " | ".join(map(str, frame.columns)) + " |"
+    head = "| " + " | ".join(cell(c) for c in frame.columns) + " |"
     rule = "|" + "|".join("---" for _ in frame.columns) + "|"
     body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
     return "\n".join([head, rule, *body])
