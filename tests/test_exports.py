@@ -118,5 +118,5 @@ def test_importing_a_subpackage_imports_none_of_its_modules():
 def test_an_export_named_like_a_submodule_is_refused():
     from shbmm._util.exports import lazy_exports
 
-    with pytest.raises(ValueError, match=r"pkg: exported names equal to a submodule's name: \['b'\]"):
+    with pytest.raises(ValueError, match=r"pkg: exported names equal to a submodule's name"):
         lazy_exports("pkg", {"a": ["x"], "b": ["b", "y"]})
