@@ -88,3 +88,22 @@ def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "svg"
+
+
+#: Modules whose tests live in the test file of the module they were split from.
+TESTED_WITH = {
+    "sh_convert": "sh", "occlusion": "raster", "solver": "fit", "sampling": "fit",
+    "settings": "fit", "features": "recognize", "neighbors": "recognize", "synthetic": "data",
+    "splitting": "protocol", "raster_core": "raster",
+}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("path", "name"),
+    [(p, n) for p, n in _modules() if not p.name.startswith("__")],
+    ids=[n for p, n in _modules() if not p.name.startswith("__")],
+)
+def test_every_module_has_a_test_file(path, name):
+    stem = path.stem.lstrip("_")
+    test = Path(__file__).parent / f"test_{TESTED_WITH.get(stem, stem)}.py"
+    assert test.is_file(), f"{name}: no {test.name}"
