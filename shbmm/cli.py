@@ -344,7 +344,7 @@ def _cmd_shadow_report(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from shbmm.evaluation.experiment import load_experiment, run_experiment
+    from shbmm.evaluation import load_experiment, run_experiment
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
@@ -378,12 +378,18 @@ def _cmd_check(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from shbmm._util.validation import arg_type, check_float, check_int
+
+    def count(low: int):  # an integer >= low: "argument --subjects: expected an integer >= 1, ..."
+        return arg_type(int, check_int, low=low)
+
+    positive = arg_type(float, check_float, low=0, low_open=True)
     p = argparse.ArgumentParser(prog="shbmm", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a rig's images to PNG with a CSV manifest")
     s.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
-    s.add_argument("--subjects", type=int, default=4, help="number of subjects (seeds 0..N-1)")
+    s.add_argument("--subjects", type=count(1), default=4, help="number of subjects (seeds 0..N-1)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--poses", help="comma-separated pose names (default all)")
     s.add_argument("--illuminations", help="comma-separated illumination names (default all)")
@@ -394,11 +400,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_synth)
 
     m = sub.add_parser("model", help="build an SHBMM from synthetic exemplars")
-    m.add_argument("--exemplars", type=int, default=100)
-    m.add_argument("--resolution", type=int, default=113)
+    m.add_argument("--exemplars", type=count(2), default=100)
+    m.add_argument("--resolution", type=count(16), default=113)
     m.add_argument("--order", type=int, choices=[0, 1, 2], default=2)
-    m.add_argument("--n-shape", type=int, default=None)
-    m.add_argument("--n-shb", type=int, default=None)
+    m.add_argument("--n-shape", type=count(1), default=None)
+    m.add_argument("--n-shb", type=count(1), default=None)
     m.add_argument("--out", default="shbmm_model.npz")
     m.set_defaults(func=_cmd_model)
 
@@ -409,15 +415,15 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(func=_cmd_figure)
 
     st = sub.add_parser("stats", help="how synthetic identities differ (anthropometry, PCA)")
-    st.add_argument("--subjects", type=int, default=200)
-    st.add_argument("--exemplars", type=int, default=100)
+    st.add_argument("--subjects", type=count(2), default=200)
+    st.add_argument("--exemplars", type=count(2), default=100)
     st.set_defaults(func=_cmd_stats)
 
     ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image")
     ft.add_argument("image")
     ft.add_argument("--landmarks", required=True, help="CSV: name,u,v rows or a synth manifest")
     ft.add_argument("--model", help="model .npz (default: the cached default model)")
-    ft.add_argument("--gamma", type=float, default=None, help="undo this display gamma first")
+    ft.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
     ft.add_argument("--out", required=True)
     ft.set_defaults(func=_cmd_fit)
 
@@ -427,14 +433,14 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--landmarks", required=True, help="landmarks of INPUT (and TARGET)")
     rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
     rl.add_argument("--model")
-    rl.add_argument("--gamma", type=float, default=None)
+    rl.add_argument("--gamma", type=positive, default=None)
     rl.add_argument("--out", required=True)
     rl.set_defaults(func=_cmd_relight)
 
     dv = sub.add_parser(
         "delight-variance", help="per-pixel variation over 40 lightings, before/after de-lighting"
     )
-    dv.add_argument("--subject", type=int, default=0)
+    dv.add_argument("--subject", type=count(0), default=0)
     dv.add_argument("--pose", default="frontal")
     dv.add_argument("--model")
     dv.set_defaults(func=_cmd_delight)
@@ -443,18 +449,19 @@ def build_parser() -> argparse.ArgumentParser:
     rn.add_argument("experiment")
     rn.add_argument("--out", help="output folder (default reports/<name>)")
     rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
-    rn.add_argument("--workers", type=int, default=None, help="override [run] workers")
+    rn.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     rn.set_defaults(func=_cmd_run)
 
     ck = sub.add_parser("check", help="compare results.json with a baseline")
     ck.add_argument("results")
     ck.add_argument("--baseline", required=True)
     ck.add_argument("--update", action="store_true", help="write the baseline from the results")
-    ck.add_argument("--alpha", type=float, default=0.05, help="paired-test significance level")
+    alpha = arg_type(float, check_float, low=0, high=1, low_open=True, high_open=True)
+    ck.add_argument("--alpha", type=alpha, default=0.05, help="paired-test significance level")
     ck.set_defaults(func=_cmd_check)
 
     fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
-    fr.add_argument("--subjects", type=int, default=3)
+    fr.add_argument("--subjects", type=count(1), default=3)
     kind = fr.add_mutually_exclusive_group()
     kind.add_argument("--effects", action="store_true", help="render with shadows and noise")
     kind.add_argument(
@@ -462,23 +469,24 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="ideal render shaded with the lights' order-2 SH irradiance (no terminator)",
     )
-    fr.add_argument("--noise", type=float, default=0.0, help="landmark noise SD in pixels")
+    noise = arg_type(float, check_float, low=0)
+    fr.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD in pixels")
     fr.add_argument("--model")
     fr.set_defaults(func=_cmd_fit_report)
 
     sr = sub.add_parser(
         "shadow-report", help="cast-shadow detection against the truth (IoU, Eq. 13 vs Eq. 9)"
     )
-    sr.add_argument("--subjects", type=int, default=3)
+    sr.add_argument("--subjects", type=count(1), default=3)
     sr.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
     sr.add_argument("--model")
     sr.set_defaults(func=_cmd_shadow_report)
 
     b = sub.add_parser("bench", help="benchmark the scene and model stages")
     b.add_argument("what", nargs="?", choices=["scene", "fit"], default="scene")
-    b.add_argument("--repeats", type=int, default=7)
+    b.add_argument("--repeats", type=count(1), default=7)
     b.add_argument("--model", help="model .npz for 'fit' (default: the cached default model)")
-    b.add_argument("--model-repeats", type=int, default=3)
+    b.add_argument("--model-repeats", type=count(1), default=3)
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -37,6 +37,7 @@ import numpy as np
 
 from shbmm import __version__
 from shbmm._util.provenance import cache_root
+from shbmm._util.validation import check_choice, check_int
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import face_mesh, vertex_normals
 from shbmm.scene.faces import EXEMPLAR, make_face
@@ -89,9 +90,8 @@ def pca(data: np.ndarray, n_components: int | None = None):
     m = len(x)
     if x.ndim != 2 or m < 2:
         raise ValueError(f"data: expected at least 2 samples in a 2-D array, got shape {x.shape}")
-    k = m - 1 if n_components is None else int(n_components)
-    if not 1 <= k <= m - 1:
-        raise ValueError(f"n_components: expected 1 to {m - 1} for {m} exemplars, got {k}")
+    k = check_int(None, "n_components", n_components, low=1, high=m - 1, none=True)
+    k = m - 1 if k is None else k
     mean = x.mean(0)
     # SVD of the small m x m Gram matrix: the data are short and very wide.
     xc = x - mean
@@ -266,13 +266,17 @@ def model_provenance(
     first_seed: int = 0,
     dtype: type = np.float32,
 ) -> dict:
-    """What :func:`build_model` with these arguments records as provenance (validated)."""
-    if not isinstance(n_exemplars, int | np.integer) or n_exemplars < 2:
-        raise ValueError(f"n_exemplars: expected an integer >= 2, got {n_exemplars!r}")
-    sh.n_terms(order)  # validates
-    for name, k in (("n_shape", n_shape), ("n_shb", n_shb)):
-        if k is not None and not 1 <= k <= n_exemplars - 1:
-            raise ValueError(f"{name}: expected 1 to {n_exemplars - 1}, got {k}")
+    """What :func:`build_model` with these arguments records as provenance.
+
+    Every argument is validated here (:mod:`shbmm._util.validation`; ``resolution`` by the rule
+    of :func:`shbmm.geometry.mesh.face_mesh`), so a bad one fails before anything is built.
+    """
+    n_exemplars = check_int(None, "n_exemplars", n_exemplars, low=2)
+    resolution = check_int(None, "resolution", resolution, low=16)
+    order = int(check_choice(None, "order", order, sorted(sh.N_TERMS)))
+    n_shape, n_shb = (check_int(None, name, k, low=1, high=n_exemplars - 1, none=True)
+                      for name, k in (("n_shape", n_shape), ("n_shb", n_shb)))  # fmt: skip
+    first_seed = check_int(None, "first_seed", first_seed, low=0)
     return {
         "format_version": FORMAT_VERSION,
         "shbmm": __version__,

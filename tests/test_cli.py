@@ -12,8 +12,10 @@ def test_model_command_builds_and_saves(tmp_path, capsys):
     assert main(["model", "--exemplars", "3", "--resolution", "21", "--out", str(out)]) == 0
     m = load_model(out)
     assert m.shb_basis.shape[1] == 2 and m.hash[:12] in capsys.readouterr().out
-    assert main(["model", "--exemplars", "1", "--out", str(out)]) == 2
-    assert "n_exemplars" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["model", "--exemplars", "1", "--out", str(out)])
+    assert exit_.value.code == 2
+    assert "argument --exemplars: expected an integer >= 2, got 1" in capsys.readouterr().err
 
 
 def test_scene_figure_is_written(tmp_path):

@@ -5,7 +5,8 @@ import json
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.experiment import load_experiment, run_experiment
+from shbmm.evaluation.experiment import load_experiment
+from shbmm.evaluation.runner import run_experiment
 from shbmm.evaluation.gate import check_results, make_baseline
 
 PROTOCOL = """
@@ -174,7 +175,7 @@ def test_experiment_errors_name_file_and_key(tmp_path):
             load_experiment(q)
     q = tmp_path / "rec.toml"
     q.write_text(base.replace("beta-nn/cosine", "gabor-nn/cosine"))
-    with pytest.raises(ValueError, match=r"rec\.toml: recognizers: unknown recognizer"):
+    with pytest.raises(ValueError, match=r"rec\.toml: recognizers\[0\]: unknown recognizer"):
         load_experiment(q)
-    with pytest.raises(ValueError, match=r"nope\.toml: experiment file not found"):
+    with pytest.raises(ValueError, match=r"nope\.toml: <file>: file not found$"):
         load_experiment(tmp_path / "nope.toml")

@@ -6,14 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shbmm.evaluation.protocol import (
-    MultiLight,
-    Protocol,
-    image_table,
-    load_protocol,
-    parse_protocol,
-    splits,
-)
+from shbmm.evaluation.protocol import MultiLight, Protocol, load_protocol, parse_protocol
+from shbmm.evaluation.splitting import image_table, splits
 from shbmm.scene.rigs import PIE_FRONTAL
 
 PROTOCOLS = Path(__file__).resolve().parents[1] / "protocols"
@@ -198,12 +192,12 @@ BAD = [
     ({"name": "a b"}, "name", "letters"),
     ({"description": 3}, "description", "string"),
     ({"dataset": "pie"}, "dataset", "allowed: 'synthetic-pie', 'synthetic-yaleb'"),
-    ({"subjects": {"count": 1}}, "subjects.count", "allowed: integers >= 2"),
-    ({"subjects": {"count": True}}, "subjects.count", "integer"),
+    ({"subjects": {"count": 1}}, "subjects.count", "expected an integer >= 2, got 1"),
+    ({"subjects": {"count": True}}, "subjects.count", "expected an integer >= 2, got True (bool)"),
     ({"subjects": {"count": 2, "list": [0, 1]}}, "subjects", "exactly one"),
     ({"subjects": {"list": [4]}}, "subjects.list", "at least 2"),
-    ({"subjects": {"list": [1, 1]}}, "subjects.list", "duplicate"),
-    ({"subjects": {"list": [1, -2]}}, "subjects.list", "allowed: integers >= 0"),
+    ({"subjects": {"list": [1, 1]}}, "subjects.list[1]", "duplicate of subjects.list[0]"),
+    ({"subjects": {"list": [1, -2]}}, "subjects.list[1]", "expected an integer >= 0, got -2"),
     ({"subjects": 3}, "subjects", "table"),
     ({"images.poses": ["frontal", "up"]}, "images.poses", "allowed: 'frontal', 'side'"),
     ({"images.poses": "frontal"}, "images.poses", '"all" or a list'),
@@ -217,23 +211,23 @@ BAD = [
     ({"images.illuminations": ["f01"]}, "images.illuminations", "ambient image and a flash"),
     ({"images.illuminations": FLASHES}, "images.illuminations", "allowed: 'f01'"),
     ({"multilight.per_subject_pose": _DELETE}, "multilight.per_subject_pose", "missing"),
-    ({"multilight.per_subject_pose": 0}, "multilight.per_subject_pose", "allowed: integers >= 1"),
+    ({"multilight.per_subject_pose": 0}, "multilight.per_subject_pose", "integer >= 1, got 0"),
     ({"multilight.lights": [2, 5]}, "multilight.lights", "high <= 4"),
     ({"multilight.lights": [2]}, "multilight.lights", "[low, high]"),
     ({"multilight.lights": [2.0, 3]}, "multilight.lights", "ints"),
     ({"multilight.weights": [0, 1]}, "multilight.weights", "0 < low <= high"),
     ({"multilight.weights": ["a", 1]}, "multilight.weights", "floats"),
-    ({"multilight.seed": -1}, "multilight.seed", "allowed: integers >= 0"),
+    ({"multilight.seed": -1}, "multilight.seed", "expected an integer >= 0, got -1"),
     ({"multilight.n": 1}, "multilight.n", "'per_subject_pose'"),
     ({"gallery": "f08"}, "gallery", "table"),
     ({"gallery.illumination": _DELETE}, "gallery.illumination", "missing"),
     ({"gallery.illumination": "f02"}, "gallery.illumination", "'each', 'random', 'f01', 'f04'"),
     ({"gallery.illumination": "m00"}, "gallery.illumination", "'f12'"),
-    ({"gallery.images_per_subject": 2}, "gallery.images_per_subject", "allowed: 1..1"),
+    ({"gallery.images_per_subject": 2}, "gallery.images_per_subject", "expected 1 unless"),
     (
         {"gallery.illumination": "random", "gallery.images_per_subject": 5},
         "gallery.images_per_subject",
-        "allowed: 1..4",
+        "expected an integer from 1 to 4, got 5",
     ),
     ({"gallery.poses": ["up"]}, "gallery.poses", "'profile'"),
     ({"images.poses": ["side"], "gallery.poses": ["frontal"]}, "gallery.poses", "'side'"),

@@ -1,12 +1,13 @@
-"""Evaluation: protocol files to splits (protocol), experiment files (experiment), the runner (fits
-cached, in parallel), metrics, reports, results.json and the regression gate (gate)."""
+"""Evaluation: protocol files (protocol) to image tables and gallery/probe splits (splitting),
+experiment files (experiment), the runner (fits cached, in parallel; run_experiment), per-probe
+results and results.json (results), metrics, reports and the regression gate (gate)."""
 
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
-        "experiment": ["Experiment", "load_experiment", "run_experiment"],
+        "experiment": ["Experiment", "load_experiment"],
         "gate": ["check_results", "make_baseline"],
         "metrics": [
             "accuracy_table",
@@ -20,16 +21,10 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "true_rank",
             "validate",
         ],
-        "protocol": [
-            "MultiLight",
-            "Protocol",
-            "Split",
-            "image_table",
-            "load_protocol",
-            "parse_protocol",
-            "splits",
-        ],
+        "protocol": ["MultiLight", "Protocol", "load_protocol", "parse_protocol"],
         "report": ["PAPER_TABLE1", "cell_table", "markdown_table", "mcnemar_table", "write_tables"],
-        "runner": ["Features", "compute_features", "fit_key", "work_items"],
+        "results": ["REFERENCE_METRIC", "recognise", "summarise"],
+        "runner": ["Features", "compute_features", "fit_key", "run_experiment", "work_items"],
+        "splitting": ["Split", "image_table", "splits"],
     },
 )

@@ -35,6 +35,9 @@ Paired test
     and B right; exact two-sided binomial test (b ~ Bin(b + c, 1/2)) when b + c < 25, else the
     chi-square statistic with Edwards' continuity correction ``(max(|b - c| - 1, 0))² / (b + c)``
     on 1 degree of freedom [4]_.
+Errors
+    Bad input raises a one-line ``ValueError`` naming the argument: ``n_boot: expected an
+    integer >= 1, got 0`` (:mod:`shbmm._util.validation`).
 
 Functions
 ---------
@@ -61,16 +64,12 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from shbmm._util.validation import check_float, check_int, fail
+
 __all__ = [
     "accuracy_table", "bootstrap_ci", "cmc", "count_table", "evaluate", "mcnemar", "rank1",
     "subject_distances", "true_rank", "validate"
 ]  # fmt: skip
-
-
-def _positive_int(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return int(value)
 
 
 def _as_bool(values, name: str) -> np.ndarray:
@@ -78,14 +77,14 @@ def _as_bool(values, name: str) -> np.ndarray:
     if arr.dtype != bool and not (
         np.issubdtype(arr.dtype, np.number) and np.all(np.isin(arr, (0, 1)))
     ):
-        raise ValueError(f"{name} must be boolean or 0/1 (no NaN)")
+        fail(None, name, "expected booleans or 0/1 (no NaN)")
     return arr.astype(bool)
 
 
 def _labels(labels, name: str, length: int) -> np.ndarray:
     arr = np.asarray(labels)
     if arr.ndim != 1 or arr.shape[0] != length:
-        raise ValueError(f"{name} must be 1-D of length {length}, got shape {arr.shape}")
+        fail(None, name, f"expected 1-D of length {length}, got shape {arr.shape}")
     return arr
 
 
@@ -114,9 +113,9 @@ def validate(distances, gallery_labels, probe_labels=None):
     try:
         d = np.array(distances, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"distances must be a real (p, g) array: {exc}") from None
+        fail(None, "distances", f"expected a real (p, g) array: {exc}")
     if d.ndim != 2 or d.shape[0] < 1 or d.shape[1] < 1:
-        raise ValueError(f"distances must be 2-D (p, g) with p, g >= 1, got shape {d.shape}")
+        fail(None, "distances", f"expected 2-D (p, g) with p, g >= 1, got shape {d.shape}")
     d[np.isnan(d)] = np.inf
     g = _labels(gallery_labels, "gallery_labels", d.shape[1])
     p = None if probe_labels is None else _labels(probe_labels, "probe_labels", d.shape[0])
@@ -143,7 +142,7 @@ def subject_distances(distances, gallery_labels):
     try:
         subjects, inverse, counts = np.unique(g, return_inverse=True, return_counts=True)
     except TypeError as exc:
-        raise ValueError(f"gallery_labels must be mutually comparable: {exc}") from None
+        fail(None, "gallery_labels", f"expected mutually comparable labels: {exc}")
     order = np.argsort(inverse, kind="stable")
     starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
     return subjects, np.minimum.reduceat(d[:, order], starts, axis=1)
@@ -171,13 +170,11 @@ def true_rank(distances, gallery_labels, probe_labels):
         idx = np.clip(np.searchsorted(subjects, probes), 0, subjects.size - 1)
         found = subjects[idx] == probes
     except TypeError as exc:
-        raise ValueError(f"probe_labels are not comparable with gallery_labels: {exc}") from None
+        fail(None, "probe_labels", f"not comparable with gallery_labels: {exc}")
     if not np.all(found):
         missing = np.unique(probes[~np.asarray(found, dtype=bool)])
-        raise ValueError(
-            f"probe_labels has {missing.size} subject(s) absent from the gallery, "
-            f"e.g. {missing[:5].tolist()}"
-        )
+        fail(None, "probe_labels", f"{missing.size} subject(s) absent from the gallery, "
+             f"e.g. {missing[:5].tolist()}")  # fmt: skip
     true = dist[np.arange(dist.shape[0]), idx]
     return np.count_nonzero(dist <= true[:, None], axis=1).astype(np.int64)
 
@@ -185,9 +182,9 @@ def true_rank(distances, gallery_labels, probe_labels):
 def _ranks(ranks) -> np.ndarray:
     r = np.asarray(ranks)
     if r.ndim != 1 or r.size == 0:
-        raise ValueError(f"ranks must be a non-empty 1-D array, got shape {r.shape}")
+        fail(None, "ranks", f"expected a non-empty 1-D array, got shape {r.shape}")
     if not np.issubdtype(r.dtype, np.number) or np.any(r < 1) or np.any(r != np.floor(r)):
-        raise ValueError("ranks must be integers >= 1")
+        fail(None, "ranks", "expected integers >= 1")
     return r.astype(np.int64)
 
 
@@ -221,7 +218,7 @@ def cmc(ranks, k_max: int) -> np.ndarray:
         Non-decreasing; element ``k - 1`` is the fraction of probes with rank <= k.
     """
     r = _ranks(ranks)
-    k_max = _positive_int(k_max, "k_max")
+    k_max = check_int(None, "k_max", k_max, low=1)
     counts = np.bincount(np.minimum(r, k_max + 1), minlength=k_max + 2)
     return np.cumsum(counts[1 : k_max + 1]) / r.size
 
@@ -252,9 +249,9 @@ def evaluate(distances, gallery_labels, probe_labels, *, k_max: int = 10) -> dic
 
 def _correct_column(df: pd.DataFrame, correct: str) -> np.ndarray:
     if not isinstance(df, pd.DataFrame):
-        raise ValueError(f"df must be a pandas DataFrame, got {type(df).__name__}")
+        fail(None, "df", f"expected a pandas DataFrame, got {type(df).__name__}")
     if correct not in df.columns:
-        raise ValueError(f"correct: column {correct!r} not in df")
+        fail(None, "correct", f"column {correct!r} not in df")
     return _as_bool(df[correct].to_numpy(), f"correct: column {correct!r}").astype(np.float64)
 
 
@@ -263,13 +260,13 @@ def _grouped(df, rows, cols, correct, how: str) -> pd.DataFrame:
     rows = [rows] if isinstance(rows, str) else list(rows)
     cols = [cols] if isinstance(cols, str) else list(cols)
     if not rows and not cols:
-        raise ValueError("rows and cols must not both be empty")
+        fail(None, "rows", "rows and cols must not both be empty")
     for name, keys in (("rows", rows), ("cols", cols)):
         for key in keys:
             if key not in df.columns:
-                raise ValueError(f"{name}: column {key!r} not in df")
+                fail(None, name, f"column {key!r} not in df")
             if df[key].isna().any():
-                raise ValueError(f"{name}: column {key!r} has missing values")
+                fail(None, name, f"column {key!r} has missing values")
     frame = df[rows + cols].assign(_correct=values)
     series = getattr(frame.groupby(rows + cols, observed=True, sort=True)["_correct"], how)()
     if not cols:
@@ -340,12 +337,11 @@ def bootstrap_ci(
     """
     values = _correct_column(df, correct)
     if values.size == 0:
-        raise ValueError("df has no probes")
+        fail(None, "df", "has no probes")
     if subject not in df.columns or df[subject].isna().any():
-        raise ValueError(f"subject: column {subject!r} missing from df or has missing values")
-    n_boot = _positive_int(n_boot, "n_boot")
-    if not 0 < level < 1:
-        raise ValueError(f"level must be in (0, 1), got {level!r}")
+        fail(None, "subject", f"column {subject!r} missing from df or has missing values")
+    n_boot = check_int(None, "n_boot", n_boot, low=1)
+    level = check_float(None, "level", level, low=0, high=1, low_open=True, high_open=True)
     codes, _ = pd.factorize(df[subject])
     k = np.bincount(codes, weights=values)
     n = np.bincount(codes).astype(np.float64)
@@ -379,9 +375,9 @@ def mcnemar(correct_a, correct_b, *, exact_below: int = 25) -> dict:
     """
     a, b_ = _as_bool(correct_a, "correct_a"), _as_bool(correct_b, "correct_b")
     if a.ndim != 1:
-        raise ValueError(f"correct_a must be 1-D, got shape {a.shape}")
+        fail(None, "correct_a", f"expected 1-D, got shape {a.shape}")
     if b_.shape != a.shape:
-        raise ValueError(f"correct_b has length {b_.size}, correct_a has length {a.size}")
+        fail(None, "correct_b", f"has length {b_.size}, correct_a has length {a.size}")
     b = int(np.count_nonzero(a & ~b_))
     c = int(np.count_nonzero(~a & b_))
     if b + c < exact_below:

@@ -1,4 +1,4 @@
-"""Experiment runner: images → fits (cached) → features, in parallel.
+"""Experiment runner: images → fits (cached) → features, in parallel, and whole experiments.
 
 One work item is one (subject, pose) of a protocol's image table: its single-light images are
 rendered (one raster, many shadings), its multi-light images composed from them (ambient counted
@@ -9,6 +9,8 @@ recognizer or a distance metric refits nothing, and an interrupted run resumes.
 
 Work items run under joblib (``workers``); each image's noise is seeded from its names, so the
 features, and every number computed from them, are identical for any number of workers.
+:func:`run_experiment` runs an experiment file end to end: model, features, per-probe results
+(:mod:`shbmm.evaluation.results`), results.json and the reports.
 """
 
 from __future__ import annotations
@@ -17,23 +19,33 @@ import dataclasses
 import hashlib
 import json
 import os
+import platform
 import time
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
+from shbmm import __version__
 from shbmm._util.io import atomic_write
+from shbmm._util.provenance import cache_root, git_revision, machine
+from shbmm._util.validation import check_int
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
+from shbmm.evaluation.results import recognise, summarise
+from shbmm.evaluation.splitting import image_table, splits
 from shbmm.fitting.fit import FitSettings, fit_image, prepare_sampling
 from shbmm.fitting.lighting import delight
-from shbmm.model import load_model
+from shbmm.model import cached_model_path, load_model
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["Features", "compute_features", "fit_key", "work_items"]
+if TYPE_CHECKING:
+    from shbmm.evaluation.experiment import Experiment
+
+__all__ = ["Features", "compute_features", "fit_key", "run_experiment", "work_items"]
 
 
 @dataclasses.dataclass
@@ -188,8 +200,8 @@ def compute_features(
     Parameters
     ----------
     table : pandas.DataFrame
-        From :func:`shbmm.evaluation.protocol.image_table` (columns image_id, seed, pose, rig, kind,
-        illumination, and parents/weights for multi-light rows).
+        From :func:`shbmm.evaluation.splitting.image_table` (columns image_id, seed, pose, rig,
+        kind, illumination, and parents/weights for multi-light rows).
     model_path : path-like
         The model file (workers load it themselves).
     settings, options : FitSettings, RenderOptions
@@ -234,3 +246,86 @@ def compute_features(
         fit_seconds=np.array([float(f["seconds"]) for f in feats]),
         cached=np.array([bool(f["cached"]) for f in feats]),
     )
+
+
+def run_experiment(
+    exp: Experiment,
+    out: str | os.PathLike,
+    *,
+    cache: str | os.PathLike | None = None,
+    workers: int | None = None,
+    progress=None,
+) -> dict:
+    """Run an experiment end to end and write its results under ``out``.
+
+    Builds or loads the model (cached), renders and fits every image of the protocol (fits
+    cached, :func:`compute_features`), recognises every split's probes with every recognizer
+    (:func:`shbmm.evaluation.results.recognise`), and writes ``results.json`` (schema 1,
+    DESIGN.md), ``per_probe.csv`` and the tables and figures of :mod:`shbmm.evaluation.report`.
+
+    Parameters
+    ----------
+    exp : Experiment
+        From :func:`shbmm.evaluation.experiment.load_experiment` (validated there).
+    out : path-like
+        Output folder.
+    cache : path-like, optional
+        Cache folder (:func:`shbmm._util.provenance.cache_root`).
+    workers : int, optional
+        Overrides ``exp.workers``.
+    progress : callable, optional
+        ``progress(n_images)`` returns the callable that :func:`compute_features` reports to.
+
+    Returns
+    -------
+    dict
+        The results.json document.
+    """
+    from shbmm.evaluation.report import PAPER_TABLE1, write_tables
+
+    workers = check_int(None, "workers", workers, low=1, none=True)
+    t0 = time.perf_counter()
+    protocol = exp.protocol
+    table = image_table(protocol)
+    model_path = cached_model_path(cache, **exp.model)
+    model = load_model(model_path)
+    fit_cache = cache_root(cache)
+    n_workers = workers or exp.workers
+    feats = compute_features(
+        table,
+        model_path,
+        settings=exp.fit,
+        options=exp.render,
+        cache=fit_cache,
+        workers=n_workers,
+        progress=progress(len(table)) if progress else None,
+    )
+    t_fit = time.perf_counter() - t0
+    per_probe = recognise(exp, splits(protocol, table), table, feats, model)
+    results = summarise(exp, protocol, per_probe, feats)
+    results["provenance"] = {
+        "shbmm": __version__,
+        "git": git_revision(),
+        "config_sha256": exp.sha256,
+        "protocol_sha256": protocol.sha256,
+        "model_sha256": model.hash,
+        "experiment_file": str(exp.path),
+        "seeds": {
+            "bootstrap": exp.report["seed"],
+            "subjects": list(protocol.subjects),
+            "multilight": protocol.multilight.seed if protocol.multilight else None,
+            "gallery": protocol.gallery_seed,
+        },
+        "machine": machine(),
+        "python": platform.python_version(),
+        "workers": n_workers,
+        "images": len(table),
+        "fits_cached": int(feats.cached.sum()),
+        "seconds": {"images_and_fits": t_fit, "total": time.perf_counter() - t0},
+    }
+    out = Path(out)
+    atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
+    atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
+    paper = PAPER_TABLE1 if exp.report["paper"] == "table1" else None
+    write_tables(results, per_probe, out, stem=exp.name, paper=paper)
+    return results

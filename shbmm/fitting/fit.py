@@ -34,9 +34,18 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
+from shbmm._util.validation import (
+    check_bool,
+    check_choice,
+    check_fields,
+    check_float,
+    check_int,
+    fail,
+)
 from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.geometry import sh
 from shbmm.geometry.camera import to_screen
@@ -100,6 +109,15 @@ class FitSettings:
         sampled (grazing silhouettes).
     landmark_sigma : float
         Landmark noise SD (pixels) for the shape prior of stage 1.
+
+    Raises
+    ------
+    ValueError
+        ``<field>: <problem>`` for a field of the wrong type (booleans are not numbers) or out of
+        range: ``noise_share, shadow_k, highlight_k, landmark_sigma > 0``; ``prior_weight, xi_*,
+        floor >= 0``; ``n_beta, max_iter >= 1``; ``n_alpha, reweight_iter >= 0``; ``shadow_ratio``
+        in [0, 1], ``min_cos`` in [-1, 1]; ``dark_level < saturation_level``, all finite. Integer
+        values of float fields are stored as floats.
     """
 
     order: int = 2
@@ -120,6 +138,34 @@ class FitSettings:
     saturation_level: float = 254.5
     min_cos: float = 0.2
     landmark_sigma: float = 1.0
+
+    def __post_init__(self):
+        """Check every field's type and range (ValueError ``<field>: <problem>``)."""
+        positive = partial(check_float, low=0, low_open=True)
+        non_negative, count = partial(check_float, low=0), partial(check_int, low=0)
+        check_fields(self, {
+            "order": partial(check_choice, allowed=(0, 1, 2)),
+            "n_beta": partial(check_int, low=1, none=True),
+            "n_alpha": partial(count, none=True),
+            "noise_share": positive,
+            "prior_weight": non_negative,
+            "gauge": check_bool,
+            "max_iter": partial(check_int, low=1),
+            "xi_image": non_negative,
+            "xi_beta": non_negative,
+            "shadow_k": positive,
+            "highlight_k": positive,
+            "floor": non_negative,
+            "reweight_iter": count,
+            "shadow_ratio": partial(check_float, low=0, high=1),
+            "dark_level": check_float,
+            "saturation_level": check_float,
+            "min_cos": partial(check_float, low=-1, high=1),
+            "landmark_sigma": positive,
+        })  # fmt: skip
+        if self.saturation_level <= self.dark_level:
+            fail(None, "saturation_level", f"expected more than dark_level={self.dark_level}, "
+                 f"got {self.saturation_level}")  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -50,6 +50,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from shbmm._util.validation import check_int
 from shbmm.geometry.camera import angles_from_rotation, to_screen
 
 __all__ = ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"]
@@ -234,15 +235,6 @@ def _as_float(value, name) -> np.ndarray:
         raise ValueError(f"{name}: expected numbers, got {value!r}") from None
 
 
-def _check_int(name, value, low, high=None):
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    if value < low or (high is not None and value > high):
-        bound = f">= {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name}: expected an integer {bound}, got {value!r}")
-    return int(value)
-
-
 def fit_pose_shape(
     landmarks: np.ndarray,
     model,
@@ -323,12 +315,12 @@ def fit_pose_shape(
             f"landmark_vertices: expected one vertex per landmark row ({len(x_all)}), "
             f"got {len(idx)}"
         )
-    ks = ks_all if n_shape is None else _check_int("n_shape", n_shape, 0, ks_all)
+    ks = ks_all if n_shape is None else check_int(None, "n_shape", n_shape, low=0, high=ks_all)
     sigma_l = _as_float(landmark_sigma, "landmark_sigma")
     if sigma_l.ndim or not np.isfinite(sigma_l) or sigma_l <= 0:
         raise ValueError(f"landmark_sigma: expected a positive number, got {landmark_sigma!r}")
     sigma_l = float(sigma_l)
-    max_iter = _check_int("max_iter", max_iter, 1)
+    max_iter = check_int(None, "max_iter", max_iter, low=1)
     if method not in ("joint", "alternate"):
         raise ValueError(f"method: expected 'joint' or 'alternate', got {method!r}")
     if _as_float(tol, "tol").ndim or not np.isfinite(tol) or tol < 0:

@@ -29,6 +29,8 @@ import numpy as np
 from scipy.spatial.distance import cdist
 from sklearn.metrics.pairwise import additive_chi2_kernel
 
+from shbmm._util.validation import check_choice, check_float, check_int, fail
+
 __all__ = [
     "METRICS",
     "beta_alpha_features",
@@ -46,13 +48,13 @@ def _stack(fits, attr: str, name: str, *, arrays: bool = False) -> np.ndarray:
     rows = []
     for i, f in enumerate(fits):
         if not (hasattr(f, attr) or arrays):
-            raise ValueError(f"{name}[{i}] has no attribute {attr!r} (expected a shbmm Fit)")
+            fail(None, f"{name}[{i}]", f"no attribute {attr!r} (expected a shbmm Fit)")
         rows.append(np.asarray(getattr(f, attr, f), dtype=np.float64).ravel())
     if not rows:
-        raise ValueError(f"{name} is empty")
+        fail(None, name, "expected at least one image, got none")
     k = {r.size for r in rows}
     if len(k) != 1:
-        raise ValueError(f"{name}: {attr} lengths differ between images: {sorted(k)}")
+        fail(None, name, f"{attr} lengths differ between images: {sorted(k)}")
     return np.asarray(rows, dtype=np.float64)
 
 
@@ -60,7 +62,7 @@ def _whiten(v: np.ndarray, sigma, name: str) -> np.ndarray:
     s = np.asarray(sigma, dtype=np.float64).ravel()
     k = v.shape[1]
     if s.size < k or not np.isfinite(s[:k]).all() or (s[:k] <= 0).any():
-        raise ValueError(f"{name} must hold at least {k} positive SDs, got shape {s.shape}")
+        fail(None, name, f"expected at least {k} finite positive SDs, got shape {s.shape}")
     return v / s[:k]
 
 
@@ -112,8 +114,7 @@ def beta_alpha_features(fits, shb_sigma, shape_sigma, *, alpha_weight=1.0):
     (m, kb + ks) ndarray of float64
         ``[β / σ_b, alpha_weight · α / σ_s]``.
     """
-    if not np.isfinite(alpha_weight) or alpha_weight < 0:
-        raise ValueError(f"alpha_weight must be a finite number >= 0, got {alpha_weight!r}")
+    alpha_weight = check_float(None, "alpha_weight", alpha_weight, low=0)
     beta = _whiten(_stack(fits, "beta", "fits"), shb_sigma, "shb_sigma")
     alpha = _whiten(_stack(fits, "alpha", "fits"), shape_sigma, "shape_sigma")
     return np.hstack([beta, alpha_weight * alpha])
@@ -135,7 +136,7 @@ def delit_features(delit_per_vertex):
     """
     x = np.asarray(delit_per_vertex, dtype=np.float32)
     if x.ndim != 2:
-        raise ValueError(f"delit_per_vertex must be (images, vertices), got shape {x.shape}")
+        fail(None, "delit_per_vertex", f"expected (images, vertices), got shape {x.shape}")
     return x
 
 
@@ -152,7 +153,7 @@ def raw_pixel_features(images):
     """
     x = np.asarray(images, dtype=np.float32)
     if x.ndim != 3:
-        raise ValueError(f"images must be (m, H, W) grey images of one size, got shape {x.shape}")
+        fail(None, "images", f"expected (m, H, W) grey images of one size, got shape {x.shape}")
     return x.reshape(len(x), -1)
 
 
@@ -162,26 +163,20 @@ METRICS = ("euclidean", "cosine", "correlation", "cityblock", "mahalanobis", "ch
 def _features(a, name: str) -> np.ndarray:
     x = np.asarray(a, dtype=np.float64)
     if x.ndim != 2:
-        raise ValueError(f"{name} must be a 2-D (samples, features) array, got shape {x.shape}")
+        fail(None, name, f"expected a 2-D (samples, features) array, got shape {x.shape}")
     if np.isinf(x).any():
-        raise ValueError(f"{name} contains ±inf; only NaN marks a missing feature")
+        fail(None, name, "contains ±inf; only NaN marks a missing feature")
     return x
 
 
 def _vector(a, d: int, name: str, *, positive: bool) -> np.ndarray:
     v = np.asarray(a, dtype=np.float64)
     if v.shape != (d,) or not np.isfinite(v).all():
-        raise ValueError(f"{name} must be a finite ({d},) array, got shape {v.shape}")
+        fail(None, name, f"expected a finite ({d},) array, got shape {v.shape}")
     if (v <= 0).any() if positive else ((v < 0).any() or not (v > 0).any()):
         need = "positive" if positive else "non-negative and not all zero"
-        raise ValueError(f"{name} must be {need}")
+        fail(None, name, f"expected {need} values")
     return v
-
-
-def _check_int(value, name: str, low: int, high: float = np.inf) -> None:
-    ok = isinstance(value, int | np.integer) and not isinstance(value, bool)
-    if not (ok and low <= value <= high):
-        raise ValueError(f"{name} must be an int in [{low}, {high}], got {value!r}")
 
 
 def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min_overlap=1):
@@ -229,18 +224,17 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
     x, y = _features(probes, "probes"), _features(gallery, "gallery")
     d = x.shape[1]
     if y.shape[1] != d:
-        raise ValueError(f"probes have {d} features but gallery has {y.shape[1]}")
-    if metric not in METRICS:
-        raise ValueError(f"metric={metric!r} is not one of {METRICS}")
-    _check_int(min_overlap, "min_overlap", 1)
+        fail(None, "gallery", f"probes have {d} features but gallery has {y.shape[1]}")
+    check_choice(None, "metric", metric, METRICS)
+    check_int(None, "min_overlap", min_overlap, low=1)
     w = np.ones(d) if weights is None else _vector(weights, d, "weights", positive=False)
     if metric == "mahalanobis":
         if scale is None:
-            raise ValueError("metric='mahalanobis' needs scale, the (d,) per-feature SDs")
+            fail(None, "scale", "metric='mahalanobis' needs scale, the (d,) per-feature SDs")
         s = _vector(scale, d, "scale", positive=True)
         x, y, metric = x / s, y / s, "euclidean"
     elif scale is not None:
-        raise ValueError(f"scale is only used by metric='mahalanobis', not metric={metric!r}")
+        fail(None, "scale", f"only used by metric='mahalanobis', not metric={metric!r}")
     if metric == "chi2":
         for name, a in (("probes", x), ("gallery", y)):
             if (a < 0).any():

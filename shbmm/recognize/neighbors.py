@@ -6,14 +6,17 @@ A preset (:data:`RECOGNIZERS`) names a feature kind (its builder in
 :mod:`shbmm.recognize.features`) and a default metric. A recognizer in results is named
 ``"<preset>/<metric>"``, e.g. ``"beta-nn/cosine"`` (:func:`recognizer_name`).
 
-=================  ==============  ============  ===============================================
-name               features        metric        what
-=================  ==============  ============  ===============================================
-``beta-nn``        ``beta``        cosine        SHB parameters β, whitened (Sec. 4.2 of [1]_)
-``delit-nn``       ``delit``       correlation   de-lit image per model vertex (Eq. 9 of [1]_)
-``beta-alpha-nn``  ``beta_alpha``  cosine        β and shape α, whitened
-``raw-pixels``     ``raw``         correlation   input pixels (baseline)
-=================  ==============  ============  ===============================================
+=====================  ==============  ============  ===========================================
+name                   features        metric        what
+=====================  ==============  ============  ===========================================
+``beta-nn``            ``beta``        cosine        SHB parameters β, whitened (Sec. 4.2 of [1]_)
+``delit-nn``           ``delit``       correlation   de-lit image per model vertex (Eq. 9 of
+                                                     [1]_), probes of the gallery's pose only
+``delit-nn-any-pose``  ``delit``       correlation   the same across poses, on the vertices seen
+                                                     in both images
+``beta-alpha-nn``      ``beta_alpha``  cosine        β and shape α, whitened
+``raw-pixels``         ``raw``         correlation   input pixels (baseline)
+=====================  ==============  ============  ===========================================
 
 References
 ----------
@@ -32,7 +35,8 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, column_or_1d
 
-from shbmm.recognize.features import METRICS, _check_int, pairwise_distances
+from shbmm._util.validation import check_choice, check_int, check_str, fail
+from shbmm.recognize.features import METRICS, pairwise_distances
 
 try:
     from sklearn.utils.validation import validate_data
@@ -203,7 +207,7 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
             Rows of ``gallery_``; equal distances keep gallery order.
         """
         check_is_fitted(self)
-        _check_int(n_neighbors, "n_neighbors", 1, len(self.gallery_))
+        check_int(None, "n_neighbors", n_neighbors, low=1, high=len(self.gallery_))
         dist = self.decision_distances(X)
         idx = np.argsort(dist, axis=1, kind="stable")[:, :n_neighbors]  # numpy sorts NaN last
         return np.take_along_axis(dist, idx, axis=1), idx
@@ -231,7 +235,7 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
         lost = np.flatnonzero(np.isnan(dist).all(1))
         if lost.size:
             why = f"< min_overlap={self.min_overlap} shared features or zero norm/variance"
-            raise ValueError(f"probes {lost[:10].tolist()} have no distance to any image ({why})")
+            fail(None, "X", f"probes {lost[:10].tolist()} have no distance to any image ({why})")
         return self.classes_[np.argmin(np.where(np.isnan(dist), np.inf, dist), axis=1)]
 
     def score(self, X, y, sample_weight=None):
@@ -252,7 +256,7 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
         y = column_or_1d(y)
         known = np.isin(y, self.classes_)
         if not known.all():
-            raise ValueError(f"y has subjects not in the gallery: {np.unique(y[~known])[:10]}")
+            fail(None, "y", f"subjects not in the gallery: {np.unique(y[~known])[:10]}")
         col = np.searchsorted(self.classes_, y)
         rows = np.arange(len(y))
         true = dist[rows, col]
@@ -274,37 +278,46 @@ class RecognizerSpec:
     metric : str
         Default metric (one of :data:`~shbmm.recognize.features.METRICS`).
     description : str
+    same_pose : bool
+        Compare a gallery only with probes of its own pose (the paper's de-lit NN); False
+        compares across poses.
     """
 
     features: str
     metric: str
     description: str = ""
+    same_pose: bool = False
+
+    @property
+    def whitened(self) -> bool:
+        """Whether the features are already divided by their PCA SDs (β, α), so that
+        ``metric='mahalanobis'`` is Euclidean on them (``scale`` of ones)."""
+        return self.features in ("beta", "beta_alpha")
 
 
 RECOGNIZERS = MappingProxyType({
     "beta-nn": RecognizerSpec("beta", "cosine", "nearest neighbour on whitened SHB parameters β"),
-    "delit-nn": RecognizerSpec("delit", "correlation", "nearest neighbour on de-lit vertices"),
+    "delit-nn": RecognizerSpec(
+        "delit", "correlation", "nearest neighbour on de-lit vertices, same pose", same_pose=True
+    ),
     "delit-nn-any-pose": RecognizerSpec(
         "delit", "correlation", "de-lit NN across poses, on the vertices seen in both images"
     ),
     "beta-alpha-nn": RecognizerSpec("beta_alpha", "cosine", "nearest neighbour on whitened β, α"),
     "raw-pixels": RecognizerSpec("raw", "correlation", "nearest neighbour on raw pixels"),
 })  # fmt: skip
-"""Presets by name: :class:`RecognizerSpec` (feature kind, default metric)."""
+"""Presets by name: :class:`RecognizerSpec` (feature kind, default metric, same pose only)."""
 
 
 def _split(name, metric):
-    if not isinstance(name, str):
-        raise ValueError(f"recognizer name must be a string, got {name!r}")
+    check_str(None, "name", name, what="a recognizer name")
     base, _, suffix = name.partition("/")
     if base not in RECOGNIZERS:
-        raise ValueError(f"unknown recognizer {name!r}; known: {sorted(RECOGNIZERS)}")
+        fail(None, "name", f"unknown recognizer {name!r}", sorted(RECOGNIZERS))
     if suffix and metric is not None and suffix != metric:
-        raise ValueError(f"recognizer {name!r} names metric {suffix!r} but metric={metric!r}")
+        fail(None, "metric", f"recognizer {name!r} names metric {suffix!r} but metric={metric!r}")
     metric = metric or suffix or RECOGNIZERS[base].metric
-    if metric not in METRICS:
-        raise ValueError(f"metric={metric!r} is not one of {METRICS}")
-    return base, metric
+    return base, check_choice(None, "metric", metric, METRICS)
 
 
 def recognizer_name(name, metric=None):

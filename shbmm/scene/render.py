@@ -22,9 +22,11 @@ With cast shadows, specular, noise, gamma, quantisation and saturation all off, 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
+from shbmm._util.validation import check_bool, check_fields, check_float
 from shbmm.geometry import sh
 from shbmm.geometry.camera import Camera
 from shbmm.geometry.raster import Raster, cast_shadow, interpolate, rasterize, visible_vertices
@@ -66,12 +68,20 @@ class RenderOptions:
         Display gamma: ``255 * (x / 255) ** (1 / gamma)``; None for a linear camera.
     noise : bool
         Gaussian read noise (``read_noise`` levels) plus shot noise (variance ``shot_noise * x``).
+    read_noise, shot_noise : float
+        Read noise SD (levels) and shot-noise variance per level, both >= 0.
     quantize : bool
         Round to whole intensity levels.
     saturate : bool
         Clip to [0, 255].
     background : float
-        Linear level of pixels off the face.
+        Linear level (>= 0) of pixels off the face.
+
+    Raises
+    ------
+    ValueError
+        ``<field>: <problem>`` for a switch that is not true/false, or a number of the wrong type
+        or range (``gain`` and ``gamma`` > 0, the others >= 0; all finite).
     """
 
     cast_shadows: bool = True
@@ -85,6 +95,20 @@ class RenderOptions:
     quantize: bool = True
     saturate: bool = True
     background: float = 0.0
+
+    def __post_init__(self):
+        """Check every field's type and range (ValueError ``<field>: <problem>``)."""
+        positive = partial(check_float, low=0, low_open=True)
+        non_negative = partial(check_float, low=0)
+        switches = ("cast_shadows", "band_limited", "specular", "noise", "quantize", "saturate")
+        check_fields(self, {
+            **dict.fromkeys(switches, check_bool),
+            "gain": positive,
+            "gamma": partial(positive, none=True),
+            "read_noise": non_negative,
+            "shot_noise": non_negative,
+            "background": non_negative,
+        })  # fmt: skip
 
     @classmethod
     def ideal(cls, **changes) -> RenderOptions:

@@ -1,0 +1,247 @@
+"""Per-probe results and the results.json document.
+
+:func:`recognise` runs every recognizer of an experiment on every split, on the features the
+runner computed (built by :mod:`shbmm.recognize.features`), and gives one row per probe;
+:func:`summarise` turns the rows into the cells of results.json (schema 1, DESIGN.md): accuracy,
+subject-bootstrap interval and McNemar's paired test against :data:`REFERENCE_METRIC`.
+"""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+from shbmm.evaluation.metrics import bootstrap_ci, mcnemar, true_rank
+from shbmm.recognize import (
+    RECOGNIZERS,
+    beta_alpha_features,
+    beta_features,
+    delit_features,
+    make_recognizer,
+)
+
+if TYPE_CHECKING:
+    from shbmm.evaluation.experiment import Experiment
+    from shbmm.evaluation.runner import Features
+
+__all__ = ["REFERENCE_METRIC", "recognise", "summarise"]
+
+#: The paper's nearest-neighbour choice: plain Euclidean distance ("the closest").
+REFERENCE_METRIC = "euclidean"
+
+
+def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
+    """Features of every image for each feature kind, by the builders of shbmm.recognize.
+
+    Returns
+    -------
+    dict
+        Kind -> (m, d) matrix, rows as ``feats.image_ids``: ``beta`` (m, kb) and ``beta_alpha``
+        (m, kb + ks) whitened by the model's PCA SDs, ``delit`` (m, n), ``raw`` (m, H*W).
+    """
+    out = {}
+    for kind in set(kinds):
+        if kind == "beta":
+            out[kind] = beta_features(feats.beta, model.shb_sigma)
+        elif kind == "beta_alpha":
+            rows = [SimpleNamespace(beta=b, alpha=a) for b, a in zip(feats.beta, feats.alpha,
+                                                                     strict=True)]  # fmt: skip
+            out[kind] = beta_alpha_features(rows, model.shb_sigma, model.shape_sigma)
+        elif kind == "delit":
+            out[kind] = delit_features(feats.delit)
+        else:  # the images, already flattened to rows as raw_pixel_features does
+            out[kind] = np.asarray(feats.raw, dtype=np.float32)
+    return out
+
+
+def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, model) -> pd.DataFrame:
+    """Per-probe results of every recognizer of ``exp`` on every split.
+
+    Parameters
+    ----------
+    exp : Experiment
+        Its ``recognizers`` (``"<preset>/<metric>"``).
+    splits : list of Split
+    table : pandas.DataFrame
+        The image table (``image_id``, ``subject``).
+    feats : Features
+        Of every image of ``table``.
+    model : SHBMM
+        For the PCA SDs that whiten β and α.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (recognizer, split, probe): ``recognizer, split, group, gallery_<condition>,
+        probe, subject, probe_<condition>, predicted, rank, correct, distance, ms_per_probe``.
+        A preset with ``same_pose`` compares each gallery only with probes of its pose.
+    """
+    row_of = feats.index()
+    subj = table.set_index("image_id")["subject"]
+    specs = [(name, RECOGNIZERS[name.partition("/")[0]]) for name in exp.recognizers]
+    features = _feature_matrices([info.features for _, info in specs], feats, model)
+    out = []
+    for name, info in specs:
+        base, _, metric = name.partition("/")
+        metric = metric or info.metric
+        x = features[info.features]
+        for sp in splits:
+            probes = sp.probes
+            if info.same_pose and "pose" in sp.gallery_conditions:
+                probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]
+            if probes.empty:
+                continue
+            gi = [row_of[i] for i in sp.gallery["image_id"]]
+            pi = [row_of[i] for i in probes["image_id"]]
+            xg = x[gi]
+            # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
+            whitened = metric == "mahalanobis" and info.whitened
+            params = {"scale": np.ones(xg.shape[1])} if whitened else {}
+            rec = make_recognizer(base, metric=metric, **params)
+            t = time.perf_counter()
+            gallery_labels = subj.loc[sp.gallery["image_id"]].to_numpy()
+            rec.fit(xg, gallery_labels)
+            dist = rec.decision_distances(x[pi])
+            labels = subj.loc[probes["image_id"]].to_numpy()
+            ranks = true_rank(dist, rec.labels_, labels)
+            ms = 1e3 * (time.perf_counter() - t) / len(pi)
+            best = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
+            out += _rows(f"{base}/{metric}", sp, probes, rec.labels_[best], ranks,
+                         dist[np.arange(len(pi)), best], ms)  # fmt: skip
+    return pd.DataFrame(out)
+
+
+def _rows(name, sp, probes, predicted, ranks, distance, ms) -> list[dict]:
+    """Per-probe rows of one recognizer on one split."""
+    gallery = {f"gallery_{k}": v for k, v in sp.gallery_conditions.items()}
+    cols = [k for k in ("pose", "illumination", "kind", "subset") if k in probes]
+    return [
+        {
+            "recognizer": name,
+            "split": sp.name,
+            "group": sp.group,
+            **gallery,
+            "probe": p["image_id"],
+            "subject": p["subject"],
+            **{f"probe_{k}": p[k] for k in cols},
+            "predicted": predicted[j],
+            "rank": int(ranks[j]),
+            "correct": bool(ranks[j] == 1),
+            "distance": float(distance[j]),
+            "ms_per_probe": ms,
+        }
+        for j, (_, p) in enumerate(probes.iterrows())
+    ]
+
+
+def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Features) -> dict:
+    """The results.json document (schema 1, DESIGN.md) from per-probe rows, without provenance.
+
+    Parameters
+    ----------
+    exp : Experiment
+        Its ``name`` and ``report`` (``bootstrap``, ``seed``).
+    protocol : Protocol
+        Its ``cells_rows`` / ``cells_cols`` make the cells.
+    per_probe : pandas.DataFrame
+        From :func:`recognise`.
+    feats : Features
+        For the fit times and the images not converged (``skipped``).
+
+    Returns
+    -------
+    dict
+        ``schema_version, experiment, recognizers, skipped``; each cell has the rank-1
+        ``accuracy``, its subject-bootstrap ``ci95``, ``n_probes``, ``ms_per_probe`` and, for a
+        metric other than :data:`REFERENCE_METRIC` of a preset that also ran with it, ``mcnemar``.
+    """
+    rows = [f"gallery_{c}" for c in protocol.cells_rows]
+    cols = [f"probe_{c}" for c in protocol.cells_cols]
+    recs = {}
+    fit_ms = 1e3 * float(np.median(feats.fit_seconds))
+    for spec, g in per_probe.groupby("recognizer", sort=False):
+        cells = []
+        for key, c in g.groupby(rows + cols, sort=False):
+            key = key if isinstance(key, tuple) else (key,)
+            lo, hi = bootstrap_ci(
+                c,
+                correct="correct",
+                subject="subject",
+                n_boot=exp.report["bootstrap"],
+                seed=exp.report["seed"],
+            )
+            cells.append(
+                {
+                    "gallery": {r[8:]: _py(v) for r, v in zip(rows, key[: len(rows)], strict=True)},
+                    "probe": {r[6:]: _py(v) for r, v in zip(cols, key[len(rows) :], strict=True)},
+                    "accuracy": float(c["correct"].mean()),
+                    "ci95": [float(lo), float(hi)],
+                    "n_probes": len(c),
+                    "ms_per_probe": float(c["ms_per_probe"].mean()),
+                }
+            )
+        seen = list(pd.unique(g.filter(regex="^(gallery|probe)_").astype(str).to_numpy().ravel()))
+        cells.sort(key=lambda c: _order([*c["gallery"].values(), *c["probe"].values()], seen))
+        recs[spec] = {
+            "cells": cells,
+            "timing": {
+                "fit_ms_per_image": fit_ms,
+                "match_ms_per_probe": float(g["ms_per_probe"].mean()),
+            },
+        }
+    _paired_tests(recs, per_probe, rows + cols)
+    skipped = [
+        {"image": i, "reason": r}
+        for i, r, c in zip(feats.image_ids, feats.reasons, feats.converged, strict=True)
+        if not c
+    ]
+    return {"schema_version": 1, "experiment": exp.name, "recognizers": recs, "skipped": skipped}
+
+
+def _paired_tests(recs: dict, per_probe: pd.DataFrame, keys: list[str]) -> None:
+    """Add McNemar's test against ``<base>/euclidean`` to each cell of the other metrics."""
+    for spec, rec in recs.items():
+        base, _, metric = spec.partition("/")
+        ref = f"{base}/{REFERENCE_METRIC}"
+        if metric == REFERENCE_METRIC or ref not in recs:
+            continue
+        a = per_probe[per_probe["recognizer"] == ref].set_index(["split", "probe"])
+        b = per_probe[per_probe["recognizer"] == spec].set_index(["split", "probe"])
+        ref_ok = a[["correct"]].rename(columns={"correct": "correct_ref"})
+        joined = b[[*keys, "correct"]].join(ref_ok, how="inner")
+        groups = {
+            tuple(map(str, k if isinstance(k, tuple) else (k,))): g
+            for k, g in joined.groupby(keys, sort=False)
+        }
+        for cell in rec["cells"]:
+            key = tuple(map(str, [*cell["gallery"].values(), *cell["probe"].values()]))
+            if key not in groups:
+                continue
+            grp = groups[key]
+            t = mcnemar(grp["correct_ref"].to_numpy(), grp["correct"].to_numpy())
+            cell["mcnemar"] = {
+                "reference": ref,
+                "b": int(t["b"]),
+                "c": int(t["c"]),
+                "p_value": float(t["p_value"]),
+                "method": t["method"],
+            }
+
+
+def _order(values: list, seen: list[str]) -> tuple:
+    """Sort key of a cell: numbers numerically, names in the order they first appear."""
+    return tuple(
+        (0, float(v))
+        if isinstance(v, int | float) and not isinstance(v, bool)
+        else (1, float(seen.index(str(v)) if str(v) in seen else len(seen)))
+        for v in values
+    )
+
+
+def _py(v):
+    """A numpy scalar as the Python value (for JSON)."""
+    return v.item() if isinstance(v, np.generic) else v
