@@ -156,3 +156,35 @@ def test_fit_command_on_a_black_image_says_why_and_keeps_the_fit(tmp_path, defau
     rl = ["relight", str(img), target, "--landmarks", str(data / "manifest.csv")]
     assert main([*rl, "--model", str(mpath), "--out", str(tmp_path / "rl")]) == 1
     assert "not fitted (image too dark" in capsys.readouterr().err
+
+
+BAD_ARGS = [
+    (["synth", "--subjects", "0", "--out", "x"], "--subjects", "expected an integer >= 1, got 0"),
+    (["bench", "--repeats", "-1"], "--repeats", "expected an integer >= 1, got -1"),
+    (["bench", "--model-repeats", "0"], "--model-repeats", "expected an integer >= 1, got 0"),
+    (["run", "e.toml", "--workers", "0"], "--workers", "expected an integer >= 1, got 0"),
+    (["run", "e.toml", "--workers", "two"], "--workers", "expected an integer >= 1, got 'two'"),
+    (["model", "--exemplars", "1"], "--exemplars", "expected an integer >= 2, got 1"),
+    (["model", "--resolution", "8"], "--resolution", "expected an integer >= 16, got 8"),
+    (["model", "--n-shb", "0"], "--n-shb", "expected an integer >= 1, got 0"),
+    (["check", "r.json", "--baseline", "b.json", "--alpha", "2"], "--alpha",
+     "expected a number in (0, 1), got 2.0"),
+    (["check", "r.json", "--baseline", "b.json", "--alpha", "nan"], "--alpha",
+     "expected a number in (0, 1), got nan"),
+    (["stats", "--subjects", "1"], "--subjects", "expected an integer >= 2, got 1"),
+    (["fit-report", "--noise", "-1"], "--noise", "expected a number >= 0, got -1.0"),
+    (["shadow-report", "--subjects", "0"], "--subjects", "expected an integer >= 1, got 0"),
+    (["delight-variance", "--subject", "-1"], "--subject", "expected an integer >= 0, got -1"),
+    (["fit", "i.png", "--landmarks", "l.csv", "--out", "o", "--gamma", "0"], "--gamma",
+     "expected a number > 0, got 0.0"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("argv", "option", "problem"), BAD_ARGS,
+                         ids=[" ".join(a[:1] + a[-2:]) for a, _, _ in BAD_ARGS])  # fmt: skip
+def test_bad_numeric_arguments_exit_2_naming_the_option(argv, option, problem, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == f"shbmm {argv[0]}: error: argument {option}: {problem}"

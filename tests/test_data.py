@@ -79,8 +79,10 @@ def test_cli_synth_and_bad_input(tmp_path, capsys):
     )
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "poses" in err[0] and "upside" in err[0]
-    assert main(["synth", "--subjects", "0", "--out", str(tmp_path)]) == 2
-    assert "subjects" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # argparse's own exit 2, naming the option
+        main(["synth", "--subjects", "0", "--out", str(tmp_path)])
+    assert exit_.value.code == 2
+    assert "argument --subjects: expected an integer >= 1, got 0" in capsys.readouterr().err
 
 
 def test_read_png_names_the_bad_file(tmp_path):

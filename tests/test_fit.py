@@ -252,3 +252,46 @@ def test_shared_sampling_gives_the_same_fit_and_checks_what_it_was_made_for(defa
     hopeless = prepare_sampling(np.full_like(lm, np.nan), default_model, (128, 128))
     f = fit_image(renders[0].image, lm, default_model, sampling=hopeless)
     assert not f.converged and f.reason.startswith("pose:")
+
+
+BAD_SETTINGS = [
+    ("order", 3, "unknown value 3; allowed: 0, 1, 2"),
+    ("order", True, "unknown value True; allowed: 0, 1, 2"),
+    ("n_beta", 0, "expected an integer >= 1 or None, got 0"),
+    ("n_alpha", -1, "expected an integer >= 0 or None, got -1"),
+    ("n_alpha", 2.0, "expected an integer >= 0 or None, got 2.0 (float)"),
+    ("noise_share", 0, "expected a number > 0, got 0"),
+    ("prior_weight", -0.5, "expected a number >= 0, got -0.5"),
+    ("gauge", 1, "expected true or false, got 1 (int)"),
+    ("max_iter", 0, "expected an integer >= 1, got 0"),
+    ("max_iter", True, "expected an integer >= 1, got True (bool)"),
+    ("xi_image", float("nan"), "expected a number >= 0, got nan"),
+    ("xi_beta", -1e-3, "expected a number >= 0, got -0.001"),
+    ("shadow_k", 0.0, "expected a number > 0, got 0.0"),
+    ("highlight_k", "3", "expected a number > 0, got '3' (str)"),
+    ("floor", -1, "expected a number >= 0, got -1"),
+    ("reweight_iter", -1, "expected an integer >= 0, got -1"),
+    ("shadow_ratio", 1.5, "expected a number from 0 to 1, got 1.5"),
+    ("dark_level", float("inf"), "expected a finite number, got inf"),
+    ("saturation_level", None, "expected a finite number, got None (NoneType)"),
+    ("saturation_level", 1.0, "expected more than dark_level=1.0, got 1.0"),
+    ("min_cos", 1.2, "expected a number from -1 to 1, got 1.2"),
+    ("landmark_sigma", 0, "expected a number > 0, got 0"),
+]
+
+
+@pytest.mark.parametrize(("field", "value", "message"), BAD_SETTINGS,
+                         ids=[f"{f}={v!r}" for f, v, _ in BAD_SETTINGS])  # fmt: skip
+def test_fit_settings_check_every_field(field, value, message):
+    with pytest.raises(ValueError) as info:
+        FitSettings(**{field: value})
+    assert str(info.value) == f"{field}: {message}"
+
+
+def test_fit_settings_store_numbers_normalised():
+    s = FitSettings(floor=6, n_beta=np.int64(5), gauge=np.bool_(False))
+    assert type(s.floor) is float and s.floor == 6.0 and type(s.n_beta) is int
+    assert s.gauge is False
+    assert FitSettings() == FitSettings(**dataclasses.asdict(FitSettings()))
+    with pytest.raises(ValueError, match=r"^floor: expected a number >= 0, got -1$"):
+        dataclasses.replace(FitSettings(), floor=-1)

@@ -363,3 +363,21 @@ def test_bad_bootstrap_names_the_argument():
         bootstrap_ci(df.assign(correct=np.where(df["correct"], 1.0, np.nan)))
     with pytest.raises(ValueError, match="df"):
         bootstrap_ci(df.iloc[:0])
+
+
+def test_argument_errors_are_one_line_name_then_problem():
+    df = _cluster_frame(4)
+    cases = [
+        (lambda: bootstrap_ci(df, n_boot=0), "n_boot: expected an integer >= 1, got 0"),
+        (lambda: bootstrap_ci(df, n_boot=True), "n_boot: expected an integer >= 1, got True "
+         "(bool)"),
+        (lambda: bootstrap_ci(df, level=1.0), "level: expected a number in (0, 1), got 1.0"),
+        (lambda: cmc([1, 2], 0), "k_max: expected an integer >= 1, got 0"),
+        (lambda: rank1([0, 1]), "ranks: expected integers >= 1"),
+        (lambda: mcnemar([True, False], [True]), "correct_b: has length 1, correct_a has length 2"),
+        (lambda: bootstrap_ci(df.iloc[:0]), "df: has no probes"),
+    ]  # fmt: skip
+    for call, message in cases:
+        with pytest.raises(ValueError) as info:
+            call()
+        assert str(info.value) == message

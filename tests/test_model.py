@@ -94,3 +94,20 @@ def test_bad_build_arguments():
     with pytest.raises(ValueError, match="order"):
         build_model(3, order=3)
     assert model_mod.FORMAT_VERSION == 1
+
+
+def test_build_arguments_are_checked_in_the_one_form():
+    for kwargs, message in [
+        ({"n_exemplars": True}, "n_exemplars: expected an integer >= 2, got True (bool)"),
+        ({"n_exemplars": 3, "resolution": 8}, "resolution: expected an integer >= 16, got 8"),
+        ({"n_exemplars": 3, "order": 3}, "order: unknown value 3; allowed: 0, 1, 2"),
+        ({"n_exemplars": 3, "n_shb": 3}, "n_shb: expected an integer from 1 to 2 or None, got 3"),
+        ({"n_exemplars": 3, "n_shape": True}, "n_shape: expected an integer from 1 to 2 or None, "
+         "got True (bool)"),
+        ({"n_exemplars": 3, "first_seed": -1}, "first_seed: expected an integer >= 0, got -1"),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError) as info:
+            model_mod.model_provenance(**kwargs)
+        assert str(info.value) == message
+    with pytest.raises(ValueError, match=r"^n_components: expected an integer from 1 to 4 or None"):
+        pca(np.random.default_rng(0).normal(size=(5, 8)), 0)

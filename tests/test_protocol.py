@@ -199,6 +199,11 @@ BAD = [
     ({"subjects": {"list": [1, 1]}}, "subjects.list[1]", "duplicate of subjects.list[0]"),
     ({"subjects": {"list": [1, -2]}}, "subjects.list[1]", "expected an integer >= 0, got -2"),
     ({"subjects": 3}, "subjects", "table"),
+    ({"subjects": {"list": "0, 1"}}, "subjects.list", "expected a list of at least 2 items"),
+    ({"subjects": {"list": [0, True]}}, "subjects.list[1]", "got True (bool)"),
+    ({"name": ".."}, "name", "expected a name, not '..'"),
+    ({"probes.exclude_gallery": 1}, "probes.exclude_gallery", "got 1 (int)"),
+    ({"cells": []}, "cells", "expected a table, got [] (list)"),
     ({"images.poses": ["frontal", "up"]}, "images.poses", "allowed: 'frontal', 'side'"),
     ({"images.poses": "frontal"}, "images.poses", '"all" or a list'),
     ({"images.poses": []}, "images.poses", '"all" or a list'),
@@ -285,6 +290,9 @@ def test_bad_file(tmp_path):
     path.write_bytes(b'name = "\xff"\n')
     with pytest.raises(ValueError, match=rf"^{re.escape(str(path))}: <file>: not UTF-8"):
         load_protocol(path)
+    gone = tmp_path / "gone.toml"
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(gone))}: <file>: file not found$"):
+        load_protocol(gone)
 
 
 def test_splits_check_the_table():

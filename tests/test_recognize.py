@@ -254,9 +254,9 @@ def test_registry():
 
 def test_bad_input():
     x = np.ones((2, 3))
-    with pytest.raises(ValueError, match="^metric: unknown value 'manhattan'; allowed: 'euclid"):
+    with pytest.raises(ValueError, match=r"^metric: unknown value 'manhattan'; allowed: 'euclid"):
         pairwise_distances(x, x, metric="manhattan")
-    with pytest.raises(ValueError, match="^metric: unknown value 'manhattan'"):
+    with pytest.raises(ValueError, match=r"^metric: unknown value 'manhattan'"):
         NearestNeighborRecognizer(metric="manhattan").fit(x, [0, 1])
     with pytest.raises(ValueError, match="probes have 2 features but gallery has 3"):
         pairwise_distances(x[:, :2], x, metric="cosine")
@@ -274,17 +274,17 @@ def test_bad_input():
         NearestNeighborRecognizer(metric="chi2").fit(neg, [0, 1])
     with pytest.raises(ValueError, match="needs scale"):
         pairwise_distances(x, x, metric="mahalanobis")
-    with pytest.raises(ValueError, match="^scale: only used by metric='mahalanobis'"):
+    with pytest.raises(ValueError, match=r"^scale: only used by metric='mahalanobis'"):
         pairwise_distances(x, x, metric="cosine", scale=np.ones(3))
-    with pytest.raises(ValueError, match="^scale: expected positive values"):
+    with pytest.raises(ValueError, match=r"^scale: expected positive values"):
         pairwise_distances(x, x, metric="mahalanobis", scale=[1.0, 0.0, 1.0])
     with pytest.raises(ValueError, match=r"^weights: expected a finite \(3,\) array"):
         pairwise_distances(x, x, metric="cosine", weights=np.ones(2))
-    with pytest.raises(ValueError, match="^min_overlap: expected an integer >= 1, got 0$"):
+    with pytest.raises(ValueError, match=r"^min_overlap: expected an integer >= 1, got 0$"):
         pairwise_distances(x, x, metric="cosine", min_overlap=0)
     with pytest.raises(ValueError, match="inf"):
         pairwise_distances(x, np.full((1, 3), np.inf), metric="cosine")
-    with pytest.raises(ValueError, match="^n_neighbors: expected an integer from 1 to 2, got 3$"):
+    with pytest.raises(ValueError, match=r"^n_neighbors: expected an integer from 1 to 2, got 3$"):
         rec.kneighbors(x, n_neighbors=3)
 
 

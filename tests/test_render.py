@@ -173,3 +173,36 @@ def test_render_validates_lights(face):
         render(face, cam, [[0, 0, 1.0]], [1.0], ambient=-2)
     with pytest.raises(ValueError, match="pose"):
         rig_camera(get_rig("pie"), "upside-down")
+
+
+BAD_OPTIONS = [
+    ("cast_shadows", 1, "expected true or false, got 1 (int)"),
+    ("band_limited", "no", "expected true or false, got 'no' (str)"),
+    ("specular", None, "expected true or false, got None (NoneType)"),
+    ("noise", 0, "expected true or false, got 0 (int)"),
+    ("quantize", 1.0, "expected true or false, got 1.0 (float)"),
+    ("saturate", "true", "expected true or false, got 'true' (str)"),
+    ("gain", 0, "expected a number > 0, got 0"),
+    ("gain", True, "expected a number > 0, got True (bool)"),
+    ("gamma", -2.2, "expected a number > 0 or None, got -2.2"),
+    ("read_noise", -1, "expected a number >= 0, got -1"),
+    ("shot_noise", float("nan"), "expected a number >= 0, got nan"),
+    ("background", -5.0, "expected a number >= 0, got -5.0"),
+]
+
+
+@pytest.mark.parametrize(("field", "value", "message"), BAD_OPTIONS,
+                         ids=[f"{f}={v!r}" for f, v, _ in BAD_OPTIONS])  # fmt: skip
+def test_render_options_check_every_field(field, value, message):
+    with pytest.raises(ValueError) as info:
+        RenderOptions(**{field: value})
+    assert str(info.value) == f"{field}: {message}"
+    with pytest.raises(ValueError, match=f"^{field}: "):
+        RenderOptions.ideal(**{field: value})
+
+
+def test_render_options_store_numbers_normalised():
+    o = RenderOptions(gain=2, gamma=2, background=np.float32(1.5))
+    assert (o.gain, o.gamma, o.background) == (2.0, 2.0, 1.5)
+    assert all(type(v) is float for v in (o.gain, o.gamma, o.background))
+    assert RenderOptions(gamma=None).gamma is None

@@ -231,11 +231,13 @@ def check_list(source, key: str, value, *, item: Callable | None = None, min_len
     list
         The checked items.
     """
-    size = (f"at least {min_len} " if min_len else "") + (
-        f"at most {max_len} " if max_len is not None else "")  # fmt: skip
+    what = "a non-empty list" if min_len == 1 else f"a list of at least {min_len} items"
+    what = "a list" if min_len == 0 else what
+    if max_len is not None:
+        what += f" ({max_len} items at most)"
     short = isinstance(value, list) and len(value) < min_len
     if not isinstance(value, list) or short or (max_len is not None and len(value) > max_len):
-        fail(source, key, f"expected a list of {size}items, {got(value)}")
+        fail(source, key, f"expected {what}, {got(value)}")
     out = [item(source, f"{key}[{i}]", v) if item else v for i, v in enumerate(value)]
     if unique:
         for i, v in enumerate(out):

@@ -248,6 +248,31 @@ def compute_features(
     )
 
 
+def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: dict) -> dict:
+    """The ``provenance`` of results.json: versions, hashes, seeds, machine, counts, times."""
+    protocol = exp.protocol
+    return {
+        "shbmm": __version__,
+        "git": git_revision(),
+        "config_sha256": exp.sha256,
+        "protocol_sha256": protocol.sha256,
+        "model_sha256": model.hash,
+        "experiment_file": str(exp.path),
+        "seeds": {
+            "bootstrap": exp.report["seed"],
+            "subjects": list(protocol.subjects),
+            "multilight": protocol.multilight.seed if protocol.multilight else None,
+            "gallery": protocol.gallery_seed,
+        },
+        "machine": machine(),
+        "python": platform.python_version(),
+        "workers": workers,
+        "images": len(feats.image_ids),
+        "fits_cached": int(feats.cached.sum()),
+        "seconds": seconds,
+    }
+
+
 def run_experiment(
     exp: Experiment,
     out: str | os.PathLike,
@@ -303,26 +328,8 @@ def run_experiment(
     t_fit = time.perf_counter() - t0
     per_probe = recognise(exp, splits(protocol, table), table, feats, model)
     results = summarise(exp, protocol, per_probe, feats)
-    results["provenance"] = {
-        "shbmm": __version__,
-        "git": git_revision(),
-        "config_sha256": exp.sha256,
-        "protocol_sha256": protocol.sha256,
-        "model_sha256": model.hash,
-        "experiment_file": str(exp.path),
-        "seeds": {
-            "bootstrap": exp.report["seed"],
-            "subjects": list(protocol.subjects),
-            "multilight": protocol.multilight.seed if protocol.multilight else None,
-            "gallery": protocol.gallery_seed,
-        },
-        "machine": machine(),
-        "python": platform.python_version(),
-        "workers": n_workers,
-        "images": len(table),
-        "fits_cached": int(feats.cached.sum()),
-        "seconds": {"images_and_fits": t_fit, "total": time.perf_counter() - t0},
-    }
+    seconds = {"images_and_fits": t_fit, "total": time.perf_counter() - t0}
+    results["provenance"] = _provenance(exp, model, feats, n_workers, seconds)
     out = Path(out)
     atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
     atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))

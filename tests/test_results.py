@@ -1,0 +1,72 @@
+"""Per-probe rows from features: the builders of shbmm.recognize and the presets' rules."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+
+from shbmm.evaluation.results import _feature_matrices, recognise
+from shbmm.evaluation.runner import Features
+from shbmm.evaluation.splitting import Split
+from shbmm.recognize import RECOGNIZERS
+
+
+def _features(m=8, kb=5, ks=4, n=30, seed=0):
+    rng = np.random.default_rng(seed)
+    delit = rng.normal(100, 20, (m, n)).astype(np.float32)
+    delit[rng.random((m, n)) < 0.2] = np.nan
+    return Features(
+        image_ids=[f"i{k}" for k in range(m)],
+        beta=rng.normal(size=(m, kb)).astype(np.float32),
+        alpha=rng.normal(size=(m, ks)).astype(np.float32),
+        delit=delit,
+        raw=rng.uniform(0, 255, (m, 16)).astype(np.float32),
+        converged=np.ones(m, bool),
+        reasons=[""] * m,
+        fit_seconds=np.ones(m),
+        cached=np.zeros(m, bool),
+    )
+
+
+def test_feature_matrices_are_the_runners_old_whitening_exactly():
+    feats = _features()
+    model = SimpleNamespace(shb_sigma=np.linspace(3, 0.5, 7), shape_sigma=np.linspace(9, 1, 6))
+    kb, ks = feats.beta.shape[1], feats.alpha.shape[1]
+    got = _feature_matrices(["beta", "beta_alpha", "delit", "raw"], feats, model)
+    old = {  # what the runner computed before it called shbmm.recognize's builders
+        "beta": feats.beta / model.shb_sigma[:kb],
+        "beta_alpha": np.hstack(
+            [feats.beta / model.shb_sigma[:kb], feats.alpha / model.shape_sigma[:ks]]
+        ),
+        "delit": feats.delit,
+        "raw": feats.raw.astype(np.float32),
+    }
+    for kind, want in old.items():
+        assert got[kind].dtype == want.dtype, kind
+        np.testing.assert_array_equal(got[kind], want, err_msg=kind)
+
+
+def test_same_pose_presets_compare_a_gallery_with_its_own_pose_only():
+    assert RECOGNIZERS["delit-nn"].same_pose and not RECOGNIZERS["delit-nn-any-pose"].same_pose
+    assert not RECOGNIZERS["beta-nn"].same_pose
+    assert RECOGNIZERS["beta-nn"].whitened and not RECOGNIZERS["delit-nn"].whitened
+    feats = _features()
+    table = pd.DataFrame(
+        {
+            "image_id": feats.image_ids,
+            "subject": ["a", "b", "a", "b", "a", "b", "a", "b"],
+            "pose": ["frontal"] * 4 + ["side"] * 4,
+            "illumination": ["f08", "f08", "f04", "f04"] * 2,
+        }
+    )
+    gallery = table.iloc[:2]
+    split = Split("pose=frontal,illumination=f08", gallery, table.iloc[2:],
+                  {"pose": "frontal", "illumination": "f08"}, "pose=frontal",
+                  {"pose": "frontal"})  # fmt: skip
+    model = SimpleNamespace(shb_sigma=np.ones(5), shape_sigma=np.ones(4))
+    exp = SimpleNamespace(recognizers=("delit-nn/correlation", "delit-nn-any-pose/correlation"))
+    rows = recognise(exp, [split], table, feats, model)
+    poses = rows.groupby("recognizer")["probe_pose"].agg(set).to_dict()
+    assert poses == {"delit-nn/correlation": {"frontal"},
+                     "delit-nn-any-pose/correlation": {"frontal", "side"}}  # fmt: skip
+    assert set(rows["predicted"]) <= {"a", "b"} and (rows["rank"] >= 1).all()
