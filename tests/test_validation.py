@@ -2,6 +2,7 @@
 
 import argparse
 import dataclasses
+import pickle
 from functools import partial
 
 import numpy as np
@@ -37,6 +38,13 @@ def test_the_message_names_source_key_problem_and_allowed():
         fail(None, "k", "no?", [])
     with pytest.raises(ValueError, match=r"^k: two lines$"):
         fail(None, "k", "two\nlines")
+
+
+def test_errors_survive_pickling_from_a_worker():
+    err = ConfigError("p.toml", "a.b", "bad", ["x"])
+    back = pickle.loads(pickle.dumps(err))
+    assert type(back) is ConfigError and str(back) == str(err) == "p.toml: a.b: bad; allowed: 'x'"
+    assert (back.source, back.key, back.problem, back.allowed) == ("p.toml", "a.b", "bad", "'x'")
 
 
 def test_within_re_raises_an_argument_error_as_the_files():
@@ -117,6 +125,8 @@ def test_check_bool_str_name_choice():
         check_choice(None, "k", True, (0, 1, 2))
     with pytest.raises(ValueError, match=r"^k: unknown value \['a'\]; allowed: 'a', 'b'$"):
         check_choice(None, "k", ["a"], {"a": 1, "b": 2})
+    with pytest.raises(ValueError, match=r"^k: unknown value array"):
+        check_choice(None, "k", np.array([0, 1]), (0, 1, 2))
 
 
 def test_check_list_names_the_item():

@@ -80,6 +80,9 @@ class ConfigError(ValueError):
             msg += f"; allowed: {self.allowed}"
         super().__init__(msg.replace("\n", " "))
 
+    def __reduce__(self):  # picklable, so that an error in a joblib worker arrives as raised
+        return type(self), (self.source, self.key, self.problem, self.allowed)
+
     def within(self, source: str | Path, table: str = "", *, rename=None) -> ConfigError:
         """The same error as found in file ``source`` under ``[table]``.
 
@@ -216,7 +219,7 @@ def check_choice(source, key: str, value, allowed: Iterable):
     """One of ``allowed`` (a bool only if ``allowed`` holds bools)."""
     allowed = list(allowed)
     ok = not (isinstance(value, bool) and not any(isinstance(a, bool) for a in allowed))
-    ok = ok and not isinstance(value, list | dict) and value in allowed
+    ok = ok and not isinstance(value, list | dict | np.ndarray) and value in allowed
     if not ok:
         fail(source, key, f"unknown value {value!r}", allowed)
     return value
