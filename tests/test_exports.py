@@ -15,7 +15,7 @@ PUBLIC = [name for name in SUBPACKAGES if not name.startswith("_")]
 
 #: Modules whose ``__all__`` their package does not list yet. ``evaluation/__init__.py`` belongs to
 #: the engineers reorganising evaluation; remove the entry once it maps "schema" to its names.
-NOT_YET_REEXPORTED = {"shbmm.evaluation.schema"}
+NOT_YET_REEXPORTED: set[str] = set()
 
 
 def test_the_layout_has_its_subpackages():

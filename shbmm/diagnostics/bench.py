@@ -133,8 +133,9 @@ def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
                 fits.append(fit_image(r.image, r.landmarks, model))
 
             total = median_time(run, repeats)
-            f = fits[-1]
-            stages = {k: float(np.median([x.timings[k] for x in fits])) for k in f.timings}
+            timed = fits[-repeats:]  # the warm-up fit is not timed by median_time either
+            f = timed[-1]
+            stages = {k: float(np.median([x.timings[k] for x in timed])) for k in f.timings}
             flops = solve_flops(int(f.visible.sum()), len(f.ell), len(f.beta), f.iterations)
             shadows = median_time(lambda f=f, r=r: cast_shadow_mask(f, model, r.image), repeats)
             out[pose] = {
