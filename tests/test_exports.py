@@ -11,7 +11,8 @@ import pytest
 import shbmm
 
 SUBPACKAGES = sorted(m.name for m in pkgutil.iter_modules(shbmm.__path__) if m.ispkg)
-PUBLIC = [name for name in SUBPACKAGES if not name.startswith("_")]
+#: The library's subpackages (``cli`` is the command: its parts are private modules).
+PUBLIC = [name for name in SUBPACKAGES if not name.startswith("_") and name != "cli"]
 
 #: Modules whose ``__all__`` their package does not list yet. ``evaluation/__init__.py`` belongs to
 #: the engineers reorganising evaluation; remove the entry once it maps "schema" to its names.

@@ -77,7 +77,7 @@ def test_modules_stay_small(path, name):
 
 def test_only_a_handful_of_top_level_modules():
     top = sorted(p.name for p in ROOT.glob("*.py"))
-    assert top == ["__init__.py", "cli.py", "model.py"]
+    assert top == ["__init__.py", "model.py"]
 
 
 def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
@@ -104,6 +104,6 @@ TESTED_WITH = {
     ids=[n for p, n in _modules() if not p.name.startswith("__")],
 )
 def test_every_module_has_a_test_file(path, name):
-    stem = path.stem.lstrip("_")
+    stem = "cli" if name.startswith("shbmm.cli.") else path.stem.lstrip("_")
     test = Path(__file__).parent / f"test_{TESTED_WITH.get(stem, stem)}.py"
     assert test.is_file(), f"{name}: no {test.name}"

@@ -1,0 +1,237 @@
+"""``shbmm fit | relight | delight-variance | fit-report | shadow-report``: single images and the
+checks against the synthetic truth."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from shbmm.cli._common import count, load_model_arg, noise, positive
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    """Register this part's sub-commands on an argparse sub-parser set."""
+    ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image")
+    ft.add_argument("image")
+    ft.add_argument("--landmarks", required=True, help="CSV: name,u,v rows or a synth manifest")
+    ft.add_argument("--model", help="model .npz (default: the cached default model)")
+    ft.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
+    ft.add_argument("--out", required=True)
+    ft.set_defaults(func=_cmd_fit)
+
+    rl = sub.add_parser("relight", help="de-light INPUT and re-light it as TARGET")
+    rl.add_argument("input")
+    rl.add_argument("target")
+    rl.add_argument("--landmarks", required=True, help="landmarks of INPUT (and TARGET)")
+    rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
+    rl.add_argument("--model")
+    rl.add_argument("--gamma", type=positive, default=None)
+    rl.add_argument("--out", required=True)
+    rl.set_defaults(func=_cmd_relight)
+
+    dv = sub.add_parser(
+        "delight-variance", help="per-pixel variation over 40 lightings, before/after de-lighting"
+    )
+    dv.add_argument("--subject", type=count(0), default=0)
+    dv.add_argument("--pose", default="frontal")
+    dv.add_argument("--model")
+    dv.set_defaults(func=_cmd_delight)
+    fr = sub.add_parser("fit-report", help="fit accuracy against the truth per pose and flash")
+    fr.add_argument("--subjects", type=count(1), default=3)
+    kind = fr.add_mutually_exclusive_group()
+    kind.add_argument("--effects", action="store_true", help="render with shadows and noise")
+    kind.add_argument(
+        "--band-limited",
+        action="store_true",
+        help="ideal render shaded with the lights' order-2 SH irradiance (no terminator)",
+    )
+    fr.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD in pixels")
+    fr.add_argument("--model")
+    fr.set_defaults(func=_cmd_fit_report)
+
+    sr = sub.add_parser(
+        "shadow-report", help="cast-shadow detection against the truth (IoU, Eq. 13 vs Eq. 9)"
+    )
+    sr.add_argument("--subjects", type=count(1), default=3)
+    sr.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
+    sr.add_argument("--model")
+    sr.set_defaults(func=_cmd_shadow_report)
+
+
+def _fit_one(image_path, landmark_path, model, gamma):
+    """Read an image (linearised) and its landmarks, and fit it."""
+    from shbmm.data.images import read_image
+    from shbmm.data.landmarks import read_landmarks
+    from shbmm.fitting.fit import fit_image
+
+    img = read_image(image_path, gamma=gamma)
+    lms = read_landmarks(landmark_path, model.mesh.landmark_names, image=image_path)
+    return img, lms, fit_image(img, lms, model)
+
+
+def _detect_shadows(fit, model, img):
+    """``(CastShadows, "")`` for the fit, or ``(None, why)`` when the detector refuses it (no
+    pose, no order-2 lighting, or no light that explains ℓ)."""
+    from shbmm.fitting.shadows import cast_shadow_mask
+
+    try:
+        return cast_shadow_mask(fit, model, img), ""
+    except ValueError as e:
+        return None, str(e)
+
+
+def _light_line(found, why: str) -> str:
+    if found is None:
+        return f" no shadow detection ({why});"
+    az, el = found.light.azimuth_elevation
+    share = found.light.ambient / max(found.light.intensity, 1e-12)
+    return (
+        f" light az {az:+.0f} el {el:+.0f}, ambient/light {share:.2f},"
+        f" {int(found.mask.sum())} shadow pixels;"
+    )
+
+
+def _cmd_fit(args) -> int:
+    import numpy as np
+
+    from shbmm._util.io import atomic_write, write_png
+    from shbmm.diagnostics.figures import fit_overview, shadow_overlay
+    from shbmm.fitting.lighting import delight
+
+    model = load_model_arg(args)
+    img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
+    out = Path(args.out)
+    arrays = fit.arrays()
+    if not fit.posed:  # nothing to draw: say why, keep fit.npz
+        atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
+        print(f"{args.image}: not fitted ({fit.reason}); wrote {out / 'fit.npz'}", file=sys.stderr)
+        return 1
+    found, why = _detect_shadows(fit, model, img)
+    if found is not None:
+        arrays |= found.arrays()
+        write_png(out / "shadows.png", shadow_overlay(img, found.mask))
+    atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
+    fit_overview(img, lms, fit, model, out / "overview.png")
+    mask = None if found is None else found.mask
+    write_png(
+        out / "delit.png", 255.0 * np.nan_to_num(delight(fit, model, image=img, cast_mask=mask))
+    )
+    y, p, r = fit.pose.angles
+    print(
+        f"{args.image}: converged={fit.converged}{' (' + fit.reason + ')' if fit.reason else ''}"
+        f" yaw {y:+.1f} pitch {p:+.1f} roll {r:+.1f}, residual {fit.residual_rms:.2f} levels,"
+        f" {fit.used_share:.0%} of {int(fit.visible.sum())} samples, {fit.iterations} iterations;"
+        f"{_light_line(found, why)} wrote {out / 'fit.npz'}, overview.png, delit.png"
+        + (", shadows.png" if found is not None else "")
+    )
+    return 0
+
+
+def _cmd_relight(args) -> int:
+    import numpy as np
+
+    from shbmm._util.io import write_png
+    from shbmm.diagnostics.figures import relight_figure
+    from shbmm.fitting.lighting import delight, frontal_frame, relight
+
+    model = load_model_arg(args)
+    lm_t = args.target_landmarks or args.landmarks
+    img_s, _, fit_s = _fit_one(args.input, args.landmarks, model, args.gamma)
+    img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
+    for name, f in ((args.input, fit_s), (args.target, fit_t)):
+        if not f.posed:
+            print(f"{name}: not fitted ({f.reason}); nothing written", file=sys.stderr)
+            return 1
+    out = Path(args.out)
+    panels = {"input": img_s, "target": img_t}
+    found, _ = _detect_shadows(fit_s, model, img_s)
+    mask = None if found is None else found.mask
+    for cs, eq in ((False, "9"), (True, "13")):
+        d = 255.0 * np.nan_to_num(
+            delight(fit_s, model, image=img_s, cast_shadows=cs, cast_mask=mask)
+        )
+        write_png(out / f"delit_eq{eq}.png", d)
+        panels[f"de-lit (Eq. {eq})"] = d
+    for cs, eq in ((False, "12"), (True, "14")):
+        rl = np.nan_to_num(
+            relight(fit_s, fit_t, model, image=img_s, cast_shadows=cs, cast_mask=mask)
+        )
+        write_png(out / f"relit_eq{eq}.png", rl)
+        panels[f"re-lit (Eq. {eq})"] = rl
+    d = delight(fit_s, model, frame=frontal_frame(model))
+    write_png(out / "delit_frontal.png", 255.0 * np.nan_to_num(d))
+    relight_figure(
+        panels,
+        out / "relight.png",
+        title=f"{Path(args.input).name} re-lit as {Path(args.target).name}",
+    )
+    print(
+        f"input converged={fit_s.converged}, target converged={fit_t.converged}; wrote "
+        f"delit_eq9/13.png, relit_eq12/14.png, delit_frontal.png, relight.png to {out}"
+    )
+    return 0
+
+
+def _cmd_delight(args) -> int:
+    from shbmm.diagnostics.truth import delighting_variance
+
+    model = load_model_arg(args)
+    res = delighting_variance(model, args.subject, pose=args.pose)
+    p = res["paper"]
+    print(
+        f"per-pixel SD across {res['n_images']} lightings of subject {args.subject} "
+        f"({args.pose}), mean over {res['n_pixels']} face pixels, intensity levels:"
+    )
+    print("| | original | de-lit (Eq. 13) | ratio |\n|---|---|---|---|")
+    print(
+        f"| shbmm, synthetic PIE | {res['original']:.2f} | {res['delit']:.2f} | "
+        f"{res['ratio']:.3f} |"
+    )
+    print(f"| paper, CMU-PIE | {p['original']:.2f} | {p['delit']:.2f} | {p['ratio']:.3f} |")
+    print(f"fits converged: {res['converged']}/{res['n_images']}")
+    return 0
+
+
+def _cmd_fit_report(args) -> int:
+    from shbmm.diagnostics.truth import fit_accuracy, fit_accuracy_table
+    from shbmm.evaluation.report import markdown_table
+    from shbmm.scene.render import RenderOptions
+
+    model = load_model_arg(args)
+    if args.effects:
+        opts, label = RenderOptions(), "default render (shadows, noise, 8 bit)"
+    elif args.band_limited:
+        opts, label = RenderOptions.ideal(band_limited=True), "ideal render, order-2 SH shading"
+    else:
+        opts, label = RenderOptions.ideal(), "ideal render"
+    df = fit_accuracy(model, range(args.subjects), options=opts, landmark_noise=args.noise)
+    print(
+        f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px: "
+        "median (max) per pose and flash\n"
+    )
+    print(markdown_table(fit_accuracy_table(df)))
+    print(f"\nconverged: {int(df['converged'].sum())}/{len(df)}")
+    return 0
+
+
+def _cmd_shadow_report(args) -> int:
+    from shbmm.diagnostics.truth import shadow_report, shadow_summary
+    from shbmm.evaluation.report import markdown_table
+
+    model = load_model_arg(args)
+    table, s = shadow_summary(shadow_report(model, range(args.subjects), rig=args.rig))
+    print(
+        f"cast shadows on side-lit images ({args.rig}), {args.subjects} subjects: "
+        "median per pose and light\n"
+    )
+    print(markdown_table(table))
+    print(
+        f"\nEq. 13 closer to the true albedo than Eq. 9 in {s['eq13_better']:.0%} of {s['n']} "
+        f"images ({s['eq13_mask_better']:.0%} removing the detected mask); "
+        f"median IoU {s['iou']:.3f} (all true shadow pixels), "
+        f"{s['iou_visible']:.3f} (pixels losing >= 40 % of their light); "
+        f"E_cast alone {s['iou_ecast']:.3f}"
+    )
+    return 0

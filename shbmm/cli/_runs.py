@@ -1,0 +1,61 @@
+"""``shbmm run | check``: experiments end to end and the regression gate."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from shbmm.cli._common import Progress, count, share
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    """Register this part's sub-commands on an argparse sub-parser set."""
+    rn = sub.add_parser("run", help="run an experiment file (eval/*.toml) end to end")
+    rn.add_argument("experiment")
+    rn.add_argument("--out", help="output folder (default reports/<name>)")
+    rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    rn.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
+    rn.set_defaults(func=_cmd_run)
+
+    ck = sub.add_parser("check", help="compare results.json with a baseline")
+    ck.add_argument("results")
+    ck.add_argument("--baseline", required=True)
+    ck.add_argument("--update", action="store_true", help="write the baseline from the results")
+    ck.add_argument("--alpha", type=share, default=0.05, help="paired-test significance level")
+    ck.set_defaults(func=_cmd_check)
+
+
+def _cmd_run(args) -> int:
+    from shbmm.evaluation import load_experiment, run_experiment
+
+    exp = load_experiment(args.experiment)
+    out = Path(args.out) if args.out else Path("reports") / exp.name
+    t = time.perf_counter()
+    res = run_experiment(
+        exp, out, cache=args.cache, workers=args.workers, progress=lambda n: Progress(n, "images")
+    )
+    prov = res["provenance"]
+    print(
+        f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
+        f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
+        f"results.json, per_probe.csv, {exp.name}.md/.csv/.tex, cmc.png, per_illumination.png,"
+        f" report.html"
+    )
+    print((out / f"{exp.name}.md").read_text())
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from shbmm.evaluation.gate import check_results, make_baseline
+    from shbmm.evaluation.report import markdown_table
+
+    if args.update:
+        path = make_baseline(args.results, args.baseline)
+        print(f"wrote baseline {path}")
+        return 0
+    ok, table = check_results(args.results, args.baseline, alpha=args.alpha)
+    print(markdown_table(table, index=False))
+    print("OK: no cell below its baseline" if ok else "FAIL: some cells fell below the baseline")
+    return 0 if ok else 1

@@ -1,0 +1,178 @@
+"""``shbmm synth | model | figure | stats | bench``: the scene, the model and their benchmarks."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from shbmm.cli._common import Progress, count, load_model_arg, noise
+
+__all__ = ["add_commands"]
+
+
+def add_commands(sub) -> None:
+    """Register this part's sub-commands on an argparse sub-parser set."""
+    s = sub.add_parser("synth", help="render a rig's images to PNG with a CSV manifest")
+    s.add_argument("--rig", choices=["pie", "yaleb"], default="pie")
+    s.add_argument("--subjects", type=count(1), default=4, help="number of subjects (seeds 0..N-1)")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--poses", help="comma-separated pose names (default all)")
+    s.add_argument("--illuminations", help="comma-separated illumination names (default all)")
+    s.add_argument("--no-shadows", action="store_true", help="turn cast shadows off")
+    s.add_argument("--specular", action="store_true", help="add specular highlights")
+    s.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
+    s.add_argument("--truth", action="store_true", help="also write per-image ground truth .npz")
+    s.set_defaults(func=_cmd_synth)
+
+    m = sub.add_parser("model", help="build an SHBMM from synthetic exemplars")
+    m.add_argument("--exemplars", type=count(2), default=100)
+    m.add_argument("--resolution", type=count(16), default=113)
+    m.add_argument("--order", type=int, choices=[0, 1, 2], default=2)
+    m.add_argument("--n-shape", type=count(1), default=None)
+    m.add_argument("--n-shb", type=count(1), default=None)
+    m.add_argument("--out", default="shbmm_model.npz")
+    m.set_defaults(func=_cmd_model)
+
+    f = sub.add_parser("figure", help="regenerate a figure")
+    f.add_argument("name", choices=["scene", "shadows"])
+    f.add_argument("--out", help="default reports/NAME.png")
+    f.add_argument("--model", help="model file (shadows); default: the cached default model")
+    f.set_defaults(func=_cmd_figure)
+
+    st = sub.add_parser("stats", help="how synthetic identities differ (anthropometry, PCA)")
+    st.add_argument("--subjects", type=count(2), default=200)
+    st.add_argument("--exemplars", type=count(2), default=100)
+    st.set_defaults(func=_cmd_stats)
+    b = sub.add_parser("bench", help="benchmark the scene and model stages")
+    b.add_argument("what", nargs="?", choices=["scene", "fit", "pose", "raster"], default="scene")
+    b.add_argument("--repeats", type=count(1), default=7)
+    b.add_argument("--model", help="model .npz for fit/pose (default: the cached default model)")
+    b.add_argument("--model-repeats", type=count(1), default=3)
+    b.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD (pose), pixels")
+    b.set_defaults(func=_cmd_bench)
+
+
+def _cmd_synth(args) -> int:
+    from shbmm.data.synthetic import synthetic_table, write_synthetic
+    from shbmm.scene.render import RenderOptions
+
+    opts = RenderOptions(
+        cast_shadows=not args.no_shadows, specular=args.specular, noise=not args.no_noise
+    )
+    poses = args.poses.split(",") if args.poses else None
+    ills = args.illuminations.split(",") if args.illuminations else None
+    total = len(synthetic_table(args.rig, args.subjects, poses=poses, illuminations=ills))
+    t = time.perf_counter()
+    man = write_synthetic(
+        args.out,
+        args.rig,
+        args.subjects,
+        poses=poses,
+        illuminations=ills,
+        options=opts,
+        truth=args.truth,
+        progress=Progress(total, "rendering"),
+    )
+    print(
+        f"wrote {len(man)} images and {Path(args.out) / 'manifest.csv'} "
+        f"in {time.perf_counter() - t:.1f} s"
+    )
+    return 0
+
+
+def _cmd_model(args) -> int:
+    from shbmm.model import build_model
+
+    t = time.perf_counter()
+    m = build_model(
+        args.exemplars,
+        resolution=args.resolution,
+        order=args.order,
+        n_shape=args.n_shape,
+        n_shb=args.n_shb,
+    )
+    path = m.save(args.out)
+    print(
+        f"built SHBMM from {args.exemplars} exemplars in {time.perf_counter() - t:.1f} s: "
+        f"{m.n_vertices} vertices, {m.shape_basis.shape[1]} shape and {m.shb_basis.shape[1]} "
+        f"SHB components, order {m.order}; wrote {path} (hash {m.hash[:12]})"
+    )
+    return 0
+
+
+def _cmd_figure(args) -> int:
+    from shbmm.diagnostics.figures import scene_figure, shadow_figure
+
+    out = Path(args.out or f"reports/{args.name}.png")
+    path = scene_figure(out) if args.name == "scene" else shadow_figure(out, load_model_arg(args))
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_stats(args) -> int:
+    from shbmm.diagnostics.stats import anthropometry, identity_spread, image_spread, pca_shares
+    from shbmm.evaluation.report import markdown_table
+    from shbmm.model import exemplar_vectors
+
+    seeds = range(args.subjects)
+    print(f"## Anthropometry of {args.subjects} synthetic subjects (mm) beside the reference\n")
+    print(markdown_table(anthropometry(seeds)))
+    spread = identity_spread(seeds)
+    print("\n## Identity spread (front of the face)\n")
+    for k, v in spread.items():
+        print(f"- {k}: {v:.4f}")
+    img = image_spread(range(min(args.subjects, 20)))
+    print("\n## Raw-image correlation distance 1 - r (PIE frontal, 21 flashes)\n")
+    print(f"- between identities, same light: {img['between']:.3f}")
+    print(f"- within an identity, across lights: {img['within']:.3f}")
+    shapes, shbs = exemplar_vectors(range(args.exemplars))
+    shares = pca_shares(shapes, shbs)
+    print(f"\n## PCA of {args.exemplars} exemplars\n")
+    print(f"- first 10 shape components hold {shares['shape_top_k']:.1%} of the variance")
+    print(
+        f"- first 10 SHB components hold {shares['shb_top_k']:.1%} "
+        f"(the first alone {shares['shb_first']:.1%}: mostly overall skin tone)"
+    )
+    return 0
+
+
+def _print_rows(rows: dict) -> None:
+    """A markdown table of ``{case: {column: value}}``."""
+    keys = list(next(iter(rows.values())))
+    print("| | " + " | ".join(keys) + " |\n|---|" + "---|" * len(keys))
+    for case, row in rows.items():
+        cells = [f"{row[k]:.3f}" if isinstance(row[k], float) else str(row[k]) for k in keys]
+        print(f"| {case} | " + " | ".join(cells) + " |")
+
+
+def _print_stages(res: dict) -> None:
+    print("| stage | median |\n|---|---|")
+    for k, v in res.items():
+        print(f"| {k} | {v * 1e3:.2f} ms |" if v < 1 else f"| {k} | {v:.2f} s |")
+
+
+def _cmd_bench(args) -> int:
+    from shbmm.diagnostics import bench
+
+    if args.what == "fit":
+        res = bench.bench_fit(args.repeats, model=load_model_arg(args))
+        print(f"machine: {res.pop('machine')}")
+        print(f"float32 AᵀA (10000 x 99) rate: {res.pop('gemm_gflops'):.1f} GFLOP/s")
+        print(f"median over {args.repeats} fits (subject 0, flash f05)\n")
+        _print_rows(res)
+    elif args.what == "pose":
+        res = bench.bench_pose(args.repeats, model=load_model_arg(args), noise=args.noise)
+        print(f"machine: {res.pop('machine')}")
+        print(f"fit_pose_shape, median over {args.repeats} (subject 0, {args.noise} px noise)\n")
+        _print_rows(res)
+    elif args.what == "raster":
+        res = bench.bench_raster(args.repeats)
+        print(f"machine: {res.pop('machine')}\nmesh: {res.pop('mesh')}")
+        print(f"median over {args.repeats} repeats\n")
+        _print_stages(res)
+    else:
+        res = bench.bench_scene(args.repeats, model_repeats=args.model_repeats)
+        print(f"machine: {res.pop('machine')}")
+        print(f"median over {args.repeats} repeats (model build: {args.model_repeats})\n")
+        _print_stages(res)
+    return 0
