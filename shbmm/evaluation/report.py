@@ -146,8 +146,10 @@ def illumination_figure(per_probe: pd.DataFrame) -> bytes:
 
 
 def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
-                 paper: dict | None = None, notes: str = "") -> dict[str, Path]:  # fmt: skip
-    """Write ``<stem>.md/.csv/.tex``, ``cmc.png``, ``per_illumination.png`` and ``report.html``."""
+                 paper: dict | None = None, notes: str = "",
+                 cmc_rank: int = 10) -> dict[str, Path]:  # fmt: skip
+    """Write ``<stem>.md/.csv/.tex``, ``cmc.png`` (ranks 1 to ``cmc_rank``),
+    ``per_illumination.png`` and ``report.html``."""
     out = Path(out)
     table = cell_table(results, paper=paper)
     md = (
@@ -170,7 +172,7 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
         "csv": atomic_write(out / f"{stem}.csv", table.rename_axis("recognizer").to_csv()),
         "tex": atomic_write(out / f"{stem}.tex", _latex(table)),
     }
-    cmc = cmc_figure(per_probe)
+    cmc = cmc_figure(per_probe, cmc_rank)
     ill = illumination_figure(per_probe)
     paths["cmc"] = atomic_write(out / "cmc.png", cmc)
     paths["illumination"] = atomic_write(out / "per_illumination.png", ill)

@@ -334,5 +334,7 @@ def run_experiment(
     atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
     atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
     paper = PAPER_TABLE1 if exp.report["paper"] == "table1" else None
-    write_tables(results, per_probe, out, stem=exp.name, paper=paper)
+    write_tables(
+        results, per_probe, out, stem=exp.name, paper=paper, cmc_rank=exp.report["cmc_rank"]
+    )
     return results
