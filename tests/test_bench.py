@@ -1,4 +1,4 @@
-"""Benchmark helpers on a fake clock (speed itself is never asserted; DESIGN.md §6).
+"""Benchmark helpers on a fake clock (speed itself is never asserted: README, Speed).
 
 The FLOP count of the β/ℓ solve is checked by hand in tests/test_cli.py.
 """

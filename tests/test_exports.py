@@ -1,4 +1,4 @@
-"""Every subpackage re-exports its modules' public API lazily (DESIGN.md §2)."""
+"""Every subpackage re-exports its modules' public API lazily (README, Architecture)."""
 
 import importlib
 import json

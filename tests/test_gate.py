@@ -138,7 +138,7 @@ def test_unreadable_files_are_errors_naming_the_file(tmp_path, baseline, content
 
 @pytest.mark.xfail(
     strict=True,
-    reason="Reliability (DESIGN §7: a gate never passes NaN): a NaN accuracy compares False with "
+    reason="Reliability (issue 9: a gate never passes NaN): a NaN accuracy compares False with "
     "the lower bound, so check_results reports the cell 'ok'",
 )
 @pytest.mark.parametrize("where", ["results", "baseline"])
@@ -154,7 +154,7 @@ def test_nan_accuracy_fails_the_gate(tmp_path, where):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="Reliability (DESIGN §7: a baseline of another experiment fails the gate): "
+    reason="Reliability (issue 9: a baseline of another experiment fails the gate): "
     "check_results never compares the 'experiment' names",
 )
 def test_a_baseline_of_another_experiment_fails(tmp_path):

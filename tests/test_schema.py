@@ -1,5 +1,5 @@
-"""The results.json contract (DESIGN.md §3) as a JSON Schema: committed reports, what the code
-writes now, and documents the schema must reject."""
+"""The results.json contract (README, "results.json") as a JSON Schema: committed reports,
+what the code writes now, and documents the schema must reject."""
 
 import copy
 import json

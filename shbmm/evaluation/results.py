@@ -2,8 +2,9 @@
 
 :func:`recognise` runs every recognizer of an experiment on every split, on the features the
 runner computed (built by :mod:`shbmm.recognize.features`), and gives one row per probe;
-:func:`summarise` turns the rows into the cells of results.json (schema 1, DESIGN.md): accuracy,
-subject-bootstrap interval and McNemar's paired test against :data:`REFERENCE_METRIC`.
+:func:`summarise` turns the rows into the cells of results.json (schema 1; the contract is
+``shbmm/evaluation/results.schema.json``): accuracy, subject-bootstrap interval and McNemar's
+paired test against :data:`REFERENCE_METRIC`.
 """
 
 from __future__ import annotations
@@ -139,7 +140,8 @@ def _rows(name, sp, probes, predicted, ranks, distance, ms) -> list[dict]:
 
 
 def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Features) -> dict:
-    """The results.json document (schema 1, DESIGN.md) from per-probe rows, without provenance.
+    """The results.json document (schema 1, ``results.schema.json``) from per-probe rows,
+    without provenance.
 
     Parameters
     ----------

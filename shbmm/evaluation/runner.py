@@ -286,7 +286,8 @@ def run_experiment(
     Builds or loads the model (cached), renders and fits every image of the protocol (fits
     cached, :func:`compute_features`), recognises every split's probes with every recognizer
     (:func:`shbmm.evaluation.results.recognise`), and writes ``results.json`` (schema 1,
-    DESIGN.md), ``per_probe.csv`` and the tables and figures of :mod:`shbmm.evaluation.report`.
+    ``results.schema.json``), ``per_probe.csv`` and the tables and figures of
+    :mod:`shbmm.evaluation.report`.
 
     Parameters
     ----------
