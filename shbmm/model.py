@@ -58,12 +58,14 @@ FORMAT_VERSION = 1
 
 
 def _generator_hash() -> str:
-    """SHA-256 of the source files that define the faces (mesh, faces, sh)."""
+    """SHA-256 of the source files that define the faces (mesh, faces, sh, and the seeding that
+    draws each identity)."""
+    from shbmm._util import rng
     from shbmm.geometry import mesh as m1
     from shbmm.scene import faces as m2
 
     h = hashlib.sha256()
-    for mod in (m1, m2, sh):
+    for mod in (m1, m2, sh, rng):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 

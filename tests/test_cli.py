@@ -193,3 +193,27 @@ def test_bad_numeric_arguments_exit_2_naming_the_option(argv, option, problem, c
     assert info.value.code == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last == f"shbmm {argv[0]}: error: argument {option}: {problem}"
+
+
+def test_python_dash_m_runs_the_command():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "shbmm.cli", "synth", "--subjects", "0", "--out", "x"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2
+    assert (
+        out.stderr == "shbmm synth: error: argument --subjects: expected an integer >= 1, got 0\n"
+    )
+
+
+def test_an_output_path_that_is_a_file_is_one_line(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("")
+    args = ["synth", "--subjects", "1", "--poses", "frontal", "--illuminations", "f08"]
+    assert main([*args, "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("shbmm synth: error:") and "afile" in err

@@ -255,8 +255,9 @@ def test_shared_sampling_gives_the_same_fit_and_checks_what_it_was_made_for(defa
 
 
 BAD_SETTINGS = [
-    ("order", 3, "unknown value 3; allowed: 0, 1, 2"),
-    ("order", True, "unknown value True; allowed: 0, 1, 2"),
+    ("order", 3, "expected an integer from 0 to 2, got 3"),
+    ("order", True, "expected an integer from 0 to 2, got True (bool)"),
+    ("order", 2.0, "expected an integer from 0 to 2, got 2.0 (float)"),  # would change fit_key
     ("n_beta", 0, "expected an integer >= 1 or None, got 0"),
     ("n_alpha", -1, "expected an integer >= 0 or None, got -1"),
     ("n_alpha", 2.0, "expected an integer >= 0 or None, got 2.0 (float)"),

@@ -22,3 +22,12 @@ def test_read_image_undoes_the_cameras_gamma(tmp_path):
 def test_read_image_names_a_missing_file(tmp_path):
     with pytest.raises(ValueError, match=r"nothere\.png: not a readable image file"):
         read_image(tmp_path / "nothere.png")
+
+
+def test_gamma_is_undone_in_the_images_float_type(tmp_path):
+    # float32 in, float32 out: the same values the CLI computed before the reading moved here
+    path = write_png(tmp_path / "g.png", np.linspace(0, 255, 100).reshape(10, 10))
+    img = read_image(path)
+    out = read_image(path, gamma=2.2)
+    assert out.dtype == np.float32
+    np.testing.assert_array_equal(out, 255.0 * (img / 255.0) ** 2.2)

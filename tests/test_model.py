@@ -111,3 +111,17 @@ def test_build_arguments_are_checked_in_the_one_form():
         assert str(info.value) == message
     with pytest.raises(ValueError, match=r"^n_components: expected an integer from 1 to 4 or None"):
         pca(np.random.default_rng(0).normal(size=(5, 8)), 0)
+
+
+def test_generator_hash_covers_the_code_that_draws_faces(monkeypatch, tmp_path):
+    """Editing any module that draws an identity (its seeding included) changes the model key."""
+    from pathlib import Path
+
+    from shbmm._util import rng
+    from shbmm.model import _generator_hash
+
+    before = _generator_hash()
+    copy = tmp_path / "rng.py"
+    copy.write_text(Path(rng.__file__).read_text() + "\n# edited\n")
+    monkeypatch.setattr(rng, "__file__", str(copy))
+    assert _generator_hash() != before

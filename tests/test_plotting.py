@@ -1,21 +1,39 @@
 """The one figure writer (shbmm._util.plotting): no pyplot, atomic PNG files, one DPI."""
 
-import matplotlib
+import subprocess
+import sys
+
 import numpy as np
 
 from shbmm._util.io import read_png
 from shbmm._util.plotting import DPI, figure_png, new_figure, save_figure
 
 
-def test_figures_are_made_without_pyplot_and_keep_the_backend():
-    before = matplotlib.get_backend()
+def test_figures_are_made_without_pyplot():
     import matplotlib.pyplot as plt
 
     n_open = len(plt.get_fignums())
     _fig, axes = new_figure(2, 3, figsize=(3, 2))
     assert axes.shape == (2, 3)
     assert len(plt.get_fignums()) == n_open  # not registered with pyplot: nothing to close
-    assert matplotlib.get_backend() == before
+
+
+def test_writing_figures_keeps_the_callers_backend(tmp_path):
+    # in a fresh interpreter whose user chose the svg backend, write a report figure and a file
+    code = f"""
+import matplotlib
+matplotlib.use("svg")
+import pandas as pd
+from shbmm._util.plotting import new_figure, save_figure
+from shbmm.evaluation.report import cmc_figure
+pp = pd.DataFrame({{"recognizer": ["a", "a"], "rank": [1, 3]}})
+assert cmc_figure(pp)[:4] == b"\\x89PNG"
+fig, ax = new_figure(figsize=(1, 1))
+save_figure(fig, {str(tmp_path / "f.png")!r})
+print(matplotlib.get_backend())
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "svg" and (tmp_path / "f.png").is_file()
 
 
 def test_png_size_follows_figsize_and_dpi(tmp_path):

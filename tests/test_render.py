@@ -183,7 +183,7 @@ def test_undo_gamma_inverts_apply_gamma():
         np.testing.assert_allclose(undo_gamma(apply_gamma(x, g), g), x, atol=1e-9)
     # the display curve brightens mid-tones: 255 (1/2) ** (1/2.2) = 186.1
     assert apply_gamma(np.array([127.5]), 2.2)[0] == pytest.approx(255 * 0.5 ** (1 / 2.2))
-    with pytest.raises(ValueError, match="gamma: expected a positive number, got 0"):
+    with pytest.raises(ValueError, match="gamma: expected a number > 0, got 0"):
         undo_gamma(x, 0)
 
 

@@ -41,10 +41,16 @@ def test_names_are_joined_with_a_slash_and_hashed_as_documented():
     key = hashlib.sha256(b"gallery/0/3/side").digest()[:16]
     expected = np.random.default_rng(np.frombuffer(key, dtype=np.uint32))
     np.testing.assert_array_equal(_draw(named_rng("gallery", 0, 3, "side")), _draw(expected))
-    # a consequence of the rule: ints and their strings, and pre-joined names, are the same name
+    # ints and their strings are the same name
     np.testing.assert_array_equal(
-        _draw(named_rng("gallery", "0", "3/side")), _draw(named_rng("gallery/0/3/side"))
+        _draw(named_rng("gallery", "0", 3)), _draw(named_rng("gallery", 0, 3))
     )
+
+
+def test_a_name_with_the_separator_is_refused():
+    # ("gallery", "3/side") would otherwise be the generator of ("gallery", 3, "side")
+    with pytest.raises(ValueError, match=r"names\[1\]: expected a name without '/', got '3/side'"):
+        named_rng("gallery", "3/side")
 
 
 def test_named_rng_needs_a_name():

@@ -31,7 +31,7 @@ def named_rng(*names) -> np.random.Generator:
     ----------
     *names : str or int
         Joined with ``'/'`` (``named_rng("gallery", 0, 3, "side")`` is the generator of
-        ``"gallery/0/3/side"``).
+        ``"gallery/0/3/side"``); a name may not contain ``'/'`` itself.
 
     Returns
     -------
@@ -40,6 +40,9 @@ def named_rng(*names) -> np.random.Generator:
     """
     if not names:
         raise ValueError("names: expected at least one name to seed from")
+    for i, name in enumerate(map(str, names)):
+        if "/" in name:  # the separator: ("a/b",) and ("a", "b") would share a generator
+            raise ValueError(f"names[{i}]: expected a name without '/', got {name!r}")
     key = hashlib.sha256("/".join(map(str, names)).encode()).digest()
     return np.random.default_rng(np.frombuffer(key[:16], dtype=np.uint32))
 

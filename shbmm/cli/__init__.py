@@ -22,9 +22,17 @@ DESCRIPTION = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error as one line (``shbmm synth: error: argument --subjects:
+    ...``) and exit status 2; ``--help`` still prints the usage."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of every sub-command."""
-    p = argparse.ArgumentParser(prog="shbmm", description=DESCRIPTION)
+    p = _Parser(prog="shbmm", description=DESCRIPTION)
     sub = p.add_subparsers(dest="command", required=True)
     for part in (_scene, _images, _runs):
         part.add_commands(sub)
@@ -36,11 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, OSError, KeyError) as exc:  # OSError: a file or folder we cannot use
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"shbmm {args.command}: error: {msg}", file=sys.stderr)
         return 2
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

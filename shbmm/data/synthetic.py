@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, write_png
 from shbmm._util.rng import image_seed
+from shbmm._util.validation import check_choice, check_int, check_list
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import Rig, get_rig
@@ -41,23 +43,18 @@ def subject_name(seed: int) -> str:
 
 
 def _subjects(subjects: int | Iterable[int]) -> list[int]:
-    if isinstance(subjects, int | np.integer):
-        if subjects < 1:
-            raise ValueError(f"subjects: expected a positive count, got {subjects}")
-        return list(range(int(subjects)))
-    out = [int(s) for s in subjects]
-    if not out or min(out) < 0 or len(set(out)) != len(out):
-        raise ValueError("subjects: expected distinct non-negative seeds")
-    return out
+    if isinstance(subjects, int | np.integer) and not isinstance(subjects, bool):
+        return list(range(check_int(None, "subjects", subjects, low=1)))
+    seed = partial(check_int, low=0)
+    return check_list(None, "subjects", list(subjects), item=seed, min_len=1, unique=True)
 
 
 def _check_names(values, allowed, what: str) -> list[str]:
     if values is None:
         return list(allowed)
     values = [values] if isinstance(values, str) else list(values)
-    bad = [v for v in values if v not in allowed]
-    if bad:
-        raise ValueError(f"{what}: unknown {bad}; expected names from {list(allowed)[:8]}...")
+    for i, v in enumerate(values):
+        check_choice(None, f"{what}[{i}]", v, list(allowed))
     return values
 
 

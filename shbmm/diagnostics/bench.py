@@ -12,6 +12,7 @@ import numpy as np
 
 from shbmm._util.provenance import machine
 from shbmm._util.rng import named_rng
+from shbmm._util.validation import check_int
 
 __all__ = [
     "bench_fit",
@@ -27,8 +28,8 @@ __all__ = [
 
 def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
     """Median wall time (s) of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
-    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
-        raise ValueError(f"repeats: expected an integer >= 1, got {repeats!r}")
+    repeats = check_int(None, "repeats", repeats, low=1)
+    warmup = check_int(None, "warmup", warmup, low=0)
     for _ in range(warmup):
         fn()
     times = []

@@ -8,7 +8,6 @@ from functools import partial
 
 from shbmm._util.validation import (
     check_bool,
-    check_choice,
     check_fields,
     check_float,
     check_int,
@@ -96,7 +95,7 @@ class FitSettings:
         positive = partial(check_float, low=0, low_open=True)
         non_negative, count = partial(check_float, low=0), partial(check_int, low=0)
         check_fields(self, {
-            "order": partial(check_choice, allowed=(0, 1, 2)),
+            "order": partial(check_int, low=0, high=2),
             "n_beta": partial(check_int, low=1, none=True),
             "n_alpha": partial(count, none=True),
             "noise_share": positive,

@@ -12,8 +12,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from shbmm.fitting.settings import FitSettings
+
 if TYPE_CHECKING:
-    from shbmm.fitting.fit import FitSettings
     from shbmm.model import SHBMM
 
 __all__ = ["estimate_beta_ell", "gauge_vector"]
@@ -61,11 +62,7 @@ def estimate_beta_ell(
         ``beta, ell, inliers (v,), rendered (v,), iterations, converged, reason, cond_ell,
         cond_beta``.
     """
-    if settings is None:
-        from shbmm.fitting.fit import FitSettings
-
-        settings = FitSettings()
-    s = settings
+    s = settings or FitSettings()
     y = np.asarray(samples, dtype=float)
     v, t, k = basis.shape
     usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)

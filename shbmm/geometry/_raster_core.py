@@ -21,21 +21,21 @@ _CELL_FACTOR = 0.5
 def _check_xyz(a, name, *, finite=False, rows=None):
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or (rows is not None and len(a) != rows):
-        raise ValueError(f"{name} must have shape ({rows or 'n'}, 3), got {a.shape}")
+        raise ValueError(f"{name}: expected shape ({rows or 'n'}, 3), got {a.shape}")
     if finite and not np.isfinite(a).all():
-        raise ValueError(f"{name} must be finite")
+        raise ValueError(f"{name}: expected finite values")
     return a
 
 
 def _check_triangles(triangles, n, name="triangles"):
     t = np.asarray(triangles)
     if t.ndim != 2 or t.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (t, 3), got {t.shape}")
+        raise ValueError(f"{name}: expected shape (t, 3), got {t.shape}")
     if t.size and not np.issubdtype(t.dtype, np.integer):
-        raise ValueError(f"{name} must hold integer vertex indices, got dtype {t.dtype}")
+        raise ValueError(f"{name}: expected integer vertex indices, got dtype {t.dtype}")
     t = t.astype(np.int64, copy=False)
     if t.size and (t.min() < 0 or t.max() >= n):
-        raise ValueError(f"{name} must index vertices in [0, {n}), got [{t.min()}, {t.max()}]")
+        raise ValueError(f"{name}: expected vertex indices in [0, {n}), got [{t.min()}, {t.max()}]")
     return t
 
 
@@ -45,17 +45,17 @@ def _check_shape(shape):
     except (TypeError, ValueError):
         h = w = 0
     if h <= 0 or w <= 0:
-        raise ValueError(f"shape must be a pair (H, W) of positive ints, got {shape!r}")
+        raise ValueError(f"shape: expected a pair (H, W) of positive ints, got {shape!r}")
     return h, w
 
 
 def _check_directions(d, name):
     d = np.asarray(d, dtype=np.float64)
     if d.ndim not in (1, 2) or d.shape[-1] != 3:
-        raise ValueError(f"{name} must have shape (3,) or (k, 3), got {d.shape}")
+        raise ValueError(f"{name}: expected shape (3,) or (k, 3), got {d.shape}")
     norm = np.linalg.norm(d, axis=-1, keepdims=True)
     if not (np.isfinite(norm).all() and (norm > 0).all()):
-        raise ValueError(f"{name} must be finite non-zero vectors, got {d}")
+        raise ValueError(f"{name}: expected finite non-zero vectors, got {d}")
     return d / norm
 
 
@@ -65,7 +65,7 @@ def _check_eps(eps, vertices):
         return _EPS_REL * float(np.linalg.norm(np.ptp(fin, axis=0))) if len(fin) else 0.0
     eps = float(eps)
     if not np.isfinite(eps) or eps < 0:
-        raise ValueError(f"eps must be a finite number >= 0, got {eps}")
+        raise ValueError(f"eps: expected a finite number >= 0, got {eps}")
     return eps
 
 

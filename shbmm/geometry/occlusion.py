@@ -79,7 +79,7 @@ def occluded(points, vertices, triangles, direction, *, eps=None):
     triangles = _check_triangles(triangles, len(vertices))
     d = _check_directions(direction, "direction")
     if d.ndim != 1:
-        raise ValueError(f"direction must have shape (3,), got {d.shape}")
+        raise ValueError(f"direction: expected shape (3,), got {d.shape}")
     return _occluded(points, vertices, triangles, d, _check_eps(eps, vertices))
 
 

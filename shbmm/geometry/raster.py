@@ -174,7 +174,7 @@ def interpolate(raster, attributes, triangles, *, fill=0.0):
         Interpolated values, in the attributes' float dtype (at least float32).
     """
     if not isinstance(raster, Raster):
-        raise ValueError(f"raster must be a Raster, got {type(raster).__name__}")
+        raise ValueError(f"raster: expected a Raster, got {type(raster).__name__}")
     attributes = np.asarray(attributes)
     if attributes.ndim not in (1, 2) or not np.issubdtype(attributes.dtype, np.number):
         raise ValueError(

@@ -163,7 +163,7 @@ def n_terms(order):
 
 def _check_order(order, name="order"):
     if isinstance(order, bool) or order not in N_TERMS:
-        raise ValueError(f"{name} must be 0, 1 or 2, got {order!r}")
+        raise ValueError(f"{name}: expected 0, 1 or 2, got {order!r}")
     return int(order)
 
 
@@ -172,7 +172,7 @@ def _as_vectors(a, name, dtype=None):
     if dtype is None:
         dtype = np.float32 if a.dtype == np.float32 else np.float64
     if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name} must have shape (n, 3), got {a.shape}")
+        raise ValueError(f"{name}: expected shape (n, 3), got {a.shape}")
     return a.astype(dtype, copy=False)
 
 
@@ -180,7 +180,7 @@ def _order_of(coeffs, name):
     c = np.asarray(coeffs, dtype=np.float64)
     orders = {v: k for k, v in N_TERMS.items()}
     if c.ndim == 0 or c.shape[-1] not in orders:
-        raise ValueError(f"{name} must have shape (..., 1|4|9), got {c.shape}")
+        raise ValueError(f"{name}: expected shape (..., 1|4|9), got {c.shape}")
     return c, orders[c.shape[-1]]
 
 
@@ -226,7 +226,7 @@ def sh_basis(normals, *, order=2, albedo=None):
     if albedo is not None:
         a = np.asarray(albedo)
         if a.shape != (n.shape[0],):
-            raise ValueError(f"albedo must have shape ({n.shape[0]},), got {a.shape}")
+            raise ValueError(f"albedo: expected shape ({n.shape[0]},), got {a.shape}")
         out *= a.astype(out.dtype, copy=False)[:, None]
     return out
 
@@ -248,7 +248,7 @@ def lambertian_kernel(l):  # noqa: E741
     float
     """
     if isinstance(l, bool) or not isinstance(l, int | np.integer) or l < 0:
-        raise ValueError(f"l must be an integer >= 0, got {l!r}")
+        raise ValueError(f"l: expected an integer >= 0, got {l!r}")
     b = int(l)
     if b == 1:
         return 2 * _PI / 3
@@ -309,10 +309,10 @@ def _directions(directions, name="directions"):
     d = np.asarray(directions, dtype=np.float64)
     single = d.shape == (3,)
     if not single and (d.ndim != 2 or d.shape[1] != 3):
-        raise ValueError(f"{name} must have shape (k, 3) or (3,), got {d.shape}")
+        raise ValueError(f"{name}: expected shape (k, 3) or (3,), got {d.shape}")
     d = d.reshape(-1, 3)
     if not np.allclose(np.linalg.norm(d, axis=1), 1.0, atol=1e-6):
-        raise ValueError(f"{name} must be unit vectors")
+        raise ValueError(f"{name}: expected unit vectors")
     return d, single
 
 
@@ -431,9 +431,9 @@ def sh_rotation(R, *, order=2):
     m = n_terms(order)
     R = np.asarray(R, dtype=np.float64)
     if R.shape != (3, 3) or not np.all(np.isfinite(R)):
-        raise ValueError(f"R must be a finite (3, 3) array, got shape {R.shape}")
+        raise ValueError(f"R: expected a finite (3, 3) array, got shape {R.shape}")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6):
-        raise ValueError("R must be orthogonal (R.T @ R == I within 1e-6)")
+        raise ValueError("R: expected an orthogonal matrix (R.T @ R == I within 1e-6)")
     u, _, vt = np.linalg.svd(R)
     R = u @ vt
     pts, w = _quadrature()

@@ -26,7 +26,7 @@ __all__ = ["convention_basis", "conversion_matrix", "convert_ell"]
 
 def _convention(name, arg):
     if name not in CONVENTIONS:
-        raise ValueError(f"{arg} must be one of {sorted(CONVENTIONS)}, got {name!r}")
+        raise ValueError(f"{arg}: expected one of {sorted(CONVENTIONS)}, got {name!r}")
     return CONVENTIONS[name]
 
 

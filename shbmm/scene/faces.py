@@ -32,6 +32,7 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 
 from shbmm._util.rng import identity_rngs
+from shbmm._util.validation import check_int
 from shbmm.geometry.mesh import (
     CANONICAL_LANDMARKS,
     FaceMesh,
@@ -405,8 +406,7 @@ def make_face(seed: int, *, namespace: int = SUBJECT, resolution: int = 113) -> 
     -------
     Face
     """
-    if not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed: expected a non-negative integer, got {seed!r}")
+    seed = check_int(None, "seed", seed, low=0)
     mesh = face_mesh(resolution)
     r_meas, r_warp, r_rel, r_def, r_alb, r_tex = identity_rngs(namespace, seed, 6)
     group, sex, meas = _draw_measures(r_meas)

@@ -265,11 +265,13 @@ def undo_gamma(image: np.ndarray, gamma: float) -> np.ndarray:
     Returns
     -------
     ndarray
-        Same shape, float.
+        Same shape; float32 for a float32 image (as :func:`shbmm._util.io.read_png` gives),
+        else float64.
     """
-    if not gamma > 0:
-        raise ValueError(f"gamma: expected a positive number, got {gamma!r}")
-    return 255.0 * (np.maximum(np.asarray(image, dtype=float), 0.0) / 255.0) ** gamma
+    gamma = check_float(None, "gamma", gamma, low=0, low_open=True)
+    x = np.asarray(image)
+    x = x if np.issubdtype(x.dtype, np.floating) else x.astype(float)
+    return 255.0 * (np.maximum(x, 0.0) / 255.0) ** gamma  # in the image's float type
 
 
 def _sensor(x: np.ndarray, o: RenderOptions, rng: np.random.Generator) -> np.ndarray:

@@ -1,0 +1,234 @@
+"""The β/ℓ estimation of many images that share their sampled vertices, by normal equations.
+
+The images of one subject and pose (its lightings) share the pose, the visible vertices and so
+the sampled SH basis ``B`` (v × T × k) and ``b̄`` (v × T). What depends on the basis alone is
+computed once per batch over the shared sample set V:
+
+- ``G = Bᵀ B``, the (T k) × (T k) Gram matrix of every pair of SH terms' bases (``B_iᵀ B_j``),
+- ``C_ji = b̄_jᵀ B_i`` and ``M = b̄ᵀ b̄``,
+
+and once per image ``P_i = B_iᵀ y`` and ``b̄ᵀ y``. Every product the alternation of
+:func:`shbmm.fitting.solver.estimate_beta_ell` takes over an image's inlier samples I is then
+a small contraction of these with ℓ and β (``A = Σ_i ℓ_i B_i``):
+
+- ``bᵀb = M + Cβ + (Cβ)ᵀ + βᵀ G β`` and ``bᵀy = b̄ᵀy + P β`` (T × T, T) for the ℓ step,
+- ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij``, ``bᵀA`` and ``Aᵀy`` (k × k, T × k, k) for the β step, whose
+  Wiberg projection ``AᵀQ QᵀA`` is ``(bᵀA)ᵀ (bᵀb)⁻¹ (bᵀA)``,
+- the residual norm ``‖y − bℓ‖² = yᵀy − 2ℓᵀ bᵀy + ℓᵀ bᵀb ℓ``,
+
+each taken over V and corrected by the same products over the image's excluded samples
+E = V \\ I (shadows, highlights, dark or saturated samples: usually a small share). No image
+rebuilds ``AᵀA`` over all its samples at each iteration (``O(v k²)``); the per-sample residuals
+the shadow/highlight thresholds need (first ``reweight_iter`` iterations) and the final
+rendering come from one matrix–matrix product ``B β`` for all the batch's images at once.
+
+The decisions (thresholds, inlier sets, stopping rules) are those of ``estimate_beta_ell``;
+the arithmetic differs (normal equations instead of QR and least squares), so results agree to
+rounding, not bit for bit (``tests/test_batch.py`` measures the difference).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+
+from shbmm.fitting.settings import FitSettings
+from shbmm.fitting.solver import _null_space, _robust_sd
+
+__all__ = ["estimate_beta_ell_batch"]
+
+
+class _Shared:
+    """What depends on the sampled basis only (see the module docstring)."""
+
+    def __init__(self, mean_basis: np.ndarray, basis: np.ndarray):
+        v, t, k = basis.shape
+        self.v, self.t, self.k = v, t, k
+        self.mean = np.asarray(mean_basis, dtype=float)  # (v, T)
+        self.flat = np.ascontiguousarray(basis).reshape(v, t * k)  # (v, T k), model dtype
+        gram = self.flat.T @ self.flat  # one SYRK over the shared samples
+        self.G = gram.astype(float).reshape(t, k, t, k)
+        self.C = (self.mean.T @ self.flat.astype(float)).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
+        self.M = self.mean.T @ self.mean
+
+    def rendered(self, betas: np.ndarray) -> np.ndarray:
+        """(m, v, T) ``b = b̄ + B β`` of every row of ``betas`` (m, k): one matrix product."""
+        u = self.flat.reshape(self.v * self.t, self.k) @ betas.T.astype(self.flat.dtype)
+        return self.mean[None] + u.T.reshape(len(betas), self.v, self.t)
+
+
+class _Image:
+    """One image's state in the lockstep alternation."""
+
+    def __init__(self, y: np.ndarray, sh: _Shared, s: FitSettings, sigma, null):
+        self.y = y
+        self.usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
+        self.y0 = np.where(np.isfinite(y), y, 0.0)  # NaN samples are never inliers
+        noise = s.noise_share * float(np.median(y[self.usable])) if self.usable.any() else 1.0
+        prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2
+        self.prior = null.T @ (prec[:, None] * null)
+        self.prior_scale = np.linalg.norm(np.asarray(sigma, float))
+        self.beta = np.zeros(sh.k)
+        self.ell = np.zeros(sh.t)
+        self.inl = self.usable.copy()
+        self.P = (self.y0 @ sh.flat.astype(float)).reshape(sh.t, sh.k)  # P[i] = B_iᵀ y over V
+        self.q = self.y0 @ sh.mean  # b̄ᵀ y over V
+        self.yy = float(self.y0 @ self.y0)
+        self.rprev_sq: float | None = None
+        self.it, self.converged, self.reason, self.done = 0, False, "", False
+        self.cond_ell = self.cond_beta = np.nan
+        self.low = self.high = np.inf
+        self._excluded(sh)
+
+    def _excluded(self, sh: _Shared) -> None:
+        """Gather the samples outside the inlier set (the corrections' rows)."""
+        e = np.flatnonzero(~self.inl)
+        self.e_mean = sh.mean[e]  # (|E|, T)
+        self.e_basis = sh.flat[e].astype(float).reshape(len(e), sh.t, sh.k)
+        self.e_y = self.y0[e]
+        self.n_in = int(self.inl.sum())
+
+    def set_inliers(self, inl: np.ndarray, sh: _Shared) -> None:
+        if not np.array_equal(inl, self.inl):
+            self.inl = inl
+            self._excluded(sh)
+
+    def normal(self, sh: _Shared, beta: np.ndarray):
+        """``(N, g, yy, H)``: bᵀb, bᵀy and yᵀy over the inliers at ``beta``; H[j, i] = βᵀG_ji."""
+        h = np.tensordot(beta, sh.G, axes=(0, 1))  # (T, T, k): H[j, i, c] = Σ_a β_a G[j,a,i,c]
+        cb = sh.C @ beta  # (T, T): C[j, i]·β
+        n = sh.M + cb + cb.T + h @ beta
+        g = self.q + self.P @ beta
+        yy = self.yy
+        if len(self.e_y):
+            eb = self.e_mean + self.e_basis @ beta  # (|E|, T)
+            n = n - eb.T @ eb
+            g = g - eb.T @ self.e_y
+            yy = yy - float(self.e_y @ self.e_y)
+        return n, g, yy, h
+
+    def lighting(self, sh: _Shared) -> tuple[float, float]:
+        """Step 2 (ℓ from ``b ℓ = I``) and 3: the residual RMS over the inliers."""
+        n, g, yy, _ = self.normal(sh, self.beta)
+        w = np.linalg.eigvalsh(n)
+        self.cond_ell = float(np.sqrt(w[-1] / w[0])) if w[0] > 0 else np.inf
+        self.ell = _solve_psd(n, g)
+        sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
+        return float(np.sqrt(sq / self.n_in)), sq
+
+    def beta_step(self, sh: _Shared, null: np.ndarray) -> float:
+        """Step 4 on the current inliers at the current β and ℓ; returns ‖δβ‖ / ‖σ_b‖."""
+        n, g, yy, h = self.normal(sh, self.beta)
+        ell = self.ell
+        # the residual before this step over these inliers: the next iteration's r_prev
+        self.rprev_sq = max(yy - 2 * ell @ g + ell @ n @ ell, 0.0)
+        ata = np.tensordot(np.tensordot(ell, sh.G, axes=(0, 0)), ell, axes=(1, 0))  # (k, k)
+        s_ba = np.tensordot(sh.C + h, ell, axes=(1, 0))  # (T, k): bᵀA
+        a_y = ell @ self.P  # Aᵀy
+        if len(self.e_y):
+            ea = np.tensordot(self.e_basis, ell, axes=(1, 0))  # (|E|, k): A at E
+            eb = self.e_mean + self.e_basis @ self.beta
+            ata = ata - ea.T @ ea
+            s_ba = s_ba - eb.T @ ea
+            a_y = a_y - ea.T @ self.e_y
+        gram = ata - s_ba.T @ _solve_psd(n, s_ba)
+        a_r = a_y - s_ba.T @ ell  # Aᵀ(y − bℓ)
+        lhs = null.T @ gram @ null + self.prior
+        rhs = null.T @ a_r - self.prior @ (null.T @ self.beta)
+        self.cond_beta = float(np.linalg.cond(lhs))
+        dbeta = null @ np.linalg.solve(lhs, rhs)
+        self.beta = self.beta + dbeta
+        return float(np.linalg.norm(dbeta) / self.prior_scale)
+
+
+def _solve_psd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a⁻¹ b`` for a symmetric positive semi-definite ``a`` (least squares when singular)."""
+    try:
+        return scipy.linalg.solve(a, b, assume_a="pos")
+    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
+        return np.linalg.lstsq(a, b, rcond=None)[0]
+
+
+def estimate_beta_ell_batch(
+    samples: np.ndarray,
+    mean_basis: np.ndarray,
+    basis: np.ndarray,
+    sigma: np.ndarray,
+    *,
+    settings: FitSettings | None = None,
+    gauge: np.ndarray | None = None,
+) -> list[dict]:
+    """:func:`shbmm.fitting.solver.estimate_beta_ell` for images sharing their samples.
+
+    Parameters
+    ----------
+    samples : (m, v) ndarray
+        Each image's values at the shared sampled vertices (NaN where unusable).
+    mean_basis : (v, T) ndarray
+        ``b̄`` at those vertices.
+    basis : (v, T, k) ndarray
+        ``B`` at those vertices (float32 models stay float32 for the shared products).
+    sigma : (k,) ndarray
+        Prior SDs of β.
+    settings : FitSettings, optional
+    gauge : (k,) ndarray, optional
+        Constraint ``gauge·β = 0``.
+
+    Returns
+    -------
+    list of dict
+        One per image, with the keys of ``estimate_beta_ell``: ``beta, ell, inliers (v,),
+        rendered (v,), iterations, converged, reason, cond_ell, cond_beta, thresholds``.
+    """
+    s = settings or FitSettings()
+    ys = np.atleast_2d(np.asarray(samples, dtype=float))
+    v, t, k = basis.shape
+    if ys.shape[1] != v:
+        raise ValueError(f"samples: expected shape (m, {v}), got {ys.shape}")
+    sh = _Shared(mean_basis, basis)
+    null = _null_space(gauge, k)
+    imgs = [_Image(y, sh, s, sigma, null) for y in ys]
+    need = max(3 * t, 20)
+    for it in range(1, s.max_iter + 1):
+        active = [im for im in imgs if not im.done]
+        if not active:
+            break
+        reweight = it <= s.reweight_iter
+        bs = sh.rendered(np.stack([im.beta for im in active])) if reweight else None
+        for j, im in enumerate(active):
+            im.it = it
+            if im.n_in < need:
+                im.reason, im.done = f"only {im.n_in} usable samples (need {need})", True
+                continue
+            res, _ = im.lighting(sh)
+            if im.rprev_sq is not None:
+                change = abs(float(np.sqrt(im.rprev_sq / im.n_in)) - res)
+                if change <= s.xi_image * max(res, 1e-9):
+                    im.converged = im.done = True
+                    continue
+            if reweight:  # thresholds: cast shadows below, highlights above
+                r = im.y0 - bs[j] @ im.ell
+                sd = max(_robust_sd(r[im.inl]), 1e-6)
+                im.low, im.high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
+                lit = im.y0 >= s.shadow_ratio * (im.y0 - r)
+                inl = im.usable & (r > -im.low) & (r < im.high) & lit
+                im.set_inliers(inl, sh)
+            step = im.beta_step(sh, null)
+            if step < s.xi_beta:
+                im.converged = im.done = True
+    for im in imgs:
+        if not im.done:
+            im.reason = f"no convergence in {s.max_iter} iterations"
+    final = sh.rendered(np.stack([im.beta for im in imgs]))
+    out = []
+    for im, b in zip(imgs, final, strict=True):
+        if im.n_in > t:
+            n, g, _, _ = im.normal(sh, im.beta)
+            im.ell = _solve_psd(n, g)
+        out.append({
+            "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": b @ im.ell,
+            "iterations": im.it, "converged": im.converged and not im.reason,
+            "reason": im.reason, "cond_ell": im.cond_ell, "cond_beta": im.cond_beta,
+            "thresholds": (float(im.low), float(im.high)),
+        })  # fmt: skip
+    return out
