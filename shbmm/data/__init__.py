@@ -1,5 +1,5 @@
 """Data sets as image tables: synthetic rigs (synthetic), multi-light sums (multilight), landmark
-files (landmarks)."""
+files (landmarks), image files as linear grey levels (images)."""
 
 from shbmm._util.exports import lazy_exports
 

@@ -1,7 +1,7 @@
 """The results.json contract (schema 1) as a JSON Schema shipped with the package.
 
 The schema (draft 2020-12) is the file ``results.schema.json`` beside this module; it states every
-field of the ``results.json`` that :func:`shbmm.evaluation.experiment.run_experiment` writes, its
+field of the ``results.json`` that :func:`shbmm.evaluation.runner.run_experiment` writes, its
 type, range and unit. Validating needs the third-party ``jsonschema`` package, which shbmm does not
 depend on at run time (it is in the ``test`` extra)::
 

@@ -1,12 +1,15 @@
-"""Fitting one image (paper Sec. 3-4.1): pose and shape from landmarks (pose), the beta/ell
-estimation (fit), de- and re-lighting (lighting, Eq. 9-14), cast shadows (shadows)."""
+"""Fitting images (paper Sec. 3-4.1): pose and shape from landmarks (pose), the sampled vertices
+(sampling), the beta/ell alternation of one image (solver) and of a batch sharing its samples
+(batch), the settings (settings), the fit of an image (fit), de- and re-lighting (lighting,
+Eq. 9-14) and cast shadows (shadows)."""
 
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
-        "fit": ["Fit", "fit_image", "lighting_error"],
+        "batch": ["estimate_beta_ell_batch"],
+        "fit": ["Fit", "fit_image", "fit_images", "lighting_error"],
         "lighting": [
             "Frame",
             "cast_error",

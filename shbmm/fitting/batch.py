@@ -46,21 +46,33 @@ class _Shared:
         self.v, self.t, self.k = v, t, k
         self.mean = np.asarray(mean_basis, dtype=float)  # (v, T)
         self.flat = np.ascontiguousarray(basis).reshape(v, t * k)  # (v, T k), model dtype
-        gram = self.flat.T @ self.flat  # one SYRK over the shared samples
-        self.G = gram.astype(float).reshape(t, k, t, k)
-        self.C = (self.mean.T @ self.flat.astype(float)).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
+        gram = (self.flat.T @ self.flat).astype(float)  # one SYRK over the shared samples
+        self.G = gram.reshape(t, k, t, k)  # G[i, a, j, b] = (B_iᵀ B_j)[a, b]
+        # the same numbers laid out for the two contractions each iteration takes
+        self.G_by_beta = np.ascontiguousarray(self.G.transpose(1, 0, 2, 3)).reshape(k, -1)
+        self.G_by_ell = gram.reshape(t, -1)  # (T, k T k)
+        self.flat64 = self.flat.astype(float)  # once per batch: the image-dependent products
+        self.C = (self.mean.T @ self.flat64).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
         self.M = self.mean.T @ self.mean
 
-    def rendered(self, betas: np.ndarray) -> np.ndarray:
-        """(m, v, T) ``b = b̄ + B β`` of every row of ``betas`` (m, k): one matrix product."""
-        u = self.flat.reshape(self.v * self.t, self.k) @ betas.T.astype(self.flat.dtype)
-        return self.mean[None] + u.T.reshape(len(betas), self.v, self.t)
+    def projections(self, ys: np.ndarray) -> np.ndarray:
+        """(m, T, k) ``P[:, i] = B_iᵀ y`` of every image (NaN samples as 0): one product."""
+        y0 = np.where(np.isfinite(ys), ys, 0.0)
+        return (y0 @ self.flat64).reshape(len(ys), self.t, self.k)
+
+    def shading(self, ells: np.ndarray, betas: np.ndarray) -> np.ndarray:
+        """(m, v) ``(b̄ + B β) ℓ`` at every sample for rows of ``ells`` (m, T), ``betas`` (m, k).
+
+        One matrix product over the basis for all images: ``(B β) ℓ = B vec(ℓ ⊗ β)``.
+        """
+        w = (ells[:, :, None] * betas[:, None, :]).reshape(len(ells), -1)  # (m, T k)
+        return ells @ self.mean.T + (w.astype(self.flat.dtype) @ self.flat.T).astype(float)
 
 
 class _Image:
     """One image's state in the lockstep alternation."""
 
-    def __init__(self, y: np.ndarray, sh: _Shared, s: FitSettings, sigma, null):
+    def __init__(self, y: np.ndarray, proj: np.ndarray, sh: _Shared, s: FitSettings, sigma, null):
         self.y = y
         self.usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
         self.y0 = np.where(np.isfinite(y), y, 0.0)  # NaN samples are never inliers
@@ -71,12 +83,15 @@ class _Image:
         self.beta = np.zeros(sh.k)
         self.ell = np.zeros(sh.t)
         self.inl = self.usable.copy()
-        self.P = (self.y0 @ sh.flat.astype(float)).reshape(sh.t, sh.k)  # P[i] = B_iᵀ y over V
+        self.P = proj  # (T, k): P[i] = B_iᵀ y over V
         self.q = self.y0 @ sh.mean  # b̄ᵀ y over V
         self.yy = float(self.y0 @ self.y0)
         self.rprev_sq: float | None = None
         self.it, self.converged, self.reason, self.done = 0, False, "", False
-        self.cond_ell = self.cond_beta = np.nan
+        self.cond_ell = np.nan
+        self.lhs: np.ndarray | None = None  # the last β step's normal matrix (its cond is kept)
+        self._at: np.ndarray | None = None  # the β the products over V were taken at
+        self._over_v: tuple = ()
         self.low = self.high = np.inf
         self._excluded(sh)
 
@@ -84,7 +99,7 @@ class _Image:
         """Gather the samples outside the inlier set (the corrections' rows)."""
         e = np.flatnonzero(~self.inl)
         self.e_mean = sh.mean[e]  # (|E|, T)
-        self.e_basis = sh.flat[e].astype(float).reshape(len(e), sh.t, sh.k)
+        self.e_basis = sh.flat[e].reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
 
@@ -93,15 +108,25 @@ class _Image:
             self.inl = inl
             self._excluded(sh)
 
+    def at_beta(self, sh: _Shared, gb: np.ndarray) -> None:
+        """The products over V at the current β, given ``gb = β · G`` (see ``_Shared``)."""
+        beta = self.beta
+        h = gb.reshape(sh.t, sh.t, sh.k)  # H[j, i, c] = Σ_a β_a G[j, a, i, c]
+        cb = sh.C @ beta  # (T, T): C[j, i]·β
+        self._over_v = (sh.M + cb + cb.T + h @ beta, self.q + self.P @ beta, h)
+        self._at = beta
+
     def normal(self, sh: _Shared, beta: np.ndarray):
         """``(N, g, yy, H)``: bᵀb, bᵀy and yᵀy over the inliers at ``beta``; H[j, i] = βᵀG_ji."""
-        h = np.tensordot(beta, sh.G, axes=(0, 1))  # (T, T, k): H[j, i, c] = Σ_a β_a G[j,a,i,c]
-        cb = sh.C @ beta  # (T, T): C[j, i]·β
-        n = sh.M + cb + cb.T + h @ beta
-        g = self.q + self.P @ beta
+        if self._at is not beta:  # the products over V depend on β only: once per iteration
+            h = (beta @ sh.G_by_beta).reshape(sh.t, sh.t, sh.k)
+            cb = sh.C @ beta
+            self._over_v = (sh.M + cb + cb.T + h @ beta, self.q + self.P @ beta, h)
+            self._at = beta
+        n, g, h = self._over_v
         yy = self.yy
         if len(self.e_y):
-            eb = self.e_mean + self.e_basis @ beta  # (|E|, T)
+            eb = self.e_mean + (self.e_basis @ beta.astype(self.e_basis.dtype))  # (|E|, T)
             n = n - eb.T @ eb
             g = g - eb.T @ self.e_y
             yy = yy - float(self.e_y @ self.e_y)
@@ -116,18 +141,19 @@ class _Image:
         sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
         return float(np.sqrt(sq / self.n_in)), sq
 
-    def beta_step(self, sh: _Shared, null: np.ndarray) -> float:
-        """Step 4 on the current inliers at the current β and ℓ; returns ‖δβ‖ / ‖σ_b‖."""
+    def beta_step(self, sh: _Shared, null: np.ndarray, gl: np.ndarray) -> float:
+        """Step 4 on the current inliers at the current β and ℓ, given ``gl = ℓ · G``;
+        returns ‖δβ‖ / ‖σ_b‖."""
         n, g, yy, h = self.normal(sh, self.beta)
         ell = self.ell
         # the residual before this step over these inliers: the next iteration's r_prev
         self.rprev_sq = max(yy - 2 * ell @ g + ell @ n @ ell, 0.0)
-        ata = np.tensordot(np.tensordot(ell, sh.G, axes=(0, 0)), ell, axes=(1, 0))  # (k, k)
+        ata = np.tensordot(gl.reshape(sh.k, sh.t, sh.k), ell, axes=(1, 0))  # Σ ℓ_i ℓ_j G_ij
         s_ba = np.tensordot(sh.C + h, ell, axes=(1, 0))  # (T, k): bᵀA
         a_y = ell @ self.P  # Aᵀy
         if len(self.e_y):
-            ea = np.tensordot(self.e_basis, ell, axes=(1, 0))  # (|E|, k): A at E
-            eb = self.e_mean + self.e_basis @ self.beta
+            ea = (ell.astype(self.e_basis.dtype) @ self.e_basis).astype(float)  # (|E|, k): A at E
+            eb = self.e_mean + (self.e_basis @ self.beta.astype(self.e_basis.dtype))
             ata = ata - ea.T @ ea
             s_ba = s_ba - eb.T @ ea
             a_y = a_y - ea.T @ self.e_y
@@ -135,7 +161,7 @@ class _Image:
         a_r = a_y - s_ba.T @ ell  # Aᵀ(y − bℓ)
         lhs = null.T @ gram @ null + self.prior
         rhs = null.T @ a_r - self.prior @ (null.T @ self.beta)
-        self.cond_beta = float(np.linalg.cond(lhs))
+        self.lhs = lhs
         dbeta = null @ np.linalg.solve(lhs, rhs)
         self.beta = self.beta + dbeta
         return float(np.linalg.norm(dbeta) / self.prior_scale)
@@ -187,48 +213,62 @@ def estimate_beta_ell_batch(
         raise ValueError(f"samples: expected shape (m, {v}), got {ys.shape}")
     sh = _Shared(mean_basis, basis)
     null = _null_space(gauge, k)
-    imgs = [_Image(y, sh, s, sigma, null) for y in ys]
+    proj = sh.projections(ys)
+    imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, proj, strict=True)]
     need = max(3 * t, 20)
     for it in range(1, s.max_iter + 1):
-        active = [im for im in imgs if not im.done]
+        active = [x for x in imgs if not x.done]
         if not active:
             break
-        reweight = it <= s.reweight_iter
-        bs = sh.rendered(np.stack([im.beta for im in active])) if reweight else None
-        for j, im in enumerate(active):
+        gbs = np.stack([x.beta for x in active]) @ sh.G_by_beta  # one pass over G for all
+        for im, gb in zip(active, gbs, strict=True):
+            im.at_beta(sh, gb)
+        stepping = []  # images that take a β step this iteration
+        for im in active:
             im.it = it
             if im.n_in < need:
                 im.reason, im.done = f"only {im.n_in} usable samples (need {need})", True
                 continue
-            res, _ = im.lighting(sh)
+            res, _ = im.lighting(sh)  # steps 2 and 3
             if im.rprev_sq is not None:
                 change = abs(float(np.sqrt(im.rprev_sq / im.n_in)) - res)
                 if change <= s.xi_image * max(res, 1e-9):
                     im.converged = im.done = True
                     continue
-            if reweight:  # thresholds: cast shadows below, highlights above
-                r = im.y0 - bs[j] @ im.ell
-                sd = max(_robust_sd(r[im.inl]), 1e-6)
-                im.low, im.high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
-                lit = im.y0 >= s.shadow_ratio * (im.y0 - r)
-                inl = im.usable & (r > -im.low) & (r < im.high) & lit
-                im.set_inliers(inl, sh)
-            step = im.beta_step(sh, null)
-            if step < s.xi_beta:
+            stepping.append(im)
+        if not stepping:
+            break
+        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
+            shading = sh.shading(np.stack([im.ell for im in stepping]),
+                                 np.stack([im.beta for im in stepping]))  # fmt: skip
+            for im, b in zip(stepping, shading, strict=True):
+                _reweight(im, im.y0 - b, s, sh)
+        gls = np.stack([im.ell for im in stepping]) @ sh.G_by_ell  # one pass over G for all
+        for im, gl in zip(stepping, gls, strict=True):  # step 4
+            if im.beta_step(sh, null, gl) < s.xi_beta:
                 im.converged = im.done = True
+    out = []
     for im in imgs:
         if not im.done:
             im.reason = f"no convergence in {s.max_iter} iterations"
-    final = sh.rendered(np.stack([im.beta for im in imgs]))
-    out = []
-    for im, b in zip(imgs, final, strict=True):
         if im.n_in > t:
             n, g, _, _ = im.normal(sh, im.beta)
             im.ell = _solve_psd(n, g)
+    final = sh.shading(np.stack([im.ell for im in imgs]), np.stack([im.beta for im in imgs]))
+    for im, rendered in zip(imgs, final, strict=True):
         out.append({
-            "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": b @ im.ell,
+            "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": rendered,
             "iterations": im.it, "converged": im.converged and not im.reason,
-            "reason": im.reason, "cond_ell": im.cond_ell, "cond_beta": im.cond_beta,
+            "reason": im.reason, "cond_ell": im.cond_ell,
+            "cond_beta": float(np.linalg.cond(im.lhs)) if im.lhs is not None else np.nan,
             "thresholds": (float(im.low), float(im.high)),
         })  # fmt: skip
     return out
+
+
+def _reweight(im: _Image, r: np.ndarray, s: FitSettings, sh: _Shared) -> None:
+    """The shadow/highlight thresholds from the residuals ``r`` (v,) over the inliers."""
+    sd = max(_robust_sd(r[im.inl]), 1e-6)
+    im.low, im.high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
+    lit = im.y0 >= s.shadow_ratio * (im.y0 - r)
+    im.set_inliers(im.usable & (r > -im.low) & (r < im.high) & lit, sh)

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shbmm.fitting.batch import estimate_beta_ell_batch
 from shbmm.fitting.pose import PoseShape
 from shbmm.fitting.sampling import (
     Sampling,
@@ -53,6 +54,7 @@ from shbmm.model import SHBMM
 __all__ = [
     "Fit",
     "fit_image",
+    "fit_images",
     "lighting_error",
 ]
 
@@ -217,23 +219,6 @@ def _image_problem(img: np.ndarray, s: FitSettings) -> str:
     return ""
 
 
-def _solve(values: np.ndarray, idx: np.ndarray, model: SHBMM, s: FitSettings, kb: int) -> dict:
-    """Stage 3 on the sampled vertices ``idx`` with image ``values`` (see
-    :func:`shbmm.fitting.solver.estimate_beta_ell`), in the model frame."""
-    t = sh.n_terms(s.order)
-    b3 = model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
-    mean_v = model.mean_shb[idx, :t].astype(float)
-    basis_v = np.ascontiguousarray(b3[idx, :t, :kb])  # float32 models stay float32: half the bytes
-    return estimate_beta_ell(
-        values,
-        mean_v,
-        basis_v,
-        model.shb_sigma[:kb],
-        settings=s,
-        gauge=gauge_vector(model, kb) if s.gauge else None,
-    )
-
-
 def fit_image(
     image: np.ndarray,
     landmarks: np.ndarray,
@@ -267,12 +252,7 @@ def fit_image(
         Never raises on dark, saturated or flat images or bad landmark sets: ``converged`` is
         False and ``reason`` says why. Raises ValueError for settings the model cannot meet.
     """
-    s = settings or FitSettings()
-    if s.order > model.order:
-        raise ValueError(f"settings.order: the model has SH order {model.order}, got {s.order}")
-    kb_max = model.shb_basis.shape[1]
-    if s.n_beta is not None and not 1 <= s.n_beta <= kb_max:
-        raise ValueError(f"settings.n_beta: expected 1 to {kb_max}, got {s.n_beta}")
+    s = _checked_settings(settings, model)
     timings: dict[str, float] = {}
     img = np.asarray(image, dtype=float)
     problem = _image_problem(img, s)
@@ -292,10 +272,38 @@ def fit_image(
     vis = sampling.visible & np.isfinite(vals)
     timings["sample"] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    kb = kb_max if s.n_beta is None else s.n_beta
     idx = np.flatnonzero(vis)
-    est = _solve(vals[idx], idx, model, s, kb)
+    est = estimate_beta_ell(vals[idx], **_model_terms(model, idx, s), settings=s)
     timings["solve"] = time.perf_counter() - t0
+    return _assemble(pose, vis, vals, idx, est, model, s, timings)
+
+
+def _checked_settings(settings: FitSettings | None, model: SHBMM) -> FitSettings:
+    s = settings or FitSettings()
+    if s.order > model.order:
+        raise ValueError(f"settings.order: the model has SH order {model.order}, got {s.order}")
+    kb_max = model.shb_basis.shape[1]
+    if s.n_beta is not None and not 1 <= s.n_beta <= kb_max:
+        raise ValueError(f"settings.n_beta: expected 1 to {kb_max}, got {s.n_beta}")
+    return s
+
+
+def _model_terms(model: SHBMM, idx: np.ndarray, s: FitSettings) -> dict:
+    """The solver's model arguments at the sampled vertices ``idx``: ``mean_basis, basis,
+    sigma, gauge`` (float32 models stay float32: half the bytes)."""
+    t = sh.n_terms(s.order)
+    kb = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta
+    b3 = model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
+    return {
+        "mean_basis": model.mean_shb[idx, :t].astype(float),
+        "basis": np.ascontiguousarray(b3[idx, :t, :kb]),
+        "sigma": model.shb_sigma[:kb],
+        "gauge": gauge_vector(model, kb) if s.gauge else None,
+    }
+
+
+def _assemble(pose, vis, vals, idx, est: dict, model: SHBMM, s: FitSettings, timings) -> Fit:
+    """A :class:`Fit` from the solver's result ``est`` on the samples ``vals[idx]``."""
     n = model.n_vertices
     samples = np.full(n, np.nan)
     samples[idx] = vals[idx]
@@ -333,3 +341,68 @@ def fit_image(
         settings=s,
         pose=pose,
     )
+
+
+def fit_images(
+    images,
+    landmarks: np.ndarray,
+    model: SHBMM,
+    *,
+    settings: FitSettings | None = None,
+    sampling: Sampling | None = None,
+) -> list[Fit]:
+    """Fit many images of one face in one pose (its lightings) together.
+
+    The images share the landmarks, so the pose, the sampled vertices and what depends on the
+    sampled basis alone are computed once (:func:`shbmm.fitting.batch.estimate_beta_ell_batch`).
+    Each result equals :func:`fit_image`'s to rounding (``tests/test_batch.py``).
+
+    Parameters
+    ----------
+    images : sequence of (H, W) array_like
+        Linear intensities on the 0-255 scale, all of one size.
+    landmarks : (L, 2) array_like
+        As for :func:`fit_image`, shared by every image.
+    model : SHBMM
+    settings : FitSettings, optional
+    sampling : Sampling, optional
+        From :func:`prepare_sampling` for these landmarks, model, settings and size.
+
+    Returns
+    -------
+    list of Fit
+        One per image, in order; ``timings`` share the batch's pose, sampling and solve time
+        equally among its images.
+    """
+    s = _checked_settings(settings, model)
+    imgs = [np.asarray(im, dtype=float) for im in images]
+    if not imgs:
+        return []
+    if len({im.shape for im in imgs}) > 1:
+        raise ValueError(f"images: expected one size, got {sorted({im.shape for im in imgs})}")
+    problems = [_image_problem(im, s) for im in imgs]
+    fits: list[Fit | None] = [_failed(p, model, s, None, {}) if p else None for p in problems]
+    todo = [i for i, p in enumerate(problems) if not p]
+    if not todo:
+        return fits
+    shared = {"pose": 0.0, "sample": 0.0}  # the batch's shared stages, split over its images
+    if sampling is None:
+        sampling = prepare_sampling(landmarks, model, imgs[todo[0]].shape, settings=s)
+        shared |= {k: v / len(todo) for k, v in sampling.seconds.items()}
+    else:
+        check_sampling(sampling, imgs[todo[0]].shape, s)
+    pose = sampling.pose
+    if pose_failed(pose):
+        return [f or _failed(f"pose: {pose.reason}", model, s, pose, shared) for f in fits]
+    t0 = time.perf_counter()
+    vals = np.stack([bilinear_sample(imgs[i], sampling.screen[:, :2]) for i in todo])
+    vis = sampling.visible & np.isfinite(vals).all(0)  # finite images: the same for every one
+    idx = np.flatnonzero(vis)
+    t_sample = (time.perf_counter() - t0) / len(todo)
+    t0 = time.perf_counter()
+    ests = estimate_beta_ell_batch(vals[:, idx], **_model_terms(model, idx, s), settings=s)
+    t_solve = (time.perf_counter() - t0) / len(todo)
+    for i, v, est in zip(todo, vals, ests, strict=True):
+        times = shared | {"sample": shared["sample"] + t_sample, "solve": t_solve}
+        fits[i] = _assemble(pose, vis, v, idx, est, model, s, times)
+    return fits

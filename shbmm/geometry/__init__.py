@@ -1,6 +1,6 @@
-"""Geometry: the real SH basis and its conventions (sh), the scaled-orthographic camera and
-rotations (camera), the face mesh and its landmark vertices (mesh), the z-buffer rasteriser and
-ray occlusion (raster)."""
+"""Geometry: the real SH basis and its conventions (sh), lighting in other tools' SH conventions
+(sh_convert), the scaled-orthographic camera and rotations (camera), the face mesh and its
+landmark vertices (mesh), the z-buffer rasteriser (raster) and exact ray occlusion (occlusion)."""
 
 from shbmm._util.exports import lazy_exports
 

@@ -1,0 +1,99 @@
+"""The batched β/ℓ solve (shbmm.fitting.batch) and fit_images: the same answers as the one-image
+solver, to rounding, on exact models and on rendered lightings of one face."""
+
+import numpy as np
+import pytest
+
+from shbmm.data.synthetic import render_subject
+from shbmm.fitting.batch import estimate_beta_ell_batch
+from shbmm.fitting.fit import fit_image, fit_images
+from shbmm.fitting.settings import FitSettings
+from shbmm.fitting.solver import estimate_beta_ell
+
+EXACT = FitSettings(prior_weight=0.0, dark_level=-1e9, floor=1e9, max_iter=60)
+
+
+def _bilinear(rng, v=400, t=9, k=6, m=3):
+    mean = rng.uniform(0.2, 1.0, (v, t))
+    basis = 0.05 * rng.standard_normal((v, t, k))
+    beta = rng.standard_normal((m, k))
+    ell = rng.uniform(20, 60, (m, t))
+    y = np.einsum("vt,mt->mv", mean, ell) + np.einsum("vtk,mk,mt->mv", basis, beta, ell)
+    return y, mean, basis, beta, ell
+
+
+def test_batch_recovers_exact_bilinear_models():
+    y, mean, basis, beta, ell = _bilinear(np.random.default_rng(0))
+    ests = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT)
+    for est, b, l_ in zip(ests, beta, ell, strict=True):
+        assert est["converged"]
+        np.testing.assert_allclose(est["beta"], b, atol=1e-4)
+        np.testing.assert_allclose(est["ell"], l_, rtol=1e-5)
+
+
+def test_batch_equals_the_one_image_solver_with_outliers_and_the_gauge():
+    rng = np.random.default_rng(1)
+    y, mean, basis, _, _ = _bilinear(rng, v=600, k=8, m=4)
+    y = y + rng.normal(0, 0.5, y.shape)
+    y[:, :40] *= 0.3  # a cast shadow: the thresholds must take these out
+    y[1, 50:60] = np.nan  # unusable samples of one image
+    y[2, 60:70] = 300.0  # saturated
+    gauge = rng.standard_normal(8)
+    sigma = rng.uniform(0.5, 2.0, 8)
+    s = FitSettings()
+    ests = estimate_beta_ell_batch(y, mean, basis, sigma, settings=s, gauge=gauge)
+    for yi, est in zip(y, ests, strict=True):
+        ref = estimate_beta_ell(yi, mean, basis, sigma, settings=s, gauge=gauge)
+        assert est["iterations"] == ref["iterations"] and est["converged"] == ref["converged"]
+        np.testing.assert_array_equal(est["inliers"], ref["inliers"])
+        np.testing.assert_allclose(est["beta"], ref["beta"], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(est["ell"], ref["ell"], rtol=1e-8)
+        np.testing.assert_allclose(est["rendered"], ref["rendered"], rtol=1e-7)
+        assert est["cond_beta"] == pytest.approx(ref["cond_beta"], rel=1e-6)
+        assert abs(float(gauge @ est["beta"])) < 1e-9
+
+
+def test_batch_reports_images_it_cannot_fit():
+    y, mean, basis, _, _ = _bilinear(np.random.default_rng(2), m=2)
+    y[1, :] = 0.0  # all dark
+    ests = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=FitSettings())
+    assert not ests[1]["converged"] and ests[1]["reason"].startswith("only 0 usable samples")
+    with pytest.raises(ValueError, match=r"samples: expected shape \(m, 400\)"):
+        estimate_beta_ell_batch(y[:, :10], mean, basis, np.ones(6))
+
+
+@pytest.fixture(scope="module")
+def lightings(pie):
+    names = ["f02", "f04", "f08", "f11", "f13", "f16", "f20", "f01"]  # grazing to frontal, ambient
+    renders = render_subject(5, pie, "side", names)
+    return [r.image for r in renders], renders[0].landmarks
+
+
+def test_fit_images_equals_fit_image_on_rendered_lightings(default_model, lightings):
+    images, lm = lightings
+    batch = fit_images(images, lm, default_model)
+    worst = {"beta": 0.0, "ell": 0.0, "rendered": 0.0}
+    for img, fb in zip(images, batch, strict=True):
+        fa = fit_image(img, lm, default_model)
+        assert fb.converged == fa.converged and fb.iterations == fa.iterations
+        np.testing.assert_array_equal(fb.inliers, fa.inliers)
+        worst["beta"] = max(worst["beta"], np.abs(fb.beta - fa.beta).max() / np.abs(fa.beta).max())
+        worst["ell"] = max(worst["ell"], np.abs(fb.ell - fa.ell).max() / np.abs(fa.ell).max())
+        worst["rendered"] = max(worst["rendered"], np.nanmax(np.abs(fb.rendered - fa.rendered)))
+    # float32 basis products in both: agreement far below a grey level and the fits' own error
+    assert worst["beta"] < 1e-4 and worst["ell"] < 1e-4 and worst["rendered"] < 1e-2, worst
+
+
+def test_fit_images_keeps_bad_images_apart(default_model, lightings):
+    images, lm = lightings
+    mixed = [images[0], np.zeros_like(images[0]), images[2]]
+    fits = fit_images(mixed, lm, default_model)
+    assert fits[0].converged and fits[2].converged
+    assert not fits[1].converged and "too dark" in fits[1].reason
+    alone = fit_images([images[2]], lm, default_model)[0]  # float32 products: rounding only
+    np.testing.assert_allclose(fits[2].beta, alone.beta, rtol=1e-4, atol=1e-8)
+    lost = fit_images(images[:2], np.full_like(lm, np.nan), default_model)
+    assert all(not f.converged and f.reason.startswith("pose:") for f in lost)
+    with pytest.raises(ValueError, match="images: expected one size"):
+        fit_images([images[0], images[0][:64]], lm, default_model)
+    assert fit_images([], lm, default_model) == []
