@@ -126,3 +126,17 @@ def test_specular_highlights_stay_out_of_the_solve(pie, default_model):
     # the highlights barely move the lighting (as irradiance on the face)
     assert lighting_error(f.ell, f0.ell, normals=normals)[0] < 0.03
     assert (r.image > r0.image + 10).sum() > 30  # there were highlights to ignore
+
+
+def test_vertex_terms_of_a_batch_equal_one_by_one(fits8, default_model):
+    from shbmm.fitting.lighting import vertex_terms_batch
+
+    fits = list(fits8.values())
+    batch = vertex_terms_batch(fits, default_model)
+    for f, t in zip(fits, batch, strict=True):
+        one = vertex_terms(f, default_model)
+        for k in ("basis", "albedo", "shading"):
+            np.testing.assert_allclose(t[k], one[k], rtol=1e-5, atol=1e-4, err_msg=k)
+        a, b = delight(f, default_model), delight(f, default_model, terms=t)
+        assert np.nanmax(np.abs(a - b)) < 1e-5  # reflectance in [0, 1]: rounding only
+    assert vertex_terms_batch([], default_model) == []

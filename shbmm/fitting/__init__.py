@@ -18,6 +18,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "frontal_frame",
             "relight",
             "vertex_terms",
+            "vertex_terms_batch",
         ],
         "pose": ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"],
         "sampling": [

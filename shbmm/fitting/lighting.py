@@ -45,6 +45,7 @@ __all__ = [
     "frontal_frame",
     "relight",
     "vertex_terms",
+    "vertex_terms_batch",
 ]
 
 #: Below this share of the model's median shading a ratio is unreliable and fades out.
@@ -59,8 +60,27 @@ def vertex_terms(fit: Fit, model: SHBMM) -> dict[str, np.ndarray]:
         model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)[:, :t, :k]
         @ fit.beta.astype(model.shb_basis.dtype)
     )
-    return {"basis": b.astype(float), "albedo": np.sqrt(4 * np.pi) * b[:, 0].astype(float),
-            "shading": b.astype(float) @ fit.ell_model}  # fmt: skip
+    return _terms(b, fit.ell_model)
+
+
+def vertex_terms_batch(fits: list[Fit], model: SHBMM) -> list[dict[str, np.ndarray]]:
+    """:func:`vertex_terms` of fits with the same SH order and β size, from one matrix product
+    over the model's basis (instead of one pass over it per fit); equal to rounding."""
+    if not fits:
+        return []
+    t, k = len(fits[0].ell_model), len(fits[0].beta)
+    if any((len(f.ell_model), len(f.beta)) != (t, k) for f in fits):
+        raise ValueError("fits: expected one SH order and one number of β components")
+    n, mt = model.n_vertices, model.n_terms
+    flat = model.shb_basis.reshape(n, mt, -1)[:, :t, :k].reshape(n * t, k)
+    betas = np.stack([f.beta for f in fits]).astype(model.shb_basis.dtype)  # (m, k)
+    u = (flat @ betas.T).T.reshape(len(fits), n, t)
+    return [_terms(model.mean_shb[:, :t] + ui, f.ell_model) for ui, f in zip(u, fits, strict=True)]
+
+
+def _terms(b: np.ndarray, ell_model: np.ndarray) -> dict[str, np.ndarray]:
+    b = b.astype(float)
+    return {"basis": b, "albedo": np.sqrt(4 * np.pi) * b[:, 0], "shading": b @ ell_model}
 
 
 def cast_error(error: np.ndarray, fit: Fit, shading: np.ndarray) -> np.ndarray:
@@ -146,6 +166,7 @@ def delight(
     image: np.ndarray | None = None,
     frame: Frame | None = None,
     cast_mask: np.ndarray | None = None,
+    terms: dict | None = None,
 ) -> np.ndarray:
     """De-lit face: Eq. 13 (``cast_shadows=True``) or Eq. 9.
 
@@ -164,6 +185,9 @@ def delight(
         With ``image`` (input frame) and ``cast_shadows``: the cast shadows to remove, e.g.
         ``shbmm.fitting.shadows.cast_shadow_mask(...).mask``; ``E_cast = E`` there and 0 elsewhere,
         instead of the threshold test of :func:`cast_error`.
+    terms : dict, optional
+        :func:`vertex_terms` of this fit, if already computed (e.g. by
+        :func:`vertex_terms_batch` for many fits).
 
     Returns
     -------
@@ -174,7 +198,7 @@ def delight(
         reflectances in [0, 1] up to the model's gauge (the mean face's mean albedo); multiply by
         255 for an 8-bit picture.
     """
-    terms = vertex_terms(fit, model)
+    terms = vertex_terms(fit, model) if terms is None else terms
     dark = DARK_SHARE * float(np.nanmedian(terms["shading"][fit.visible]))
     if image is not None and frame is None:
         fr = frame_of_fit(fit, model, np.shape(image))
