@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
@@ -48,14 +49,24 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    from shbmm.evaluation.gate import check_results, make_baseline
+    """Exit status as :data:`shbmm.evaluation.gate.EXIT`: 0 pass, 1 regression, 3 to 6 a file
+    refused (one line on stderr naming the file and key); argparse's usage errors are 2."""
+    from shbmm.evaluation.gate import GateError, check_results, make_baseline
     from shbmm.evaluation.report import markdown_table
 
-    if args.update:
-        path = make_baseline(args.results, args.baseline)
-        print(f"wrote baseline {path}")
-        return 0
-    ok, table = check_results(args.results, args.baseline, alpha=args.alpha)
+    try:
+        if args.update:
+            print(f"wrote baseline {make_baseline(args.results, args.baseline)}")
+            return 0
+        ok, table = check_results(args.results, args.baseline, alpha=args.alpha)
+    except GateError as exc:
+        print(f"shbmm check: error: {exc}", file=sys.stderr)
+        return exc.status
     print(markdown_table(table, index=False))
-    print("OK: no cell below its baseline" if ok else "FAIL: some cells fell below the baseline")
+    bad = int((~table["status"].isin(["ok", "new"])).sum())
+    gated = int((table["status"] != "new").sum())
+    if ok:
+        print(f"OK: none of {gated} baseline cells fell below the baseline")
+    else:
+        print(f"FAIL: {bad} of {gated} baseline cells fell below the baseline or are missing")
     return 0 if ok else 1

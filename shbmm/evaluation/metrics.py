@@ -29,7 +29,12 @@ Confidence interval
     multinomial count vector per replicate; every probe of a drawn subject comes along), take the
     pooled accuracy of the replicate, and report the percentile interval at ``level``.
     Deterministic for a given ``seed``. Probes of one subject are correlated (same face), so this
-    is wider and more honest than a probe-level bootstrap.
+    is wider and more honest than a probe-level bootstrap. It collapses to [1, 1] when every
+    probe is right (every replicate is 1), which is why the gate uses `clustered_ci`: Wilson's
+    score interval [5]_ (or Clopper–Pearson's [6]_) on the effective number of probes
+    ``n_eff = n / deff``, where the design effect ``deff = v / (p(1 - p) / n)`` [7]_ compares the
+    variance v of the pooled accuracy p estimated from the spread of the per-subject accuracies
+    with the binomial one; ``deff = 1`` when that spread is 0 (or p is 0 or 1) [8]_.
 Paired test
     `mcnemar` compares two recognizers on the same probes [3]_: b = A right and B wrong, c = A wrong
     and B right; exact two-sided binomial test (b ~ Bin(b + c, 1/2)) when b + c < 25, else the
@@ -42,7 +47,7 @@ Errors
 Functions
 ---------
 `validate`, `subject_distances`, `true_rank`, `rank1`, `cmc`, `evaluate` (rank1 + CMC by name),
-`accuracy_table`, `count_table`, `bootstrap_ci`, `mcnemar`.
+`accuracy_table`, `count_table`, `bootstrap_ci`, `clustered_ci`, `mcnemar`.
 
 References
 ----------
@@ -54,6 +59,13 @@ References
    or percentages," Psychometrika 12(2), 153–157, 1947. doi:10.1007/BF02295996
 .. [4] A. L. Edwards, "Note on the 'correction for continuity' in testing the significance of the
    difference between correlated proportions," Psychometrika 13(3), 185–187, 1948.
+.. [5] E. B. Wilson, "Probable inference, the law of succession, and statistical inference,"
+   JASA 22(158), 209–212, 1927. doi:10.1080/01621459.1927.10502953
+.. [6] C. J. Clopper and E. S. Pearson, "The use of confidence or fiducial limits illustrated in
+   the case of the binomial," Biometrika 26(4), 404–413, 1934. doi:10.1093/biomet/26.4.404
+.. [7] L. Kish, *Survey Sampling*, Wiley, 1965, Sec. 8.2 (design effect).
+.. [8] E. L. Korn and B. I. Graubard, "Confidence intervals for proportions with small expected
+   number of positive counts estimated from survey data," Survey Methodology 24(2), 193–201, 1998.
 """
 
 from __future__ import annotations
@@ -64,11 +76,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from shbmm._util.validation import check_float, check_int, fail
+from shbmm._util.validation import check_choice, check_float, check_int, fail
 
 __all__ = [
-    "accuracy_table", "bootstrap_ci", "cmc", "count_table", "evaluate", "mcnemar", "rank1",
-    "subject_distances", "true_rank", "validate"
+    "accuracy_table", "bootstrap_ci", "clustered_ci", "cmc", "count_table", "evaluate", "mcnemar",
+    "rank1", "subject_distances", "true_rank", "validate"
 ]  # fmt: skip
 
 
@@ -354,6 +366,53 @@ def bootstrap_ci(
         acc[start : start + m.shape[0]] = (m @ k) / (m @ n)
     lo, hi = np.quantile(acc, [(1 - level) / 2, (1 + level) / 2])
     return float(lo), float(hi)
+
+
+def clustered_ci(correct, subject, *, level: float = 0.95, method: str = "wilson"):
+    """Binomial interval of pooled accuracy on the effective number of probes (subject clusters).
+
+    Parameters
+    ----------
+    correct : (p,) array_like of bool (or 0/1)
+        Per-probe correctness of one table cell, p >= 1.
+    subject : (p,) array_like
+        Each probe's true subject: the cluster.
+    level : float, default 0.95
+        Coverage, in (0, 1).
+    method : {"wilson", "clopper-pearson"}
+        Wilson's score interval, or Clopper–Pearson's (beta quantiles at ``k_eff = p n_eff``).
+
+    Returns
+    -------
+    lo, hi : float
+        The interval; never [1, 1] or [0, 0] (for 28 of 28 right, Wilson gives [0.879, 1]).
+    n_eff : float
+        ``n / deff`` in (0, n]: the pooled accuracy p of n probes over S subjects (subject j: k_j
+        right of n_j) has the variance ``v = S / (S - 1) * sum_j (k_j - p n_j)**2 / n**2``;
+        ``deff = max(1, v / (p (1 - p) / n))``, and 1 when S < 2 or p is 0 or 1.
+    """
+    x = _as_bool(correct, "correct").astype(np.float64)
+    if x.ndim != 1 or x.size == 0:
+        fail(None, "correct", f"expected a non-empty 1-D array, got shape {x.shape}")
+    if np.any((codes := pd.factorize(_labels(subject, "subject", x.size))[0]) < 0):
+        fail(None, "subject", "has missing values")
+    level = check_float(None, "level", level, low=0, high=1, low_open=True, high_open=True)
+    method = check_choice(None, "method", method, ("wilson", "clopper-pearson"))
+    k, n_j = np.bincount(codes, weights=x), np.bincount(codes)
+    n, s, p = float(x.size), k.size, float(x.mean())
+    deff = 1.0
+    if s > 1 and 0.0 < p < 1.0:
+        v = s / (s - 1) * float(np.sum((k - p * n_j) ** 2)) / n**2
+        deff = max(1.0, v / (p * (1 - p) / n))
+    m, a = n / deff, (1 - level) / 2
+    if method == "clopper-pearson":  # beta quantiles at k_eff = p m of m = n_eff probes
+        lo = float(stats.beta.ppf(a, p * m, (1 - p) * m + 1)) if p > 0 else 0.0
+        hi = float(stats.beta.ppf(1 - a, p * m + 1, (1 - p) * m)) if p < 1 else 1.0
+        return lo, hi, m
+    z2 = float(stats.norm.ppf(1 - a)) ** 2  # Wilson: (p + z²/2m ± √(z² p(1-p)/m + z⁴/4m²)) / d
+    d, h = 1 + z2 / m, float(np.sqrt(z2 * p * (1 - p) / m + z2**2 / (4 * m**2)))
+    lo, hi = (p + z2 / (2 * m) - h) / d, (p + z2 / (2 * m) + h) / d
+    return (max(0.0, lo) if p > 0 else 0.0), (min(1.0, hi) if p < 1 else 1.0), m
 
 
 def mcnemar(correct_a, correct_b, *, exact_below: int = 25) -> dict:

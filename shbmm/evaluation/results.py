@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
-from shbmm.evaluation.metrics import bootstrap_ci, mcnemar, true_rank
+from shbmm.evaluation.metrics import bootstrap_ci, clustered_ci, mcnemar, true_rank
 from shbmm.recognize import (
     RECOGNIZERS,
     beta_alpha_features,
@@ -158,8 +158,10 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
     -------
     dict
         ``schema_version, experiment, recognizers, skipped``; each cell has the rank-1
-        ``accuracy``, its subject-bootstrap ``ci95``, ``n_probes``, ``ms_per_probe`` and, for a
-        metric other than :data:`REFERENCE_METRIC` of a preset that also ran with it, ``mcnemar``.
+        ``accuracy``, its subject-bootstrap ``ci95``, ``ci95_wilson`` (Wilson on the effective
+        number of probes, :func:`~shbmm.evaluation.metrics.clustered_ci`: the gate's interval),
+        ``n_probes``, ``ms_per_probe`` and, for a metric other than :data:`REFERENCE_METRIC` of a
+        preset that also ran with it, ``mcnemar``.
     """
     rows = [f"gallery_{c}" for c in protocol.cells_rows]
     cols = [f"probe_{c}" for c in protocol.cells_cols]
@@ -176,12 +178,14 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
                 n_boot=exp.report["bootstrap"],
                 seed=exp.report["seed"],
             )
+            w_lo, w_hi, _ = clustered_ci(c["correct"].to_numpy(), c["subject"].to_numpy())
             cells.append(
                 {
                     "gallery": {r[8:]: _py(v) for r, v in zip(rows, key[: len(rows)], strict=True)},
                     "probe": {r[6:]: _py(v) for r, v in zip(cols, key[len(rows) :], strict=True)},
                     "accuracy": float(c["correct"].mean()),
                     "ci95": [float(lo), float(hi)],
+                    "ci95_wilson": [float(w_lo), float(w_hi)],
                     "n_probes": len(c),
                     "ms_per_probe": float(c["ms_per_probe"].mean()),
                 }
