@@ -480,10 +480,20 @@ def test_usage_errors_exit_2(argv, capsys):
 # the committed quick baseline
 
 
-def test_the_committed_quick_baseline_passes_against_itself(capsys):
-    ok, table = check_results(QUICK, QUICK)
+@pytest.mark.parametrize("old", [False, True], ids=["as-committed", "without-ci95_wilson"])
+def test_the_committed_quick_baseline_passes_against_itself(tmp_path, old):
+    path = QUICK
+    if old:  # a baseline written before ci95_wilson existed: Wilson on n_probes
+        doc = json.loads(QUICK.read_text())
+        for rec in doc["recognizers"].values():
+            for c in rec["cells"]:
+                del c["ci95_wilson"]
+        path = tmp_path / "old.json"
+        path.write_text(json.dumps(doc))
+    ok, table = check_results(path, path)
     assert ok and len(table) == 30 and (table["status"] == "ok").all()
-    assert _check(QUICK, QUICK) == 0
+    assert set(table["interval"]) == {"n_probes" if old else "ci95_wilson"}
+    assert _check(path, path) == 0
     # no gate interval is collapsed: a perfect cell of 28 or 32 probes may lose a probe
     perfect = table[table["baseline"] == 1.0]
     assert len(perfect) == 17 and (perfect["lower_bound"] < 0.9).all()

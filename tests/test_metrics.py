@@ -12,6 +12,7 @@ from scipy import stats
 from shbmm.evaluation.metrics import (
     accuracy_table,
     bootstrap_ci,
+    clustered_ci,
     cmc,
     count_table,
     evaluate,
@@ -262,6 +263,109 @@ def test_bootstrap_resamples_subjects_not_probes():
     lo, hi = bootstrap_ci(df, n_boot=2000)
     probe_level = bootstrap_ci(df.assign(subject=np.arange(200)), n_boot=2000)
     assert hi - lo > 2 * (probe_level[1] - probe_level[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# clustered (effective-n) Wilson and Clopper-Pearson intervals
+
+Z = 1.959963984540054  # the 0.975 quantile of the standard normal
+
+
+def wilson_by_hand(k, n, z=Z):
+    """Wilson's score interval, as printed: (p + z²/2n ± z √(p(1-p)/n + z²/4n²)) / (1 + z²/n)."""
+    p = k / n
+    centre = p + z * z / (2 * n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
+
+
+def _homogeneous(k_per_subject, n_per_subject, subjects):
+    """Every subject has k of n right: no between-subject variance."""
+    correct = np.tile(np.arange(n_per_subject) < k_per_subject, subjects)
+    return correct, np.repeat(np.arange(subjects), n_per_subject)
+
+
+@pytest.mark.parametrize(("k", "n"), [(28, 28), (27, 28), (0, 10), (1, 10), (15, 30), (7, 30)])
+def test_wilson_by_hand_on_one_subject(k, n):
+    lo, hi, n_eff = clustered_ci(np.arange(n) < k, np.zeros(n))  # one subject: deff = 1
+    assert n_eff == n
+    np.testing.assert_allclose((lo, hi), np.clip(wilson_by_hand(k, n), 0, 1), atol=1e-12)
+
+
+def test_wilson_of_a_perfect_28_probe_cell_is_not_collapsed():
+    correct, subject = _homogeneous(7, 7, 4)  # 28 of 28 right, 4 subjects
+    lo, hi, n_eff = clustered_ci(correct, subject)
+    assert (lo, hi, n_eff) == (pytest.approx(28 / (28 + Z * Z)), 1.0, 28.0)
+    assert round(lo, 3) == 0.879 and lo < 1.0  # never [1, 1]
+    lo, hi, _ = clustered_ci(correct, subject, method="clopper-pearson")
+    assert (lo, hi) == (pytest.approx(0.025 ** (1 / 28)), 1.0) and round(lo, 3) == 0.877
+    assert clustered_ci(~correct, subject)[:2] == (0.0, pytest.approx(Z * Z / (28 + Z * Z)))
+
+
+@pytest.mark.parametrize(("k", "n", "s"), [(5, 10, 4), (3, 8, 3), (1, 7, 2), (7, 7, 4)])
+def test_homogeneous_subjects_give_n_eff_equal_n(k, n, s):
+    correct, subject = _homogeneous(k, n, s)
+    lo, hi, n_eff = clustered_ci(correct, subject)
+    assert n_eff == n * s
+    np.testing.assert_allclose((lo, hi), np.clip(wilson_by_hand(k * s, n * s), 0, 1))
+
+
+def test_design_effect_by_hand():
+    # 4 subjects of 8 probes, two all right and two all wrong: p = 1/2,
+    # v = 4/3 * 4 * 4² / 32² = 1/12, binomial p(1-p)/n = 1/128, deff = 128/12, n_eff = 3 = S - 1
+    correct = np.repeat([True, True, False, False], 8)
+    subject = np.repeat(np.arange(4), 8)
+    lo, hi, n_eff = clustered_ci(correct, subject)
+    assert n_eff == pytest.approx(3.0)
+    np.testing.assert_allclose((lo, hi), wilson_by_hand(1.5, 3.0))
+    # unequal spread: subjects with 8/8, 6/8, 4/8 right (p = 3/4)
+    correct = np.r_[np.ones(8), np.arange(8) < 6, np.arange(8) < 4].astype(bool)
+    k, nj, p = np.array([8, 6, 4]), 8, 0.75
+    v = 3 / 2 * np.sum((k - p * nj) ** 2) / 24**2
+    assert clustered_ci(correct, np.repeat([0, 1, 2], 8))[2] == pytest.approx(p * (1 - p) / v)
+
+
+@pytest.mark.parametrize(("k", "n"), [(28, 28), (27, 28), (0, 12), (3, 12), (15, 30), (24, 30)])
+@pytest.mark.parametrize("level", [0.95, 0.9])
+def test_clopper_pearson_is_the_beta_quantiles(k, n, level):
+    lo, hi, _ = clustered_ci(np.arange(n) < k, np.zeros(n), level=level, method="clopper-pearson")
+    a = (1 - level) / 2
+    want_lo = 0.0 if k == 0 else stats.beta.ppf(a, k, n - k + 1)
+    want_hi = 1.0 if k == n else stats.beta.ppf(1 - a, k + 1, n - k)
+    assert (lo, hi) == (pytest.approx(want_lo, abs=1e-12), pytest.approx(want_hi, abs=1e-12))
+    exact = stats.binomtest(k, n).proportion_ci(confidence_level=level, method="exact")
+    assert (lo, hi) == (pytest.approx(exact.low, abs=1e-9), pytest.approx(exact.high, abs=1e-9))
+
+
+def test_clustered_interval_widens_with_clustering_and_holds_the_estimate():
+    df = _cluster_frame(30, seed=4)
+    c, s = df["correct"].to_numpy(), df["subject"].to_numpy()
+    lo, hi, n_eff = clustered_ci(c, s)
+    assert 1 <= n_eff <= c.size and lo < c.mean() < hi
+    flat = clustered_ci(c, np.zeros(c.size))  # ignoring the subjects
+    assert hi - lo >= flat[1] - flat[0]
+    lo90, hi90, _ = clustered_ci(c, s, level=0.9)
+    assert lo < lo90 < hi90 < hi
+    assert clustered_ci(list(c), list(s)) == (lo, hi, n_eff)  # lists as arrays
+
+
+def test_bad_clustered_ci_names_the_argument():
+    c, s = np.array([True, False, True]), np.array(["a", "a", "b"])
+    cases = [
+        (lambda: clustered_ci(c, s, level=1.0), "level: expected a number in (0, 1), got 1.0"),
+        (lambda: clustered_ci(c, s, method="bca"),
+         "method: unknown value 'bca'; allowed: 'wilson', 'clopper-pearson'"),
+        (lambda: clustered_ci(c, s[:2]), "subject: expected 1-D of length 3, got shape (2,)"),
+        (lambda: clustered_ci([], []), "correct: expected a non-empty 1-D array, got shape (0,)"),
+        (lambda: clustered_ci([1.0, np.nan], ["a", "b"]),
+         "correct: expected booleans or 0/1 (no NaN)"),
+        (lambda: clustered_ci(c, np.array(["a", None, "b"], dtype=object)),
+         "subject: has missing values"),
+    ]  # fmt: skip
+    for call, message in cases:
+        with pytest.raises(ValueError) as info:
+            call()
+        assert str(info.value) == message
 
 
 # ---------------------------------------------------------------------------------------------

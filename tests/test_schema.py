@@ -117,6 +117,17 @@ BROKEN = {
     "ci95 of length 1": (_set([*CELL, "ci95"], [0.9]), (*CELL, "ci95")),
     "ci95 above 1": (_set([*CELL, "ci95"], [0.9, 1.2]), (*CELL, "ci95", 1)),
     "n_probes not an integer": (_set([*CELL, "n_probes"], 10.5), (*CELL, "n_probes")),
+    # the gate's interval (optional, but a fraction pair where present)
+    "ci95_wilson above 1": (_set([*CELL, "ci95_wilson"], [0.9, 1.2]), (*CELL, "ci95_wilson", 1)),
+    "ci95_wilson of length 3": (
+        _set([*CELL, "ci95_wilson"], [0.9, 0.95, 0.99]),
+        (*CELL, "ci95_wilson"),
+    ),
+    "ci95_wilson a string": (_set([*CELL, "ci95_wilson"], "0.9-0.95"), (*CELL, "ci95_wilson")),
+    "ci95_wilson renamed": (
+        lambda d: _cell(d).update(ci95_gate=[0.9, 0.95]),
+        CELL,
+    ),
     "cell without probe": (_drop(*CELL, "probe"), CELL),
     "cell key renamed": (
         lambda d: _cell(d).update(acc=_cell(d).pop("accuracy")),
@@ -189,6 +200,7 @@ def test_schema_rejects_broken_documents(case, good, validator):
         _set([*CELL, "probe"], {"subset": 3, "illumination": "f02"}),
         _set(["provenance", "seeds", "multilight"], None),
         _set(["provenance", "git"], "unknown"),
+        _set([*CELL, "ci95_wilson"], [0.91, 0.97]),
     ],
     ids=[
         "top-level",
@@ -199,6 +211,7 @@ def test_schema_rejects_broken_documents(case, good, validator):
         "two-probe-conditions",
         "no-multilight",
         "no-git",
+        "ci95_wilson",
     ],
 )
 def test_schema_accepts_extensions_and_optional_forms(mutate, good, validator):
@@ -258,3 +271,8 @@ def test_what_run_experiment_writes_follows_the_schema(tmp_path, validator):
     assert not errors, errors[:5]
     # the optional parts were exercised: McNemar against beta-nn/euclidean
     assert all("mcnemar" in c for c in doc["recognizers"]["beta-nn/cosine"]["cells"])
+    # every cell carries the gate's interval, around its accuracy and never collapsed
+    for rec in doc["recognizers"].values():
+        for c in rec["cells"]:
+            lo, hi = c["ci95_wilson"]
+            assert lo <= c["accuracy"] <= hi and lo < hi
