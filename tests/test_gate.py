@@ -388,6 +388,15 @@ def test_a_bad_per_probe_csv_is_refused(tmp_path, baseline, capsys):
     _write(tmp_path / "now", _doc(), per_probe=_per_probe(0).drop(columns="probe_pose"))
     _refused(capsys, "invalid", results, baseline, key="probe_pose",
              file=tmp_path / "now" / "per_probe.csv")  # fmt: skip
+    _write(tmp_path / "now", _doc(), per_probe=pd.concat([_per_probe(0), _per_probe(0)[:1]]))
+    err = _refused(capsys, "invalid", results, baseline, key="probe",
+                   file=tmp_path / "now" / "per_probe.csv")  # fmt: skip
+    assert "row 42 repeats" in err
+
+
+def test_a_baseline_rewritten_from_itself_keeps_its_outcomes(tmp_path):
+    out = make_baseline(QUICK, tmp_path / "again.json")
+    assert json.loads(out.read_text())["per_probe"] == json.loads(QUICK.read_text())["per_probe"]
 
 
 @pytest.mark.parametrize(

@@ -206,6 +206,9 @@ def _per_probe(results_path: Path) -> pd.DataFrame | None:
             _invalid(p, col, f"missing value in row {int(np.argmax(pp[col].isna())) + 2}")
     if pp["correct"].dtype != bool:
         _invalid(p, "correct", "expected True or False in every row")
+    if (twice := _keys(pp).duplicated()).any():
+        _invalid(p, "probe", f"row {int(np.argmax(twice)) + 2} repeats a (recognizer, split, "
+                 "probe) of an earlier row")  # fmt: skip
     return pp
 
 
@@ -252,6 +255,8 @@ def make_baseline(results_path: str | os.PathLike, baseline_path: str | os.PathL
     pp = _per_probe(results_path)
     if pp is not None:
         base["per_probe"] = dict(zip(_keys(pp), map(bool, pp["correct"]), strict=True))
+    elif "per_probe" in doc:  # a baseline as the results: its outcomes come along
+        base["per_probe"] = doc["per_probe"]
     return atomic_write(baseline_path, json.dumps(base, indent=1, allow_nan=False))
 
 

@@ -3,8 +3,9 @@
 :func:`recognise` runs every recognizer of an experiment on every split, on the features the
 runner computed (built by :mod:`shbmm.recognize.features`), and gives one row per probe;
 :func:`summarise` turns the rows into the cells of results.json (schema 1; the contract is
-``shbmm/evaluation/results.schema.json``): accuracy, subject-bootstrap interval and McNemar's
-paired test against :data:`REFERENCE_METRIC`.
+``shbmm/evaluation/results.schema.json``): accuracy, subject-bootstrap interval, the gate's
+Wilson interval on the effective number of probes and McNemar's paired test against
+:data:`REFERENCE_METRIC`.
 """
 
 from __future__ import annotations
