@@ -145,7 +145,7 @@ def test_check_passes_on_itself_and_fails_on_a_drop(runs, capsys):
     assert ok and (table["status"] == "ok").all()
     doc = json.loads(base.read_text())
     cell = doc["recognizers"]["beta-nn/cosine"]["cells"][0]
-    cell["accuracy"], cell["ci95"] = 1.0, [1.0, 1.0]  # a baseline no run can stay above...
+    cell["accuracy"], cell["ci95_wilson"] = 1.0, [0.99, 1.0]  # a bound no imperfect run meets...
     doc["recognizers"]["beta-nn/cosine"]["cells"][0] = cell
     worse = tmp / "worse.json"
     worse.write_text(json.dumps(doc))

@@ -8,10 +8,11 @@ __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
         "experiment": ["Experiment", "load_experiment"],
-        "gate": ["check_results", "make_baseline"],
+        "gate": ["EXIT", "GateError", "check_results", "make_baseline"],
         "metrics": [
             "accuracy_table",
             "bootstrap_ci",
+            "clustered_ci",
             "cmc",
             "count_table",
             "evaluate",
