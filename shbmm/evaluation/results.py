@@ -91,53 +91,86 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
         base, _, metric = name.partition("/")
         metric = metric or info.metric
         x = features[info.features]
+        # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
+        params = {"scale": np.ones(x.shape[1])} if metric == "mahalanobis" and info.whitened else {}
+        jobs = []
         for sp in splits:
             probes = sp.probes
             if info.same_pose and "pose" in sp.gallery_conditions:
                 probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]
-            if probes.empty:
-                continue
-            gi = [row_of[i] for i in sp.gallery["image_id"]]
-            pi = [row_of[i] for i in probes["image_id"]]
-            xg = x[gi]
-            # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
-            whitened = metric == "mahalanobis" and info.whitened
-            params = {"scale": np.ones(xg.shape[1])} if whitened else {}
-            rec = make_recognizer(base, metric=metric, **params)
+            if not probes.empty:
+                jobs.append((sp, probes))
+        shared = _shared_distances(base, metric, params, x, jobs, row_of, subj)
+        for sp, probes in jobs:
             t = time.perf_counter()
-            gallery_labels = subj.loc[sp.gallery["image_id"]].to_numpy()
-            rec.fit(xg, gallery_labels)
-            dist = rec.decision_distances(x[pi])
-            labels = subj.loc[probes["image_id"]].to_numpy()
-            ranks = true_rank(dist, rec.labels_, labels)
+            rec = make_recognizer(base, metric=metric, **params)
+            rec.fit(x[[row_of[i] for i in sp.gallery["image_id"]]],
+                    subj.loc[sp.gallery["image_id"]].to_numpy())  # fmt: skip
+            pi = [row_of[i] for i in probes["image_id"]]
+            if shared is None:  # the metric depends on the gallery (its SDs): per split
+                dist = rec.decision_distances(x[pi])
+            else:
+                dist = shared.take(sp.gallery["image_id"], probes["image_id"])
+            ranks = true_rank(dist, rec.labels_, subj.loc[probes["image_id"]].to_numpy())
             ms = 1e3 * (time.perf_counter() - t) / len(pi)
+            if shared is not None:
+                ms += shared.ms_per_probe
             best = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
-            out += _rows(f"{base}/{metric}", sp, probes, rec.labels_[best], ranks,
-                         dist[np.arange(len(pi)), best], ms)  # fmt: skip
-    return pd.DataFrame(out)
+            out.append(_rows(f"{base}/{metric}", sp, probes, rec.labels_[best], ranks,
+                             dist[np.arange(len(pi)), best], ms))  # fmt: skip
+    return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
-def _rows(name, sp, probes, predicted, ranks, distance, ms) -> list[dict]:
-    """Per-probe rows of one recognizer on one split."""
-    gallery = {f"gallery_{k}": v for k, v in sp.gallery_conditions.items()}
+class _Distances:
+    """Distances from every probe of a recognizer's splits to every gallery image of them,
+    computed once (the per-probe work of a NaN-aware metric is then done once, not per split)."""
+
+    def __init__(self, dist: np.ndarray, probes: list, gallery: list, seconds: float):
+        self.dist = dist
+        self.p_row = {k: i for i, k in enumerate(probes)}
+        self.g_col = {k: j for j, k in enumerate(gallery)}
+        self.ms_per_probe = 1e3 * seconds / max(len(probes), 1)
+
+    def take(self, gallery_ids, probe_ids) -> np.ndarray:
+        """(p, g) distances of these probes to these gallery images, in their order."""
+        rows = [self.p_row[i] for i in probe_ids]
+        cols = [self.g_col[i] for i in gallery_ids]
+        return self.dist[np.ix_(rows, cols)]
+
+
+def _shared_distances(base, metric, params, x, jobs, row_of, subj) -> _Distances | None:
+    """:class:`_Distances` of one recognizer over all its splits, or None when its metric
+    depends on the gallery (Mahalanobis scaled by the gallery's own SDs)."""
+    if not jobs or (metric == "mahalanobis" and "scale" not in params):
+        return None
+    probes = list(dict.fromkeys(i for _, pr in jobs for i in pr["image_id"]))
+    gallery = list(dict.fromkeys(i for sp, _ in jobs for i in sp.gallery["image_id"]))
+    t = time.perf_counter()
+    rec = make_recognizer(base, metric=metric, **params)
+    rec.fit(x[[row_of[i] for i in gallery]], subj.loc[gallery].to_numpy())
+    dist = rec.decision_distances(x[[row_of[i] for i in probes]])
+    return _Distances(dist, probes, gallery, time.perf_counter() - t)
+
+
+def _rows(name, sp, probes, predicted, ranks, distance, ms) -> pd.DataFrame:
+    """Per-probe rows of one recognizer on one split (columns as :func:`recognise` lists)."""
+    n = len(probes)
     cols = [k for k in ("pose", "illumination", "kind", "subset") if k in probes]
-    return [
-        {
-            "recognizer": name,
-            "split": sp.name,
-            "group": sp.group,
-            **gallery,
-            "probe": p["image_id"],
-            "subject": p["subject"],
-            **{f"probe_{k}": p[k] for k in cols},
-            "predicted": predicted[j],
-            "rank": int(ranks[j]),
-            "correct": bool(ranks[j] == 1),
-            "distance": float(distance[j]),
-            "ms_per_probe": ms,
-        }
-        for j, (_, p) in enumerate(probes.iterrows())
-    ]
+    ranks = np.asarray(ranks).astype(int)
+    return pd.DataFrame({
+        "recognizer": [name] * n,
+        "split": [sp.name] * n,
+        "group": [sp.group] * n,
+        **{f"gallery_{k}": [v] * n for k, v in sp.gallery_conditions.items()},
+        "probe": probes["image_id"].to_numpy(),
+        "subject": probes["subject"].to_numpy(),
+        **{f"probe_{k}": probes[k].to_numpy() for k in cols},
+        "predicted": np.asarray(predicted),
+        "rank": ranks,
+        "correct": ranks == 1,
+        "distance": np.asarray(distance, dtype=float),
+        "ms_per_probe": np.full(n, ms),
+    })  # fmt: skip
 
 
 def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Features) -> dict:

@@ -161,7 +161,9 @@ METRICS = ("euclidean", "cosine", "correlation", "cityblock", "mahalanobis", "ch
 
 
 def _features(a, name: str) -> np.ndarray:
-    x = np.asarray(a, dtype=np.float64)
+    """A 2-D float array: float32 stays float32 (large image features), else float64."""
+    x = np.asarray(a)
+    x = x if x.dtype == np.float32 else np.asarray(a, dtype=np.float64)
     if x.ndim != 2:
         fail(None, name, f"expected a 2-D (samples, features) array, got shape {x.shape}")
     if np.isinf(x).any():
@@ -222,16 +224,20 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
     array([[6.12372436]])
     """
     x, y = _features(probes, "probes"), _features(gallery, "gallery")
+    dt = np.float32 if x.dtype == y.dtype == np.float32 else np.float64
+    x, y = x.astype(dt, copy=False), y.astype(dt, copy=False)
     d = x.shape[1]
     if y.shape[1] != d:
         fail(None, "gallery", f"probes have {d} features but gallery has {y.shape[1]}")
     check_choice(None, "metric", metric, METRICS)
     check_int(None, "min_overlap", min_overlap, low=1)
-    w = np.ones(d) if weights is None else _vector(weights, d, "weights", positive=False)
+    w = np.ones(d, dt) if weights is None else _vector(weights, d, "weights", positive=False)
+    w = w.astype(dt, copy=False)
+    unweighted = weights is None
     if metric == "mahalanobis":
         if scale is None:
             fail(None, "scale", "metric='mahalanobis' needs scale, the (d,) per-feature SDs")
-        s = _vector(scale, d, "scale", positive=True)
+        s = _vector(scale, d, "scale", positive=True).astype(dt)
         x, y, metric = x / s, y / s, "euclidean"
     elif scale is not None:
         fail(None, "scale", f"only used by metric='mahalanobis', not metric={metric!r}")
@@ -245,17 +251,18 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
         return np.full((len(x), len(y)), np.nan)
     mx, my = ~np.isnan(x), ~np.isnan(y)
     complete = bool(mx.all() and my.all())
-    fx = None if mx.all() else mx.astype(np.float64)  # None: the all-ones mask
-    fy = None if my.all() else my.astype(np.float64)
+    fx = None if mx.all() else mx.astype(dt)  # None: the all-ones mask
+    fy = None if my.all() else my.astype(dt)
 
     def dot(a, b):  # Σ_k w_k a_ik b_jk, None standing for rows of ones
         if a is None or b is None:
             sums = w.sum() if a is b else (a @ w)[:, None] if b is None else b @ w
             return np.broadcast_to(sums, (len(x), len(y)))
-        return (a * w) @ b.T
+        return (a if unweighted else a * w) @ b.T
 
     shared_w = dot(fx, fy)
-    count = d if complete else mx.astype(np.float64) @ my.T.astype(np.float64)
+    count = d if complete else (fx if fx is not None else mx.astype(dt)) @ (
+        fy if fy is not None else my.astype(dt)).T  # fmt: skip
     with np.errstate(divide="ignore", invalid="ignore"):
         if metric == "euclidean":
             centre = np.where(my, y, 0).sum(0) / np.maximum(my.sum(0), 1)
@@ -266,7 +273,7 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
             dist = _blockwise(x, y, w, metric) * (w.sum() / shared_w)
         else:
             if metric == "correlation":  # a per-row shift leaves each pair's correlation as is
-                x, y = _centre_rows(x, mx, w), _centre_rows(y, my, w)
+                x, y = _centre_rows(x, mx, w, unweighted), _centre_rows(y, my, w, unweighted)
             x0, y0 = np.where(mx, x, 0.0), np.where(my, y, 0.0)
             sxy, sxx, syy = dot(x0, y0), dot(x0**2, fy), dot(fx, y0**2)
             if metric == "correlation":
@@ -275,13 +282,17 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
                                  syy - sy**2 / shared_w)  # fmt: skip
             norm = np.sqrt(sxx * syy)
             dist = np.where(norm > 0, np.clip(1 - sxy / norm, 0, 2), np.nan)
-    return np.where((count >= min_overlap) & (shared_w > 0), dist, np.nan)
+    return np.where((count >= min_overlap) & (shared_w > 0), dist, np.nan).astype(np.float64)
 
 
-def _centre_rows(a: np.ndarray, mask: np.ndarray, w: np.ndarray) -> np.ndarray:
+def _centre_rows(a: np.ndarray, mask: np.ndarray, w: np.ndarray, unweighted: bool) -> np.ndarray:
     """Subtract each row's weighted mean over its finite features (lessens cancellation)."""
-    mean = np.where(mask, a, 0) @ w / np.maximum(mask @ w, np.finfo(float).tiny)
-    return a - mean[:, None]
+    filled = np.where(mask, a, 0)
+    if unweighted:
+        mean = filled.sum(1, dtype=np.float64) / np.maximum(mask.sum(1), 1)
+    else:
+        mean = filled @ w / np.maximum(mask @ w, np.finfo(a.dtype).tiny)
+    return a - mean[:, None].astype(a.dtype)
 
 
 def _blockwise(x: np.ndarray, y: np.ndarray, w: np.ndarray, metric: str) -> np.ndarray:
