@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,9 +36,9 @@ from pathlib import Path
 import numpy as np
 
 from shbmm import __version__
-from shbmm._util.io import atomic_write
+from shbmm._util.io import file_lock, load_checked_npz, remove_stale_temporaries, save_checked_npz
 from shbmm._util.provenance import cache_root
-from shbmm._util.validation import check_choice, check_int
+from shbmm._util.validation import check_choice, check_int, fail
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import face_mesh, vertex_normals
 from shbmm.scene.faces import EXEMPLAR, make_face
@@ -196,56 +197,103 @@ class SHBMM:
         return vertex_normals(self.shape(alpha), self.triangles)
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model atomically to ``path`` (.npz, no pickle; readable by every user the
-        umask allows, so a shared cache works); returns the path."""
+        """Write the model atomically to ``path`` (.npz, no pickle, with the SHA-256 of its
+        arrays, :func:`shbmm._util.io.save_checked_npz`; readable by every user the umask
+        allows, so a shared cache works); returns the path."""
         arrays = {k: getattr(self, k) for k in _ARRAYS}
         meta = {"order": self.order, "resolution": self.resolution, "provenance": self.provenance}
-        return atomic_write(
+        return save_checked_npz(
             path,
-            lambda fh: np.savez(
-                fh, format_version=np.int64(FORMAT_VERSION), meta=np.array(json.dumps(meta)),
-                **arrays,
-            ),
+            {"format_version": np.int64(FORMAT_VERSION), "meta": np.array(json.dumps(meta)),
+             **arrays},
         )  # fmt: skip
 
 
 _ARRAYS = ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma")
 
 
-def load_model(path: str | os.PathLike) -> SHBMM:
-    """Read a model written by :meth:`SHBMM.save`.
+def load_model(path: str | os.PathLike, *, checksum: bool = False) -> SHBMM:
+    """Read a model written by :meth:`SHBMM.save`, checking everything it holds.
+
+    Checked: the archive (readable, no pickle, the file opened and closed here), the format
+    version, every key, the metadata, each array's dtype (floating) and shape against the others
+    and the mesh (``n`` vertices of ``face_mesh(resolution)``, ``T`` terms of the SH order, the
+    component counts of the provenance), finite values, non-negative SDs and the SHA-256 of the
+    arrays.
+
+    Parameters
+    ----------
+    path : path-like
+    checksum : bool
+        Require the stored checksum (the model cache does); files written before checksums
+        are otherwise read without one.
 
     Raises
     ------
     ValueError
-        If the file is not a model, misses a key, or has another format version; the message
-        names the file.
+        One line ``<path>: <key>: <problem>`` (:mod:`shbmm._util.validation`) if the file is not
+        a readable model, misses a key, has another format version or fails a check.
     """
     path = Path(path)
+    data = load_checked_npz(path, checksum=checksum)
+    if "format_version" not in data:
+        fail(path, "format_version", "not an shbmm model (no 'format_version' key)")
+    fv = data["format_version"]
+    version = int(fv) if fv.shape == () and fv.dtype.kind in "iu" else fv
+    if version != FORMAT_VERSION:
+        fail(path, "format_version", f"model format version {version}, this shbmm "
+             f"{__version__} reads version {FORMAT_VERSION}; rebuild the model with this version")
+    missing = [k for k in (*_ARRAYS, "meta") if k not in data]
+    if missing:
+        fail(path, "<file>", f"model file lacks key(s) {missing}")
+    meta = _read_meta(path, data["meta"])
+    arrays = {k: data[k] for k in _ARRAYS}
+    _check_arrays(path, arrays, meta)
+    return SHBMM(**arrays, order=meta["order"], resolution=meta["resolution"],
+                 provenance=meta["provenance"])  # fmt: skip
+
+
+def _read_meta(path: Path, raw: np.ndarray) -> dict:
+    """The ``meta`` JSON of a model file: ``order`` (0-2), ``resolution`` and ``provenance``."""
     try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a readable .npz model file ({exc})") from None
-    with data:
-        if "format_version" not in data:
-            raise ValueError(f"{path}: not an shbmm model (no 'format_version' key)")
-        version = int(data["format_version"])
-        if version != FORMAT_VERSION:
-            raise ValueError(
-                f"{path}: model format version {version}, this shbmm {__version__} reads version "
-                f"{FORMAT_VERSION}; rebuild the model with this version"
-            )
-        missing = [k for k in (*_ARRAYS, "meta") if k not in data]
-        if missing:
-            raise ValueError(f"{path}: model file lacks key(s) {missing}")
-        meta = json.loads(str(data["meta"]))
-        arrays = {k: data[k] for k in _ARRAYS}
-    return SHBMM(
-        **arrays,
-        order=int(meta["order"]),
-        resolution=int(meta["resolution"]),
-        provenance=meta["provenance"],
-    )
+        meta = json.loads(str(raw)) if raw.shape == () and raw.dtype.kind == "U" else None
+    except json.JSONDecodeError:
+        meta = None
+    ok = isinstance(meta, dict) and isinstance(meta.get("provenance"), dict)
+    ok = ok and meta.get("order") in sh.N_TERMS and type(meta.get("resolution")) is int
+    if not ok:
+        fail(path, "meta", "expected a JSON object with order (0, 1 or 2), resolution and "
+             "provenance")  # fmt: skip
+    return meta
+
+
+def _check_arrays(path: Path, a: dict, meta: dict) -> None:
+    """Dtypes, shapes (against each other, the mesh and the provenance) and values of a model's
+    arrays; the first problem raises ``<path>: <key>: <problem>``."""
+    for k in _ARRAYS:
+        if a[k].dtype.kind != "f":
+            fail(path, k, f"expected floating-point values, got dtype {a[k].dtype}")
+    n = face_mesh(meta["resolution"]).n_vertices
+    t = sh.n_terms(meta["order"])
+    ks, kb = (meta["provenance"].get(k) for k in ("n_shape", "n_shb"))
+    if type(ks) is not int or type(kb) is not int:
+        fail(path, "meta", "expected the provenance's component counts n_shape and n_shb")
+    expected = {
+        "mean_shape": (n, 3),
+        "shape_basis": (3 * n, ks),
+        "shape_sigma": (ks,),
+        "mean_shb": (n, t),
+        "shb_basis": (t * n, kb),
+        "shb_sigma": (kb,),
+    }
+    for k, shape in expected.items():
+        if a[k].shape != shape:
+            fail(path, k, f"expected shape {shape}, got {a[k].shape}")
+        if not np.isfinite(a[k]).all():
+            fail(path, k, "contains NaN or infinite values")
+    for k in ("shape_sigma", "shb_sigma"):
+        if (a[k] < 0).any():
+            fail(path, k, "expected standard deviations >= 0")
 
 
 def model_provenance(
@@ -287,12 +335,26 @@ def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
     and saving it first when absent. The file name carries the provenance hash, so changing any
     argument or the face generator builds a new model.
 
-    The cache folder is :func:`cache_root` of ``cache``.
+    The cache folder is :func:`cache_root` of ``cache``. A cached file is checked
+    (:func:`load_model` with its checksum required); a damaged one is reported once (a warning
+    on the ``shbmm.cache`` logger), removed and rebuilt. Concurrent callers build a model once
+    (a lock beside it); temporary files that killed writers left in the folder are removed.
     """
     prov = model_provenance(**kwargs)
     key = hashlib.sha256(json.dumps(prov, sort_keys=True).encode()).hexdigest()[:16]
-    path = cache_root(cache) / "models" / f"shbmm-{key}.npz"
-    if not path.is_file():
+    folder = cache_root(cache) / "models"
+    path = folder / f"shbmm-{key}.npz"
+    if folder.is_dir():
+        remove_stale_temporaries(folder)
+    with file_lock(folder / f".shbmm-{key}.lock"):
+        if path.is_file():
+            try:
+                load_model(path, checksum=True)
+                return path
+            except ValueError as exc:
+                logging.getLogger("shbmm.cache").warning(
+                    "shbmm: cache: %s; removed, rebuilding the model", exc)
+                path.unlink(missing_ok=True)
         build_model(**kwargs).save(path)
     return path
 

@@ -69,20 +69,22 @@ def test_load_rejects_other_versions_and_non_models(tmp_path, small_model):
     p = small_model.save(tmp_path / "m.npz")
     with np.load(p) as d:
         arrays = dict(d)
+    del arrays["sha256"]  # files as another version or tool would write them
     arrays["format_version"] = np.int64(FORMAT_VERSION + 1)
     np.savez(tmp_path / "v2.npz", **arrays)
-    with pytest.raises(ValueError, match=r"v2\.npz: model format version 2"):
+    with pytest.raises(ValueError, match=r"v2\.npz: format_version: model format version 2"):
         load_model(tmp_path / "v2.npz")
     np.savez(tmp_path / "junk.npz", x=np.zeros(3))
-    with pytest.raises(ValueError, match=r"junk\.npz: not an shbmm model"):
+    with pytest.raises(ValueError, match=r"junk\.npz: format_version: not an shbmm model"):
         load_model(tmp_path / "junk.npz")
     del arrays["shb_basis"]
     arrays["format_version"] = np.int64(FORMAT_VERSION)
     np.savez(tmp_path / "short.npz", **arrays)
-    with pytest.raises(ValueError, match=r"short\.npz: model file lacks key\(s\) \['shb_basis'\]"):
+    with pytest.raises(ValueError, match=r"short\.npz: <file>: model file lacks key\(s\) "
+                       r"\['shb_basis'\]$"):  # fmt: skip
         load_model(tmp_path / "short.npz")
     (tmp_path / "text.npz").write_text("hello")
-    with pytest.raises(ValueError, match=r"text\.npz: not a readable"):
+    with pytest.raises(ValueError, match=r"text\.npz: <file>: not a readable \.npz archive"):
         load_model(tmp_path / "text.npz")
 
 

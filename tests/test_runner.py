@@ -2,13 +2,18 @@
 
 import dataclasses
 import gc
+import json
+import logging
+import os
 import shutil
-import warnings
+import time
 
 import numpy as np
 import pandas as pd
 import pytest
 
+import shbmm.evaluation.runner as runner
+from shbmm._util.io import load_checked_npz, save_checked_npz
 from shbmm.data.synthetic import synthetic_table
 from shbmm.evaluation.runner import compute_features, fit_key, work_items
 from shbmm.fitting.fit import FitSettings
@@ -81,12 +86,6 @@ def test_fit_key_ignores_what_the_fit_does_not_see(same, key_inputs):
     assert fit_key(*SAME[same](im, lm, h, s)) == fit_key(im, lm, h, s)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Reliability: fit_key hashes the image's bytes but not its shape, so a (16, 12) image "
-    "and the same pixels as (12, 16) or (8, 24) share a cache entry although the fit "
-    "(raster, visibility) depends on the shape",
-)
 def test_fit_key_depends_on_the_image_shape(key_inputs):
     im, lm, h, s = key_inputs
     assert fit_key(im.reshape(8, 24), lm, h, s) != fit_key(im, lm, h, s)
@@ -182,10 +181,172 @@ def test_second_run_reads_every_fit_from_the_cache(tiny):
     table, _, cache, cold, warm = tiny
     assert not cold.cached.any() and warm.cached.all()
     _same_features(cold, warm)
-    entries = sorted(cache.rglob("*"))
-    files = [p for p in entries if p.is_file()]
-    assert len(files) == len(table)  # one entry per image, nothing else (no temp files)
-    assert all(p.suffix == ".npz" and p.parent.name == p.stem[:2] for p in files)
+    files = [p for p in sorted(cache.rglob("*")) if p.is_file()]
+    entries = [p for p in files if p.parent.parent.name == "fits"]
+    assert len(entries) == len(table)  # one entry per image, no temporary files
+    assert all(p.suffix == ".npz" and p.parent.name == p.stem[:2] for p in entries)
+    assert {p.relative_to(cache).parts[0] for p in files} == {"fits", "locks"}
+    assert all(p.suffix == ".lock" for p in files if p not in entries)
+
+
+def test_entries_hold_ell_and_the_image_and_read_back_exactly(tiny, small_model):
+    table, _, cache, cold, warm = tiny
+    assert cold.ell.shape == (len(table), 9) and np.isfinite(cold.ell).all()
+    np.testing.assert_array_equal(cold.ell, warm.ell)
+    path = sorted(cache.rglob("*.npz"))[0]
+    arrays = load_checked_npz(path)
+    assert set(arrays) == {"beta", "alpha", "ell", "delit", "image", "converged", "reason",
+                           "seconds", "meta"}  # fmt: skip
+    assert arrays["image"].shape == (128, 128) and arrays["ell"].dtype == np.float64
+    assert json.loads(str(arrays["meta"])) == {"format": runner.ENTRY_FORMAT, "key": path.stem}
+
+
+def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
+    table, model_path, cache, cold, _ = tiny
+
+    def never(*args, **kwargs):
+        raise AssertionError("a warm run must not render or fit")
+
+    monkeypatch.setattr(runner, "render_subject", never)
+    monkeypatch.setattr(runner, "fit_image", never)
+    warm = compute_features(table, model_path, cache=cache)
+    assert warm.cached.all()
+    _same_features(cold, warm)
+
+
+def test_only_the_missing_images_are_rendered(tiny, tmp_path, monkeypatch):
+    table, model_path, cache, cold, _ = tiny
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    keys = _keys(table, model_path)
+    m00 = list(table["image_id"]).index("pie_s003_frontal_m00")
+    (copy / "fits" / keys[m00][:2] / f"{keys[m00]}.npz").unlink()
+    rendered = []
+    real = runner.render_subject
+
+    def spy(seed, rig, pose, names, **kwargs):
+        rendered.append(list(names))
+        return real(seed, rig, pose, names, **kwargs)
+
+    monkeypatch.setattr(runner, "render_subject", spy)
+    again = compute_features(table, model_path, cache=copy)
+    assert rendered == [["f01", "f05", "f08"]]  # the multi-light image's parents and ambient
+    assert again.cached.tolist() == [i != m00 for i in range(len(table))]
+    _same_features(cold, again, seconds=False)
+
+
+def _keys(table, model_path, settings=None, options=None):
+    """The recipe keys of the table's rows, as the runner computes them."""
+    from shbmm.model import load_model
+    from shbmm.scene.render import RenderOptions
+
+    model = load_model(model_path)
+    settings, options = settings or FitSettings(), options or RenderOptions()
+    code = runner._code_versions()
+    by_id = {}
+    for it in work_items(table):
+        for r in it["rows"]:
+            recipe = runner._recipe(it, r, "f01", options, model.resolution)
+            by_id[r["image_id"]] = runner._recipe_key(recipe, model.hash, settings, code)
+    return [by_id[i] for i in table["image_id"]]
+
+
+# ---------------------------------------------------------------- keys: recipe and code
+
+
+def test_recipe_keys_change_with_every_part_of_the_recipe():
+    from shbmm.scene.render import RenderOptions
+
+    item = {"seed": 3, "pose": "frontal", "rig": "pie"}
+    single = {"kind": "single", "illumination": "f05"}
+    multi = {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)}
+    code = {"render": "r", "fit": "f", "delight": "d", "features": "x"}
+
+    def key(it=item, row=single, opts=None, res=41, h="a" * 64, s=None, c=code):
+        recipe = runner._recipe(it, row, "f01", opts or RenderOptions(), res)
+        return runner._recipe_key(recipe, h, s or FitSettings(), c)
+
+    base = key()
+    assert key() == base and len(base) == 64
+    variants = [
+        key(it=item | {"seed": 4}), key(it=item | {"pose": "side"}),
+        key(it=item | {"rig": "yaleb"}), key(row=single | {"illumination": "f08"}),
+        key(opts=RenderOptions(cast_shadows=False)), key(opts=RenderOptions(gain=1.5)),
+        key(res=42), key(h="b" * 64), key(s=FitSettings(max_iter=7)), key(row=multi),
+        key(row=multi | {"weights": (0.6, 0.4000001)}),
+        key(row=multi | {"parents": ("f05", "f09")}),
+        *(key(c=code | {stage: "changed"}) for stage in code),
+    ]  # fmt: skip
+    assert len({base, *variants}) == len(variants) + 1
+
+
+def test_fit_key_includes_the_code_version(key_inputs):
+    code = runner._code_versions()
+    assert fit_key(*key_inputs) == fit_key(*key_inputs, code=code)
+    for stage in ("fit", "delight", "features"):
+        assert fit_key(*key_inputs, code=code | {stage: "x"}) != fit_key(*key_inputs)
+
+
+def test_code_stages_cover_the_modules_that_make_an_entry():
+    from shbmm._util.provenance import source_files
+
+    names = {stage: {p.relative_to(p.parents[1]).as_posix() if p.parent.name != "shbmm"
+                     else p.name for p in source_files(*mods)}
+             for stage, mods in runner.CODE.items()}  # fmt: skip
+    assert {"scene/render.py", "scene/faces.py", "scene/rigs.py", "geometry/raster.py",
+            "geometry/occlusion.py", "data/synthetic.py", "data/multilight.py",
+            "_util/rng.py"} <= names["render"]  # fmt: skip
+    assert {"fitting/fit.py", "fitting/solver.py", "fitting/pose.py", "fitting/sampling.py",
+            "model.py", "geometry/sh.py"} <= names["fit"]  # fmt: skip
+    assert "fitting/lighting.py" in names["delight"]
+    assert "evaluation/runner.py" in names["features"]
+    every = set().union(*names.values())
+    assert not {n for n in every if n.startswith(("recognize/", "diagnostics/", "cli/"))}
+    versions = runner._code_versions()
+    assert set(versions) == {"render", "fit", "delight", "features"}
+    assert len(set(versions.values())) == 4
+
+
+def test_code_version_follows_imports_to_any_depth(tmp_path):
+    from shbmm._util.provenance import PACKAGE_ROOT, code_version
+
+    root = tmp_path / "shbmm"
+    shutil.copytree(PACKAGE_ROOT, root, ignore=shutil.ignore_patterns("__pycache__"))
+    fit = ("shbmm.fitting.fit",)
+    before = code_version(*fit, root=root)
+    assert before == code_version(*fit)  # the copy is the same code
+    (root / "diagnostics" / "bench.py").write_text("# not used by a fit\n", encoding="utf-8")
+    assert code_version(*fit, root=root) == before
+    solver = root / "fitting" / "solver.py"  # imported by fit.py
+    solver.write_text(solver.read_text(encoding="utf-8") + "\n# changed\n", encoding="utf-8")
+    code_version.cache_clear()
+    assert code_version(*fit, root=root) != before
+    one = ("shbmm.evaluation.runner:_fit_entry",)
+    v = code_version(*one, root=root)
+    path = root / "evaluation" / "runner.py"
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text.replace("def work_items(", "def work_items(  # other code\n"), "utf-8")
+    code_version.cache_clear()
+    assert code_version(*one, root=root) == v  # only that function's text counts
+    path.write_text(text.replace('"seconds": np.float64(seconds),',
+                                 '"seconds": np.float64(seconds + 0),'), "utf-8")  # fmt: skip
+    code_version.cache_clear()
+    assert code_version(*one, root=root) != v
+
+
+def test_a_new_code_version_refits_every_entry(tiny, monkeypatch):
+    table, model_path, cache, cold, _ = tiny
+    real = runner._code_versions()
+    monkeypatch.setattr(runner, "_code_versions", lambda: real | {"fit": "0" * 64})
+    again = compute_features(table, model_path, cache=cache)
+    assert not again.cached.any()
+    _same_features(cold, again, seconds=False)
+    assert compute_features(table, model_path, cache=cache).cached.all()
+    monkeypatch.undo()
+    assert compute_features(table, model_path, cache=cache).cached.all()  # the old entries
+
+
+# ---------------------------------------------------------------- damaged entries
 
 
 def _truncate(p):
@@ -200,43 +361,113 @@ def _garbage(p):
     p.write_bytes(b"not a zip file, not an npy file either" * 10)
 
 
-def _missing_key(p):
-    with np.load(p) as z:
-        kept = {k: z[k] for k in z.files if k != "beta"}
-    np.savez(p, **kept)
+def _flip(position):
+    def damage(p):
+        data = bytearray(p.read_bytes())
+        data[int(position * (len(data) - 1))] ^= 0xFF
+        p.write_bytes(bytes(data))
+
+    return damage
 
 
-_CRASH = "Reliability: a damaged fit-cache entry crashes compute_features instead of being refitted"
+def _resave(change):
+    """Rewrite an entry with a valid checksum after ``change(arrays)``: only the content checks
+    can see what is wrong."""
+
+    def damage(p):
+        arrays = load_checked_npz(p)
+        change(arrays)
+        p.unlink()
+        save_checked_npz(p, arrays)
+
+    return damage
 
 
-@pytest.mark.parametrize(
-    "damage",
-    [
-        pytest.param(_truncate, id="truncated", marks=pytest.mark.xfail(
-            strict=True, reason=f"{_CRASH} (truncated .npz: zipfile.BadZipFile)")),
-        pytest.param(_empty, id="empty", marks=pytest.mark.xfail(
-            strict=True, reason=f"{_CRASH} (empty .npz: EOFError)")),
-        pytest.param(_garbage, id="garbage"),
-        pytest.param(_missing_key, id="missing-key", marks=pytest.mark.xfail(
-            strict=True, reason=f"{_CRASH} (valid .npz without 'beta': KeyError)")),
-    ],
-)  # fmt: skip
-def test_damaged_cache_entry_is_refitted(damage, tiny, tmp_path):
+def _unchecked_copy(p):  # a valid archive without the checksum
+    arrays = load_checked_npz(p)
+    np.savez(p, **arrays)
+
+
+DAMAGE = {
+    "truncated": (_truncate, "<file>: not a readable .npz archive"),
+    "empty": (_empty, "<file>: not a readable .npz archive (EOFError"),
+    "garbage": (_garbage, "<file>: not a readable .npz archive"),
+    "flipped-byte": (_flip(0.5), ""),
+    "no-checksum": (_unchecked_copy, "sha256: no checksum stored"),
+    "nan-beta": (_resave(lambda a: a["beta"].__setitem__(0, np.nan)),
+                 "beta: contains NaN or infinite values"),
+    "inf-delit": (_resave(lambda a: a["delit"].__setitem__(0, np.inf)),
+                  "delit: contains infinite values"),
+    "missing-key": (_resave(lambda a: a.pop("beta")), "<file>: expected the keys"),
+    "short-beta": (_resave(lambda a: a.__setitem__("beta", a["beta"][:3])),
+                   "beta: expected shape (11,), got (3,)"),
+    "float64-delit": (_resave(lambda a: a.__setitem__("delit", a["delit"].astype(float))),
+                      "delit: expected dtype float32, got float64"),
+    "small-image": (_resave(lambda a: a.__setitem__("image", a["image"][:64])),
+                    "image: expected shape (128, 128), got (64, 128)"),
+    "negative-time": (_resave(lambda a: a.__setitem__("seconds", np.float64(-1))),
+                      "seconds: expected a time >= 0"),
+    "other-key": (_resave(lambda a: a.__setitem__("meta", np.array('{"format": 2, "key": "0"}'))),
+                  "meta: expected format 2 and this file's key"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_damaged_cache_entry_is_reported_once_removed_and_refitted(damage, tiny, tmp_path,
+                                                                  caplog):  # fmt: skip
     table, model_path, cache, cold, _ = tiny
     copy = tmp_path / "cache"
     shutil.copytree(cache, copy)
     victim = sorted(copy.rglob("*.npz"))[1]
-    damage(victim)
-    try:
+    harm, message = DAMAGE[damage]
+    harm(victim)
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
         again = compute_features(table, model_path, cache=copy)
-    except Exception as exc:  # today's failure, reported without numpy's leaked file handle
-        msg = f"{type(exc).__name__}: {exc}"
-        del exc
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", ResourceWarning)
-            gc.collect()
-        pytest.fail(f"compute_features crashed on a damaged cache entry: {msg}")
-    gc.collect()  # a file handle left open by the read shows up here, in this test
+    gc.collect()  # a file handle left open by the read would show up here, in this test
     assert again.cached.sum() == len(table) - 1  # only the damaged one is refitted
     _same_features(cold, again, seconds=False)
-    assert compute_features(table, model_path, cache=copy).cached.all()  # and stored again
+    assert len(again.repaired) == 1 and str(victim) in again.repaired[0]
+    assert message in again.repaired[0]
+    lines = [r.getMessage() for r in caplog.records if r.name == "shbmm.cache"]
+    assert len(lines) == 1 and "\n" not in lines[0]
+    assert lines[0] == f"shbmm: cache: {again.repaired[0]}; removed and refitted"
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
+        third = compute_features(table, model_path, cache=copy)  # stored again, good
+    assert third.cached.all() and not third.repaired and not caplog.records
+    load_checked_npz(victim)
+
+
+@pytest.mark.parametrize("position", [0.0, 0.02, 0.2, 0.4, 0.6, 0.8, 0.97, 0.99, 1.0])
+def test_any_flipped_byte_is_caught_or_harmless(position, tiny, tmp_path):
+    table, model_path, cache, cold, _ = tiny
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    for victim in sorted(copy.rglob("*.npz")):
+        _flip(position)(victim)
+    again = compute_features(table, model_path, cache=copy)
+    gc.collect()
+    _same_features(cold, again, seconds=False)  # refitted, or read from a byte no data uses
+    assert len(again.repaired) == (~again.cached).sum()
+
+
+def test_old_temporary_files_are_removed_young_ones_kept(tiny, tmp_path):
+    table, model_path, cache, _, _ = tiny
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    shard = sorted(copy.rglob("*.npz"))[0].parent
+    old, young = shard / ".x.npz.k1l2.tmp", shard / ".y.npz.m3n4.tmp"
+    for p in (old, young):
+        p.write_bytes(b"half an entry")
+    hours_ago = time.time() - 2 * 3600
+    os.utime(old, (hours_ago, hours_ago))
+    compute_features(table, model_path, cache=copy)
+    assert not old.exists() and young.exists()
+
+
+def test_without_a_cache_nothing_is_read_or_written(tiny, tmp_path, monkeypatch):
+    table, model_path, _, cold, _ = tiny
+    monkeypatch.chdir(tmp_path)
+    fresh = compute_features(table, model_path, cache=None)
+    assert not fresh.cached.any() and not list(tmp_path.iterdir())
+    _same_features(cold, fresh, seconds=False)

@@ -1,16 +1,49 @@
-"""Small file helpers: atomic writes, 8-bit PNG images."""
+"""Small file helpers: atomic writes, checked ``.npz`` archives, cache upkeep, 8-bit PNG images.
+
+A checked archive (:func:`save_checked_npz`) stores the SHA-256 of its arrays (names, dtypes,
+shapes and bytes) under the key ``sha256``; :func:`load_checked_npz` reads every array, with the
+file opened here (no handle outlives the call) and no pickle, and refuses a truncated, empty,
+altered or unreadable file with one :class:`shbmm._util.validation.ConfigError` line naming it.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import os
+import re
 import tempfile
-from collections.abc import Callable
+import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["atomic_write", "read_png", "write_png"]
+from shbmm._util.validation import fail
+
+__all__ = [
+    "CHECKSUM_KEY",
+    "STALE_SECONDS",
+    "EntryStore",
+    "array_sha256",
+    "atomic_write",
+    "check_arrays",
+    "check_folder",
+    "file_lock",
+    "load_checked_npz",
+    "read_png",
+    "remove_stale_temporaries",
+    "save_checked_npz",
+    "write_png",
+]
+
+#: Key of a checked archive's SHA-256.
+CHECKSUM_KEY = "sha256"
+#: Age (seconds) after which a temporary file of :func:`atomic_write` is an orphan: a write takes
+#: well under a second, so one this old belongs to a process that was killed mid-write.
+STALE_SECONDS = 3600.0
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | bytes | str) -> Path:
@@ -40,6 +73,261 @@ def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | byte
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def array_sha256(arrays: Mapping[str, np.ndarray]) -> str:
+    """SHA-256 of named arrays: each name, dtype, shape and C-order bytes, in name order.
+
+    Parameters
+    ----------
+    arrays : mapping of str to array_like
+
+    Returns
+    -------
+    str
+        64 hex digits.
+    """
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_checked_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *,
+                     compress: bool = False) -> Path:  # fmt: skip
+    """Write ``arrays`` atomically as an ``.npz`` with their :func:`array_sha256` under
+    :data:`CHECKSUM_KEY`; returns the path.
+
+    Parameters
+    ----------
+    path : path-like
+    arrays : mapping of str to ndarray
+        No object arrays (they would need pickle); the key ``sha256`` is reserved.
+    compress : bool
+        Deflate the members (``numpy.savez_compressed``).
+    """
+    payload = {k: np.asarray(v) for k, v in arrays.items()}
+    if CHECKSUM_KEY in payload:
+        fail(None, "arrays", f"the key {CHECKSUM_KEY!r} is reserved for the checksum")
+    digest = np.array(array_sha256(payload))
+    save = np.savez_compressed if compress else np.savez
+    return atomic_write(path, lambda fh: save(fh, **payload, **{CHECKSUM_KEY: digest}))
+
+
+def load_checked_npz(path: str | os.PathLike, *, checksum: bool = True) -> dict[str, np.ndarray]:
+    """Every array of an ``.npz`` file, its checksum verified.
+
+    Parameters
+    ----------
+    path : path-like
+    checksum : bool
+        Require the :data:`CHECKSUM_KEY` of :func:`save_checked_npz` (else it is verified only
+        when present, for files written before checksums).
+
+    Returns
+    -------
+    dict of str to ndarray
+        The arrays, without the checksum.
+
+    Raises
+    ------
+    ConfigError
+        ``<path>: <file>: not a readable .npz archive (...)`` for a missing, empty, truncated or
+        corrupt file (zip CRC, deflate or header errors), ``<path>: sha256: ...`` when the
+        checksum is missing or does not match the arrays.
+    """
+    try:
+        with open(path, "rb") as fh:
+            z = np.load(fh, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                fail(path, "<file>", "not an .npz archive")
+            with z:
+                arrays = {k: z[k] for k in z.files}
+    except ValueError as exc:
+        if getattr(exc, "key", None) == "<file>":
+            raise
+        fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
+    except Exception as exc:  # BadZipFile, EOFError, zlib.error, OSError, KeyError, ...
+        fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
+    stored = arrays.pop(CHECKSUM_KEY, None)
+    if stored is None:
+        if checksum:
+            fail(path, CHECKSUM_KEY, "no checksum stored")
+    elif stored.shape != () or stored.dtype.kind != "U" or str(stored) != array_sha256(arrays):
+        fail(path, CHECKSUM_KEY, "the checksum does not match the arrays")
+    return arrays
+
+
+def check_arrays(source: str | os.PathLike, arrays: Mapping[str, np.ndarray],
+                 spec: Mapping[str, tuple[str, tuple | None]], *, finite: Iterable[str] = (),
+                 no_inf: Iterable[str] = ()) -> None:  # fmt: skip
+    """Check the arrays read from a file against what the file must hold.
+
+    Parameters
+    ----------
+    source : path-like
+        The file, named by every error.
+    arrays : mapping of str to ndarray
+    spec : mapping of str to (str, tuple or None)
+        Every key the file holds (no more, no fewer) -> (dtype name, or ``"U"`` for any
+        string; shape, or None for any 1-D array).
+    finite, no_inf : iterable of str
+        Keys that must be finite everywhere / may hold NaN but no infinity.
+
+    Raises
+    ------
+    ConfigError
+        ``<source>: <key>: <problem>`` for the first problem (``<file>`` for missing or extra
+        keys).
+    """
+    missing, extra = sorted(set(spec) - set(arrays)), sorted(set(arrays) - set(spec))
+    if missing or extra:
+        fail(source, "<file>", f"expected the keys {sorted(spec)}, missing {missing}, "
+             f"unexpected {extra}")  # fmt: skip
+    for key, (dtype, shape) in spec.items():
+        a = arrays[key]
+        if a.dtype.kind != "U" if dtype == "U" else a.dtype != np.dtype(dtype):
+            fail(source, key, f"expected dtype {dtype}, got {a.dtype}")
+        if a.shape != shape if shape is not None else a.ndim != 1:
+            fail(source, key, f"expected shape {shape or '(k,)'}, got {a.shape}")
+    for key in finite:
+        if not np.isfinite(arrays[key]).all():
+            fail(source, key, "contains NaN or infinite values")
+    for key in no_inf:
+        if np.isinf(arrays[key]).any():
+            fail(source, key, "contains infinite values")
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, *,
+                             older_than: float = STALE_SECONDS) -> list[Path]:  # fmt: skip
+    """Delete the temporary files :func:`atomic_write` left under ``folder`` (``.<name>.*.tmp``,
+    any depth) that are older than ``older_than`` seconds; returns the paths removed.
+
+    A process killed mid-write leaves its temporary file behind (the destination is untouched);
+    a fresh one may belong to a write in progress, so only old ones go.
+    """
+    now = time.time()
+    removed = []
+    for p in Path(folder).rglob(".*.tmp"):
+        with contextlib.suppress(FileNotFoundError):  # another process may clean it first
+            if p.is_file() and now - p.lstat().st_mtime > older_than:
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
+@contextlib.contextmanager
+def file_lock(path: str | os.PathLike) -> Iterator[None]:
+    """Hold an exclusive advisory lock on ``path`` (created, with its folder) for the block.
+
+    ``flock``: the kernel drops the lock when the holder exits, also when it is killed, so a
+    crashed process never leaves a lock behind. Without ``fcntl`` (Windows) this locks nothing.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
+
+
+def check_folder(key: str, path: str | os.PathLike) -> Path:
+    """``path`` as a folder to write in, checked before any work: ConfigError ``<key>: ...``
+    when it, or the nearest of its parents that exists, is not a folder."""
+    path = Path(path)
+    existing = next((p for p in (path, *path.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        fail(None, key, f"{str(existing)!r} exists and is not a folder")
+    return path
+
+
+class EntryStore:
+    """Checked cache entries: ``<root>/<kind>/<key[:2]>/<key>.npz`` for 64-hex-digit keys.
+
+    An entry is a :func:`save_checked_npz` archive whose ``meta`` array holds the JSON
+    ``{"format": format, "key": key}``, so a file that is not this store's entry of its key,
+    or of another layout, is refused like a damaged one. Reading never raises for a bad file.
+
+    Parameters
+    ----------
+    root : path-like
+        The cache folder.
+    kind : str
+        Sub-folder (a name) of this store.
+    format : int
+        Version of the entries' layout.
+    check : callable, optional
+        ``check(path, arrays)`` raises ValueError for an entry that lacks something (keys,
+        dtypes, shapes, values); ``meta`` is checked here.
+    """
+
+    _KEY = re.compile(r"[0-9a-f]{64}")
+
+    def __init__(self, root: str | os.PathLike, kind: str, format: int,
+                 check: Callable[[Path, dict], None] | None = None):  # fmt: skip
+        self.root, self.kind, self.format, self.check = Path(root), kind, int(format), check
+
+    def path(self, key: str) -> Path:
+        """The file of ``key`` (ConfigError for anything but 64 hex digits)."""
+        if not isinstance(key, str) or not self._KEY.fullmatch(key):
+            fail(None, "key", f"expected 64 hex digits, got {key!r}")
+        return self.root / self.kind / key[:2] / f"{key}.npz"
+
+    def _meta(self, key: str) -> np.ndarray:
+        return np.array(json.dumps({"format": self.format, "key": key}))
+
+    def verify(self, path: Path, key: str, arrays: dict) -> None:
+        """Raise ValueError ``<path>: <key>: <problem>`` unless ``arrays`` is a good entry."""
+        meta = arrays.get("meta")
+        if meta is None or meta.shape != () or str(meta) != str(self._meta(key)):
+            fail(path, "meta", f"expected format {self.format} and this file's key")
+        if self.check is not None:
+            self.check(path, arrays)
+
+    def read(self, key: str, *, remove: bool = False) -> tuple[dict | None, str | None]:
+        """``(arrays or None, problem or None)``: the checked entry of ``key``, None when
+        absent or damaged; a damaged one is deleted when ``remove``."""
+        path = self.path(key)
+        if not path.is_file():
+            return None, None
+        try:
+            arrays = load_checked_npz(path)
+            self.verify(path, key, arrays)
+        except ValueError as exc:
+            if remove:
+                path.unlink(missing_ok=True)
+            return None, str(exc)
+        return arrays, None
+
+    def write(self, key: str, arrays: Mapping[str, np.ndarray]) -> bool:
+        """Store ``arrays`` (atomically) unless they fail the check; returns whether stored."""
+        path, payload = self.path(key), {**arrays, "meta": self._meta(key)}
+        try:
+            self.verify(path, key, payload)
+        except ValueError:  # would not read back: not stored (the caller keeps its result)
+            return False
+        save_checked_npz(path, payload)
+        return True
+
+    def lock(self, keys: Iterable[str]):
+        """:func:`file_lock` shared by the writers of ``keys`` (one of 256 files in
+        ``<root>/locks``), held while computing what no concurrent process should repeat."""
+        stripe = hashlib.sha256("".join(keys).encode()).hexdigest()[:2]
+        return file_lock(self.root / "locks" / f"{self.kind}-{stripe}.lock")
+
+    def clean(self) -> list[Path]:
+        """:func:`remove_stale_temporaries` of this store's folder."""
+        folder = self.root / self.kind
+        return remove_stale_temporaries(folder) if folder.is_dir() else []
 
 
 def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:

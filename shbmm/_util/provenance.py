@@ -1,15 +1,27 @@
-"""Provenance: which machine, which code and which cache folder a result comes from."""
+"""Provenance: which machine, which code and which cache folder a result comes from.
+
+:func:`code_version` names a version of a code path by the SHA-256 of its source: the modules
+named and every ``shbmm`` module they import, at any depth, found by reading the files (nothing is
+imported), so a cache key that includes it changes whenever any of that code does.
+"""
 
 from __future__ import annotations
 
+import ast
+import hashlib
+import json
 import os
 import platform
 import subprocess
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cache_root", "git_revision", "machine"]
+__all__ = ["cache_root", "code_version", "git_revision", "json_sha256", "machine", "source_files"]
+
+#: The folder of the ``shbmm`` package.
+PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 
 
 def machine() -> str:
@@ -51,3 +63,114 @@ def cache_root(cache: str | os.PathLike | None = None) -> Path:
     """The cache folder of models and fits: ``cache``, else ``$SHBMM_CACHE``, else
     ``~/.cache/shbmm``."""
     return Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+
+
+def _module_file(name: str, root: Path) -> Path | None:
+    """File of the dotted ``shbmm`` module ``name`` (a package's ``__init__.py``), or None."""
+    p = root.joinpath(*name.split(".")[1:])
+    if p.with_suffix(".py").is_file():
+        return p.with_suffix(".py")
+    return p / "__init__.py" if (p / "__init__.py").is_file() else None
+
+
+def _imports(path: Path, root: Path) -> set[Path]:
+    """Files of the ``shbmm`` modules ``path`` imports anywhere (lazy imports too). A name taken
+    from a package that is not one of its modules (a re-export) stands for the whole package."""
+    out: set[Path] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names if a.name.split(".")[0] == "shbmm"]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and (
+                node.module.split(".")[0] == "shbmm"):  # fmt: skip
+            names = [node.module]
+            base = _module_file(node.module, root)
+            for a in node.names:
+                if _module_file(f"{node.module}.{a.name}", root) is not None:
+                    names.append(f"{node.module}.{a.name}")
+                elif base is not None and base.name == "__init__.py" and node.module != "shbmm":
+                    out.update(base.parent.glob("*.py"))  # a re-exported name: all of it
+        else:
+            continue
+        out.update(f for f in (_module_file(n, root) for n in names) if f is not None)
+    return out
+
+
+def source_files(*modules: str, root: str | os.PathLike | None = None) -> list[Path]:
+    """The source files of ``modules`` and of every ``shbmm`` module they import, at any depth.
+
+    Parameters
+    ----------
+    *modules : str
+        Dotted names (``"shbmm.fitting.fit"``); ``"module:function"`` names one top-level
+        function of a module, whose file is listed but whose imports are not followed (the
+        function's own version is its source text, :func:`code_version`).
+    root : path-like, optional
+        Folder of the ``shbmm`` package to read (default: this one).
+
+    Returns
+    -------
+    list of Path
+        Sorted.
+    """
+    root = Path(root) if root is not None else PACKAGE_ROOT
+    todo, seen = [], set()
+    for spec in modules:
+        name, _, func = spec.partition(":")
+        path = _module_file(name, root)
+        if path is None:
+            raise ValueError(f"modules: no module {name!r} under {root}")
+        if func:
+            seen.add(path)
+        else:
+            todo.append(path)
+    while todo:
+        path = todo.pop()
+        if path not in seen:
+            seen.add(path)
+            todo.extend(_imports(path, root) - seen)
+    return sorted(seen)
+
+
+def _function_source(path: Path, func: str) -> str:
+    """Source text of the top-level function ``func`` of the file ``path``."""
+    text = path.read_text(encoding="utf-8")
+    for node in ast.parse(text).body:
+        if isinstance(node, ast.FunctionDef) and node.name == func:
+            return ast.get_source_segment(text, node) or ""
+    raise ValueError(f"modules: no function {func!r} in {path}")
+
+
+@lru_cache(maxsize=64)
+def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
+    """SHA-256 of the source of a code path (computed once per process and arguments).
+
+    Parameters
+    ----------
+    *modules, root
+        As :func:`source_files`: whole modules with every ``shbmm`` module they import, and
+        ``"module:function"`` for one function's source text alone.
+
+    Returns
+    -------
+    str
+        64 hex digits over each file's path relative to ``root`` and its bytes (and each named
+        function's text).
+    """
+    base = Path(root) if root is not None else PACKAGE_ROOT
+    h = hashlib.sha256()
+    whole = [m for m in modules if ":" not in m]
+    for path in source_files(*whole, root=base) if whole else []:
+        h.update(f"{path.relative_to(base).as_posix()}\0".encode())
+        h.update(path.read_bytes())
+    for spec in sorted(m for m in modules if ":" in m):
+        name, _, func = spec.partition(":")
+        h.update(f"{spec}\0{_function_source(_module_file(name, base), func)}\0".encode())
+    return h.hexdigest()
+
+
+def json_sha256(doc, *blobs: bytes) -> str:
+    """SHA-256 of a JSON-able document (keys sorted) followed by ``blobs``; 64 hex digits."""
+    h = hashlib.sha256(json.dumps(doc, sort_keys=True).encode())
+    for b in blobs:
+        h.update(b)
+    return h.hexdigest()

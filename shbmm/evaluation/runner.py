@@ -1,23 +1,30 @@
 """Experiment runner: images → fits (cached) → features, in parallel, and whole experiments.
 
-One work item is one (subject, pose) of a protocol's image table: its single-light images are
-rendered (one raster, many shadings), its multi-light images composed from them (ambient counted
-once), every image fitted and its recognition features computed. A fit is a pure function of
-(image bytes, landmarks, model hash, fit settings) and is cached under the SHA-256 of those
-(``<cache>/fits/<key[:2]>/<key>.npz``, written atomically), so a rerun that changes only a
-recognizer or a distance metric refits nothing, and an interrupted run resumes.
+One work item is one (subject, pose) of a protocol's image table: the single-light images it
+needs are rendered (one raster, many shadings), its multi-light images composed from them (ambient
+counted once), every image fitted and its recognition features computed.
 
-Work items run under joblib (``workers``); each image's noise is seeded from its names, so the
-features, and every number computed from them, are identical for any number of workers.
-:func:`run_experiment` runs an experiment file end to end: model, features, per-probe results
-(:mod:`shbmm.evaluation.results`), results.json and the reports.
+**Fit cache** (``<cache>/fits/<key[:2]>/<key>.npz``). A synthetic image is named by its recipe
+(rig, subject seed, pose, illumination or multi-light parents and weights, render options, mesh
+resolution), and a fit's key is the SHA-256 of the recipe, the model hash, the fit settings and
+the version of every stage of :data:`CODE` (rendering, fit, de-lighting, features): a warm run
+renders nothing, and a change of that code refits. An entry holds β, α, ℓ, the de-lit vertices,
+the image (for raw-pixel recognizers), the convergence flag and reason, the fit time and its key,
+with their SHA-256 (:class:`shbmm._util.io.EntryStore`); it is checked whenever read, and a
+damaged one is reported once (``shbmm.cache`` logger, ``provenance.cache_repaired``), removed and
+refitted. An item's fits are computed under a lock, so concurrent runs compute each fit once.
+
+Each image's noise is seeded from its names, so the features, and every number computed from
+them, are identical for any number of joblib ``workers``. :func:`run_experiment` runs an
+experiment file end to end: model, features, per-probe results, the reports, results.json last.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import hashlib
 import json
+import logging
 import os
 import platform
 import time
@@ -29,15 +36,16 @@ import numpy as np
 import pandas as pd
 
 from shbmm import __version__
-from shbmm._util.io import atomic_write
-from shbmm._util.provenance import cache_root, git_revision, machine
-from shbmm._util.validation import check_int
+from shbmm._util.io import EntryStore, atomic_write, check_arrays, check_folder
+from shbmm._util.provenance import cache_root, code_version, git_revision, json_sha256, machine
+from shbmm._util.validation import check_int, check_name, fail
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
 from shbmm.evaluation.results import recognise, summarise
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.fitting.fit import FitSettings, fit_image, prepare_sampling
 from shbmm.fitting.lighting import delight
+from shbmm.geometry.sh import n_terms
 from shbmm.model import cached_model_path, load_model
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
@@ -47,6 +55,21 @@ if TYPE_CHECKING:
 
 __all__ = ["Features", "compute_features", "fit_key", "run_experiment", "work_items"]
 
+_LOG = logging.getLogger("shbmm.cache")
+
+#: Layout of a fit-cache entry (its keys and dtypes); part of every key.
+ENTRY_FORMAT = 2
+
+#: The code that makes a fit-cache entry, by stage: modules (with every shbmm module they import,
+#: :func:`shbmm._util.provenance.code_version`) and this module's functions that compose the
+#: images, run the fits and fill the entries. Each stage's version is part of every key.
+CODE = {
+    "render": ("shbmm.data.synthetic", "shbmm.data.multilight",
+               "shbmm.evaluation.runner:_compose"),
+    "fit": ("shbmm.fitting.fit", "shbmm.evaluation.runner:_compute"),
+    "delight": ("shbmm.fitting.lighting",),
+    "features": ("shbmm.evaluation.runner:_fit_entry",),
+}  # fmt: skip
 
 @dataclasses.dataclass
 class Features:
@@ -65,6 +88,10 @@ class Features:
     fit_seconds : (m,) ndarray
         Time the fit took when it was computed (also for fits now read from the cache).
     cached : (m,) bool ndarray
+    ell : (m, T) ndarray or None
+        Fitted lighting in the camera frame.
+    repaired : list of str
+        One line per damaged cache entry that was removed and refitted.
     """
 
     image_ids: list[str]
@@ -76,22 +103,75 @@ class Features:
     reasons: list[str]
     fit_seconds: np.ndarray
     cached: np.ndarray
+    ell: np.ndarray | None = None
+    repaired: list[str] = dataclasses.field(default_factory=list)
 
     def index(self) -> dict[str, int]:
         """image_id -> row."""
         return {k: i for i, k in enumerate(self.image_ids)}
 
 
-def fit_key(
-    image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings: FitSettings
-) -> str:
-    """The cache key of a fit: SHA-256 of everything the fit depends on."""
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(image, dtype=np.float32).tobytes())
-    h.update(np.ascontiguousarray(landmarks, dtype=np.float64).tobytes())
-    h.update(model_hash.encode())
-    h.update(json.dumps(dataclasses.asdict(settings), sort_keys=True).encode())
-    return h.hexdigest()
+def _code_versions() -> dict[str, str]:
+    """Stage -> SHA-256 of its code (:data:`CODE`; each computed once per process)."""
+    return {stage: code_version(*modules) for stage, modules in CODE.items()}
+
+
+def fit_key(image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings: FitSettings, *,
+            code: dict | None = None) -> str:  # fmt: skip
+    """The cache key of a fit of a given image (one from disk): SHA-256 of its pixels (as
+    float32) and shape, the landmarks, the model hash, the settings and the versions of the
+    fit, de-lighting and feature code (``code``, default :data:`CODE`'s)."""
+    code = code if code is not None else _code_versions()
+    img = np.ascontiguousarray(image, dtype=np.float32)
+    lm = np.ascontiguousarray(landmarks, dtype=np.float64)
+    doc = {"entry": ENTRY_FORMAT, "shape": img.shape, "landmarks": lm.shape, "model": model_hash,
+           "fit": dataclasses.asdict(settings),
+           "code": {k: code[k] for k in ("fit", "delight", "features")}}  # fmt: skip
+    return json_sha256(doc, img.tobytes(), lm.tobytes())
+
+
+def _recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resolution: int) -> dict:
+    """What the image of a table row of ``item`` is a pure function of, with the rendering code:
+    a single-light image's render arguments (noise seed 0; the other lights rendered with it do
+    not matter), or a multi-light image's parents, ambient image and weights."""
+    def one(name):
+        return {"rig": str(item["rig"]), "seed": int(item["seed"]), "pose": str(item["pose"]),
+                "illumination": str(name), "render": dataclasses.asdict(options),
+                "noise_seed": 0, "resolution": int(resolution)}  # fmt: skip
+
+    if row["kind"] == "multi":
+        return {"multi": {"parents": [one(p) for p in row["parents"]], "ambient": one(ambient),
+                          "weights": [float(w) for w in row["weights"]]}}  # fmt: skip
+    return one(row["illumination"])
+
+
+def _recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict) -> str:
+    """The cache key of a synthetic image's fit: SHA-256 of its recipe, the model hash, the
+    fit settings and every stage's code version."""
+    return json_sha256({"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
+                    "fit": dataclasses.asdict(settings), "code": code})  # fmt: skip
+
+
+def _spec(model, settings: FitSettings, shape) -> dict:
+    """Key -> (dtype, shape) of a fit-cache entry (alpha: any 1-D)."""
+    kb = settings.n_beta or model.shb_basis.shape[1]
+    return {"beta": ("float32", (kb,)), "alpha": ("float32", None),
+            "ell": ("float64", (n_terms(settings.order),)),
+            "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
+            "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
+            "meta": ("U", ())}  # fmt: skip
+
+
+def _store(cache: Path, spec: dict) -> EntryStore:
+    """The fit cache of ``cache``: entries must have ``spec``'s arrays, finite β, α, ℓ, image
+    and time (>= 0), and de-lit values that are a number or NaN."""
+    def check(path, arrays):
+        check_arrays(path, arrays, spec, finite=("beta", "alpha", "ell", "image", "seconds"),
+                     no_inf=("delit",))  # fmt: skip
+        if arrays["seconds"] < 0:
+            fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
+
+    return EntryStore(cache, "fits", ENTRY_FORMAT, check)
 
 
 @lru_cache(maxsize=2)
@@ -99,72 +179,110 @@ def _model(path: str):
     return load_model(path)
 
 
-def _fit_features(image, landmarks, model, settings, cache: Path | None, sampling=None):
-    """Fit one image (or load the cached fit); returns a dict of its features.
+def _fit_entry(image, landmarks, model, settings, sampling=None) -> dict:
+    """Fit one image; returns the arrays of its cache entry (without ``meta``).
 
-    ``sampling`` is a callable giving the :class:`shbmm.fitting.fit.Sampling` these landmarks share
-    (prepared only when a fit is actually run).
+    ``sampling`` is a callable giving the :class:`shbmm.fitting.fit.Sampling` these landmarks
+    share (prepared only when a fit is actually run). A fit whose β, α or ℓ is not finite is
+    stored as failed (zeros, de-lit NaN, ``converged`` False), as the fit stores its own failures.
     """
-    key = fit_key(image, landmarks, model.hash, settings)
-    path = cache / "fits" / key[:2] / f"{key}.npz" if cache is not None else None
-    if path is not None and path.is_file():
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files} | {"cached": True}
-        except (OSError, ValueError):
-            path.unlink(missing_ok=True)  # a damaged entry is refitted
     t = time.perf_counter()
     shared = sampling() if sampling is not None else None
     fit = fit_image(image, landmarks, model, settings=settings, sampling=shared)
     seconds = time.perf_counter() - t
+    beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
     ok = fit.pose is not None and np.isfinite(fit.residual_rms)
+    converged, reason = fit.converged, fit.reason
+    if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
+        beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha, nan=0.0)
+        ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
     n = model.n_vertices
-    out = {
-        "beta": fit.beta.astype(np.float32),
-        "alpha": np.asarray(fit.alpha, dtype=np.float32),
+    return {
+        "beta": beta.astype(np.float32),
+        "alpha": alpha.astype(np.float32),
+        "ell": ell.astype(np.float64),
         "delit": (delight(fit, model) if ok else np.full(n, np.nan)).astype(np.float32),
-        "converged": np.bool_(fit.converged),
-        "reason": np.array(fit.reason),
+        "image": np.asarray(image, dtype=np.float32),
+        "converged": np.bool_(converged),
+        "reason": np.array(reason),
         "seconds": np.float64(seconds),
     }
-    if path is not None:
-        atomic_write(path, lambda fh: np.savez(fh, **out))
-    return out | {"cached": False}
 
 
-def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache):
-    """Render, fit and featurise the images of one (subject, pose)."""
+def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:
+    """The float32 image of a table row from the renders of its item (multi-light: ambient plus
+    the weighted flashes)."""
+    if row["kind"] == "multi":
+        singles = np.stack([by_name[p].image for p in row["parents"]])
+        img = combine(singles, by_name[ambient].image, row["weights"])
+    else:
+        img = by_name[row["illumination"]].image
+    return np.asarray(img, dtype=np.float32)
+
+
+def _compute(item, todo, model, settings, options, rig, store) -> dict:
+    """Render what the rows ``todo`` (``(index, row, key)``) need, one raster for all, fit each
+    and store its entry; returns index -> entry."""
+    rows = [r for _, r, _ in todo]
+    need = {p for r in rows for p in ((*r["parents"], rig.ambient) if r["kind"] == "multi"
+                                      else (r["illumination"],))}  # fmt: skip
+    names = sorted(need)
+    renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
+                             resolution=model.resolution)  # fmt: skip
+    by_name = dict(zip(names, renders, strict=True))
+    landmarks = renders[0].landmarks  # the same under every light
+    shared: list = []  # one pose fit and one visibility raster for all images of the item
+
+    def sampling():
+        if not shared:
+            shared.append(prepare_sampling(landmarks, model, renders[0].image.shape,
+                                           settings=settings))  # fmt: skip
+        return shared[0]
+
+    out = {}
+    for i, row, key in todo:
+        img = _compose(row, by_name, rig.ambient)
+        out[i] = _fit_entry(img, landmarks, model, settings, sampling)
+        if store is not None:
+            store.write(key, out[i])
+    return out
+
+
+def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache,
+          code: dict):  # fmt: skip
+    """Features of the images of one (subject, pose): from the cache, else rendered and fitted.
+
+    Returns
+    -------
+    (list of (image_id, entry, cached), list of str)
+        In the item's row order; the problems of the damaged entries that were replaced.
+    """
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
         model = _model(model_path)
         rig = get_rig(item["rig"])
-        seed, pose = item["seed"], item["pose"]
-        names = sorted(set(item["singles"]) | {rig.ambient})
-        renders = render_subject(
-            seed, rig, pose, names, options=options, resolution=model.resolution
-        )
-        by_name = dict(zip(names, renders, strict=True))
-        landmarks = renders[0].landmarks
-        shared: list = []  # one pose fit and one visibility raster for all images of the item
-
-        def sampling():
-            if not shared:
-                shared.append(prepare_sampling(landmarks, model, renders[0].image.shape,
-                                               settings=settings))  # fmt: skip
-            return shared[0]
-
-        out = []
-        for row in item["rows"]:
-            if row["kind"] == "multi":
-                singles = np.stack([by_name[p].image for p in row["parents"]])
-                img = combine(singles, by_name[rig.ambient].image, row["weights"])
-            else:
-                img = by_name[row["illumination"]].image
-            img = np.asarray(img, dtype=np.float32)
-            feats = _fit_features(img, landmarks, model, settings, cache, sampling)
-            out.append((row["image_id"], feats, img.ravel()))
-        return out
+        rows = item["rows"]
+        keys = [_recipe_key(_recipe(item, r, rig.ambient, options, model.resolution),
+                            model.hash, settings, code) for r in rows]  # fmt: skip
+        store = _store(cache, _spec(model, settings, rig.shape)) if cache is not None else None
+        found: dict = {}
+        if store is not None:  # first without the lock: a warm item never waits
+            found = {i: e for i, k in enumerate(keys) if (e := store.read(k)[0]) is not None}
+        repaired, computed, todo = [], {}, []
+        if len(found) < len(rows):
+            with store.lock(keys) if store is not None else contextlib.nullcontext():
+                for i in (i for i in range(len(rows)) if i not in found):
+                    entry, problem = store.read(keys[i], remove=True) if store else (None, None)
+                    repaired += [problem] if problem else []
+                    if entry is not None:  # written meanwhile by a concurrent run
+                        found[i] = entry
+                    else:
+                        todo.append((i, rows[i], keys[i]))
+                if todo:
+                    computed = _compute(item, todo, model, settings, options, rig, store)
+        return [(r["image_id"], computed.get(i, found.get(i)), i not in computed)
+                for i, r in enumerate(rows)], repaired  # fmt: skip
 
 
 def work_items(table: pd.DataFrame) -> list[dict]:
@@ -173,28 +291,15 @@ def work_items(table: pd.DataFrame) -> list[dict]:
     for (seed, pose), grp in table.groupby(["seed", "pose"], sort=True):
         rows = grp.to_dict("records")
         singles = sorted({p for r in rows for p in r.get("parents", (r["illumination"],))})
-        items.append(
-            {
-                "seed": int(seed),
-                "pose": str(pose),
-                "rig": str(grp["rig"].iloc[0]),
-                "singles": singles,
-                "rows": rows,
-            }
-        )
+        items.append({"seed": int(seed), "pose": str(pose), "rig": str(grp["rig"].iloc[0]),
+                      "singles": singles, "rows": rows})  # fmt: skip
     return items
 
 
-def compute_features(
-    table: pd.DataFrame,
-    model_path: str | os.PathLike,
-    *,
-    settings: FitSettings | None = None,
-    options: RenderOptions | None = None,
-    cache: str | os.PathLike | None = None,
-    workers: int = 1,
-    progress=None,
-) -> Features:
+def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
+                     settings: FitSettings | None = None, options: RenderOptions | None = None,
+                     cache: str | os.PathLike | None = None, workers: int = 1,
+                     progress=None) -> Features:  # fmt: skip
     """Render, fit and featurise every image of a synthetic image table.
 
     Parameters
@@ -206,7 +311,7 @@ def compute_features(
         The model file (workers load it themselves).
     settings, options : FitSettings, RenderOptions
     cache : path-like, optional
-        Fit cache folder.
+        Fit cache folder (none: nothing is read or stored).
     workers : int
         joblib processes (1 runs in this process).
     progress : callable, optional
@@ -217,18 +322,19 @@ def compute_features(
     settings = settings or FitSettings()
     options = options or RenderOptions()
     cache_dir = Path(cache) if cache is not None else None
+    if cache_dir is not None:
+        EntryStore(cache_dir, "fits", ENTRY_FORMAT).clean()  # temporary files of killed runs
     items = work_items(table)
-    args = (str(model_path), settings, options, cache_dir)
-    results: list = []
-    done = 0
-    if workers == 1:
-        chunks = (_work(it, *args) for it in items)
-    else:
-        chunks = Parallel(n_jobs=workers, return_as="generator")(
-            delayed(_work)(it, *args) for it in items
-        )
-    for chunk in chunks:
+    args = (str(model_path), settings, options, cache_dir, _code_versions())
+    results, repaired, done = [], [], 0
+    chunks = ((_work(it, *args) for it in items) if workers == 1 else
+              Parallel(n_jobs=workers, return_as="generator")(delayed(_work)(it, *args)
+                                                              for it in items))  # fmt: skip
+    for chunk, problems in chunks:
         results.extend(chunk)
+        for problem in problems:  # reported here, once, also for entries read by workers
+            _LOG.warning("shbmm: cache: %s; removed and refitted", problem)
+        repaired += problems
         done += len(chunk)
         if progress is not None:
             progress(done)
@@ -240,15 +346,18 @@ def compute_features(
         beta=np.stack([f["beta"] for f in feats]),
         alpha=np.stack([f["alpha"] for f in feats]),
         delit=np.stack([f["delit"] for f in feats]),
-        raw=np.stack([r[2] for r in results]),
+        raw=np.stack([f["image"].ravel() for f in feats]),
         converged=np.array([bool(f["converged"]) for f in feats]),
         reasons=[str(f["reason"]) for f in feats],
         fit_seconds=np.array([float(f["seconds"]) for f in feats]),
-        cached=np.array([bool(f["cached"]) for f in feats]),
+        cached=np.array([r[2] for r in results]),
+        ell=np.stack([f["ell"] for f in feats]),
+        repaired=repaired,
     )
 
 
-def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: dict) -> dict:
+def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: dict,
+                repaired: int) -> dict:  # fmt: skip
     """The ``provenance`` of results.json: versions, hashes, seeds, machine, counts, times."""
     protocol = exp.protocol
     return {
@@ -258,36 +367,31 @@ def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: 
         "protocol_sha256": protocol.sha256,
         "model_sha256": model.hash,
         "experiment_file": str(exp.path),
-        "seeds": {
-            "bootstrap": exp.report["seed"],
-            "subjects": list(protocol.subjects),
-            "multilight": protocol.multilight.seed if protocol.multilight else None,
-            "gallery": protocol.gallery_seed,
-        },
+        "seeds": {"bootstrap": exp.report["seed"], "subjects": list(protocol.subjects),
+                  "multilight": protocol.multilight.seed if protocol.multilight else None,
+                  "gallery": protocol.gallery_seed},
         "machine": machine(),
         "python": platform.python_version(),
         "workers": workers,
         "images": len(feats.image_ids),
         "fits_cached": int(feats.cached.sum()),
+        "cache_repaired": repaired,
+        "code_sha256": _code_versions(),
         "seconds": seconds,
     }
 
 
-def run_experiment(
-    exp: Experiment,
-    out: str | os.PathLike,
-    *,
-    cache: str | os.PathLike | None = None,
-    workers: int | None = None,
-    progress=None,
-) -> dict:
+def run_experiment(exp: Experiment, out: str | os.PathLike, *,
+                   cache: str | os.PathLike | None = None, workers: int | None = None,
+                   progress=None) -> dict:  # fmt: skip
     """Run an experiment end to end and write its results under ``out``.
 
     Builds or loads the model (cached), renders and fits every image of the protocol (fits
     cached, :func:`compute_features`), recognises every split's probes with every recognizer
-    (:func:`shbmm.evaluation.results.recognise`), and writes ``results.json`` (schema 1,
-    ``results.schema.json``), ``per_probe.csv`` and the tables and figures of
-    :mod:`shbmm.evaluation.report`.
+    (:func:`shbmm.evaluation.results.recognise`), and writes ``per_probe.csv``, the tables and
+    figures of :mod:`shbmm.evaluation.report` and, last, ``results.json`` (schema 1,
+    ``results.schema.json``), so a folder with a results.json holds a finished run. ``out`` and
+    the cache must be folders (or not exist yet); that is checked before any work.
 
     Parameters
     ----------
@@ -310,32 +414,34 @@ def run_experiment(
     from shbmm.evaluation.report import PAPER_TABLE1, write_tables
 
     workers = check_int(None, "workers", workers, low=1, none=True)
+    out = check_folder("out", out)
+    fit_cache = check_folder("cache", cache_root(cache))
+    check_name(None, "name", exp.name)  # the stem of the report files
     t0 = time.perf_counter()
     protocol = exp.protocol
     table = image_table(protocol)
-    model_path = cached_model_path(cache, **exp.model)
-    model = load_model(model_path)
-    fit_cache = cache_root(cache)
-    n_workers = workers or exp.workers
-    feats = compute_features(
-        table,
-        model_path,
-        settings=exp.fit,
-        options=exp.render,
-        cache=fit_cache,
-        workers=n_workers,
-        progress=progress(len(table)) if progress else None,
-    )
+    repairs: list = []
+    count = lambda record: repairs.append(record) or True  # noqa: E731
+    _LOG.addFilter(count)  # every repair this run reports (model and fits)
+    try:
+        model_path = cached_model_path(fit_cache, **exp.model)
+        model = load_model(model_path)
+        n_workers = workers or exp.workers
+        feats = compute_features(table, model_path, settings=exp.fit, options=exp.render,
+                                 cache=fit_cache, workers=n_workers,
+                                 progress=progress(len(table)) if progress else None)  # fmt: skip
+    finally:
+        _LOG.removeFilter(count)
     t_fit = time.perf_counter() - t0
     per_probe = recognise(exp, splits(protocol, table), table, feats, model)
     results = summarise(exp, protocol, per_probe, feats)
     seconds = {"images_and_fits": t_fit, "total": time.perf_counter() - t0}
-    results["provenance"] = _provenance(exp, model, feats, n_workers, seconds)
-    out = Path(out)
-    atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
+    results["provenance"] = _provenance(exp, model, feats, n_workers, seconds, len(repairs))
+    # results.json marks a finished run: an old one goes first, the new one is written last
+    (out / "results.json").unlink(missing_ok=True)
     atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
     paper = PAPER_TABLE1 if exp.report["paper"] == "table1" else None
-    write_tables(
-        results, per_probe, out, stem=exp.name, paper=paper, cmc_rank=exp.report["cmc_rank"]
-    )
+    write_tables(results, per_probe, out, stem=exp.name, paper=paper,
+                 cmc_rank=exp.report["cmc_rank"])  # fmt: skip
+    atomic_write(out / "results.json", json.dumps(results, indent=1, sort_keys=False))
     return results
