@@ -471,3 +471,202 @@ def test_without_a_cache_nothing_is_read_or_written(tiny, tmp_path, monkeypatch)
     fresh = compute_features(table, model_path, cache=None)
     assert not fresh.cached.any() and not list(tmp_path.iterdir())
     _same_features(cold, fresh, seconds=False)
+
+
+# ---------------------------------------------------------------- whole runs: output, kill, races
+
+RUN_PROTOCOL = """
+name = "tinyrun"
+dataset = "synthetic-pie"
+[subjects]
+count = 3
+[images]
+poses = ["frontal", "side"]
+illuminations = ["f01", "f05", "f08", "f11"]
+[multilight]
+per_subject_pose = 1
+lights = [2, 3]
+[gallery]
+illumination = "f08"
+[probes]
+[cells]
+rows = ["pose"]
+cols = ["pose"]
+"""
+
+RUN_EXPERIMENT = """
+name = "tinyrun"
+protocol = "tinyrun.toml"
+recognizers = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation"]
+[model]
+exemplars = 12
+resolution = 41
+[report]
+bootstrap = 200
+[run]
+workers = {workers}
+"""
+
+_MAIN = "import sys; from shbmm.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def _run_files(folder, workers=1):
+    (folder / "tinyrun.toml").write_text(RUN_PROTOCOL)
+    path = folder / "exp.toml"
+    path.write_text(RUN_EXPERIMENT.format(workers=workers))
+    return path
+
+
+def _cells(res):
+    return {name: [(c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
+                   for c in rec["cells"]] for name, rec in res["recognizers"].items()}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """A tiny experiment (30 images) run once from an empty cache, in this process."""
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    tmp = tmp_path_factory.mktemp("runs")
+    exp_path = _run_files(tmp)
+    cache = tmp / "cache"
+    res = run_experiment(load_experiment(exp_path), tmp / "out", cache=cache)
+    return exp_path, cache, res
+
+
+def _cache_with_model(reference, folder):
+    """An empty fit cache holding the reference's model (so a run goes straight to the fits)."""
+    shutil.copytree(reference[1] / "models", folder / "models")
+    return folder
+
+
+def _cli_run(exp_path, out, cache, workers=None):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(runner.__file__).resolve().parents[2])
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    args = ["run", str(exp_path), "--out", str(out), "--cache", str(cache)]
+    args += ["--workers", str(workers)] if workers else []
+    return subprocess.Popen([sys.executable, "-c", _MAIN, *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+
+
+def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, tmp_path, caplog):
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    exp_path, cache, ref = reference
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    model_file = next((copy / "models").glob("*.npz"))
+    _truncate(model_file)
+    _flip(0.5)(sorted((copy / "fits").rglob("*.npz"))[3])
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
+        res = run_experiment(load_experiment(exp_path), tmp_path / "out", cache=copy)
+    assert res["provenance"]["cache_repaired"] == 2 == len(caplog.records)
+    assert res["provenance"]["fits_cached"] == res["provenance"]["images"] - 1
+    assert _cells(res) == _cells(ref)
+    assert set(res["provenance"]["code_sha256"]) == {"render", "fit", "delight", "features"}
+    assert ref["provenance"]["cache_repaired"] == 0
+
+
+def test_results_json_is_written_last_and_an_old_one_removed_first(reference, tmp_path,
+                                                                  monkeypatch):  # fmt: skip
+    import shbmm.evaluation.report as report
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    exp_path, cache, ref = reference
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.json").write_text('{"from": "an earlier run"}')
+
+    def broken(*args, **kwargs):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report, "write_tables", broken)
+    with pytest.raises(OSError, match="disk full"):
+        run_experiment(load_experiment(exp_path), out, cache=cache)
+    assert not (out / "results.json").exists()  # the folder does not look finished
+    monkeypatch.undo()
+    res = run_experiment(load_experiment(exp_path), out, cache=cache)
+    files = sorted(out.iterdir(), key=lambda p: p.stat().st_mtime_ns)
+    assert files[-1].name == "results.json" and _cells(res) == _cells(ref)
+    assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
+
+
+@pytest.mark.parametrize("which", ["out", "out-below-a-file", "cache"])
+def test_out_or_cache_that_is_a_file_fails_before_any_work(which, tmp_path, monkeypatch, capsys):
+    from shbmm.cli import main
+
+    def never(*args, **kwargs):
+        raise AssertionError("nothing may be built, rendered or fitted")
+
+    for name in ("cached_model_path", "render_subject", "fit_image", "image_table"):
+        monkeypatch.setattr(runner, name, never)
+    exp_path = _run_files(tmp_path)
+    a_file = tmp_path / "taken.txt"
+    a_file.write_text("keep me")
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    if which == "out":
+        out = a_file
+    elif which == "out-below-a-file":
+        out = a_file / "sub"
+    else:
+        cache = a_file
+    key = "cache" if which == "cache" else "out"
+    assert main(["run", str(exp_path), "--out", str(out), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"shbmm run: error: {key}: {str(a_file)!r} exists and is not a folder\n"
+    assert a_file.read_text() == "keep me" and not (tmp_path / "out").exists()
+
+
+def test_kill_9_during_fitting_then_resume_gives_the_same_numbers(reference, tmp_path):
+    import signal
+
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    exp_path, _, ref = reference
+    n = ref["provenance"]["images"]
+    cache = _cache_with_model(reference, tmp_path / "cache")
+    out = tmp_path / "out"
+    proc = _cli_run(exp_path, out, cache)
+    deadline = time.monotonic() + 120
+    while not list((cache / "fits").rglob("*.npz")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    entries = sorted((cache / "fits").rglob("*.npz"))
+    assert 0 < len(entries) < n, "killed too late to test a resume"
+    assert not (out / "results.json").exists()
+    for e in entries:  # every entry there is whole: atomic writes
+        load_checked_npz(e)
+    res = run_experiment(load_experiment(exp_path), out, cache=cache)
+    assert res["provenance"]["fits_cached"] == len(entries)
+    assert res["provenance"]["cache_repaired"] == 0
+    assert _cells(res) == _cells(ref)
+    leftovers = [p for p in (*cache.rglob("*"), *out.rglob("*")) if p.name.endswith(".tmp")]
+    assert leftovers == []  # a killed writer's temporary file went when its entry was written
+
+
+@pytest.mark.slow
+def test_two_concurrent_runs_on_one_cache_compute_each_fit_once(reference, tmp_path):
+    exp_path, _, ref = reference
+    n = ref["provenance"]["images"]
+    cache = _cache_with_model(reference, tmp_path / "cache")
+    procs = [_cli_run(exp_path, tmp_path / f"out{k}", cache, workers=2) for k in (0, 1)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode()
+    docs = [json.loads((tmp_path / f"out{k}" / "results.json").read_text()) for k in (0, 1)]
+    assert _cells(docs[0]) == _cells(docs[1]) == _cells(ref)
+    fitted = [n - d["provenance"]["fits_cached"] for d in docs]
+    assert sum(fitted) == n, fitted  # the lock: no fit was computed by both runs
+    assert len(list((cache / "fits").rglob("*.npz"))) == n

@@ -309,13 +309,19 @@ class EntryStore:
         return arrays, None
 
     def write(self, key: str, arrays: Mapping[str, np.ndarray]) -> bool:
-        """Store ``arrays`` (atomically) unless they fail the check; returns whether stored."""
+        """Store ``arrays`` (atomically) unless they fail the check; returns whether stored.
+
+        Call it holding :meth:`lock` of the key: then no other process is writing this entry,
+        and the temporary files of an earlier, killed writer of it are removed too.
+        """
         path, payload = self.path(key), {**arrays, "meta": self._meta(key)}
         try:
             self.verify(path, key, payload)
         except ValueError:  # would not read back: not stored (the caller keeps its result)
             return False
         save_checked_npz(path, payload)
+        for orphan in path.parent.glob(f".{path.name}.*.tmp"):
+            orphan.unlink(missing_ok=True)
         return True
 
     def lock(self, keys: Iterable[str]):
