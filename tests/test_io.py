@@ -1,6 +1,7 @@
 """Atomic writes and 8-bit PNG images."""
 
 import os
+import re
 import stat
 
 import cv2
@@ -114,3 +115,179 @@ def test_read_png_on_a_non_image_names_the_file(tmp_path, kind):
         p.write_bytes(full[:20])
     with pytest.raises(ValueError, match=rf"{kind}\.png: not a readable image file"):
         read_png(p)
+
+
+# ---------------------------------------------------------------- checked archives and the cache
+
+
+def test_checked_npz_round_trip_and_checksum(tmp_path):
+    from shbmm._util.io import array_sha256, load_checked_npz, save_checked_npz
+
+    arrays = {"a": np.arange(6.0).reshape(2, 3), "s": np.array("text"), "b": np.bool_(True)}
+    p = save_checked_npz(tmp_path / "x.npz", arrays)
+    back = load_checked_npz(p)
+    assert set(back) == set(arrays)
+    for k in arrays:
+        np.testing.assert_array_equal(back[k], arrays[k])
+    with np.load(p) as z:
+        assert str(z["sha256"]) == array_sha256(arrays)
+    # the digest sees names, dtypes, shapes and bytes
+    variants = [{**arrays, "a": arrays["a"].astype(np.float32)}, {**arrays, "a": arrays["a"].T},
+                {**arrays, "a": arrays["a"].reshape(3, 2)}, {"c": arrays["a"], "s": arrays["s"],
+                                                              "b": arrays["b"]}]  # fmt: skip
+    assert len({array_sha256(v) for v in variants} | {array_sha256(arrays)}) == 5
+    assert array_sha256(dict(reversed(list(arrays.items())))) == array_sha256(arrays)
+    with pytest.raises(ValueError, match=r"^arrays: the key 'sha256' is reserved"):
+        save_checked_npz(tmp_path / "y.npz", {"sha256": np.zeros(1)})
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["x.npz"]
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "text", "npy", "pickle",
+                                  "altered", "unchecked"])  # fmt: skip
+def test_load_checked_npz_refuses_bad_files_in_one_line(kind, tmp_path):
+    import gc
+
+    from shbmm._util.io import load_checked_npz, save_checked_npz
+
+    p = tmp_path / "e.npz"
+    good = {"x": np.arange(1000.0)}
+    if kind != "missing":
+        save_checked_npz(p, good)
+    if kind == "empty":
+        p.write_bytes(b"")
+    elif kind == "truncated":
+        p.write_bytes(p.read_bytes()[:300])
+    elif kind == "text":
+        p.write_text("hello")
+    elif kind == "npy":
+        np.save(tmp_path / "e.npy", good["x"])
+        (tmp_path / "e.npy").rename(p)
+    elif kind == "pickle":
+        np.savez(p, x=np.array([{"a": 1}], dtype=object))
+    elif kind == "altered":
+        data = bytearray(p.read_bytes())
+        data[2000] ^= 0x04  # inside the stored array
+        p.write_bytes(bytes(data))
+    elif kind == "unchecked":
+        np.savez(p, **good)
+    key = {"unchecked": "sha256"}.get(kind, "(<file>|sha256)")
+    with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: {key}: ") as info:
+        load_checked_npz(p)
+    assert "\n" not in str(info.value)
+    gc.collect()  # filterwarnings=error: a leaked file handle (ResourceWarning) fails here
+    if kind == "unchecked":
+        np.testing.assert_array_equal(load_checked_npz(p, checksum=False)["x"], good["x"])
+
+
+def test_check_arrays_names_the_file_and_key(tmp_path):
+    from shbmm._util.io import check_arrays
+
+    spec = {"x": ("float32", (3,)), "y": ("float64", None), "s": ("U", ())}
+    ok = {"x": np.zeros(3, np.float32), "y": np.array([1.0, np.nan]), "s": np.array("a")}
+    check_arrays("f.npz", ok, spec, finite=("x",))
+    for change, message in [
+        ({"x": np.zeros(4, np.float32)}, "f.npz: x: expected shape (3,), got (4,)"),
+        ({"x": np.zeros(3)}, "f.npz: x: expected dtype float32, got float64"),
+        ({"y": np.zeros((2, 2))}, "f.npz: y: expected shape (k,), got (2, 2)"),
+        ({"s": np.array(3)}, "f.npz: s: expected dtype U, got int64"),
+        ({"x": np.array([0, np.inf, 0], np.float32)}, "f.npz: x: contains NaN or infinite"),
+        ({"z": np.zeros(1)}, "f.npz: <file>: expected the keys ['s', 'x', 'y'], missing [], "
+         "unexpected ['z']"),
+    ]:  # fmt: skip
+        with pytest.raises(ValueError) as info:
+            check_arrays("f.npz", ok | change, spec, finite=("x",))
+        assert str(info.value).startswith(message)
+    with pytest.raises(ValueError, match=r"^f\.npz: y: contains infinite values$"):
+        check_arrays("f.npz", ok | {"y": np.array([np.inf])}, spec, no_inf=("y",))
+    with pytest.raises(ValueError, match=r"missing \['y'\]"):
+        check_arrays("f.npz", {k: v for k, v in ok.items() if k != "y"}, spec)
+
+
+def test_entry_store_paths_are_hex_keys_inside_the_cache(tmp_path):
+    from shbmm._util.io import EntryStore, check_arrays
+
+    store = EntryStore(tmp_path, "fits", 1)
+    key = "ab" + "0" * 62
+    assert store.path(key) == tmp_path / "fits" / "ab" / f"{key}.npz"
+    for bad in ["../" + "0" * 61, "AB" + "0" * 62, "0" * 63, "0" * 65, "/etc/passwd", 7]:
+        with pytest.raises(ValueError, match=r"^key: expected 64 hex digits"):
+            store.path(bad)
+    assert store.read(key) == (None, None)  # absent
+    assert store.write(key, {"v": np.arange(3)})
+    arrays, problem = store.read(key)
+    assert problem is None and arrays["v"].tolist() == [0, 1, 2]
+    other = "cd" + "0" * 62  # an entry moved to another key's place is refused
+    store.path(other).parent.mkdir(parents=True)
+    store.path(key).rename(store.path(other))
+    assert store.read(other)[0] is None and "meta: expected format 1" in store.read(other)[1]
+    assert store.path(other).exists() and store.read(other, remove=True)[0] is None
+    assert not store.path(other).exists()
+    spec = {"v": ("int64", (3,)), "meta": ("U", ())}
+    picky = EntryStore(tmp_path, "fits", 1, check=lambda p, a: check_arrays(p, a, spec))
+    assert not picky.write(key, {"w": np.arange(3)})  # would not read back: not stored
+    assert not store.path(key).exists()
+    assert picky.write(key, {"v": np.arange(3)}) and picky.read(key)[1] is None
+
+
+def test_stale_temporaries_only_old_and_only_atomic_writes_own(tmp_path):
+    import os
+    import time
+
+    from shbmm._util.io import remove_stale_temporaries
+
+    sub = tmp_path / "a" / "b"
+    sub.mkdir(parents=True)
+    old, young, other = sub / ".e.npz.x1.tmp", sub / ".f.npz.y2.tmp", sub / "keep.tmp"
+    for p in (old, young, other):
+        p.write_bytes(b"")
+    t = time.time() - 7200
+    for p in (old, other):
+        os.utime(p, (t, t))
+    assert remove_stale_temporaries(tmp_path) == [old]
+    assert young.exists() and other.exists()
+    assert remove_stale_temporaries(tmp_path, older_than=-1) == [young]
+
+
+def test_file_lock_excludes_other_processes_and_dies_with_its_holder(tmp_path):
+    import subprocess
+    import sys
+
+    from shbmm._util.io import file_lock
+
+    lock = tmp_path / "locks" / "x.lock"
+    probe = ("import fcntl, os, sys\nfd = os.open(sys.argv[1], os.O_RDWR)\ntry:\n"
+             "    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n    print('free')\n"
+             "except BlockingIOError:\n    print('held')\n")  # fmt: skip
+
+    def state():
+        out = subprocess.run([sys.executable, "-c", probe, str(lock)], capture_output=True,
+                             text=True, check=True)  # fmt: skip
+        return out.stdout.strip()
+
+    with file_lock(lock):
+        assert state() == "held"
+    assert state() == "free"
+    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, os, sys, time\n"
+                               "fd = os.open(sys.argv[1], os.O_RDWR)\n"
+                               "fcntl.flock(fd, fcntl.LOCK_EX)\nprint('ok', flush=True)\n"
+                               "time.sleep(60)\n", str(lock)], stdout=subprocess.PIPE,
+                              text=True)  # fmt: skip
+    assert holder.stdout.readline().strip() == "ok"
+    assert state() == "held"
+    holder.kill()  # SIGKILL: the kernel drops the lock
+    holder.wait()
+    holder.stdout.close()
+    assert state() == "free"
+
+
+def test_check_folder(tmp_path):
+    from shbmm._util.io import check_folder
+
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert check_folder("out", tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert check_folder("out", tmp_path) == tmp_path
+    for p in (f, f / "below"):
+        with pytest.raises(ValueError, match=rf"^out: {re.escape(repr(str(f)))} exists and is not "
+                           r"a folder$"):  # fmt: skip
+            check_folder("out", p)

@@ -113,3 +113,121 @@ def test_build_arguments_are_checked_in_the_one_form():
         assert str(info.value) == message
     with pytest.raises(ValueError, match=r"^n_components: expected an integer from 1 to 4 or None"):
         pca(np.random.default_rng(0).normal(size=(5, 8)), 0)
+
+
+# ---------------------------------------------------------------- checks on load, the model cache
+
+
+def _rewrite(path, change):
+    """Rewrite a model file after ``change(arrays)`` with a valid checksum."""
+    from shbmm._util.io import load_checked_npz, save_checked_npz
+
+    arrays = load_checked_npz(path)
+    change(arrays)
+    path.unlink()
+    save_checked_npz(path, arrays)
+
+
+BAD_MODELS = {
+    "nan-basis": (lambda a: a["shb_basis"].__setitem__((0, 0), np.nan),
+                  "shb_basis: contains NaN or infinite values"),
+    "short-sigma": (lambda a: a.__setitem__("shb_sigma", a["shb_sigma"][:-1]),
+                    "shb_sigma: expected shape (11,), got (10,)"),
+    "negative-sigma": (lambda a: a["shape_sigma"].__setitem__(0, -1.0),
+                       "shape_sigma: expected standard deviations >= 0"),
+    "integer-mean": (lambda a: a.__setitem__("mean_shape", a["mean_shape"].astype(np.int64)),
+                     "mean_shape: expected floating-point values, got dtype int64"),
+    "other-mesh": (lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace(
+        '"resolution": 41', '"resolution": 43'))), "mean_shape: expected shape"),
+    "bad-meta": (lambda a: a.__setitem__("meta", np.array("{not json")),
+                 "meta: expected a JSON object"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("bad", list(BAD_MODELS))
+def test_load_checks_shapes_dtypes_and_values(bad, tmp_path, small_model):
+    p = small_model.save(tmp_path / "m.npz")
+    change, message = BAD_MODELS[bad]
+    _rewrite(p, change)
+    with pytest.raises(ValueError) as info:
+        load_model(p)
+    assert str(info.value).startswith(f"{p}: {message}")
+
+
+def test_a_flipped_byte_or_a_missing_checksum_is_caught(tmp_path, small_model):
+    p = small_model.save(tmp_path / "m.npz")
+    data = bytearray(p.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    p.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=r"m\.npz: (sha256|<file>): "):
+        load_model(p)
+    q = small_model.save(tmp_path / "q.npz")
+    with np.load(q) as z:
+        legacy = {k: z[k] for k in z.files if k != "sha256"}
+    np.savez(q, **legacy)  # as shbmm wrote models before checksums: still readable
+    assert load_model(q).hash == small_model.hash
+    with pytest.raises(ValueError, match=r"q\.npz: sha256: no checksum stored"):
+        load_model(q, checksum=True)
+
+
+def _truncate(p):
+    p.write_bytes(p.read_bytes()[:1000])
+
+
+def _flip(p):
+    data = bytearray(p.read_bytes())
+    data[int(0.7 * len(data))] ^= 0x10
+    p.write_bytes(bytes(data))
+
+
+def _legacy(p):
+    with np.load(p) as z:
+        arrays = {k: z[k] for k in z.files if k != "sha256"}
+    np.savez(p, **arrays)
+
+
+def _nan(p):
+    _rewrite(p, lambda a: a["mean_shb"].__setitem__((0, 0), np.nan))
+
+
+@pytest.mark.parametrize("damage", [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b"")],
+                         ids=["truncated", "flipped", "no-checksum", "nan", "empty"])  # fmt: skip
+def test_a_damaged_cached_model_is_reported_once_and_rebuilt(damage, tmp_path, caplog):
+    import logging
+
+    from shbmm.model import cached_model_path
+
+    kwargs = {"n_exemplars": 4, "resolution": 21}
+    path = cached_model_path(tmp_path, **kwargs)
+    good = load_model(path, checksum=True)
+    damage(path)
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
+        assert cached_model_path(tmp_path, **kwargs) == path
+    assert [r.getMessage().startswith(f"shbmm: cache: {path}: ") for r in caplog.records] == [True]
+    assert caplog.records[0].getMessage().endswith("; removed, rebuilding the model")
+    again = load_model(path, checksum=True)
+    assert again.hash == good.hash
+    for k in ("mean_shape", "shape_basis", "mean_shb", "shb_basis", "shb_sigma"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(good, k))
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
+        cached_model_path(tmp_path, **kwargs)  # good now: read, not rebuilt, nothing said
+    assert not caplog.records
+    assert sorted(p.name for p in (tmp_path / "models").iterdir()) == sorted(
+        [path.name, f".{path.stem}.lock"])
+
+
+def test_old_temporary_files_in_the_model_cache_are_removed(tmp_path):
+    import os
+    import time
+
+    from shbmm.model import cached_model_path
+
+    path = cached_model_path(tmp_path, n_exemplars=4, resolution=21)
+    old, young = (path.parent / f".{path.name}.{s}.tmp" for s in ("ab12", "cd34"))
+    for p in (old, young):
+        p.write_bytes(b"half a model")
+    t = time.time() - 7200
+    os.utime(old, (t, t))
+    cached_model_path(tmp_path, n_exemplars=4, resolution=21)
+    assert not old.exists() and young.exists()
