@@ -334,8 +334,9 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     assert code_version(*one, root=root) != v
 
 
-def test_a_new_code_version_refits_every_entry(tiny, monkeypatch):
+def test_a_new_code_version_refits_every_entry(tiny, tmp_path, monkeypatch):
     table, model_path, cache, cold, _ = tiny
+    cache = shutil.copytree(cache, tmp_path / "cache")
     real = runner._code_versions()
     monkeypatch.setattr(runner, "_code_versions", lambda: real | {"fit": "0" * 64})
     again = compute_features(table, model_path, cache=cache)
@@ -418,7 +419,8 @@ def test_damaged_cache_entry_is_reported_once_removed_and_refitted(damage, tiny,
     table, model_path, cache, cold, _ = tiny
     copy = tmp_path / "cache"
     shutil.copytree(cache, copy)
-    victim = sorted(copy.rglob("*.npz"))[1]
+    key = _keys(table, model_path)[1]
+    victim = copy / "fits" / key[:2] / f"{key}.npz"
     harm, message = DAMAGE[damage]
     harm(victim)
     with caplog.at_level(logging.WARNING, logger="shbmm.cache"):

@@ -253,7 +253,7 @@ def check_folder(key: str, path: str | os.PathLike) -> Path:
 class EntryStore:
     """Checked cache entries: ``<root>/<kind>/<key[:2]>/<key>.npz`` for 64-hex-digit keys.
 
-    An entry is a :func:`save_checked_npz` archive whose ``meta`` array holds the JSON
+    An entry is a (deflated) :func:`save_checked_npz` archive whose ``meta`` array holds the JSON
     ``{"format": format, "key": key}``, so a file that is not this store's entry of its key,
     or of another layout, is refused like a damaged one. Reading never raises for a bad file.
 
@@ -319,7 +319,7 @@ class EntryStore:
             self.verify(path, key, payload)
         except ValueError:  # would not read back: not stored (the caller keeps its result)
             return False
-        save_checked_npz(path, payload)
+        save_checked_npz(path, payload, compress=True)  # entries hold images: half the bytes
         for orphan in path.parent.glob(f".{path.name}.*.tmp"):
             orphan.unlink(missing_ok=True)
         return True
