@@ -346,17 +346,29 @@ def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
     path = folder / f"shbmm-{key}.npz"
     if folder.is_dir():
         remove_stale_temporaries(folder)
+    if _good(path):  # a shared cache may be read-only: no lock needed to read
+        return path
     with file_lock(folder / f".shbmm-{key}.lock"):
-        if path.is_file():
-            try:
-                load_model(path, checksum=True)
-                return path
-            except ValueError as exc:
-                logging.getLogger("shbmm.cache").warning(
-                    "shbmm: cache: %s; removed, rebuilding the model", exc)
-                path.unlink(missing_ok=True)
-        build_model(**kwargs).save(path)
+        if not _good(path, report=True):  # not built meanwhile by another process
+            path.unlink(missing_ok=True)
+            build_model(**kwargs).save(path)
     return path
+
+
+def _good(path: Path, *, report: bool = False) -> bool:
+    """Whether ``path`` is a model file that passes every check of :func:`load_model` with its
+    checksum; with ``report``, a damaged one is reported (``shbmm.cache`` logger)."""
+    if not path.is_file():
+        return False
+    try:
+        load_model(path, checksum=True)
+        return True
+    except ValueError as exc:
+        if report:
+            logging.getLogger("shbmm.cache").warning(
+                "shbmm: cache: %s; removed, rebuilding the model", exc
+            )
+        return False
 
 
 def cached_model(cache: str | os.PathLike | None = None, **kwargs) -> SHBMM:

@@ -291,3 +291,13 @@ def test_check_folder(tmp_path):
         with pytest.raises(ValueError, match=rf"^out: {re.escape(repr(str(f)))} exists and is not "
                            r"a folder$"):  # fmt: skip
             check_folder("out", p)
+
+
+def test_file_lock_where_no_lock_file_can_be_made_locks_nothing(tmp_path):
+    from shbmm._util.io import file_lock
+
+    blocker = tmp_path / "locks"
+    blocker.write_text("a file where the lock folder would be")
+    with file_lock(blocker / "x.lock"):
+        pass  # no error: the write that follows reports the real problem
+    assert blocker.read_text().startswith("a file")

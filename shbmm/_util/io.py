@@ -211,7 +211,7 @@ def remove_stale_temporaries(folder: str | os.PathLike, *,
     now = time.time()
     removed = []
     for p in Path(folder).rglob(".*.tmp"):
-        with contextlib.suppress(FileNotFoundError):  # another process may clean it first
+        with contextlib.suppress(OSError):  # gone already (another process), or not ours
             if p.is_file() and now - p.lstat().st_mtime > older_than:
                 p.unlink()
                 removed.append(p)
@@ -223,7 +223,8 @@ def file_lock(path: str | os.PathLike) -> Iterator[None]:
     """Hold an exclusive advisory lock on ``path`` (created, with its folder) for the block.
 
     ``flock``: the kernel drops the lock when the holder exits, also when it is killed, so a
-    crashed process never leaves a lock behind. Without ``fcntl`` (Windows) this locks nothing.
+    crashed process never leaves a lock behind. Without ``fcntl`` (Windows), or where the lock
+    file cannot be created, this locks nothing.
     """
     try:
         import fcntl
@@ -231,8 +232,12 @@ def file_lock(path: str | os.PathLike) -> Iterator[None]:
         yield
         return
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:  # flock needs no write access: a lock others created is usable read-only
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+    except OSError:  # a folder this user may not write: nothing to lock, writes fail anyway
+        yield
+        return
     try:
         fcntl.flock(fd, fcntl.LOCK_EX)
         yield
@@ -304,7 +309,8 @@ class EntryStore:
             self.verify(path, key, arrays)
         except ValueError as exc:
             if remove:
-                path.unlink(missing_ok=True)
+                with contextlib.suppress(OSError):  # a read-only cache: the rewrite will fail
+                    path.unlink()
             return None, str(exc)
         return arrays, None
 
