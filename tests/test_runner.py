@@ -8,6 +8,7 @@ import os
 import shutil
 import time
 
+import joblib
 import numpy as np
 import pandas as pd
 import pytest
@@ -209,8 +210,10 @@ def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
 
     monkeypatch.setattr(runner, "render_subject", never)
     monkeypatch.setattr(runner, "fit_image", never)
-    warm = compute_features(table, model_path, cache=cache)
-    assert warm.cached.all()
+    monkeypatch.setattr(joblib, "Parallel", never)  # nor start a worker process
+    done = []
+    warm = compute_features(table, model_path, cache=cache, workers=2, progress=done.append)
+    assert warm.cached.all() and done == [len(table)]
     _same_features(cold, warm)
 
 
@@ -328,8 +331,9 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     path.write_text(text.replace("def work_items(", "def work_items(  # other code\n"), "utf-8")
     code_version.cache_clear()
     assert code_version(*one, root=root) == v  # only that function's text counts
-    path.write_text(text.replace('"seconds": np.float64(seconds),',
-                                 '"seconds": np.float64(seconds + 0),'), "utf-8")  # fmt: skip
+    changed = text.replace('"fit: non-finite beta, alpha or ell"', '"fit: not finite"')
+    assert changed != text
+    path.write_text(changed, "utf-8")
     code_version.cache_clear()
     assert code_version(*one, root=root) != v
 

@@ -71,6 +71,7 @@ CODE = {
     "features": ("shbmm.evaluation.runner:_fit_entry",),
 }  # fmt: skip
 
+
 @dataclasses.dataclass
 class Features:
     """Recognition features of every image of a table, row-aligned with ``image_ids``.
@@ -152,19 +153,16 @@ def _recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict
                     "fit": dataclasses.asdict(settings), "code": code})  # fmt: skip
 
 
-def _spec(model, settings: FitSettings, shape) -> dict:
-    """Key -> (dtype, shape) of a fit-cache entry (alpha: any 1-D)."""
-    kb = settings.n_beta or model.shb_basis.shape[1]
-    return {"beta": ("float32", (kb,)), "alpha": ("float32", None),
-            "ell": ("float64", (n_terms(settings.order),)),
+def _store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
+    """The fit cache of ``cache`` for this model, these settings and images of ``shape``: every
+    entry holds these arrays (dtype, shape; alpha any 1-D), finite β, α, ℓ, image and time
+    (>= 0), and de-lit values that are numbers or NaN."""
+    spec = {"beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
+            "alpha": ("float32", None), "ell": ("float64", (n_terms(settings.order),)),
             "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
             "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
             "meta": ("U", ())}  # fmt: skip
 
-
-def _store(cache: Path, spec: dict) -> EntryStore:
-    """The fit cache of ``cache``: entries must have ``spec``'s arrays, finite β, α, ℓ, image
-    and time (>= 0), and de-lit values that are a number or NaN."""
     def check(path, arrays):
         check_arrays(path, arrays, spec, finite=("beta", "alpha", "ell", "image", "seconds"),
                      no_inf=("delit",))  # fmt: skip
@@ -196,17 +194,11 @@ def _fit_entry(image, landmarks, model, settings, sampling=None) -> dict:
     if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
         beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha, nan=0.0)
         ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
-    n = model.n_vertices
-    return {
-        "beta": beta.astype(np.float32),
-        "alpha": alpha.astype(np.float32),
-        "ell": ell.astype(np.float64),
-        "delit": (delight(fit, model) if ok else np.full(n, np.nan)).astype(np.float32),
-        "image": np.asarray(image, dtype=np.float32),
-        "converged": np.bool_(converged),
-        "reason": np.array(reason),
-        "seconds": np.float64(seconds),
-    }
+    delit = delight(fit, model) if ok else np.full(model.n_vertices, np.nan)
+    return {"beta": beta.astype(np.float32), "alpha": alpha.astype(np.float32),
+            "ell": ell.astype(np.float64), "delit": delit.astype(np.float32),
+            "image": np.asarray(image, dtype=np.float32), "converged": np.bool_(converged),
+            "reason": np.array(reason), "seconds": np.float64(seconds)}  # fmt: skip
 
 
 def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:
@@ -223,10 +215,8 @@ def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:
 def _compute(item, todo, model, settings, options, rig, store) -> dict:
     """Render what the rows ``todo`` (``(index, row, key)``) need, one raster for all, fit each
     and store its entry; returns index -> entry."""
-    rows = [r for _, r, _ in todo]
-    need = {p for r in rows for p in ((*r["parents"], rig.ambient) if r["kind"] == "multi"
-                                      else (r["illumination"],))}  # fmt: skip
-    names = sorted(need)
+    names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
+                    if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
     renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
                              resolution=model.resolution)  # fmt: skip
     by_name = dict(zip(names, renders, strict=True))
@@ -248,9 +238,18 @@ def _compute(item, todo, model, settings, options, rig, store) -> dict:
     return out
 
 
+def _lookup(item: dict, model, settings, options, cache, code) -> tuple[list, EntryStore | None]:
+    """The keys of an item's rows and its fit cache (None without a cache)."""
+    rig = get_rig(item["rig"])
+    keys = [_recipe_key(_recipe(item, r, rig.ambient, options, model.resolution), model.hash,
+                        settings, code) for r in item["rows"]]  # fmt: skip
+    return keys, _store(cache, model, settings, rig.shape) if cache is not None else None
+
+
 def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache,
-          code: dict):  # fmt: skip
-    """Features of the images of one (subject, pose): from the cache, else rendered and fitted.
+          code: dict, have=()):  # fmt: skip
+    """Features of the images of one (subject, pose) but rows ``have`` (read already): from the
+    cache, else rendered and fitted, under the item's lock.
 
     Returns
     -------
@@ -261,28 +260,21 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
 
     with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
         model = _model(model_path)
-        rig = get_rig(item["rig"])
-        rows = item["rows"]
-        keys = [_recipe_key(_recipe(item, r, rig.ambient, options, model.resolution),
-                            model.hash, settings, code) for r in rows]  # fmt: skip
-        store = _store(cache, _spec(model, settings, rig.shape)) if cache is not None else None
-        found: dict = {}
-        if store is not None:  # first without the lock: a warm item never waits
-            found = {i: e for i, k in enumerate(keys) if (e := store.read(k)[0]) is not None}
-        repaired, computed, todo = [], {}, []
-        if len(found) < len(rows):
-            with store.lock(keys) if store is not None else contextlib.nullcontext():
-                for i in (i for i in range(len(rows)) if i not in found):
-                    entry, problem = store.read(keys[i], remove=True) if store else (None, None)
-                    repaired += [problem] if problem else []
-                    if entry is not None:  # written meanwhile by a concurrent run
-                        found[i] = entry
-                    else:
-                        todo.append((i, rows[i], keys[i]))
-                if todo:
-                    computed = _compute(item, todo, model, settings, options, rig, store)
-        return [(r["image_id"], computed.get(i, found.get(i)), i not in computed)
-                for i, r in enumerate(rows)], repaired  # fmt: skip
+        rows, rig = item["rows"], get_rig(item["rig"])
+        keys, store = _lookup(item, model, settings, options, cache, code)
+        found, repaired, computed, todo = {}, [], {}, []
+        with store.lock(keys) if store is not None else contextlib.nullcontext():
+            for i in (i for i in range(len(rows)) if i not in have):
+                entry, problem = store.read(keys[i], remove=True) if store else (None, None)
+                repaired += [problem] if problem else []
+                if entry is not None:  # written meanwhile by a concurrent run
+                    found[i] = entry
+                else:
+                    todo.append((i, rows[i], keys[i]))
+            if todo:
+                computed = _compute(item, todo, model, settings, options, rig, store)
+        return [(rows[i]["image_id"], computed.get(i, found.get(i)), i not in computed)
+                for i in range(len(rows)) if i not in have], repaired  # fmt: skip
 
 
 def work_items(table: pd.DataFrame) -> list[dict]:
@@ -324,20 +316,29 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
     cache_dir = Path(cache) if cache is not None else None
     if cache_dir is not None:
         EntryStore(cache_dir, "fits", ENTRY_FORMAT).clean()  # temporary files of killed runs
-    items = work_items(table)
-    args = (str(model_path), settings, options, cache_dir, _code_versions())
-    results, repaired, done = [], [], 0
-    chunks = ((_work(it, *args) for it in items) if workers == 1 else
-              Parallel(n_jobs=workers, return_as="generator")(delayed(_work)(it, *args)
-                                                              for it in items))  # fmt: skip
+    items, code = work_items(table), _code_versions()
+    model = _model(str(model_path))
+    results, repaired, pending = [], [], []
+    for it in items:  # read here what is cached: a warm run starts no worker and waits for none
+        keys, store = _lookup(it, model, settings, options, cache_dir, code)
+        have = {i: e for i, k in enumerate(keys) if store and (e := store.read(k)[0]) is not None}
+        results += [(it["rows"][i]["image_id"], e, True) for i, e in have.items()]
+        if len(have) < len(keys):
+            pending.append((it, tuple(have)))
+    if progress is not None and results:
+        progress(len(results))
+    args = (str(model_path), settings, options, cache_dir, code)
+    serial = min(workers, len(pending)) < 2  # no process to start for one item or none
+    chunks = ((_work(it, *args, have) for it, have in pending) if serial else
+              Parallel(n_jobs=workers, return_as="generator")(delayed(_work)(it, *args, have)
+                                                              for it, have in pending))  # fmt: skip
     for chunk, problems in chunks:
         results.extend(chunk)
         for problem in problems:  # reported here, once, also for entries read by workers
             _LOG.warning("shbmm: cache: %s; removed and refitted", problem)
         repaired += problems
-        done += len(chunk)
         if progress is not None:
-            progress(done)
+            progress(len(results))
     order = {k: i for i, k in enumerate(table["image_id"])}
     results.sort(key=lambda r: order[r[0]])
     feats = [r[1] for r in results]
@@ -425,7 +426,7 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     _LOG.addFilter(count)  # every repair this run reports (model and fits)
     try:
         model_path = cached_model_path(fit_cache, **exp.model)
-        model = load_model(model_path)
+        model = _model(str(model_path))  # checked here, and shared with compute_features
         n_workers = workers or exp.workers
         feats = compute_features(table, model_path, settings=exp.fit, options=exp.render,
                                  cache=fit_cache, workers=n_workers,
