@@ -239,7 +239,7 @@ def load_model(path: str | os.PathLike, *, checksum: bool = False) -> SHBMM:
     if "format_version" not in data:
         fail(path, "format_version", "not an shbmm model (no 'format_version' key)")
     fv = data["format_version"]
-    version = int(fv) if fv.shape == () and fv.dtype.kind in "iu" else fv
+    version = int(fv) if fv.shape == () and fv.dtype.kind in "iu" else f"{fv!r}"
     if version != FORMAT_VERSION:
         fail(path, "format_version", f"model format version {version}, this shbmm "
              f"{__version__} reads version {FORMAT_VERSION}; rebuild the model with this version")
@@ -260,7 +260,8 @@ def _read_meta(path: Path, raw: np.ndarray) -> dict:
     except json.JSONDecodeError:
         meta = None
     ok = isinstance(meta, dict) and isinstance(meta.get("provenance"), dict)
-    ok = ok and meta.get("order") in sh.N_TERMS and type(meta.get("resolution")) is int
+    ok = ok and type(meta.get("order")) is int and meta["order"] in sh.N_TERMS
+    ok = ok and type(meta.get("resolution")) is int
     if not ok:
         fail(path, "meta", "expected a JSON object with order (0, 1 or 2), resolution and "
              "provenance")  # fmt: skip

@@ -141,6 +141,10 @@ BAD_MODELS = {
         '"resolution": 41', '"resolution": 43'))), "mean_shape: expected shape"),
     "bad-meta": (lambda a: a.__setitem__("meta", np.array("{not json")),
                  "meta: expected a JSON object"),
+    "bool-order": (lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace(
+        '"order": 2', '"order": true'))), "meta: expected a JSON object"),
+    "array-version": (lambda a: a.__setitem__("format_version", np.array([1, 1])),
+                      "format_version: model format version array([1, 1])"),
 }  # fmt: skip
 
 
