@@ -135,7 +135,8 @@ def test_checked_npz_round_trip_and_checksum(tmp_path):
     variants = [{**arrays, "a": arrays["a"].astype(np.float32)}, {**arrays, "a": arrays["a"].T},
                 {**arrays, "a": arrays["a"].reshape(3, 2)}, {"c": arrays["a"], "s": arrays["s"],
                                                               "b": arrays["b"]}]  # fmt: skip
-    assert len({array_sha256(v) for v in variants} | {array_sha256(arrays)}) == 5
+    variants.append({**arrays, "b": np.array([True])})  # a 0-d array is not its 1-d view
+    assert len({array_sha256(v) for v in variants} | {array_sha256(arrays)}) == 6
     assert array_sha256(dict(reversed(list(arrays.items())))) == array_sha256(arrays)
     with pytest.raises(ValueError, match=r"^arrays: the key 'sha256' is reserved"):
         save_checked_npz(tmp_path / "y.npz", {"sha256": np.zeros(1)})

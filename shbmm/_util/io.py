@@ -89,9 +89,10 @@ def array_sha256(arrays: Mapping[str, np.ndarray]) -> str:
     """
     h = hashlib.sha256()
     for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
+        a = np.asarray(arrays[name])
         h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
-        h.update(a.tobytes())
+        a = np.ascontiguousarray(a)
+        h.update(a.data)  # the buffer itself: no copy of a large model
     return h.hexdigest()
 
 
