@@ -316,8 +316,9 @@ def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(tmp_path,
         (model, "build_model"),
         (runner, "cached_model_path"),
         (runner, "render_subject"),
-        (runner, "fit_image"),
+        (runner, "fit_images"),
         (fit, "fit_image"),
+        (fit, "fit_images"),
     ]:
         monkeypatch.setattr(mod, name, never)
     path = _experiment(tmp_path, recs='["beta-nn/cosine", "beta-nn/bogus"]')

@@ -13,10 +13,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import shbmm.evaluation.fitcache as fitcache
 import shbmm.evaluation.runner as runner
 from shbmm._util.io import load_checked_npz, save_checked_npz
 from shbmm.data.synthetic import synthetic_table
-from shbmm.evaluation.runner import compute_features, fit_key, work_items
+from shbmm.evaluation.fitcache import fit_key
+from shbmm.evaluation.runner import compute_features, work_items
 from shbmm.fitting.fit import FitSettings
 
 # ---------------------------------------------------------------- fit_key
@@ -199,7 +201,7 @@ def test_entries_hold_ell_and_the_image_and_read_back_exactly(tiny, small_model)
     assert set(arrays) == {"beta", "alpha", "ell", "delit", "image", "converged", "reason",
                            "seconds", "meta"}  # fmt: skip
     assert arrays["image"].shape == (128, 128) and arrays["ell"].dtype == np.float64
-    assert json.loads(str(arrays["meta"])) == {"format": runner.ENTRY_FORMAT, "key": path.stem}
+    assert json.loads(str(arrays["meta"])) == {"format": fitcache.ENTRY_FORMAT, "key": path.stem}
 
 
 def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
@@ -209,7 +211,7 @@ def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
         raise AssertionError("a warm run must not render or fit")
 
     monkeypatch.setattr(runner, "render_subject", never)
-    monkeypatch.setattr(runner, "fit_image", never)
+    monkeypatch.setattr(runner, "fit_images", never)
     monkeypatch.setattr(joblib, "Parallel", never)  # nor start a worker process
     done = []
     warm = compute_features(table, model_path, cache=cache, workers=2, progress=done.append)
@@ -245,12 +247,12 @@ def _keys(table, model_path, settings=None, options=None):
 
     model = load_model(model_path)
     settings, options = settings or FitSettings(), options or RenderOptions()
-    code = runner._code_versions()
+    code = fitcache.code_versions()
     by_id = {}
     for it in work_items(table):
         for r in it["rows"]:
-            recipe = runner._recipe(it, r, "f01", options, model.resolution)
-            by_id[r["image_id"]] = runner._recipe_key(recipe, model.hash, settings, code)
+            recipe = fitcache.recipe(it, r, "f01", options, model.resolution)
+            by_id[r["image_id"]] = fitcache.recipe_key(recipe, model.hash, settings, code)
     return [by_id[i] for i in table["image_id"]]
 
 
@@ -266,8 +268,8 @@ def test_recipe_keys_change_with_every_part_of_the_recipe():
     code = {"render": "r", "fit": "f", "delight": "d", "features": "x"}
 
     def key(it=item, row=single, opts=None, res=41, h="a" * 64, s=None, c=code):
-        recipe = runner._recipe(it, row, "f01", opts or RenderOptions(), res)
-        return runner._recipe_key(recipe, h, s or FitSettings(), c)
+        recipe = fitcache.recipe(it, row, "f01", opts or RenderOptions(), res)
+        return fitcache.recipe_key(recipe, h, s or FitSettings(), c)
 
     base = key()
     assert key() == base and len(base) == 64
@@ -284,7 +286,7 @@ def test_recipe_keys_change_with_every_part_of_the_recipe():
 
 
 def test_fit_key_includes_the_code_version(key_inputs):
-    code = runner._code_versions()
+    code = fitcache.code_versions()
     assert fit_key(*key_inputs) == fit_key(*key_inputs, code=code)
     for stage in ("fit", "delight", "features"):
         assert fit_key(*key_inputs, code=code | {stage: "x"}) != fit_key(*key_inputs)
@@ -295,17 +297,18 @@ def test_code_stages_cover_the_modules_that_make_an_entry():
 
     names = {stage: {p.relative_to(p.parents[1]).as_posix() if p.parent.name != "shbmm"
                      else p.name for p in source_files(*mods)}
-             for stage, mods in runner.CODE.items()}  # fmt: skip
+             for stage, mods in fitcache.CODE.items()}  # fmt: skip
     assert {"scene/render.py", "scene/faces.py", "scene/rigs.py", "geometry/raster.py",
             "geometry/occlusion.py", "data/synthetic.py", "data/multilight.py",
             "_util/rng.py"} <= names["render"]  # fmt: skip
-    assert {"fitting/fit.py", "fitting/solver.py", "fitting/pose.py", "fitting/sampling.py",
+    assert {"fitting/fit.py", "fitting/solver.py", "fitting/batch.py", "fitting/pose.py",
+            "fitting/sampling.py",
             "model.py", "geometry/sh.py"} <= names["fit"]  # fmt: skip
     assert "fitting/lighting.py" in names["delight"]
     assert "evaluation/runner.py" in names["features"]
     every = set().union(*names.values())
     assert not {n for n in every if n.startswith(("recognize/", "diagnostics/", "cli/"))}
-    versions = runner._code_versions()
+    versions = fitcache.code_versions()
     assert set(versions) == {"render", "fit", "delight", "features"}
     assert len(set(versions.values())) == 4
 
@@ -324,7 +327,7 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     solver.write_text(solver.read_text(encoding="utf-8") + "\n# changed\n", encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) != before
-    one = ("shbmm.evaluation.runner:_fit_entry",)
+    one = ("shbmm.evaluation.runner:_entries",)
     v = code_version(*one, root=root)
     path = root / "evaluation" / "runner.py"
     text = path.read_text(encoding="utf-8")
@@ -341,8 +344,8 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
 def test_a_new_code_version_refits_every_entry(tiny, tmp_path, monkeypatch):
     table, model_path, cache, cold, _ = tiny
     cache = shutil.copytree(cache, tmp_path / "cache")
-    real = runner._code_versions()
-    monkeypatch.setattr(runner, "_code_versions", lambda: real | {"fit": "0" * 64})
+    real = fitcache.code_versions()
+    monkeypatch.setattr(fitcache, "code_versions", lambda: real | {"fit": "0" * 64})
     again = compute_features(table, model_path, cache=cache)
     assert not again.cached.any()
     _same_features(cold, again, seconds=False)
@@ -611,7 +614,7 @@ def test_out_or_cache_that_is_a_file_fails_before_any_work(which, tmp_path, monk
     def never(*args, **kwargs):
         raise AssertionError("nothing may be built, rendered or fitted")
 
-    for name in ("cached_model_path", "render_subject", "fit_image", "image_table"):
+    for name in ("cached_model_path", "render_subject", "fit_images", "image_table"):
         monkeypatch.setattr(runner, name, never)
     exp_path = _run_files(tmp_path)
     a_file = tmp_path / "taken.txt"

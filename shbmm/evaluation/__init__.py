@@ -8,6 +8,16 @@ __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     {
         "experiment": ["Experiment", "load_experiment"],
+        "fitcache": [
+            "CODE",
+            "ENTRY_FORMAT",
+            "code_versions",
+            "fit_key",
+            "fit_store",
+            "lookup",
+            "recipe",
+            "recipe_key",
+        ],
         "gate": ["EXIT", "GateError", "check_results", "make_baseline"],
         "metrics": [
             "accuracy_table",
@@ -25,7 +35,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "protocol": ["MultiLight", "Protocol", "load_protocol", "parse_protocol"],
         "report": ["PAPER_TABLE1", "cell_table", "markdown_table", "mcnemar_table", "write_tables"],
         "results": ["REFERENCE_METRIC", "recognise", "summarise"],
-        "runner": ["Features", "compute_features", "fit_key", "run_experiment", "work_items"],
+        "runner": ["Features", "compute_features", "run_experiment", "work_items"],
         "schema": ["RESULTS_SCHEMA_PATH", "results_schema"],
         "splitting": ["Split", "image_table", "splits"],
     },

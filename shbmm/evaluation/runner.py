@@ -36,16 +36,16 @@ import numpy as np
 import pandas as pd
 
 from shbmm import __version__
-from shbmm._util.io import EntryStore, atomic_write, check_arrays, check_folder
-from shbmm._util.provenance import cache_root, code_version, git_revision, json_sha256, machine
-from shbmm._util.validation import check_int, check_name, fail
+from shbmm._util.io import EntryStore, atomic_write, check_folder
+from shbmm._util.provenance import cache_root, git_revision, machine
+from shbmm._util.validation import check_int, check_name
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
+from shbmm.evaluation import fitcache
 from shbmm.evaluation.results import recognise, summarise
 from shbmm.evaluation.splitting import image_table, splits
-from shbmm.fitting.fit import FitSettings, fit_image, prepare_sampling
-from shbmm.fitting.lighting import delight
-from shbmm.geometry.sh import n_terms
+from shbmm.fitting.fit import FitSettings, fit_images
+from shbmm.fitting.lighting import delight, vertex_terms_batch
 from shbmm.model import cached_model_path, load_model
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
@@ -53,24 +53,9 @@ from shbmm.scene.rigs import get_rig
 if TYPE_CHECKING:
     from shbmm.evaluation.experiment import Experiment
 
-__all__ = ["Features", "compute_features", "fit_key", "run_experiment", "work_items"]
+__all__ = ["Features", "compute_features", "run_experiment", "work_items"]
 
 _LOG = logging.getLogger("shbmm.cache")
-
-#: Layout of a fit-cache entry (its keys and dtypes); part of every key.
-ENTRY_FORMAT = 2
-
-#: The code that makes a fit-cache entry, by stage: modules (with every shbmm module they import,
-#: :func:`shbmm._util.provenance.code_version`) and this module's functions that compose the
-#: images, run the fits and fill the entries. Each stage's version is part of every key.
-CODE = {
-    "render": ("shbmm.data.synthetic", "shbmm.data.multilight",
-               "shbmm.evaluation.runner:_compose"),
-    "fit": ("shbmm.fitting.fit", "shbmm.evaluation.runner:_compute"),
-    "delight": ("shbmm.fitting.lighting",),
-    "features": ("shbmm.evaluation.runner:_fit_entry",),
-}  # fmt: skip
-
 
 @dataclasses.dataclass
 class Features:
@@ -112,93 +97,48 @@ class Features:
         return {k: i for i, k in enumerate(self.image_ids)}
 
 
-def _code_versions() -> dict[str, str]:
-    """Stage -> SHA-256 of its code (:data:`CODE`; each computed once per process)."""
-    return {stage: code_version(*modules) for stage, modules in CODE.items()}
-
-
-def fit_key(image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings: FitSettings, *,
-            code: dict | None = None) -> str:  # fmt: skip
-    """The cache key of a fit of a given image (one from disk): SHA-256 of its pixels (as
-    float32) and shape, the landmarks, the model hash, the settings and the versions of the
-    fit, de-lighting and feature code (``code``, default :data:`CODE`'s)."""
-    code = code if code is not None else _code_versions()
-    img = np.ascontiguousarray(image, dtype=np.float32)
-    lm = np.ascontiguousarray(landmarks, dtype=np.float64)
-    doc = {"entry": ENTRY_FORMAT, "shape": img.shape, "landmarks": lm.shape, "model": model_hash,
-           "fit": dataclasses.asdict(settings),
-           "code": {k: code[k] for k in ("fit", "delight", "features")}}  # fmt: skip
-    return json_sha256(doc, img.tobytes(), lm.tobytes())
-
-
-def _recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resolution: int) -> dict:
-    """What the image of a table row of ``item`` is a pure function of, with the rendering code:
-    a single-light image's render arguments (noise seed 0; the other lights rendered with it do
-    not matter), or a multi-light image's parents, ambient image and weights."""
-    def one(name):
-        return {"rig": str(item["rig"]), "seed": int(item["seed"]), "pose": str(item["pose"]),
-                "illumination": str(name), "render": dataclasses.asdict(options),
-                "noise_seed": 0, "resolution": int(resolution)}  # fmt: skip
-
-    if row["kind"] == "multi":
-        return {"multi": {"parents": [one(p) for p in row["parents"]], "ambient": one(ambient),
-                          "weights": [float(w) for w in row["weights"]]}}  # fmt: skip
-    return one(row["illumination"])
-
-
-def _recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict) -> str:
-    """The cache key of a synthetic image's fit: SHA-256 of its recipe, the model hash, the
-    fit settings and every stage's code version."""
-    return json_sha256({"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
-                    "fit": dataclasses.asdict(settings), "code": code})  # fmt: skip
-
-
-def _store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
-    """The fit cache of ``cache`` for this model, these settings and images of ``shape``: every
-    entry holds these arrays (dtype, shape; alpha any 1-D), finite β, α, ℓ, image and time
-    (>= 0), and de-lit values that are numbers or NaN."""
-    spec = {"beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
-            "alpha": ("float32", None), "ell": ("float64", (n_terms(settings.order),)),
-            "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
-            "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
-            "meta": ("U", ())}  # fmt: skip
-
-    def check(path, arrays):
-        check_arrays(path, arrays, spec, finite=("beta", "alpha", "ell", "image", "seconds"),
-                     no_inf=("delit",))  # fmt: skip
-        if arrays["seconds"] < 0:
-            fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
-
-    return EntryStore(cache, "fits", ENTRY_FORMAT, check)
-
-
 @lru_cache(maxsize=2)
 def _model(path: str):
     return load_model(path)
 
 
-def _fit_entry(image, landmarks, model, settings, sampling=None) -> dict:
-    """Fit one image; returns the arrays of its cache entry (without ``meta``).
+def _entries(images, landmarks, model, settings) -> list[dict]:
+    """Fit the images of one (subject, pose) together (:func:`shbmm.fitting.fit.fit_images`,
+    one pose fit and one sampled basis for all) and de-light them; the arrays of their cache
+    entries (without ``meta``), ``seconds`` being the batch's fit time per image.
 
-    ``sampling`` is a callable giving the :class:`shbmm.fitting.fit.Sampling` these landmarks
-    share (prepared only when a fit is actually run). A fit whose β, α or ℓ is not finite is
-    stored as failed (zeros, de-lit NaN, ``converged`` False), as the fit stores its own failures.
+    A fit whose β, α or ℓ is not finite is stored as failed (zeros, de-lit NaN, ``converged``
+    False), as the fit stores its own failures.
     """
     t = time.perf_counter()
-    shared = sampling() if sampling is not None else None
-    fit = fit_image(image, landmarks, model, settings=settings, sampling=shared)
-    seconds = time.perf_counter() - t
-    beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
-    ok = fit.pose is not None and np.isfinite(fit.residual_rms)
-    converged, reason = fit.converged, fit.reason
-    if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
-        beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha, nan=0.0)
-        ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
-    delit = delight(fit, model) if ok else np.full(model.n_vertices, np.nan)
-    return {"beta": beta.astype(np.float32), "alpha": alpha.astype(np.float32),
-            "ell": ell.astype(np.float64), "delit": delit.astype(np.float32),
-            "image": np.asarray(image, dtype=np.float32), "converged": np.bool_(converged),
-            "reason": np.array(reason), "seconds": np.float64(seconds)}  # fmt: skip
+    fits = fit_images(images, landmarks, model, settings=settings)
+    seconds = (time.perf_counter() - t) / max(len(images), 1)
+    out, usable = [], []
+    for fit, image in zip(fits, images, strict=True):
+        beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
+        ok = fit.pose is not None and np.isfinite(fit.residual_rms)
+        converged, reason = fit.converged, fit.reason
+        if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
+            beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha)
+            ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
+        usable += [fit] if ok else []
+        out.append({
+            "beta": beta.astype(np.float32),
+            "alpha": alpha.astype(np.float32),
+            "ell": ell.astype(np.float64),
+            "delit": np.full(model.n_vertices, np.nan, np.float32),
+            "image": np.asarray(image, dtype=np.float32),
+            "converged": np.bool_(converged),
+            "reason": np.array(reason),
+            "seconds": np.float64(seconds),
+            "_fit": fit if ok else None,
+        })
+    terms = iter(vertex_terms_batch(usable, model))  # one product over the basis for all
+    for entry in out:
+        fit = entry.pop("_fit")
+        if fit is not None:
+            entry["delit"] = delight(fit, model, terms=next(terms)).astype(np.float32)
+    return out
 
 
 def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:
@@ -213,37 +153,21 @@ def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:
 
 
 def _compute(item, todo, model, settings, options, rig, store) -> dict:
-    """Render what the rows ``todo`` (``(index, row, key)``) need, one raster for all, fit each
-    and store its entry; returns index -> entry."""
+    """Render what the rows ``todo`` (``(index, row, key)``) need, one raster for all, fit them
+    together and store their entries; returns index -> entry."""
     names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
                     if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
     renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
                              resolution=model.resolution)  # fmt: skip
     by_name = dict(zip(names, renders, strict=True))
     landmarks = renders[0].landmarks  # the same under every light
-    shared: list = []  # one pose fit and one visibility raster for all images of the item
-
-    def sampling():
-        if not shared:
-            shared.append(prepare_sampling(landmarks, model, renders[0].image.shape,
-                                           settings=settings))  # fmt: skip
-        return shared[0]
-
+    images = [_compose(row, by_name, rig.ambient) for _, row, _ in todo]
     out = {}
-    for i, row, key in todo:
-        img = _compose(row, by_name, rig.ambient)
-        out[i] = _fit_entry(img, landmarks, model, settings, sampling)
+    for (i, _, key), entry in zip(todo, _entries(images, landmarks, model, settings), strict=True):
+        out[i] = entry
         if store is not None:
-            store.write(key, out[i])
+            store.write(key, entry)
     return out
-
-
-def _lookup(item: dict, model, settings, options, cache, code) -> tuple[list, EntryStore | None]:
-    """The keys of an item's rows and its fit cache (None without a cache)."""
-    rig = get_rig(item["rig"])
-    keys = [_recipe_key(_recipe(item, r, rig.ambient, options, model.resolution), model.hash,
-                        settings, code) for r in item["rows"]]  # fmt: skip
-    return keys, _store(cache, model, settings, rig.shape) if cache is not None else None
 
 
 def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache,
@@ -261,7 +185,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
     with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
         model = _model(model_path)
         rows, rig = item["rows"], get_rig(item["rig"])
-        keys, store = _lookup(item, model, settings, options, cache, code)
+        keys, store = fitcache.lookup(item, model, settings, options, cache, code)
         found, repaired, computed, todo = {}, [], {}, []
         with store.lock(keys) if store is not None else contextlib.nullcontext():
             for i in (i for i in range(len(rows)) if i not in have):
@@ -315,12 +239,13 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
     options = options or RenderOptions()
     cache_dir = Path(cache) if cache is not None else None
     if cache_dir is not None:
-        EntryStore(cache_dir, "fits", ENTRY_FORMAT).clean()  # temporary files of killed runs
-    items, code = work_items(table), _code_versions()
+        # temporary files of killed runs
+        EntryStore(cache_dir, "fits", fitcache.ENTRY_FORMAT).clean()
+    items, code = work_items(table), fitcache.code_versions()
     model = _model(str(model_path))
     results, repaired, pending = [], [], []
     for it in items:  # read here what is cached: a warm run starts no worker and waits for none
-        keys, store = _lookup(it, model, settings, options, cache_dir, code)
+        keys, store = fitcache.lookup(it, model, settings, options, cache_dir, code)
         have = {i: e for i, k in enumerate(keys) if store and (e := store.read(k)[0]) is not None}
         results += [(it["rows"][i]["image_id"], e, True) for i, e in have.items()]
         if len(have) < len(keys):
@@ -377,7 +302,7 @@ def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: 
         "images": len(feats.image_ids),
         "fits_cached": int(feats.cached.sum()),
         "cache_repaired": repaired,
-        "code_sha256": _code_versions(),
+        "code_sha256": fitcache.code_versions(),
         "seconds": seconds,
     }
 
