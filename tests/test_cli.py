@@ -101,6 +101,7 @@ def test_bench_fit_reports_stages_and_flops(default_model):
     for case in ("frontal", "profile"):
         row = res[case]
         assert row["total_s"] >= row["solve_s"] > 0 and row["shadows_s"] > 0
+        assert row["in_batch_s"] > 0
         assert row["samples"] > 1000 and 1 <= row["iterations"] <= 30
         assert row["solve_gflop"] > 0.1
         assert 0 < row["solve_share_of_gemm_rate"] < 1.5

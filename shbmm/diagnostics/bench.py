@@ -107,14 +107,17 @@ def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
     Returns
     -------
     dict
-        Per case (``frontal``, ``profile``): median total and per-stage seconds, samples,
-        iterations, the solve's GFLOP and the share of the machine's matmul rate it reaches, and
-        the seconds of the cast-shadow detection that ``shbmm fit`` runs after the fit
-        (``shadows_s``, not part of the total).
+        Per case (``frontal``, ``profile``): median total and per-stage seconds of one fit,
+        ``in_batch_s`` (the median time of :func:`shbmm.fitting.fit.fit_images` on the subject's
+        22 lightings in that pose, per image: pose, sampling and solve shared by the batch),
+        samples, iterations, the one-image solve's GFLOP and the share of the machine's matmul
+        rate it reaches, and the seconds of the cast-shadow detection that ``shbmm fit`` runs
+        after the fit (``shadows_s``, not part of the total).
     """
     from threadpoolctl import threadpool_limits
 
-    from shbmm.fitting.fit import fit_image
+    from shbmm.data.synthetic import render_subject
+    from shbmm.fitting.fit import fit_image, fit_images
     from shbmm.fitting.shadows import cast_shadow_mask
     from shbmm.model import cached_model
     from shbmm.scene.faces import make_face
@@ -139,8 +142,12 @@ def bench_fit(repeats: int = 7, model=None, *, threads: int | None = 1) -> dict:
             stages = {k: float(np.median([x.timings[k] for x in timed])) for k in f.timings}
             flops = solve_flops(int(f.visible.sum()), len(f.ell), len(f.beta), f.iterations)
             shadows = median_time(lambda f=f, r=r: cast_shadow_mask(f, model, r.image), repeats)
+            batch = render_subject(0, rig, pose, list(rig.illuminations))  # its 22 lightings
+            images, lm = [b.image for b in batch], batch[0].landmarks
+            in_batch = median_time(lambda im=images, lm=lm: fit_images(im, lm, model), repeats)
             out[pose] = {
                 "total_s": total,
+                "in_batch_s": in_batch / len(images),
                 **{f"{k}_s": v for k, v in stages.items()},
                 "shadows_s": shadows,
                 "samples": int(f.visible.sum()),
