@@ -1,7 +1,11 @@
 """Atomic writes and 8-bit PNG images."""
 
 import os
+import re
 import stat
+import struct
+import zlib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -114,3 +118,123 @@ def test_read_png_on_a_non_image_names_the_file(tmp_path, kind):
         p.write_bytes(full[:20])
     with pytest.raises(ValueError, match=rf"{kind}\.png: not a readable image file"):
         read_png(p)
+
+
+# --- image sizes from headers, and output paths checked before any work -------------------
+# (new names are imported inside the tests, so that the file runs against older code too)
+
+
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    crc = zlib.crc32(kind + data) & 0xFFFFFFFF
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+
+def _absurd(kind: str, side: int = 100_000) -> bytes:
+    """A small file whose header claims a ``side`` x ``side`` image."""
+    if kind == "png":
+        ihdr = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
+        idat = zlib.compress(b"\0" * 1000)
+        return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(
+            b"IEND", b"")
+    if kind == "jpeg":  # a real JPEG whose start-of-frame segment is patched
+        data = bytearray(cv2.imencode(".jpg", np.full((16, 16), 90, np.uint8))[1].tobytes())
+        i = data.index(b"\xff\xc0")
+        data[i + 5:i + 9] = struct.pack(">HH", min(side, 65535), min(side, 65535))
+        return bytes(data)
+    if kind == "bmp":
+        data = bytearray(cv2.imencode(".bmp", np.full((4, 4), 90, np.uint8))[1].tobytes())
+        data[18:26] = struct.pack("<ii", side, side)
+        return bytes(data)
+    if kind == "tiff":  # header, one IFD with ImageWidth and ImageLength as LONG
+        ifd = struct.pack("<H", 2) + struct.pack("<HHII", 256, 4, 1, side) + struct.pack(
+            "<HHII", 257, 4, 1, side) + struct.pack("<I", 0)
+        return b"II*\x00" + struct.pack("<I", 8) + ifd
+    if kind == "pgm":
+        return f"P5\n# a comment\n{side} {side}\n255\n".encode() + b"\0" * 64
+    if kind == "webp":
+        vp8x = b"VP8X" + struct.pack("<I", 10) + b"\0" * 4 + (side - 1).to_bytes(3, "little") * 2
+        return b"RIFF" + struct.pack("<I", 4 + len(vp8x)) + b"WEBP" + vp8x
+    raise ValueError(kind)
+
+
+KINDS = ["png", "jpeg", "bmp", "tiff", "pgm", "webp"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_image_size_is_read_from_the_header(tmp_path, kind):
+    from shbmm._util.io import image_size
+
+    img = (np.arange(37 * 53) % 251).astype(np.uint8).reshape(37, 53)
+    ext = {"jpeg": ".jpg", "tiff": ".tif"}.get(kind, f".{kind}")
+    p = tmp_path / f"i{ext}"
+    assert cv2.imwrite(str(p), img)
+    assert tuple(image_size(p)) == (53, 37)
+    q = tmp_path / f"absurd{ext}"
+    q.write_bytes(_absurd(kind))
+    side = 65535 if kind == "jpeg" else 100_000
+    assert tuple(image_size(q)) == (side, side)
+    r = tmp_path / "unknown.bin"
+    r.write_bytes(b"not an image header")
+    assert image_size(r) is None
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_an_absurd_header_is_refused_before_decoding(tmp_path, kind):
+    p = tmp_path / f"absurd.{kind}"
+    p.write_bytes(_absurd(kind))
+    # before: OpenCV's assertion (cv2.error, a traceback), a huge allocation or "not readable"
+    with pytest.raises(ValueError) as e:
+        read_png(p)
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"{p}: image of ")
+    assert "(by its header), more than the 8192 pixels per side read" in msg
+
+
+def test_an_image_beyond_the_side_limit_is_refused_header_or_not(tmp_path):
+    from shbmm._util.io import MAX_IMAGE_SIDE, check_image_file
+
+    wide = np.zeros((1, MAX_IMAGE_SIDE + 1), np.uint8)
+    p = tmp_path / "wide.png"
+    assert cv2.imwrite(str(p), wide)
+    with pytest.raises(ValueError, match=r"wide\.png: image of 8193 x 1 pixels \(by its header\)"):
+        check_image_file(p)
+    q = tmp_path / "wide.ras"  # Sun raster: a format whose header is not parsed here
+    assert cv2.imwrite(str(q), wide)
+    assert check_image_file(q) == q  # passes the header check ...
+    with pytest.raises(ValueError, match=r"wide\.ras: image of 8193 x 1 pixels \(decoded\)"):
+        read_png(q)  # ... and is refused once decoded
+    assert read_png(p, max_side=9000).shape == (1, MAX_IMAGE_SIDE + 1)
+
+
+def test_check_output_refuses_files_folders_and_unwritable_places(tmp_path):
+    from shbmm._util.io import check_output
+
+    a_file = tmp_path / "taken"
+    a_file.write_text("x")
+    cases = [  # (arguments, the start of the one-line message)
+        (dict(path=a_file), f"--out: {a_file} is an existing file, not a folder"),
+        (dict(path=a_file / "sub"),
+         f"--out: {a_file / 'sub'} cannot be created: {a_file} is a file, not a folder"),
+        (dict(path=tmp_path, folder=False, key="--baseline"),
+         f"--baseline: {tmp_path} is an existing folder, not a file"),
+    ]  # fmt: skip
+    if Path("/proc/self").is_dir():  # not writable even for root
+        cases.append((dict(path="/proc/shbmm-out/x"), "--out: /proc/shbmm-out/x is not writable"))
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=re.escape(message)) as e:
+            check_output(**kwargs)
+        assert "\n" not in str(e.value)
+    new = tmp_path / "new" / "deeper"
+    assert check_output(new) == new and not (tmp_path / "new").exists()  # nothing is created
+    assert check_output(tmp_path) == tmp_path and sorted(tmp_path.iterdir()) == [a_file]
+    assert check_output(tmp_path / "m.npz", folder=False) == tmp_path / "m.npz"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_check_output_refuses_a_read_only_folder(tmp_path):
+    from shbmm._util.io import check_output
+
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o500)
+    with pytest.raises(ValueError, match="is not writable"):
+        check_output(ro / "out")

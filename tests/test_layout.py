@@ -94,7 +94,7 @@ def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
 TESTED_WITH = {
     "sh_convert": "sh", "occlusion": "raster", "solver": "fit", "sampling": "fit",
     "settings": "fit", "features": "recognize", "neighbors": "recognize", "synthetic": "data",
-    "splitting": "protocol", "raster_core": "raster",
+    "splitting": "protocol", "raster_core": "raster", "plausibility": "pose",
 }  # fmt: skip
 
 

@@ -1,8 +1,14 @@
-"""Small file helpers: atomic writes, 8-bit PNG images."""
+"""Small file helpers: atomic writes, 8-bit PNG images, image sizes from file headers, and the
+check that an output path can be written before any work is done.
+
+Errors are :class:`shbmm._util.validation.ConfigError` lines naming the path
+(``big.png: image of 100000 x 100000 pixels (by its header), more than the 8192 x 8192 read``).
+"""
 
 from __future__ import annotations
 
 import os
+import struct
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -10,7 +16,28 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["atomic_write", "read_png", "write_png"]
+from shbmm._util.validation import fail
+
+__all__ = [
+    "MAX_IMAGE_BYTES",
+    "MAX_IMAGE_SIDE",
+    "atomic_write",
+    "check_image_file",
+    "check_output",
+    "image_size",
+    "read_png",
+    "write_png",
+]
+
+MAX_IMAGE_SIDE = 8192
+"""Largest width or height (pixels) of an image file read (:func:`read_png`). A fit works in
+float64 on several full-size arrays (the image, its percentiles, the visibility raster), about
+3 GB at 8192 x 8192, so a larger image is refused before it is decoded; the synthetic rigs
+render 128 x 128. Faces need far less: downscale a larger photograph first."""
+
+MAX_IMAGE_BYTES = 1 << 30
+"""Largest image file (bytes) read: twice an uncompressed 8192 x 8192 16-bit RGBA image. It
+bounds what formats whose header :func:`image_size` does not parse can make OpenCV decode."""
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | bytes | str) -> Path:
@@ -42,6 +69,47 @@ def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | byte
     return path
 
 
+def check_output(path: str | os.PathLike, *, key: str = "--out", folder: bool = True) -> Path:
+    """Check, before any work, that an output folder (or file) can be written.
+
+    Parameters
+    ----------
+    path : path-like
+    key : str
+        The option or argument named in the error (``--out``).
+    folder : bool
+        True: ``path`` is a folder (created later if missing), so an existing file there is
+        refused; False: a file to be written, so an existing folder there is refused.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        One line, ``--out: <path> is an existing file, not a folder`` or ``--out: <path> is
+        not writable (...)``. Writability is tried by creating (and removing) a temporary file
+        in the nearest existing folder, since permission bits do not tell for root or
+        read-only mounts.
+    """
+    path = Path(path)
+    if folder and path.exists() and not path.is_dir():
+        fail(None, key, f"{path} is an existing file, not a folder")
+    if not folder and path.is_dir():
+        fail(None, key, f"{path} is an existing folder, not a file")
+    near = path if folder else path.parent
+    while not near.exists() and near != near.parent:
+        near = near.parent
+    if not near.is_dir():
+        fail(None, key, f"{path} cannot be created: {near} is a file, not a folder")
+    try:
+        tempfile.TemporaryFile(dir=near).close()
+    except OSError as exc:
+        fail(None, key, f"{path} is not writable ({exc.strerror or exc} in {near})")
+    return path
+
+
 def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     """Write an (H, W) or (H, W, 3) image on the 0-255 scale as an 8-bit PNG (rounded, clipped)."""
     img = np.clip(np.round(np.asarray(image, dtype=float)), 0, 255).astype(np.uint8)
@@ -51,12 +119,149 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     return atomic_write(path, buf.tobytes())
 
 
-def read_png(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file."""
-    data = np.fromfile(str(path), dtype=np.uint8) if Path(path).is_file() else None
-    img = None if data is None or data.size == 0 else cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image file")
+def _jpeg_size(fh) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's first start-of-frame segment."""
+    fh.seek(2)
+    while True:
+        marker = fh.read(2)
+        while marker[:1] == b"\xff" and marker[1:] == b"\xff":  # fill bytes
+            marker = marker[1:] + fh.read(1)
+        if len(marker) < 2 or marker[0] != 0xFF:
+            return None
+        kind = marker[1]
+        if kind in (0xD8, 0x01) or 0xD0 <= kind <= 0xD7:  # segments without a length
+            continue
+        head = fh.read(2)
+        if len(head) < 2 or kind == 0xD9:
+            return None
+        length = struct.unpack(">H", head)[0]
+        if 0xC0 <= kind <= 0xCF and kind not in (0xC4, 0xC8, 0xCC):
+            sof = fh.read(5)
+            if len(sof) < 5:
+                return None
+            height, width = struct.unpack(">HH", sof[1:5])
+            return width, height
+        fh.seek(length - 2, os.SEEK_CUR)
+
+
+def _tiff_size(fh, head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a classic TIFF's first image file directory."""
+    e = "<" if head[:2] == b"II" else ">"
+    fh.seek(struct.unpack(e + "I", head[4:8])[0])
+    n = fh.read(2)
+    if len(n) < 2:
+        return None
+    size = {}
+    for _ in range(min(struct.unpack(e + "H", n)[0], 4096)):
+        entry = fh.read(12)
+        if len(entry) < 12:
+            return None
+        tag, kind = struct.unpack(e + "HH", entry[:4])
+        if tag in (256, 257):  # ImageWidth, ImageLength: SHORT (3) or LONG
+            size[tag] = struct.unpack(e + "H", entry[8:10])[0] if kind == 3 else struct.unpack(
+                e + "I", entry[8:12])[0]
+    return (size[256], size[257]) if len(size) == 2 else None
+
+
+def _pnm_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PBM/PGM/PPM/PFM header (comments skipped)."""
+    text = b" ".join(line.split(b"#")[0] for line in head.splitlines())
+    tokens = text.split()
+    try:
+        return int(tokens[1]), int(tokens[2])
+    except (IndexError, ValueError):
+        return None
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """(width, height) an image file's header claims, read without decoding the image.
+
+    PNG, JPEG, BMP, TIFF, WebP and PBM/PGM/PPM/PFM headers are parsed; None for another format
+    or a header that cannot be parsed (the caller then relies on :data:`MAX_IMAGE_BYTES`).
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(64)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            return struct.unpack(">II", head[16:24])
+        if head[:2] == b"\xff\xd8":
+            return _jpeg_size(fh)
+        if head[:2] == b"BM" and len(head) >= 26:
+            w, h = struct.unpack("<ii", head[18:26])
+            return abs(w), abs(h)  # a negative height is a top-down bitmap
+        if head[:4] in (b"II*\x00", b"MM\x00*"):
+            return _tiff_size(fh, head)
+        if head[:4] == b"RIFF" and head[8:12] == b"WEBP" and len(head) >= 30:
+            if head[12:16] == b"VP8X":
+                w, h = int.from_bytes(head[24:27], "little"), int.from_bytes(head[27:30], "little")
+                return w + 1, h + 1
+            if head[12:16] == b"VP8L":
+                b = int.from_bytes(head[21:25], "little")
+                return (b & 0x3FFF) + 1, ((b >> 14) & 0x3FFF) + 1
+            if head[12:16] == b"VP8 ":
+                w, h = struct.unpack("<HH", head[26:30])
+                return w & 0x3FFF, h & 0x3FFF
+        if head[:1] == b"P" and head[1:2] in b"123456fF" and head[1:2]:
+            return _pnm_size(head + fh.read(192))
+    return None
+
+
+def _check_size(path, width: int, height: int, how: str, max_side: int) -> None:
+    if width < 1 or height < 1:
+        fail(None, str(path), f"image of {width} x {height} pixels ({how}): empty")
+    if max(width, height) > max_side:
+        fail(None, str(path), f"image of {width} x {height} pixels ({how}), more than the "
+             f"{max_side} pixels per side read; downscale it first")  # fmt: skip
+
+
+def check_image_file(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> Path:
+    """Check, before decoding, that ``path`` is an image file of a size that can be read.
+
+    Parameters
+    ----------
+    path : path-like
+    max_side : int
+        Largest width or height (default :data:`MAX_IMAGE_SIDE`).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        ``<path>: not a readable image file`` (missing, a folder, empty, larger than
+        :data:`MAX_IMAGE_BYTES`), or ``<path>: image of W x H pixels (by its header), ...``.
+    """
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        fail(None, str(path), "not a readable image file")
+    if path.stat().st_size > MAX_IMAGE_BYTES:
+        fail(None, str(path), f"not a readable image file ({path.stat().st_size} bytes, more "
+             f"than the {MAX_IMAGE_BYTES} read)")  # fmt: skip
+    try:
+        size = image_size(path)
+    except (OSError, struct.error):
+        size = None
+    if size is not None:
+        _check_size(path, *size, "by its header", max_side)
+    return path
+
+
+def read_png(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> np.ndarray:
+    """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file.
+
+    The size is checked from the file's header before it is decoded
+    (:func:`check_image_file`) and again after; OpenCV's errors are reported as the file's.
+    """
+    check_image_file(path, max_side=max_side)
+    try:
+        img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "decoding failed"
+        fail(None, str(path), f"not a readable image file (OpenCV: {msg})")
+    if img is None or img.size == 0:
+        fail(None, str(path), "not a readable image file")
+    _check_size(path, img.shape[1], img.shape[0], "decoded", max_side)
     if img.ndim == 3:
         img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
     if img.dtype == np.uint16:

@@ -60,15 +60,30 @@ def add_commands(sub) -> None:
     sr.set_defaults(func=_cmd_shadow_report)
 
 
-def _fit_one(image_path, landmark_path, model, gamma):
-    """Read an image (linearised) and its landmarks, and fit it."""
+def _read_inputs(args, pairs):
+    """Check ``--out`` and read every ``(image, landmark file)`` of ``pairs`` before any work:
+    an output folder that cannot be written, an image file of an absurd size (by its header,
+    :data:`shbmm._util.io.MAX_IMAGE_SIDE`) or unreadable, and a landmark file that is wrong
+    (unknown or repeated names, another image's manifest row) each end the command with one
+    line, exit 2. Returns the model and ``[(image array, landmarks)]``."""
+    from shbmm._util.io import check_image_file, check_output
     from shbmm.data.images import read_image
     from shbmm.data.landmarks import read_landmarks
+
+    check_output(args.out)
+    for image, _ in pairs:
+        check_image_file(image)
+    images = [read_image(image, gamma=args.gamma) for image, _ in pairs]
+    model = load_model_arg(args)
+    names = model.mesh.landmark_names
+    lms = [read_landmarks(lm, names, image=image) for image, lm in pairs]
+    return model, list(zip(images, lms, strict=True))
+
+
+def _fit(img, lms, model):
     from shbmm.fitting.fit import fit_image
 
-    img = read_image(image_path, gamma=gamma)
-    lms = read_landmarks(landmark_path, model.mesh.landmark_names, image=image_path)
-    return img, lms, fit_image(img, lms, model)
+    return fit_image(img, lms, model)
 
 
 def _detect_shadows(fit, model, img):
@@ -100,8 +115,8 @@ def _cmd_fit(args) -> int:
     from shbmm.diagnostics.figures import fit_overview, shadow_overlay
     from shbmm.fitting.lighting import delight
 
-    model = load_model_arg(args)
-    img, lms, fit = _fit_one(args.image, args.landmarks, model, args.gamma)
+    model, [(img, lms)] = _read_inputs(args, [(args.image, args.landmarks)])
+    fit = _fit(img, lms, model)
     out = Path(args.out)
     arrays = fit.arrays()
     if not fit.posed:  # nothing to draw: say why, keep fit.npz
@@ -136,10 +151,11 @@ def _cmd_relight(args) -> int:
     from shbmm.diagnostics.figures import relight_figure
     from shbmm.fitting.lighting import delight, frontal_frame, relight
 
-    model = load_model_arg(args)
     lm_t = args.target_landmarks or args.landmarks
-    img_s, _, fit_s = _fit_one(args.input, args.landmarks, model, args.gamma)
-    img_t, _, fit_t = _fit_one(args.target, lm_t, model, args.gamma)
+    model, [(img_s, lm_s), (img_t, lm_t)] = _read_inputs(
+        args, [(args.input, args.landmarks), (args.target, lm_t)]
+    )
+    fit_s, fit_t = _fit(img_s, lm_s, model), _fit(img_t, lm_t, model)
     for name, f in ((args.input, fit_s), (args.target, fit_t)):
         if not f.posed:
             print(f"{name}: not fitted ({f.reason}); nothing written", file=sys.stderr)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from shbmm.cli._common import Progress, count, share
+from shbmm.cli._common import Progress, check_workers, count, share
 
 __all__ = ["add_commands"]
 
@@ -16,7 +16,9 @@ def add_commands(sub) -> None:
     rn.add_argument("experiment")
     rn.add_argument("--out", help="output folder (default reports/<name>)")
     rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
-    rn.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
+    rn.add_argument("--workers", type=count(1), default=None,
+                    help="override [run] workers (at most the cores unless --force)")  # fmt: skip
+    rn.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     rn.set_defaults(func=_cmd_run)
 
     ck = sub.add_parser("check", help="compare results.json with a baseline")
@@ -28,10 +30,15 @@ def add_commands(sub) -> None:
 
 
 def _cmd_run(args) -> int:
+    from shbmm._util.io import check_output
+    from shbmm._util.provenance import cache_root
     from shbmm.evaluation import load_experiment, run_experiment
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
+    check_output(out)  # before anything is built, rendered or fitted
+    check_output(cache_root(args.cache), key="--cache")
+    check_workers(args.workers, exp.workers, force=args.force, source=args.experiment)
     t = time.perf_counter()
     res = run_experiment(
         exp, out, cache=args.cache, workers=args.workers, progress=lambda n: Progress(n, "images")
@@ -52,6 +59,9 @@ def _cmd_check(args) -> int:
     from shbmm.evaluation.report import markdown_table
 
     if args.update:
+        from shbmm._util.io import check_output
+
+        check_output(args.baseline, key="--baseline", folder=False)
         path = make_baseline(args.results, args.baseline)
         print(f"wrote baseline {path}")
         return 0

@@ -53,9 +53,11 @@ def add_commands(sub) -> None:
 
 
 def _cmd_synth(args) -> int:
+    from shbmm._util.io import check_output
     from shbmm.data.synthetic import synthetic_table, write_synthetic
     from shbmm.scene.render import RenderOptions
 
+    check_output(args.out)
     opts = RenderOptions(
         cast_shadows=not args.no_shadows, specular=args.specular, noise=not args.no_noise
     )
@@ -81,8 +83,10 @@ def _cmd_synth(args) -> int:
 
 
 def _cmd_model(args) -> int:
+    from shbmm._util.io import check_output
     from shbmm.model import build_model
 
+    check_output(args.out, folder=False)
     t = time.perf_counter()
     m = build_model(
         args.exemplars,
@@ -101,9 +105,10 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_figure(args) -> int:
+    from shbmm._util.io import check_output
     from shbmm.diagnostics.figures import scene_figure, shadow_figure
 
-    out = Path(args.out or f"reports/{args.name}.png")
+    out = check_output(args.out or f"reports/{args.name}.png", folder=False)
     path = scene_figure(out) if args.name == "scene" else shadow_figure(out, load_model_arg(args))
     print(f"wrote {path}")
     return 0

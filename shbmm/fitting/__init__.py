@@ -1,5 +1,6 @@
 """Fitting one image (paper Sec. 3-4.1): pose and shape from landmarks (pose), the beta/ell
-estimation (fit), de- and re-lighting (lighting, Eq. 9-14), cast shadows (shadows)."""
+estimation (fit), de- and re-lighting (lighting, Eq. 9-14), cast shadows (shadows), and the
+checks that refuse landmarks and poses no face gives (plausibility)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -15,6 +16,24 @@ __getattr__, __dir__, __all__ = lazy_exports(
             "frontal_frame",
             "relight",
             "vertex_terms",
+        ],
+        "plausibility": [
+            "COINCIDENT_PX",
+            "MAX_COORDINATE",
+            "MAX_FACE_SHARE",
+            "MAX_OUTSIDE_SHARE",
+            "MAX_PILE_SHARE",
+            "MAX_PITCH",
+            "MAX_ROLL",
+            "MAX_YAW",
+            "MIN_ASPECT",
+            "MIN_FACE_PX",
+            "MIN_SPREAD_PX",
+            "fit_problem",
+            "landmark_problem",
+            "outside_problem",
+            "pose_problem",
+            "scale_problem",
         ],
         "pose": ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"],
         "sampling": [

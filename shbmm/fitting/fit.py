@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shbmm.fitting.pose import PoseShape
+from shbmm.fitting.plausibility import fit_problem
+from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.fitting.sampling import (
     Sampling,
     bilinear_sample,
@@ -264,8 +265,14 @@ def fit_image(
     Returns
     -------
     Fit
-        Never raises on dark, saturated or flat images or bad landmark sets: ``converged`` is
-        False and ``reason`` says why. Raises ValueError for settings the model cannot meet.
+        Never raises on dark, saturated, flat or non-finite images or bad landmark sets:
+        ``converged`` is False and ``reason`` says why. Landmarks that are no face's
+        (coincident, collinear, piled on one position, more than half of the usable ones
+        outside the image) and poses outside the plausible ranges
+        (:mod:`shbmm.fitting.plausibility`) give an unposed fit (``posed`` False) whose
+        ``reason`` starts ``pose:`` or ``landmarks:``. A converged fit has finite β, ℓ and
+        residual. Raises ValueError for settings the model cannot meet and for landmarks of
+        the wrong shape or type (:func:`shbmm.fitting.pose.fit_pose_shape`).
     """
     s = settings or FitSettings()
     if s.order > model.order:
@@ -279,14 +286,25 @@ def fit_image(
     if problem:
         return _failed(problem, model, s, None, timings)
     if sampling is None:
+        t0 = time.perf_counter()
+        if pose is None:  # as prepare_sampling would, but checked before the geometry
+            pose = fit_pose_shape(np.asarray(landmarks, float), model, n_shape=s.n_alpha,
+                                  landmark_sigma=s.landmark_sigma)  # fmt: skip
+        timings = {"pose": time.perf_counter() - t0}
+        problem = fit_problem(landmarks, pose, model, img.shape)
+        if problem:  # degenerate landmarks, most outside the image, implausible pose
+            return _failed(problem, model, s, None if np.isfinite(pose.scale) else pose, timings)
         sampling = prepare_sampling(landmarks, model, img.shape, settings=s, pose=pose)
-        timings = dict(sampling.seconds)
+        timings = dict(sampling.seconds) | timings
     else:
         check_sampling(sampling, img.shape, s)
         timings = {"pose": 0.0, "sample": 0.0}
     pose = sampling.pose
     if pose_failed(pose):
         return _failed(f"pose: {pose.reason}", model, s, pose, timings)
+    problem = fit_problem(landmarks, pose, model, img.shape)
+    if problem:  # a shared sampling's pose, or landmarks outside this image
+        return _failed(problem, model, s, None if np.isfinite(pose.scale) else pose, timings)
     t0 = time.perf_counter()
     vals = bilinear_sample(img, sampling.screen[:, :2])
     vis = sampling.visible & np.isfinite(vals)
@@ -306,6 +324,11 @@ def fit_image(
     r = samples[idx] - rendered[idx]
     ell_model = est["ell"]
     d = sh.sh_rotation(pose.rotation, order=s.order)  # Y(R n) = D Y(n)
+    rms = float(np.sqrt(np.mean(r[est["inliers"]] ** 2))) if est["inliers"].any() else np.nan
+    converged, reason = est["converged"], est["reason"]
+    finite = np.isfinite(est["beta"]).all() and np.isfinite(ell_model).all() and np.isfinite(rms)
+    if converged and not finite:  # never report a fit with NaN or infinite results
+        converged, reason = False, "the solve gave non-finite beta, ell or residual"
     return Fit(
         alpha=pose.alpha,
         beta=est["beta"],
@@ -318,14 +341,12 @@ def fit_image(
         inliers=inl,
         samples=samples,
         rendered=rendered,
-        residual_rms=float(np.sqrt(np.mean(r[est["inliers"]] ** 2)))
-        if est["inliers"].any()
-        else np.nan,
+        residual_rms=rms,
         residual_rms_all=float(np.sqrt(np.mean(r**2))),
         used_share=float(est["inliers"].mean()),
         iterations=est["iterations"],
-        converged=est["converged"],
-        reason=est["reason"],
+        converged=converged,
+        reason=reason,
         cond_ell=est["cond_ell"],
         cond_beta=est["cond_beta"],
         thresholds=est["thresholds"],

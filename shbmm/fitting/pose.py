@@ -51,6 +51,7 @@ import numpy as np
 import scipy.linalg
 
 from shbmm._util.validation import check_int
+from shbmm.fitting.plausibility import landmark_problem, pose_problem
 from shbmm.geometry.camera import angles_from_rotation, to_screen
 
 __all__ = ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"]
@@ -347,8 +348,13 @@ def fit_pose_shape(
     -------
     PoseShape
         With ``converged=False`` and a ``reason`` (and NaN pose when none could be fitted) for
-        data that cannot be fitted: fewer than :data:`MIN_LANDMARKS` usable landmarks, or
-        landmarks on a line.
+        data that cannot be fitted: fewer than :data:`MIN_LANDMARKS` usable landmarks, model
+        vertices on a line, or image landmarks that are no face's (coincident, piled on one
+        position, collinear, coordinates beyond ±1e6 px:
+        :func:`shbmm.fitting.plausibility.landmark_problem`). A pose outside the plausible
+        ranges (:func:`shbmm.fitting.plausibility.pose_problem`: |yaw| <= 95°, |pitch| <= 60°,
+        |roll| <= 60°, positive scale) is returned as fitted with ``converged=False`` and a
+        reason starting ``implausible``.
 
     Raises
     ------
@@ -390,8 +396,9 @@ def fit_pose_shape(
     prior = 1.0 / np.asarray(model.shape_sigma[:ks], dtype=float) ** 2
     if np.linalg.matrix_rank(mean - mean.mean(0), tol=1e-6 * np.abs(mean).max()) < 2:
         return failure("the landmarks' model vertices lie on a line")
-    if np.ptp(x, axis=0).max() <= 1e-9 * max(1.0, np.abs(x).max()):
-        return failure("the image landmarks all coincide")
+    problem = landmark_problem(x)  # coincident, piled up, collinear (shbmm.fitting.plausibility)
+    if problem:
+        return failure(problem)
 
     # 1. Pose of the mean shape; keep the better of the mirror twins.
     alpha = np.zeros(ks)
@@ -415,8 +422,12 @@ def fit_pose_shape(
     scale, R, t, alpha = state
     _, r = _objective(x, mean + basis @ alpha, scale, R, t, alpha, prior, sig2)
     cond = float(np.linalg.cond(_alpha_system(scale, R, basis, prior, sig2)[1])) if ks else np.nan
-    reason = "" if converged else f"max_iter={max_iter} reached before the objective settled"
     rms = float(np.sqrt(np.sum(r * r) / n_used))
+    if not (np.isfinite([scale, rms]).all() and np.isfinite(R).all() and np.isfinite(alpha).all()):
+        return failure("the pose fit gave non-finite values")
+    late = "" if converged else f"max_iter={max_iter} reached before the objective settled"
+    reason = pose_problem(scale, R) or late  # e.g. pitch beyond 60°: not a view of a face
+    converged = converged and not reason
     H, _ = _normal_equations(x, mean + basis @ alpha, basis, prior, sig2, state, r)
     sd = _rotation_sd(H)
     return PoseShape(float(scale), R, t, alpha, rms, n_used, it, converged, reason, cond, sd)

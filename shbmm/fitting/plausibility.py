@@ -1,0 +1,226 @@
+"""Plausibility of landmarks and fitted poses: what keeps degenerate input from being reported
+as a fit.
+
+A landmark set can be fitted to numbers without describing a face: points on a line (one
+coordinate typed twice), points piled on one spot (missing landmarks written as ``0, 0``),
+landmarks of another image, or of an image shifted off the picture. The least-squares pose fit
+then still "converges", e.g. at a pitch of -89.5° for collinear points. The checks here turn
+such input into ``converged = False`` with a reason (:func:`shbmm.fitting.pose.fit_pose_shape`
+for the landmarks and the pose, :func:`shbmm.fitting.fit.fit_image` for what needs the image
+size). Every check returns ``""`` when it passes, else the reason, one line.
+
+The thresholds are set far from what the synthetic rigs produce, so that they refuse only input
+no view of a face gives. Measured on the PIE-like rig (subjects 0-11, frontal / side / profile,
+exact landmarks, default model): singular-value ratio of the landmarks 0.60-1.0, RMS spread
+31-38 px, nearest two landmarks 1.7-3.7 px apart, every visible landmark inside the 128 x 128
+image, fitted |yaw| <= 63°, |pitch| <= 1.5°, |roll| <= 0.9°, the face's RMS landmark radius
+0.21 of the image diagonal (``tests/test_pose.py`` and ``tests/test_fit.py`` check that no rig
+image is refused).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shbmm.geometry.camera import angles_from_rotation
+
+__all__ = [
+    "COINCIDENT_PX",
+    "MAX_COORDINATE",
+    "MAX_FACE_SHARE",
+    "MAX_OUTSIDE_SHARE",
+    "MAX_PILE_SHARE",
+    "MAX_PITCH",
+    "MAX_ROLL",
+    "MAX_YAW",
+    "MIN_ASPECT",
+    "MIN_FACE_PX",
+    "MIN_SPREAD_PX",
+    "fit_problem",
+    "landmark_problem",
+    "outside_problem",
+    "pose_problem",
+    "scale_problem",
+]
+
+MAX_COORDINATE = 1e6
+"""Largest landmark coordinate (pixels, absolute) accepted: a hundred times the largest image
+side the command reads (:data:`shbmm._util.io.MAX_IMAGE_SIDE`); beyond it a coordinate is a
+unit or parsing error, and the squares in the least-squares fit would lose the face's detail to
+round-off."""
+
+MIN_SPREAD_PX = 2.0
+"""Smallest RMS distance (pixels) of the landmarks from their centroid. Below it they coincide:
+no pose or shape can be read from them (the rig's faces spread 31-38 px)."""
+
+COINCIDENT_PX = 0.01
+"""Landmarks closer than this (pixels, per coordinate) count as one position."""
+
+MAX_PILE_SHARE = 0.25
+"""Most landmarks (share of the usable ones, and at least 3) allowed at one position. More is
+not a face but a fill value: missing landmarks written as ``0, 0`` or ``-1, -1`` instead of
+empty. Distinct anatomical points never coincide to 0.01 px (the rig's nearest pair is 1.7 px
+apart)."""
+
+MIN_ASPECT = 0.05
+"""Smallest ratio of the smallest to the largest singular value of the centred (L, 2) image
+landmarks. Under a scaled-orthographic camera the singular values of a projected point set
+interlace with those of the 3D set, so every view of the model's landmarks has a ratio of at
+least their 3D ``s3 / s1``: 0.48 for all 49, 0.17 for the ~31 a 60° profile shows; the rig's
+images measure 0.60-1.0. Below 0.05 the points lie on a line (one coordinate constant, a column
+typed twice) and the fit would turn the face edge-on (pitch near ±90°) to match them."""
+
+MAX_OUTSIDE_SHARE = 0.5
+"""Most usable landmarks (share) allowed outside the image. Beyond it the face is mostly not in
+the picture, or the landmarks belong to another image or are shifted: the fit would sample
+little or nothing of the face."""
+
+MAX_YAW = 95.0
+"""Largest |yaw| (degrees) of a fitted pose: a little beyond a full profile (90°), so that
+noisy profiles pass; a face turned further shows the back of the head, whose landmarks an
+image cannot have."""
+
+MAX_PITCH = 60.0
+"""Largest |pitch| (degrees). Beyond it the eyes are hidden under the brows (up) or the face
+under the forehead (down) and the landmarks crowd onto a band: such a pose is what a fit to
+near-collinear points returns (the reported -89.5°), not a view of a face."""
+
+MAX_ROLL = 60.0
+"""Largest |roll| (degrees, in the image plane). Roll is fully determined by landmarks, so it
+is not a degeneracy; the bound refuses u and v exchanged (roll near ±90°) and an upward v axis
+(near 180°) while keeping tilted heads (the pose tests cover ±45°)."""
+
+MAX_FACE_SHARE = 1.0
+"""Largest RMS landmark radius of the fitted face (``scale`` times the model's mean-shape
+landmark radius, 66 mm for the default model) as a share of the image diagonal. A face larger
+than that cannot have most of its landmarks in the image; the rig's faces are at 0.21."""
+
+MIN_FACE_PX = 1.0
+"""Smallest RMS landmark radius (pixels) of the fitted face: below one pixel the scale is not a
+face's but a fit that collapsed."""
+
+
+def landmark_problem(x: np.ndarray) -> str:
+    """Why the usable image landmarks ``x`` (n, 2), all finite, cannot be a face's, or ``""``.
+
+    Checks, in order: coordinates beyond :data:`MAX_COORDINATE`, an RMS spread below
+    :data:`MIN_SPREAD_PX` (coincident), more than :data:`MAX_PILE_SHARE` of them (and at least
+    3) at one position or fewer than 4 distinct positions, and a singular-value ratio below
+    :data:`MIN_ASPECT` (collinear).
+    """
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    big = float(np.abs(x).max()) if n else 0.0
+    if big > MAX_COORDINATE:
+        return f"landmark coordinates up to {big:.3g} px, beyond ±{MAX_COORDINATE:.0e} px"
+    xc = x - x.mean(0)
+    spread = float(np.sqrt(np.mean(np.sum(xc * xc, axis=1))))
+    if spread < MIN_SPREAD_PX:
+        return (
+            f"the image landmarks all coincide (RMS spread {spread:.2g} px, "
+            f"at least {MIN_SPREAD_PX:g} px)"
+        )
+    cells, first, counts = np.unique(
+        np.round(x / COINCIDENT_PX), axis=0, return_index=True, return_counts=True
+    )
+    k = int(counts.argmax())
+    if counts[k] >= 3 and counts[k] > MAX_PILE_SHARE * n:
+        u, v = x[first[k]]
+        return (
+            f"{counts[k]} of {n} landmarks at one position ({u:.6g}, {v:.6g}): missing "
+            "landmarks written as a coordinate? (leave them empty)"
+        )
+    if len(cells) < 4:
+        return f"only {len(cells)} distinct landmark positions among {n} (need 4)"
+    sv = np.linalg.svd(xc, compute_uv=False)
+    if sv[1] < MIN_ASPECT * sv[0]:
+        return (
+            f"the image landmarks lie on a line (singular-value ratio {sv[1] / sv[0]:.3g}, "
+            f"at least {MIN_ASPECT:g})"
+        )
+    return ""
+
+
+def outside_problem(landmarks: np.ndarray, shape: tuple[int, int]) -> str:
+    """Why too many usable landmarks (L, 2) lie outside an image of ``shape`` (H, W), or ``""``.
+
+    The image covers ``[-0.5, W - 0.5] x [-0.5, H - 0.5]`` (pixel centres at integers); more
+    than :data:`MAX_OUTSIDE_SHARE` of the finite rows outside it is refused.
+    """
+    x = np.asarray(landmarks, dtype=float)
+    x = x[np.isfinite(x).all(1)]
+    h, w = shape
+    out = (x[:, 0] < -0.5) | (x[:, 0] > w - 0.5) | (x[:, 1] < -0.5) | (x[:, 1] > h - 0.5)
+    n_out = int(out.sum())
+    if len(x) and n_out > MAX_OUTSIDE_SHARE * len(x):
+        return (
+            f"{n_out} of {len(x)} usable landmarks lie outside the {w} x {h} image "
+            f"(at most {MAX_OUTSIDE_SHARE:.0%}); landmarks of another image?"
+        )
+    return ""
+
+
+def pose_problem(scale: float, rotation: np.ndarray) -> str:
+    """Why a fitted pose is not a plausible view of a face, or ``""``.
+
+    ``scale`` must be finite and positive, ``rotation`` a finite rotation whose yaw, pitch and
+    roll are within :data:`MAX_YAW`, :data:`MAX_PITCH` and :data:`MAX_ROLL`.
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        return f"implausible scale {scale:.3g} px/mm (must be positive)"
+    if not np.isfinite(rotation).all():
+        return "implausible rotation: not finite"
+    names = ("yaw", "pitch", "roll")
+    for name, angle, top in zip(names, angles_from_rotation(rotation),
+                                (MAX_YAW, MAX_PITCH, MAX_ROLL), strict=True):  # fmt: skip
+        if abs(angle) > top:
+            return f"implausible {name} {angle:+.1f}° (|{name}| at most {top:g}°)"
+    return ""
+
+
+def scale_problem(scale: float, radius_mm: float, shape: tuple[int, int]) -> str:
+    """Why a fitted ``scale`` (px/mm) is absurd for an image of ``shape`` (H, W), or ``""``.
+
+    ``radius_mm`` is the RMS radius of the model's mean-shape landmarks; the face's radius in
+    pixels must be at least :data:`MIN_FACE_PX` and at most :data:`MAX_FACE_SHARE` of the image
+    diagonal.
+    """
+    diag = float(np.hypot(*shape))
+    face = float(scale) * float(radius_mm)
+    if not MIN_FACE_PX <= face <= MAX_FACE_SHARE * diag:
+        return (
+            f"implausible scale {scale:.3g} px/mm: it makes the face's landmark radius "
+            f"{face:.3g} px, outside [{MIN_FACE_PX:g}, {MAX_FACE_SHARE * diag:.0f}] px "
+            f"for the {shape[1]} x {shape[0]} image"
+        )
+    return ""
+
+
+def fit_problem(landmarks: np.ndarray, pose, model, shape: tuple[int, int]) -> str:
+    """Why :func:`shbmm.fitting.fit.fit_image` refuses these landmarks and their pose, or ``""``.
+
+    Parameters
+    ----------
+    landmarks : (L, 2) ndarray
+    pose : PoseShape
+        Fitted to ``landmarks``.
+    model : SHBMM
+    shape : (int, int)
+        Image (H, W).
+
+    Returns
+    -------
+    str
+        ``"pose: <reason>"`` when the pose fit refused the landmarks or found no plausible
+        pose, ``"landmarks: <reason>"`` when most lie outside the image, else ``""``. A pose
+        that only ran out of iterations is not refused here.
+    """
+    if not np.isfinite(pose.scale) or pose.reason.startswith("implausible"):
+        return f"pose: {pose.reason or 'no pose was fitted'}"
+    problem = outside_problem(landmarks, shape)
+    if problem:
+        return f"landmarks: {problem}"
+    y = np.asarray(model.mean_shape, dtype=float)[model.mesh.landmark_vertices]
+    radius = float(np.sqrt(np.mean(np.sum((y - y.mean(0)) ** 2, axis=1))))
+    problem = pose_problem(pose.scale, pose.rotation) or scale_problem(pose.scale, radius, shape)
+    return f"pose: {problem}" if problem else ""
