@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -193,3 +195,139 @@ def test_bad_numeric_arguments_exit_2_naming_the_option(argv, option, problem, c
     assert info.value.code == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last == f"shbmm {argv[0]}: error: argument {option}: {problem}"
+
+
+# --- bad input checked before any work: one line, exit 2, no traceback ----------------------
+
+
+def _one_error_line(capsys, command: str) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    assert err[0].startswith(f"shbmm {command}: error: ")
+    return err[0].removeprefix(f"shbmm {command}: error: ")
+
+
+def _up_front_cases(tmp: Path):
+    """(argv, the start of the error) for outputs, images and workers refused before work."""
+    taken = tmp / "taken"
+    taken.write_text("x")
+    absurd = tmp / "absurd.png"  # a header claiming 100000 x 100000 pixels
+    absurd.write_bytes(
+        b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x01\x86\xa0\x00\x01\x86\xa0\x08\x00\x00\x00"
+        b"\x00\x00\x00\x00\x00"
+    )
+    missing_model = ["--model", str(tmp / "no-model.npz")]  # older code stops here, fast
+    fit = ["fit", "i.png", "--landmarks", "l.csv", *missing_model]
+    return [
+        ([*fit, "--out", str(taken)], f"--out: {taken} is an existing file, not a folder"),
+        ([*fit, "--out", str(taken / "sub")], f"--out: {taken / 'sub'} cannot be created"),
+        ([*fit, "--out", "/proc/shbmm-x"], "--out: /proc/shbmm-x is not writable"),
+        (["fit", str(absurd), "--landmarks", "l.csv", *missing_model, "--out", str(tmp / "o")],
+         f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 8192"),
+        (["relight", "a.png", "b.png", "--landmarks", "l.csv", *missing_model, "--out",
+          str(taken)], f"--out: {taken} is an existing file"),
+        (["synth", "--subjects", "1", "--out", str(taken)], f"--out: {taken} is an existing"),
+        (["model", "--exemplars", "2", "--out", str(tmp)], f"--out: {tmp} is an existing folder"),
+        (["figure", "scene", "--out", str(taken / "f.png")], f"--out: {taken / 'f.png'} cannot"),
+        (["run", "eval/quick.toml", "--out", str(taken)], f"--out: {taken} is an existing file"),
+        (["run", "eval/quick.toml", "--out", str(tmp / "r"), "--cache", str(taken)],
+         f"--cache: {taken} is an existing file"),
+        (["run", "eval/quick.toml", "--out", str(tmp / "r"), "--workers", "4096"],
+         "--workers: 4096 is more than the"),
+        (["check", "r.json", "--baseline", str(tmp), "--update"],
+         f"--baseline: {tmp} is an existing folder, not a file"),
+    ]  # fmt: skip
+
+
+UP_FRONT = ["fit out=file", "fit out under a file", "fit out unwritable", "fit absurd image",
+            "relight out=file", "synth out=file", "model out=folder", "figure out under a file",
+            "run out=file", "run cache=file", "run workers", "check baseline=folder"]  # fmt: skip
+
+
+@pytest.mark.parametrize("case", range(len(UP_FRONT)), ids=UP_FRONT)
+def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, monkeypatch,
+                                                             case):  # fmt: skip
+    import shbmm.evaluation
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the work started before the arguments were checked")
+
+    monkeypatch.chdir(Path(__file__).parents[1])  # eval/quick.toml
+    monkeypatch.setattr(shbmm.evaluation, "run_experiment", no_work)
+    argv, start = _up_front_cases(tmp_path)[case]
+    assert main(argv) == 2
+    assert _one_error_line(capsys, argv[0]).startswith(start)
+
+
+def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(tmp_path, capsys,
+                                                                       monkeypatch):  # fmt: skip
+    import shbmm.cli._common as common
+    import shbmm.evaluation
+
+    calls = []
+
+    def fake_run(exp, out, *, cache=None, workers=None, progress=None):
+        calls.append(workers)
+        raise ValueError("stopped after the checks")
+
+    monkeypatch.chdir(Path(__file__).parents[1])
+    monkeypatch.setattr(shbmm.evaluation, "run_experiment", fake_run)
+    monkeypatch.setattr(common, "cores", lambda: 1)
+    args = ["run", "eval/quick.toml", "--out", str(tmp_path / "r"), "--cache", str(tmp_path)]
+    assert main([*args, "--workers", "3"]) == 2 and not calls
+    assert "--workers: 3 is more than the 1 cores" in capsys.readouterr().err
+    assert main([*args, "--workers", "3", "--force"]) == 2 and calls == [3]
+    capsys.readouterr()
+    assert main(args) == 2 and calls == [3, None]  # the file says workers = 2: a warning
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == ("shbmm run: warning: eval/quick.toml: run.workers = 2 is more than the 1 "
+                      "cores here; running 2 processes (--workers N overrides)")  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def synth_data(tmp_path_factory, default_model):
+    """Two images of subject 3 with their manifest, and the default model saved."""
+    from shbmm.data.synthetic import write_synthetic
+
+    tmp = tmp_path_factory.mktemp("synth")
+    write_synthetic(tmp / "data", "pie", [3], poses=["frontal", "side"], illuminations=["f08"])
+    return tmp / "data", default_model.save(tmp / "m.npz")
+
+
+def test_bad_landmark_files_fail_before_the_fit(tmp_path, synth_data, capsys):
+    import pandas as pd
+
+    data, mpath = synth_data
+    img = str(data / "s003" / "pie_s003_frontal_f08.png")
+    man = pd.read_csv(data / "manifest.csv")
+    man[man.image_id == "pie_s003_side_f08"].to_csv(tmp_path / "other.csv", index=False)
+    (tmp_path / "twice.csv").write_text("name,u,v\nprn,60,70\nex_r,30,40\nprn,0,0\n")
+    out = tmp_path / "o"
+    for lm, start in (
+        ("other.csv", "other.csv: row 2: is another image (path 's003/pie_s003_side_f08.png'"),
+        ("twice.csv", "twice.csv: row 4: landmark 'prn' given twice (first in row 2)"),
+    ):
+        argv = ["fit", img, "--landmarks", str(tmp_path / lm), "--model", str(mpath)]
+        assert main([*argv, "--out", str(out)]) == 2  # before: fitted (yaw +31°; last row won)
+        assert _one_error_line(capsys, "fit").startswith(str(tmp_path / start))
+        assert not out.exists()
+
+
+def test_landmarks_off_the_image_are_not_fitted(tmp_path, synth_data, capsys):
+    import pandas as pd
+
+    data, mpath = synth_data
+    img = str(data / "s003" / "pie_s003_frontal_f08.png")
+    man = pd.read_csv(data / "manifest.csv")
+    row = man[man.image_id == "pie_s003_frontal_f08"].copy()
+    for c in row.columns:
+        if c.startswith("lm_") and c.endswith("_u"):
+            row[c] += 500.0
+    row.to_csv(tmp_path / "off.csv", index=False)
+    out = tmp_path / "o"
+    argv = ["fit", img, "--landmarks", str(tmp_path / "off.csv"), "--model", str(mpath)]
+    assert main([*argv, "--out", str(out)]) == 1  # before: exit 0, NaN residual, images
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "not fitted (landmarks: 49 of 49 usable landmarks lie outside" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == ["fit.npz"]

@@ -4,6 +4,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shbmm.fitting.fit import (
     FitSettings,
@@ -295,3 +297,175 @@ def test_fit_settings_store_numbers_normalised():
     assert FitSettings() == FitSettings(**dataclasses.asdict(FitSettings()))
     with pytest.raises(ValueError, match=r"^floor: expected a number >= 0, got -1$"):
         dataclasses.replace(FitSettings(), floor=-1)
+
+
+# --- landmarks and poses no face gives: refused, never reported as a fit --------------------
+
+
+def _spoiled(x: np.ndarray, kind: str, model) -> np.ndarray:
+    """The true landmarks ``x`` (L, 2) of a 128 x 128 frontal image, spoiled."""
+    from shbmm.geometry.camera import Camera
+
+    c = np.nanmean(x, axis=0)
+    y = x.copy()
+    if kind == "collinear":
+        y[:, 1] = c[1] + 0.01 * (x[:, 0] - c[0])
+    elif kind == "coincident":
+        y[:] = c
+    elif kind == "piled":
+        y[:20] = 0.0
+    elif kind == "mostly outside":  # 37 of 49 beyond the right edge
+        y[:, 0] += 127.5 - np.nanmin(x[:, 0]) - 0.25 * np.ptp(x[:, 0])
+    elif kind == "all outside":
+        y[:, 0] += 500.0
+    elif kind == "pitch 75":
+        cam = Camera(pitch=75.0, scale=0.58, center=(64.0, 64.0))
+        y = cam.screen(model.mean_shape)[model.mesh.landmark_vertices, :2]
+    elif kind == "another image's":  # the side view's landmarks on the frontal image
+        y = x * [0.4, 1.0] + [60.0, 0.0]
+    return y
+
+
+SPOILED = {  # kind -> the words of the reason
+    "collinear": "pose: the image landmarks lie on a line",
+    "coincident": "pose: the image landmarks all coincide",
+    "piled": "pose: 20 of 49 landmarks at one position",
+    "mostly outside": "landmarks: 37 of 49 usable landmarks lie outside the 128 x 128 image",
+    "all outside": "landmarks: 49 of 49 usable landmarks lie outside",
+    "pitch 75": "pose: implausible pitch +75.0°",
+}
+
+
+@pytest.mark.parametrize("kind", SPOILED)
+def test_degenerate_landmarks_are_refused_with_the_reason(default_model, pie, kind):
+    # before: collinear and mostly-outside landmarks converged (pitch -89.5°, a face on a
+    # quarter of its landmarks), coincident ones raised ValueError in the sampling
+    r = render_rig(make_face(0), pie, "frontal", "f08")
+    f = fit_image(r.image, _spoiled(r.landmarks, kind, default_model), default_model)
+    assert not f.converged and f.reason.startswith(SPOILED[kind]), f.reason
+    assert not f.posed and np.isnan(f.residual_rms) and not f.visible.any()
+
+
+def test_a_shared_sampling_of_implausible_landmarks_is_refused_too(default_model, pie):
+    from shbmm.fitting.fit import prepare_sampling
+
+    r = render_rig(make_face(0), pie, "frontal", "f08")
+    lm = _spoiled(r.landmarks, "pitch 75", default_model)
+    shared = prepare_sampling(lm, default_model, r.image.shape)
+    f = fit_image(r.image, lm, default_model, sampling=shared)
+    assert not f.converged and f.reason.startswith("pose: implausible pitch"), f.reason
+
+
+def test_no_rig_image_is_refused(default_model, ideal_fits):
+    """PIE: 3 subjects x 3 poses x 3 flashes (the module's fits); Yale-B: subject 0, one light
+    of each subset. The landmark and pose checks do not depend on the light; the full sweep
+    (PIE 3 x 3 x 4 and all 65 Yale-B lights) was run once for the change: none refused."""
+    from shbmm.scene.rigs import get_rig
+
+    assert all(f.converged for _, f in ideal_fits.values())
+    yale = get_rig("yaleb")
+    lights = ["A+000E+00", "A+000E+20", "A+050E+00", "A+070E+00", "A+110E+15"]  # subsets 1-5
+    for s in (0,):
+        face = make_face(s)
+        geom = prepare(face, rig_camera(yale, "frontal"))
+        for ill in lights:
+            r = render_rig(face, yale, "frontal", ill, geometry=geom)
+            f = fit_image(r.image, r.landmarks, default_model)
+            assert f.converged or "dark" in f.reason, (s, ill, f.reason)
+
+
+# --- properties: any image, any landmarks -------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def small_render(small_model, pie):
+    """A frontal render on the small model's mesh: a real face for the property tests."""
+    return render_rig(make_face(0, resolution=small_model.resolution), pie, "frontal", "f08")
+
+
+_SIZES = [(3, 3), (8, 8), (1, 200), (40, 9), (64, 64), (128, 128), (200, 100), (1024, 1024)]
+_IMAGES = ["face", "black", "white", "constant", "noise", "gradient", "nan", "inf", "face+nan"]
+_LANDMARKS = ["true", "scaled", "random", "collinear", "coincident", "nan rows", "far", "huge",
+              "few points", "elements"]  # fmt: skip
+
+
+@st.composite
+def _images(draw, face):
+    """Every kind of image at every size: constant, black, white, noise, NaN / inf pixels."""
+    kind = draw(st.sampled_from(_IMAGES))
+    shape = (128, 128) if kind.startswith("face") else draw(st.sampled_from(_SIZES))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    img = {
+        "black": lambda: np.zeros(shape),
+        "white": lambda: np.full(shape, 255.0),
+        "constant": lambda: np.full(shape, draw(st.floats(0, 255))),
+        "noise": lambda: rng.uniform(0, 255, shape),
+        "gradient": lambda: np.add.outer(np.arange(shape[0]), np.arange(shape[1])) * 1.0,
+    }.get(kind, lambda: face.image.astype(float))()
+    if kind in ("nan", "inf", "face+nan"):
+        img = rng.uniform(0, 255, shape) if kind != "face+nan" else img.copy()
+        bad = np.nan if "nan" in kind else np.inf
+        img.flat[rng.integers(0, img.size, 1 + img.size // 50)] = bad
+    return img
+
+
+@st.composite
+def _landmark_sets(draw, face, shape=(128, 128)):
+    """(49, 2) landmarks: the true ones, scaled, random, collinear, coincident, mostly NaN,
+    far outside, huge, on a few points, or any numbers."""
+    kind = draw(st.sampled_from(_LANDMARKS))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    h, w = shape
+    true = face.landmarks
+    c = np.nanmean(true, 0)
+    return {
+        "true": lambda: true.copy(),
+        "scaled": lambda: (true - c) * draw(st.floats(0.01, 20)) + c,
+        "random": lambda: rng.uniform(0, 1, (49, 2)) * [w, h],
+        "collinear": lambda: c + rng.uniform(-40, 40, 49)[:, None] * rng.standard_normal(2),
+        "coincident": lambda: np.tile(rng.uniform(0, 128, 2), (49, 1)),
+        "nan rows": lambda: np.where(rng.random((49, 1)) < 0.8, np.nan, true),
+        "far": lambda: true + draw(st.sampled_from([-1e4, 300.0, 1e6])),
+        "huge": lambda: rng.uniform(-1, 1, (49, 2)) * 1e300,
+        "few points": lambda: rng.uniform(0, 128, (3, 2))[rng.integers(0, 3, 49)],
+        "elements": lambda: np.array(draw(st.lists(
+            st.one_of(st.floats(-50, 200), st.sampled_from([np.nan, np.inf, -1e9])),
+            min_size=98, max_size=98))).reshape(49, 2),
+    }[kind]()
+
+
+def _check_fit(f) -> None:
+    """A fit is either converged with finite results, or not with a reason."""
+    if f.converged:
+        for k in ("alpha", "beta", "ell", "ell_model", "scale", "rotation", "t2d",
+                  "residual_rms", "residual_rms_all"):  # fmt: skip
+            assert np.isfinite(getattr(f, k)).all(), k
+        assert f.posed and f.visible.any() and 0 < f.used_share <= 1
+    else:
+        assert f.reason
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data())
+def test_a_fit_never_raises_nor_converges_to_non_finite_results(small_model, small_render, data):
+    img = data.draw(_images(small_render))
+    lm = data.draw(_landmark_sets(small_render, img.shape))
+    _check_fit(fit_image(img, lm, small_model))
+
+
+@settings(max_examples=80, deadline=None)
+@given(data=st.data())
+def test_a_face_with_any_landmarks_fits_or_says_why(small_model, small_render, data):
+    noise = np.random.default_rng(1).uniform(0, 255, (128, 128))
+    img = data.draw(st.sampled_from([small_render.image, noise]))
+    _check_fit(fit_image(img, data.draw(_landmark_sets(small_render)), small_model))
+
+
+@pytest.mark.parametrize("shape", [(3, 3), (8, 8), (1024, 1024)])
+@pytest.mark.parametrize("lm", ["true", "nan"])
+def test_tiny_and_large_images_fit_softly(small_model, small_render, shape, lm):
+    rng = np.random.default_rng(0)
+    x = small_render.landmarks if lm == "true" else np.full((49, 2), np.nan)
+    f = fit_image(rng.uniform(0, 255, shape), x, small_model)
+    _check_fit(f)
+    assert f.converged is False or shape == (1024, 1024)

@@ -273,3 +273,124 @@ def test_rotation_sd_matches_the_spread_of_errors_over_the_prior(model):
         sd.append(fit.rotation_sd)
     ratio = np.sqrt(np.mean(np.square(err))) / np.median(sd)
     assert 0.7 < ratio < 1.35  # measured 0.94 (median SD 1.7 degrees)
+
+
+# --- landmarks and poses no face gives (shbmm.fitting.plausibility) ------------------------
+
+
+def _degenerate(x: np.ndarray, kind: str) -> np.ndarray:
+    """Exact landmarks ``x`` (L, 2) spoiled the way bad files spoil them."""
+    c = np.nanmean(x, axis=0)
+    y = x.copy()
+    if kind == "collinear":  # v typed as a function of u: every point on one line
+        y[:, 1] = c[1] + 0.01 * (x[:, 0] - c[0])
+    elif kind == "coincident":
+        y[np.isfinite(x).all(1)] = c
+    elif kind == "piled":  # missing landmarks written as 0, 0
+        y[:20] = 0.0
+    elif kind == "huge":
+        y[5] = (1e300, -1e300)
+    return y
+
+
+@pytest.mark.parametrize(
+    ("kind", "words"),
+    [("collinear", "lie on a line"), ("coincident", "all coincide"),
+     ("piled", "20 of 49 landmarks at one position (0, 0)"), ("huge", "beyond ±1e+06 px")],
+)  # fmt: skip
+def test_degenerate_landmarks_are_refused_not_fitted(model, landmarks, kind, words):
+    # before: collinear points "converged" at pitch -89.5°, the huge ones raised LinAlgError
+    fit = fit_pose_shape(_degenerate(landmarks[0, "frontal"], kind), model)
+    assert not fit.converged and words in fit.reason
+    assert np.isnan(fit.scale) and np.isnan(fit.rotation).all()
+
+
+ODD_VIEWS = {
+    "pitch +75": (Camera(pitch=75.0), "implausible pitch +75.0°"),
+    "pitch -70": (Camera(pitch=-70.0), "implausible pitch -70.0°"),
+    "roll 90 (u and v exchanged)": (Camera(roll=90.0), "implausible roll +90.0°"),
+    "roll 120": (Camera(yaw=10.0, roll=120.0), "implausible roll +120.0°"),
+    "yaw 120 (facing away)": (Camera(yaw=120.0), "implausible yaw +120.0°"),
+}
+
+
+@pytest.mark.parametrize("name", ODD_VIEWS)
+def test_a_pose_outside_the_plausible_ranges_is_not_converged(model, name):
+    camera, words = ODD_VIEWS[name]
+    x = camera.screen(model.mean_shape)[model.mesh.landmark_vertices, :2]
+    fit = fit_pose_shape(x, model)  # before: converged, at the odd pose
+    assert not fit.converged and fit.reason.startswith(words), fit.reason
+    assert rotation_error(fit.rotation, camera.rotation) < 1e-3  # the pose is kept, flagged
+    assert fit.scale > 0 and np.isfinite(fit.t2d).all()
+
+
+@pytest.mark.parametrize("flip", ["u and v exchanged", "v upward"])
+def test_landmarks_in_another_axis_convention_are_not_converged(model, landmarks, flip):
+    x = landmarks[0, "frontal"]
+    y = x[:, ::-1].copy() if flip == "u and v exchanged" else x * [1.0, -1.0] + [0.0, 127.0]
+    fit = fit_pose_shape(y, model)  # before: converged with the face turned round (yaw ~180°)
+    assert not fit.converged and fit.reason.startswith("implausible yaw"), fit.reason
+
+
+def test_no_view_of_the_test_faces_is_anywhere_near_a_threshold(model, landmarks):
+    from shbmm.fitting import plausibility as pl
+
+    for (s, name), x in landmarks.items():
+        ok = np.isfinite(x).all(1)
+        xc = x[ok] - x[ok].mean(0)
+        sv = np.linalg.svd(xc, compute_uv=False)
+        assert sv[1] / sv[0] > 4 * pl.MIN_ASPECT, (s, name)  # measured 0.60-1.0
+        assert np.sqrt(np.mean(np.sum(xc**2, 1))) > 10 * pl.MIN_SPREAD_PX
+        assert pl.landmark_problem(x[ok]) == ""
+        fit = fit_pose_shape(x, model)
+        assert fit.converged and pl.pose_problem(fit.scale, fit.rotation) == "", (s, name)
+        yaw, pitch, roll = fit.angles
+        assert abs(yaw) < pl.MAX_YAW - 20 and abs(pitch) < pl.MAX_PITCH - 40
+        assert abs(roll) < pl.MAX_ROLL - 40
+
+
+_COORD = st.one_of(
+    st.floats(-200, 400),
+    st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e300, -1e300, 1e7]),
+)
+
+
+@st.composite
+def _landmark_sets(draw):
+    """(49, 2) landmark arrays: random, structured (collinear, coincident, on a few points),
+    with NaN rows, far outside or huge."""
+    kind = draw(st.sampled_from(["elements", "random", "collinear", "coincident", "few", "far"]))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    if kind == "elements":
+        x = np.array(draw(st.lists(_COORD, min_size=98, max_size=98))).reshape(49, 2)
+    elif kind == "random":
+        x = rng.uniform(0, 128, (49, 2))
+    elif kind == "collinear":
+        t = rng.uniform(-50, 50, 49)
+        d = rng.standard_normal(2)
+        x = 64 + t[:, None] * d + draw(st.floats(0, 1e-3)) * rng.standard_normal((49, 2))
+    elif kind == "coincident":
+        x = np.tile(rng.uniform(0, 128, 2), (49, 1)) + draw(st.floats(0, 0.5)) * rng.random((49, 2))
+    elif kind == "few":  # every landmark on one of k points
+        k = draw(st.integers(1, 5))
+        x = rng.uniform(0, 128, (k, 2))[rng.integers(0, k, 49)]
+    else:
+        x = rng.uniform(-1, 1, (49, 2)) * draw(st.sampled_from([1e4, 1e6, 1e9, 1e200]))
+    nan_rows = draw(st.integers(0, 49))
+    x[rng.permutation(49)[:nan_rows]] = np.nan
+    return x
+
+
+@settings(max_examples=80, deadline=None)
+@given(x=_landmark_sets())
+def test_pose_fit_never_raises_and_never_converges_to_non_finite_or_odd_poses(model, x):
+    from shbmm.fitting.plausibility import pose_problem
+
+    fit = fit_pose_shape(x, model)
+    if fit.converged:
+        assert np.isfinite(fit.scale) and fit.scale > 0
+        for v in (fit.rotation, fit.t2d, fit.alpha, fit.residual_rms):
+            assert np.isfinite(v).all()
+        assert pose_problem(fit.scale, fit.rotation) == ""
+    else:
+        assert fit.reason
