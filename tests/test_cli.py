@@ -223,7 +223,7 @@ def _up_front_cases(tmp: Path):
         ([*fit, "--out", str(taken / "sub")], f"--out: {taken / 'sub'} cannot be created"),
         ([*fit, "--out", "/proc/shbmm-x"], "--out: /proc/shbmm-x is not writable"),
         (["fit", str(absurd), "--landmarks", "l.csv", *missing_model, "--out", str(tmp / "o")],
-         f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 8192"),
+         f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 4096"),
         (["relight", "a.png", "b.png", "--landmarks", "l.csv", *missing_model, "--out",
           str(taken)], f"--out: {taken} is an existing file"),
         (["synth", "--subjects", "1", "--out", str(taken)], f"--out: {taken} is an existing"),

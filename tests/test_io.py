@@ -187,7 +187,7 @@ def test_an_absurd_header_is_refused_before_decoding(tmp_path, kind):
         read_png(p)
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith(f"{p}: image of ")
-    assert "(by its header), more than the 8192 pixels per side read" in msg
+    assert "(by its header), more than the 4096 pixels per side read" in msg
 
 
 def test_an_image_beyond_the_side_limit_is_refused_header_or_not(tmp_path):
@@ -196,14 +196,14 @@ def test_an_image_beyond_the_side_limit_is_refused_header_or_not(tmp_path):
     wide = np.zeros((1, MAX_IMAGE_SIDE + 1), np.uint8)
     p = tmp_path / "wide.png"
     assert cv2.imwrite(str(p), wide)
-    with pytest.raises(ValueError, match=r"wide\.png: image of 8193 x 1 pixels \(by its header\)"):
+    with pytest.raises(ValueError, match=rf"wide\.png: image of {MAX_IMAGE_SIDE + 1} x 1 pixels"):
         check_image_file(p)
     q = tmp_path / "wide.ras"  # Sun raster: a format whose header is not parsed here
     assert cv2.imwrite(str(q), wide)
     assert check_image_file(q) == q  # passes the header check ...
-    with pytest.raises(ValueError, match=r"wide\.ras: image of 8193 x 1 pixels \(decoded\)"):
+    with pytest.raises(ValueError, match=rf"wide\.ras: image of {MAX_IMAGE_SIDE + 1} x 1 .*decod"):
         read_png(q)  # ... and is refused once decoded
-    assert read_png(p, max_side=9000).shape == (1, MAX_IMAGE_SIDE + 1)
+    assert read_png(p, max_side=MAX_IMAGE_SIDE + 1).shape == (1, MAX_IMAGE_SIDE + 1)
 
 
 def test_check_output_refuses_files_folders_and_unwritable_places(tmp_path):
@@ -238,3 +238,17 @@ def test_check_output_refuses_a_read_only_folder(tmp_path):
     ro.mkdir(mode=0o500)
     with pytest.raises(ValueError, match="is not writable"):
         check_output(ro / "out")
+
+
+def test_a_corrupt_image_is_one_line_and_the_codec_prints_nothing(tmp_path, capfd):
+    good = write_png(tmp_path / "good.png", np.add.outer(np.arange(64), np.arange(64)) * 1.0)
+    data = bytearray(good.read_bytes())
+    data[60:120] = b"\x07" * 60  # inside IDAT: libpng finds bad filter bytes or a bad CRC
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(bytes(data))
+    capfd.readouterr()
+    with pytest.raises(ValueError) as e:
+        read_png(bad)
+    assert str(e.value).startswith(f"{bad}: not a readable image file") and "\n" not in str(e.value)
+    assert capfd.readouterr().err == ""  # before: libpng's own line on stderr, then the error
+    assert read_png(good).shape == (64, 64) and capfd.readouterr().err == ""

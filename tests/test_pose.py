@@ -384,13 +384,12 @@ def _landmark_sets(draw):
 @settings(max_examples=80, deadline=None)
 @given(x=_landmark_sets())
 def test_pose_fit_never_raises_and_never_converges_to_non_finite_or_odd_poses(model, x):
-    from shbmm.fitting.plausibility import pose_problem
-
     fit = fit_pose_shape(x, model)
     if fit.converged:
         assert np.isfinite(fit.scale) and fit.scale > 0
         for v in (fit.rotation, fit.t2d, fit.alpha, fit.residual_rms):
             assert np.isfinite(v).all()
-        assert pose_problem(fit.scale, fit.rotation) == ""
+        yaw, pitch, roll = fit.angles  # MAX_YAW, MAX_PITCH, MAX_ROLL of fitting.plausibility
+        assert abs(yaw) <= 95 and abs(pitch) <= 60 and abs(roll) <= 60
     else:
         assert fit.reason

@@ -2,13 +2,15 @@
 check that an output path can be written before any work is done.
 
 Errors are :class:`shbmm._util.validation.ConfigError` lines naming the path
-(``big.png: image of 100000 x 100000 pixels (by its header), more than the 8192 x 8192 read``).
+(``big.png: image of 100000 x 100000 pixels (by its header), more than the 4096 pixels per
+side read; downscale it first``).
 """
 
 from __future__ import annotations
 
 import os
 import struct
+import sys
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -29,15 +31,19 @@ __all__ = [
     "write_png",
 ]
 
-MAX_IMAGE_SIDE = 8192
-"""Largest width or height (pixels) of an image file read (:func:`read_png`). A fit works in
-float64 on several full-size arrays (the image, its percentiles, the visibility raster), about
-3 GB at 8192 x 8192, so a larger image is refused before it is decoded; the synthetic rigs
-render 128 x 128. Faces need far less: downscale a larger photograph first."""
+MAX_IMAGE_SIDE = 4096
+"""Largest width or height (pixels) of an image file read (:func:`read_png`); a larger one is
+refused from its header, before it is decoded. ``shbmm fit`` works at the image's full
+resolution (the fit's raster, the cast-shadow detection, the de-lit image and the figure):
+measured on a 128 px rig image scaled up, it peaked at 1.2 GB and 27 s at 2048 x 2048, 3.8 GB
+and 105 s at 4096 x 4096, and 14 GB and 8 minutes at 8192 x 8192, so 4096 is the largest size
+a shared machine survives. The synthetic rigs render 128 x 128, and a face needs no more than
+about 1000 px: downscale a larger photograph (and its landmarks) first."""
 
-MAX_IMAGE_BYTES = 1 << 30
-"""Largest image file (bytes) read: twice an uncompressed 8192 x 8192 16-bit RGBA image. It
-bounds what formats whose header :func:`image_size` does not parse can make OpenCV decode."""
+MAX_IMAGE_BYTES = 512 << 20
+"""Largest image file (bytes) read: twice an uncompressed 4096 x 4096 four-channel float32
+image. It bounds what formats whose header :func:`image_size` does not parse (JPEG 2000, EXR,
+Radiance HDR, Sun raster ...) can make OpenCV decode before the size is checked."""
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | bytes | str) -> Path:
@@ -247,20 +253,43 @@ def check_image_file(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE)
     return path
 
 
+def _decode(data: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """``cv2.imdecode`` with what the codecs print on file descriptor 2 (``libpng error: ...``)
+    taken instead of printed: ``(image or None, their text on one line)``. OpenCV's own
+    errors (``cv2.error``) are that text too, so a bad file is one line, never a traceback."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no standard error to take over
+        saved = None
+    with tempfile.TemporaryFile() as said:
+        if saved is not None:
+            sys.stderr.flush()
+            os.dup2(said.fileno(), 2)
+        try:
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+            error = ""
+        except cv2.error as exc:
+            img, error = None, f"OpenCV: {str(exc).strip().splitlines()[-1]}"
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        said.seek(0)
+        text = " ".join(said.read().decode(errors="replace").split())
+    return img, "; ".join(t for t in (text, error) if t)
+
+
 def read_png(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> np.ndarray:
     """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file.
 
     The size is checked from the file's header before it is decoded
-    (:func:`check_image_file`) and again after; OpenCV's errors are reported as the file's.
+    (:func:`check_image_file`) and again after; OpenCV's and the codecs' complaints
+    (``libpng error: ...``) become the one line of the file's error instead of being printed.
     """
     check_image_file(path, max_side=max_side)
-    try:
-        img = cv2.imdecode(np.fromfile(str(path), dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error as exc:
-        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else "decoding failed"
-        fail(None, str(path), f"not a readable image file (OpenCV: {msg})")
+    img, said = _decode(np.fromfile(str(path), dtype=np.uint8))
     if img is None or img.size == 0:
-        fail(None, str(path), "not a readable image file")
+        fail(None, str(path), "not a readable image file" + (f" ({said})" if said else ""))
     _check_size(path, img.shape[1], img.shape[0], "decoded", max_side)
     if img.ndim == 3:
         img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)

@@ -44,10 +44,10 @@ __all__ = [
 ]
 
 MAX_COORDINATE = 1e6
-"""Largest landmark coordinate (pixels, absolute) accepted: a hundred times the largest image
-side the command reads (:data:`shbmm._util.io.MAX_IMAGE_SIDE`); beyond it a coordinate is a
-unit or parsing error, and the squares in the least-squares fit would lose the face's detail to
-round-off."""
+"""Largest landmark coordinate (pixels, absolute) accepted: over two hundred times the largest
+image side the command reads (:data:`shbmm._util.io.MAX_IMAGE_SIDE`, 4096); beyond it a
+coordinate is a unit or parsing error, and the least-squares fit on such numbers overflows or
+loses the face's detail to round-off (before this check, 1e300 made the SVD fail)."""
 
 MIN_SPREAD_PX = 2.0
 """Smallest RMS distance (pixels) of the landmarks from their centroid. Below it they coincide:
