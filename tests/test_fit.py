@@ -469,3 +469,13 @@ def test_tiny_and_large_images_fit_softly(small_model, small_render, shape, lm):
     f = fit_image(rng.uniform(0, 255, shape), x, small_model)
     _check_fit(f)
     assert f.converged is False or shape == (1024, 1024)
+
+
+def test_a_pose_that_puts_the_face_off_the_image_is_not_fitted(default_model, pie):
+    from shbmm.fitting.pose import fit_pose_shape
+
+    r = render_rig(make_face(0), pie, "frontal", "f08")
+    elsewhere = fit_pose_shape(r.landmarks + np.array([500.0, 0.0]), default_model)
+    f = fit_image(r.image, r.landmarks, default_model, pose=elsewhere)  # before: empty means
+    assert not f.converged and f.reason.startswith("sampling: no vertex of the fitted face")
+    assert not f.posed and np.isnan(f.residual_rms)

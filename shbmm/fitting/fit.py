@@ -125,7 +125,8 @@ class Fit:
 
     @property
     def posed(self) -> bool:
-        """A pose was fitted (False for dark, saturated or flat images and too few landmarks):
+        """A pose was fitted (False for dark, saturated or flat images, too few or degenerate
+        landmarks and implausible poses):
         the fit can be drawn, de-lit and re-lit."""
         return self.pose is not None and bool(self.scale > 0)
 
@@ -312,6 +313,9 @@ def fit_image(
     t0 = time.perf_counter()
     kb = kb_max if s.n_beta is None else s.n_beta
     idx = np.flatnonzero(vis)
+    if not idx.size:  # nothing to solve on (and no empty means: NaN with warnings)
+        return _failed("sampling: no vertex of the fitted face is visible in the image", model,
+                       s, None, timings)  # fmt: skip
     est = _solve(vals[idx], idx, model, s, kb)
     timings["solve"] = time.perf_counter() - t0
     n = model.n_vertices
