@@ -36,8 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from shbmm import __version__
-from shbmm._util.io import file_lock, load_checked_npz, remove_stale_temporaries, save_checked_npz
 from shbmm._util.provenance import cache_root
+from shbmm._util.store import (
+    file_lock,
+    load_checked_npz,
+    remove_stale_temporaries,
+    save_checked_npz,
+)
 from shbmm._util.validation import check_choice, check_int, fail
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import face_mesh, vertex_normals

@@ -134,7 +134,7 @@ def test_generator_hash_covers_the_code_that_draws_faces(monkeypatch, tmp_path):
 
 def _rewrite(path, change):
     """Rewrite a model file after ``change(arrays)`` with a valid checksum."""
-    from shbmm._util.io import load_checked_npz, save_checked_npz
+    from shbmm._util.store import load_checked_npz, save_checked_npz
 
     arrays = load_checked_npz(path)
     change(arrays)

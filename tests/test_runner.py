@@ -15,7 +15,7 @@ import pytest
 
 import shbmm.evaluation.fitcache as fitcache
 import shbmm.evaluation.runner as runner
-from shbmm._util.io import load_checked_npz, save_checked_npz
+from shbmm._util.store import load_checked_npz, save_checked_npz
 from shbmm.data.synthetic import synthetic_table
 from shbmm.evaluation.fitcache import fit_key
 from shbmm.evaluation.runner import compute_features, work_items
@@ -626,10 +626,12 @@ def test_out_or_cache_that_is_a_file_fails_before_any_work(which, tmp_path, monk
         out = a_file / "sub"
     else:
         cache = a_file
-    key = "cache" if which == "cache" else "out"
+    key = "--cache" if which == "cache" else "--out"
     assert main(["run", str(exp_path), "--out", str(out), "--cache", str(cache)]) == 2
     err = capsys.readouterr().err
-    assert err == f"shbmm run: error: {key}: {str(a_file)!r} exists and is not a folder\n"
+    why = "cannot be created" if which == "out-below-a-file" else "is an existing file"
+    assert err.startswith(f"shbmm run: error: {key}: {out if key == '--out' else cache} {why}")
+    assert err.count("\n") == 1
     assert a_file.read_text() == "keep me" and not (tmp_path / "out").exists()
 
 

@@ -1,21 +1,18 @@
-"""Small file helpers: atomic writes, checked ``.npz`` archives, cache upkeep, 8-bit PNG images.
+"""Small file helpers: atomic writes, 8-bit PNG images, image sizes from file headers, and the
+check that an output path can be written before any work is done.
 
-A checked archive (:func:`save_checked_npz`) stores the SHA-256 of its arrays (names, dtypes,
-shapes and bytes) under the key ``sha256``; :func:`load_checked_npz` reads every array, with the
-file opened here (no handle outlives the call) and no pickle, and refuses a truncated, empty,
-altered or unreadable file with one :class:`shbmm._util.validation.ConfigError` line naming it.
+Errors are :class:`shbmm._util.validation.ConfigError` lines naming the path
+(``big.png: image of 100000 x 100000 pixels (by its header), more than the 4096 pixels per
+side read; downscale it first``).
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import json
 import os
-import re
+import struct
+import sys
 import tempfile
-import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -24,26 +21,29 @@ import numpy as np
 from shbmm._util.validation import fail
 
 __all__ = [
-    "CHECKSUM_KEY",
-    "STALE_SECONDS",
-    "EntryStore",
-    "array_sha256",
+    "MAX_IMAGE_BYTES",
+    "MAX_IMAGE_SIDE",
     "atomic_write",
-    "check_arrays",
-    "check_folder",
-    "file_lock",
-    "load_checked_npz",
+    "check_image_file",
+    "check_output",
+    "image_size",
     "read_png",
-    "remove_stale_temporaries",
-    "save_checked_npz",
     "write_png",
 ]
 
-#: Key of a checked archive's SHA-256.
-CHECKSUM_KEY = "sha256"
-#: Age (seconds) after which a temporary file of :func:`atomic_write` is an orphan: a write takes
-#: well under a second, so one this old belongs to a process that was killed mid-write.
-STALE_SECONDS = 3600.0
+MAX_IMAGE_SIDE = 4096
+"""Largest width or height (pixels) of an image file read (:func:`read_png`); a larger one is
+refused from its header, before it is decoded. ``shbmm fit`` works at the image's full
+resolution (the fit's raster, the cast-shadow detection, the de-lit image and the figure):
+measured on a 128 px rig image scaled up, it peaked at 1.2 GB and 27 s at 2048 x 2048, 3.8 GB
+and 105 s at 4096 x 4096, and 14 GB and 8 minutes at 8192 x 8192, so 4096 is the largest size
+a shared machine survives. The synthetic rigs render 128 x 128, and a face needs no more than
+about 1000 px: downscale a larger photograph (and its landmarks) first."""
+
+MAX_IMAGE_BYTES = 512 << 20
+"""Largest image file (bytes) read: twice an uncompressed 4096 x 4096 four-channel float32
+image. It bounds what formats whose header :func:`image_size` does not parse (JPEG 2000, EXR,
+Radiance HDR, Sun raster ...) can make OpenCV decode before the size is checked."""
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | bytes | str) -> Path:
@@ -75,272 +75,45 @@ def atomic_write(path: str | os.PathLike, write: Callable[[object], None] | byte
     return path
 
 
-def array_sha256(arrays: Mapping[str, np.ndarray]) -> str:
-    """SHA-256 of named arrays: each name, dtype, shape and C-order bytes, in name order.
-
-    Parameters
-    ----------
-    arrays : mapping of str to array_like
-
-    Returns
-    -------
-    str
-        64 hex digits.
-    """
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.asarray(arrays[name])
-        h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
-        a = np.ascontiguousarray(a)
-        h.update(a.data)  # the buffer itself: no copy of a large model
-    return h.hexdigest()
-
-
-def save_checked_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *,
-                     compress: bool = False) -> Path:  # fmt: skip
-    """Write ``arrays`` atomically as an ``.npz`` with their :func:`array_sha256` under
-    :data:`CHECKSUM_KEY`; returns the path.
+def check_output(path: str | os.PathLike, *, key: str = "--out", folder: bool = True) -> Path:
+    """Check, before any work, that an output folder (or file) can be written.
 
     Parameters
     ----------
     path : path-like
-    arrays : mapping of str to ndarray
-        No object arrays (they would need pickle); the key ``sha256`` is reserved.
-    compress : bool
-        Deflate the members (``numpy.savez_compressed``).
-    """
-    payload = {k: np.asarray(v) for k, v in arrays.items()}
-    if CHECKSUM_KEY in payload:
-        fail(None, "arrays", f"the key {CHECKSUM_KEY!r} is reserved for the checksum")
-    digest = np.array(array_sha256(payload))
-    save = np.savez_compressed if compress else np.savez
-    return atomic_write(path, lambda fh: save(fh, **payload, **{CHECKSUM_KEY: digest}))
-
-
-def load_checked_npz(path: str | os.PathLike, *, checksum: bool = True) -> dict[str, np.ndarray]:
-    """Every array of an ``.npz`` file, its checksum verified.
-
-    Parameters
-    ----------
-    path : path-like
-    checksum : bool
-        Require the :data:`CHECKSUM_KEY` of :func:`save_checked_npz` (else it is verified only
-        when present, for files written before checksums).
+    key : str
+        The option or argument named in the error (``--out``).
+    folder : bool
+        True: ``path`` is a folder (created later if missing), so an existing file there is
+        refused; False: a file to be written, so an existing folder there is refused.
 
     Returns
     -------
-    dict of str to ndarray
-        The arrays, without the checksum.
+    Path
 
     Raises
     ------
-    ConfigError
-        ``<path>: <file>: not a readable .npz archive (...)`` for a missing, empty, truncated or
-        corrupt file (zip CRC, deflate or header errors), ``<path>: sha256: ...`` when the
-        checksum is missing or does not match the arrays.
+    ValueError
+        One line, ``--out: <path> is an existing file, not a folder`` or ``--out: <path> is
+        not writable (...)``. Writability is tried by creating (and removing) a temporary file
+        in the nearest existing folder, since permission bits do not tell for root or
+        read-only mounts.
     """
-    try:
-        with open(path, "rb") as fh:
-            z = np.load(fh, allow_pickle=False)
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                fail(path, "<file>", "not an .npz archive")
-            with z:
-                arrays = {k: z[k] for k in z.files}
-    except ValueError as exc:
-        if getattr(exc, "key", None) == "<file>":
-            raise
-        fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
-    except Exception as exc:  # BadZipFile, EOFError, zlib.error, OSError, KeyError, ...
-        fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
-    stored = arrays.pop(CHECKSUM_KEY, None)
-    if stored is None:
-        if checksum:
-            fail(path, CHECKSUM_KEY, "no checksum stored")
-    elif stored.shape != () or stored.dtype.kind != "U" or str(stored) != array_sha256(arrays):
-        fail(path, CHECKSUM_KEY, "the checksum does not match the arrays")
-    return arrays
-
-
-def check_arrays(source: str | os.PathLike, arrays: Mapping[str, np.ndarray],
-                 spec: Mapping[str, tuple[str, tuple | None]], *, finite: Iterable[str] = (),
-                 no_inf: Iterable[str] = ()) -> None:  # fmt: skip
-    """Check the arrays read from a file against what the file must hold.
-
-    Parameters
-    ----------
-    source : path-like
-        The file, named by every error.
-    arrays : mapping of str to ndarray
-    spec : mapping of str to (str, tuple or None)
-        Every key the file holds (no more, no fewer) -> (dtype name, or ``"U"`` for any
-        string; shape, or None for any 1-D array).
-    finite, no_inf : iterable of str
-        Keys that must be finite everywhere / may hold NaN but no infinity.
-
-    Raises
-    ------
-    ConfigError
-        ``<source>: <key>: <problem>`` for the first problem (``<file>`` for missing or extra
-        keys).
-    """
-    missing, extra = sorted(set(spec) - set(arrays)), sorted(set(arrays) - set(spec))
-    if missing or extra:
-        fail(source, "<file>", f"expected the keys {sorted(spec)}, missing {missing}, "
-             f"unexpected {extra}")  # fmt: skip
-    for key, (dtype, shape) in spec.items():
-        a = arrays[key]
-        if a.dtype.kind != "U" if dtype == "U" else a.dtype != np.dtype(dtype):
-            fail(source, key, f"expected dtype {dtype}, got {a.dtype}")
-        if a.shape != shape if shape is not None else a.ndim != 1:
-            fail(source, key, f"expected shape {shape or '(k,)'}, got {a.shape}")
-    for key in finite:
-        if not np.isfinite(arrays[key]).all():
-            fail(source, key, "contains NaN or infinite values")
-    for key in no_inf:
-        if np.isinf(arrays[key]).any():
-            fail(source, key, "contains infinite values")
-
-
-def remove_stale_temporaries(folder: str | os.PathLike, *,
-                             older_than: float = STALE_SECONDS) -> list[Path]:  # fmt: skip
-    """Delete the temporary files :func:`atomic_write` left under ``folder`` (``.<name>.*.tmp``,
-    any depth) that are older than ``older_than`` seconds; returns the paths removed.
-
-    A process killed mid-write leaves its temporary file behind (the destination is untouched);
-    a fresh one may belong to a write in progress, so only old ones go.
-    """
-    now = time.time()
-    removed = []
-    for p in Path(folder).rglob(".*.tmp"):
-        with contextlib.suppress(OSError):  # gone already (another process), or not ours
-            if p.is_file() and now - p.lstat().st_mtime > older_than:
-                p.unlink()
-                removed.append(p)
-    return removed
-
-
-@contextlib.contextmanager
-def file_lock(path: str | os.PathLike) -> Iterator[None]:
-    """Hold an exclusive advisory lock on ``path`` (created, with its folder) for the block.
-
-    ``flock``: the kernel drops the lock when the holder exits, also when it is killed, so a
-    crashed process never leaves a lock behind. Without ``fcntl`` (Windows), or where the lock
-    file cannot be created, this locks nothing.
-    """
-    try:
-        import fcntl
-    except ImportError:  # pragma: no cover - not POSIX
-        yield
-        return
     path = Path(path)
-    try:  # flock needs no write access: a lock others created is usable read-only
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
-    except OSError:  # a folder this user may not write: nothing to lock, writes fail anyway
-        yield
-        return
+    if folder and path.exists() and not path.is_dir():
+        fail(None, key, f"{path} is an existing file, not a folder")
+    if not folder and path.is_dir():
+        fail(None, key, f"{path} is an existing folder, not a file")
+    near = path if folder else path.parent
+    while not near.exists() and near != near.parent:
+        near = near.parent
+    if not near.is_dir():
+        fail(None, key, f"{path} cannot be created: {near} is a file, not a folder")
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)  # closing releases the lock
-
-
-def check_folder(key: str, path: str | os.PathLike) -> Path:
-    """``path`` as a folder to write in, checked before any work: ConfigError ``<key>: ...``
-    when it, or the nearest of its parents that exists, is not a folder."""
-    path = Path(path)
-    existing = next((p for p in (path, *path.parents) if p.exists()), None)
-    if existing is not None and not existing.is_dir():
-        fail(None, key, f"{str(existing)!r} exists and is not a folder")
+        tempfile.TemporaryFile(dir=near).close()
+    except OSError as exc:
+        fail(None, key, f"{path} is not writable ({exc.strerror or exc} in {near})")
     return path
-
-
-class EntryStore:
-    """Checked cache entries: ``<root>/<kind>/<key[:2]>/<key>.npz`` for 64-hex-digit keys.
-
-    An entry is a (deflated) :func:`save_checked_npz` archive whose ``meta`` array holds the JSON
-    ``{"format": format, "key": key}``, so a file that is not this store's entry of its key,
-    or of another layout, is refused like a damaged one. Reading never raises for a bad file.
-
-    Parameters
-    ----------
-    root : path-like
-        The cache folder.
-    kind : str
-        Sub-folder (a name) of this store.
-    format : int
-        Version of the entries' layout.
-    check : callable, optional
-        ``check(path, arrays)`` raises ValueError for an entry that lacks something (keys,
-        dtypes, shapes, values); ``meta`` is checked here.
-    """
-
-    _KEY = re.compile(r"[0-9a-f]{64}")
-
-    def __init__(self, root: str | os.PathLike, kind: str, format: int,
-                 check: Callable[[Path, dict], None] | None = None):  # fmt: skip
-        self.root, self.kind, self.format, self.check = Path(root), kind, int(format), check
-
-    def path(self, key: str) -> Path:
-        """The file of ``key`` (ConfigError for anything but 64 hex digits)."""
-        if not isinstance(key, str) or not self._KEY.fullmatch(key):
-            fail(None, "key", f"expected 64 hex digits, got {key!r}")
-        return self.root / self.kind / key[:2] / f"{key}.npz"
-
-    def _meta(self, key: str) -> np.ndarray:
-        return np.array(json.dumps({"format": self.format, "key": key}))
-
-    def verify(self, path: Path, key: str, arrays: dict) -> None:
-        """Raise ValueError ``<path>: <key>: <problem>`` unless ``arrays`` is a good entry."""
-        meta = arrays.get("meta")
-        if meta is None or meta.shape != () or str(meta) != str(self._meta(key)):
-            fail(path, "meta", f"expected format {self.format} and this file's key")
-        if self.check is not None:
-            self.check(path, arrays)
-
-    def read(self, key: str, *, remove: bool = False) -> tuple[dict | None, str | None]:
-        """``(arrays or None, problem or None)``: the checked entry of ``key``, None when
-        absent or damaged; a damaged one is deleted when ``remove``."""
-        path = self.path(key)
-        if not path.is_file():
-            return None, None
-        try:
-            arrays = load_checked_npz(path)
-            self.verify(path, key, arrays)
-        except ValueError as exc:
-            if remove:
-                with contextlib.suppress(OSError):  # a read-only cache: the rewrite will fail
-                    path.unlink()
-            return None, str(exc)
-        return arrays, None
-
-    def write(self, key: str, arrays: Mapping[str, np.ndarray]) -> bool:
-        """Store ``arrays`` (atomically) unless they fail the check; returns whether stored.
-
-        Call it holding :meth:`lock` of the key: then no other process is writing this entry,
-        and the temporary files of an earlier, killed writer of it are removed too.
-        """
-        path, payload = self.path(key), {**arrays, "meta": self._meta(key)}
-        try:
-            self.verify(path, key, payload)
-        except ValueError:  # would not read back: not stored (the caller keeps its result)
-            return False
-        save_checked_npz(path, payload, compress=True)  # entries hold images: half the bytes
-        for orphan in path.parent.glob(f".{path.name}.*.tmp"):
-            orphan.unlink(missing_ok=True)
-        return True
-
-    def lock(self, keys: Iterable[str]):
-        """:func:`file_lock` shared by the writers of ``keys`` (one of 256 files in
-        ``<root>/locks``), held while computing what no concurrent process should repeat."""
-        stripe = hashlib.sha256("".join(keys).encode()).hexdigest()[:2]
-        return file_lock(self.root / "locks" / f"{self.kind}-{stripe}.lock")
-
-    def clean(self) -> list[Path]:
-        """:func:`remove_stale_temporaries` of this store's folder."""
-        folder = self.root / self.kind
-        return remove_stale_temporaries(folder) if folder.is_dir() else []
 
 
 def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
@@ -352,12 +125,172 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     return atomic_write(path, buf.tobytes())
 
 
-def read_png(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file."""
-    data = np.fromfile(str(path), dtype=np.uint8) if Path(path).is_file() else None
-    img = None if data is None or data.size == 0 else cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image file")
+def _jpeg_size(fh) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's first start-of-frame segment."""
+    fh.seek(2)
+    while True:
+        marker = fh.read(2)
+        while marker[:1] == b"\xff" and marker[1:] == b"\xff":  # fill bytes
+            marker = marker[1:] + fh.read(1)
+        if len(marker) < 2 or marker[0] != 0xFF:
+            return None
+        kind = marker[1]
+        if kind in (0xD8, 0x01) or 0xD0 <= kind <= 0xD7:  # segments without a length
+            continue
+        head = fh.read(2)
+        if len(head) < 2 or kind == 0xD9:
+            return None
+        length = struct.unpack(">H", head)[0]
+        if 0xC0 <= kind <= 0xCF and kind not in (0xC4, 0xC8, 0xCC):
+            sof = fh.read(5)
+            if len(sof) < 5:
+                return None
+            height, width = struct.unpack(">HH", sof[1:5])
+            return width, height
+        fh.seek(length - 2, os.SEEK_CUR)
+
+
+def _tiff_size(fh, head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a classic TIFF's first image file directory."""
+    e = "<" if head[:2] == b"II" else ">"
+    fh.seek(struct.unpack(e + "I", head[4:8])[0])
+    n = fh.read(2)
+    if len(n) < 2:
+        return None
+    size = {}
+    for _ in range(min(struct.unpack(e + "H", n)[0], 4096)):
+        entry = fh.read(12)
+        if len(entry) < 12:
+            return None
+        tag, kind = struct.unpack(e + "HH", entry[:4])
+        if tag in (256, 257):  # ImageWidth, ImageLength: SHORT (3) or LONG
+            size[tag] = struct.unpack(e + "H", entry[8:10])[0] if kind == 3 else struct.unpack(
+                e + "I", entry[8:12])[0]
+    return (size[256], size[257]) if len(size) == 2 else None
+
+
+def _pnm_size(head: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PBM/PGM/PPM/PFM header (comments skipped)."""
+    text = b" ".join(line.split(b"#")[0] for line in head.splitlines())
+    tokens = text.split()
+    try:
+        return int(tokens[1]), int(tokens[2])
+    except (IndexError, ValueError):
+        return None
+
+
+def image_size(path: str | os.PathLike) -> tuple[int, int] | None:
+    """(width, height) an image file's header claims, read without decoding the image.
+
+    PNG, JPEG, BMP, TIFF, WebP and PBM/PGM/PPM/PFM headers are parsed; None for another format
+    or a header that cannot be parsed (the caller then relies on :data:`MAX_IMAGE_BYTES`).
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(64)
+        if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+            return struct.unpack(">II", head[16:24])
+        if head[:2] == b"\xff\xd8":
+            return _jpeg_size(fh)
+        if head[:2] == b"BM" and len(head) >= 26:
+            w, h = struct.unpack("<ii", head[18:26])
+            return abs(w), abs(h)  # a negative height is a top-down bitmap
+        if head[:4] in (b"II*\x00", b"MM\x00*"):
+            return _tiff_size(fh, head)
+        if head[:4] == b"RIFF" and head[8:12] == b"WEBP" and len(head) >= 30:
+            if head[12:16] == b"VP8X":
+                w, h = int.from_bytes(head[24:27], "little"), int.from_bytes(head[27:30], "little")
+                return w + 1, h + 1
+            if head[12:16] == b"VP8L":
+                b = int.from_bytes(head[21:25], "little")
+                return (b & 0x3FFF) + 1, ((b >> 14) & 0x3FFF) + 1
+            if head[12:16] == b"VP8 ":
+                w, h = struct.unpack("<HH", head[26:30])
+                return w & 0x3FFF, h & 0x3FFF
+        if head[:1] == b"P" and head[1:2] in b"123456fF" and head[1:2]:
+            return _pnm_size(head + fh.read(192))
+    return None
+
+
+def _check_size(path, width: int, height: int, how: str, max_side: int) -> None:
+    if width < 1 or height < 1:
+        fail(None, str(path), f"image of {width} x {height} pixels ({how}): empty")
+    if max(width, height) > max_side:
+        fail(None, str(path), f"image of {width} x {height} pixels ({how}), more than the "
+             f"{max_side} pixels per side read; downscale it first")  # fmt: skip
+
+
+def check_image_file(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> Path:
+    """Check, before decoding, that ``path`` is an image file of a size that can be read.
+
+    Parameters
+    ----------
+    path : path-like
+    max_side : int
+        Largest width or height (default :data:`MAX_IMAGE_SIDE`).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        ``<path>: not a readable image file`` (missing, a folder, empty, larger than
+        :data:`MAX_IMAGE_BYTES`), or ``<path>: image of W x H pixels (by its header), ...``.
+    """
+    path = Path(path)
+    if not path.is_file() or path.stat().st_size == 0:
+        fail(None, str(path), "not a readable image file")
+    if path.stat().st_size > MAX_IMAGE_BYTES:
+        fail(None, str(path), f"not a readable image file ({path.stat().st_size} bytes, more "
+             f"than the {MAX_IMAGE_BYTES} read)")  # fmt: skip
+    try:
+        size = image_size(path)
+    except (OSError, struct.error):
+        size = None
+    if size is not None:
+        _check_size(path, *size, "by its header", max_side)
+    return path
+
+
+def _decode(data: np.ndarray) -> tuple[np.ndarray | None, str]:
+    """``cv2.imdecode`` with what the codecs print on file descriptor 2 (``libpng error: ...``)
+    taken instead of printed: ``(image or None, their text on one line)``. OpenCV's own
+    errors (``cv2.error``) are that text too, so a bad file is one line, never a traceback."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no standard error to take over
+        saved = None
+    with tempfile.TemporaryFile() as said:
+        if saved is not None:
+            sys.stderr.flush()
+            os.dup2(said.fileno(), 2)
+        try:
+            img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+            error = ""
+        except cv2.error as exc:
+            img, error = None, f"OpenCV: {str(exc).strip().splitlines()[-1]}"
+        finally:
+            if saved is not None:
+                os.dup2(saved, 2)
+                os.close(saved)
+        said.seek(0)
+        text = " ".join(said.read().decode(errors="replace").split())
+    return img, "; ".join(t for t in (text, error) if t)
+
+
+def read_png(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> np.ndarray:
+    """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file.
+
+    The size is checked from the file's header before it is decoded
+    (:func:`check_image_file`) and again after; OpenCV's and the codecs' complaints
+    (``libpng error: ...``) become the one line of the file's error instead of being printed.
+    """
+    check_image_file(path, max_side=max_side)
+    img, said = _decode(np.fromfile(str(path), dtype=np.uint8))
+    if img is None or img.size == 0:
+        fail(None, str(path), "not a readable image file" + (f" ({said})" if said else ""))
+    _check_size(path, img.shape[1], img.shape[0], "decoded", max_side)
     if img.ndim == 3:
         img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)
     if img.dtype == np.uint16:

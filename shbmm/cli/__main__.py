@@ -1,4 +1,4 @@
-"""``python -m shbmm.cli``: the same as the ``shbmm`` command."""
+"""``python -m shbmm.cli``: the ``shbmm`` command of this checkout (without installing it)."""
 
 import sys
 

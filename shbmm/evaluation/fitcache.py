@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shbmm._util.io import EntryStore, check_arrays
 from shbmm._util.provenance import code_version, json_sha256
+from shbmm._util.store import EntryStore, check_arrays
 from shbmm._util.validation import fail
 from shbmm.fitting.settings import FitSettings
 from shbmm.geometry.sh import n_terms

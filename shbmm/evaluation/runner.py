@@ -36,8 +36,9 @@ import numpy as np
 import pandas as pd
 
 from shbmm import __version__
-from shbmm._util.io import EntryStore, atomic_write, check_folder
+from shbmm._util.io import atomic_write, check_output
 from shbmm._util.provenance import cache_root, git_revision, machine
+from shbmm._util.store import EntryStore
 from shbmm._util.validation import check_int, check_name
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
@@ -340,8 +341,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     from shbmm.evaluation.report import PAPER_TABLE1, write_tables
 
     workers = check_int(None, "workers", workers, low=1, none=True)
-    out = check_folder("out", out)
-    fit_cache = check_folder("cache", cache_root(cache))
+    out = check_output(out, key="out")
+    fit_cache = check_output(cache_root(cache), key="cache")
     check_name(None, "name", exp.name)  # the stem of the report files
     t0 = time.perf_counter()
     protocol = exp.protocol
