@@ -283,7 +283,9 @@ class EntryStore:
             self.verify(path, key, payload)
         except ValueError:  # would not read back: not stored (the caller keeps its result)
             return False
-        save_checked_npz(path, payload, compress=True)  # entries hold images: half the bytes
+        # stored, not deflated: deflating took 10 ms an entry (twice the fit), reading it back
+        # twice as long; an entry is ~127 KB (~60 KB deflated), 460 MB for the paper's Table 1
+        save_checked_npz(path, payload)
         for orphan in path.parent.glob(f".{path.name}.*.tmp"):
             orphan.unlink(missing_ok=True)
         return True
