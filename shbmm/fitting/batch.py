@@ -50,7 +50,8 @@ class _Shared:
         self.G = gram.reshape(t, k, t, k)  # G[i, a, j, b] = (B_iᵀ B_j)[a, b]
         # the same numbers laid out for the two contractions each iteration takes
         self.G_by_beta = np.ascontiguousarray(self.G.transpose(1, 0, 2, 3)).reshape(k, -1)
-        self.G_by_ell = gram.reshape(t, -1)  # (T, k T k)
+        # (T T, k k): AᵀA = Σ_ij ℓ_i ℓ_j G_ij is one row of (ℓ ⊗ ℓ) times this
+        self.G_by_ells = np.ascontiguousarray(self.G.transpose(0, 2, 1, 3)).reshape(t * t, k * k)
         self.flat64 = self.flat.astype(float)  # once per batch: the image-dependent products
         self.C = (self.mean.T @ self.flat64).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
         self.M = self.mean.T @ self.mean
@@ -141,14 +142,14 @@ class _Image:
         sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
         return float(np.sqrt(sq / self.n_in)), sq
 
-    def beta_step(self, sh: _Shared, null: np.ndarray, gl: np.ndarray) -> float:
-        """Step 4 on the current inliers at the current β and ℓ, given ``gl = ℓ · G``;
-        returns ‖δβ‖ / ‖σ_b‖."""
+    def beta_step(self, sh: _Shared, null: np.ndarray, ata_v: np.ndarray) -> float:
+        """Step 4 on the current inliers at the current β and ℓ, given ``ata_v`` (k, k), the
+        ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij`` over V; returns ‖δβ‖ / ‖σ_b‖."""
         n, g, yy, h = self.normal(sh, self.beta)
         ell = self.ell
         # the residual before this step over these inliers: the next iteration's r_prev
         self.rprev_sq = max(yy - 2 * ell @ g + ell @ n @ ell, 0.0)
-        ata = np.tensordot(gl.reshape(sh.k, sh.t, sh.k), ell, axes=(1, 0))  # Σ ℓ_i ℓ_j G_ij
+        ata = ata_v
         s_ba = np.tensordot(sh.C + h, ell, axes=(1, 0))  # (T, k): bᵀA
         a_y = ell @ self.P  # Aᵀy
         if len(self.e_y):
@@ -243,9 +244,11 @@ def estimate_beta_ell_batch(
                                  np.stack([im.beta for im in stepping]))  # fmt: skip
             for im, b in zip(stepping, shading, strict=True):
                 _reweight(im, im.y0 - b, s, sh)
-        gls = np.stack([im.ell for im in stepping]) @ sh.G_by_ell  # one pass over G for all
-        for im, gl in zip(stepping, gls, strict=True):  # step 4
-            if im.beta_step(sh, null, gl) < s.xi_beta:
+        ells = np.stack([im.ell for im in stepping])
+        ll = (ells[:, :, None] * ells[:, None, :]).reshape(len(stepping), -1)  # (m, T T)
+        atas = (ll @ sh.G_by_ells).reshape(len(stepping), k, k)  # one pass over G for all
+        for im, ata_v in zip(stepping, atas, strict=True):  # step 4
+            if im.beta_step(sh, null, ata_v) < s.xi_beta:
                 im.converged = im.done = True
     out = []
     for im in imgs:
