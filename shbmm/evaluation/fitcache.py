@@ -11,6 +11,7 @@ refits. An image from disk is keyed by its pixels and shape (:func:`fit_key`). E
 from __future__ import annotations
 
 import dataclasses
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -65,9 +66,11 @@ def recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resoluti
     """What the image of a table row of ``item`` is a pure function of, with the rendering code:
     a single-light image's render arguments (noise seed 0; the other lights rendered with it do
     not matter), or a multi-light image's parents, ambient image and weights."""
+    render = _fields(options)
+
     def one(name):
         return {"rig": str(item["rig"]), "seed": int(item["seed"]), "pose": str(item["pose"]),
-                "illumination": str(name), "render": dataclasses.asdict(options),
+                "illumination": str(name), "render": render,
                 "noise_seed": 0, "resolution": int(resolution)}  # fmt: skip
 
     if row["kind"] == "multi":
@@ -80,7 +83,13 @@ def recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict)
     """The cache key of a synthetic image's fit: SHA-256 of its recipe, the model hash, the
     fit settings and every stage's code version."""
     return json_sha256({"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
-                    "fit": dataclasses.asdict(settings), "code": code})  # fmt: skip
+                    "fit": _fields(settings), "code": code})  # fmt: skip
+
+
+@lru_cache(maxsize=16)
+def _fields(settings) -> dict:
+    """``dataclasses.asdict`` of frozen settings, once per value (read-only: keys only dump it)."""
+    return dataclasses.asdict(settings)
 
 
 def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
