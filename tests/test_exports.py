@@ -116,8 +116,19 @@ def test_importing_a_subpackage_imports_none_of_its_modules():
     assert out.stdout.strip() == "[]", out.stdout
 
 
-def test_an_export_named_like_a_submodule_is_refused():
-    from shbmm._util.exports import lazy_exports
+def test_an_export_named_like_a_submodule_is_not_reexported():
+    import shbmm.scene
+    import shbmm.scene.render
 
-    with pytest.raises(ValueError, match=r"pkg: exported names equal to a submodule's name"):
-        lazy_exports("pkg", {"a": ["x"], "b": ["b", "y"]})
+    assert "render" in shbmm.scene.render.__all__ and "render" not in shbmm.scene.__all__
+    assert shbmm.scene.render is sys.modules["shbmm.scene.render"]  # the module, not hidden
+
+
+def test_exports_are_read_from_each_modules_all(tmp_path):
+    from shbmm._util.exports import module_all
+
+    (tmp_path / "m.py").write_text('"""doc"""\n__all__ = ["b", "a"]\n')
+    assert module_all(tmp_path / "m.py") == ["b", "a"]
+    (tmp_path / "n.py").write_text("__all__ = names()\n")
+    with pytest.raises(ValueError, match=r"n\.py: __all__: expected a literal list of names"):
+        module_all(tmp_path / "n.py")
