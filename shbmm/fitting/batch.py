@@ -109,9 +109,9 @@ class _Image:
             self.inl = inl
             self._excluded(sh)
 
-    def at_beta(self, sh: _Shared, gb: np.ndarray) -> None:
-        """The products over V at the current β, given ``gb = β · G`` (see ``_Shared``)."""
-        beta = self.beta
+    def at_beta(self, sh: _Shared, gb: np.ndarray, beta: np.ndarray | None = None) -> None:
+        """The products over V at ``beta`` (default the current β), given ``gb = β · G``."""
+        beta = self.beta if beta is None else beta
         h = gb.reshape(sh.t, sh.t, sh.k)  # H[j, i, c] = Σ_a β_a G[j, a, i, c]
         cb = sh.C @ beta  # (T, T): C[j, i]·β
         self._over_v = (sh.M + cb + cb.T + h @ beta, self.q + self.P @ beta, h)
@@ -120,10 +120,7 @@ class _Image:
     def normal(self, sh: _Shared, beta: np.ndarray):
         """``(N, g, yy, H)``: bᵀb, bᵀy and yᵀy over the inliers at ``beta``; H[j, i] = βᵀG_ji."""
         if self._at is not beta:  # the products over V depend on β only: once per iteration
-            h = (beta @ sh.G_by_beta).reshape(sh.t, sh.t, sh.k)
-            cb = sh.C @ beta
-            self._over_v = (sh.M + cb + cb.T + h @ beta, self.q + self.P @ beta, h)
-            self._at = beta
+            self.at_beta(sh, beta @ sh.G_by_beta, beta)
         n, g, h = self._over_v
         yy = self.yy
         if len(self.e_y):
