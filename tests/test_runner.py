@@ -155,7 +155,7 @@ def tiny(small_model, tmp_path_factory):
 
 def _same_features(a, b, *, seconds=True):
     assert a.image_ids == b.image_ids
-    for name in ("beta", "alpha", "delit", "raw", "converged"):
+    for name in ("beta", "alpha", "delit", "raw", "samples", "inliers", "anchors", "converged"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     assert a.reasons == b.reasons
     if seconds:
@@ -171,6 +171,33 @@ def test_features_are_row_aligned_with_the_table(tiny, small_model):
     assert cold.raw.shape[0] == m and cold.raw.dtype == np.float32
     assert cold.converged.all(), cold.reasons
     assert cold.index() == {k: i for i, k in enumerate(table["image_id"])}
+
+
+def test_features_keys_are_each_images_fit_key(tiny):
+    table, _, cache, cold, warm = tiny
+    stems = {p.stem for p in cache.rglob("*.arrays")}
+    assert len(set(cold.keys)) == len(table) and set(cold.keys) == stems
+    assert warm.keys == cold.keys
+
+
+def test_vertex_samples_inliers_and_anchors_are_the_fits(tiny, small_model):
+    """The entry's per-vertex samples are the image at the fitted projection (NaN where not
+    sampled), its inliers a subset of them, and its anchors the fitted eyes and mouth, within
+    a pixel or two of the true landmarks."""
+    from shbmm.data.synthetic import render_subject
+    from shbmm.scene.rigs import get_rig
+
+    *_, cold, _ = tiny
+    seen = np.isfinite(cold.samples)
+    assert seen.any(1).all() and not (cold.inliers & ~seen).any()
+    assert (cold.inliers.sum(1) > 0.5 * seen.sum(1)).all()
+    # under the ambient light nothing is in cast shadow: nearly every sample is an inlier
+    amb = cold.image_ids.index("pie_s003_frontal_f01")
+    r = render_subject(3, get_rig("pie"), "frontal", ["f01"], resolution=small_model.resolution)[0]
+    names = small_model.mesh.landmark_names
+    truth = r.landmarks[[names.index(n) for n in ("ps_r", "ps_l", "sto")]]
+    assert np.abs(cold.anchors[amb] - truth).max() < 2.0, (cold.anchors[amb], truth)
+    assert truth[0, 0] < truth[1, 0]  # the subject's right eye is on the image's left
 
 
 def test_multi_light_image_is_ambient_plus_weighted_flashes(tiny):
@@ -200,8 +227,8 @@ def test_entries_hold_ell_and_the_image_and_read_back_exactly(tiny, small_model)
     np.testing.assert_array_equal(cold.ell, warm.ell)
     path = sorted(cache.rglob("*.arrays"))[0]
     arrays = load_checked_arrays(path)
-    assert set(arrays) == {"beta", "alpha", "ell", "delit", "image", "converged", "reason",
-                           "seconds", "meta"}  # fmt: skip
+    assert set(arrays) == {"beta", "alpha", "ell", "delit", "image", "samples", "inliers",
+                           "anchors", "converged", "reason", "seconds", "meta"}  # fmt: skip
     assert arrays["image"].shape == (128, 128) and arrays["ell"].dtype == np.float64
     assert json.loads(str(arrays["meta"])) == {"format": fitcache.ENTRY_FORMAT, "key": path.stem}
 
@@ -419,7 +446,9 @@ DAMAGE = {
     "negative-time": (_resave(lambda a: a.__setitem__("seconds", np.float64(-1))),
                       "seconds: expected a time >= 0"),
     "other-key": (_resave(lambda a: a.__setitem__("meta", np.array('{"format": 3, "key": "0"}'))),
-                  "meta: expected format 3 and this file's key"),
+                  f"meta: expected format {fitcache.ENTRY_FORMAT} and this file's key"),
+    "inf-anchor": (_resave(lambda a: a["anchors"].__setitem__((0, 0), np.inf)),
+                   "anchors: contains infinite values"),
 }  # fmt: skip
 
 
@@ -718,6 +747,32 @@ def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(referen
             {"recognizers": {name: ref["recognizers"][name]}})
     fresh = run_experiment(load_experiment(changed), tmp_path / "fresh", cache=tmp_path / "c2")
     assert _cells(fresh) == _cells(res)  # the cache changes no number
+
+
+def test_distances_of_other_fits_are_not_read_from_the_cache(reference, tmp_path, monkeypatch):
+    """Other images (here: rendered without sensor noise) of the same table in the same cache
+    get their own distances: the distance key holds every image's fit key."""
+    from shbmm.evaluation import results
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    exp_path, cache, _ = reference
+    copy = tmp_path / "cache"
+    shutil.copytree(cache, copy)
+    (tmp_path / "tinyrun.toml").write_text(RUN_PROTOCOL)
+    other = tmp_path / "exp.toml"
+    other.write_text(exp_path.read_text() + "[render]\nnoise = false\n")
+    calls = []
+    real = results.cached_distances
+
+    def spy(compute, key, shape, cache):
+        out = real(compute, key, shape, cache)
+        calls.append(out[2])
+        return out
+
+    monkeypatch.setattr(results, "cached_distances", spy)
+    res = run_experiment(load_experiment(other), tmp_path / "out", cache=copy)
+    assert calls == [False, False, False] and res["provenance"]["fits_cached"] == 0
 
 
 def test_every_run_keeps_its_stage_times_and_bench_run_prints_them(reference, tmp_path, capsys):

@@ -17,8 +17,8 @@ from shbmm._util.io import release, scratch_array
 
 __all__ = ["MEMMAP_BYTES", "FeatureRows", "Features"]
 
-#: Size (bytes) of a run's de-lit and raw-pixel matrices beyond which they are memory-mapped
-#: files rather than arrays in memory (the paper's Table 1 holds 460 MB: in memory).
+#: Size (bytes) of a run's de-lit, raw-pixel and vertex-sample matrices beyond which they are
+#: memory-mapped files rather than arrays in memory (the paper's Table 1: in memory).
 MEMMAP_BYTES = 1 << 30
 
 
@@ -41,6 +41,13 @@ class Features:
     cached : (m,) bool ndarray
     ell : (m, T) ndarray or None
         Fitted lighting in the camera frame.
+    samples : (m, n) float32 ndarray or None
+        Image value at each model vertex where the fit sampled it (NaN elsewhere).
+    inliers : (m, n) bool ndarray or None
+        The samples the fit's last solve used (not cast shadow, highlight or saturated).
+    anchors : (m, 3, 2) float32 ndarray or None
+        Right eye, left eye and mouth centre in the image
+        (:func:`shbmm.fitting.anchors.anchor_points`; NaN for a failed fit).
     repaired : list of str
         One line per damaged cache entry that was removed and refitted.
     keys : list of str
@@ -57,6 +64,9 @@ class Features:
     fit_seconds: np.ndarray
     cached: np.ndarray
     ell: np.ndarray | None = None
+    samples: np.ndarray | None = None
+    inliers: np.ndarray | None = None
+    anchors: np.ndarray | None = None
     repaired: list[str] = dataclasses.field(default_factory=list)
     keys: list[str] = dataclasses.field(default_factory=list)
 
@@ -74,7 +84,9 @@ class FeatureRows:
     """
 
     _ARRAYS: ClassVar = {"beta": "beta", "alpha": "alpha", "delit": "delit", "image": "raw",
+                         "samples": "samples", "inliers": "inliers",
                          "ell": "ell"}  # entry key -> Features field
+    _MAPPED: ClassVar = ("delit", "raw", "samples")  # the large ones
 
     def __init__(self, image_ids: list, cache: Path | None):
         self.ids, self.row = image_ids, {k: i for i, k in enumerate(image_ids)}
@@ -89,23 +101,26 @@ class FeatureRows:
     def put(self, image_id: str, entry: dict, cached: bool, key: str) -> None:
         i = self.row[image_id]
         if not self.arrays:
-            big = np.ravel(entry["delit"]).nbytes + np.ravel(entry["image"]).nbytes
+            big = sum(np.ravel(entry[k]).nbytes for k in ("delit", "image", "samples"))
             self.mapped = len(self.ids) * big > MEMMAP_BYTES
-        for key, name in self._ARRAYS.items():
-            a = np.ravel(entry[key])
+        for field, name in self._ARRAYS.items():
+            a = np.ravel(entry[field])
             if name not in self.arrays:
                 shape = (len(self.ids), a.size)
                 self.arrays[name] = (scratch_array(shape, a.dtype, self.scratch)
-                                     if self.mapped and name in ("delit", "raw")
+                                     if self.mapped and name in self._MAPPED
                                      else np.empty(shape, a.dtype))  # fmt: skip
             self.arrays[name][i] = a
+        if "anchors" not in self.arrays:
+            self.arrays["anchors"] = np.full((len(self.ids), 3, 2), np.nan, np.float32)
+        self.arrays["anchors"][i] = entry["anchors"]
         self.converged[i], self.cached[i] = bool(entry["converged"]), cached
         self.seconds[i], self.reasons[i] = float(entry["seconds"]), str(entry["reason"])
         self.keys[i] = key
         self.done += 1
         if self.mapped and self.done % 256 == 0:
-            release(self.arrays["delit"])
-            release(self.arrays["raw"])
+            for name in self._MAPPED:
+                release(self.arrays[name])
 
     def features(self, repaired: list) -> Features:
         if self.done != len(self.ids):  # pragma: no cover - every item returns all its rows

@@ -28,7 +28,7 @@ __all__ = ["CODE", "ENTRY_FORMAT", "code_versions", "fit_key", "fit_store", "loo
            "recipe_key"]  # fmt: skip
 
 #: Layout of a fit-cache entry (its keys and dtypes); part of every key.
-ENTRY_FORMAT = 3
+ENTRY_FORMAT = 4
 
 #: The code that makes a fit-cache entry, by stage: modules (with every shbmm module they import,
 #: :func:`shbmm._util.provenance.code_version`) and this module's functions that compose the
@@ -39,7 +39,8 @@ CODE = {
     "fit": ("shbmm.fitting.fit", "shbmm.evaluation.runner:_compute",
             "shbmm.evaluation.runner:_entries"),
     "delight": ("shbmm.fitting.lighting",),
-    "features": ("shbmm.evaluation.runner:_entries",),
+    "features": ("shbmm.evaluation.runner:_entries", "shbmm.evaluation.runner:_vertex_values",
+                 "shbmm.fitting.anchors"),
 }  # fmt: skip
 
 
@@ -99,12 +100,14 @@ def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
     spec = {"beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
             "alpha": ("float32", None), "ell": ("float64", (n_terms(settings.order),)),
             "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
+            "samples": ("float32", (model.n_vertices,)), "inliers": ("bool", (model.n_vertices,)),
+            "anchors": ("float32", (3, 2)),
             "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
             "meta": ("U", ())}  # fmt: skip
 
     def check(path, arrays):
         check_arrays(path, arrays, spec, finite=("beta", "alpha", "ell", "image", "seconds"),
-                     no_inf=("delit",))  # fmt: skip
+                     no_inf=("delit", "samples", "anchors"))  # fmt: skip
         if arrays["seconds"] < 0:
             fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
 

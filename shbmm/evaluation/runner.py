@@ -9,10 +9,12 @@ counted once), every image fitted and its recognition features computed.
 resolution), and a fit's key is the SHA-256 of the recipe, the model hash, the fit settings and
 the version of every stage of :data:`CODE` (rendering, fit, de-lighting, features): a warm run
 renders nothing, and a change of that code refits. An entry holds β, α, ℓ, the de-lit vertices,
-the image (for raw-pixel recognizers), the convergence flag and reason, the fit time and its key,
-with their SHA-256 (:class:`shbmm._util.io.EntryStore`); it is checked whenever read, and a
-damaged one is reported once (``shbmm.cache`` logger, ``provenance.cache_repaired``), removed and
-refitted. An item's fits are computed under a lock, so concurrent runs compute each fit once.
+the image (for raw-pixel recognizers), the image value and inlier flag at each vertex (for the
+harmonic-subspace recognizer), the three alignment anchors (for 2-D baselines), the convergence
+flag and reason, the fit time and its key, with their SHA-256
+(:class:`shbmm._util.io.EntryStore`); it is checked whenever read, and a damaged one is reported
+once (``shbmm.cache`` logger, ``provenance.cache_repaired``), removed and refitted. An item's
+fits are computed under a lock, so concurrent runs compute each fit once.
 
 Each image's noise is seeded from its names, so the features, and every number computed from
 them, are identical for any number of joblib ``workers``. :func:`run_experiment` runs an
@@ -50,6 +52,7 @@ from shbmm.evaluation.splitting import image_table, splits
 from shbmm.evaluation.stages import StageClock, peak_rss_mb
 from shbmm.evaluation.stages import tick as _tick  # the name _entries and _compute call
 from shbmm.evaluation.world import fit_world, select_features, world_summary, world_table
+from shbmm.fitting.anchors import anchor_points
 from shbmm.fitting.fit import FitSettings, fit_images
 from shbmm.fitting.lighting import delight, vertex_terms_batch
 from shbmm.model import cached_model_path, load_model
@@ -97,6 +100,9 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
             "ell": ell.astype(np.float64),
             "delit": np.full(model.n_vertices, np.nan, np.float32),
             "image": np.asarray(image, dtype=np.float32),
+            "samples": _vertex_values(fit.samples if ok else None, model.n_vertices, np.float32),
+            "inliers": _vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
+            "anchors": anchor_points(fit.pose if ok else None, model),
             "converged": np.bool_(converged),
             "reason": np.array(reason),
             "seconds": np.float64(seconds),
@@ -109,6 +115,14 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
             entry["delit"] = delight(fit, model, terms=next(terms)).astype(np.float32)
     _tick(clock, "de-light", t, len(out))
     return out
+
+
+def _vertex_values(values, n: int, dtype) -> np.ndarray:
+    """(n,) per-vertex array of a fit (``samples``: NaN where not sampled; ``inliers``), or its
+    empty value (NaN, False) for a failed fit."""
+    if values is None:
+        return np.full(n, np.nan if dtype is np.float32 else False, dtype)
+    return np.asarray(values, dtype=dtype)
 
 
 def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:

@@ -2,13 +2,14 @@
 refuse landmarks and poses no face gives (plausibility), the sampled vertices (sampling), the
 beta/ell alternation of one image (solver) and of a batch sharing its samples (batch), the
 settings (settings), the fit of an image or a batch (fit), de- and re-lighting (lighting,
-Eq. 9-14) and cast shadows (shadows)."""
+Eq. 9-14), cast shadows (shadows) and the fitted eyes and mouth (anchors)."""
 
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
     __name__,
     [
+        "anchors",
         "batch",
         "fit",
         "lighting",
