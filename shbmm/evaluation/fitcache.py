@@ -40,6 +40,7 @@ CODE = {
             "shbmm.evaluation.runner:_entries"),
     "delight": ("shbmm.fitting.lighting",),
     "features": ("shbmm.evaluation.runner:_entries", "shbmm.evaluation.runner:_vertex_values",
+                 "shbmm.evaluation.runner:_anchors",
                  "shbmm.fitting.anchors"),
 }  # fmt: skip
 

@@ -85,7 +85,7 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
     seconds = (time.perf_counter() - t) / max(len(images), 1)
     _tick(clock, "fit", t, len(images))
     t = time.perf_counter()
-    out, usable = [], []
+    out, usable, anchors = [], [], {}
     for fit, image in zip(fits, images, strict=True):
         beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
         ok = fit.pose is not None and np.isfinite(fit.residual_rms)
@@ -102,7 +102,7 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
             "image": np.asarray(image, dtype=np.float32),
             "samples": _vertex_values(fit.samples if ok else None, model.n_vertices, np.float32),
             "inliers": _vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
-            "anchors": anchor_points(fit.pose if ok else None, model),
+            "anchors": _anchors(fit.pose if ok else None, model, anchors),
             "converged": np.bool_(converged),
             "reason": np.array(reason),
             "seconds": np.float64(seconds),
@@ -123,6 +123,14 @@ def _vertex_values(values, n: int, dtype) -> np.ndarray:
     if values is None:
         return np.full(n, np.nan if dtype is np.float32 else False, dtype)
     return np.asarray(values, dtype=dtype)
+
+
+def _anchors(pose, model, seen: dict) -> np.ndarray:
+    """:func:`~shbmm.fitting.anchors.anchor_points` of a pose, once per pose object (a batch's
+    images share theirs)."""
+    if id(pose) not in seen:
+        seen[id(pose)] = (pose, anchor_points(pose, model))  # the pose kept: its id stays its
+    return seen[id(pose)][1]
 
 
 def _compose(row: dict, by_name: dict, ambient: str) -> np.ndarray:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from shbmm._util.validation import fail
+from shbmm.geometry.camera import to_screen
 
 __all__ = ["anchor_groups", "anchor_points"]
 
@@ -56,9 +57,17 @@ def anchor_points(pose, model) -> np.ndarray:
     Returns
     -------
     (3, 2) float32 ndarray
-        ``(u, v)`` of the right eye, left eye and mouth centres (NaN without a pose).
+        ``(u, v)`` of the right eye, left eye and mouth centres (NaN without a pose): the mean
+        of each group's vertices of ``model.shape(pose.alpha)`` under ``to_screen`` (only those
+        vertices are computed).
     """
     if pose is None or not np.isfinite(pose.scale):
         return np.full((3, 2), np.nan, np.float32)
-    uv = pose.screen(model)[:, :2]
-    return np.stack([uv[g].mean(0) for g in anchor_groups(model.mesh)]).astype(np.float32)
+    groups = anchor_groups(model.mesh)
+    rows = np.concatenate(groups)
+    a = np.asarray(pose.alpha, dtype=float)
+    coords = (3 * rows[:, None] + np.arange(3)).ravel()  # the basis rows of these vertices
+    pts = model.mean_shape[rows] + (model.shape_basis[coords, : len(a)] @ a).reshape(-1, 3)
+    uv = to_screen(pts, scale=pose.scale, rotation=pose.rotation, t2d=pose.t2d)[:, :2]
+    ends = np.cumsum([len(g) for g in groups])[:-1]
+    return np.stack([u.mean(0) for u in np.split(uv, ends)]).astype(np.float32)
