@@ -131,7 +131,8 @@ class _Image:
         n, g, h = self._over_v
         yy, eb = self.yy, None
         if len(self.e_y):
-            eb = self.e_mean + (self.e_basis @ beta.astype(self.e_basis.dtype))  # (|E|, T)
+            flat = self.e_basis.reshape(-1, sh.k)  # (|E| T, k): one matrix-vector product
+            eb = self.e_mean + (flat @ beta.astype(flat.dtype)).reshape(-1, sh.t)  # (|E|, T)
             n = n - eb.T @ eb
             g = g - eb.T @ self.e_y
             yy = yy - float(self.e_y @ self.e_y)
@@ -158,8 +159,9 @@ class _Image:
         s_ba = np.tensordot(sh.C + h, ell, axes=(1, 0))  # (T, k): bᵀA
         a_y = ell @ self.P  # Aᵀy
         if len(self.e_y):
-            ea = (ell.astype(self.e_basis.dtype) @ self.e_basis).astype(float)  # (|E|, k): A at E
-            ata = ata - ea.T @ ea
+            ea32 = ell.astype(self.e_basis.dtype) @ self.e_basis  # (|E|, k): A at E
+            ata = ata - (ea32.T @ ea32).astype(float)  # in the model's dtype, as G itself
+            ea = ea32.astype(float)
             s_ba = s_ba - eb.T @ ea
             a_y = a_y - ea.T @ self.e_y
         gram = ata - s_ba.T @ _solve_psd(n, s_ba)
