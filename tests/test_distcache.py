@@ -60,5 +60,5 @@ def test_a_damaged_entry_is_reported_removed_and_recomputed(damage, tmp_path, ca
     assert not cached and got.shape == shape
     (line,) = [r.getMessage() for r in caplog.records]
     assert str(path) in line and line.endswith("removed and recomputed")
-    assert ("sha256" if damage == "flip" else "dist: expected shape (2, 3)") in line
+    assert ("crc32" if damage == "flip" else "dist: expected shape (2, 3)") in line
     assert cached_distances(lambda: 1 / 0, key, shape, tmp_path)[2]  # stored again, good

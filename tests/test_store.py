@@ -71,7 +71,7 @@ def test_load_checked_npz_refuses_bad_files_in_one_line(kind, tmp_path):
 
 
 def test_checked_arrays_round_trip_layout_and_checksum(tmp_path):
-    from shbmm._util.store import MAGIC, array_sha256, load_checked_arrays, save_checked_arrays
+    from shbmm._util.store import MAGIC, array_crc32, load_checked_arrays, save_checked_arrays
 
     arrays = {"a": np.arange(6.0).reshape(2, 3), "s": np.array("naïve"), "b": np.bool_(True),
               "f": np.arange(5, dtype=np.float32)[::2], "e": np.zeros((0, 3), np.int16)}
@@ -85,7 +85,10 @@ def test_checked_arrays_round_trip_layout_and_checksum(tmp_path):
     raw = p.read_bytes()
     n = int.from_bytes(raw[8:16], "little")
     header = json.loads(raw[16:16 + n])
-    assert raw[:8] == MAGIC and header["sha256"] == array_sha256(arrays)
+    assert raw[:8] == MAGIC and header["crc32"] == array_crc32(arrays)
+    variants = [{**arrays, "a": arrays["a"].T}, {**arrays, "a": arrays["a"].astype(np.float32)},
+                {"A": arrays["a"]}, {**arrays, "f": arrays["f"] + 1}]  # shape, dtype, name, bytes
+    assert len({array_crc32(v) for v in variants} | {array_crc32(arrays)}) == 5
     start = -(-(16 + n) // 64) * 64  # the documented layout, read here without the reader
     name, dtype, shape, offset, nbytes = header["arrays"][0]
     a = np.frombuffer(raw, np.dtype(dtype), count=6, offset=start + offset).reshape(shape)
@@ -127,7 +130,7 @@ def test_load_checked_arrays_refuses_bad_files_in_one_line(kind, tmp_path):
         data = data[:8] + len(body).to_bytes(8, "little") + body + data[16 + n:]
     if kind != "missing":
         p.write_bytes(bytes(data))
-    key = "sha256" if kind == "altered" else "<file>"
+    key = "crc32" if kind == "altered" else "<file>"
     with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: {key}: ") as info:
         load_checked_arrays(p)
     assert "\n" not in str(info.value)

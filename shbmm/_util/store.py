@@ -1,15 +1,18 @@
 """Checked array files and the entry stores of the caches (fits, models).
 
-A checked archive stores the SHA-256 of its arrays (:func:`array_sha256`: names, dtypes,
-shapes and bytes) and is refused, when read, if truncated, empty, altered or unreadable, with one
+A checked archive stores a checksum of its arrays (names, dtypes, shapes and bytes) and is
+refused, when read, if truncated, empty, altered or unreadable, with one
 :class:`shbmm._util.validation.ConfigError` line naming it; no pickle, and the file is opened
-here (no handle outlives the call). Two layouts share that check:
+here (no handle outlives the call). Two layouts:
 
-- ``.npz`` (:func:`save_checked_npz`, checksum under the key ``sha256``), for files users open
-  with ``numpy.load`` (models);
+- ``.npz`` (:func:`save_checked_npz`, the SHA-256 of :func:`array_sha256` under the key
+  ``sha256``), for files users open with ``numpy.load`` (models);
 - a flat file (:func:`save_checked_arrays`): a JSON header then the raw arrays, read with one
-  ``read`` and no per-array parsing, for the thousands of small cache entries a run reads
-  (an entry of ten arrays reads in ~0.15 ms, against ~1.7 ms as an ``.npz``).
+  ``read`` and no per-array parsing, for the thousands of small cache entries a run reads. Its
+  checksum is the CRC-32 of :func:`array_crc32`: the check is against damage (a truncated,
+  torn or bit-flipped file), not against tampering, and CRC-32 finds every burst of up to 32
+  bits and other damage but for a chance of 2⁻³², at ~4× the speed of SHA-256 (hashing was most
+  of the time a warm run spent reading its 3600 Table-1 entries).
 
 Writes go through the one atomic writer, :func:`shbmm._util.io.atomic_write`.
 """
@@ -22,6 +25,7 @@ import json
 import os
 import re
 import time
+import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
@@ -34,6 +38,7 @@ __all__ = [
     "CHECKSUM_KEY",
     "STALE_SECONDS",
     "EntryStore",
+    "array_crc32",
     "array_sha256",
     "check_arrays",
     "file_lock",
@@ -51,7 +56,7 @@ CHECKSUM_KEY = "sha256"
 STALE_SECONDS = 3600.0
 #: First bytes of a :func:`save_checked_arrays` file; then the header's length (uint64, little
 #: endian), the JSON header, and the arrays' bytes from the next multiple of :data:`_ALIGN`.
-MAGIC = b"SHBMMAR1"
+MAGIC = b"SHBMMAR2"
 _ALIGN = 64
 
 
@@ -74,6 +79,27 @@ def array_sha256(arrays: Mapping[str, np.ndarray]) -> str:
         a = np.ascontiguousarray(a)
         h.update(a.data)  # the buffer itself: no copy of a large model
     return h.hexdigest()
+
+
+def array_crc32(arrays: Mapping[str, np.ndarray]) -> int:
+    """CRC-32 of named arrays: each name, dtype, shape and C-order bytes, in name order (what
+    :func:`array_sha256` hashes).
+
+    Parameters
+    ----------
+    arrays : mapping of str to array_like
+
+    Returns
+    -------
+    int
+        In ``[0, 2**32)``.
+    """
+    crc = 0
+    for name in sorted(arrays):
+        a = np.asarray(arrays[name])
+        crc = zlib.crc32(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode(), crc)
+        crc = zlib.crc32(np.ascontiguousarray(a).data, crc)
+    return crc
 
 
 def save_checked_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *,
@@ -153,7 +179,7 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
     Notes
     -----
     Layout: :data:`MAGIC`; the header's byte length as ``<u8``; the UTF-8 JSON header
-    ``{"arrays": [[name, dtype, shape, offset, nbytes], ...], "sha256": ...}``; zero padding to a
+    ``{"arrays": [[name, dtype, shape, offset, nbytes], ...], "crc32": ...}``; zero padding to a
     multiple of 64 bytes; then each array's C-order bytes at its ``offset`` from there.
     """
     payload = {str(k): np.array(v, order="C", copy=None) for k, v in arrays.items()}
@@ -163,7 +189,7 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
             fail(None, name, "object arrays cannot be stored (they would need pickle)")
         table.append([name, a.dtype.str, list(a.shape), offset, a.nbytes])
         offset += -(-a.nbytes // _ALIGN) * _ALIGN
-    header = json.dumps({"arrays": table, "sha256": array_sha256(payload)}).encode()
+    header = json.dumps({"arrays": table, "crc32": array_crc32(payload)}).encode()
     start = -(-(len(MAGIC) + 8 + len(header)) // _ALIGN) * _ALIGN
 
     def write(fh):
@@ -188,7 +214,7 @@ def load_checked_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
     ------
     ConfigError
         ``<path>: <file>: not a readable array file (...)`` for a missing, empty, truncated or
-        malformed file, ``<path>: sha256: ...`` when the checksum does not match the arrays.
+        malformed file, ``<path>: crc32: ...`` when the checksum does not match the arrays.
     """
     try:
         with open(path, "rb") as fh:
@@ -206,11 +232,11 @@ def load_checked_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
                 raise ValueError(f"array {name!r} lies outside the file or holds objects")
             arrays[name] = np.frombuffer(buf, dt, count=nbytes // max(dt.itemsize, 1),
                                          offset=start + offset).reshape(shape)  # fmt: skip
-        stored = doc["sha256"]
+        stored = doc["crc32"]
     except Exception as exc:  # OSError, JSON, bad header fields, reshape, ...
         fail(path, "<file>", f"not a readable array file ({type(exc).__name__}: {exc})")
-    if stored != array_sha256(arrays):
-        fail(path, CHECKSUM_KEY, "the checksum does not match the arrays")
+    if stored != array_crc32(arrays):
+        fail(path, "crc32", "the checksum does not match the arrays")
     return arrays
 
 
