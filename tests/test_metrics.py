@@ -485,3 +485,4 @@ def test_argument_errors_are_one_line_name_then_problem():
         with pytest.raises(ValueError) as info:
             call()
         assert str(info.value) == message
+

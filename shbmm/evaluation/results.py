@@ -20,7 +20,7 @@ import pandas as pd
 from shbmm._util.io import release
 from shbmm._util.validation import fail
 from shbmm.evaluation.distcache import cached_distances, distance_key
-from shbmm.evaluation.metrics import bootstrap_ci, clustered_ci, mcnemar, true_rank
+from shbmm.evaluation.metrics import bootstrap_cis, clustered_ci, mcnemar, true_rank
 from shbmm.evaluation.scores import ScoreBlock
 from shbmm.recognize import (
     RECOGNIZERS,
@@ -276,17 +276,17 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
     cols = [f"probe_{c}" for c in protocol.cells_cols]
     recs = {}
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
-    for spec, g in per_probe.groupby("recognizer", sort=False):
+    groups = [(spec, list(g.groupby(rows + cols, sort=False)))
+              for spec, g in per_probe.groupby("recognizer", sort=False)]  # fmt: skip
+    boot = iter(bootstrap_cis([(c["correct"].to_numpy(), c["subject"].to_numpy())
+                               for _, cells in groups for _, c in cells],
+                              n_boot=exp.report["bootstrap"], seed=exp.report["seed"]))  # fmt: skip
+    for (spec, grouped), (_, g) in zip(groups, per_probe.groupby("recognizer", sort=False),
+                                       strict=True):  # fmt: skip
         cells = []
-        for key, c in g.groupby(rows + cols, sort=False):
+        for key, c in grouped:
             key = key if isinstance(key, tuple) else (key,)
-            lo, hi = bootstrap_ci(
-                c,
-                correct="correct",
-                subject="subject",
-                n_boot=exp.report["bootstrap"],
-                seed=exp.report["seed"],
-            )
+            lo, hi = next(boot)  # every cell's subject-bootstrap interval, drawn together
             w_lo, w_hi, _ = clustered_ci(c["correct"].to_numpy(), c["subject"].to_numpy())
             cells.append(
                 {
