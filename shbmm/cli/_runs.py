@@ -8,7 +8,7 @@ from pathlib import Path
 
 from shbmm.cli._common import Progress, check_workers, count, share
 
-__all__ = ["add_commands", "bench_run"]
+__all__ = ["add_commands", "bench_compare", "bench_run"]
 
 
 def add_commands(sub) -> None:
@@ -155,6 +155,37 @@ def bench_run(args) -> int:
     if doc["parallel_wall_s"]:
         print("\nrender, fit, de-light and store run in the workers: their seconds are their "
               f"share of the {doc['parallel_wall_s']:.2f} s the parallel section took")
+    return 0
+
+
+def bench_compare(args) -> int:
+    """``shbmm bench compare EXPERIMENT --against REV``: the run's wall time and peak memory
+    with REV's code and with this checkout's, side by side (:mod:`shbmm.diagnostics.compare`)."""
+    from shbmm._util.provenance import machine
+    from shbmm.diagnostics.compare import compare_runs
+
+    if args.experiment is None or not args.against:
+        raise ValueError("bench compare: expected an EXPERIMENT file and --against REV")
+    edit = None
+    if args.edit is not None:
+        old, sep, new = args.edit.partition("=")
+        if not sep or not old:
+            raise ValueError(f"--edit: expected 'OLD=NEW', got {args.edit!r}")
+        edit = (old, new)
+    res = compare_runs(args.experiment, args.against, repeats=args.repeats or 3, cold=args.cold,
+                       edit=edit, workers=args.workers)  # fmt: skip
+    a, b = res["against"], res["this"]
+    print(f"machine: {machine()}")
+    print(f"{args.experiment}: {res['mode']}, {res['repeats']} run(s) per side, alternating\n")
+    print(f"| | {a['label']} | {b['label']} | ratio |\n|---|---|---|---|")
+    print(f"| median wall time | {a['median_s']:.2f} s | {b['median_s']:.2f} s "
+          f"| {res['ratio']:.2f}x |")
+    print(f"| runs | {', '.join(f'{s:.2f}' for s in a['wall_s'])} s "
+          f"| {', '.join(f'{s:.2f}' for s in b['wall_s'])} s | |")
+    print(f"| peak RSS (largest process) | {a['median_peak_mb']:.0f} MB "
+          f"| {b['median_peak_mb']:.0f} MB | |")
+    equal, total = res["cells"]
+    print(f"\ncells equal (accuracy and probes, recognizers both ran): {equal}/{total}")
     return 0
 
 

@@ -49,8 +49,10 @@ def add_commands(sub) -> None:
     st.add_argument("--exemplars", type=count(2), default=100, help="exemplars of the PCA")
     st.set_defaults(func=_cmd_stats)
     b = sub.add_parser("bench", help="benchmark the scene and model stages, or a whole run")
-    b.add_argument("what", nargs="?", choices=["scene", "fit", "pose", "raster", "run"],
-                   default="scene", help="which stages to time (run: a whole experiment)")
+    b.add_argument("what", nargs="?",
+                   choices=["scene", "fit", "pose", "raster", "run", "compare"], default="scene",
+                   help="which stages to time (run: a whole experiment; compare: a whole "
+                        "experiment with this code and with --against's, side by side)")
     b.add_argument("experiment", nargs="?", help="experiment file (bench run)")
     b.add_argument("--repeats", type=count(1), default=None,
                    help="timings per stage, median (default 7; bench run: 1)")
@@ -62,6 +64,9 @@ def add_commands(sub) -> None:
     b.add_argument("--subjects", type=count(2), default=None,
                    help="bench run: this many subjects (seeds 0..N-1) instead of the protocol's, "
                         "to measure how time and memory scale")  # fmt: skip
+    b.add_argument("--against", help="bench compare: a git revision (or a checkout folder)")
+    b.add_argument("--edit", help="bench compare: 'OLD=NEW', time reruns of the experiment "
+                                  "with OLD replaced by NEW (e.g. a recognizer's metric)")
     b.add_argument("--model", help="model .npz for fit/pose (default: the cached default model)")
     b.add_argument("--model-repeats", type=count(1), default=3, help="timings of the model build")
     b.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD (pose), pixels")
@@ -181,10 +186,10 @@ def _print_stages(res: dict) -> None:
 def _cmd_bench(args) -> int:
     from shbmm.diagnostics import bench
 
-    if args.what == "run":
-        from shbmm.cli._runs import bench_run
+    if args.what in ("run", "compare"):
+        from shbmm.cli._runs import bench_compare, bench_run
 
-        return bench_run(args)
+        return (bench_run if args.what == "run" else bench_compare)(args)
     if args.experiment is not None:
         raise ValueError(f"bench {args.what}: takes no experiment file (only bench run does)")
     args.repeats = args.repeats or 7

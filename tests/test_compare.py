@@ -1,0 +1,93 @@
+"""``shbmm bench compare``: two checkouts' runs of one experiment, side by side
+(shbmm.diagnostics.compare)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from shbmm.diagnostics.compare import compare_runs, same_cells
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PROTOCOL = """
+name = "cmp"
+dataset = "synthetic-pie"
+[subjects]
+count = 3
+[images]
+poses = ["frontal"]
+illuminations = ["f01", "f05", "f08"]
+[gallery]
+illumination = "f08"
+[probes]
+[cells]
+rows = ["pose"]
+cols = ["pose"]
+"""
+
+EXPERIMENT = """
+name = "cmp"
+protocol = "proto/cmp.toml"
+recognizers = ["beta-nn/cosine", "raw-pixels/correlation"]
+[model]
+exemplars = 12
+resolution = 41
+[report]
+bootstrap = 50
+[run]
+workers = 1
+"""
+
+
+def _files(tmp_path):
+    (tmp_path / "proto").mkdir()
+    (tmp_path / "proto" / "cmp.toml").write_text(PROTOCOL)
+    exp = tmp_path / "exp.toml"
+    exp.write_text(EXPERIMENT)
+    return exp
+
+
+def test_a_rerun_after_an_edit_on_both_sides_gives_the_same_cells(tmp_path):
+    """The same code on both sides (a checkout folder as ``against``): the edited experiment
+    (its protocol path relative to the original) runs on each, from a filled cache."""
+    exp = _files(tmp_path)
+    res = compare_runs(exp, str(ROOT), repeats=1, edit=("beta-nn/cosine", "beta-nn/euclidean"),
+                       root=ROOT)  # fmt: skip
+    assert res["cells"] == (2, 2)  # two recognizers, one frontal -> frontal cell each
+    for side in ("against", "this"):
+        assert len(res[side]["wall_s"]) == 1 and res[side]["median_s"] > 0
+        assert res[side]["median_peak_mb"] > 50  # a Python process with numpy
+    assert res["ratio"] == pytest.approx(res["against"]["median_s"] / res["this"]["median_s"])
+    assert "beta-nn/euclidean" in res["mode"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["exp.toml", "proto"]  # nothing left
+
+
+def test_same_cells_counts_equal_accuracy_and_probes():
+    cell = {"gallery": {"pose": "frontal"}, "probe": {"pose": "side"}, "accuracy": 0.5,
+            "n_probes": 4}  # fmt: skip
+    a = {"recognizers": {"x": {"cells": [cell]}, "only-a": {"cells": [cell]}}}
+    b = {"recognizers": {"x": {"cells": [{**cell, "accuracy": 0.75}]}}}
+    assert same_cells(a, a) == (2, 2) and same_cells(a, b) == (0, 1)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"against": "no-such-revision-xyz"}, "against: git rev-parse"),
+    ({"against": ".", "edit": ("not in the file", "x")}, "edit: 'not in the file' does not occur"),
+    ({"against": ".", "edit": ("beta-nn", "x"), "cold": True}, "edit: a rerun after an edit"),
+    ({"against": ".", "repeats": 0}, "repeats: "),
+])  # fmt: skip
+def test_bad_arguments_are_one_clear_line(kwargs, message, tmp_path):
+    exp = _files(tmp_path)
+    with pytest.raises(ValueError, match=message.replace("(", r"\(")) as info:
+        compare_runs(exp, root=ROOT, **kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_the_cli_refuses_a_bad_edit_in_one_line(tmp_path, capsys):
+    from shbmm.cli import main
+
+    exp = _files(tmp_path)
+    assert main(["bench", "compare", str(exp), "--against", ".", "--edit", "novalue"]) != 0
+    assert "--edit: expected 'OLD=NEW'" in capsys.readouterr().err
