@@ -14,7 +14,7 @@ import pytest
 
 from shbmm.cli import main
 from shbmm.evaluation.gate import EXIT, GateError, check_results, make_baseline
-from shbmm.evaluation.metrics import clustered_ci
+from shbmm.evaluation.intervals import clustered_ci
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "eval" / "baselines" / "quick.json"

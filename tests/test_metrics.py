@@ -9,10 +9,9 @@ import pandas as pd
 import pytest
 from scipy import stats
 
+from shbmm.evaluation.intervals import bootstrap_ci, clustered_ci
 from shbmm.evaluation.metrics import (
     accuracy_table,
-    bootstrap_ci,
-    clustered_ci,
     cmc,
     count_table,
     evaluate,

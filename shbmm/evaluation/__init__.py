@@ -1,9 +1,9 @@
 """Evaluation: protocol files (protocol) to image tables and gallery/probe splits (splitting),
 experiment files (experiment), the runner (fits cached, in parallel; run_experiment), per-probe
-results and results.json (results), metrics, reports and the regression gate (gate); data sets
-on disk (sources, diskrun) and Dask clusters (cluster); the similarity scores kept with a run
-(scores) and their verification metrics (verification), the export to bob.bio.base (bob) and
-the notebook API (api: run, load_run)."""
+results and results.json (results), metrics and their intervals, reports and the regression
+gate (gate); data sets on disk (sources, diskrun) and Dask clusters (cluster); the similarity
+scores kept with a run (scores) and their verification metrics (verification), the export to
+bob.bio.base (bob) and the notebook API (api: run, load_run)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -19,6 +19,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "featuretable",
         "fitcache",
         "gate",
+        "intervals",
         "metrics",
         "protocol",
         "report",

@@ -5,7 +5,7 @@ A baseline cell fails when the current accuracy falls below the lower end of the
 paired test (both files carry per-probe outcomes) finds a drop significant at ``alpha`` with more
 probes lost than gained, or when the cell is missing from the results. The gate interval is the
 95 % Wilson score interval on the effective number of probes, ``n_eff = n / deff``
-(:func:`shbmm.evaluation.metrics.clustered_ci`); unlike the percentile bootstrap ``ci95`` it
+(:func:`shbmm.evaluation.intervals.clustered_ci`); unlike the percentile bootstrap ``ci95`` it
 never collapses to [1, 1] at 100 % (28 of 28 right gives [0.879, 1]). It is taken, in order,
 from the baseline cell's ``ci95_wilson``; from the baseline's per-probe outcomes of the cell,
 with the subjects of the probes from the per_probe.csv beside the results; or, with neither,
@@ -43,7 +43,8 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write
 from shbmm._util.validation import ConfigError, check_float, check_int, got
-from shbmm.evaluation.metrics import clustered_ci, mcnemar
+from shbmm.evaluation.intervals import clustered_ci
+from shbmm.evaluation.metrics import mcnemar
 
 __all__ = ["EXIT", "GateError", "check_results", "make_baseline"]
 

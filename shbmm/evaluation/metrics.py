@@ -47,8 +47,8 @@ Errors
 Functions
 ---------
 `validate`, `subject_distances`, `true_rank`, `rank1`, `cmc`, `evaluate` (rank1 + CMC by name),
-`accuracy_table`, `count_table`, `bootstrap_ci` (`bootstrap_cis`: many cells at once),
-`clustered_ci`, `mcnemar`.
+`accuracy_table`, `count_table`, `mcnemar`; the intervals `bootstrap_ci` (`bootstrap_cis`: many
+cells at once) and `clustered_ci` live in :mod:`shbmm.evaluation.intervals`.
 
 References
 ----------
@@ -78,18 +78,11 @@ import pandas as pd
 from scipy import stats
 
 from shbmm._util.validation import check_int, fail
-from shbmm.evaluation.intervals import (
-    _as_bool,
-    _correct_column,
-    _labels,
-    bootstrap_ci,
-    bootstrap_cis,
-    clustered_ci,
-)
+from shbmm.evaluation.intervals import _as_bool, _correct_column, _labels
 
 __all__ = [
-    "accuracy_table", "bootstrap_ci", "bootstrap_cis", "clustered_ci", "cmc", "count_table",
-    "evaluate", "mcnemar", "rank1", "subject_distances", "true_rank", "validate"
+    "accuracy_table", "cmc", "count_table", "evaluate", "mcnemar", "rank1", "subject_distances",
+    "true_rank", "validate"
 ]  # fmt: skip
 
 

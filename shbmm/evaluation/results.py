@@ -20,7 +20,8 @@ import pandas as pd
 from shbmm._util.io import release
 from shbmm._util.validation import fail
 from shbmm.evaluation.distcache import cached_distances, distance_key
-from shbmm.evaluation.metrics import bootstrap_cis, clustered_ci, mcnemar, true_rank
+from shbmm.evaluation.intervals import bootstrap_cis, clustered_ci
+from shbmm.evaluation.metrics import mcnemar, true_rank
 from shbmm.evaluation.scores import ScoreBlock
 from shbmm.recognize import (
     RECOGNIZERS,
@@ -267,7 +268,7 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
     dict
         ``schema_version, experiment, recognizers, skipped``; each cell has the rank-1
         ``accuracy``, its subject-bootstrap ``ci95``, ``ci95_wilson`` (Wilson on the effective
-        number of probes, :func:`~shbmm.evaluation.metrics.clustered_ci`: the gate's interval),
+        number of probes, :func:`~shbmm.evaluation.intervals.clustered_ci`: the gate's interval),
         ``n_probes``, ``ms_per_probe`` and, for a metric other than :data:`REFERENCE_METRIC` of a
         preset that also ran with it, ``mcnemar`` (a learned preset: against its ``unlearned``
         preset with that preset's default metric).
