@@ -30,7 +30,7 @@ DISTANCE_FORMAT = 1
 #: The code distances are a function of, besides the features: the feature builders and metrics,
 #: the recognizers, and the function that turns fits into feature matrices.
 DISTANCE_CODE = ("shbmm.recognize.features", "shbmm.recognize.neighbors",
-        "shbmm.evaluation.results:_feature_matrices")  # fmt: skip
+        "shbmm.recognize.harmonic", "shbmm.evaluation.results:_feature_matrices")  # fmt: skip
 
 _LOG = logging.getLogger("shbmm.cache")
 

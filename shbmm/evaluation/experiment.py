@@ -116,8 +116,9 @@ def _recognizer(source, key: str, spec) -> str:
     base, slash, metric = spec.partition("/")
     if base not in RECOGNIZERS:
         fail(source, key, f"unknown recognizer {spec!r}", sorted(RECOGNIZERS))
-    if slash and metric not in METRICS:
-        fail(source, key, f"unknown metric {metric!r} in {spec!r}", METRICS)
+    allowed = RECOGNIZERS[base].metrics or METRICS
+    if slash and metric not in allowed:
+        fail(source, key, f"unknown metric {metric!r} in {spec!r}", allowed)
     return f"{base}/{metric or RECOGNIZERS[base].metric}"
 
 

@@ -20,6 +20,8 @@ import pandas as pd
 from shbmm._util.io import atomic_write
 from shbmm._util.plotting import figure_png, figure_svg
 from shbmm.evaluation import report_figures as rf
+from shbmm.evaluation.lee2005 import write_lee_table
+from shbmm.evaluation.speed import speed_accuracy_figure, speed_points
 from shbmm.recognize import RECOGNIZERS
 
 __all__ = [
@@ -225,9 +227,12 @@ figcaption{color:#555;font-size:13px}"""
 
 def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
                  paper: dict | str | None = None, notes: str = "", cmc_rank: int = 10,
-                 order: list[str] | None = None) -> dict[str, Path]:  # fmt: skip
-    """Write ``<stem>.md/.csv/.tex``, the figures ``cmc``, ``per_illumination``, ``roc`` and
-    ``det`` (``.png`` and ``.svg``; ROC and DET only when the cells have verification metrics)
+                 order: list[str] | None = None,
+                 bootstrap: int = 1000) -> dict[str, Path]:  # fmt: skip
+    """Write ``<stem>.md/.csv/.tex``, the figures ``cmc``, ``per_illumination``,
+    ``speed_accuracy`` (:mod:`shbmm.evaluation.speed`), ``roc`` and ``det`` (``.png`` and
+    ``.svg``; ROC and DET only when the cells have verification metrics), for
+    ``paper = "lee2005"`` also ``<stem>_lee2005.md/.csv`` (:mod:`shbmm.evaluation.lee2005`),
     and ``report.html``.
 
     Parameters
@@ -245,6 +250,8 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
         Ranks of the CMC curves.
     order : list of str, optional
         The rig's illuminations in rig order (the per-illumination figure's x axis).
+    bootstrap : int
+        Replicates of the speed-accuracy chart's subject bootstrap (seed: the run's).
     """
     out = Path(out)
     numbers, title, published = _paper(paper)
@@ -271,22 +278,31 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
         "csv": atomic_write(out / f"{stem}.csv", table.to_csv()),
         "tex": atomic_write(out / f"{stem}.tex", _latex(table)),
     }
+    seed = results.get("provenance", {}).get("seeds", {}).get("bootstrap", 0)
+    speed = speed_points(results, per_probe, n_boot=bootstrap, seed=seed)
     figs = {"cmc": rf.cmc_figure(results, per_probe, cmc_rank),
-            "illumination": rf.illumination_figure(results, per_probe, order)}  # fmt: skip
+            "illumination": rf.illumination_figure(results, per_probe, order),
+            "speed": speed_accuracy_figure(speed, title=results["experiment"])}  # fmt: skip
     if not ver.empty:
         figs |= {"roc": rf.roc_figure(results), "det": rf.det_figure(results)}
-    files = {"cmc": "cmc", "illumination": "per_illumination", "roc": "roc", "det": "det"}
+    files = {"cmc": "cmc", "illumination": "per_illumination", "roc": "roc", "det": "det",
+             "speed": "speed_accuracy"}  # fmt: skip
+    lee = None
+    if paper == "lee2005" and "probe_subset" in per_probe:
+        lee_paths, lee = write_lee_table(per_probe, out, stem=stem, published=LEE2005_TABLE2,
+                                         published_table=_published_lee())  # fmt: skip
+        paths |= lee_paths
     png = {}
     for key, fig in figs.items():
         png[key] = figure_png(fig)
         paths[key] = atomic_write(out / f"{files[key]}.png", png[key])
         paths[f"{key}_svg"] = atomic_write(out / f"{files[key]}.svg", figure_svg(fig))
     paths["html"] = atomic_write(out / "report.html", _html(
-        results, table, legend, notes, tests, ver, png, title, published))  # fmt: skip
+        results, table, legend, notes, tests, ver, png, title, published, lee))  # fmt: skip
     return paths
 
 
-def _html(results, table, legend, notes, tests, ver, png, title, published) -> str:
+def _html(results, table, legend, notes, tests, ver, png, title, published, lee=None) -> str:
     prov = results["provenance"]
     esc = html.escape
     name = esc(results["experiment"])
@@ -308,6 +324,10 @@ def _html(results, table, legend, notes, tests, ver, png, title, published) -> s
         _html_table(table),
         f"<p>{esc(notes)}</p>" if notes else "",
     ]
+    if lee is not None:
+        parts += ["<h2>Error rate (%) by subset, as Lee, Ho &amp; Kriegman 2005, Table 2</h2>"
+                  "<p>Ours (published number of the corresponding method in parentheses); "
+                  "the total pools subsets 1-4.</p>", _html_table(lee)]  # fmt: skip
     if published is not None:
         parts += [f"<h2>Published: {esc(title)}</h2>", _html_table(published())]
     if not tests.empty:
@@ -326,6 +346,11 @@ def _html(results, table, legend, notes, tests, ver, png, title, published) -> s
         img("cmc", "CMC per cell: identification rate against rank"),
         "<h2>Accuracy per probe light</h2>",
         img("illumination", "rank-1 accuracy per probe light"),
+        "<h2>Speed against accuracy</h2><p>Time per probe: its features (the fit included "
+        "where they need it) and matching; accuracy over all the recognizer's probes "
+        "(files: <a href='speed_accuracy.png'>speed_accuracy.png</a>, "
+        "<a href='speed_accuracy.svg'>.svg</a>).</p>",
+        img("speed", "rank-1 accuracy against time per probe, Pareto front dashed"),
         f"<p class='muted'>Skipped images: {len(results.get('skipped', []))}. Regenerate with "
         f"<code>shbmm run {esc(str(prov.get('experiment_file', '')))}</code>.</p></body></html>",
     ]

@@ -11,8 +11,9 @@ Wilson interval on the effective number of probes and McNemar's paired test agai
 from __future__ import annotations
 
 import time
+from functools import partial
 from types import SimpleNamespace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -22,12 +23,15 @@ from shbmm._util.validation import fail
 from shbmm.evaluation.distcache import cached_distances, distance_key
 from shbmm.evaluation.metrics import bootstrap_ci, clustered_ci, mcnemar, true_rank
 from shbmm.evaluation.scores import ScoreBlock
+from shbmm.evaluation.timing import timing_block
 from shbmm.recognize import (
     RECOGNIZERS,
+    HarmonicSubspaceRecognizer,
     NearestNeighborRecognizer,
     beta_alpha_features,
     beta_features,
     delit_features,
+    probe_samples,
 )
 
 if TYPE_CHECKING:
@@ -44,6 +48,29 @@ PROBE_CHUNK = 2048
 REFERENCE_METRIC = "euclidean"
 
 
+class _Samples:
+    """Rows of vertex samples, NaN outside ``inliers`` (if given) as rows are read: the masked
+    (m, n) matrix is never held whole."""
+
+    def __init__(self, samples, inliers=None):
+        self.samples, self.inliers = samples, inliers
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, rows) -> np.ndarray:
+        keep = None if self.inliers is None else self.inliers[rows]
+        return probe_samples(self.samples[rows], keep)
+
+
+class _Sides(NamedTuple):
+    """Features of a recognizer that describes gallery and probes differently (the harmonic
+    subspace: the gallery's β, the probes' samples); rows as ``feats.image_ids``."""
+
+    gallery: np.ndarray
+    probes: _Samples
+
+
 def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
     """Features of every image for each feature kind, by the builders of shbmm.recognize.
 
@@ -51,7 +78,9 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
     -------
     dict
         Kind -> (m, d) matrix, rows as ``feats.image_ids``: ``beta`` (m, kb) and ``beta_alpha``
-        (m, kb + ks) whitened by the model's PCA SDs, ``delit`` (m, n), ``raw`` (m, H*W).
+        (m, kb + ks) whitened by the model's PCA SDs, ``delit`` (m, n), ``raw`` (m, H*W); the
+        harmonic kinds a :class:`_Sides` (gallery: β (m, kb) unwhitened; probes: the vertex
+        samples (m, n), NaN where not sampled and, for ``harmonic``, where not an inlier).
     """
     out = {}
     for kind in set(kinds):
@@ -63,6 +92,9 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
             out[kind] = beta_alpha_features(rows, model.shb_sigma, model.shape_sigma)
         elif kind == "delit":
             out[kind] = delit_features(feats.delit)
+        elif kind in ("harmonic", "harmonic_all"):
+            keep = feats.inliers if kind == "harmonic" else None
+            out[kind] = _Sides(np.asarray(feats.beta, np.float64), _Samples(feats.samples, keep))
         else:  # the images, already flattened to rows as raw_pixel_features does
             out[kind] = np.asarray(feats.raw, dtype=np.float32)
     return out
@@ -105,14 +137,25 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
     row_of = feats.index()
     subj = table.set_index("image_id")["subject"]
     specs = [(name, RECOGNIZERS[name.partition("/")[0]]) for name in exp.recognizers]
-    features = _feature_matrices([info.features for _, info in specs], feats, model)
+    features, build_ms = {}, {}
+    for kind in dict.fromkeys(info.features for _, info in specs):  # each kind timed
+        t = time.perf_counter()
+        features |= _feature_matrices([kind], feats, model)
+        build_ms[kind] = 1e3 * (time.perf_counter() - t) / max(len(feats.image_ids), 1)
     out = []
     for name, info in specs:
         base, _, metric = name.partition("/")
         metric = metric or info.metric
         x = features[info.features]
+        # a probe's features cost its fit (when they come from it) and their share of the build
+        fit_ms = 1e3 * np.asarray(feats.fit_seconds, float) * info.needs_fit
+        cost = {"features_ms": fit_ms + build_ms[info.features], "make": None}
+        if isinstance(x, _Sides):
+            cost["make"] = partial(HarmonicSubspaceRecognizer, mean_shb=model.mean_shb,
+                                   shb_basis=model.shb_basis)  # fmt: skip
         # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
-        params = {"scale": np.ones(x.shape[1])} if metric == "mahalanobis" and info.whitened else {}
+        params = ({"scale": np.ones(x.shape[1])} if metric == "mahalanobis" and info.whitened
+                  else {})  # fmt: skip
         jobs = []
         for sp in splits:
             probes = sp.probes
@@ -122,7 +165,7 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
                 jobs.append((sp, probes))
         if info.learn is None:
             out += _recognise(f"{base}/{metric}", metric, params, x, jobs, row_of, subj,
-                              (feats.keys, cache), scores)  # fmt: skip
+                              (feats.keys, cache), scores, cost)  # fmt: skip
             continue
         for pose in dict.fromkeys(_learned_pose(info, sp) for sp, _ in jobs):
             key = (f"{base}/{metric}", pose)
@@ -133,12 +176,15 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
             p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
             rows = sorted({row_of[i] for sp, pr in mine
                            for i in (*sp.gallery["image_id"], *pr["image_id"])})  # fmt: skip
+            t = time.perf_counter()
             learned_rows = rec.transform(x[rows])  # only the rows these splits compare
+            lcost = cost | {"features_ms": cost["features_ms"]
+                            + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
             xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
             xt[rows] = learned_rows
             # learned features depend on the world too: their distances are not cached
             out += _recognise(f"{base}/{metric}", metric, p, xt, mine, row_of, subj, ([], None),
-                              scores)  # fmt: skip
+                              scores, lcost)  # fmt: skip
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
@@ -147,23 +193,36 @@ def _learned_pose(info, sp):
     return sp.gallery_conditions.get("pose") if info.same_pose else None
 
 
-def _recognise(name, metric, params, x, jobs, row_of, subj, cached,
-               scores) -> list[pd.DataFrame]:  # fmt: skip
-    """Per-probe rows of one recognizer (NN with ``metric`` and ``params`` on features ``x``)
-    on its ``jobs`` (split, probes); ``cached`` as :func:`_shared_distances` takes it, and
-    ``scores`` (a list or None) receives each split's :class:`ScoreBlock`."""
+def _recognise(name, metric, params, x, jobs, row_of, subj, cached, scores,
+               cost) -> list[pd.DataFrame]:  # fmt: skip
+    """Per-probe rows of one recognizer (NN with ``metric`` and ``params`` on features ``x``,
+    or ``cost["make"]()``) on its ``jobs`` (split, probes); ``cached`` as
+    :func:`_shared_distances` takes it, ``scores`` (a list or None) receives each split's
+    :class:`ScoreBlock`, ``cost["features_ms"]`` is each feature row's time (ms).
+
+    Times per probe row: ``ms_per_probe`` matching (ranking this split's distances, and the
+    probe's share of computing them), ``enrol_ms_per_image`` (the recognizer's ``fit`` on the
+    gallery, per gallery image), ``match_ms_per_pair`` (computing the distances, per pair),
+    ``features_ms`` (the probe's own features) and ``distances_cached``."""
     out = []
-    shared = _shared_distances(name, metric, params, x, jobs, row_of, subj, cached)
+    make = cost["make"] or partial(NearestNeighborRecognizer, metric=metric, **params)
+    xg, xp = (x.gallery, x.probes) if isinstance(x, _Sides) else (x, x)
+    shared = _shared_distances(name, metric, params, x, jobs, row_of, subj, cached, make)
     for sp, probes in jobs:
         t = time.perf_counter()
-        rec = NearestNeighborRecognizer(metric=metric, **params)
-        rec.fit(x[[row_of[i] for i in sp.gallery["image_id"]]],
-                subj.loc[sp.gallery["image_id"]].to_numpy())  # fmt: skip
+        rec = make()
+        gi = [row_of[i] for i in sp.gallery["image_id"]]
+        rec.fit(xg[gi], subj.loc[sp.gallery["image_id"]].to_numpy())
         pi = [row_of[i] for i in probes["image_id"]]
         if shared is None:  # the metric depends on the gallery (its SDs): per split
-            dist = rec.decision_distances(x[pi])
+            enrol_ms, t = 1e3 * (time.perf_counter() - t) / len(gi), time.perf_counter()
+            dist = rec.decision_distances(xp[pi])
+            pair_ms = 1e3 * (time.perf_counter() - t) / (len(pi) * len(gi))
+            timing = (enrol_ms, pair_ms, False)
         else:
+            t = time.perf_counter()  # this split's enrolment is the shared one's again
             dist = shared.take(sp.gallery["image_id"], probes["image_id"])
+            timing = (shared.enrol_ms_per_image, shared.ms_per_pair, shared.cached)
         ranks = true_rank(dist, rec.labels_, subj.loc[probes["image_id"]].to_numpy())
         if scores is not None:
             scores.append(ScoreBlock.from_distances(name, sp.name, probes["image_id"],
@@ -174,6 +233,8 @@ def _recognise(name, metric, params, x, jobs, row_of, subj, cached,
         best = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
         out.append(_rows(name, sp, probes, rec.labels_[best], ranks,
                          dist[np.arange(len(pi)), best], ms))  # fmt: skip
+        out[-1] = out[-1].assign(features_ms=cost["features_ms"][pi], enrol_ms_per_image=timing[0],
+                                 match_ms_per_pair=timing[1], distances_cached=timing[2])
     return out
 
 
@@ -181,11 +242,15 @@ class _Distances:
     """Distances from every probe of a recognizer's splits to every gallery image of them,
     computed once (the per-probe work of a NaN-aware metric is then done once, not per split)."""
 
-    def __init__(self, dist: np.ndarray, probes: list, gallery: list, seconds: float):
+    def __init__(self, dist: np.ndarray, probes: list, gallery: list, seconds: float,
+                 enrol_seconds: float = 0.0, cached: bool = False):  # fmt: skip
         self.dist = dist
         self.p_row = {k: i for i, k in enumerate(probes)}
         self.g_col = {k: j for j, k in enumerate(gallery)}
         self.ms_per_probe = 1e3 * seconds / max(len(probes), 1)
+        self.ms_per_pair = 1e3 * seconds / max(len(probes) * len(gallery), 1)
+        self.enrol_ms_per_image = 1e3 * enrol_seconds / max(len(gallery), 1)
+        self.cached = cached
 
     def take(self, gallery_ids, probe_ids) -> np.ndarray:
         """(p, g) distances of these probes to these gallery images, in their order."""
@@ -194,36 +259,43 @@ class _Distances:
         return self.dist[np.ix_(rows, cols)]
 
 
-def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached) -> _Distances | None:
+def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
+                      make=None) -> _Distances | None:  # fmt: skip
     """:class:`_Distances` of one recognizer over all its splits, or None when its metric
     depends on the gallery (Mahalanobis scaled by the gallery's own SDs).
 
     ``cached`` is ``(fit keys of the feature rows, cache folder)``: with both, the distances
     come from the distance cache when there (:func:`~shbmm.evaluation.distcache.cached_distances`).
+    ``make()`` gives the unfitted recognizer (default: NN with ``metric`` and ``params``); it is
+    enrolled on the gallery of all the splits here, timed, in every run (``enrol_seconds``), so
+    the distances' time (stored with them in the cache) is the matching alone.
     """
     if not jobs or (metric == "mahalanobis" and "scale" not in params):
         return None
+    make = make or partial(NearestNeighborRecognizer, metric=metric, **params)
+    xg, xp = (x.gallery, x.probes) if isinstance(x, _Sides) else (x, x)
     probes = list(dict.fromkeys(i for _, pr in jobs for i in pr["image_id"]))
     gallery = list(dict.fromkeys(i for sp, _ in jobs for i in sp.gallery["image_id"]))
     pi, gi = [row_of[i] for i in probes], [row_of[i] for i in gallery]
+    t = time.perf_counter()
+    rec = make().fit(xg[gi], subj.loc[gallery].to_numpy())
+    enrol = time.perf_counter() - t
 
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
-        rec = NearestNeighborRecognizer(metric=metric, **params)
-        rec.fit(x[gi], subj.loc[gallery].to_numpy())
         out = np.empty((len(pi), len(gi)))
         for c in range(0, len(pi), PROBE_CHUNK):
-            out[c:c + PROBE_CHUNK] = rec.decision_distances(x[pi[c:c + PROBE_CHUNK]])
-            release(x)
+            out[c:c + PROBE_CHUNK] = rec.decision_distances(xp[pi[c:c + PROBE_CHUNK]])
+            release(getattr(xp, "samples", xp))
         return out
 
     keys, cache = cached
     if not keys or cache is None:
         t = time.perf_counter()
-        return _Distances(compute(), probes, gallery, time.perf_counter() - t)
+        return _Distances(compute(), probes, gallery, time.perf_counter() - t, enrol)
     jsonable = {k: np.asarray(v).tolist() for k, v in params.items()}
     key = distance_key(name, jsonable, [keys[i] for i in pi], [keys[i] for i in gi])
-    dist, seconds, _ = cached_distances(compute, key, (len(pi), len(gi)), cache)
-    return _Distances(dist, probes, gallery, seconds)
+    dist, seconds, hit = cached_distances(compute, key, (len(pi), len(gi)), cache)
+    return _Distances(dist, probes, gallery, seconds, enrol, hit)
 
 
 def _rows(name, sp, probes, predicted, ranks, distance, ms) -> pd.DataFrame:
@@ -301,13 +373,7 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
             )
         seen = list(pd.unique(g.filter(regex="^(gallery|probe)_").astype(str).to_numpy().ravel()))
         cells.sort(key=lambda c: _order([*c["gallery"].values(), *c["probe"].values()], seen))
-        recs[spec] = {
-            "cells": cells,
-            "timing": {
-                "fit_ms_per_image": fit_ms,
-                "match_ms_per_probe": float(g["ms_per_probe"].mean()),
-            },
-        }
+        recs[spec] = {"cells": cells, "timing": timing_block(g, fit_ms)}
     _paired_tests(recs, per_probe, rows + cols)
     skipped = [
         {"image": i, "reason": r}

@@ -384,7 +384,7 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     with clock.stage("report"):
         atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
         files = write_tables(results, per_probe, out, stem=exp.name, paper=exp.report["paper"],
-                             cmc_rank=exp.report["cmc_rank"],
+                             cmc_rank=exp.report["cmc_rank"], bootstrap=exp.report["bootstrap"],
                              order=list(protocol_rig(protocol).illuminations))  # fmt: skip
         if world is not None:  # who the learned recognizers learned on (Bob's train_world)
             cols = [c for c in ("image_id", "subject", "pose", "illumination", "kind", "subset")

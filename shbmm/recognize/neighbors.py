@@ -24,6 +24,11 @@ name                   features        metric        what
                                                      the world set, same pose (learned)
 ``delit-wccn-nn``      ``delit``       cosine        de-lit image in the world set's subspace,
                                                      WCCN-whitened, same pose (learned)
+``harmonic-nn``        ``harmonic``    residual      distance to the span of the gallery face's
+                                                     nine harmonic images, on the probe's inlier
+                                                     samples (:mod:`~shbmm.recognize.harmonic`)
+``harmonic-nn-all``    ``harmonic_     residual      the same on all the probe's samples (cast
+                       all``                         shadows and highlights included)
 =====================  ==============  ============  ===========================================
 
 The learned presets (``learn`` set) are fitted on a protocol's ``[world]`` identities only
@@ -283,9 +288,11 @@ class RecognizerSpec:
 
     Attributes
     ----------
-    features : {'beta', 'delit', 'beta_alpha', 'raw'}
+    features : {'beta', 'delit', 'beta_alpha', 'raw', 'harmonic', 'harmonic_all'}
         Feature kind; built by :func:`~shbmm.recognize.features.beta_features`,
-        ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module.
+        ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module;
+        the harmonic kinds are the gallery's β and the probes' (inlier / all) vertex samples
+        (:mod:`shbmm.recognize.harmonic`).
     metric : str
         Default metric (one of :data:`~shbmm.recognize.features.METRICS`).
     description : str
@@ -298,6 +305,8 @@ class RecognizerSpec:
     unlearned : str or None
         The preset this one learns on top of: with its default metric, the McNemar reference;
         its published numbers are the paper column.
+    metrics : tuple of str or None
+        The metrics the preset takes; None: any of :data:`~shbmm.recognize.features.METRICS`.
     """
 
     features: str
@@ -306,12 +315,19 @@ class RecognizerSpec:
     same_pose: bool = False
     learn: str | None = None
     unlearned: str | None = None
+    metrics: tuple[str, ...] | None = None
 
     @property
     def whitened(self) -> bool:
         """Whether the features are already divided by their PCA SDs (β, α), so that
         ``metric='mahalanobis'`` is Euclidean on them (``scale`` of ones)."""
         return self.features in ("beta", "beta_alpha")
+
+    @property
+    def needs_fit(self) -> bool:
+        """Whether the features come from the image's SHBMM fit, so that the fit's time counts
+        in a probe's (every kind but the raw image itself)."""
+        return self.features != "raw"
 
 
 RECOGNIZERS = MappingProxyType({
@@ -336,6 +352,12 @@ RECOGNIZERS = MappingProxyType({
                                     "subspace, whitened by its within-identity covariance, same "
                                     "pose", same_pose=True, learn="delit-wccn",
                                     unlearned="delit-nn"),
+    "harmonic-nn": RecognizerSpec("harmonic", "residual", "distance to the span of the gallery "
+                                  "face's nine harmonic images, on the probe's inlier samples",
+                                  metrics=("residual",)),
+    "harmonic-nn-all": RecognizerSpec("harmonic_all", "residual", "harmonic subspace on all the "
+                                      "probe's samples, cast shadows and highlights included",
+                                      metrics=("residual",)),
 })  # fmt: skip
 """Presets by name: :class:`RecognizerSpec` (feature kind, default metric, same pose only)."""
 
@@ -348,7 +370,7 @@ def _split(name, metric):
     if suffix and metric is not None and suffix != metric:
         fail(None, "metric", f"recognizer {name!r} names metric {suffix!r} but metric={metric!r}")
     metric = metric or suffix or RECOGNIZERS[base].metric
-    return base, check_choice(None, "metric", metric, METRICS)
+    return base, check_choice(None, "metric", metric, RECOGNIZERS[base].metrics or METRICS)
 
 
 def recognizer_name(name, metric=None):
@@ -385,7 +407,8 @@ def make_recognizer(name, metric=None, **params):
         Overrides the preset's default metric.
     **params
         Other :class:`NearestNeighborRecognizer` parameters (``scale``, ``weights``,
-        ``min_overlap``).
+        ``min_overlap``); for a harmonic preset those of
+        :class:`~shbmm.recognize.harmonic.HarmonicSubspaceRecognizer` (``mean_shb``, ...).
 
     Returns
     -------
@@ -398,6 +421,10 @@ def make_recognizer(name, metric=None, **params):
     NearestNeighborRecognizer(metric='correlation', min_overlap=50)
     """
     base, metric = _split(name, metric)
+    if RECOGNIZERS[base].features in ("harmonic", "harmonic_all"):
+        from shbmm.recognize.harmonic import HarmonicSubspaceRecognizer
+
+        return HarmonicSubspaceRecognizer(**params)
     if RECOGNIZERS[base].learn is not None:
         from shbmm.recognize.learned import WorldRecognizer, make_learner
 
