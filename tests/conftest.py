@@ -112,3 +112,53 @@ def tiny_each_run(tiny_run, tmp_path_factory):
     res = run_experiment(load_experiment(write_tiny(tmp, gallery="each")), tmp / "run",
                          cache=tiny_run[2])  # fmt: skip
     return tmp / "run", res
+
+
+TINY_YALE_PROTOCOL = """
+name = "tinyyale"
+dataset = "synthetic-yaleb"
+[subjects]
+count = 3
+[images]
+poses = "all"
+illuminations = ["A+000E+00", "A+010E+00", "A+000E+20", "A+000E-35", "A+060E+20"]
+[gallery]
+poses = "all"
+illumination = "A+000E+00"
+[probes]
+poses = "all"
+illuminations = "all"
+[cells]
+rows = ["pose"]
+cols = ["subset"]
+"""
+
+TINY_YALE_EXPERIMENT = """
+name = "tinyyale"
+protocol = "tinyyale.toml"
+recognizers = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation",
+               "harmonic-nn", "harmonic-nn-all"]
+[model]
+exemplars = 12
+resolution = 41
+[report]
+paper = "lee2005"
+bootstrap = 100
+[run]
+workers = 1
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_yale_run(tmp_path_factory):
+    """A finished run of a tiny Yale-B-like experiment (3 subjects, one light of each subset
+    1-4 as probes, harmonic recognizers, the Lee et al. report): (run folder, results, cache,
+    experiment file)."""
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    tmp = tmp_path_factory.mktemp("tinyyale")
+    (tmp / "tinyyale.toml").write_text(TINY_YALE_PROTOCOL)
+    (tmp / "exp.toml").write_text(TINY_YALE_EXPERIMENT)
+    res = run_experiment(load_experiment(tmp / "exp.toml"), tmp / "run", cache=tmp / "cache")
+    return tmp / "run", res, tmp / "cache", tmp / "exp.toml"

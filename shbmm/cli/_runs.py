@@ -65,8 +65,9 @@ def _cmd_run(args) -> int:
     print(
         f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
         f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
-        f"results.json, per_probe.csv, scores.npz, {exp.name}.md/.csv/.tex, cmc, roc, det and "
-        f"per_illumination .png/.svg, report.html"
+        f"results.json, per_probe.csv, scores.npz, {exp.name}.md/.csv/.tex, cmc, roc, det, "
+        f"per_illumination and speed_accuracy .png/.svg, report.html"
+        + (f", {exp.name}_lee2005.md/.csv" if (out / f"{exp.name}_lee2005.md").is_file() else "")
     )
     print((out / f"{exp.name}.md").read_text())
     return 0

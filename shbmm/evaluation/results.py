@@ -281,10 +281,12 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     rec = make().fit(xg[gi], subj.loc[gallery].to_numpy())
     enrol = time.perf_counter() - t
 
+    step = PROBE_CHUNK if xp is xg else PROBE_CHUNK // 8  # harmonic: (chunk, n) float64 rows
+
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
         out = np.empty((len(pi), len(gi)))
-        for c in range(0, len(pi), PROBE_CHUNK):
-            out[c:c + PROBE_CHUNK] = rec.decision_distances(xp[pi[c:c + PROBE_CHUNK]])
+        for c in range(0, len(pi), step):
+            out[c:c + step] = rec.decision_distances(xp[pi[c:c + step]])
             release(getattr(xp, "samples", xp))
         return out
 

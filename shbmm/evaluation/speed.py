@@ -7,8 +7,9 @@ Conventions
   gallery), on a log scale.
 - **y** is rank-1 accuracy pooled over *all* the probes the recognizer ran on in the run (every
   cell), with its 95 % subject-bootstrap interval (:func:`~shbmm.evaluation.metrics.bootstrap_ci`,
-  the report's ``bootstrap`` and ``seed``). A same-pose recognizer (de-lit NN) ran on the
-  same-pose probes only: its label says so, as its accuracy is over fewer, easier probes.
+  the report's ``bootstrap`` and ``seed``). A recognizer that ran on fewer probes than others
+  (a same-pose one, de-lit NN, in a cross-pose run) says how many in its label: its accuracy
+  is over fewer, easier probes.
 - The **Pareto front** joins the points that no other point beats on both axes (no faster
   point is as accurate), as a step line.
 - **Labels** are placed greedily so that no two labels' boxes (and no label and marker) overlap
@@ -25,12 +26,13 @@ import pandas as pd
 from shbmm._util.plotting import DPI, new_figure
 from shbmm.evaluation.metrics import bootstrap_ci
 from shbmm.evaluation.report_figures import recognizer_colours
-from shbmm.recognize import RECOGNIZERS
 
 __all__ = ["pareto_front", "place_labels", "speed_accuracy_figure", "speed_points"]
 
 _DIRECTIONS = np.array([(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, 1), (1, -1), (-1, -1)])
 _RADII = (5.0, 12.0, 22.0, 34.0, 48.0, 64.0)  # points
+#: A label's background: lines and error bars behind it do not strike it through.
+_BOX = {"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.85}
 
 
 def speed_points(results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000,
@@ -60,13 +62,14 @@ def speed_points(results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000,
         t = rec["timing"]
         ms = t.get("ms_per_probe", t["fit_ms_per_image"] + t["match_ms_per_probe"])
         lo, hi = bootstrap_ci(g, n_boot=n_boot, seed=seed)
-        spec = RECOGNIZERS.get(name.partition("/")[0])
-        label = name + (" (same pose)" if spec is not None and spec.same_pose else "")
-        rows.append({"label": label, "recognizer": name, "ms_per_probe": float(ms),
+        rows.append({"label": name, "recognizer": name, "ms_per_probe": float(ms),
                      "accuracy": float(g["correct"].mean()), "lo": float(lo), "hi": float(hi),
                      "n_probes": len(g)})  # fmt: skip
-    return pd.DataFrame(rows, columns=["label", "recognizer", "ms_per_probe", "accuracy", "lo",
-                                       "hi", "n_probes"])  # fmt: skip
+    out = pd.DataFrame(rows, columns=["label", "recognizer", "ms_per_probe", "accuracy", "lo",
+                                      "hi", "n_probes"])  # fmt: skip
+    fewer = out["n_probes"] < out["n_probes"].max()  # a same-pose recognizer on a cross-pose run
+    out.loc[fewer, "label"] += [f" ({n} probes)" for n in out.loc[fewer, "n_probes"]]
+    return out
 
 
 def pareto_front(ms, accuracy) -> np.ndarray:
@@ -147,7 +150,8 @@ def place_labels(ax, x, y, labels, *, fontsize: float = 8, colours=None) -> list
                 va = "bottom" if dy > 0 else "top" if dy < 0 else "center"
                 ann = ax.annotate(labels[i], (x[i], y[i]), xytext=tuple(off),
                                   textcoords="offset points", ha=ha, va=va, fontsize=fontsize,
-                                  color=None if colours is None else colours[i])  # fmt: skip
+                                  color=None if colours is None else colours[i], zorder=5,
+                                  bbox=_BOX)  # fmt: skip
                 bb = ann.get_window_extent(renderer)
                 box = (bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1)
                 outside = (max(frame.x0 - box[0], 0) + max(box[2] - frame.x1, 0)
@@ -168,7 +172,7 @@ def place_labels(ax, x, y, labels, *, fontsize: float = 8, colours=None) -> list
             ann.remove()
             ann = ax.annotate(ann.get_text(), (x[i], y[i]), xytext=ann.xyann,
                               textcoords="offset points", ha=ann.get_ha(), va=ann.get_va(),
-                              fontsize=fontsize, color=ann.get_color(),
+                              fontsize=fontsize, color=ann.get_color(), zorder=5, bbox=_BOX,
                               arrowprops={"arrowstyle": "-", "color": "#999999", "lw": 0.6,
                                           "shrinkA": 0, "shrinkB": 2})  # fmt: skip
         placed.append(box)

@@ -75,7 +75,9 @@ def harmonic_images(beta, mean_shb, shb_basis) -> np.ndarray:
     if not np.isfinite(beta).all():
         fail(None, "beta", "must be finite")
     k = beta.shape[1]
-    out = (basis[:, :k] @ beta.T).T.astype(np.float64, copy=False)  # (g, T n), one BLAS call
+    dtype = basis.dtype if basis.dtype in (np.float32, np.float64) else np.float64
+    # in the basis' own precision (a float32 model is not copied to float64 per enrolment)
+    out = (basis[:, :k] @ beta.T.astype(dtype)).T  # (g, T n), one BLAS call
     return out.reshape(len(beta), *mean.shape) + mean
 
 
@@ -130,7 +132,8 @@ def subspace_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10
         ``min_c ‖y_v − b_v c‖ / ‖y_v‖`` over the probe's finite vertices ``v``, in [0, 1];
         NaN where the probe has fewer than ``min_overlap`` samples or ``‖y_v‖ = 0``.
     """
-    y = np.array(y, dtype=np.float64, ndmin=2)
+    y = np.asarray(y)
+    y = y[None] if y.ndim == 1 else y
     b = np.asarray(images, dtype=np.float64)
     if b.ndim != 3 or y.ndim != 2 or b.shape[1] != y.shape[1]:
         fail(None, "images", f"expected (g, n, T) images over the n = {y.shape[-1]} vertices "
@@ -141,14 +144,10 @@ def subspace_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10
         fail(None, "y", "infinite sample (NaN marks a missing one)")
     min_overlap = check_int(None, "min_overlap", min_overlap, low=1)
     rcond = check_float(None, "rcond", rcond, low=0.0)
-    seen = np.isfinite(y)
-    used = seen.any(0)  # vertices no probe saw add nothing: left out of every product
-    y, b, seen = y[:, used], b[:, used], seen[:, used]
+    used = np.isfinite(y).any(0)  # vertices no probe saw add nothing: left out of every product
+    b = b[:, used]
     g, n, t = b.shape
     iu, ju = np.triu_indices(t)
-    mask = seen.astype(np.float64)
-    y0 = np.where(seen, y, 0.0)
-    norm2 = (y0**2).sum(1)  # (p,)
     out = np.full((len(y), g), np.nan)
     for g0 in range(0, g, GALLERY_BLOCK):
         blk = b[g0 : g0 + GALLERY_BLOCK]  # (gb, n, T)
@@ -157,17 +156,21 @@ def subspace_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10
         flat = blk.transpose(1, 0, 2).reshape(n, -1)  # (n, gb*T)
         for p0 in range(0, len(y), PROBE_BLOCK):
             sl = slice(p0, p0 + PROBE_BLOCK)
-            upper = (mask[sl] @ outer).reshape(-1, gb, len(iu))  # Gram entries i <= j
+            yb = np.asarray(y[sl][:, used], dtype=np.float64)
+            seen = np.isfinite(yb)
+            y0 = np.where(seen, yb, 0.0)
+            norm2 = (y0**2).sum(1)
+            upper = (seen.astype(np.float64) @ outer).reshape(-1, gb, len(iu))  # G_ij, i <= j
             gram = np.empty((*upper.shape[:2], t, t))
             gram[..., iu, ju] = upper
             gram[..., ju, iu] = upper
-            h = (y0[sl] @ flat).reshape(-1, gb, t)
+            h = (y0 @ flat).reshape(-1, gb, t)
             energy = _pinv_energy(gram, h, rcond)
             with np.errstate(invalid="ignore", divide="ignore"):
-                rel = np.sqrt(np.clip(1.0 - energy / norm2[sl, None], 0.0, 1.0))
+                rel = np.sqrt(np.clip(1.0 - energy / norm2[:, None], 0.0, 1.0))
+            bad = (seen.sum(1) < min_overlap) | ~(norm2 > 0)
+            rel[bad] = np.nan
             out[sl, g0 : g0 + gb] = rel
-    bad = (seen.sum(1) < min_overlap) | ~(norm2 > 0)
-    out[bad] = np.nan
     return out
 
 
