@@ -244,6 +244,8 @@ def test_registry():
         "beta-lda-nn": ("beta", "cosine"),
         "delit-weighted-nn": ("delit", "correlation"),
         "delit-wccn-nn": ("delit", "cosine"),
+        "harmonic-nn": ("harmonic", "residual"),  # its own metric only (test_harmonic.py)
+        "harmonic-nn-all": ("harmonic_all", "residual"),
     }
     assert recognizer_name("beta-nn") == "beta-nn/cosine"
     assert recognizer_name("delit-nn", "euclidean") == "delit-nn/euclidean"

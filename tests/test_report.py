@@ -156,7 +156,8 @@ def test_mcnemar_table_lists_only_tested_cells(results):
 def test_write_tables_writes_every_file_with_the_input_numbers(results, per_probe, tmp_path):
     paths = write_tables(results, per_probe, tmp_path / "out", stem="hand", paper=PAPER_TABLE1)
     names = {"hand.md", "hand.csv", "hand.tex", "cmc.png", "per_illumination.png", "cmc.svg",
-             "per_illumination.svg", "report.html"}  # no ROC / DET: no verification metrics
+             "per_illumination.svg", "speed_accuracy.png", "speed_accuracy.svg",
+             "report.html"}  # no ROC / DET: no verification metrics
     assert {p.name for p in paths.values()} == names
     assert {p.name for p in (tmp_path / "out").iterdir()} == names  # no temporary files left
     csv = pd.read_csv(paths["csv"], index_col=0, keep_default_na=False)
@@ -212,8 +213,8 @@ def test_report_html_headings_tables_and_marks(tiny_run):
                     "Published: Zhang, Wang & Samaras 2005, Table 1: rank-1 accuracy (%) on "
                     "CMU-PIE", "McNemar's paired test against Euclidean distance",
                     "Verification from the saved scores", "Cumulative match characteristic",
-                    "Accuracy per probe light"]  # fmt: skip
-    assert o.tables == 4 and len(o.imgs) == 4
+                    "Accuracy per probe light", "Speed against accuracy"]  # fmt: skip
+    assert o.tables == 4 and len(o.imgs) == 5
     assert all(s.startswith("data:image/png;base64,") for s in o.imgs)
     assert "(published) with ↑ beyond it, ↓ short of it" in html_lib.unescape(page)
     assert "brackets" not in page
