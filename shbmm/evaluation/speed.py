@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm._util.plotting import DPI, new_figure
-from shbmm.evaluation.metrics import bootstrap_ci
+from shbmm.evaluation.intervals import bootstrap_ci
 from shbmm.evaluation.report_figures import recognizer_colours
 
 __all__ = ["pareto_front", "place_labels", "speed_accuracy_figure", "speed_points"]
