@@ -22,13 +22,14 @@ import numpy as np
 import pandas as pd
 
 from shbmm._util.io import atomic_write, write_png
-from shbmm._util.rng import image_seed
+from shbmm._util.rng import image_seed, named_rng
 from shbmm._util.validation import check_choice, check_int, check_list
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = [
+    "detected_landmarks",
     "landmark_columns",
     "render_subject",
     "subject_name",
@@ -137,6 +138,34 @@ def render_subject(
         )
         for ill in illuminations
     ]
+
+
+def detected_landmarks(
+    landmarks: np.ndarray, options: RenderOptions | None, rig: str, seed: int, pose: str
+) -> np.ndarray:
+    """The landmarks a fit of a rendered image is given: the exact projections plus, with
+    ``options.landmark_noise`` > 0, Gaussian noise of that SD (pixels) on each coordinate, one
+    draw per subject and pose (every lighting of a view gets the same detections), seeded from
+    ``named_rng("landmark-detector", rig, seed, pose)``.
+
+    Parameters
+    ----------
+    landmarks : (L, 2) ndarray
+        Exact image (u, v), NaN where hidden (``Rendering.landmarks``).
+    options : RenderOptions or None
+    rig, seed, pose
+        The view's names.
+
+    Returns
+    -------
+    (L, 2) ndarray
+        ``landmarks`` itself when the noise is 0; hidden landmarks stay NaN.
+    """
+    sd = (options or RenderOptions()).landmark_noise
+    if sd == 0:
+        return landmarks
+    noise = named_rng("landmark-detector", rig, int(seed), pose).standard_normal(landmarks.shape)
+    return landmarks + sd * noise
 
 
 def write_synthetic(

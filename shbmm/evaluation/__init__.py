@@ -3,7 +3,7 @@ experiment files (experiment), the runner (fits cached, in parallel; run_experim
 results and results.json (results), metrics, reports and the regression gate (gate); data sets
 on disk (sources, diskrun) and Dask clusters (cluster); the similarity scores kept with a run
 (scores) and their verification metrics (verification), the export to bob.bio.base (bob) and
-the notebook API (api: run, load_run)."""
+the notebook API (api: run, load_run); stress sweeps (stability, stability_report)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -29,6 +29,8 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "scores",
         "sources",
         "splitting",
+        "stability",
+        "stability_report",
         "stages",
         "verification",
         "world",

@@ -60,7 +60,7 @@ from shbmm.scene.render import RenderOptions
 __all__ = ["Experiment", "load_experiment"]
 
 _TOP = ("name", "description", "protocol", "recognizers", "model", "fit", "render", "report",
-        "run")  # fmt: skip
+        "run", "sweep")  # fmt: skip  # [sweep]: read by shbmm.evaluation.stability
 _MODEL = {"exemplars": "n_exemplars", "resolution": "resolution", "order": "order",
           "n_shape": "n_shape", "n_shb": "n_shb"}  # fmt: skip
 _REPORT = {

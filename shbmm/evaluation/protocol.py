@@ -7,7 +7,8 @@ multi-light images of Zhang, Wang & Samaras [1]_ Sec. 5.2) and the gallery/probe
 
 Keys (``*`` required; defaults in brackets):
 ``name*`` (letters, digits, ``_-.``), ``description`` [""], ``dataset*`` (``synthetic-pie`` |
-``synthetic-yaleb``); ``subjects.count`` (>= 2, seeds 0..count-1) or ``subjects.list`` (>= 2
+``synthetic-yaleb`` | ``synthetic-pie-yaw``, the PIE flashes at yaws 0-90°);
+``subjects.count`` (>= 2, seeds 0..count-1) or ``subjects.list`` (>= 2
 distinct seeds), exactly one; ``images.poses`` ["all"]; ``images.illuminations`` ["all"]: "all" |
 list of names | ``{subsets = [..], kinds = [..]}`` (Yale-B subsets 1-5; kinds single, ambient);
 optional ``[multilight]``: ``per_subject_pose*`` (names ``m00``, ``m01``...), ``lights`` [[2, 4]]
@@ -73,7 +74,8 @@ from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = ["MultiLight", "Protocol", "World", "load_protocol", "parse_protocol", "protocol_rig"]
 
-DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb"} | {k: k for k in DISK_KINDS}
+DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb",
+            "synthetic-pie-yaw": "pie-yaw"} | {k: k for k in DISK_KINDS}  # fmt: skip
 ROW_COLUMNS = ("pose", "illumination")
 COL_COLUMNS = ("pose", "illumination", "kind", "subset")
 KINDS = ("single", "ambient", "multi")

@@ -42,7 +42,7 @@ from shbmm._util.provenance import cache_root, git_revision, machine
 from shbmm._util.store import EntryStore
 from shbmm._util.validation import check_int, check_name
 from shbmm.data.multilight import combine
-from shbmm.data.synthetic import render_subject
+from shbmm.data.synthetic import detected_landmarks, render_subject
 from shbmm.evaluation import cluster, diskrun, fitcache
 from shbmm.evaluation.featuretable import FeatureRows, Features
 from shbmm.evaluation.protocol import protocol_rig
@@ -145,7 +145,8 @@ def _compute(item, todo, model, settings, options, rig, store, clock) -> dict:
     renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
                              resolution=model.resolution)  # fmt: skip
     by_name = dict(zip(names, renders, strict=True))
-    landmarks = renders[0].landmarks  # the same under every light
+    landmarks = detected_landmarks(renders[0].landmarks, options, rig.name, item["seed"],
+                                   item["pose"])  # the same under every light
     images = [_compose(row, by_name, rig.ambient) for _, row, _ in todo]
     _tick(clock, "render", t, len(images))
     entries = _entries(images, landmarks, model, settings, clock)

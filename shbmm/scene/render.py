@@ -65,6 +65,11 @@ class RenderOptions:
         highlights, when on, still apply.
     specular : bool
         Blinn–Phong highlights with the face's own strength and exponent.
+    shadow_strength : float
+        Share of a light that a cast shadow blocks, in [0, 1] (1: exact, opaque shadows; 0: as
+        without cast shadows). Only with ``cast_shadows``.
+    specular_strength : float
+        Factor (>= 0) on the face's own highlight strength. Only with ``specular``.
     gain : float
         Camera gain applied to linear radiance.
     gamma : float or None
@@ -79,12 +84,18 @@ class RenderOptions:
         Clip to [0, 255].
     background : float
         Linear level (>= 0) of pixels off the face.
+    landmark_noise : float
+        SD in pixels (>= 0) of Gaussian noise on each landmark coordinate a fit of a rendered
+        image is given, as from a landmark detector
+        (:func:`shbmm.data.synthetic.detected_landmarks`: one draw per subject and pose, seeded
+        from their names); 0 gives the exact projections.
 
     Raises
     ------
     ValueError
         ``<field>: <problem>`` for a switch that is not true/false, or a number of the wrong type
-        or range (``gain`` and ``gamma`` > 0, the others >= 0; all finite).
+        or range (``gain`` and ``gamma`` > 0, ``shadow_strength`` in [0, 1], the others >= 0;
+        all finite).
     """
 
     cast_shadows: bool = True
@@ -98,6 +109,9 @@ class RenderOptions:
     quantize: bool = True
     saturate: bool = True
     background: float = 0.0
+    shadow_strength: float = 1.0
+    specular_strength: float = 1.0
+    landmark_noise: float = 0.0
 
     def __post_init__(self):
         """Check every field's type and range (ValueError ``<field>: <problem>``)."""
@@ -111,6 +125,9 @@ class RenderOptions:
             "read_noise": non_negative,
             "shot_noise": non_negative,
             "background": non_negative,
+            "shadow_strength": partial(non_negative, high=1),
+            "specular_strength": non_negative,
+            "landmark_noise": non_negative,
         })  # fmt: skip
 
     @classmethod
@@ -329,16 +346,19 @@ def shade(
         )
     else:
         shadow_px = np.zeros(cos.shape, dtype=bool)
+    # share of each light reaching each pixel: exactly ~shadow at full strength (as always was)
+    passed = ~shadow_px if o.shadow_strength == 1.0 else 1.0 - o.shadow_strength * shadow_px
     if o.band_limited and len(d):  # order-2 irradiance of each light, the same shadows
-        lit = (sh.sh_basis(geom.normals) @ sh.directional_ell(d, 1.0).T) * ~shadow_px
+        lit = (sh.sh_basis(geom.normals) @ sh.directional_ell(d, 1.0).T) * passed
     else:
-        lit = np.maximum(cos, 0.0) * ~shadow_px
+        lit = np.maximum(cos, 0.0) * passed
     radiance = geom.albedo * (ambient + lit @ e)
     if o.specular and len(d):
         ks, shininess = geom.face.specular
         half = d + np.array([0.0, 0.0, 1.0])
         half /= np.linalg.norm(half, axis=1, keepdims=True)
-        spec = np.maximum(geom.normals @ half.T, 0.0) ** shininess * ((cos > 0) & ~shadow_px)
+        spec = np.maximum(geom.normals @ half.T, 0.0) ** shininess * ((cos > 0) * passed)
+        ks = ks if o.specular_strength == 1.0 else ks * o.specular_strength
         radiance = radiance + ks * spec @ e
     linear = np.full((h, w), o.background, dtype=float)
     rows, cols = geom.pixels[:, 0], geom.pixels[:, 1]

@@ -11,6 +11,9 @@ Two rigs ship, each stated here in full so that every number is visible:
     A Yale-B-like rig: one frontal camera and the 64 light directions of the Yale B database
     (REFERENCE.md), named ``A+000E+00`` etc., each with a weak ambient term, plus ``ambient``.
     Subsets 1-5 follow the published protocol.
+``pie-yaw``
+    The PIE-like rig's flashes and ambient seen by seven cameras at yaws 0°, 15°, ..., 90°
+    (poses ``yaw00`` ... ``yaw90``), for accuracy against the yaw between gallery and probe.
 
 Light directions are unit vectors from the face toward the light, in the **room frame**, which is
 the model frame of a frontal head (x image right, y up, z toward the frontal camera). Azimuth
@@ -135,12 +138,16 @@ PIE_AMBIENT = 30.0
 PIE_FRONTAL = "f08"
 
 
-def _pie() -> Rig:
+#: Cameras of the ``pie-yaw`` rig: yaw 0° to 90° in 15° steps, the PIE flashes.
+YAW_POSES = {f"yaw{a:02d}": (float(a), 0.0) for a in range(0, 91, 15)}
+
+
+def _pie(name: str = "pie", poses: dict = PIE_POSES) -> Rig:
     ill = {"f01": Illumination("f01", None, 0.0, PIE_AMBIENT)}
     for i, (a, e) in enumerate(PIE_FLASHES):
-        name = f"f{i + 2:02d}"
-        ill[name] = Illumination(name, light_direction(a, e), PIE_FLASH, PIE_AMBIENT, a, e)
-    return Rig("pie", PIE_POSES, ill)
+        flash = f"f{i + 2:02d}"
+        ill[flash] = Illumination(flash, light_direction(a, e), PIE_FLASH, PIE_AMBIENT, a, e)
+    return Rig(name, poses, ill)
 
 
 # --- Yale-B-like ---------------------------------------------------------------------------
@@ -185,11 +192,11 @@ def _yaleb() -> Rig:
     return Rig("yaleb", {"frontal": (0.0, 0.0)}, ill)
 
 
-RIGS: dict[str, Rig] = {"pie": _pie(), "yaleb": _yaleb()}
+RIGS: dict[str, Rig] = {"pie": _pie(), "yaleb": _yaleb(), "pie-yaw": _pie("pie-yaw", YAW_POSES)}
 
 
 def get_rig(name: str) -> Rig:
-    """The rig called ``name`` (``'pie'`` or ``'yaleb'``)."""
+    """The rig called ``name`` (``'pie'``, ``'yaleb'`` or ``'pie-yaw'``)."""
     if name not in RIGS:
         raise ValueError(f"rig: expected one of {sorted(RIGS)}, got {name!r}")
     return RIGS[name]
