@@ -91,3 +91,21 @@ def test_read_png_names_the_bad_file(tmp_path):
         read_png(tmp_path / "x.png")
     with pytest.raises(ValueError, match=r"missing\.png"):
         read_png(tmp_path / "missing.png")
+
+
+def test_detected_landmarks_add_named_noise_of_the_given_sd():
+    from shbmm.data.synthetic import detected_landmarks
+    from shbmm.scene.render import RenderOptions
+
+    exact = np.random.default_rng(0).uniform(0, 128, (2000, 2))
+    exact[5] = np.nan  # hidden
+    assert detected_landmarks(exact, None, "pie", 3, "side") is exact
+    assert detected_landmarks(exact, RenderOptions(), "pie", 3, "side") is exact
+    o = RenderOptions(landmark_noise=2.5)
+    a = detected_landmarks(exact, o, "pie", 3, "side")
+    assert np.isnan(a[5]).all() and np.isfinite(np.delete(a, 5, axis=0)).all()
+    err = np.delete(a - exact, 5, axis=0)
+    assert err.std() == pytest.approx(2.5, rel=0.05) and abs(err.mean()) < 0.15
+    assert np.array_equal(a, detected_landmarks(exact, o, "pie", 3, "side"), equal_nan=True)
+    assert not np.array_equal(a, detected_landmarks(exact, o, "pie", 3, "frontal"))
+    assert not np.array_equal(a, detected_landmarks(exact, o, "pie", 4, "side"))

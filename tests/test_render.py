@@ -218,3 +218,66 @@ def test_render_options_store_numbers_normalised():
     assert (o.gain, o.gamma, o.background) == (2.0, 2.0, 1.5)
     assert all(type(v) is float for v in (o.gain, o.gamma, o.background))
     assert RenderOptions(gamma=None).gamma is None
+
+
+def test_default_strengths_render_exactly_todays_formula(geom):
+    """Opaque shadows and the face's own highlight strength by default: the image is, bit for
+    bit, ``albedo (ambient + Σ E max(0, n·l) ~shadow) + ks Σ E max(0, n·h)^s [n·l > 0, lit]``
+    as it was before the strengths existed (computed here in the same order)."""
+    d = light_direction(40, 15)[None]
+    o = RenderOptions.ideal(cast_shadows=True, specular=True)
+    r = shade(geom, d, [200.0], 20.0, options=o)
+    cos, shadow = geom.normals @ d.T, r.shadow[:, geom.pixels[:, 0], geom.pixels[:, 1]].T
+    lit = np.maximum(cos, 0.0) * ~shadow
+    ks, shininess = geom.face.specular
+    half = (d + np.array([0.0, 0.0, 1.0])) / np.linalg.norm(d + np.array([0.0, 0.0, 1.0]))
+    spec = np.maximum(geom.normals @ half.T, 0.0) ** shininess * ((cos > 0) & ~shadow)
+    expected = geom.albedo * (20.0 + lit @ np.array([200.0])) + ks * spec @ np.array([200.0])
+    assert r.shadow.any()
+    assert np.array_equal(_pixels(r), expected.astype(np.float32))
+    explicit = RenderOptions.ideal(cast_shadows=True, specular=True, shadow_strength=1.0,
+                                   specular_strength=1.0)  # fmt: skip
+    assert np.array_equal(shade(geom, d, [200.0], 20.0, options=explicit).image, r.image)
+    noisy = shade(geom, d, [200.0], 20.0, seed=3)  # the default sensor: the same draws
+    assert np.array_equal(noisy.image, shade(geom, d, [200.0], 20.0, seed=3,
+                          options=RenderOptions(shadow_strength=1.0)).image)  # fmt: skip
+
+
+def test_shadow_strength_blends_between_no_and_opaque_shadows(geom):
+    d = light_direction(60, 10)[None]
+    off = shade(geom, d, [200.0], 20.0, options=RenderOptions.ideal())
+    full = shade(geom, d, [200.0], 20.0, options=RenderOptions.ideal(cast_shadows=True))
+    zero = shade(geom, d, [200.0], 20.0,
+                 options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.0))
+    assert np.array_equal(zero.image, off.image)
+    part = shade(geom, d, [200.0], 20.0,
+                 options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.3))
+    blend = 0.7 * off.linear + 0.3 * full.linear
+    assert np.abs(part.linear - blend).max() < 1e-3
+    assert np.array_equal(part.shadow, full.shadow) and full.shadow.any()
+    loss = off.linear - full.linear  # what opaque shadows take: 30 % of it is gone
+    assert loss.max() > 20 and np.abs((off.linear - part.linear) - 0.3 * loss).max() < 1e-3
+
+
+def test_specular_strength_scales_the_highlights_only(geom):
+    d = light_direction(20, 20)[None]
+    diffuse = shade(geom, d, [200.0], 10.0, options=IDEAL)
+
+    def highlight(k):
+        o = RenderOptions.ideal(specular=True, specular_strength=k)
+        return shade(geom, d, [200.0], 10.0, options=o).linear - diffuse.linear
+
+    one = highlight(1.0)
+    assert one.max() > 5 and np.abs(highlight(0.0)).max() == 0
+    assert np.abs(highlight(3.0) - 3 * one).max() < 1e-3
+
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("shadow_strength", 1.5, "expected a number from 0 to 1, got 1.5"),
+    ("specular_strength", -1, "expected a number >= 0, got -1"),
+    ("landmark_noise", float("inf"), "expected a number >= 0, got inf"),
+])  # fmt: skip
+def test_strength_options_are_checked(field, value, message):
+    with pytest.raises(ValueError) as info:
+        RenderOptions(**{field: value})
+    assert str(info.value) == f"{field}: {message}"

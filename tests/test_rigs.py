@@ -54,3 +54,13 @@ def test_bad_names():
         get_rig("pie").lights("frontal", "f99")
     with pytest.raises(ValueError, match="illumination"):
         parse_yale_name("A35E20")
+
+
+def test_pie_yaw_rig_is_the_pie_flashes_seen_from_seven_yaws():
+    pie, yaw = get_rig("pie"), get_rig("pie-yaw")
+    assert {p: v[0] for p, v in yaw.poses.items()} == {f"yaw{a:02d}": a for a in range(0, 91, 15)}
+    assert list(yaw.illuminations) == list(pie.illuminations)
+    for name in ("f04", "f08", "f16"):  # the room's lights: equal to PIE's in the poses both have
+        for p_pie, p_yaw in (("frontal", "yaw00"), ("side", "yaw30"), ("profile", "yaw60")):
+            a, b = pie.lights(p_pie, name), yaw.lights(p_yaw, name)
+            assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]

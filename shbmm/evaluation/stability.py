@@ -324,18 +324,18 @@ def run_sweep(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.Da
     rows = []
     meta = {"sweep": sweep.name, "axis": sweep.axis, "severity_label": sweep.severity_label,
             "scale": sweep.scale}  # fmt: skip
-    for severity, exp in sweep.points:
+    for k, (severity, exp) in enumerate(sweep.points):
         per_probe, converged = _per_probe(exp, fit_cache, workers, progress)
         report = {"n_boot": exp.report["bootstrap"], "seed": exp.report["seed"]}
         if sweep.by is None:
-            groups = [(severity, per_probe)]
-        else:
+            groups = [(k, severity, per_probe)]
+        else:  # point = bin number
             sev = _severities(sweep.by, per_probe, exp.protocol)
             bins = np.digitize(sev, sweep.edges) - 1  # NaN and outside the edges: no bin
             ok = np.isfinite(sev) & (bins >= 0) & (bins < len(sweep.edges) - 1)
-            groups = [(float(sev[ok & (bins == b)].mean()), per_probe[ok & (bins == b)])
+            groups = [(int(b), float(sev[ok & (bins == b)].mean()), per_probe[ok & (bins == b)])
                       for b in np.unique(bins[ok])]  # fmt: skip
-        for point, (value, group) in enumerate(groups):
+        for point, value, group in groups:
             n_images = int(group["probe"].nunique())
             for rec in summarise_point(group, converged, exp.recognizers, **report):
                 rows.append({**meta, "point": point, "severity": value, **rec,
