@@ -16,7 +16,7 @@ def add_commands(sub) -> None:
                         "one figure per axis and the summary table")  # fmt: skip
     st.add_argument("folder", help="folder of sweep files (eval/stability)")
     st.add_argument("--only", nargs="+", default=None, metavar="NAME",
-                    help="run only these sweeps (their name = ...)")  # fmt: skip
+                    help="run only these sweeps (by the name = of their file)")  # fmt: skip
     st.add_argument("--out", help="output folder (default reports/stability)")
     st.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     st.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
