@@ -162,6 +162,8 @@ BAD = [
      "sweep: expected exactly one of set"),
     ('values = [0, 150]', 'values = [0, 150]\nscale = "log"',
      "sweep.scale: a log axis needs severities > 0"),
+    ('[sweep.set]\n"render.read_noise" = [0, 150]\n"render.shot_noise" = [0, 0]', "set = 5",
+     "sweep.set: expected a table, got 5 (int)"),
 ]
 
 

@@ -199,7 +199,8 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
              f"got {values}")  # fmt: skip
     if scale == "log" and min(values) <= 0:
         fail(path, "sweep.scale", f"a log axis needs severities > 0, got {values}")
-    keys = check_table(path, "sweep.set", sw["set"], [k for k in sw["set"]])
+    keys = check_table(path, "sweep.set", sw["set"], sw["set"] if isinstance(sw["set"], dict)
+                       else ())  # fmt: skip
     if not keys:
         fail(path, "sweep.set", "expected at least one key to set")
     for key, vals in keys.items():
