@@ -3,7 +3,8 @@ experiment files (experiment), the runner (fits cached, in parallel; run_experim
 results and results.json (results), metrics and their intervals, reports and the regression
 gate (gate); data sets on disk (sources, diskrun) and Dask clusters (cluster); the similarity
 scores kept with a run (scores) and their verification metrics (verification), the export to
-bob.bio.base (bob) and the notebook API (api: run, load_run)."""
+bob.bio.base (bob) and the notebook API (api: run, load_run); stress sweeps (stability,
+stability_report)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -32,6 +33,8 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "sources",
         "speed",
         "splitting",
+        "stability",
+        "stability_report",
         "stages",
         "timing",
         "verification",
