@@ -5,7 +5,9 @@ An experiment TOML (eval/*.toml)::
     name = "quick"                            # letters, digits, _-. (the report's file name)
     protocol = "../protocols/quick.toml"     # relative to the experiment file
     recognizers = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation"]
-    [model]                                   # keywords of shbmm.model.build_model
+    [model]                                   # keywords of shbmm.model.build_model, or
+                                              # auto = { sweep = "model_order.toml", ... }
+                                              # (shbmm.evaluation.modelorder.parse_auto)
     exemplars = 100                           # (n_exemplars), resolution, order, n_shape, n_shb
                                               # or bfm = "file.mat|h5", bfm_landmarks, seed
                                               # (shbmm.data.bfm.bfm_model_args)
@@ -57,7 +59,7 @@ from shbmm.model import model_provenance
 from shbmm.recognize import METRICS, RECOGNIZERS
 from shbmm.scene.render import RenderOptions
 
-__all__ = ["Experiment", "load_experiment"]
+__all__ = ["Experiment", "load_experiment", "model_and_fit"]
 
 _TOP = ("name", "description", "protocol", "recognizers", "model", "fit", "render", "report",
         "run")  # fmt: skip
@@ -95,6 +97,10 @@ class Experiment:
     workers : int
     sha256 : str
         Of the experiment file's bytes.
+    auto : dict, optional
+        ``[model] auto``: ``sweep`` (path), ``tolerance``, ``recognizer``; the model is chosen
+        when the experiment runs (:mod:`shbmm.evaluation.modelorder`); ``model`` is then the
+        sweep's base model.
     """
 
     name: str
@@ -108,6 +114,7 @@ class Experiment:
     workers: int
     sha256: str
     description: str = ""
+    auto: dict | None = None
 
 
 def _recognizer(source, key: str, spec) -> str:
@@ -155,6 +162,13 @@ def _model(path, doc, fit: FitSettings) -> dict:
     return model
 
 
+def model_and_fit(path, doc: dict) -> tuple[dict, FitSettings]:
+    """``[model]`` (build_model keywords) and ``[fit]`` of a parsed experiment document,
+    validated as :func:`load_experiment` does (errors name ``path`` and the dotted key)."""
+    fit = _dataclass(path, doc, "fit", FitSettings)
+    return _model(path, doc, fit), fit
+
+
 def _protocol(path: Path, value) -> Protocol:
     check_str(path, "protocol", value, what="a path to a protocol file")
     file = (path.parent / value).resolve()
@@ -179,12 +193,14 @@ def _world_recognizers(path, recognizers, protocol: Protocol) -> None:
                  f"{protocol.source} has no images in {lacking}")  # fmt: skip
 
 
-def load_experiment(path: str | os.PathLike) -> Experiment:
+def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment:
     """Read and validate an experiment TOML file, and the protocol file it names.
 
     Parameters
     ----------
     path : path-like
+    extra : tuple of str
+        Further top-level keys allowed (a caller's own, validated by it: a sweep's ``sweep``).
 
     Returns
     -------
@@ -198,20 +214,25 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
     """
     path = Path(path)
     doc, raw = load_toml(path)
-    check_table(path, "", doc, _TOP, required=("name", "protocol", "recognizers"))
+    check_table(path, "", doc, _TOP + tuple(extra), required=("name", "protocol", "recognizers"))
     name = check_name(path, "name", doc["name"])
     description = check_str(path, "description", doc.get("description", ""))
     recognizers = check_list(path, "recognizers", doc["recognizers"], item=_recognizer,
                              min_len=1, unique=True)  # fmt: skip
     fit = _dataclass(path, doc, "fit", FitSettings)
     render = _dataclass(path, doc, "render", RenderOptions)
-    model = _model(path, doc, fit)
+    auto = "auto" in doc.get("model", {})  # chosen by a model-order sweep: checked below
+    model = None if auto else _model(path, doc, fit)
     report = check_table(path, "report", doc.get("report", {}), _REPORT)
     report = {k: check(path, f"report.{k}", report.get(k, default))
               for k, (check, default) in _REPORT.items()}  # fmt: skip
     run = check_table(path, "run", doc.get("run", {}), _RUN)
     workers = check_int(path, "run.workers", run.get("workers", 1), low=1)
     protocol = _protocol(path, doc["protocol"])
+    if auto:
+        from shbmm.evaluation.modelorder import parse_auto
+
+        auto, model = parse_auto(path, doc, fit, render, protocol)
     if "bfm" in model and protocol.data is None:
         fail(path, "model.bfm", "a BFM-built model fits images on disk; the protocol's dataset "
              f"{protocol.dataset!r} renders synthetic faces on the grid mesh")  # fmt: skip
@@ -228,4 +249,5 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
         workers=workers,
         sha256=hashlib.sha256(raw).hexdigest(),
         description=description,
+        auto=auto or None,
     )

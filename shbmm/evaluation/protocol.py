@@ -7,8 +7,9 @@ multi-light images of Zhang, Wang & Samaras [1]_ Sec. 5.2) and the gallery/probe
 
 Keys (``*`` required; defaults in brackets):
 ``name*`` (letters, digits, ``_-.``), ``description`` [""], ``dataset*`` (``synthetic-pie`` |
-``synthetic-yaleb``); ``subjects.count`` (>= 2, seeds 0..count-1) or ``subjects.list`` (>= 2
-distinct seeds), exactly one; ``images.poses`` ["all"]; ``images.illuminations`` ["all"]: "all" |
+``synthetic-yaleb``); ``subjects.count`` (>= 2, seeds first..first+count-1 with
+``subjects.first`` [0]) or ``subjects.list`` (>= 2 distinct seeds), exactly one;
+``images.poses`` ["all"]; ``images.illuminations`` ["all"]: "all" |
 list of names | ``{subsets = [..], kinds = [..]}`` (Yale-B subsets 1-5; kinds single, ambient);
 optional ``[multilight]``: ``per_subject_pose*`` (names ``m00``, ``m01``...), ``lights`` [[2, 4]]
 (inclusive flashes per image), ``weights`` [[0.2, 1.0]] (uniform raw weights, normalised to
@@ -81,7 +82,7 @@ _KEYS = {
     "": ("name", "description", "dataset", "subjects", "images", "multilight", "gallery",
          "probes", "cells", "data", "world"),
     "data": DATA_KEYS,
-    "subjects": ("count", "list"),
+    "subjects": ("count", "list", "first"),
     "images": ("poses", "illuminations"),
     "multilight": ("per_subject_pose", "lights", "weights", "seed"),
     "gallery": ("poses", "illumination", "images_per_subject", "seed"),
@@ -236,10 +237,12 @@ def _illuminations(src, key, v, info: dict[str, tuple[str, int]], kinds) -> tupl
 def _subjects(src, sub) -> tuple[int, ...]:
     """``[subjects]``: ``count`` or ``list`` of identity seeds."""
     check_table(src, "subjects", sub, _KEYS["subjects"])
-    if len(sub) != 1:
-        fail(src, "subjects", f"expected exactly one of count, list, got {sorted(sub)}")
+    if len(sub) - ("first" in sub) != 1 or ("first" in sub and "count" not in sub):
+        fail(src, "subjects", f"expected exactly one of count, list (first only with count), "
+             f"got {sorted(sub)}")  # fmt: skip
     if "count" in sub:
-        return tuple(range(check_int(src, "subjects.count", sub["count"], low=2)))
+        first = check_int(src, "subjects.first", sub.get("first", 0), low=0)
+        return tuple(range(first, first + check_int(src, "subjects.count", sub["count"], low=2)))
     item = partial(check_int, low=0)
     return tuple(check_list(src, "subjects.list", sub["list"], item=item, min_len=2, unique=True))
 

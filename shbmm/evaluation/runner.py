@@ -300,6 +300,12 @@ def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: 
     }
 
 
+def _auto_note(choice) -> str:
+    from shbmm.evaluation.modelorder_report import auto_note
+
+    return "" if choice is None else auto_note(choice)
+
+
 def run_experiment(exp: Experiment, out: str | os.PathLike, *,
                    cache: str | os.PathLike | None = None, workers: int | None = None,
                    progress=None, clock: StageClock | None = None,
@@ -344,6 +350,11 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     fit_cache = check_output(cache_root(cache), key="cache")
     check_name(None, "name", exp.name)  # the stem of the report files
     t0 = time.perf_counter()
+    choice = None
+    if exp.auto is not None:  # [model] auto: chosen first, on the sweep's held-out subjects
+        from shbmm.evaluation.modelorder import resolve_auto
+
+        exp, choice = resolve_auto(exp, cache=fit_cache, workers=workers, progress=progress)
     protocol = exp.protocol
     table = image_table(protocol)
     world = world_table(protocol)  # fitted with the test images, never gallery or probe
@@ -379,12 +390,14 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     diskrun.annotate(results, table, protocol, scheduler)  # files left out, the scheduler
     if world is not None:
         results["provenance"]["world"] = world_summary(protocol, world, feats, learned)
+    if choice is not None:
+        results["provenance"]["model_choice"] = choice
     # results.json marks a finished run: an old one goes first, the new one is written last
     (out / "results.json").unlink(missing_ok=True)
     with clock.stage("report"):
         atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
         files = write_tables(results, per_probe, out, stem=exp.name, paper=exp.report["paper"],
-                             cmc_rank=exp.report["cmc_rank"],
+                             cmc_rank=exp.report["cmc_rank"], notes=_auto_note(choice),
                              order=list(protocol_rig(protocol).illuminations))  # fmt: skip
         if world is not None:  # who the learned recognizers learned on (Bob's train_world)
             cols = [c for c in ("image_id", "subject", "pose", "illumination", "kind", "subset")

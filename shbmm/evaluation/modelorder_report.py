@@ -1,0 +1,119 @@
+"""The model-order sweep's table (CSV, Markdown) and figures, and the note a run with
+``[model] auto`` adds to its report (:mod:`shbmm.evaluation.modelorder`)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pandas as pd
+
+from shbmm._util.io import atomic_write, check_output
+from shbmm._util.plotting import figure_png, figure_svg, new_figure
+from shbmm.evaluation.modelorder import choose
+from shbmm.evaluation.report import markdown_table
+
+__all__ = ["auto_note", "model_order_figures", "write_model_order"]
+
+
+def auto_note(choice: dict) -> str:
+    """One Markdown paragraph on a choice (the run's report)."""
+    d = choice["default"]
+    text = (f"**Model chosen by `[model] auto`** on held-out subjects "
+            f"{choice['held_out_subjects'][0]}–{choice['held_out_subjects'][-1]} "
+            f"(`{choice['sweep']}`, {choice['recognizer']}, tolerance "
+            f"{100 * choice['tolerance']:.1f} points): {choice['setting']}, "
+            f"{choice['parameters']:,} parameters, held-out accuracy "
+            f"{100 * choice['accuracy']:.2f} %, {100 * choice['margin']:.2f} points below the "
+            f"best ({choice['best']['setting']}, {100 * choice['best']['accuracy']:.2f} %)")
+    if d is not None:
+        text += f"; the default model: {d['parameters']:,} parameters, {100 * d['accuracy']:.2f} %"
+    return text + "."
+
+
+def _axis_rows(table: pd.DataFrame, axis: str) -> pd.DataFrame:
+    return table[table["axis"] == axis].sort_values(["parameters", "value"], kind="stable")
+
+
+def model_order_figures(table: pd.DataFrame):
+    """Two figures, one panel per axis, x = model parameters (log scale): rank-1 accuracy with
+    its interval per recognizer; fit ms per image (black) and ms per probe per recognizer."""
+    axes_names = list(pd.unique(table["axis"]))
+    names = list(pd.unique(table["recognizer"]))
+    colours = {n: f"C{i % 10}" for i, n in enumerate(names)}
+    w = 2.6 * len(axes_names) + 0.6
+    acc_fig, acc_axes = new_figure(1, len(axes_names), figsize=(w, 3.3), squeeze=False)
+    time_fig, time_axes = new_figure(1, len(axes_names), figsize=(w, 3.3), squeeze=False)
+    for ax_acc, ax_t, axis in zip(acc_axes[0], time_axes[0], axes_names, strict=True):
+        rows = _axis_rows(table, axis)
+        for name in names:
+            r = rows[rows["recognizer"] == name]
+            x, y = r["parameters"].to_numpy(), 100 * r["accuracy"].to_numpy()
+            err = np.vstack([y - 100 * r["ci_low"].to_numpy(), 100 * r["ci_high"].to_numpy() - y])
+            ax_acc.errorbar(x, y, yerr=err, marker="o", ms=3.5, capsize=2, lw=1,
+                            color=colours[name], label=name)  # fmt: skip
+            ax_t.plot(x, r["ms_per_probe"], marker="s", ms=3, ls="--", lw=0.9,
+                      color=colours[name], label=f"{name}: ms per probe")  # fmt: skip
+        first = rows.drop_duplicates("setting")
+        ax_t.plot(first["parameters"], first["fit_ms_per_image"], marker="o", ms=4, color="k",
+                  label="fit: ms per image")  # fmt: skip
+        for ax in (ax_acc, ax_t):
+            ax.set_xscale("log")
+            ax.set_title(f"{axis}: " + ", ".join(str(v) for v in first["value"]), fontsize=8)
+            ax.set_xlabel("model parameters used by the fit", fontsize=7.5)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        ax_t.set_yscale("log")
+    acc_axes[0][0].set_ylabel("rank-1 accuracy, held out (%)", fontsize=8)
+    time_axes[0][0].set_ylabel("milliseconds", fontsize=8)
+    acc_axes[0][-1].legend(fontsize=6, loc="lower right")
+    time_axes[0][-1].legend(fontsize=5.5, loc="best")
+    for fig in (acc_fig, time_fig):
+        fig.subplots_adjust(left=0.6 / w, right=1 - 0.15 / w, bottom=0.16, top=0.9, wspace=0.3)
+    return acc_fig, time_fig
+
+
+def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: str = "",
+                      tolerance: float = 0.01) -> dict:  # fmt: skip
+    """Write ``model_order.csv`` (every row of :func:`sweep_table`), ``model_order.md`` (per
+    setting: size, fit time, accuracy [interval] and ms per probe per recognizer, and each
+    recognizer's ``auto`` choice at ``tolerance``) and the figures ``model_order_accuracy``
+    and ``model_order_time`` (.png, .svg) under ``out``; returns their paths."""
+    out = check_output(out, key="out")
+    names = list(pd.unique(table["recognizer"]))
+    lines = []
+    for (axis, value), g in table.groupby(["axis", "value"], sort=False):
+        r0 = g.iloc[0]
+        row = {"axis": axis, "value": f"{value}{' (default)' if r0['default'] else ''}",
+               "setting": r0["setting"], "parameters": f"{int(r0['parameters']):,}",
+               "MB": f"{r0['megabytes']:.2f}", "fit ms/image": f"{r0['fit_ms_per_image']:.1f}"}
+        for _, r in g.iterrows():
+            row[r["recognizer"]] = (f"{100 * r['accuracy']:.2f} [{100 * r['ci_low']:.1f}, "
+                                    f"{100 * r['ci_high']:.1f}] · {r['ms_per_probe']:.3f} ms")
+        lines.append(row)
+    md_table = markdown_table(pd.DataFrame(lines), index=False)
+    picks = pd.DataFrame([choose(table, recognizer=n, tolerance=tolerance) for n in names])
+    picks = pd.DataFrame({
+        "recognizer": names, "chosen": picks["setting"],
+        "parameters": [f"{p:,}" for p in picks["parameters"]],
+        "accuracy": [f"{100 * a:.2f}" for a in picks["accuracy"]],
+        "best": [f"{b['setting']} ({100 * b['accuracy']:.2f})" for b in picks["best"]],
+        "margin (points)": [f"{100 * m:.2f}" for m in picks["margin"]]})  # fmt: skip
+    n_probes = ", ".join(f"{n} {int(table[table['recognizer'] == n]['n_probes'].iloc[0])}"
+                         for n in names)  # fmt: skip
+    md = ("# Model order: held-out rank-1 accuracy (%) [95 % subject-bootstrap interval] · "
+          f"matching ms per probe, per recognizer\n\n{md_table}\n\nAccuracy is pooled over "
+          f"each recognizer's probes ({n_probes}); parameters are the model numbers the fit "
+          "uses (MB at 4 bytes each); fit ms per image is the median over the images, "
+          "measured when each fit was computed (noisy on a shared machine).\n\n"
+          f"`[model] auto` at tolerance {100 * tolerance:.1f} points: the fewest parameters "
+          f"within the tolerance of the best\n\n{markdown_table(picks, index=False)}\n")
+    if command:
+        md += f"\nRegenerate with `{command}`.\n"
+    acc_fig, time_fig = model_order_figures(table)
+    paths = {"csv": atomic_write(out / "model_order.csv", table.to_csv(index=False)),
+             "md": atomic_write(out / "model_order.md", md)}  # fmt: skip
+    for key, fig in (("accuracy", acc_fig), ("time", time_fig)):
+        paths[key] = atomic_write(out / f"model_order_{key}.png", figure_png(fig))
+        paths[f"{key}_svg"] = atomic_write(out / f"model_order_{key}.svg", figure_svg(fig))
+    return paths

@@ -1,0 +1,295 @@
+"""The model-order sweep and ``[model] auto``: a tiny sweep (12-exemplar model, 41-column mesh,
+6 held-out subjects in one pose) checked against what must hold (order 0 cannot shade a
+directional light; the parameter count of the arrays; the choice recomputed from the table;
+the choice blind to the test probes), and every refusal."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shbmm.evaluation.experiment import load_experiment
+from shbmm.evaluation.modelorder import (
+    choose,
+    load_sweep,
+    parameters,
+    resolve_auto,
+    sweep_table,
+)
+
+HELDOUT = """
+name = "heldout"
+dataset = "synthetic-pie"
+[subjects]
+first = {first}
+count = 6
+[images]
+poses = ["frontal"]
+illuminations = ["f01", "f03", "f05", "f08", "f11", "f13"]
+[gallery]
+illumination = "f08"
+[probes]
+[cells]
+rows = ["pose"]
+cols = ["pose"]
+"""
+
+SWEEP = """
+name = "sweep"
+protocol = "heldout.toml"
+recognizers = ["beta-nn/cosine", "delit-nn/correlation"]
+[model]
+exemplars = 12
+resolution = 41
+[report]
+bootstrap = 50
+[run]
+workers = 1
+[sweep]
+order = [0, 2]
+n_beta = [3, 11]
+"""
+
+TEST = """
+name = "test"
+dataset = "synthetic-pie"
+[subjects]
+count = {count}
+[images]
+poses = ["frontal"]
+illuminations = {lights}
+[gallery]
+illumination = "f08"
+[probes]
+[cells]
+rows = ["pose"]
+cols = ["pose"]
+"""
+
+EXP = """
+name = "exp"
+protocol = "{protocol}"
+recognizers = ["beta-nn/cosine"]
+[model]
+auto = {{ sweep = "sweep.toml", tolerance = 0.05, recognizer = "delit-nn/correlation" }}
+[report]
+bootstrap = 50
+[run]
+workers = 1
+"""
+
+
+def _files(folder, *, first=50, sweep=SWEEP):
+    (folder / "heldout.toml").write_text(HELDOUT.format(first=first))
+    (folder / "sweep.toml").write_text(sweep)
+    (folder / "test.toml").write_text(TEST.format(count=3, lights='["f01", "f05", "f08"]'))
+    (folder / "other.toml").write_text(TEST.format(count=4, lights='["f08", "f11", "f13"]'))
+    (folder / "exp.toml").write_text(EXP.format(protocol="test.toml"))
+    (folder / "exp_other.toml").write_text(EXP.format(protocol="other.toml"))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    """The tiny sweep's files, its table and the cache holding its fits."""
+    folder = _files(tmp_path_factory.mktemp("order"))
+    cache = folder / "cache"
+    return folder, sweep_table(load_sweep(folder / "sweep.toml"), cache=cache), cache
+
+
+def test_settings_vary_one_axis_around_the_base():
+    from shbmm.fitting.settings import FitSettings
+
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = load_sweep(_files(Path(tmp)) / "sweep.toml")
+    got = [(s.axis, s.value, s.model.get("order", 2), s.fit.order, s.fit.n_beta, s.default)
+           for s in sweep.settings]  # fmt: skip
+    # order sets the model's basis and the fit; n_beta = the model's 11 is the full model
+    assert got == [("order", 0, 0, 0, None, False), ("order", 2, 2, 2, None, True),
+                   ("n_beta", 3, 2, 2, 3, False), ("n_beta", 11, 2, 2, None, True)]
+    assert sweep.settings[1].key == sweep.settings[3].key  # the base, measured once
+    assert sweep.settings[2].fit == FitSettings(n_beta=3)
+
+
+def test_order_zero_cannot_shade_a_directional_light(swept):
+    """Order 0 is albedo times a constant: the side flashes' shading is left for beta (or the
+    de-lit texture) to absorb, so on probes under directional lights every recognizer does
+    worse than with the order-2 model."""
+    _, table, _ = swept
+    t = table[table["axis"] == "order"].set_index(["recognizer", "value"])
+    for name in ("beta-nn/cosine", "delit-nn/correlation"):
+        assert t.loc[(name, 0), "accuracy"] < t.loc[(name, 2), "accuracy"]
+    assert (table["n_probes"] == 30).all()  # 6 subjects x 5 probes (the gallery image is not)
+
+
+def test_parameters_count_the_arrays_the_fit_uses(swept):
+    from shbmm.model import cached_model
+
+    _, table, cache = swept
+    model = cached_model(cache, n_exemplars=12, resolution=41)
+    for k in (3, 11):
+        # every array of the model, the SH basis cut to k columns
+        used = (model.mean_shape.size + model.shape_basis.size + model.shape_sigma.size
+                + model.mean_shb.size + model.shb_basis[:, :k].size + k)  # fmt: skip
+        row = table[(table["axis"] == "n_beta") & (table["value"] == k)].iloc[0]
+        assert row["parameters"] == used
+    order0 = cached_model(cache, n_exemplars=12, resolution=41, order=0)
+    full = order0.mean_shape.size + order0.shape_basis.size + 11 + order0.mean_shb.size
+    full += order0.shb_basis.size + 11
+    assert table[(table["axis"] == "order") & (table["value"] == 0)]["parameters"].iloc[0] == full
+    assert order0.mean_shb.shape[1] == 1 and model.mean_shb.shape[1] == 9
+
+
+def _recomputed(table, recognizer, tol):
+    """The smallest setting within ``tol`` of the best, from the table's rows by hand."""
+    rows = {}
+    for _, r in table[table["recognizer"] == recognizer].iterrows():
+        rows[r["setting"]] = (r["parameters"], r["accuracy"])
+    best = max(a for _, a in rows.values())
+    return min((p, -a, s) for s, (p, a) in rows.items() if a >= best - tol - 1e-12)[2]
+
+
+@pytest.mark.parametrize("tol", [0.0, 0.05, 0.2, 1.0])
+def test_the_choice_is_the_smallest_within_tolerance(swept, tol):
+    _, table, _ = swept
+    for name in ("beta-nn/cosine", "delit-nn/correlation"):
+        c = choose(table, recognizer=name, tolerance=tol)
+        assert c["setting"] == _recomputed(table, name, tol)
+        best = table[table["recognizer"] == name]["accuracy"].max()
+        assert c["margin"] == pytest.approx(best - c["accuracy"]) and c["margin"] <= tol + 1e-12
+    # at tolerance 1 anything goes: the fewest parameters overall (order 0)
+    if tol == 1.0:
+        assert c["setting"].startswith("order 0")
+
+
+def test_a_second_sweep_fits_nothing(swept):
+    from shbmm.evaluation.runner import compute_features
+    from shbmm.evaluation.splitting import image_table
+    from shbmm.model import cached_model_path
+
+    folder, _, cache = swept
+    sweep = load_sweep(folder / "sweep.toml")
+    table = image_table(sweep.experiment.protocol)
+    for s in sweep.settings:
+        path = cached_model_path(cache, **s.model)
+        feats = compute_features(table, path, settings=s.fit, cache=cache)
+        assert feats.cached.all()
+
+
+def test_auto_chooses_on_held_out_subjects_and_says_so(swept, tmp_path):
+    import jsonschema
+
+    from shbmm.evaluation.runner import run_experiment
+    from shbmm.evaluation.schema import results_schema
+
+    folder, table, cache = swept
+    res = run_experiment(load_experiment(folder / "exp.toml"), tmp_path / "run", cache=cache)
+    choice = res["provenance"]["model_choice"]
+    want = choose(table, recognizer="delit-nn/correlation", tolerance=0.05)
+    assert {k: choice[k] for k in want} == json.loads(json.dumps(want))
+    assert choice["held_out_subjects"] == list(range(50, 56))
+    assert choice["margin"] <= 0.05
+    jsonschema.validate(res, results_schema())
+    md = (tmp_path / "run" / "exp.md").read_text()
+    assert "Model chosen by `[model] auto`" in md and choice["setting"] in md
+    # the run used the chosen model: its hash is the chosen setting's model
+    from shbmm.model import model_provenance
+
+    sweep = load_sweep(folder / "sweep.toml")
+    s = next(s for s in sweep.settings if (s.axis, s.value) == (choice["axis"], choice["value"]))
+    blob = json.dumps(model_provenance(**s.model), sort_keys=True).encode()
+    assert res["provenance"]["model_sha256"] == hashlib.sha256(blob).hexdigest()
+
+
+def test_the_choice_cannot_see_the_test_probes(swept):
+    """Two experiments whose test protocols have other subjects and other probes choose the
+    same model with the same margin: only the sweep's held-out subjects are read."""
+    folder, _, cache = swept
+    a_exp, a = resolve_auto(load_experiment(folder / "exp.toml"), cache=cache)
+    b_exp, b = resolve_auto(load_experiment(folder / "exp_other.toml"), cache=cache)
+    assert a == b and a_exp.model == b_exp.model and a_exp.fit == b_exp.fit
+    assert a_exp.protocol.subjects != b_exp.protocol.subjects
+    assert not set(a["held_out_subjects"]) & set(a_exp.protocol.subjects)
+
+
+# --- refusals: one line naming the file and key ----------------------------------------
+@pytest.mark.parametrize("change, message", [
+    (("[sweep]\norder = [0, 2]\nn_beta = [3, 11]\n", ""), "sweep.toml: sweep: expected at least"),
+    (("n_beta = [3, 11]", "n_beta = [3, 12]"), "sweep.toml: sweep.n_beta[1]: expected at most "
+     "the model's n_shb 11, got 12"),
+    (("n_beta = [3, 11]", "n_beta = [3, 3]"), "sweep.toml: sweep.n_beta[1]: duplicate"),
+    (("n_beta = [3, 11]", "n_beta = []"), "sweep.toml: sweep.n_beta:"),
+    (("n_beta = [3, 11]", "n_beta = [3, 1.5]"), "sweep.toml: sweep.n_beta[1]: expected an int"),
+    (("n_beta = [3, 11]", "mesh = [41]"), "sweep.toml: sweep.mesh: unknown key"),
+    (("order = [0, 2]", "order = [0, 3]"), "sweep.toml: sweep.order[1]:"),
+    (("resolution = 41", "resolution = 41\nauto = 1"), "sweep.toml: model.auto:"),
+])  # fmt: skip
+def test_bad_sweep_files_are_refused(tmp_path, change, message):
+    old, new = change
+    _files(tmp_path, sweep=SWEEP.replace(old, new))
+    with pytest.raises(ValueError) as err:
+        load_sweep(tmp_path / "sweep.toml")
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('auto = {{', 'order = 2\nauto = {{', "exp.toml: model.order: set by model.auto"),
+    ('recognizer = "delit-nn/correlation" }}', 'recognizer = "delit-nn", x = 1 }}',
+     "exp.toml: model.auto.x: unknown key; allowed: 'sweep', 'tolerance', 'recognizer'"),
+    ('sweep = "sweep.toml"', 'sweep = "nope.toml"', "exp.toml: model.auto.sweep: no sweep file"),
+    ("tolerance = 0.05", "tolerance = 2", "exp.toml: model.auto.tolerance: expected a number"),
+    ('recognizer = "delit-nn/correlation"', 'recognizer = "raw-pixels/correlation"',
+     "exp.toml: model.auto.recognizer: 'raw-pixels/correlation' is not a recognizer of"),
+    ('recognizer = "delit-nn/correlation"', 'recognizer = "nope"',
+     "exp.toml: model.auto.recognizer: unknown recognizer"),
+    ("[report]", "[fit]\nn_beta = 3\n[report]", "exp.toml: fit.n_beta: set by model.auto"),
+    ("[report]", "[fit]\nnoise_share = 0.5\n[report]", "exp.toml: fit: differs from the [fit]"),
+    ("[report]", "[render]\nnoise = false\n[report]", "exp.toml: render: differs from"),
+    ("[model]\nauto = {{ sweep = \"sweep.toml\", tolerance = 0.05, recognizer = "
+     "\"delit-nn/correlation\" }}", 'model = "auto"', "exp.toml: model: expected a table"),
+])  # fmt: skip
+def test_bad_auto_keys_are_refused(tmp_path, old, new, message):
+    _files(tmp_path)
+    (tmp_path / "exp.toml").write_text(EXP.replace(old, new).format(protocol="test.toml"))
+    with pytest.raises(ValueError) as err:
+        load_experiment(tmp_path / "exp.toml")
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_sweep_on_test_subjects_is_refused(tmp_path):
+    _files(tmp_path, first=2)  # held-out 2..7 overlaps the test subjects 0..2
+    with pytest.raises(ValueError, match=r"exp\.toml: model\.auto\.sweep: 1 subjects \(e\.g\. "
+                       r"\[2\]\) of .*heldout\.toml are test subjects of .*test\.toml"):
+        load_experiment(tmp_path / "exp.toml")
+
+
+def test_sweep_error_names_the_sweep_file(tmp_path):
+    _files(tmp_path, sweep=SWEEP.replace("n_beta = [3, 11]", "n_beta = [0]"))
+    with pytest.raises(ValueError, match=r"sweep\.toml: sweep\.n_beta\[0\]: expected an integer"):
+        load_experiment(tmp_path / "exp.toml")
+
+
+def test_choose_refuses_what_the_table_lacks(swept):
+    _, table, _ = swept
+    with pytest.raises(ValueError, match="recognizer: 'raw-pixels/correlation' is not in the sw"):
+        choose(table, recognizer="raw-pixels/correlation", tolerance=0.01)
+    with pytest.raises(ValueError, match=r"tolerance: expected a number from 0 to 1, got -0\.1"):
+        choose(table, recognizer="beta-nn/cosine", tolerance=-0.1)
+    assert np.isfinite(table["fit_ms_per_image"]).all()
+
+
+def test_parameters_of_a_truncated_fit():
+    from types import SimpleNamespace
+
+    from shbmm.fitting.settings import FitSettings
+
+    model = SimpleNamespace(n_vertices=10, shb_basis=np.zeros((90, 7)),
+                            shape_basis=np.zeros((30, 5)))  # fmt: skip
+    # 3n(1 + ka) + ka + T n (1 + kb) + kb
+    assert parameters(model, FitSettings()) == 30 * 6 + 5 + 90 * 8 + 7
+    assert parameters(model, FitSettings(order=1, n_beta=2, n_alpha=0)) == 30 + 40 * 3 + 2
