@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from shbmm.evaluation.experiment import load_experiment
@@ -293,3 +294,23 @@ def test_parameters_of_a_truncated_fit():
     # 3n(1 + ka) + ka + T n (1 + kb) + kb
     assert parameters(model, FitSettings()) == 30 * 6 + 5 + 90 * 8 + 7
     assert parameters(model, FitSettings(order=1, n_beta=2, n_alpha=0)) == 30 + 40 * 3 + 2
+
+
+def test_model_order_command_writes_the_table(swept, tmp_path, capsys):
+    from shbmm.cli import main
+
+    folder, table, cache = swept
+    out = tmp_path / "mo"
+    assert main(["model-order", str(folder / "sweep.toml"), "--out", str(out),
+                 "--cache", str(cache), "-q"]) == 0  # fmt: skip
+    assert "model-order: 3 settings" in capsys.readouterr().out
+    back = pd.read_csv(out / "model_order.csv")
+    assert list(back["accuracy"]) == pytest.approx(list(table["accuracy"]))
+    assert (out / "model_order_accuracy.png").is_file() and (out / "model_order_time.svg").is_file()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(SWEEP.replace("n_beta = [3, 11]", "n_beta = [3, 12]"))
+    (tmp_path / "heldout.toml").write_text(HELDOUT.format(first=50))
+    assert main(["model-order", str(bad), "--out", str(out), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"shbmm model-order: error: {bad}: sweep.n_beta[1]: expected at most the "
+                   "model's n_shb 11, got 12"]

@@ -88,6 +88,12 @@ def _multi(t, subject):
     return m[["image_id", "parents", "weights"]].reset_index(drop=True)
 
 
+def test_subjects_first_and_count_are_consecutive_seeds():
+    assert parse_protocol(_with({"subjects": {"first": 100, "count": 3}})).subjects == (
+        100, 101, 102)
+    assert parse_protocol(_with({"subjects": {"count": 3}})).subjects == (0, 1, 2)
+
+
 def test_multilight_draws_do_not_depend_on_other_subjects_or_poses():
     few = parse_protocol(_with({"subjects": {"list": [7, 3]}}))
     many = parse_protocol(_with({"subjects": {"count": 9}}))
@@ -201,6 +207,9 @@ BAD = [
     ({"subjects": 3}, "subjects", "table"),
     ({"subjects": {"list": "0, 1"}}, "subjects.list", "expected a list of at least 2 items"),
     ({"subjects": {"list": [0, True]}}, "subjects.list[1]", "got True (bool)"),
+    ({"subjects": {"first": 5}}, "subjects", "first only with count"),
+    ({"subjects": {"first": 5, "list": [0, 1]}}, "subjects", "first only with count"),
+    ({"subjects": {"first": -1, "count": 3}}, "subjects.first", "expected an integer >= 0"),
     ({"name": ".."}, "name", "expected a name, not '..'"),
     ({"probes.exclude_gallery": 1}, "probes.exclude_gallery", "got 1 (int)"),
     ({"cells": []}, "cells", "expected a table, got [] (list)"),

@@ -1,0 +1,76 @@
+"""The model-order table and figures from a made-up sweep table: the files hold the table's
+numbers, each recognizer's choice is :func:`choose`'s, the figures plot the table."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from shbmm.evaluation.modelorder import choose
+from shbmm.evaluation.modelorder_report import auto_note, model_order_figures, write_model_order
+
+#: (axis, value, default, setting, parameters, fit ms) x accuracy of two recognizers
+_SETTINGS = [
+    ("order", 0, False, "order 0, beta 9, alpha 9, mesh 41", 1000, 5.0, 0.40, 0.60),
+    ("order", 2, True, "order 2, beta 9, alpha 9, mesh 41", 9000, 9.0, 0.90, 0.95),
+    ("n_beta", 3, False, "order 2, beta 3, alpha 9, mesh 41", 4000, 7.0, 0.895, 0.90),
+    ("n_beta", 9, True, "order 2, beta 9, alpha 9, mesh 41", 9000, 9.0, 0.90, 0.95),
+]
+
+
+def _table() -> pd.DataFrame:
+    rows = []
+    for axis, value, default, setting, params, ms, *accs in _SETTINGS:
+        for name, acc in zip(("beta-nn/cosine", "delit-nn/correlation"), accs, strict=True):
+            rows.append({"axis": axis, "value": value, "default": default, "setting": setting,
+                         "parameters": params, "megabytes": 4e-6 * params, "recognizer": name,
+                         "accuracy": acc, "ci_low": acc - 0.05, "ci_high": min(acc + 0.05, 1),
+                         "n_probes": 30, "fit_ms_per_image": ms, "ms_per_probe": 0.1,
+                         "converged": 1.0})  # fmt: skip
+    return pd.DataFrame(rows)
+
+
+def test_write_model_order_holds_the_table_and_the_choices(tmp_path):
+    table = _table()
+    paths = write_model_order(table, tmp_path, command="shbmm model-order s.toml --out x")
+    back = pd.read_csv(paths["csv"])
+    pd.testing.assert_frame_equal(back, table, check_dtype=False)
+    md = paths["md"].read_text()
+    # beta: best 0.90, beta 3 (0.895) is within 1 point and smaller; delit: beta 3 loses 5
+    assert choose(table, recognizer="beta-nn/cosine", tolerance=0.01)["value"] == 3
+    assert choose(table, recognizer="delit-nn/correlation", tolerance=0.01)["value"] == 2
+    assert "| beta-nn/cosine | order 2, beta 3, alpha 9, mesh 41 | 4,000 | 89.50 |" in md
+    assert "| delit-nn/correlation | order 2, beta 9, alpha 9, mesh 41 | 9,000 | 95.00 |" in md
+    assert "| order | 2 (default) |" in md and "Regenerate with `shbmm model-order" in md
+    for key in ("accuracy", "time", "accuracy_svg", "time_svg"):
+        assert paths[key].stat().st_size > 1000
+    assert paths["accuracy"].read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_figures_plot_the_table():
+    table = _table()
+    acc, time = model_order_figures(table)
+    assert len(acc.axes) == 2 and len(time.axes) == 2  # one panel per axis
+    order = acc.axes[0]
+    bars = next(c for c in order.containers if c.get_label() == "beta-nn/cosine")
+    x, y = bars.lines[0].get_data()
+    assert list(x) == [1000, 9000] and np.allclose(y, [40.0, 90.0])
+    fit = next(ln for ln in time.axes[1].get_lines() if ln.get_label() == "fit: ms per image")
+    assert list(fit.get_xdata()) == [4000, 9000] and list(fit.get_ydata()) == [7.0, 9.0]
+    assert order.get_xscale() == "log"
+
+
+def test_auto_note_states_the_choice_and_its_margin():
+    choice = {**choose(_table(), recognizer="beta-nn/cosine", tolerance=0.01),
+              "sweep": "eval/model_order.toml", "held_out_subjects": [100, 101, 111]}
+    text = auto_note(choice)
+    assert "order 2, beta 3" in text and "4,000 parameters" in text and "89.50 %" in text
+    assert "0.50 points below the best" in text and "100–111" in text
+    assert "the default model: 9,000 parameters, 90.00 %" in text
+
+
+def test_write_model_order_refuses_a_file_as_folder(tmp_path):
+    (tmp_path / "f").write_text("")
+    with pytest.raises(ValueError, match="out"):
+        write_model_order(_table(), tmp_path / "f")
