@@ -269,6 +269,13 @@ def test_a_sweep_on_test_subjects_is_refused(tmp_path):
         load_experiment(tmp_path / "exp.toml")
 
 
+def test_a_sweep_without_an_axis_auto_chooses_from_is_refused(tmp_path):
+    _files(tmp_path, sweep=SWEEP.replace("order = [0, 2]\nn_beta = [3, 11]", "resolution = [41]"))
+    with pytest.raises(ValueError, match=r"exp\.toml: model\.auto\.sweep: .*sweep\.toml sweeps "
+                       r"none of the axes auto chooses from; allowed: 'order', 'n_beta'"):
+        load_experiment(tmp_path / "exp.toml")
+
+
 def test_sweep_error_names_the_sweep_file(tmp_path):
     _files(tmp_path, sweep=SWEEP.replace("n_beta = [3, 11]", "n_beta = [0]"))
     with pytest.raises(ValueError, match=r"sweep\.toml: sweep\.n_beta\[0\]: expected an integer"):

@@ -55,10 +55,10 @@ def test_the_figures_plot_the_table():
     order = acc.axes[0]
     bars = next(c for c in order.containers if c.get_label() == "beta-nn/cosine")
     x, y = bars.lines[0].get_data()
-    assert list(x) == [1000, 9000] and np.allclose(y, [40.0, 90.0])
+    assert np.allclose(x, [0.001, 0.009]) and np.allclose(y, [40.0, 90.0])
     fit = next(ln for ln in time.axes[1].get_lines() if ln.get_label() == "fit: ms per image")
-    assert list(fit.get_xdata()) == [4000, 9000] and list(fit.get_ydata()) == [7.0, 9.0]
-    assert order.get_xscale() == "log"
+    assert np.allclose(fit.get_xdata(), [0.004, 0.009]) and list(fit.get_ydata()) == [7.0, 9.0]
+    assert [t.get_text() for t in order.texts] == ["0", "2"]  # each setting's value
 
 
 def test_auto_note_states_the_choice_and_its_margin():
@@ -74,3 +74,20 @@ def test_write_model_order_refuses_a_file_as_folder(tmp_path):
     (tmp_path / "f").write_text("")
     with pytest.raises(ValueError, match="out"):
         write_model_order(_table(), tmp_path / "f")
+
+
+def test_the_mesh_axis_is_reported_but_never_chosen():
+    """A coarser mesh renders coarser synthetic faces too: its accuracy is another scene's, so
+    even the smallest and best mesh setting is not auto's choice (it stays in the table)."""
+    table = _table()
+    mesh = table[table["setting"].str.startswith("order 0")].assign(
+        axis="resolution", value=21, setting="order 2, beta 9, alpha 9, mesh 21",
+        parameters=10, accuracy=0.99)  # fmt: skip
+    both = pd.concat([table, mesh], ignore_index=True)
+    c = choose(both, recognizer="beta-nn/cosine", tolerance=0.01)
+    assert c["setting"] == "order 2, beta 3, alpha 9, mesh 41" and c["best"]["accuracy"] == 0.90
+    everything = choose(both, recognizer="beta-nn/cosine", tolerance=0.01,
+                        axes=("order", "n_beta", "resolution"))  # fmt: skip
+    assert everything["setting"].endswith("mesh 21")
+    with pytest.raises(ValueError, match=r"axes: the sweep has no setting of \['n_alpha'\]"):
+        choose(both, recognizer="beta-nn/cosine", tolerance=0.01, axes=("n_alpha",))

@@ -24,6 +24,9 @@ def add_commands(sub) -> None:
     mo.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     mo.add_argument("--tolerance", type=arg_type(float, check_float, low=0, high=1),
                     default=0.01, help="accuracy (a fraction) the table's auto choice may lose")
+    mo.add_argument("--time-subjects", type=count(0), default=2,
+                    help="fit these many subjects' images again for each setting, one after "
+                    "the other on one thread, for the fit times (0: the cached fits' times)")
     mo.set_defaults(func=_cmd_model_order)
 
 
@@ -40,11 +43,15 @@ def _cmd_model_order(args) -> int:
     check_workers(args.workers, sweep.experiment.workers, force=args.force, source=args.sweep)
     t = time.perf_counter()
     table = sweep_table(sweep, cache=args.cache, workers=args.workers,
-                        progress=lambda n: Progress(n, "images"))  # fmt: skip
+                        progress=lambda n: Progress(n, "images"),
+                        time_subjects=args.time_subjects)  # fmt: skip
     command = f"shbmm model-order {args.sweep} --out {out}"
     if args.tolerance != 0.01:
         command += f" --tolerance {args.tolerance}"
-    paths = write_model_order(table, out, command=command, tolerance=args.tolerance)
+    if args.time_subjects != 2:
+        command += f" --time-subjects {args.time_subjects}"
+    paths = write_model_order(table, out, command=command, tolerance=args.tolerance,
+                              time_subjects=args.time_subjects)  # fmt: skip
     print(f"model-order: {table['setting'].nunique()} settings, "
           f"{time.perf_counter() - t:.1f} s; wrote " + ", ".join(str(p) for p in paths.values()))
     print(paths["md"].read_text())

@@ -24,7 +24,8 @@ the table (CSV, Markdown) and the figures (``shbmm model-order SWEEP --out DIR``
 ``[model] auto = { sweep = "model_order.toml", tolerance = 0.01, recognizer = "beta-nn/cosine" }``
 in an experiment file (:func:`parse_auto`) makes :func:`resolve_auto` run that sweep when the
 experiment runs and take :func:`choose`'s setting: the fewest parameters among those whose
-held-out accuracy is within ``tolerance`` (a fraction) of the best. The choice sees only the
+held-out accuracy is within ``tolerance`` (a fraction) of the best, among the settings of
+:data:`AUTO_AXES` (the mesh axis changes the synthetic images too). The choice sees only the
 sweep's protocol; an experiment whose test subjects overlap the sweep's is refused.
 """
 
@@ -58,8 +59,8 @@ from shbmm.fitting.settings import FitSettings
 from shbmm.geometry.sh import n_terms
 from shbmm.model import model_provenance
 
-__all__ = ["AXES", "Setting", "Sweep", "choose", "load_sweep", "parameters", "parse_auto",
-           "resolve_auto", "sweep_table"]  # fmt: skip
+__all__ = ["AUTO_AXES", "AXES", "Setting", "Sweep", "choose", "load_sweep", "parameters",
+           "parse_auto", "resolve_auto", "sweep_table"]  # fmt: skip
 
 #: Axis -> the experiment-file keys (``table.key``) its value sets.
 AXES = {
@@ -68,6 +69,10 @@ AXES = {
     "n_alpha": ("fit.n_alpha",),
     "resolution": ("model.resolution",),
 }
+#: The axes whose settings ``[model] auto`` chooses from. The mesh resolution is swept and
+#: reported but never chosen: the runner renders a synthetic face on the model's own mesh, so a
+#: coarser model also gets coarser (easier) images, and its accuracy is not the same scene's.
+AUTO_AXES = ("order", "n_beta", "n_alpha")
 #: What ``[model] auto`` holds, and what the fit may then not set itself.
 _AUTO = ("sweep", "tolerance", "recognizer")
 _SIZED = ("order", "n_beta", "n_alpha")
@@ -181,7 +186,18 @@ def _label(model, fit: FitSettings) -> str:
     return f"order {fit.order}, beta {kb}, alpha {ka}, mesh {model.resolution}"
 
 
-def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progress) -> list:
+def _fit_ms(table, model_path, s: Setting, exp: Experiment, subjects: int) -> float:
+    """Median fit time per image (ms) of the first ``subjects`` subjects' images, fitted now in
+    this process on one thread without the cache, so that every setting is timed alike."""
+    from shbmm.evaluation.runner import compute_features
+
+    first = table[table["seed"].isin(exp.protocol.subjects[:subjects])]
+    feats = compute_features(first, model_path, settings=s.fit, options=exp.render)
+    return 1e3 * float(np.median(feats.fit_seconds))
+
+
+def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progress,
+             time_subjects: int) -> list:  # fmt: skip
     """Rows (one per recognizer) of one setting: size, accuracy with interval, times."""
     from shbmm.evaluation.results import recognise
     from shbmm.evaluation.runner import _model, compute_features
@@ -196,6 +212,8 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
     per_probe = recognise(e, sp, table, feats, model)
     size, label = parameters(model, s.fit), _label(model, s.fit)
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
+    if time_subjects:
+        fit_ms = _fit_ms(table, model_path, s, exp, time_subjects)
     rows = []
     for name, g in per_probe.groupby("recognizer", sort=False):
         lo, hi = bootstrap_ci(g, n_boot=exp.report["bootstrap"], seed=exp.report["seed"])
@@ -207,7 +225,8 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
     return rows
 
 
-def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.DataFrame:
+def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None,
+                time_subjects: int = 0) -> pd.DataFrame:  # fmt: skip
     """Measure every setting of a sweep (each distinct one once).
 
     Parameters
@@ -215,6 +234,11 @@ def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.
     sweep : Sweep
     cache, workers, progress
         As :func:`shbmm.evaluation.runner.run_experiment`.
+    time_subjects : int
+        0: ``fit_ms_per_image`` is the median time the fits took when computed (cached fits:
+        whenever that was). k > 0: the images of the protocol's first k subjects are fitted
+        again for each setting, one after the other in this process on one thread, without
+        the cache, and their median is taken: times measured side by side.
 
     Returns
     -------
@@ -224,6 +248,7 @@ def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.
         ci_low, ci_high`` (fractions; 95 % subject bootstrap), ``n_probes, fit_ms_per_image,
         ms_per_probe, converged`` (share of the fits).
     """
+    time_subjects = check_int(None, "time_subjects", time_subjects, low=0)
     from shbmm.evaluation.splitting import image_table, splits
 
     exp = sweep.experiment
@@ -234,14 +259,16 @@ def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.
     rows = []
     for s in sweep.settings:
         if s.key not in done:
-            done[s.key] = _measure(exp, s, table, sp, fit_cache, workers, progress)
+            done[s.key] = _measure(exp, s, table, sp, fit_cache, workers, progress,
+                                   time_subjects)  # fmt: skip
         rows += [{"axis": s.axis, "value": s.value, "default": s.default, **r}
                  for r in done[s.key]]  # fmt: skip
     return pd.DataFrame(rows)
 
 
-def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float) -> dict:
-    """The smallest setting whose accuracy is within ``tolerance`` of the best.
+def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
+           axes=AUTO_AXES) -> dict:  # fmt: skip
+    """The smallest setting of ``axes`` whose accuracy is within ``tolerance`` of their best.
 
     Parameters
     ----------
@@ -251,6 +278,8 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float) -> dict:
         ``"<preset>/<metric>"``, one of the table's.
     tolerance : float
         Accuracy (a fraction, >= 0) a setting may lose against the best.
+    axes : sequence of str
+        The axes whose settings compete (default :data:`AUTO_AXES`: not the mesh).
 
     Returns
     -------
@@ -258,17 +287,21 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float) -> dict:
         ``axis, value, setting, parameters, accuracy, ci95`` of the choice; ``best``
         (``setting, parameters, accuracy``), ``margin`` (best minus chosen accuracy, <=
         ``tolerance``), ``default`` (the base setting's ``parameters, accuracy`` when swept),
-        ``recognizer, tolerance``. Ties in size go to the higher accuracy, then the faster fit.
+        ``recognizer, tolerance``. Ties in size go to the higher accuracy (times play no part).
     """
     tolerance = check_float(None, "tolerance", tolerance, low=0, high=1)
-    t = table[table["recognizer"] == recognizer].drop_duplicates("setting")
-    if t.empty:
+    t = table[(table["recognizer"] == recognizer) & table["axis"].isin(list(axes))]
+    t = t.drop_duplicates("setting")
+    if recognizer not in set(table["recognizer"]):
         fail(None, "recognizer", f"{recognizer!r} is not in the sweep",
              list(pd.unique(table["recognizer"])))  # fmt: skip
+    if t.empty:
+        fail(None, "axes", f"the sweep has no setting of {list(axes)}",
+             list(pd.unique(table["axis"])))  # fmt: skip
     best = t.loc[t["accuracy"].idxmax()]
     ok = t[t["accuracy"] >= best["accuracy"] - tolerance - 1e-12]
-    pick = ok.sort_values(["parameters", "accuracy", "fit_ms_per_image"],
-                          ascending=[True, False, True], kind="stable").iloc[0]  # fmt: skip
+    pick = ok.sort_values(["parameters", "accuracy"], ascending=[True, False],
+                          kind="stable").iloc[0]  # fmt: skip
     default = t[t["default"]]
     return {
         "recognizer": recognizer, "tolerance": tolerance,
@@ -316,6 +349,9 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
     if not file.is_file():
         fail(path, "model.auto.sweep", f"no sweep file {str(file)!r}")
     sweep = load_sweep(file)
+    if not any(s.axis in AUTO_AXES for s in sweep.settings):
+        fail(path, "model.auto.sweep", f"{file} sweeps none of the axes auto chooses from",
+             AUTO_AXES)  # fmt: skip
     names = sweep.experiment.recognizers
     tol = check_float(path, "model.auto.tolerance", auto.get("tolerance", 0.01), low=0, high=1)
     rec = _recognizer(path, "model.auto.recognizer", auto.get("recognizer", names[0]))

@@ -10,7 +10,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, check_output
 from shbmm._util.plotting import figure_png, figure_svg, new_figure
-from shbmm.evaluation.modelorder import choose
+from shbmm.evaluation.modelorder import AUTO_AXES, choose
 from shbmm.evaluation.report import markdown_table
 
 __all__ = ["auto_note", "model_order_figures", "write_model_order"]
@@ -36,51 +36,60 @@ def _axis_rows(table: pd.DataFrame, axis: str) -> pd.DataFrame:
 
 
 def model_order_figures(table: pd.DataFrame):
-    """Two figures, one panel per axis, x = model parameters (log scale): rank-1 accuracy with
-    its interval per recognizer; fit ms per image (black) and ms per probe per recognizer."""
+    """Two figures, one panel per axis, x = model parameters (millions), each setting's value
+    written along the bottom: rank-1 accuracy with its interval per recognizer; fit ms per
+    image (black) and ms per probe per recognizer (dashed, log scale)."""
     axes_names = list(pd.unique(table["axis"]))
     names = list(pd.unique(table["recognizer"]))
     colours = {n: f"C{i % 10}" for i, n in enumerate(names)}
     w = 2.6 * len(axes_names) + 0.6
-    acc_fig, acc_axes = new_figure(1, len(axes_names), figsize=(w, 3.3), squeeze=False)
-    time_fig, time_axes = new_figure(1, len(axes_names), figsize=(w, 3.3), squeeze=False)
+    acc_fig, acc_axes = new_figure(1, len(axes_names), figsize=(w, 3.5), squeeze=False)
+    time_fig, time_axes = new_figure(1, len(axes_names), figsize=(w, 3.5), squeeze=False)
     for ax_acc, ax_t, axis in zip(acc_axes[0], time_axes[0], axes_names, strict=True):
         rows = _axis_rows(table, axis)
         for name in names:
             r = rows[rows["recognizer"] == name]
-            x, y = r["parameters"].to_numpy(), 100 * r["accuracy"].to_numpy()
+            x, y = 1e-6 * r["parameters"].to_numpy(), 100 * r["accuracy"].to_numpy()
             err = np.vstack([y - 100 * r["ci_low"].to_numpy(), 100 * r["ci_high"].to_numpy() - y])
             ax_acc.errorbar(x, y, yerr=err, marker="o", ms=3.5, capsize=2, lw=1,
                             color=colours[name], label=name)  # fmt: skip
             ax_t.plot(x, r["ms_per_probe"], marker="s", ms=3, ls="--", lw=0.9,
-                      color=colours[name], label=f"{name}: ms per probe")  # fmt: skip
+                      color=colours[name], label=f"{name}: match ms per probe")  # fmt: skip
         first = rows.drop_duplicates("setting")
-        ax_t.plot(first["parameters"], first["fit_ms_per_image"], marker="o", ms=4, color="k",
-                  label="fit: ms per image")  # fmt: skip
+        ax_t.plot(1e-6 * first["parameters"], first["fit_ms_per_image"], marker="o", ms=4,
+                  color="k", label="fit: ms per image")  # fmt: skip
+        ax_t.set_yscale("log")
         for ax in (ax_acc, ax_t):
-            ax.set_xscale("log")
-            ax.set_title(f"{axis}: " + ", ".join(str(v) for v in first["value"]), fontsize=8)
-            ax.set_xlabel("model parameters used by the fit", fontsize=7.5)
+            ax.set_title(axis, fontsize=8.5)
+            ax.set_xlabel("model parameters used by the fit (millions)", fontsize=7)
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
-        ax_t.set_yscale("log")
+            for p, v in zip(first["parameters"], first["value"], strict=True):
+                ax.annotate(str(v), (1e-6 * p, 0.03), xycoords=ax.get_xaxis_transform(),
+                            fontsize=6.5, ha="center", color="0.3")  # fmt: skip
     acc_axes[0][0].set_ylabel("rank-1 accuracy, held out (%)", fontsize=8)
     time_axes[0][0].set_ylabel("milliseconds", fontsize=8)
-    acc_axes[0][-1].legend(fontsize=6, loc="lower right")
-    time_axes[0][-1].legend(fontsize=5.5, loc="best")
-    for fig in (acc_fig, time_fig):
-        fig.subplots_adjust(left=0.6 / w, right=1 - 0.15 / w, bottom=0.16, top=0.9, wspace=0.3)
+    for fig, ax in ((acc_fig, acc_axes[0][0]), (time_fig, time_axes[0][0])):
+        handles, labels = ax.get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=6.5,
+                   frameon=False)  # fmt: skip
+        fig.subplots_adjust(left=0.6 / w, right=1 - 0.15 / w, bottom=0.24, top=0.92, wspace=0.3)
     return acc_fig, time_fig
 
 
 def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: str = "",
-                      tolerance: float = 0.01) -> dict:  # fmt: skip
+                      tolerance: float = 0.01, time_subjects: int = 0) -> dict:  # fmt: skip
     """Write ``model_order.csv`` (every row of :func:`sweep_table`), ``model_order.md`` (per
     setting: size, fit time, accuracy [interval] and ms per probe per recognizer, and each
-    recognizer's ``auto`` choice at ``tolerance``) and the figures ``model_order_accuracy``
-    and ``model_order_time`` (.png, .svg) under ``out``; returns their paths."""
+    recognizer's ``auto`` choice at ``tolerance``; ``time_subjects`` as given to
+    :func:`~shbmm.evaluation.modelorder.sweep_table`, for the text) and the figures
+    ``model_order_accuracy`` and ``model_order_time`` (.png, .svg) under ``out``; returns their
+    paths."""
     out = check_output(out, key="out")
     names = list(pd.unique(table["recognizer"]))
+    timing = ("the median over the images, measured when each fit was computed" if not
+              time_subjects else f"the median over the first {time_subjects} subjects' images, "
+              "fitted again for each setting one after the other, on one thread")  # fmt: skip
     lines = []
     for (axis, value), g in table.groupby(["axis", "value"], sort=False):
         r0 = g.iloc[0]
@@ -104,10 +113,12 @@ def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: s
     md = ("# Model order: held-out rank-1 accuracy (%) [95 % subject-bootstrap interval] · "
           f"matching ms per probe, per recognizer\n\n{md_table}\n\nAccuracy is pooled over "
           f"each recognizer's probes ({n_probes}); parameters are the model numbers the fit "
-          "uses (MB at 4 bytes each); fit ms per image is the median over the images, "
-          "measured when each fit was computed (noisy on a shared machine).\n\n"
+          f"uses (MB at 4 bytes each); fit ms per image: {timing} (noisy on a shared "
+          "machine).\n\n"
           f"`[model] auto` at tolerance {100 * tolerance:.1f} points: the fewest parameters "
-          f"within the tolerance of the best\n\n{markdown_table(picks, index=False)}\n")
+          f"within the tolerance of the best, among the settings of {', '.join(AUTO_AXES)} "
+          "(the mesh axis renders the synthetic faces on the model's mesh too, so its images "
+          f"are not the same scene's)\n\n{markdown_table(picks, index=False)}\n")
     if command:
         md += f"\nRegenerate with `{command}`.\n"
     acc_fig, time_fig = model_order_figures(table)
