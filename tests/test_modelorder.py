@@ -229,10 +229,16 @@ def test_the_choice_cannot_see_the_test_probes(swept):
     (("n_beta = [3, 11]", "mesh = [41]"), "sweep.toml: sweep.mesh: unknown key"),
     (("order = [0, 2]", "order = [0, 3]"), "sweep.toml: sweep.order[1]:"),
     (("resolution = 41", "resolution = 41\nauto = 1"), "sweep.toml: model.auto:"),
+    (("resolution = 41", 'resolution = 41\nbfm = "x.mat"'), "sweep.toml: model.bfm: a sweep"),
+    (("[report]", "[fit]\nn_beta = 11\n[report]"), None),
 ])  # fmt: skip
 def test_bad_sweep_files_are_refused(tmp_path, change, message):
     old, new = change
     _files(tmp_path, sweep=SWEEP.replace(old, new))
+    if message is None:  # n_beta = the model's 11 is the base: measured once with n_beta = 11
+        sweep = load_sweep(tmp_path / "sweep.toml")
+        assert [s.default for s in sweep.settings] == [False, True, False, True]
+        return
     with pytest.raises(ValueError) as err:
         load_sweep(tmp_path / "sweep.toml")
     assert message in str(err.value) and "\n" not in str(err.value)

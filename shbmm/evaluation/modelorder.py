@@ -119,6 +119,13 @@ class Sweep:
         return self.experiment.path
 
 
+def _full(model: dict, fit: FitSettings) -> FitSettings:
+    """``fit`` with component counts equal to the model's as None (the full model's key)."""
+    prov = model_provenance(**model)
+    return dataclasses.replace(fit, n_beta=None if fit.n_beta == prov["n_shb"] else fit.n_beta,
+                               n_alpha=None if fit.n_alpha == prov["n_shape"] else fit.n_alpha)
+
+
 def _setting(path, doc: dict, axis: str, value, key: str, base: str) -> Setting:
     """The setting ``axis = value`` of sweep document ``doc`` (errors name ``key``)."""
     changed = copy.deepcopy({k: doc.get(k, {}) for k in ("model", "fit")})
@@ -131,10 +138,7 @@ def _setting(path, doc: dict, axis: str, value, key: str, base: str) -> Setting:
         model, fit = model_and_fit(path, {**doc, **changed})
     except ConfigError as exc:
         raise ConfigError(str(path), key, exc.problem, exc.allowed) from None
-    prov = model_provenance(**model)
-    fit = dataclasses.replace(fit, n_beta=None if fit.n_beta == prov["n_shb"] else fit.n_beta,
-                              n_alpha=None if fit.n_alpha == prov["n_shape"] else fit.n_alpha)
-    s = Setting(axis, int(value), model, fit, False)
+    s = Setting(axis, int(value), model, _full(model, fit), False)
     return dataclasses.replace(s, default=s.key == base)
 
 
@@ -149,15 +153,16 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     """
     path = Path(path)
     doc, _ = load_toml(path)
-    if isinstance(doc.get("model"), dict) and "auto" in doc["model"]:
+    model = doc.get("model") if isinstance(doc.get("model"), dict) else {}
+    if "auto" in model:
         fail(path, "model.auto", "a sweep is made of fixed models; give its base model")
-    exp = load_experiment(path, extra=("sweep",))
-    if "bfm" in exp.model:
+    if "bfm" in model:
         fail(path, "model.bfm", "a sweep varies the synthetic model (order, mesh); not a BFM's")
+    exp = load_experiment(path, extra=("sweep",))
     axes = check_table(path, "sweep", doc.get("sweep", {}), AXES)
     if not axes:
         fail(path, "sweep", "expected at least one axis", list(AXES))
-    base = Setting("", 0, exp.model, exp.fit, True).key
+    base = Setting("", 0, exp.model, _full(exp.model, exp.fit), True).key
     settings = []
     for axis, values in axes.items():
         values = check_list(path, f"sweep.{axis}", values, min_len=1, unique=True,
