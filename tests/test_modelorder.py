@@ -259,6 +259,8 @@ def test_bad_sweep_files_are_refused(tmp_path, change, message):
     ("[report]", "[render]\nnoise = false\n[report]", "exp.toml: render: differs from"),
     ("[model]\nauto = {{ sweep = \"sweep.toml\", tolerance = 0.05, recognizer = "
      "\"delit-nn/correlation\" }}", 'model = "auto"', "exp.toml: model: expected a table"),
+    ("[model]\nauto = {{ sweep = \"sweep.toml\", tolerance = 0.05, recognizer = "
+     "\"delit-nn/correlation\" }}", "model = 5", "exp.toml: model: expected a table"),
 ])  # fmt: skip
 def test_bad_auto_keys_are_refused(tmp_path, old, new, message):
     _files(tmp_path)

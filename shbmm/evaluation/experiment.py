@@ -140,7 +140,7 @@ def _dataclass(path, doc, table: str, cls):
 
 def _model(path, doc, fit: FitSettings) -> dict:
     """``[model]`` as build_model keywords, validated, and ``fit`` checked against it."""
-    if "bfm" in doc.get("model", {}):  # exemplars sampled from a Basel Face Model file
+    if isinstance(doc.get("model"), dict) and "bfm" in doc["model"]:  # exemplars from a BFM
         from shbmm.data.bfm import bfm_model_args
 
         model = bfm_model_args(path, doc["model"])
@@ -221,7 +221,7 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
                              min_len=1, unique=True)  # fmt: skip
     fit = _dataclass(path, doc, "fit", FitSettings)
     render = _dataclass(path, doc, "render", RenderOptions)
-    auto = "auto" in doc.get("model", {})  # chosen by a model-order sweep: checked below
+    auto = isinstance(doc.get("model"), dict) and "auto" in doc["model"]  # a sweep's choice
     model = None if auto else _model(path, doc, fit)
     report = check_table(path, "report", doc.get("report", {}), _REPORT)
     report = {k: check(path, f"report.{k}", report.get(k, default))
