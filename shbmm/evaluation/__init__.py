@@ -4,7 +4,8 @@ results and results.json (results), metrics and their intervals, reports and the
 gate (gate); data sets on disk (sources, diskrun) and Dask clusters (cluster); the similarity
 scores kept with a run (scores) and their verification metrics (verification), the export to
 bob.bio.base (bob) and the notebook API (api: run, load_run); stress sweeps (stability,
-stability_report)."""
+stability_report); model size against accuracy and ``[model] auto`` (modelorder,
+modelorder_report)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -23,6 +24,8 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "intervals",
         "lee2005",
         "metrics",
+        "modelorder",
+        "modelorder_report",
         "protocol",
         "report",
         "report_figures",
