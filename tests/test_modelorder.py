@@ -17,7 +17,7 @@ import pytest
 from shbmm.evaluation.experiment import load_experiment
 from shbmm.evaluation.modelorder import (
     choose,
-    load_sweep,
+    load_model_sweep,
     parameters,
     resolve_auto,
     sweep_table,
@@ -100,14 +100,14 @@ def swept(tmp_path_factory):
     """The tiny sweep's files, its table and the cache holding its fits."""
     folder = _files(tmp_path_factory.mktemp("order"))
     cache = folder / "cache"
-    return folder, sweep_table(load_sweep(folder / "sweep.toml"), cache=cache), cache
+    return folder, sweep_table(load_model_sweep(folder / "sweep.toml"), cache=cache), cache
 
 
 def test_settings_vary_one_axis_around_the_base():
     from shbmm.fitting.settings import FitSettings
 
     with tempfile.TemporaryDirectory() as tmp:
-        sweep = load_sweep(_files(Path(tmp)) / "sweep.toml")
+        sweep = load_model_sweep(_files(Path(tmp)) / "sweep.toml")
     got = [(s.axis, s.value, s.model.get("order", 2), s.fit.order, s.fit.n_beta, s.default)
            for s in sweep.settings]  # fmt: skip
     # order sets the model's basis and the fit; n_beta = the model's 11 is the full model
@@ -174,7 +174,7 @@ def test_a_second_sweep_fits_nothing(swept):
     from shbmm.model import cached_model_path
 
     folder, _, cache = swept
-    sweep = load_sweep(folder / "sweep.toml")
+    sweep = load_model_sweep(folder / "sweep.toml")
     table = image_table(sweep.experiment.protocol)
     for s in sweep.settings:
         path = cached_model_path(cache, **s.model)
@@ -201,7 +201,7 @@ def test_auto_chooses_on_held_out_subjects_and_says_so(swept, tmp_path):
     # the run used the chosen model: its hash is the chosen setting's model
     from shbmm.model import model_provenance
 
-    sweep = load_sweep(folder / "sweep.toml")
+    sweep = load_model_sweep(folder / "sweep.toml")
     s = next(s for s in sweep.settings if (s.axis, s.value) == (choice["axis"], choice["value"]))
     blob = json.dumps(model_provenance(**s.model), sort_keys=True).encode()
     assert res["provenance"]["model_sha256"] == hashlib.sha256(blob).hexdigest()
@@ -236,11 +236,11 @@ def test_bad_sweep_files_are_refused(tmp_path, change, message):
     old, new = change
     _files(tmp_path, sweep=SWEEP.replace(old, new))
     if message is None:  # n_beta = the model's 11 is the base: measured once with n_beta = 11
-        sweep = load_sweep(tmp_path / "sweep.toml")
+        sweep = load_model_sweep(tmp_path / "sweep.toml")
         assert [s.default for s in sweep.settings] == [False, True, False, True]
         return
     with pytest.raises(ValueError) as err:
-        load_sweep(tmp_path / "sweep.toml")
+        load_model_sweep(tmp_path / "sweep.toml")
     assert message in str(err.value) and "\n" not in str(err.value)
 
 

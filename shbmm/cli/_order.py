@@ -33,10 +33,10 @@ def add_commands(sub) -> None:
 def _cmd_model_order(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.evaluation.modelorder import load_sweep, sweep_table
+    from shbmm.evaluation.modelorder import load_model_sweep, sweep_table
     from shbmm.evaluation.modelorder_report import write_model_order
 
-    sweep = load_sweep(args.sweep)
+    sweep = load_model_sweep(args.sweep)
     out = Path(args.out) if args.out else Path("reports") / "model_order"
     check_output(out)
     check_output(cache_root(args.cache), key="--cache")

@@ -59,8 +59,8 @@ from shbmm.fitting.settings import FitSettings
 from shbmm.geometry.sh import n_terms
 from shbmm.model import model_provenance
 
-__all__ = ["AUTO_AXES", "AXES", "Setting", "Sweep", "choose", "load_sweep", "parameters",
-           "parse_auto", "resolve_auto", "sweep_table"]  # fmt: skip
+__all__ = ["AUTO_AXES", "AXES", "ModelSweep", "Setting", "choose", "load_model_sweep",
+           "parameters", "parse_auto", "resolve_auto", "sweep_table"]  # fmt: skip
 
 #: Axis -> the experiment-file keys (``table.key``) its value sets.
 AXES = {
@@ -108,7 +108,7 @@ class Setting:
 
 
 @dataclasses.dataclass(frozen=True)
-class Sweep:
+class ModelSweep:
     """A parsed sweep file: its base :class:`Experiment` and its settings in file order."""
 
     experiment: Experiment
@@ -142,7 +142,7 @@ def _setting(path, doc: dict, axis: str, value, key: str, base: str) -> Setting:
     return dataclasses.replace(s, default=s.key == base)
 
 
-def load_sweep(path: str | os.PathLike) -> Sweep:
+def load_model_sweep(path: str | os.PathLike) -> ModelSweep:
     """Read and validate a sweep file (module docstring).
 
     Raises
@@ -169,7 +169,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
                             item=lambda s, k, v: check_int(s, k, v, low=0))  # fmt: skip
         settings += [_setting(path, doc, axis, v, f"sweep.{axis}[{j}]", base)
                      for j, v in enumerate(values)]  # fmt: skip
-    return Sweep(exp, tuple(settings))
+    return ModelSweep(exp, tuple(settings))
 
 
 def parameters(model, fit: FitSettings) -> int:
@@ -230,13 +230,13 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
     return rows
 
 
-def sweep_table(sweep: Sweep, *, cache=None, workers=None, progress=None,
+def sweep_table(sweep: ModelSweep, *, cache=None, workers=None, progress=None,
                 time_subjects: int = 0) -> pd.DataFrame:  # fmt: skip
     """Measure every setting of a sweep (each distinct one once).
 
     Parameters
     ----------
-    sweep : Sweep
+    sweep : ModelSweep
     cache, workers, progress
         As :func:`shbmm.evaluation.runner.run_experiment`.
     time_subjects : int
@@ -337,7 +337,7 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
     ------
     ValueError
         One line naming ``path`` and the key: other ``[model]`` keys beside ``auto``, an
-        unknown key, a missing sweep file (or one that fails :func:`load_sweep`, named), a
+        unknown key, a missing sweep file (or one that fails :func:`load_model_sweep`, named), a
         tolerance outside [0, 1], a recognizer the sweep did not run, ``fit.order`` /
         ``n_beta`` / ``n_alpha`` (the choice sets them), other ``[fit]`` or ``[render]`` values
         than the sweep's, or test subjects that the sweep also holds out.
@@ -353,7 +353,7 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
                                          what="a path to a sweep file")  # fmt: skip
     if not file.is_file():
         fail(path, "model.auto.sweep", f"no sweep file {str(file)!r}")
-    sweep = load_sweep(file)
+    sweep = load_model_sweep(file)
     if not any(s.axis in AUTO_AXES for s in sweep.settings):
         fail(path, "model.auto.sweep", f"{file} sweeps none of the axes auto chooses from",
              AUTO_AXES)  # fmt: skip
@@ -387,7 +387,7 @@ def resolve_auto(exp: Experiment, *, cache=None, workers=None, progress=None):
     it, with ``sweep`` (file), ``sweep_sha256`` and ``held_out_subjects``. Only the sweep's
     protocol is read: the experiment's own images play no part.
     """
-    sweep = load_sweep(exp.auto["sweep"])
+    sweep = load_model_sweep(exp.auto["sweep"])
     table = sweep_table(sweep, cache=cache, workers=workers, progress=progress)
     choice = choose(table, recognizer=exp.auto["recognizer"], tolerance=exp.auto["tolerance"])
     s = next(s for s in sweep.settings if (s.axis, s.value) == (choice["axis"], choice["value"]))
