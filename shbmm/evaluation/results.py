@@ -23,11 +23,14 @@ from shbmm.evaluation.distcache import cached_distances, distance_key
 from shbmm.evaluation.metrics import bootstrap_ci, clustered_ci, mcnemar, true_rank
 from shbmm.evaluation.scores import ScoreBlock
 from shbmm.recognize import (
+    CROP_KINDS,
     RECOGNIZERS,
     NearestNeighborRecognizer,
+    baseline_features,
     beta_alpha_features,
     beta_features,
     delit_features,
+    make_recognizer,
 )
 
 if TYPE_CHECKING:
@@ -63,6 +66,8 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
             out[kind] = beta_alpha_features(rows, model.shb_sigma, model.shape_sigma)
         elif kind == "delit":
             out[kind] = delit_features(feats.delit)
+        elif kind in CROP_KINDS:  # the 2-D baselines, on similarity-aligned crops
+            out[kind] = baseline_features(kind, feats.raw, feats.anchors)
         else:  # the images, already flattened to rows as raw_pixel_features does
             out[kind] = np.asarray(feats.raw, dtype=np.float32)
     return out
@@ -120,6 +125,9 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
                 probes = probes[probes["pose"] == sp.gallery_conditions["pose"]]
             if not probes.empty:
                 jobs.append((sp, probes))
+        if info.gallery_learn is not None:  # learned on each split's gallery (Eigenfaces)
+            out += _gallery_learned(f"{base}/{metric}", x, jobs, row_of, subj, scores)
+            continue
         if info.learn is None:
             out += _recognise(f"{base}/{metric}", metric, params, x, jobs, row_of, subj,
                               (feats.keys, cache), scores)  # fmt: skip
@@ -140,6 +148,22 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
             out += _recognise(f"{base}/{metric}", metric, p, xt, mine, row_of, subj, ([], None),
                               scores)  # fmt: skip
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
+
+
+def _gallery_learned(name, x, jobs, row_of, subj, scores) -> list[pd.DataFrame]:
+    """Per-probe rows of a preset whose learner is fitted on each split's gallery images."""
+    base, _, metric = name.partition("/")
+    out = []
+    for sp, probes in jobs:
+        g = [row_of[i] for i in sp.gallery["image_id"]]
+        rec = make_recognizer(base, metric).learn(x[g], subj.loc[sp.gallery["image_id"]])
+        rows = sorted({*g, *(row_of[i] for i in probes["image_id"])})
+        learned_rows = rec.transform(x[rows])
+        xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
+        xt[rows] = learned_rows
+        p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
+        out += _recognise(name, metric, p, xt, [(sp, probes)], row_of, subj, ([], None), scores)
+    return out
 
 
 def _learned_pose(info, sp):

@@ -56,6 +56,7 @@ from shbmm.fitting.anchors import anchor_points
 from shbmm.fitting.fit import FitSettings, fit_images
 from shbmm.fitting.lighting import delight, vertex_terms_batch
 from shbmm.model import cached_model_path, load_model
+from shbmm.recognize.baselines import crop_provenance
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
@@ -367,10 +368,10 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     blocks: list = []
     with clock.stage("distances", len(exp.recognizers)):
         learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
-        per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=fit_cache,
-                              scores=blocks, learned=learned)  # fmt: skip
-    with clock.stage("metrics"):
         test_feats = select_features(feats, list(table["image_id"])) if world is not None else feats
+        per_probe = recognise(exp, splits(protocol, table), table, test_feats, model,
+                              cache=fit_cache, scores=blocks, learned=learned)  # fmt: skip
+    with clock.stage("metrics"):
         results = summarise(exp, protocol, per_probe, test_feats)
         keep_scores(results, blocks, table, per_probe, protocol, out)  # scores.npz, verification
         clock.counts["metrics"] = sum(len(r["cells"]) for r in results["recognizers"].values())
@@ -379,6 +380,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     diskrun.annotate(results, table, protocol, scheduler)  # files left out, the scheduler
     if world is not None:
         results["provenance"]["world"] = world_summary(protocol, world, feats, learned)
+    if (crop := crop_provenance(exp.recognizers)) is not None:  # the 2-D baselines' crops
+        results["provenance"]["crop"] = crop
     # results.json marks a finished run: an old one goes first, the new one is written last
     (out / "results.json").unlink(missing_ok=True)
     with clock.stage("report"):

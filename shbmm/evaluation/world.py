@@ -27,7 +27,14 @@ import pandas as pd
 from shbmm._util.validation import fail
 from shbmm.evaluation.protocol import Protocol
 from shbmm.evaluation.splitting import image_table
-from shbmm.recognize import RECOGNIZERS, beta_features, delit_features, make_recognizer
+from shbmm.recognize import (
+    CROP_KINDS,
+    RECOGNIZERS,
+    baseline_features,
+    beta_features,
+    delit_features,
+    make_recognizer,
+)
 
 if TYPE_CHECKING:
     from shbmm.evaluation.runner import Features
@@ -80,7 +87,10 @@ def _world_matrix(kind: str, feats: Features, model) -> np.ndarray:
         return beta_features(feats.beta, model.shb_sigma)
     if kind == "delit":
         return delit_features(feats.delit)
-    fail(None, "features", f"no learner for feature kind {kind!r}", ["beta", "delit"])
+    if kind in CROP_KINDS:  # the 2-D baselines (Fisherfaces)
+        return baseline_features(kind, feats.raw, feats.anchors)
+    fail(None, "features", f"no learner for feature kind {kind!r}", ["beta", "delit",
+         *CROP_KINDS])  # fmt: skip
 
 
 def fit_world(names, world: pd.DataFrame, feats: Features, model, *, poses=None) -> dict:

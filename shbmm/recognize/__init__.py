@@ -4,5 +4,6 @@
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
-    __name__, ["align", "features", "neighbors", "learned", "learned_delit"]
+    __name__, ["align", "features", "neighbors", "learned", "learned_delit", "photometric", "lbp",
+     "opencv_face", "baselines"]
 )

@@ -338,7 +338,10 @@ class LDAProjection(_Linear):
 #: :mod:`shbmm.recognize.learned_delit`).
 LEARNERS = {"wccn": "learned:WCCN", "lda": "learned:LDAProjection",
             "vertex-weights": "learned_delit:VertexWeights",
-            "delit-wccn": "learned_delit:DelitWCCN"}  # fmt: skip
+            "delit-wccn": "learned_delit:DelitWCCN",
+            "cv2-eigen": "opencv_face:Eigenfaces",
+            "cv2-eigen-no3": "opencv_face:EigenfacesWithoutFirst3",
+            "cv2-fisher": "opencv_face:Fisherfaces"}  # fmt: skip
 
 
 def make_learner(kind: str, **params):

@@ -24,7 +24,21 @@ name                   features        metric        what
                                                      the world set, same pose (learned)
 ``delit-wccn-nn``      ``delit``       cosine        de-lit image in the world set's subspace,
                                                      WCCN-whitened, same pose (learned)
+``crop-pixels``        ``crop``        correlation   pixels of the aligned crop (2-D baseline)
+``histeq-pixels``      ``histeq``      correlation   histogram-equalised crop (2-D baseline)
+``tan-triggs-nn``      ``tan_triggs``  correlation   Tan-Triggs-normalised crop (2-D baseline)
+``sqi-nn``             ``sqi``         correlation   self-quotient image of the crop (2-D)
+``lbp-chi2``           ``lbp``         chi2          u2 LBP histograms, Ahonen et al. (2-D)
+``lbph``               ``lbph``        chi2          cv2.face LBPH histograms (2-D)
+``eigenfaces``         ``crop``        euclidean     cv2.face Eigenfaces trained on the gallery
+``eigenfaces-no3``     ``crop``        euclidean     the same without the first 3 components
+``fisherfaces``        ``crop``        euclidean     cv2.face Fisherfaces trained on the world
+                                                     set (learned)
 =====================  ==============  ============  ===========================================
+
+The 2-D baselines (:mod:`shbmm.recognize.baselines`) see similarity-aligned crops; the
+Eigenfaces presets (``gallery_learn``) learn their subspace on each split's gallery, as Lee et
+al. 2005 (Table 2) did.
 
 The learned presets (``learn`` set) are fitted on a protocol's ``[world]`` identities only
 (:mod:`shbmm.recognize.learned`); ``unlearned`` names the paper's preset they build on.
@@ -283,9 +297,10 @@ class RecognizerSpec:
 
     Attributes
     ----------
-    features : {'beta', 'delit', 'beta_alpha', 'raw'}
+    features : {'beta', 'delit', 'beta_alpha', 'raw'} or a kind of ``baselines.CROP_KINDS``
         Feature kind; built by :func:`~shbmm.recognize.features.beta_features`,
-        ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module.
+        ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module, or
+        :func:`~shbmm.recognize.baselines.baseline_features`.
     metric : str
         Default metric (one of :data:`~shbmm.recognize.features.METRICS`).
     description : str
@@ -298,6 +313,9 @@ class RecognizerSpec:
     unlearned : str or None
         The preset this one learns on top of: with its default metric, the McNemar reference;
         its published numbers are the paper column.
+    gallery_learn : str or None
+        A learner of :data:`shbmm.recognize.learned.LEARNERS` fitted on each split's gallery
+        (no world set), e.g. Eigenfaces; None for the others.
     """
 
     features: str
@@ -306,6 +324,7 @@ class RecognizerSpec:
     same_pose: bool = False
     learn: str | None = None
     unlearned: str | None = None
+    gallery_learn: str | None = None
 
     @property
     def whitened(self) -> bool:
@@ -336,6 +355,19 @@ RECOGNIZERS = MappingProxyType({
                                     "subspace, whitened by its within-identity covariance, same "
                                     "pose", same_pose=True, learn="delit-wccn",
                                     unlearned="delit-nn"),
+    "crop-pixels": RecognizerSpec("crop", "correlation", "nearest neighbour on the pixels of "
+                                  "the similarity-aligned crop"),
+    "histeq-pixels": RecognizerSpec("histeq", "correlation", "histogram-equalised aligned crop"),
+    "tan-triggs-nn": RecognizerSpec("tan_triggs", "correlation", "Tan-Triggs-normalised crop"),
+    "sqi-nn": RecognizerSpec("sqi", "correlation", "multi-scale self-quotient image of the crop"),
+    "lbp-chi2": RecognizerSpec("lbp", "chi2", "u2 LBP histograms of the crop (Ahonen et al.)"),
+    "lbph": RecognizerSpec("lbph", "chi2", "cv2.face LBPH histograms of the crop"),
+    "eigenfaces": RecognizerSpec("crop", "euclidean", "cv2.face Eigenfaces of the crop, "
+                                 "trained on the gallery", gallery_learn="cv2-eigen"),
+    "eigenfaces-no3": RecognizerSpec("crop", "euclidean", "Eigenfaces without the first 3 "
+                                     "components", gallery_learn="cv2-eigen-no3"),
+    "fisherfaces": RecognizerSpec("crop", "euclidean", "cv2.face Fisherfaces of the crop, "
+                                  "trained on a world set", learn="cv2-fisher"),
 })  # fmt: skip
 """Presets by name: :class:`RecognizerSpec` (feature kind, default metric, same pose only)."""
 
@@ -398,8 +430,9 @@ def make_recognizer(name, metric=None, **params):
     NearestNeighborRecognizer(metric='correlation', min_overlap=50)
     """
     base, metric = _split(name, metric)
-    if RECOGNIZERS[base].learn is not None:
+    learn = RECOGNIZERS[base].learn or RECOGNIZERS[base].gallery_learn
+    if learn is not None:
         from shbmm.recognize.learned import WorldRecognizer, make_learner
 
-        return WorldRecognizer(make_learner(RECOGNIZERS[base].learn), metric=metric, **params)
+        return WorldRecognizer(make_learner(learn), metric=metric, **params)
     return NearestNeighborRecognizer(metric=metric, **params)
