@@ -17,7 +17,8 @@ Conventions
 - Tan-Triggs (Bob's order): ``I ← I^γ``; ``D = G_σ0 * I − G_σ1 * I`` (inner minus outer,
   both ``size × size`` OpenCV Gaussians with the default border, reflect-101);
   ``D ← D / mean(|D|^α)^{1/α}``; ``D ← D / mean(min(τ, |D|)^α)^{1/α}``;
-  ``D ← τ tanh(D / τ)``. A DoG that is zero everywhere (a constant image) gives zeros.
+  ``D ← τ tanh(D / τ)``. A DoG at rounding level (``max |D| <= 1e-12 max I^γ``: a constant
+  image) is taken as zero and gives zeros (Bob would amplify the rounding noise).
 - SQI: at scale ``s`` with Gaussian ``G_s`` of radius ``r_s`` (window ``(2 r_s + 1)²``, border
   mirrored), the weight of window pixel ``q`` around ``p`` is ``G_s(q − p)`` if ``q`` is on the
   majority side of the window mean ``τ_p`` (``I_q ≥ τ_p`` when at least half the window is, else
@@ -101,7 +102,8 @@ def tan_triggs(image, *, gamma=0.2, sigma0=1.0, sigma1=2.0, size=5, threshold=10
     Returns
     -------
     ndarray of the input's shape, float64
-        Values in ``(−threshold, threshold)``.
+        Values in ``[−threshold, threshold]`` (open in exact arithmetic; far outliers round
+        to ``±threshold``).
 
     Examples
     --------
@@ -123,6 +125,8 @@ def tan_triggs(image, *, gamma=0.2, sigma0=1.0, sigma1=2.0, size=5, threshold=10
     g = np.power(x, gamma)
     k = (size, size)
     dog = np.stack([cv2.GaussianBlur(im, k, s0) - cv2.GaussianBlur(im, k, s1) for im in g])
+    flat = np.abs(dog).max(axis=(1, 2)) <= 1e-12 * g.max(axis=(1, 2))  # a numerically zero DoG
+    dog[flat] = 0.0
     mag = np.abs(dog)
     n1 = np.mean(mag**alpha, axis=(1, 2), keepdims=True) ** (1 / alpha)
     dog = dog / np.where(n1 > 0, n1, 1.0)
