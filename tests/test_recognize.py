@@ -244,6 +244,15 @@ def test_registry():
         "beta-lda-nn": ("beta", "cosine"),
         "delit-weighted-nn": ("delit", "correlation"),
         "delit-wccn-nn": ("delit", "cosine"),
+        "crop-pixels": ("crop", "correlation"),  # 2-D baselines (test_baselines.py)
+        "histeq-pixels": ("histeq", "correlation"),
+        "tan-triggs-nn": ("tan_triggs", "correlation"),
+        "sqi-nn": ("sqi", "correlation"),
+        "lbp-chi2": ("lbp", "chi2"),
+        "lbph": ("lbph", "chi2"),
+        "eigenfaces": ("crop", "euclidean"),
+        "eigenfaces-no3": ("crop", "euclidean"),
+        "fisherfaces": ("crop", "euclidean"),
     }
     assert recognizer_name("beta-nn") == "beta-nn/cosine"
     assert recognizer_name("delit-nn", "euclidean") == "delit-nn/euclidean"
@@ -252,6 +261,7 @@ def test_registry():
     assert (rec.metric, rec.min_overlap) == ("cityblock", 5)
     with pytest.raises(ValueError, match="unknown recognizer 'lbp'"):
         make_recognizer("lbp")
+    assert make_recognizer("eigenfaces-no3").learner.skip == 3  # learned on each gallery
     with pytest.raises(ValueError, match="metric='cosine'"):
         make_recognizer("beta-nn/euclidean", metric="cosine")
 
