@@ -10,9 +10,9 @@ from shbmm._util.validation import ConfigError
 from shbmm.recognize import harmonic
 from shbmm.recognize.harmonic import (
     HarmonicSubspaceRecognizer,
+    harmonic_distances,
     harmonic_images,
     probe_samples,
-    subspace_distances,
 )
 
 
@@ -34,20 +34,20 @@ def random_case():
 
 def test_distances_are_direct_least_squares_residuals(random_case, monkeypatch):
     b, y = random_case
-    d = subspace_distances(y, b)
+    d = harmonic_distances(y, b)
     for i, j in [(0, 0), (3, 6), (11, 2), (19, 4)]:
         assert d[i, j] == pytest.approx(_lstsq(y[i], b[j]), rel=1e-9)
     assert ((d >= 0) & (d <= 1)).all()
     monkeypatch.setattr(harmonic, "PROBE_BLOCK", 3)  # many blocks, short last ones
     monkeypatch.setattr(harmonic, "GALLERY_BLOCK", 2)
-    np.testing.assert_allclose(subspace_distances(y, b), d, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(harmonic_distances(y, b), d, rtol=1e-12, atol=1e-14)
 
 
 def test_a_probe_in_the_span_is_at_zero_whatever_the_light_strength(random_case):
     b, y = random_case
     rng = np.random.default_rng(4)
     inside = np.where(np.isfinite(y[:2]), rng.normal(size=(2, 9)) @ b[5].T, np.nan)
-    d = subspace_distances(np.vstack([inside, 7.5 * inside]), b)
+    d = harmonic_distances(np.vstack([inside, 7.5 * inside]), b)
     assert (d[:, 5] < 1e-7).all()
     assert (np.delete(d, 5, axis=1) > 0.3).all()
     np.testing.assert_allclose(d[2:], d[:2], atol=1e-7)  # ‖r‖ / ‖y‖: scale-free
@@ -59,20 +59,20 @@ def test_too_few_samples_or_no_signal_give_nan_and_few_vertices_stay_finite(rand
     y[0, :5] = 1.0  # 5 samples < min_overlap
     y[1, :50] = 0.0  # no signal
     y[2, :5] = [1.0, 2.0, 0.5, 3.0, 1.0]  # 5 < 9 samples: the span fits them exactly
-    d = subspace_distances(y, b)
+    d = harmonic_distances(y, b)
     assert np.isnan(d[:2]).all()
-    d1 = subspace_distances(y[2:], b, min_overlap=1)
+    d1 = harmonic_distances(y[2:], b, min_overlap=1)
     assert np.isfinite(d1).all() and (d1 < 1e-6).all()
 
 
 def test_bad_inputs_name_the_argument():
     b = np.ones((2, 10, 9))
     with pytest.raises(ConfigError, match=r"^images: expected \(g, n, T\) images over the n = 8"):
-        subspace_distances(np.ones((1, 8)), b)
+        harmonic_distances(np.ones((1, 8)), b)
     with pytest.raises(ConfigError, match=r"^y: infinite sample"):
-        subspace_distances(np.full((1, 10), np.inf), b)
+        harmonic_distances(np.full((1, 10), np.inf), b)
     with pytest.raises(ConfigError, match=r"^images: must be finite"):
-        subspace_distances(np.ones((1, 10)), np.full((2, 10, 9), np.nan))
+        harmonic_distances(np.ones((1, 10)), np.full((2, 10, 9), np.nan))
     with pytest.raises(ConfigError, match=r"^beta: expected \(g, k\) with k <= 2"):
         harmonic_images(np.ones((1, 3)), np.zeros((10, 9)), np.ones((90, 2)))
     with pytest.raises(ConfigError, match=r"^shb_basis: expected"):
@@ -126,7 +126,7 @@ def test_a_band_limited_rendering_of_a_face_in_the_span_is_nearest_its_own_subsp
         fit = fit_image(r.image, r.landmarks, m)
         assert fit.converged
         y = probe_samples(fit.samples[None], fit.inliers[None])[0]
-        d = subspace_distances(y[None], images)[0]
+        d = harmonic_distances(y[None], images)[0]
         c = sh.sh_rotation(rotation_matrix(*rig.poses[pose])).T @ r.ell  # ℓ in the model frame
         seen = np.isfinite(y)
         truth = np.linalg.norm(y[seen] - true[0][seen] @ c) / np.linalg.norm(y[seen])

@@ -13,7 +13,6 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from shbmm.recognize import (
     METRICS,
-    RECOGNIZERS,
     NearestNeighborRecognizer,
     beta_alpha_features,
     beta_features,
@@ -21,7 +20,6 @@ from shbmm.recognize import (
     make_recognizer,
     pairwise_distances,
     raw_pixel_features,
-    recognizer_name,
 )
 
 SUM_METRICS = ("euclidean", "mahalanobis", "cityblock", "chi2")
@@ -230,32 +228,6 @@ def test_beta_features_read_real_fit_objects():
     np.testing.assert_allclose(
         beta_alpha_features(fits, [3.0, 2.0], [1.0, 4.0]), [[1.0, -3.0, 1.0, 0.5]] * 3
     )
-
-
-def test_registry():
-    kinds = {k: (v.features, v.metric) for k, v in RECOGNIZERS.items()}
-    assert kinds == {
-        "beta-nn": ("beta", "cosine"),
-        "delit-nn": ("delit", "correlation"),
-        "delit-nn-any-pose": ("delit", "correlation"),
-        "beta-alpha-nn": ("beta_alpha", "cosine"),
-        "raw-pixels": ("raw", "correlation"),
-        "beta-wccn-nn": ("beta", "cosine"),  # learned on a world set (test_learned.py)
-        "beta-lda-nn": ("beta", "cosine"),
-        "delit-weighted-nn": ("delit", "correlation"),
-        "delit-wccn-nn": ("delit", "cosine"),
-        "harmonic-nn": ("harmonic", "residual"),  # its own metric only (test_harmonic.py)
-        "harmonic-nn-all": ("harmonic_all", "residual"),
-    }
-    assert recognizer_name("beta-nn") == "beta-nn/cosine"
-    assert recognizer_name("delit-nn", "euclidean") == "delit-nn/euclidean"
-    assert make_recognizer("raw-pixels").metric == "correlation"
-    rec = make_recognizer("delit-nn/cityblock", min_overlap=5)
-    assert (rec.metric, rec.min_overlap) == ("cityblock", 5)
-    with pytest.raises(ValueError, match="unknown recognizer 'lbp'"):
-        make_recognizer("lbp")
-    with pytest.raises(ValueError, match="metric='cosine'"):
-        make_recognizer("beta-nn/euclidean", metric="cosine")
 
 
 def test_bad_input():

@@ -46,16 +46,18 @@ from shbmm.data.synthetic import detected_landmarks, render_subject
 from shbmm.evaluation import cluster, diskrun, fitcache
 from shbmm.evaluation.featuretable import FeatureRows, Features
 from shbmm.evaluation.protocol import protocol_rig
-from shbmm.evaluation.results import recognise, summarise
+from shbmm.evaluation.results import recognise
 from shbmm.evaluation.scores import keep_scores
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.evaluation.stages import StageClock, peak_rss_mb
 from shbmm.evaluation.stages import tick as _tick  # the name _entries and _compute call
+from shbmm.evaluation.summary import summarise
 from shbmm.evaluation.world import fit_world, select_features, world_summary, world_table
 from shbmm.fitting.anchors import anchor_points
 from shbmm.fitting.fit import FitSettings, fit_images
 from shbmm.fitting.lighting import delight, vertex_terms_batch
 from shbmm.model import cached_model_path, load_model
+from shbmm.recognize.baselines import crop_provenance
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
@@ -387,10 +389,10 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     blocks: list = []
     with clock.stage("distances", len(exp.recognizers)):
         learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
-        per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=fit_cache,
-                              scores=blocks, learned=learned)  # fmt: skip
-    with clock.stage("metrics"):
         test_feats = select_features(feats, list(table["image_id"])) if world is not None else feats
+        per_probe = recognise(exp, splits(protocol, table), table, test_feats, model,
+                              cache=fit_cache, scores=blocks, learned=learned)  # fmt: skip
+    with clock.stage("metrics"):
         results = summarise(exp, protocol, per_probe, test_feats)
         keep_scores(results, blocks, table, per_probe, protocol, out)  # scores.npz, verification
         clock.counts["metrics"] = sum(len(r["cells"]) for r in results["recognizers"].values())
@@ -401,6 +403,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
         results["provenance"]["world"] = world_summary(protocol, world, feats, learned)
     if choice is not None:
         results["provenance"]["model_choice"] = choice
+    if (crop := crop_provenance(exp.recognizers)) is not None:  # the 2-D baselines' crops
+        results["provenance"]["crop"] = crop
     # results.json marks a finished run: an old one goes first, the new one is written last
     (out / "results.json").unlink(missing_ok=True)
     with clock.stage("report"):

@@ -37,9 +37,9 @@ from shbmm.recognize.neighbors import NearestNeighborRecognizer
 
 __all__ = [
     "HarmonicSubspaceRecognizer",
+    "harmonic_distances",
     "harmonic_images",
     "probe_samples",
-    "subspace_distances",
 ]
 
 #: Probes and gallery faces per block of the Gram product (bounds its temporaries: the outer
@@ -112,7 +112,7 @@ def _pinv_energy(gram: np.ndarray, h: np.ndarray, rcond: float) -> np.ndarray:
     return np.where(keep, proj**2 / np.where(keep, w, 1.0), 0.0).sum(-1)
 
 
-def subspace_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10) -> np.ndarray:
+def harmonic_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10) -> np.ndarray:
     """Relative residual of each probe against the span of each gallery face's harmonic images.
 
     Parameters
@@ -179,7 +179,7 @@ class HarmonicSubspaceRecognizer(NearestNeighborRecognizer):
 
     The gallery is enrolled from its fitted SHB parameters β (its harmonic images
     :func:`harmonic_images`); probes are per-vertex samples (:func:`probe_samples`), compared
-    by :func:`subspace_distances`. Subject distances, prediction, ranks and scores are those of
+    by :func:`harmonic_distances`. Subject distances, prediction, ranks and scores are those of
     :class:`~shbmm.recognize.neighbors.NearestNeighborRecognizer`.
 
     Parameters
@@ -191,7 +191,7 @@ class HarmonicSubspaceRecognizer(NearestNeighborRecognizer):
     min_overlap : int, default=10
         Fewest probe samples for a distance.
     rcond : float, default=1e-10
-        See :func:`subspace_distances`.
+        See :func:`harmonic_distances`.
 
     Attributes
     ----------
@@ -219,7 +219,7 @@ class HarmonicSubspaceRecognizer(NearestNeighborRecognizer):
 
     @property
     def metric(self) -> str:
-        """The distance: the relative residual of :func:`subspace_distances`."""
+        """The distance: the relative residual of :func:`harmonic_distances`."""
         return "residual"
 
     def fit(self, X, y):
@@ -263,5 +263,5 @@ class HarmonicSubspaceRecognizer(NearestNeighborRecognizer):
         from sklearn.utils.validation import check_is_fitted
 
         check_is_fitted(self, "images_")
-        return subspace_distances(X, self.images_, min_overlap=self.min_overlap,
+        return harmonic_distances(X, self.images_, min_overlap=self.min_overlap,
                                   rcond=self.rcond)  # fmt: skip

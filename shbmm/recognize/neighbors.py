@@ -1,38 +1,5 @@
-"""The nearest-neighbour recognizer (Sec. 4.2 of [1]_) and its named presets.
-
-Presets
--------
-A preset (:data:`RECOGNIZERS`) names a feature kind (its builder in
-:mod:`shbmm.recognize.features`) and a default metric. A recognizer in results is named
-``"<preset>/<metric>"``, e.g. ``"beta-nn/cosine"`` (:func:`recognizer_name`).
-
-=====================  ==============  ============  ===========================================
-name                   features        metric        what
-=====================  ==============  ============  ===========================================
-``beta-nn``            ``beta``        cosine        SHB parameters β, whitened (Sec. 4.2 of [1]_)
-``delit-nn``           ``delit``       correlation   de-lit image per model vertex (Eq. 9 of
-                                                     [1]_), probes of the gallery's pose only
-``delit-nn-any-pose``  ``delit``       correlation   the same across poses, on the vertices seen
-                                                     in both images
-``beta-alpha-nn``      ``beta_alpha``  cosine        β and shape α, whitened
-``raw-pixels``         ``raw``         correlation   input pixels (baseline)
-``beta-wccn-nn``       ``beta``        cosine        β whitened by the world set's
-                                                     within-identity covariance (learned)
-``beta-lda-nn``        ``beta``        cosine        β in the world set's Fisher discriminants
-                                                     (learned)
-``delit-weighted-nn``  ``delit``       correlation   de-lit NN, per-vertex weights learned on
-                                                     the world set, same pose (learned)
-``delit-wccn-nn``      ``delit``       cosine        de-lit image in the world set's subspace,
-                                                     WCCN-whitened, same pose (learned)
-``harmonic-nn``        ``harmonic``    residual      distance to the span of the gallery face's
-                                                     nine harmonic images, on the probe's inlier
-                                                     samples (:mod:`~shbmm.recognize.harmonic`)
-``harmonic-nn-all``    ``harmonic_     residual      the same on all the probe's samples (cast
-                       all``                         shadows and highlights included)
-=====================  ==============  ============  ===========================================
-
-The learned presets (``learn`` set) are fitted on a protocol's ``[world]`` identities only
-(:mod:`shbmm.recognize.learned`); ``unlearned`` names the paper's preset they build on.
+"""The nearest-neighbour recognizer (Sec. 4.2 of [1]_), NaN-aware: its named presets are in
+:mod:`shbmm.recognize.presets`.
 
 References
 ----------
@@ -43,16 +10,14 @@ References
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
-from types import MappingProxyType
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, column_or_1d
 
-from shbmm._util.validation import check_choice, check_int, check_str, fail
-from shbmm.recognize.features import METRICS, pairwise_distances
+from shbmm._util.validation import check_int, fail
+from shbmm.recognize.features import pairwise_distances
 
 try:
     from sklearn.utils.validation import validate_data
@@ -62,13 +27,7 @@ except ImportError:  # scikit-learn < 1.6
         return estimator._validate_data(*args, force_all_finite=ensure_all_finite, **kwargs)
 
 
-__all__ = [
-    "RECOGNIZERS",
-    "NearestNeighborRecognizer",
-    "RecognizerSpec",
-    "make_recognizer",
-    "recognizer_name",
-]
+__all__ = ["NearestNeighborRecognizer"]
 
 _CHECK = dict(ensure_all_finite="allow-nan", dtype=[np.float64, np.float32])
 
@@ -280,153 +239,3 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
         other[rows, col] = np.inf
         hit = np.isfinite(true) & (true < other.min(1, initial=np.inf))
         return float(np.average(hit, weights=sample_weight))
-
-
-@dataclass(frozen=True)
-class RecognizerSpec:
-    """A named recognizer preset.
-
-    Attributes
-    ----------
-    features : {'beta', 'delit', 'beta_alpha', 'raw', 'harmonic', 'harmonic_all'}
-        Feature kind; built by :func:`~shbmm.recognize.features.beta_features`,
-        ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module;
-        the harmonic kinds are the gallery's β and the probes' (inlier / all) vertex samples
-        (:mod:`shbmm.recognize.harmonic`).
-    metric : str
-        Default metric (one of :data:`~shbmm.recognize.features.METRICS`).
-    description : str
-    same_pose : bool
-        Compare a gallery only with probes of its own pose (the paper's de-lit NN); False
-        compares across poses.
-    learn : str or None
-        A learner of :data:`shbmm.recognize.learned.LEARNERS`, fitted on a world set (with
-        ``same_pose``, on the world images of the gallery's pose); None for the paper's.
-    unlearned : str or None
-        The preset this one learns on top of: with its default metric, the McNemar reference;
-        its published numbers are the paper column.
-    metrics : tuple of str or None
-        The metrics the preset takes; None: any of :data:`~shbmm.recognize.features.METRICS`.
-    """
-
-    features: str
-    metric: str
-    description: str = ""
-    same_pose: bool = False
-    learn: str | None = None
-    unlearned: str | None = None
-    metrics: tuple[str, ...] | None = None
-
-    @property
-    def whitened(self) -> bool:
-        """Whether the features are already divided by their PCA SDs (β, α), so that
-        ``metric='mahalanobis'`` is Euclidean on them (``scale`` of ones)."""
-        return self.features in ("beta", "beta_alpha")
-
-    @property
-    def needs_fit(self) -> bool:
-        """Whether the features come from the image's SHBMM fit, so that the fit's time counts
-        in a probe's (every kind but the raw image itself)."""
-        return self.features != "raw"
-
-
-RECOGNIZERS = MappingProxyType({
-    "beta-nn": RecognizerSpec("beta", "cosine", "nearest neighbour on whitened SHB parameters β"),
-    "delit-nn": RecognizerSpec(
-        "delit", "correlation", "nearest neighbour on de-lit vertices, same pose", same_pose=True
-    ),
-    "delit-nn-any-pose": RecognizerSpec(
-        "delit", "correlation", "de-lit NN across poses, on the vertices seen in both images"
-    ),
-    "beta-alpha-nn": RecognizerSpec("beta_alpha", "cosine", "nearest neighbour on whitened β, α"),
-    "raw-pixels": RecognizerSpec("raw", "correlation", "nearest neighbour on raw pixels"),
-    "beta-wccn-nn": RecognizerSpec("beta", "cosine", "β whitened by the within-identity "
-                                   "covariance of a world set (WCCN)", learn="wccn",
-                                   unlearned="beta-nn"),
-    "beta-lda-nn": RecognizerSpec("beta", "cosine", "β in the Fisher discriminants of a world "
-                                  "set (LDA)", learn="lda", unlearned="beta-nn"),
-    "delit-weighted-nn": RecognizerSpec("delit", "correlation", "de-lit NN, per-vertex weights "
-                                        "from a world set, same pose", same_pose=True,
-                                        learn="vertex-weights", unlearned="delit-nn"),
-    "delit-wccn-nn": RecognizerSpec("delit", "cosine", "de-lit image in a world set's principal "
-                                    "subspace, whitened by its within-identity covariance, same "
-                                    "pose", same_pose=True, learn="delit-wccn",
-                                    unlearned="delit-nn"),
-    "harmonic-nn": RecognizerSpec("harmonic", "residual", "distance to the span of the gallery "
-                                  "face's nine harmonic images, on the probe's inlier samples",
-                                  metrics=("residual",)),
-    "harmonic-nn-all": RecognizerSpec("harmonic_all", "residual", "harmonic subspace on all the "
-                                      "probe's samples, cast shadows and highlights included",
-                                      metrics=("residual",)),
-})  # fmt: skip
-"""Presets by name: :class:`RecognizerSpec` (feature kind, default metric, same pose only)."""
-
-
-def _split(name, metric):
-    check_str(None, "name", name, what="a recognizer name")
-    base, _, suffix = name.partition("/")
-    if base not in RECOGNIZERS:
-        fail(None, "name", f"unknown recognizer {name!r}", sorted(RECOGNIZERS))
-    if suffix and metric is not None and suffix != metric:
-        fail(None, "metric", f"recognizer {name!r} names metric {suffix!r} but metric={metric!r}")
-    metric = metric or suffix or RECOGNIZERS[base].metric
-    return base, check_choice(None, "metric", metric, RECOGNIZERS[base].metrics or METRICS)
-
-
-def recognizer_name(name, metric=None):
-    """Name of a preset in results, ``"<preset>/<metric>"``.
-
-    Parameters
-    ----------
-    name : str
-        A key of :data:`RECOGNIZERS`, optionally already with ``/<metric>``.
-    metric : str, optional
-        Defaults to the preset's.
-
-    Returns
-    -------
-    str
-
-    Examples
-    --------
-    >>> recognizer_name("beta-nn")
-    'beta-nn/cosine'
-    """
-    return "/".join(_split(name, metric))
-
-
-def make_recognizer(name, metric=None, **params):
-    """A :class:`NearestNeighborRecognizer` for a preset (a learned preset: a
-    :class:`~shbmm.recognize.learned.WorldRecognizer`, to ``learn`` on a world set first).
-
-    Parameters
-    ----------
-    name : str
-        A key of :data:`RECOGNIZERS`, or ``"<preset>/<metric>"``.
-    metric : str, optional
-        Overrides the preset's default metric.
-    **params
-        Other :class:`NearestNeighborRecognizer` parameters (``scale``, ``weights``,
-        ``min_overlap``); for a harmonic preset those of
-        :class:`~shbmm.recognize.harmonic.HarmonicSubspaceRecognizer` (``mean_shb``, ...).
-
-    Returns
-    -------
-    NearestNeighborRecognizer
-        Unfitted. Build its features with the builder of ``RECOGNIZERS[name].features``.
-
-    Examples
-    --------
-    >>> make_recognizer("delit-nn", min_overlap=50)
-    NearestNeighborRecognizer(metric='correlation', min_overlap=50)
-    """
-    base, metric = _split(name, metric)
-    if RECOGNIZERS[base].features in ("harmonic", "harmonic_all"):
-        from shbmm.recognize.harmonic import HarmonicSubspaceRecognizer
-
-        return HarmonicSubspaceRecognizer(**params)
-    if RECOGNIZERS[base].learn is not None:
-        from shbmm.recognize.learned import WorldRecognizer, make_learner
-
-        return WorldRecognizer(make_learner(RECOGNIZERS[base].learn), metric=metric, **params)
-    return NearestNeighborRecognizer(metric=metric, **params)
