@@ -61,6 +61,7 @@ def test_a_rerun_after_an_edit_on_both_sides_gives_the_same_cells(tmp_path):
         assert res[side]["median_peak_mb"] > 50  # a Python process with numpy
     assert res["ratio"] == pytest.approx(res["against"]["median_s"] / res["this"]["median_s"])
     assert "beta-nn/euclidean" in res["mode"]
+    assert res["this"]["first_s"] > 0 and res["against"]["first_peak_mb"] > 50
     assert sorted(p.name for p in tmp_path.iterdir()) == ["exp.toml", "proto"]  # nothing left
 
 

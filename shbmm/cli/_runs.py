@@ -185,6 +185,10 @@ def bench_compare(args) -> int:
           f"| {', '.join(f'{s:.2f}' for s in b['wall_s'])} s | |")
     print(f"| peak RSS (largest process) | {a['median_peak_mb']:.0f} MB "
           f"| {b['median_peak_mb']:.0f} MB | |")
+    if "first_s" in a:  # the warm modes' first run, from empty caches (one run each)
+        print(f"| first run, empty cache (model build included) | {a['first_s']:.2f} s, "
+              f"{a['first_peak_mb']:.0f} MB | {b['first_s']:.2f} s, {b['first_peak_mb']:.0f} MB "
+              f"| {a['first_s'] / b['first_s']:.2f}x |")
     equal, total = res["cells"]
     print(f"\ncells equal (accuracy and probes, recognizers both ran): {equal}/{total}")
     return 0

@@ -114,7 +114,8 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
     Returns
     -------
     dict
-        ``against`` and ``this`` (label, ``wall_s`` and ``peak_mb`` lists, their medians),
+        ``against`` and ``this`` (label, ``wall_s`` and ``peak_mb`` lists, their medians; when
+        warm also ``first_s`` and ``first_peak_mb``, the run that filled the empty cache),
         ``ratio`` (median wall time of ``against`` over this one's), ``cells`` ((equal,
         compared) of the last runs) and the mode.
     """
@@ -146,8 +147,9 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
                    "wall_s": [], "peak_mb": []} for k in sides}  # fmt: skip
         try:
             for k, path in sides.items():
-                if not cold:  # fill each side's cache once
-                    _run(path, experiment, scratch / k / "out", scratch / k / "cache", workers)
+                if not cold:  # fill each side's cache once: that run is a cold one, kept apart
+                    res[k]["first_s"], res[k]["first_peak_mb"] = _run(
+                        path, experiment, scratch / k / "out", scratch / k / "cache", workers)
             for r in range(repeats):
                 for k, path in sides.items():
                     cache = scratch / k / ("cache" if not cold else f"cold{r}")
