@@ -161,26 +161,35 @@ def weighted_gaussian(image, *, sigma: float, radius: int) -> np.ndarray:
     r = check_int(None, "radius", radius, low=1)
     x, single = _stack(image)
     kern = _gaussian_kernel(sigma, r)
-    h, w = x.shape[1:]
     pad = np.pad(x, ((0, 0), (r, r), (r, r)), mode="symmetric")
+    out = np.empty(x.shape)
+    for a in range(0, len(x), _CHUNK):  # a few images at a time: the taps' sums stay in cache
+        out[a:a + _CHUNK] = _weighted_chunk(pad[a:a + _CHUNK], kern, r, x.shape[1:])
+    return out[0] if single else out
+
+
+#: Images smoothed together by :func:`weighted_gaussian`.
+_CHUNK = 16
+
+
+def _weighted_chunk(pad, kern, r, shape) -> np.ndarray:
+    """:func:`weighted_gaussian` of padded images ``pad`` (m, H + 2r, W + 2r): one pass over the
+    window's taps, each vectorised over every image and pixel. The sums over the taps below the
+    mean are the whole window's minus those above it."""
+    h, w = shape
     taps = [(dy, dx) for dy in range(2 * r + 1) for dx in range(2 * r + 1)]
-    # one pass over the window's taps, each vectorised over every image and pixel
     mean = sum(pad[:, dy:dy + h, dx:dx + w] for dy, dx in taps) / len(taps)
-    n_above = np.zeros(x.shape)
-    num = np.zeros((2, *x.shape))
-    den = np.zeros((2, *x.shape))
+    n_above, total, num, den = (np.zeros(mean.shape) for _ in range(4))
     for dy, dx in taps:
         tap = pad[:, dy:dy + h, dx:dx + w]
         above = tap >= mean
+        gt = kern[dy, dx] * tap
         n_above += above
-        g = kern[dy, dx]
-        num[0] += np.where(above, g * tap, 0.0)
-        den[0] += np.where(above, g, 0.0)
-        num[1] += np.where(above, 0.0, g * tap)
-        den[1] += np.where(above, 0.0, g)
-    side = np.where(n_above >= len(taps) / 2, 0, 1)[None]
-    out = np.take_along_axis(num, side, 0)[0] / np.take_along_axis(den, side, 0)[0]
-    return out[0] if single else out
+        total += gt
+        num += gt * above
+        den += kern[dy, dx] * above
+    side = n_above >= len(taps) / 2  # the majority side of the window: above the mean
+    return np.where(side, num, total - num) / np.where(side, den, kern.sum() - den)
 
 
 def self_quotient(image, *, sigmas=SQI_SIGMAS) -> np.ndarray:
