@@ -39,9 +39,13 @@ LEE_GROUPS = {"subsets 1 & 2": (1, 2), "subset 3": (3,), "subset 4": (4,),
 #: Our preset -> the row of Lee et al.'s Table 2 it corresponds to (shown beside it): raw-pixel
 #: correlation; the harmonic subspace on all samples (its basis has no cast shadows, nor are
 #: they left out) and on the inlier samples (cast shadows accounted for, by leaving the
-#: shadowed samples out rather than rendering them into the basis as Lee et al. do).
+#: shadowed samples out rather than rendering them into the basis as Lee et al. do);
+#: Eigenfaces with and without the first 3 components (ours trained on the one gallery image
+#: per subject, theirs on subsets 1-2).
 LEE_ROWS = {
     "raw-pixels": "correlation (nearest neighbour on pixels)",
+    "eigenfaces": "eigenfaces",
+    "eigenfaces-no3": "eigenfaces without first 3",
     "harmonic-nn-all": "harmonic images, no cast shadow",
     "harmonic-nn": "harmonic images, cast shadow",
 }
