@@ -91,12 +91,13 @@ def model_file(cache, model: dict, *, synthetic) -> Path:
     return (cached_bfm_model_path if "bfm" in model else synthetic)(cache, **model)
 
 
-def lookup_item(item: dict, model, settings, options, cache, code) -> tuple[list, object]:
+def lookup_item(item: dict, model, settings, options, cache, code,
+                oracles=None) -> tuple[list, object]:  # fmt: skip
     """An item's fit-cache keys and store: of its files' bytes (disk, :func:`disk_lookup`) or of its
-    recipes (synthetic, :func:`shbmm.evaluation.fitcache.lookup`)."""
+    recipes (synthetic, :func:`shbmm.evaluation.fitcache.lookup`; ``oracles`` key oracle fits)."""
     if is_disk(item):
         return disk_lookup(item, model, settings, cache, code)
-    return fitcache.lookup(item, model, settings, options, cache, code)
+    return fitcache.lookup(item, model, settings, options, cache, code, oracles)
 
 
 def annotate(results: dict, table, protocol, scheduler=None) -> None:

@@ -11,6 +11,8 @@ An experiment TOML (eval/*.toml)::
                                               # (shbmm.data.bfm.bfm_model_args)
     [fit]                                     # fields of shbmm.fitting.fit.FitSettings
     [render]                                  # fields of shbmm.scene.render.RenderOptions
+    [oracle]                                  # fields of shbmm.fitting.oracle.Oracles: stages
+                                              # given the truth (synthetic data only)
     [report]
     paper = "table1"                          # published numbers beside ours: "table1", "lee2005"
                                               # (Yale B, Lee, Ho & Kriegman 2005) or "none"
@@ -53,6 +55,7 @@ from shbmm._util.validation import (
 )
 from shbmm.evaluation.protocol import Protocol, load_protocol
 from shbmm.fitting.fit import FitSettings
+from shbmm.fitting.oracle import Oracles
 from shbmm.model import model_provenance
 from shbmm.recognize import METRICS, RECOGNIZERS
 from shbmm.scene.render import RenderOptions
@@ -60,7 +63,7 @@ from shbmm.scene.render import RenderOptions
 __all__ = ["Experiment", "load_experiment"]
 
 _TOP = ("name", "description", "protocol", "recognizers", "model", "fit", "render", "report",
-        "run")  # fmt: skip
+        "run", "oracle")  # fmt: skip
 _MODEL = {"exemplars": "n_exemplars", "resolution": "resolution", "order": "order",
           "n_shape": "n_shape", "n_shb": "n_shb"}  # fmt: skip
 _REPORT = {
@@ -95,6 +98,8 @@ class Experiment:
     workers : int
     sha256 : str
         Of the experiment file's bytes.
+    oracle : Oracles
+        The stages the fit is given the truth of (``[oracle]``; default none).
     """
 
     name: str
@@ -108,6 +113,7 @@ class Experiment:
     workers: int
     sha256: str
     description: str = ""
+    oracle: Oracles = dataclasses.field(default_factory=Oracles)
 
 
 def _recognizer(source, key: str, spec) -> str:
@@ -205,6 +211,7 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
                              min_len=1, unique=True)  # fmt: skip
     fit = _dataclass(path, doc, "fit", FitSettings)
     render = _dataclass(path, doc, "render", RenderOptions)
+    oracle = _dataclass(path, doc, "oracle", Oracles)
     model = _model(path, doc, fit)
     report = check_table(path, "report", doc.get("report", {}), _REPORT)
     report = {k: check(path, f"report.{k}", report.get(k, default))
@@ -215,6 +222,9 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
     if "bfm" in model and protocol.data is None:
         fail(path, "model.bfm", "a BFM-built model fits images on disk; the protocol's dataset "
              f"{protocol.dataset!r} renders synthetic faces on the grid mesh")  # fmt: skip
+    if oracle.active and protocol.data is not None:
+        fail(path, "oracle", "oracle fits take their truth from synthetic renders; the protocol's "
+             f"dataset {protocol.dataset!r} is images on disk")  # fmt: skip
     _world_recognizers(path, recognizers, protocol)
     return Experiment(
         name=name,
@@ -228,4 +238,5 @@ def load_experiment(path: str | os.PathLike) -> Experiment:
         workers=workers,
         sha256=hashlib.sha256(raw).hexdigest(),
         description=description,
+        oracle=oracle,
     )

@@ -24,8 +24,8 @@ from shbmm.geometry.sh import n_terms
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["CODE", "ENTRY_FORMAT", "code_versions", "fit_key", "fit_store", "lookup", "recipe",
-           "recipe_key"]  # fmt: skip
+__all__ = ["CODE", "ENTRY_FORMAT", "code_versions", "fit_key", "fit_store", "lookup", "oracle_doc",
+           "recipe", "recipe_key"]  # fmt: skip
 
 #: Layout of a fit-cache entry (its keys and dtypes); part of every key.
 ENTRY_FORMAT = 4
@@ -80,11 +80,24 @@ def recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resoluti
     return one(row["illumination"])
 
 
-def recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict) -> str:
+def recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict,
+               oracle: dict | None = None) -> str:  # fmt: skip
     """The cache key of a synthetic image's fit: SHA-256 of its recipe, the model hash, the
-    fit settings and every stage's code version."""
-    return json_sha256({"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
-                    "fit": _fields(settings), "code": code})  # fmt: skip
+    fit settings and every stage's code version; an oracle fit's also of ``oracle`` (its
+    fields and code version, :func:`oracle_doc`; None, the plain fit, adds nothing)."""
+    doc = {"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
+           "fit": _fields(settings), "code": code}  # fmt: skip
+    return json_sha256(doc | ({"oracle": oracle} if oracle else {}))
+
+
+def oracle_doc(oracles) -> dict | None:
+    """What an oracle fit's key adds (:class:`shbmm.fitting.oracle.Oracles` fields that differ
+    from the default and the oracle code's version); None for no oracle."""
+    if oracles is None or not oracles.active:
+        return None
+    from shbmm.evaluation.oraclefit import oracle_code
+
+    return {"fields": oracles.document(), "code": oracle_code()}
 
 
 @lru_cache(maxsize=16)
@@ -114,9 +127,12 @@ def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
     return EntryStore(cache, "fits", ENTRY_FORMAT, check)
 
 
-def lookup(item: dict, model, settings, options, cache, code) -> tuple[list, EntryStore | None]:
-    """The keys of an item's rows and its fit cache (None without a cache)."""
+def lookup(item: dict, model, settings, options, cache, code,
+           oracles=None) -> tuple[list, EntryStore | None]:  # fmt: skip
+    """The keys of an item's rows and its fit cache (None without a cache); ``oracles``
+    (:class:`shbmm.fitting.oracle.Oracles`) key oracle fits apart."""
     rig = get_rig(item["rig"])
+    extra = oracle_doc(oracles)
     keys = [recipe_key(recipe(item, r, rig.ambient, options, model.resolution), model.hash,
-                        settings, code) for r in item["rows"]]  # fmt: skip
+                        settings, code, extra) for r in item["rows"]]  # fmt: skip
     return keys, fit_store(cache, model, settings, rig.shape) if cache is not None else None

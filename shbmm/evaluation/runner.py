@@ -45,6 +45,7 @@ from shbmm.data.multilight import combine
 from shbmm.data.synthetic import render_subject
 from shbmm.evaluation import cluster, diskrun, fitcache
 from shbmm.evaluation.featuretable import FeatureRows, Features
+from shbmm.evaluation.oraclefit import oracle_compute
 from shbmm.evaluation.protocol import protocol_rig
 from shbmm.evaluation.results import recognise, summarise
 from shbmm.evaluation.scores import keep_scores
@@ -160,9 +161,9 @@ def _compute(item, todo, model, settings, options, rig, store, clock) -> dict:
 
 
 def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache,
-          code: dict, have=()):  # fmt: skip
+          code: dict, have=(), oracles=None):  # fmt: skip
     """Features of the images of one (subject, pose) but rows ``have`` (read already): from the
-    cache, else rendered and fitted, under the item's lock.
+    cache, else rendered and fitted (with ``oracles``: the oracle fit), under the item's lock.
 
     Returns
     -------
@@ -178,7 +179,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
         model = _model(model_path)
         rows, disk = item["rows"], diskrun.is_disk(item)
         rig = None if disk else get_rig(item["rig"])
-        keys, store = diskrun.lookup_item(item, model, settings, options, cache, code)
+        keys, store = diskrun.lookup_item(item, model, settings, options, cache, code, oracles)
         found, repaired, computed, todo = {}, [], {}, []
         with store.lock(keys) if store is not None else contextlib.nullcontext():
             for i in (i for i in range(len(rows)) if i not in have):
@@ -190,6 +191,10 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
                     todo.append((i, rows[i], keys[i]))
             if todo and disk:  # images read from their files here, in the worker
                 computed = diskrun.disk_compute(item, todo, model, settings, store, _entries, clock)
+            elif todo and oracles is not None and oracles.active:
+                computed = oracle_compute(item, todo, model, settings, options, oracles, rig,
+                                          store, clock, compose=_compose,
+                                          vertex_values=_vertex_values)  # fmt: skip
             elif todo:
                 computed = _compute(item, todo, model, settings, options, rig, store, clock)
         clock["peak_mb"] = peak_rss_mb()
@@ -212,7 +217,7 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
                      settings: FitSettings | None = None, options: RenderOptions | None = None,
                      cache: str | os.PathLike | None = None, workers: int = 1,
                      progress=None, clock: StageClock | None = None,
-                     scheduler=None) -> Features:  # fmt: skip
+                     scheduler=None, oracles=None) -> Features:  # fmt: skip
     """Render (or read), fit and featurise every image of an image table.
 
     Parameters
@@ -233,6 +238,8 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         Gets the time of each stage (:mod:`shbmm.evaluation.stages`).
     scheduler : str or distributed.Client, optional
         Run the items not cached on a Dask cluster (:mod:`shbmm.evaluation.cluster`).
+    oracles : shbmm.fitting.oracle.Oracles, optional
+        Fit with these stages given the truth (:mod:`shbmm.evaluation.oraclefit`).
     """
     clock = clock if clock is not None else StageClock()
     settings = settings or FitSettings()
@@ -247,7 +254,8 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
     repaired, pending = [], []
     with clock.stage("cache reads"):
         for it in items:  # read here what is cached: a warm run starts no worker, waits for none
-            keys, store = diskrun.lookup_item(it, model, settings, options, cache_dir, code)
+            keys, store = diskrun.lookup_item(it, model, settings, options, cache_dir, code,
+                                              oracles)  # fmt: skip
             have = {i: e for i, k in enumerate(keys)
                     if store and (e := store.read(k)[0]) is not None}  # fmt: skip
             for i, e in have.items():
@@ -258,7 +266,8 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
     if progress is not None and rows.done:
         progress(rows.done)
     args = (str(model_path), settings, options, cache_dir, code)
-    chunks = cluster.run_items(_work, [(it, *args, have) for it, have in pending], workers=workers,
+    jobs = [(it, *args, have, oracles) for it, have in pending]
+    chunks = cluster.run_items(_work, jobs, workers=workers,
                                scheduler=scheduler)  # here, on joblib processes or on Dask
     t = time.perf_counter()
     for chunk, problems, worker in chunks:
@@ -297,6 +306,7 @@ def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: 
         "cache_repaired": repaired,
         "code_sha256": fitcache.code_versions(),
         "seconds": seconds,
+        **({"oracle": exp.oracle.document()} if exp.oracle.active else {}),
     }
 
 
@@ -360,7 +370,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
         report = progress(len(everything)) if progress else None
         feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
                                  cache=fit_cache, workers=n_workers, clock=clock,
-                                 progress=report, scheduler=scheduler)  # fmt: skip
+                                 progress=report, scheduler=scheduler,
+                                 oracles=exp.oracle)  # fmt: skip
     finally:
         _LOG.removeFilter(count)
     t_fit = time.perf_counter() - t0

@@ -1,0 +1,148 @@
+"""Fits of synthetic images given part of the truth: the runner's oracle path.
+
+An experiment's ``[oracle]`` table (:class:`shbmm.fitting.oracle.Oracles`) makes the runner fit
+each (subject, pose) item with :func:`oracle_compute` instead of the plain fit: the render
+already knows the truth (camera, face, each image's SH lighting), so it is read off the
+renders (:func:`render_truth`) and handed to :func:`shbmm.fitting.oracle.fit_images_oracle`.
+Oracle fits are cached under keys that also hold the oracle fields and this code's version
+(:func:`shbmm.evaluation.fitcache.recipe_key`), so they never mix with plain fits, and a run
+without ``[oracle]`` never comes here (its keys and fits are the plain ones).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from shbmm._util.provenance import code_version
+from shbmm._util.rng import named_rng
+from shbmm.data.multilight import combine
+from shbmm.data.synthetic import render_subject
+from shbmm.evaluation.stages import tick
+from shbmm.fitting.anchors import anchor_points
+from shbmm.fitting.fit import Fit
+from shbmm.fitting.lighting import delight, vertex_terms_batch
+from shbmm.fitting.oracle import Oracles, Truth, fit_images_oracle
+from shbmm.geometry import sh
+
+__all__ = ["oracle_code", "oracle_compute", "oracle_landmarks", "render_truth"]
+
+
+def oracle_code() -> str:
+    """The version of the oracle path (this module and :mod:`shbmm.fitting.oracle`, with what
+    they import): part of every oracle fit's key."""
+    return code_version("shbmm.evaluation.oraclefit", "shbmm.fitting.oracle")
+
+
+def render_truth(renders, rows, by_name: dict, ambient: str, order: int) -> Truth:
+    """The :class:`Truth` of one item from its renders (one subject and pose).
+
+    Parameters
+    ----------
+    renders : list of Rendering
+        Of the item's single-light images (one face, one camera).
+    rows : list of dict
+        The image-table rows fitted (``kind``, ``illumination`` or ``parents``/``weights``).
+    by_name : dict
+        Illumination -> Rendering.
+    ambient : str
+        The rig's ambient-only illumination (a multi-light image's ``A`` of
+        ``A + Σ w (I_k − A)``: its light combines the same way).
+    order : int
+        SH order of the own basis.
+    """
+    geom = renders[0].geometry
+    cam, face = geom.camera, geom.face
+    ells = [combine(np.stack([by_name[p].ell for p in r["parents"]]), by_name[ambient].ell,
+                    r["weights"]) if r["kind"] == "multi" else by_name[r["illumination"]].ell
+            for r in rows]  # fmt: skip
+    return Truth(scale=float(cam.scale), rotation=cam.rotation, t2d=cam.t2d,
+                 vertices=np.asarray(face.vertices, float),
+                 basis=sh.sh_basis(face.normals, order=order, albedo=face.albedo),
+                 ells=np.asarray(ells, float).reshape(len(rows), -1))  # fmt: skip
+
+
+def oracle_landmarks(landmarks: np.ndarray, item: dict, noise: float) -> np.ndarray:
+    """The exact landmarks (L, 2) plus Gaussian noise of SD ``noise`` pixels, seeded from the
+    item's subject seed and pose (the same for every lighting and run); NaN rows stay NaN."""
+    lm = np.asarray(landmarks, float)
+    if noise <= 0:
+        return lm
+    rng = named_rng("oracle-landmarks", int(item["seed"]), str(item["pose"]))
+    return lm + noise * rng.standard_normal(lm.shape)
+
+
+def _own_terms(fit: Fit, basis: np.ndarray) -> dict:
+    """:func:`shbmm.fitting.lighting.vertex_terms` of the own basis (n, T) under ``fit``'s ℓ."""
+    b = np.asarray(basis, float)
+    return {"basis": b, "albedo": np.sqrt(4 * np.pi) * b[:, 0], "shading": b @ fit.ell_model}
+
+
+def oracle_entries(images, landmarks, model, settings, truth: Truth, oracles: Oracles,
+                   vertex_values, clock: dict) -> list[dict]:  # fmt: skip
+    """The cache entries of an item's images fitted with ``oracles`` (the arrays of
+    ``shbmm.evaluation.runner._entries``, whose ``_vertex_values`` is ``vertex_values``); with
+    ``own_basis`` the de-lit values (Eq. 13) come from the own basis."""
+    t = time.perf_counter()
+    fits = fit_images_oracle(images, landmarks, model, truth, oracles=oracles, settings=settings)
+    seconds = (time.perf_counter() - t) / max(len(images), 1)
+    tick(clock, "fit", t, len(images))
+    t = time.perf_counter()
+    out, usable = [], []
+    for fit, image in zip(fits, images, strict=True):
+        beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
+        ok = fit.pose is not None and np.isfinite(fit.residual_rms)
+        converged, reason = fit.converged, fit.reason
+        if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
+            beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha)
+            ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
+        usable += [fit] if ok else []
+        out.append({
+            "beta": beta.astype(np.float32), "alpha": alpha.astype(np.float32),
+            "ell": ell.astype(np.float64),
+            "delit": np.full(model.n_vertices, np.nan, np.float32),
+            "image": np.asarray(image, dtype=np.float32),
+            "samples": vertex_values(fit.samples if ok else None, model.n_vertices, np.float32),
+            "inliers": vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
+            "anchors": anchor_points(fit.pose if ok else None, model),
+            "converged": np.bool_(converged), "reason": np.array(reason),
+            "seconds": np.float64(seconds), "_fit": fit if ok else None,
+        })  # fmt: skip
+    terms = ([_own_terms(f, truth.basis) for f in usable] if oracles.own_basis
+             else vertex_terms_batch(usable, model))  # fmt: skip
+    terms = iter(terms)
+    for entry in out:
+        fit = entry.pop("_fit")
+        if fit is not None:
+            entry["delit"] = delight(fit, model, terms=next(terms)).astype(np.float32)
+    tick(clock, "de-light", t, len(out))
+    return out
+
+
+def oracle_compute(item, todo, model, settings, options, oracles: Oracles, rig, store, clock,
+                   *, compose, vertex_values) -> dict:  # fmt: skip
+    """``shbmm.evaluation.runner._compute`` with the oracle fit: render the rows ``todo``
+    (``(index, row, key)``) need, read their truth, fit them with ``oracles`` and store their
+    entries; returns index -> entry. ``compose`` and ``vertex_values`` are the runner's."""
+    t = time.perf_counter()
+    names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
+                    if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
+    renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
+                             resolution=model.resolution)  # fmt: skip
+    by_name = dict(zip(names, renders, strict=True))
+    rows = [row for _, row, _ in todo]
+    images = [compose(row, by_name, rig.ambient) for row in rows]
+    truth = render_truth(renders, rows, by_name, rig.ambient, model.order)
+    landmarks = oracle_landmarks(renders[0].landmarks, item, oracles.landmark_noise)
+    tick(clock, "render", t, len(images))
+    entries = oracle_entries(images, landmarks, model, settings, truth, oracles, vertex_values,
+                             clock)  # fmt: skip
+    t = time.perf_counter()
+    out = {}
+    for (i, _, key), entry in zip(todo, entries, strict=True):
+        out[i] = entry
+        if store is not None:
+            store.write(key, entry)
+    tick(clock, "store", t, len(out) if store is not None else 0)
+    return out
