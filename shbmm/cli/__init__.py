@@ -4,7 +4,7 @@ Bad input ends with one line on stderr naming the file, row or key and what was 
 exit status 2; finished files are never lost (every file is written atomically). The
 sub-commands live by topic: :mod:`shbmm.cli._scene` (synth, model, figure, stats, bench),
 :mod:`shbmm.cli._images` (fit, relight and the truth reports) and :mod:`shbmm.cli._runs` (run,
-check) and :mod:`shbmm.cli._world` (world-size).
+check), :mod:`shbmm.cli._world` (world-size) and :mod:`shbmm.cli._budget` (error-budget).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import sys
 
 from shbmm import __version__
 from shbmm._util.io import no_hugepage_advice
-from shbmm.cli import _images, _runs, _scene, _world
+from shbmm.cli import _budget, _images, _runs, _scene, _world
 from shbmm.cli._common import configure_logging
 
 __all__ = ["build_parser", "main"]
@@ -58,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     talk.add_argument("-v", "--verbose", action="store_true", help="print debugging messages too")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
                            help="one of the commands below; `shbmm COMMAND --help` for its own")
-    for part in (_scene, _images, _runs, _world):
+    for part in (_scene, _images, _runs, _world, _budget):
         part.add_commands(sub)
     helps = {a.dest: a.help for a in sub._choices_actions}
     for name, cmd in sub.choices.items():
