@@ -1,0 +1,54 @@
+"""The runner's oracle path (shbmm.evaluation.oraclefit): the truth read off the renders, the
+landmark noise, and the code version that keys oracle fits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shbmm.data.synthetic import render_subject
+from shbmm.evaluation.oraclefit import oracle_code, oracle_landmarks, render_truth
+from shbmm.geometry import sh
+from shbmm.scene.rigs import get_rig
+
+
+def test_truth_of_single_and_multi_light_images(small_model):
+    rig = get_rig("pie")
+    names = [rig.ambient, "f05", "f11"]
+    renders = render_subject(2, rig, "side", names, resolution=small_model.resolution)
+    by_name = dict(zip(names, renders, strict=True))
+    rows = [{"kind": "single", "illumination": "f05"},
+            {"kind": "multi", "parents": ["f05", "f11"], "weights": [0.25, 0.75]}]  # fmt: skip
+    truth = render_truth(renders, rows, by_name, rig.ambient, small_model.order)
+    np.testing.assert_array_equal(truth.ells[0], by_name["f05"].ell)
+    # independent: ambient plus the weighted flashes, projected from the rig's own lights
+    expect = 0.0
+    for name, w in (("f05", 0.25), ("f11", 0.75)):
+        d, e, _ = rig.lights("side", name)
+        expect = expect + w * sh.directional_ell(d, e, sum=True)
+    expect = expect + sh.ambient_ell(rig.lights("side", rig.ambient)[2])
+    np.testing.assert_allclose(truth.ells[1], expect, rtol=1e-12, atol=1e-9)
+    cam = renders[0].geometry.camera
+    np.testing.assert_array_equal(truth.rotation, cam.rotation)
+    assert truth.scale == cam.scale and truth.basis.shape == (small_model.n_vertices, 9)
+    face = renders[0].geometry.face
+    np.testing.assert_allclose(truth.basis[:, 0], face.albedo / np.sqrt(4 * np.pi))
+
+
+def test_landmark_noise_is_seeded_and_keeps_hidden_landmarks_hidden():
+    lm = np.arange(40.0).reshape(20, 2)
+    lm[3] = np.nan
+    item = {"seed": 4, "pose": "side"}
+    np.testing.assert_array_equal(oracle_landmarks(lm, item, 0.0), lm)
+    a, b = oracle_landmarks(lm, item, 2.0), oracle_landmarks(lm, item, 2.0)
+    np.testing.assert_array_equal(a, b)
+    assert np.isnan(a[3]).all() and np.isfinite(np.delete(a, 3, 0)).all()
+    other = oracle_landmarks(lm, {"seed": 5, "pose": "side"}, 2.0)
+    assert not np.allclose(np.delete(a, 3, 0), np.delete(other, 3, 0))
+    # 1000 draws: the SD is the one asked for (within 10 %)
+    many = oracle_landmarks(np.zeros((500, 2)), item, 2.0)
+    assert abs(many.std() - 2.0) < 0.2
+
+
+def test_oracle_code_is_a_sha256():
+    code = oracle_code()
+    assert len(code) == 64 and code == oracle_code()
