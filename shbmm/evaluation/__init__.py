@@ -3,7 +3,7 @@ experiment files (experiment), the runner (fits cached, in parallel; run_experim
 results and results.json (results), metrics, reports and the regression gate (gate); data sets
 on disk (sources, diskrun) and Dask clusters (cluster); the similarity scores kept with a run
 (scores) and their verification metrics (verification), the export to bob.bio.base (bob) and
-the notebook API (api: run, load_run)."""
+the notebook API (api: run, load_run); oracle fits (oraclefit) and the error budget (budget)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -12,6 +12,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
     [
         "api",
         "bob",
+        "budget",
         "cluster",
         "distcache",
         "diskrun",
@@ -20,6 +21,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "fitcache",
         "gate",
         "metrics",
+        "oraclefit",
         "protocol",
         "report",
         "report_figures",

@@ -2,7 +2,8 @@
 refuse landmarks and poses no face gives (plausibility), the sampled vertices (sampling), the
 beta/ell alternation of one image (solver) and of a batch sharing its samples (batch), the
 settings (settings), the fit of an image or a batch (fit), de- and re-lighting (lighting,
-Eq. 9-14), cast shadows (shadows) and the fitted eyes and mouth (anchors)."""
+Eq. 9-14), cast shadows (shadows), the fitted eyes and mouth (anchors) and fits given part
+of the truth (oracle)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -13,6 +14,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "batch",
         "fit",
         "lighting",
+        "oracle",
         "plausibility",
         "pose",
         "sampling",
