@@ -97,7 +97,7 @@ TESTED_WITH = {
     "sh_convert": "sh", "occlusion": "raster", "solver": "fit", "sampling": "fit",
     "settings": "fit", "features": "recognize", "neighbors": "recognize", "synthetic": "data",
     "splitting": "protocol", "raster_core": "raster", "fitcache": "runner",
-    "plausibility": "pose", "featuretable": "runner",
+    "plausibility": "pose", "featuretable": "runner", "anchors": "runner",
 }  # fmt: skip
 
 
