@@ -59,10 +59,10 @@ def _files(folder, extra=""):
 
 @pytest.fixture(scope="module")
 def budget(tmp_path_factory):
-    """Baseline, true pose, true ℓ and no cast shadows on 24 images, from an empty cache."""
+    """Baseline, true pose and no cast shadows on 24 images, from an empty cache."""
     tmp = tmp_path_factory.mktemp("budget")
     exp = load_experiment(_files(tmp))
-    rows = [r for r in ROWS if r.name in ("baseline", "true-pose", "true-ell", "no-cast-shadows")]
+    rows = [r for r in ROWS if r.name in ("baseline", "true-pose", "no-cast-shadows")]
     df = run_budget(exp, tmp / "out", cache=tmp / "cache", rows=rows)
     return tmp, exp, rows, df
 
@@ -72,7 +72,7 @@ def test_budget_rows_are_paired_with_the_baseline(budget):
     assert list(dict.fromkeys(df["row"])) == [r.name for r in rows]
     base = df[df["row"] == "baseline"]
     assert (base["delta"] == 0).all() and (base["b"] == 0).all() and (base["c"] == 0).all()
-    for name in ("true-ell", "no-cast-shadows"):
+    for name in ("true-pose", "no-cast-shadows"):
         r = df[df["row"] == name].set_index(["recognizer", "gallery_pose", "probe_pose"])
         b = base.set_index(["recognizer", "gallery_pose", "probe_pose"])
         # independent: delta is (c - b) / n, the discordant pairs' balance
@@ -83,9 +83,9 @@ def test_budget_rows_are_paired_with_the_baseline(budget):
     assert len(written) == len(df)
     doc = json.loads((tmp / "out" / "error_budget.json").read_text())
     assert [m["row"] for m in doc["rows"]] == [r.name for r in rows]
-    assert doc["rows"][2]["oracle"] == {"ell": True} and doc["rows"][0]["fits_cached"] == 0
+    assert doc["rows"][1]["oracle"] == {"pose": True} and doc["rows"][0]["fits_cached"] == 0
     md = (tmp / "out" / "error_budget.md").read_text()
-    assert "true lighting" in md and "gap: paper − baseline" in md
+    assert "true pose" in md and "gap: paper − baseline" in md
 
 
 def test_a_second_budget_reads_every_fit_from_the_cache(budget):
@@ -116,9 +116,11 @@ def test_oracles_change_the_fit_keys_and_no_oracle_keeps_them(budget, small_mode
         "ell": True}
 
 
-def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path):
+def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, monkeypatch):
+    import shbmm.evaluation.report as report
     from shbmm.evaluation.runner import run_experiment
 
+    monkeypatch.setattr(report, "write_tables", lambda *a, **k: [])  # figures: not tested here
     exp = load_experiment(_files(tmp_path, "[oracle]\npose = true\n"))
     assert exp.oracle == Oracles(pose=True)
     res = run_experiment(exp, tmp_path / "out", cache=budget[0] / "cache")

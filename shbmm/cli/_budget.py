@@ -16,8 +16,8 @@ def add_commands(sub) -> None:
                         "with one stage at a time given the truth")  # fmt: skip
     eb.add_argument("experiment", help="experiment file on a synthetic protocol")
     eb.add_argument("--rows", nargs="+", default=None, metavar="ROW",
-                    help="budget rows to run besides the baseline (default all: "
-                    "shbmm.evaluation.budget.ROWS)")  # fmt: skip
+                    help="budget rows to run besides the baseline (default those of "
+                    "shbmm.evaluation.budget.ROWS; also landmark-noise)")  # fmt: skip
     eb.add_argument("--out", help="output folder (default reports/error_budget)")
     eb.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     eb.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
@@ -29,7 +29,7 @@ def _cmd_error_budget(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
     from shbmm._util.validation import check_choice
-    from shbmm.evaluation.budget import ROWS, run_budget
+    from shbmm.evaluation.budget import LANDMARK_NOISE, ROWS, run_budget
     from shbmm.evaluation.experiment import load_experiment
 
     exp = load_experiment(args.experiment)
@@ -37,10 +37,11 @@ def _cmd_error_budget(args) -> int:
     check_output(out)
     check_output(cache_root(args.cache), key="--cache")
     check_workers(args.workers, exp.workers, force=args.force, source=args.experiment)
-    names = [r.name for r in ROWS]
+    known = [*ROWS, LANDMARK_NOISE]
     for i, name in enumerate(args.rows or []):
-        check_choice(None, f"--rows[{i}]", name, names[1:])
-    rows = [r for r in ROWS if args.rows is None or r.name in ("baseline", *args.rows)]
+        check_choice(None, f"--rows[{i}]", name, [r.name for r in known[1:]])
+    rows = ROWS if args.rows is None else [r for r in known
+                                           if r.name in ("baseline", *args.rows)]  # fmt: skip
     t = time.perf_counter()
     run_budget(exp, out, cache=args.cache, workers=args.workers, rows=rows,
                progress=lambda row, n: Progress(n, f"{row}: images"))  # fmt: skip

@@ -5,8 +5,9 @@ per row of :data:`ROWS` with one stage given the truth: a fit-side oracle
 (:class:`shbmm.fitting.oracle.Oracles`: true pose, true shape α, true lighting ℓ, the subject's
 own SH basis) or a render-side one (:class:`shbmm.scene.render.RenderOptions`: no sensor
 noise, no cast shadows, band-limited order-2 shading). The default scene's landmarks are the
-exact projections already, so the landmark row goes the other way: 1 px of landmark noise,
-the price of landmarks that are not exact.
+exact projections already, so "true landmarks" is the baseline itself; the optional row
+:data:`LANDMARK_NOISE` goes the other way (1 px of landmark noise: the price of landmarks that
+are not exact).
 
 Every variant runs through the fit cache (its key holds the render options and the oracle), so a
 second run reads every fit. Each row's cell says its accuracy and ``delta``: the row minus the
@@ -45,7 +46,8 @@ from shbmm.evaluation.splitting import image_table, splits
 from shbmm.model import cached_model_path, load_model
 from shbmm.recognize import RECOGNIZERS
 
-__all__ = ["ROWS", "BudgetRow", "budget_table", "markdown_budget", "run_budget", "variant"]
+__all__ = ["LANDMARK_NOISE", "ROWS", "BudgetRow", "budget_table", "markdown_budget", "run_budget",
+           "variant"]  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,7 +70,8 @@ class BudgetRow:
     oracle: dict = dataclasses.field(default_factory=dict)
 
 
-#: The baseline, then one stage at a time (module docstring).
+#: The baseline, then one stage at a time (module docstring). The baseline's landmarks are exact
+#: already; :data:`LANDMARK_NOISE` is the row that measures what that is worth.
 ROWS = (
     BudgetRow("baseline", "as run: exact landmarks (the default), every stage fitted"),
     BudgetRow("true-pose", "true pose (scale, rotation, position)", oracle={"pose": True}),
@@ -80,9 +83,12 @@ ROWS = (
     BudgetRow("no-cast-shadows", "no cast shadows", render={"cast_shadows": False}),
     BudgetRow("band-limited", "band-limited (order-2) shading", render={"band_limited": True}),
     BudgetRow("no-noise", "no sensor noise", render={"noise": False}),
-    BudgetRow("landmark-noise", "landmarks with 1 px noise (exact landmarks are the baseline)",
-              oracle={"landmark_noise": 1.0}),
 )  # fmt: skip
+
+
+#: Landmarks with 1 px of noise (``shbmm error-budget --rows landmark-noise``; not in ROWS).
+LANDMARK_NOISE = BudgetRow("landmark-noise", "landmarks with 1 px noise (exact landmarks are "
+                           "the baseline)", oracle={"landmark_noise": 1.0})  # fmt: skip
 
 
 def variant(exp, row: BudgetRow):
