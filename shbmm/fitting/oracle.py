@@ -181,7 +181,8 @@ def _usable(y: np.ndarray, s: FitSettings) -> np.ndarray:
 
 
 def beta_given_ell(samples, mean_basis, basis, sigma, ell_model, *,
-                   settings: FitSettings | None = None, inliers=None) -> dict:  # fmt: skip
+                   settings: FitSettings | None = None, inliers=None,
+                   lit: np.ndarray | None = None) -> dict:  # fmt: skip
     """The MAP β of ``(b̄ + Bβ) ℓ = I`` with ℓ held (no gauge: ℓ fixes the scale).
 
     Parameters
@@ -198,6 +199,8 @@ def beta_given_ell(samples, mean_basis, basis, sigma, ell_model, *,
         ``noise_share, prior_weight`` (the prior's weight, as in the fit) and the thresholds.
     inliers : (v,) bool, optional
         Hold this sample set (else the thresholds are re-applied ``reweight_iter`` times).
+    lit : (v, k) ndarray, optional
+        ``Σ_t ℓ_t B_t`` if already computed (then ``basis`` may be None).
 
     Returns
     -------
@@ -210,7 +213,7 @@ def beta_given_ell(samples, mean_basis, basis, sigma, ell_model, *,
     ell = np.asarray(ell_model, float)
     usable = _usable(y, s)
     y0 = np.where(np.isfinite(y), y, 0.0)
-    a = np.tensordot(np.asarray(basis, float), ell, axes=(1, 0))  # (v, k): Σ_t ℓ_t B_t
+    a = np.tensordot(np.asarray(basis, float), ell, axes=(1, 0)) if lit is None else lit  # (v, k)
     r0 = y0 - np.asarray(mean_basis, float) @ ell
     noise = s.noise_share * float(np.median(y[usable])) if usable.any() else 1.0
     prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2
@@ -302,22 +305,28 @@ def fit_images_oracle(images, landmarks: np.ndarray, model: SHBMM, truth: Truth,
     t = sh.n_terms(s.order)
     kb = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta
     b3 = model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
-    out = []
+    out, shared = [], {}
     for i, fit in enumerate(fits):
         if not fit.visible.any() or fit.pose is None:
             out.append(fit)
             continue
         idx = np.flatnonzero(fit.visible)
+        if idx.tobytes() not in shared:  # the batch's images share it: index the basis once
+            bt = np.ascontiguousarray(b3[idx, :t, :kb].transpose(0, 2, 1))  # (v, k, T)
+            shared = {idx.tobytes(): (bt, model.mean_shb[idx, :t].astype(float))}
+        bt, mean = shared[idx.tobytes()]
         vals = fit.samples[idx]
-        terms = (model.mean_shb[idx, :t].astype(float), b3[idx, :t, :kb], model.shb_sigma[:kb])
         d = sh.sh_rotation(fit.rotation, order=s.order)
+        given = d.T @ truth.ells[i, :t] if oracles.ell else None
+        inl = None
         if oracles.own_basis:
-            given = d.T @ truth.ells[i, :t] if oracles.ell else None
             own = ell_given_basis(vals, truth.basis[idx, :t], settings=s, ell=given)
-            est = beta_given_ell(vals, *terms, own["ell"], settings=s, inliers=own["inliers"])
+            given, inl = own["ell"], own["inliers"]
+        lit = (bt @ given.astype(bt.dtype)).astype(float)  # (v, k): Σ_t ℓ_t B_t
+        est = beta_given_ell(vals, mean, None, model.shb_sigma[:kb], given, settings=s,
+                             inliers=inl, lit=lit)  # fmt: skip
+        if oracles.own_basis:
             est |= {k: own[k] for k in ("rendered", "thresholds", "cond_ell")}
-        else:
-            est = beta_given_ell(vals, *terms, d.T @ truth.ells[i, :t], settings=s)
         new = _assemble(fit.pose, fit.visible, fit.samples, idx, est, model, s, fit.timings)
         if oracles.ell:
             new = dataclasses.replace(new, ell=np.array(truth.ells[i, :t], float))
