@@ -167,3 +167,22 @@ def test_cli_refuses_an_unknown_row(tmp_path, capsys):
                  str(tmp_path / "o")]) == 2  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--rows[0]: " in err and "true-pose" in err
+
+
+def test_keep_reuses_rows_of_the_same_experiment_only(budget, tmp_path):
+    import shutil
+
+    tmp, exp, rows, df = budget
+    shutil.copytree(tmp / "out", tmp_path / "out")
+    calls = []
+    kept = run_budget(exp, tmp_path / "out", cache=tmp / "cache", rows=rows, keep=True,
+                      progress=lambda row, n: calls.append(row))  # fmt: skip
+    assert calls == ["baseline"]  # only the baseline ran (from the cache)
+    pd.testing.assert_frame_equal(kept, df, check_exact=False, atol=1e-4)
+    doc = json.loads((tmp_path / "out" / "error_budget.json").read_text())
+    assert [m.get("kept", False) for m in doc["rows"]] == [False, True, True]
+    other = load_experiment(_files(tmp_path, "# another file\n"))  # other bytes: nothing kept
+    calls.clear()
+    run_budget(other, tmp_path / "out", cache=tmp / "cache", rows=rows, keep=True,
+               progress=lambda row, n: calls.append(row))  # fmt: skip
+    assert calls == [r.name for r in rows]

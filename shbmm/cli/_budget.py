@@ -19,6 +19,8 @@ def add_commands(sub) -> None:
                     help="budget rows to run besides the baseline (default those of "
                     "shbmm.evaluation.budget.ROWS; also landmark-noise)")  # fmt: skip
     eb.add_argument("--out", help="output folder (default reports/error_budget)")
+    eb.add_argument("--keep", action="store_true", help="keep the rows of the budget already in "
+                    "--out (same experiment, same baseline) instead of running them again")
     eb.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     eb.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     eb.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
@@ -44,7 +46,7 @@ def _cmd_error_budget(args) -> int:
                                            if r.name in ("baseline", *args.rows)]  # fmt: skip
     t = time.perf_counter()
     run_budget(exp, out, cache=args.cache, workers=args.workers, rows=rows,
-               progress=lambda row, n: Progress(n, f"{row}: images"))  # fmt: skip
+               progress=lambda row, n: Progress(n, f"{row}: images"), keep=args.keep)  # fmt: skip
     print(f"error-budget: {len(rows)} rows, {time.perf_counter() - t:.1f} s; wrote {out}/"
           "error_budget.csv, .md, .json")
     print((out / "error_budget.md").read_text())

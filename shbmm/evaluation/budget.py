@@ -204,7 +204,8 @@ def markdown_budget(df: pd.DataFrame, cells: list[str], labels: dict | None = No
 
 
 def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None = None,
-               workers: int | None = None, rows=ROWS, progress=None) -> pd.DataFrame:  # fmt: skip
+               workers: int | None = None, rows=ROWS, progress=None,
+               keep: bool = False) -> pd.DataFrame:  # fmt: skip
     """Run the baseline and every row of ``rows`` and write the budget under ``out``.
 
     Parameters
@@ -223,6 +224,10 @@ def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None =
     progress : callable, optional
         ``progress(row_name, n_images)`` returns the callable that
         :func:`~shbmm.evaluation.runner.compute_features` reports to.
+    keep : bool
+        Keep the rows of the budget already in ``out`` (same experiment and protocol bytes,
+        same row changes, and its baseline equal to this run's, cell by cell) instead of
+        running them again; their provenance keeps the commit that ran them.
 
     Returns
     -------
@@ -240,17 +245,54 @@ def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None =
     variants = [(r, variant(exp, r)) for r in rows]  # every row checked before any fit
     cells = _cell_columns(exp.protocol)
     n_workers = workers or exp.workers
+    old = _previous(out, exp, rows) if keep else {}
     per_probe, meta, df = {}, [], pd.DataFrame()
     for row, v in variants:
-        t = time.perf_counter()
-        report = progress(row.name, len(image_table(exp.protocol))) if progress else None
-        per_probe[row.name], counts = _per_probe(v, fit_cache, n_workers, report)
-        meta.append({"row": row.name, "label": row.label, "render": row.render,
-                     "oracle": row.oracle, **counts,
-                     "seconds": time.perf_counter() - t})  # fmt: skip
+        if row.name in old and "baseline" in per_probe:
+            meta.append(old[row.name][1] | {"kept": True})
+        else:
+            t = time.perf_counter()
+            report = progress(row.name, len(image_table(exp.protocol))) if progress else None
+            per_probe[row.name], counts = _per_probe(v, fit_cache, n_workers, report)
+            meta.append({"row": row.name, "label": row.label, "render": row.render,
+                         "oracle": row.oracle, **counts, "seconds": time.perf_counter() - t,
+                         "git": git_revision()})  # fmt: skip
         df = budget_table(per_probe, cells, paper=exp.report["paper"] == "table1")
+        if old and row.name == "baseline" and not _same_baseline(old["baseline"][0], df):
+            old = {}  # another baseline: nothing is kept
+        kept = [old[m["row"]][0] for m in meta if m.get("kept")]
+        df = pd.concat([df, *kept], ignore_index=True)
+        df = df.sort_values("row", key=lambda c: c.map({r.name: i for i, r in enumerate(rows)}),
+                            kind="stable", ignore_index=True)  # fmt: skip
         _write(out, df, cells, exp, meta, n_workers)
     return df
+
+
+def _previous(out: Path, exp, rows) -> dict:
+    """Row name -> (its lines, its provenance) of the budget in ``out`` that a run of ``exp``
+    with ``rows`` may keep (module docstring of :func:`run_budget`'s ``keep``)."""
+    csv, doc = out / "error_budget.csv", out / "error_budget.json"
+    if not (csv.is_file() and doc.is_file()):
+        return {}
+    info = json.loads(doc.read_text())
+    if (info.get("config_sha256"), info.get("protocol_sha256")) != (exp.sha256,
+                                                                    exp.protocol.sha256):
+        return {}
+    lines = pd.read_csv(csv)
+    want = {r.name: r for r in rows}
+    found = {m["row"]: (lines[lines["row"] == m["row"]], m | {"git": m.get("git", info["git"])})
+             for m in info.get("rows", []) if m["row"] in want
+             and (m["render"], m["oracle"]) == (want[m["row"]].render, want[m["row"]].oracle)}
+    return found if "baseline" in found else {}
+
+
+def _same_baseline(old: pd.DataFrame, new: pd.DataFrame) -> bool:
+    """The kept baseline lines equal this run's (to the CSV's four decimals)."""
+    key = ["recognizer", *[c for c in new.columns if c.startswith(("gallery_", "probe_"))]]
+    a = old.set_index(key)[["n_probes", "accuracy"]].sort_index()
+    b = new[new["row"] == "baseline"].set_index(key)[["n_probes", "accuracy"]].sort_index()
+    return a.index.equals(b.index) and np.allclose(a.to_numpy(float), b.to_numpy(float),
+                                                   atol=1e-3)  # fmt: skip
 
 
 def _write(out: Path, df: pd.DataFrame, cells, exp, meta, workers) -> None:
