@@ -5,8 +5,8 @@ regression gate (gate); data sets on disk (sources, diskrun) and Dask clusters (
 similarity scores kept with a run (scores) and their verification metrics (verification), the
 export to bob.bio.base (bob) and the notebook API (api: run, load_run); stress sweeps
 (stability, stability_report); model size against accuracy and ``[model] auto`` (modelorder,
-modelorder_report); the Lee et al. 2005 layout (lee2005), time per stage (timing) and the
-speed-accuracy chart (speed)."""
+modelorder_report); the Lee et al. 2005 layout (lee2005), time per stage (timing), the
+speed-accuracy chart (speed); oracle fits (oraclefit) and the error budget (budget)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -15,6 +15,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
     [
         "api",
         "bob",
+        "budget",
         "cluster",
         "distcache",
         "diskrun",
@@ -27,6 +28,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "metrics",
         "modelorder",
         "modelorder_report",
+        "oraclefit",
         "protocol",
         "report",
         "report_figures",

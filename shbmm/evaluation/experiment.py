@@ -13,6 +13,8 @@ An experiment TOML (eval/*.toml)::
                                               # (shbmm.data.bfm.bfm_model_args)
     [fit]                                     # fields of shbmm.fitting.fit.FitSettings
     [render]                                  # fields of shbmm.scene.render.RenderOptions
+    [oracle]                                  # fields of shbmm.fitting.oracle.Oracles: stages
+                                              # given the truth (synthetic data only)
     [report]
     paper = "table1"                          # published numbers beside ours: "table1", "lee2005"
                                               # (Yale B, Lee, Ho & Kriegman 2005) or "none"
@@ -55,6 +57,7 @@ from shbmm._util.validation import (
 )
 from shbmm.evaluation.protocol import Protocol, load_protocol
 from shbmm.fitting.fit import FitSettings
+from shbmm.fitting.oracle import Oracles
 from shbmm.model import model_provenance
 from shbmm.recognize import METRICS, RECOGNIZERS
 from shbmm.scene.render import RenderOptions
@@ -62,7 +65,7 @@ from shbmm.scene.render import RenderOptions
 __all__ = ["Experiment", "load_experiment", "model_and_fit"]
 
 _TOP = ("name", "description", "protocol", "recognizers", "model", "fit", "render", "report",
-        "run", "sweep")  # fmt: skip  # [sweep]: read by shbmm.evaluation.stability
+        "run", "sweep", "oracle")  # fmt: skip  # [sweep]: read by shbmm.evaluation.stability
 _MODEL = {"exemplars": "n_exemplars", "resolution": "resolution", "order": "order",
           "n_shape": "n_shape", "n_shb": "n_shb"}  # fmt: skip
 _REPORT = {
@@ -101,6 +104,8 @@ class Experiment:
         ``[model] auto``: ``sweep`` (path), ``tolerance``, ``recognizer``; the model is chosen
         when the experiment runs (:mod:`shbmm.evaluation.modelorder`); ``model`` is then the
         sweep's base model.
+    oracle : Oracles
+        The stages the fit is given the truth of (``[oracle]``; default none).
     """
 
     name: str
@@ -115,6 +120,7 @@ class Experiment:
     sha256: str
     description: str = ""
     auto: dict | None = None
+    oracle: Oracles = dataclasses.field(default_factory=Oracles)
 
 
 def _recognizer(source, key: str, spec) -> str:
@@ -222,6 +228,7 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
                              min_len=1, unique=True)  # fmt: skip
     fit = _dataclass(path, doc, "fit", FitSettings)
     render = _dataclass(path, doc, "render", RenderOptions)
+    oracle = _dataclass(path, doc, "oracle", Oracles)
     auto = isinstance(doc.get("model"), dict) and "auto" in doc["model"]  # a sweep's choice
     model = None if auto else _model(path, doc, fit)
     report = check_table(path, "report", doc.get("report", {}), _REPORT)
@@ -237,6 +244,9 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
     if "bfm" in model and protocol.data is None:
         fail(path, "model.bfm", "a BFM-built model fits images on disk; the protocol's dataset "
              f"{protocol.dataset!r} renders synthetic faces on the grid mesh")  # fmt: skip
+    if oracle.active and protocol.data is not None:
+        fail(path, "oracle", "oracle fits take their truth from synthetic renders; the protocol's "
+             f"dataset {protocol.dataset!r} is images on disk")  # fmt: skip
     _world_recognizers(path, recognizers, protocol)
     return Experiment(
         name=name,
@@ -251,4 +261,5 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
         sha256=hashlib.sha256(raw).hexdigest(),
         description=description,
         auto=auto or None,
+        oracle=oracle,
     )
