@@ -38,7 +38,8 @@ from shbmm._util.io import atomic_write, check_output
 from shbmm._util.provenance import cache_root, git_revision, machine
 from shbmm._util.validation import fail
 from shbmm.evaluation import diskrun
-from shbmm.evaluation.metrics import clustered_ci, mcnemar
+from shbmm.evaluation.intervals import clustered_ci
+from shbmm.evaluation.metrics import mcnemar
 from shbmm.evaluation.report import PAPER_TABLE1, markdown_table
 from shbmm.evaluation.results import recognise
 from shbmm.evaluation.runner import compute_features
