@@ -49,10 +49,17 @@ def _git(root: Path, *args: str) -> str:
 def _run(checkout: Path, experiment: Path, out: Path, cache: Path, workers) -> tuple[float, float]:
     """(wall seconds, peak RSS MB) of one ``shbmm run`` with the code of ``checkout``."""
     env = {**os.environ, "PYTHONPATH": str(checkout), "SHBMM_CACHE": str(cache)}
+    # run from the checkout: ``python -c`` puts the working directory first on sys.path
+    where = subprocess.run([sys.executable, "-c", "import shbmm; print(shbmm.__file__)"],
+                           env=env, cwd=checkout, capture_output=True, text=True)  # fmt: skip
+    got = Path(where.stdout.strip()).resolve()
+    if where.returncode or Path(checkout).resolve() not in got.parents:
+        fail(None, str(checkout), f"its shbmm is not the one imported ({got or where.stderr})")
     cmd = [sys.executable, "-c", _MAIN, "run", str(experiment), "--out", str(out)]
     cmd += ["--workers", str(workers)] if workers else []
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(cmd, env=env, cwd=checkout, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)  # fmt: skip
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace").strip().splitlines()
