@@ -356,7 +356,7 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     solver.write_text(solver.read_text(encoding="utf-8") + "\n# changed\n", encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) != before
-    one = ("shbmm.evaluation.runner:_entries",)
+    one = ("shbmm.evaluation.runner:_fill",)
     v = code_version(*one, root=root)
     path = root / "evaluation" / "runner.py"
     text = path.read_text(encoding="utf-8")

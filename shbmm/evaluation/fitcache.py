@@ -39,7 +39,8 @@ CODE = {
     "fit": ("shbmm.fitting.fit", "shbmm.evaluation.runner:_compute",
             "shbmm.evaluation.runner:_entries"),
     "delight": ("shbmm.fitting.lighting",),
-    "features": ("shbmm.evaluation.runner:_entries", "shbmm.evaluation.runner:_vertex_values",
+    "features": ("shbmm.evaluation.runner:_entries", "shbmm.evaluation.runner:_fill",
+                 "shbmm.evaluation.runner:_vertex_values",
                  "shbmm.evaluation.runner:_anchors",
                  "shbmm.fitting.anchors"),
 }  # fmt: skip

@@ -19,9 +19,7 @@ from shbmm._util.provenance import code_version
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import detected_landmarks, render_subject
 from shbmm.evaluation.stages import tick
-from shbmm.fitting.anchors import anchor_points
 from shbmm.fitting.fit import Fit
-from shbmm.fitting.lighting import delight, vertex_terms_batch
 from shbmm.fitting.oracle import Oracles, Truth, fit_images_oracle
 from shbmm.geometry import sh
 
@@ -68,52 +66,27 @@ def _own_terms(fit: Fit, basis: np.ndarray) -> dict:
     return {"basis": b, "albedo": np.sqrt(4 * np.pi) * b[:, 0], "shading": b @ fit.ell_model}
 
 
-def oracle_entries(images, landmarks, model, settings, truth: Truth, oracles: Oracles,
-                   vertex_values, clock: dict) -> list[dict]:  # fmt: skip
-    """The cache entries of an item's images fitted with ``oracles`` (the arrays of
-    ``shbmm.evaluation.runner._entries``, whose ``_vertex_values`` is ``vertex_values``); with
-    ``own_basis`` the de-lit values (Eq. 13) come from the own basis."""
+def oracle_entries(images, landmarks, model, settings, truth: Truth, oracles: Oracles, fill,
+                   clock: dict) -> list[dict]:  # fmt: skip
+    """The cache entries of an item's images fitted with ``oracles``, filled by ``fill`` (the
+    runner's ``_fill``, the arrays of a plain fit's entries); with ``own_basis`` the de-lit
+    values (Eq. 13) come from the own basis."""
     t = time.perf_counter()
     fits = fit_images_oracle(images, landmarks, model, truth, oracles=oracles, settings=settings)
     seconds = (time.perf_counter() - t) / max(len(images), 1)
     tick(clock, "fit", t, len(images))
     t = time.perf_counter()
-    out, usable = [], []
-    for fit, image in zip(fits, images, strict=True):
-        beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
-        ok = fit.pose is not None and np.isfinite(fit.residual_rms)
-        converged, reason = fit.converged, fit.reason
-        if not all(np.isfinite(x).all() for x in (beta, alpha, ell)):
-            beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha)
-            ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
-        usable += [fit] if ok else []
-        out.append({
-            "beta": beta.astype(np.float32), "alpha": alpha.astype(np.float32),
-            "ell": ell.astype(np.float64),
-            "delit": np.full(model.n_vertices, np.nan, np.float32),
-            "image": np.asarray(image, dtype=np.float32),
-            "samples": vertex_values(fit.samples if ok else None, model.n_vertices, np.float32),
-            "inliers": vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
-            "anchors": anchor_points(fit.pose if ok else None, model),
-            "converged": np.bool_(converged), "reason": np.array(reason),
-            "seconds": np.float64(seconds), "_fit": fit if ok else None,
-        })  # fmt: skip
-    terms = ([_own_terms(f, truth.basis) for f in usable] if oracles.own_basis
-             else vertex_terms_batch(usable, model))  # fmt: skip
-    terms = iter(terms)
-    for entry in out:
-        fit = entry.pop("_fit")
-        if fit is not None:
-            entry["delit"] = delight(fit, model, terms=next(terms)).astype(np.float32)
+    own = (lambda fs: [_own_terms(f, truth.basis) for f in fs]) if oracles.own_basis else None
+    out = fill(fits, images, model, seconds, own)
     tick(clock, "de-light", t, len(out))
     return out
 
 
 def oracle_compute(item, todo, model, settings, options, oracles: Oracles, rig, store, clock,
-                   *, compose, vertex_values) -> dict:  # fmt: skip
+                   *, compose, fill) -> dict:  # fmt: skip
     """``shbmm.evaluation.runner._compute`` with the oracle fit: render the rows ``todo``
     (``(index, row, key)``) need, read their truth, fit them with ``oracles`` and store their
-    entries; returns index -> entry. ``compose`` and ``vertex_values`` are the runner's."""
+    entries; returns index -> entry. ``compose`` and ``fill`` are the runner's."""
     t = time.perf_counter()
     names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
                     if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
@@ -126,7 +99,7 @@ def oracle_compute(item, todo, model, settings, options, oracles: Oracles, rig, 
     landmarks = detected_landmarks(renders[0].landmarks, options, rig.name, item["seed"],
                                    item["pose"])  # fmt: skip
     tick(clock, "render", t, len(images))
-    entries = oracle_entries(images, landmarks, model, settings, truth, oracles, vertex_values,
+    entries = oracle_entries(images, landmarks, model, settings, truth, oracles, fill,
                              clock)  # fmt: skip
     t = time.perf_counter()
     out = {}

@@ -88,6 +88,15 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
     seconds = (time.perf_counter() - t) / max(len(images), 1)
     _tick(clock, "fit", t, len(images))
     t = time.perf_counter()
+    out = _fill(fits, images, model, seconds)
+    _tick(clock, "de-light", t, len(out))
+    return out
+
+
+def _fill(fits, images, model, seconds: float, terms=None) -> list[dict]:
+    """The cache entries (without ``meta``) of fitted images, de-lit; ``terms(fits)`` gives
+    the usable fits' vertex terms (default :func:`~shbmm.fitting.lighting.vertex_terms_batch`,
+    one product over the basis for all; the oracle fit's own basis passes its own)."""
     out, usable, anchors = [], [], {}
     for fit, image in zip(fits, images, strict=True):
         beta, alpha, ell = (np.asarray(x, dtype=float) for x in (fit.beta, fit.alpha, fit.ell))
@@ -111,12 +120,11 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
             "seconds": np.float64(seconds),
             "_fit": fit if ok else None,
         })
-    terms = iter(vertex_terms_batch(usable, model))  # one product over the basis for all
+    terms = iter(terms(usable) if terms is not None else vertex_terms_batch(usable, model))
     for entry in out:
         fit = entry.pop("_fit")
         if fit is not None:
             entry["delit"] = delight(fit, model, terms=next(terms)).astype(np.float32)
-    _tick(clock, "de-light", t, len(out))
     return out
 
 
@@ -204,8 +212,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
                 computed = diskrun.disk_compute(item, todo, model, settings, store, _entries, clock)
             elif todo and oracles is not None and oracles.active:
                 computed = oracle_compute(item, todo, model, settings, options, oracles, rig,
-                                          store, clock, compose=_compose,
-                                          vertex_values=_vertex_values)  # fmt: skip
+                                          store, clock, compose=_compose, fill=_fill)
             elif todo:
                 computed = _compute(item, todo, model, settings, options, rig, store, clock)
         clock["peak_mb"] = peak_rss_mb()
