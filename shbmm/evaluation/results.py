@@ -171,41 +171,38 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
             key = (f"{base}/{metric}", pose)
             if learned is None or key not in learned:
                 fail(None, "learned", f"{name} learns on a world set; nothing learned for {key}")
-            rec = learned[key]
             mine = [(sp, pr) for sp, pr in jobs if _learned_pose(info, sp) == pose]
-            p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
-            rows = sorted({row_of[i] for sp, pr in mine
-                           for i in (*sp.gallery["image_id"], *pr["image_id"])})  # fmt: skip
-            t = time.perf_counter()
-            learned_rows = rec.transform(x[rows])  # only the rows these splits compare
-            lcost = cost | {"features_ms": cost["features_ms"]
-                            + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
-            xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
-            xt[rows] = learned_rows
-            # learned features depend on the world too: their distances are not cached
-            out += _recognise(f"{base}/{metric}", metric, p, xt, mine, row_of, subj, ([], None),
-                              scores, lcost)  # fmt: skip
+            out += _learned_rows(f"{base}/{metric}", learned[key], x, mine, row_of, subj, scores,
+                                 cost)  # fmt: skip
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
+def _learned_rows(name, rec, x, jobs, row_of, subj, scores, cost) -> list[pd.DataFrame]:
+    """Per-probe rows of a learned recognizer ``rec`` on its ``jobs``: only the rows these
+    splits compare are projected, and the projection counts in their features' time
+    (``cost``). Learned features depend on what was learned: their distances are not cached."""
+    rows = sorted({row_of[i] for sp, pr in jobs
+                   for i in (*sp.gallery["image_id"], *pr["image_id"])})  # fmt: skip
+    t = time.perf_counter()
+    learned_rows = rec.transform(x[rows])
+    cost = cost | {"features_ms": cost["features_ms"]
+                   + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
+    xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
+    xt[rows] = learned_rows
+    p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
+    return _recognise(name, name.partition("/")[2], p, xt, jobs, row_of, subj, ([], None),
+                      scores, cost)
+
+
 def _gallery_learned(name, x, jobs, row_of, subj, scores, cost) -> list[pd.DataFrame]:
-    """Per-probe rows of a preset whose learner is fitted on each split's gallery images; the
-    projection of a split's rows counts in their features' time (``cost``)."""
+    """Per-probe rows of a preset whose learner is fitted on each split's gallery images."""
     base, _, metric = name.partition("/")
     out = []
     for sp, probes in jobs:
-        g = [row_of[i] for i in sp.gallery["image_id"]]
-        rec = make_recognizer(base, metric).learn(x[g], subj.loc[sp.gallery["image_id"]])
-        rows = sorted({*g, *(row_of[i] for i in probes["image_id"])})
-        t = time.perf_counter()
-        learned_rows = rec.transform(x[rows])
-        gcost = cost | {"features_ms": cost["features_ms"]
-                        + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
-        xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
-        xt[rows] = learned_rows
-        p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
-        out += _recognise(name, metric, p, xt, [(sp, probes)], row_of, subj, ([], None), scores,
-                          gcost)  # fmt: skip
+        gallery = sp.gallery["image_id"]
+        rec = make_recognizer(base, metric).learn(x[[row_of[i] for i in gallery]],
+                                                  subj.loc[gallery])  # fmt: skip
+        out += _learned_rows(name, rec, x, [(sp, probes)], row_of, subj, scores, cost)
     return out
 
 
