@@ -57,13 +57,12 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
     cols = [f"probe_{c}" for c in protocol.cells_cols]
     recs = {}
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
-    groups = [(spec, list(g.groupby(rows + cols, sort=False)))
+    groups = [(spec, g, list(g.groupby(rows + cols, sort=False)))
               for spec, g in per_probe.groupby("recognizer", sort=False)]  # fmt: skip
     boot = iter(bootstrap_cis([(c["correct"].to_numpy(), c["subject"].to_numpy())
-                               for _, cells in groups for _, c in cells],
+                               for _, _, cells in groups for _, c in cells],
                               n_boot=exp.report["bootstrap"], seed=exp.report["seed"]))  # fmt: skip
-    for (spec, grouped), (_, g) in zip(groups, per_probe.groupby("recognizer", sort=False),
-                                       strict=True):  # fmt: skip
+    for spec, g, grouped in groups:
         cells = []
         for key, c in grouped:
             key = key if isinstance(key, tuple) else (key,)
