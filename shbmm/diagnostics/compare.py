@@ -48,13 +48,8 @@ def _git(root: Path, *args: str) -> str:
 
 def _run(checkout: Path, experiment: Path, out: Path, cache: Path, workers) -> tuple[float, float]:
     """(wall seconds, peak RSS MB) of one ``shbmm run`` with the code of ``checkout``."""
+    # from the checkout: ``python -c`` puts the working directory first on sys.path
     env = {**os.environ, "PYTHONPATH": str(checkout), "SHBMM_CACHE": str(cache)}
-    # run from the checkout: ``python -c`` puts the working directory first on sys.path
-    where = subprocess.run([sys.executable, "-c", "import shbmm; print(shbmm.__file__)"],
-                           env=env, cwd=checkout, capture_output=True, text=True)  # fmt: skip
-    got = Path(where.stdout.strip()).resolve()
-    if where.returncode or Path(checkout).resolve() not in got.parents:
-        fail(None, str(checkout), f"its shbmm is not the one imported ({got or where.stderr})")
     cmd = [sys.executable, "-c", _MAIN, "run", str(experiment), "--out", str(out)]
     cmd += ["--workers", str(workers)] if workers else []
     t = time.perf_counter()
@@ -79,6 +74,16 @@ def _absolute_protocol(text: str, experiment: Path) -> str:
     if not isinstance(rel, str) or f'"{rel}"' not in text:
         fail(experiment, "protocol", "expected a quoted path to rewrite for the edited copy")
     return text.replace(f'"{rel}"', json.dumps(str((experiment.parent / rel).resolve())), 1)
+
+
+def _check_imports(checkout: Path) -> None:
+    """Refuse a checkout whose runs would import another checkout's shbmm."""
+    env = {**os.environ, "PYTHONPATH": str(checkout)}
+    where = subprocess.run([sys.executable, "-c", "import shbmm; print(shbmm.__file__)"],
+                           env=env, cwd=checkout, capture_output=True, text=True)  # fmt: skip
+    got = Path(where.stdout.strip()).resolve()
+    if where.returncode or Path(checkout).resolve() not in got.parents:
+        fail(None, str(checkout), f"its shbmm is not the one imported ({got or where.stderr})")
 
 
 def same_cells(a: dict, b: dict) -> tuple[int, int]:
@@ -153,6 +158,8 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
         res = {k: {"label": label if k == "against" else f"this checkout ({here})",
                    "wall_s": [], "peak_mb": []} for k in sides}  # fmt: skip
         try:
+            for path in sides.values():
+                _check_imports(path)
             for k, path in sides.items():
                 if not cold:  # fill each side's cache once: that run is a cold one, kept apart
                     res[k]["first_s"], res[k]["first_peak_mb"] = _run(
