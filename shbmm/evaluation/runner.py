@@ -11,8 +11,8 @@ the version of every stage of :data:`CODE` (rendering, fit, de-lighting, feature
 renders nothing, and a change of that code refits. An entry holds β, α, ℓ, the de-lit vertices,
 the image (for raw-pixel recognizers), the image value and inlier flag at each vertex (for the
 harmonic-subspace recognizer), the three alignment anchors (for 2-D baselines), the convergence
-flag and reason, the fit time and its key, with their SHA-256
-(:class:`shbmm._util.io.EntryStore`); it is checked whenever read, and a damaged one is reported
+flag and reason, the fit time and its key, with their CRC-32
+(:class:`shbmm._util.store.EntryStore`); it is checked whenever read, and a damaged one is reported
 once (``shbmm.cache`` logger, ``provenance.cache_repaired``), removed and refitted. An item's
 fits are computed under a lock, so concurrent runs compute each fit once.
 
