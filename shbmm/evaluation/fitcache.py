@@ -1,11 +1,12 @@
 """The fit cache: what a fit's key is made of, and the checked store its entries live in.
 
 A synthetic image is named by its recipe (rig, subject seed, pose, illumination or multi-light
-parents and weights, render options, mesh resolution), and a fit's key is the SHA-256 of the
-recipe, the model hash, the fit settings and the version of every stage of :data:`CODE`
-(rendering, fit, de-lighting, features): a warm run renders nothing, and a change of that code
-refits. An image from disk is keyed by its pixels and shape (:func:`fit_key`). Entries live in
-``<cache>/fits/<key[:2]>/<key>.arrays`` (:class:`shbmm._util.io.EntryStore`), checked whenever read.
+parents and weights, render options with the image size, the mesh it is rendered on), and a
+fit's key is the SHA-256 of the recipe, the model hash, the fit settings and the version of
+every stage of :data:`CODE` (rendering, fit, de-lighting, features): a warm run renders
+nothing, and a change of that code refits. An image from disk is keyed by its pixels and
+shape (:func:`fit_key`). Entries live in ``<cache>/fits/<key[:2]>/<key>.arrays``
+(:class:`shbmm._util.io.EntryStore`), checked whenever read.
 """
 
 from __future__ import annotations
@@ -68,8 +69,12 @@ def fit_key(image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings:
 def recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resolution: int) -> dict:
     """What the image of a table row of ``item`` is a pure function of, with the rendering code:
     a single-light image's render arguments (noise seed 0; the other lights rendered with it do
-    not matter), or a multi-light image's parents, ambient image and weights."""
-    render = _fields(options)
+    not matter), or a multi-light image's parents, ambient image and weights. ``resolution`` is
+    the mesh the face is rendered on (``options.mesh`` or the model's); ``options.image_size``
+    enters only when it sizes the rig's images otherwise (the same images, the same key)."""
+    own = options.sized(rig := get_rig(item["rig"])) is rig  # not in the keys of the rig's size
+    render = {k: v for k, v in _fields(options).items()
+              if k != "mesh" and not (k == "image_size" and own)}  # fmt: skip
 
     def one(name):
         return {"rig": str(item["rig"]), "seed": int(item["seed"]), "pose": str(item["pose"]),
@@ -133,8 +138,8 @@ def lookup(item: dict, model, settings, options, cache, code,
            oracles=None) -> tuple[list, EntryStore | None]:  # fmt: skip
     """The keys of an item's rows and its fit cache (None without a cache); ``oracles``
     (:class:`shbmm.fitting.oracle.Oracles`) key oracle fits apart."""
-    rig = get_rig(item["rig"])
-    extra = oracle_doc(oracles)
-    keys = [recipe_key(recipe(item, r, rig.ambient, options, model.resolution), model.hash,
+    rig = options.sized(get_rig(item["rig"]))  # the images' size
+    extra, mesh = oracle_doc(oracles), options.mesh or model.resolution
+    keys = [recipe_key(recipe(item, r, rig.ambient, options, mesh), model.hash,
                         settings, code, extra) for r in item["rows"]]  # fmt: skip
     return keys, fit_store(cache, model, settings, rig.shape) if cache is not None else None

@@ -5,15 +5,18 @@ A sweep file (``eval/model_order.toml``) is an experiment file (:mod:`.experimen
 protocol should hold subjects that no test protocol uses, its ``[model]`` and ``[fit]`` are the
 base every axis varies around) with a ``[sweep]`` table of axes::
 
+    [render]
+    mesh = 113                      # the scene's mesh, pinned (else: each model's own)
     [sweep]
     order = [0, 1, 2]               # SH order of the model and the fit (model.order, fit.order)
     n_beta = [5, 10, 20, 40, 99]    # beta components the fit uses (fit.n_beta)
     n_alpha = [0, 10, 40, 99]       # alpha components the fit uses (fit.n_alpha)
-    resolution = [41, 77, 113]      # mesh columns (model.resolution; the runner renders the
-                                    # synthetic faces on the model's mesh, so the scene's too)
+    resolution = [41, 77, 113]      # the model's mesh columns (model.resolution)
+    image = [32, 64, 128]           # image side, pixels (render.image_size: the scene's)
 
 Each value is one setting: the base with that one key changed, validated as the experiment
-file's own keys are (errors name ``sweep.<axis>[i]``). :func:`sweep_table` fits the protocol's
+file's own keys are (errors name ``sweep.<axis>[i]``); an image side equal to the rig's own is
+the base's setting. :func:`sweep_table` fits the protocol's
 images with every distinct setting (the runner's fit cache: a second sweep fits nothing) and
 measures, per setting and recognizer, the model's size in parameters (:func:`parameters`),
 pooled rank-1 accuracy over all the recognizer's probes with its subject-bootstrap interval,
@@ -25,8 +28,11 @@ the table (CSV, Markdown) and the figures (``shbmm model-order SWEEP --out DIR``
 in an experiment file (:func:`parse_auto`) makes :func:`resolve_auto` run that sweep when the
 experiment runs and take :func:`choose`'s setting: the fewest parameters among those whose
 held-out accuracy is within ``tolerance`` (a fraction) of the best, among the settings of
-:data:`AUTO_AXES` (the mesh axis changes the synthetic images too). The choice sees only the
-sweep's protocol; an experiment whose test subjects overlap the sweep's is refused.
+:func:`auto_axes`: order, β and α, and the model's mesh only when ``[render] mesh`` pins the
+scene's (otherwise the runner renders each face on the model's own mesh, and a coarser model
+gets coarser, easier images: another scene's accuracy). The image axis is never chosen: it is
+the scene, not the model. The choice sees only the sweep's protocol; an experiment whose test
+subjects overlap the sweep's is refused.
 """
 
 from __future__ import annotations
@@ -53,14 +59,17 @@ from shbmm._util.validation import (
     fail,
     load_toml,
 )
-from shbmm.evaluation.experiment import Experiment, load_experiment, model_and_fit
+from shbmm.evaluation.experiment import Experiment, _dataclass, load_experiment, model_and_fit
 from shbmm.evaluation.intervals import bootstrap_ci
+from shbmm.evaluation.protocol import protocol_rig
 from shbmm.fitting.settings import FitSettings
 from shbmm.geometry.sh import n_terms
 from shbmm.model import model_provenance
+from shbmm.scene.render import RenderOptions
 
-__all__ = ["AUTO_AXES", "AXES", "ModelSweep", "Setting", "choose", "load_model_sweep",
-           "parameters", "parse_auto", "resolve_auto", "sweep_table"]  # fmt: skip
+__all__ = ["AUTO_AXES", "AXES", "ModelSweep", "Setting", "auto_axes", "choose",
+           "load_model_sweep", "parameters", "parse_auto", "resolve_auto", "scene_pinned",
+           "sweep_table"]  # fmt: skip
 
 #: Axis -> the experiment-file keys (``table.key``) its value sets.
 AXES = {
@@ -68,14 +77,22 @@ AXES = {
     "n_beta": ("fit.n_beta",),
     "n_alpha": ("fit.n_alpha",),
     "resolution": ("model.resolution",),
+    "image": ("render.image_size",),
 }
-#: The axes whose settings ``[model] auto`` chooses from. The mesh resolution is swept and
-#: reported but never chosen: the runner renders a synthetic face on the model's own mesh, so a
-#: coarser model also gets coarser (easier) images, and its accuracy is not the same scene's.
+#: The axes whose settings ``[model] auto`` always chooses from (:func:`auto_axes`).
 AUTO_AXES = ("order", "n_beta", "n_alpha")
 #: What ``[model] auto`` holds, and what the fit may then not set itself.
 _AUTO = ("sweep", "tolerance", "recognizer")
 _SIZED = ("order", "n_beta", "n_alpha")
+
+
+def auto_axes(pinned: bool) -> tuple[str, ...]:
+    """The axes ``[model] auto`` chooses from: :data:`AUTO_AXES`, and ``resolution`` when the
+    sweep's scene mesh is ``pinned`` (``[render] mesh`` set: the mesh axis then varies only the
+    model; unpinned, each model's faces are rendered on its own mesh, a coarser model gets
+    coarser, easier images, and its accuracy is another scene's). Never ``image``: the image
+    size is the scene's, not the model's."""
+    return AUTO_AXES + (("resolution",) if pinned else ())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +107,8 @@ class Setting:
         :func:`shbmm.model.build_model` keywords.
     fit : FitSettings
         Component counts equal to the model's stored as None (the fit key of the full model).
+    render : RenderOptions
+        ``image_size`` equal to the rig's own stored as None (the same images).
     default : bool
         The setting is the sweep's base.
     """
@@ -98,12 +117,14 @@ class Setting:
     value: int
     model: dict
     fit: FitSettings
+    render: RenderOptions
     default: bool
 
     @property
     def key(self) -> str:
-        """Identity of the (model, fit) pair: the same for equal settings of two axes."""
-        doc = {"model": model_provenance(**self.model), "fit": dataclasses.asdict(self.fit)}
+        """Identity of the (model, fit, render): the same for equal settings of two axes."""
+        doc = {"model": model_provenance(**self.model), "fit": dataclasses.asdict(self.fit),
+               "render": dataclasses.asdict(self.render)}  # fmt: skip
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -126,9 +147,15 @@ def _full(model: dict, fit: FitSettings) -> FitSettings:
                                n_alpha=None if fit.n_alpha == prov["n_shape"] else fit.n_alpha)
 
 
-def _setting(path, doc: dict, axis: str, value, key: str, base: str) -> Setting:
+def _render(render: RenderOptions, rig) -> RenderOptions:
+    """``render`` with an image size equal to the rig's own as None (the same images)."""
+    same = render.sized(rig) is rig
+    return dataclasses.replace(render, image_size=None) if same else render
+
+
+def _setting(path, doc: dict, axis: str, value, key: str, base: str, rig) -> Setting:
     """The setting ``axis = value`` of sweep document ``doc`` (errors name ``key``)."""
-    changed = copy.deepcopy({k: doc.get(k, {}) for k in ("model", "fit")})
+    changed = copy.deepcopy({k: doc.get(k, {}) for k in ("model", "fit", "render")})
     for dotted in AXES[axis]:
         table, name = dotted.split(".")
         if not isinstance(changed[table], dict):
@@ -136,9 +163,10 @@ def _setting(path, doc: dict, axis: str, value, key: str, base: str) -> Setting:
         changed[table][name] = value
     try:
         model, fit = model_and_fit(path, {**doc, **changed})
+        render = _render(_dataclass(path, changed, "render", RenderOptions), rig)
     except ConfigError as exc:
         raise ConfigError(str(path), key, exc.problem, exc.allowed) from None
-    s = Setting(axis, int(value), model, _full(model, fit), False)
+    s = Setting(axis, int(value), model, _full(model, fit), render, False)
     return dataclasses.replace(s, default=s.key == base)
 
 
@@ -162,12 +190,13 @@ def load_model_sweep(path: str | os.PathLike) -> ModelSweep:
     axes = check_table(path, "sweep", doc.get("sweep", {}), AXES)
     if not axes:
         fail(path, "sweep", "expected at least one axis", list(AXES))
-    base = Setting("", 0, exp.model, _full(exp.model, exp.fit), True).key
+    rig = protocol_rig(exp.protocol)
+    base = Setting("", 0, exp.model, _full(exp.model, exp.fit), _render(exp.render, rig), True).key
     settings = []
     for axis, values in axes.items():
         values = check_list(path, f"sweep.{axis}", values, min_len=1, unique=True,
                             item=lambda s, k, v: check_int(s, k, v, low=0))  # fmt: skip
-        settings += [_setting(path, doc, axis, v, f"sweep.{axis}[{j}]", base)
+        settings += [_setting(path, doc, axis, v, f"sweep.{axis}[{j}]", base, rig)
                      for j, v in enumerate(values)]  # fmt: skip
     return ModelSweep(exp, tuple(settings))
 
@@ -185,10 +214,11 @@ def parameters(model, fit: FitSettings) -> int:
     return int(3 * n * (1 + ka) + ka + t * n * (1 + kb) + kb)
 
 
-def _label(model, fit: FitSettings) -> str:
+def _label(model, fit: FitSettings, render: RenderOptions) -> str:
     kb = model.shb_basis.shape[1] if fit.n_beta is None else fit.n_beta
     ka = model.shape_basis.shape[1] if fit.n_alpha is None else fit.n_alpha
-    return f"order {fit.order}, beta {kb}, alpha {ka}, mesh {model.resolution}"
+    image = "" if render.image_size is None else f", image {render.image_size}"
+    return f"order {fit.order}, beta {kb}, alpha {ka}, mesh {model.resolution}{image}"
 
 
 def _fit_ms(table, model_path, s: Setting, exp: Experiment, subjects: int) -> float:
@@ -197,7 +227,7 @@ def _fit_ms(table, model_path, s: Setting, exp: Experiment, subjects: int) -> fl
     from shbmm.evaluation.runner import compute_features
 
     first = table[table["seed"].isin(exp.protocol.subjects[:subjects])]
-    feats = compute_features(first, model_path, settings=s.fit, options=exp.render)
+    feats = compute_features(first, model_path, settings=s.fit, options=s.render)
     return 1e3 * float(np.median(feats.fit_seconds))
 
 
@@ -208,14 +238,16 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
     from shbmm.evaluation.runner import _model, compute_features
     from shbmm.model import cached_model_path
 
-    e = dataclasses.replace(exp, model=s.model, fit=s.fit)
+    e = dataclasses.replace(exp, model=s.model, fit=s.fit, render=s.render)
     model_path = cached_model_path(cache, **s.model)
     model = _model(str(model_path))
-    feats = compute_features(table, model_path, settings=s.fit, options=exp.render, cache=cache,
+    feats = compute_features(table, model_path, settings=s.fit, options=s.render, cache=cache,
                              workers=workers or exp.workers,
                              progress=progress(len(table)) if progress else None)  # fmt: skip
     per_probe = recognise(e, sp, table, feats, model)
-    size, label = parameters(model, s.fit), _label(model, s.fit)
+    size, label = parameters(model, s.fit), _label(model, s.fit, s.render)
+    scene = {"image_size": s.render.sized(protocol_rig(exp.protocol)).shape[1],
+             "scene_mesh": s.render.mesh or model.resolution}  # what the images are
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
     if time_subjects:
         fit_ms = _fit_ms(table, model_path, s, exp, time_subjects)
@@ -226,7 +258,7 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
                      "recognizer": name, "accuracy": float(g["correct"].mean()),
                      "ci_low": float(lo), "ci_high": float(hi), "n_probes": len(g),
                      "fit_ms_per_image": fit_ms, "ms_per_probe": float(g["ms_per_probe"].mean()),
-                     "converged": float(np.mean(feats.converged))})  # fmt: skip
+                     "converged": float(np.mean(feats.converged)), **scene})  # fmt: skip
     return rows
 
 
@@ -251,7 +283,8 @@ def sweep_table(sweep: ModelSweep, *, cache=None, workers=None, progress=None,
         One row per (axis value, recognizer): ``axis, value, default, setting, parameters,
         megabytes`` (4 bytes a parameter, the model's float32), ``recognizer, accuracy,
         ci_low, ci_high`` (fractions; 95 % subject bootstrap), ``n_probes, fit_ms_per_image,
-        ms_per_probe, converged`` (share of the fits).
+        ms_per_probe, converged`` (share of the fits), ``image_size, scene_mesh`` (the images'
+        side in pixels and the mesh columns their faces were rendered on).
     """
     time_subjects = check_int(None, "time_subjects", time_subjects, low=0)
     from shbmm.evaluation.splitting import image_table, splits
@@ -272,7 +305,7 @@ def sweep_table(sweep: ModelSweep, *, cache=None, workers=None, progress=None,
 
 
 def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
-           axes=AUTO_AXES) -> dict:  # fmt: skip
+           axes=None) -> dict:  # fmt: skip
     """The smallest setting of ``axes`` whose accuracy is within ``tolerance`` of their best.
 
     Parameters
@@ -283,8 +316,9 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
         ``"<preset>/<metric>"``, one of the table's.
     tolerance : float
         Accuracy (a fraction, >= 0) a setting may lose against the best.
-    axes : sequence of str
-        The axes whose settings compete (default :data:`AUTO_AXES`: not the mesh).
+    axes : sequence of str, optional
+        The axes whose settings compete; default :func:`auto_axes`, the mesh among them when
+        every setting's images were rendered on one mesh (``scene_mesh``), never the image.
 
     Returns
     -------
@@ -295,6 +329,7 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
         ``recognizer, tolerance``. Ties in size go to the higher accuracy (times play no part).
     """
     tolerance = check_float(None, "tolerance", tolerance, low=0, high=1)
+    axes = auto_axes(scene_pinned(table)) if axes is None else axes
     t = table[(table["recognizer"] == recognizer) & table["axis"].isin(list(axes))]
     t = t.drop_duplicates("setting")
     if recognizer not in set(table["recognizer"]):
@@ -320,6 +355,11 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
             "parameters": int(default["parameters"].iloc[0]),
             "accuracy": float(default["accuracy"].iloc[0])},
     }  # fmt: skip
+
+
+def scene_pinned(table: pd.DataFrame) -> bool:
+    """Whether every setting of a sweep table rendered its faces on one mesh."""
+    return "scene_mesh" in table and table["scene_mesh"].nunique(dropna=False) == 1
 
 
 def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dict, dict]:
@@ -354,9 +394,10 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
     if not file.is_file():
         fail(path, "model.auto.sweep", f"no sweep file {str(file)!r}")
     sweep = load_model_sweep(file)
-    if not any(s.axis in AUTO_AXES for s in sweep.settings):
+    axes = auto_axes(sweep.experiment.render.mesh is not None)
+    if not any(s.axis in axes for s in sweep.settings):
         fail(path, "model.auto.sweep", f"{file} sweeps none of the axes auto chooses from",
-             AUTO_AXES)  # fmt: skip
+             axes)  # fmt: skip
     names = sweep.experiment.recognizers
     tol = check_float(path, "model.auto.tolerance", auto.get("tolerance", 0.01), low=0, high=1)
     rec = _recognizer(path, "model.auto.recognizer", auto.get("recognizer", names[0]))

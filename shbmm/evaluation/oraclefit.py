@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from shbmm._util.provenance import code_version
+from shbmm._util.validation import fail
 from shbmm.data.multilight import combine
 from shbmm.data.synthetic import detected_landmarks, render_subject
 from shbmm.evaluation.stages import tick
@@ -87,6 +88,9 @@ def oracle_compute(item, todo, model, settings, options, oracles: Oracles, rig, 
     """``shbmm.evaluation.runner._compute`` with the oracle fit: render the rows ``todo``
     (``(index, row, key)``) need, read their truth, fit them with ``oracles`` and store their
     entries; returns index -> entry. ``compose`` and ``fill`` are the runner's."""
+    if options.mesh not in (None, model.resolution):
+        fail(None, "render.mesh", f"oracle fits take the truth on the model's own mesh "
+             f"({model.resolution} columns), got {options.mesh}")  # fmt: skip
     t = time.perf_counter()
     names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
                     if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip

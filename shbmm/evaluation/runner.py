@@ -162,7 +162,7 @@ def _compute(item, todo, model, settings, options, rig, store, clock) -> dict:
     names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
                     if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
     renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
-                             resolution=model.resolution)  # fmt: skip
+                             resolution=options.mesh or model.resolution)  # the scene's mesh
     by_name = dict(zip(names, renders, strict=True))
     landmarks = detected_landmarks(renders[0].landmarks, options, rig.name, item["seed"],
                                    item["pose"])  # the same under every light
@@ -197,7 +197,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
     with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
         model = _model(model_path)
         rows, disk = item["rows"], diskrun.is_disk(item)
-        rig = None if disk else get_rig(item["rig"])
+        rig = None if disk else options.sized(get_rig(item["rig"]))  # [render] image_size
         keys, store = diskrun.lookup_item(item, model, settings, options, cache, code, oracles)
         found, repaired, computed, todo = {}, [], {}, []
         with store.lock(keys) if store is not None else contextlib.nullcontext():

@@ -26,7 +26,7 @@ from functools import partial
 
 import numpy as np
 
-from shbmm._util.validation import check_bool, check_fields, check_float
+from shbmm._util.validation import check_bool, check_fields, check_float, check_int
 from shbmm.geometry import sh
 from shbmm.geometry.camera import Camera
 from shbmm.geometry.occlusion import cast_shadow, visible_vertices
@@ -89,6 +89,11 @@ class RenderOptions:
         image is given, as from a landmark detector
         (:func:`shbmm.data.synthetic.detected_landmarks`: one draw per subject and pose, seeded
         from their names); 0 gives the exact projections.
+    image_size : int or None
+        Side (pixels, 16-1024: a face needs no more) of the square images a rig renders, the
+        scale changed in proportion (:meth:`sized`); None: the rig's own (128 at 0.58 px/mm).
+    mesh : int or None
+        Mesh columns (>= 16) of the rendered faces; None: the fitted model's (the runner).
 
     Raises
     ------
@@ -112,6 +117,8 @@ class RenderOptions:
     shadow_strength: float = 1.0
     specular_strength: float = 1.0
     landmark_noise: float = 0.0
+    image_size: int | None = None
+    mesh: int | None = None
 
     def __post_init__(self):
         """Check every field's type and range (ValueError ``<field>: <problem>``)."""
@@ -128,7 +135,13 @@ class RenderOptions:
             "shadow_strength": partial(non_negative, high=1),
             "specular_strength": non_negative,
             "landmark_noise": non_negative,
+            "image_size": partial(check_int, low=16, high=1024, none=True),
+            "mesh": partial(check_int, low=16, none=True),
         })  # fmt: skip
+
+    def sized(self, rig: Rig) -> Rig:
+        """The rig whose camera renders these images (:meth:`Rig.resized` to ``image_size``)."""
+        return rig if self.image_size is None else rig.resized(self.image_size)
 
     @classmethod
     def ideal(cls, **changes) -> RenderOptions:

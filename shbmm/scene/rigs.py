@@ -24,7 +24,7 @@ a camera at yaw ψ sees them rotated with the head: the camera-frame direction i
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -88,6 +88,14 @@ class Rig:
     illuminations: dict[str, Illumination]
     scale: float = 0.58
     shape: tuple[int, int] = (128, 128)
+
+    def resized(self, side: int) -> Rig:
+        """This rig with square ``side`` x ``side`` images and its scale (px/mm) changed in
+        proportion to the width, so a face fills the same share of the frame; the rig itself
+        when ``side`` is its own square size (the images are then the same)."""
+        if self.shape == (side, side):
+            return self
+        return replace(self, shape=(int(side), int(side)), scale=self.scale * side / self.shape[1])
 
     @property
     def ambient(self) -> str:
