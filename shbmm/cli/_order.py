@@ -15,7 +15,8 @@ __all__ = ["add_commands"]
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
     mo = sub.add_parser("model-order", help="sweep the model's size (SH order, beta and alpha "
-                        "components, mesh resolution) on held-out subjects; table and figures")
+                        "components, mesh resolution) and the image size on held-out subjects; "
+                        "table and figures")
     mo.add_argument("sweep", help="a sweep file (an experiment file with a [sweep] table, e.g. "
                     "eval/model_order.toml)")  # fmt: skip
     mo.add_argument("--out", help="output folder (default reports/model_order)")

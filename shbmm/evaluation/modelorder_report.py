@@ -10,10 +10,16 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, check_output
 from shbmm._util.plotting import figure_png, figure_svg, new_figure
-from shbmm.evaluation.modelorder import AUTO_AXES, choose
+from shbmm.evaluation.modelorder import auto_axes, choose, scene_pinned
 from shbmm.evaluation.report import markdown_table
+from shbmm.evaluation.report_figures import recognizer_colours
+from shbmm.evaluation.speed import speed_accuracy_figure
 
-__all__ = ["auto_note", "model_order_figures", "write_model_order"]
+__all__ = ["auto_note", "model_order_figures", "model_order_points", "speed_accuracy",
+           "write_model_order"]  # fmt: skip
+
+#: How a point's label names its setting's axis.
+_SHORT = {"order": "order", "n_beta": "β", "n_alpha": "α", "resolution": "mesh", "image": "image"}
 
 
 def auto_note(choice: dict) -> str:
@@ -77,14 +83,54 @@ def model_order_figures(table: pd.DataFrame):
     return acc_fig, time_fig
 
 
+def model_order_points(table: pd.DataFrame) -> pd.DataFrame:
+    """One point per (recognizer, setting) of a sweep table (the base once) for the
+    speed-accuracy chart (:func:`shbmm.evaluation.speed.speed_accuracy_figure`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``label`` (the setting: ``default``, ``β 40``, ``mesh 41``, ...), ``recognizer``,
+        ``ms_per_probe`` (the fit's ms per image plus the matching ms per probe: identifying one
+        probe), ``accuracy, lo, hi`` (its held-out rank-1 and 95 % interval), ``axis, value,
+        setting, parameters``.
+    """
+    t = table.drop_duplicates(["recognizer", "setting"])
+    label = ["default" if d else f"{_SHORT.get(a, a)} {v}"
+             for a, v, d in zip(t["axis"], t["value"], t["default"], strict=True)]  # fmt: skip
+    return pd.DataFrame({
+        "label": label, "recognizer": t["recognizer"].to_numpy(),
+        "ms_per_probe": (t["fit_ms_per_image"] + t["ms_per_probe"]).to_numpy(float),
+        "accuracy": t["accuracy"].to_numpy(float), "lo": t["ci_low"].to_numpy(float),
+        "hi": t["ci_high"].to_numpy(float), "axis": t["axis"].to_numpy(),
+        "value": t["value"].to_numpy(), "setting": t["setting"].to_numpy(),
+        "parameters": t["parameters"].to_numpy()})  # fmt: skip
+
+
+def speed_accuracy(table: pd.DataFrame):
+    """The sweep's speed-accuracy chart: :func:`model_order_points` drawn by
+    :func:`~shbmm.evaluation.speed.speed_accuracy_figure` (log time, interval, Pareto front over
+    every point, labels that do not overlap), a legend naming each recognizer's colour."""
+    from matplotlib.lines import Line2D
+
+    points = model_order_points(table)
+    fig = speed_accuracy_figure(points, title="Model order, held-out subjects: time per probe "
+                                "(fit + matching) against rank-1")  # fmt: skip
+    colours = recognizer_colours(points["recognizer"])
+    handles = [Line2D([], [], marker="o", ls="none", color=c, label=n)
+               for n, c in colours.items()]  # fmt: skip
+    fig.axes[0].legend(handles=handles, loc="lower right", fontsize=7.5, framealpha=0.9)
+    return fig
+
+
 def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: str = "",
                       tolerance: float = 0.01, time_subjects: int = 0) -> dict:  # fmt: skip
     """Write ``model_order.csv`` (every row of :func:`sweep_table`), ``model_order.md`` (per
     setting: size, fit time, accuracy [interval] and ms per probe per recognizer, and each
     recognizer's ``auto`` choice at ``tolerance``; ``time_subjects`` as given to
     :func:`~shbmm.evaluation.modelorder.sweep_table`, for the text) and the figures
-    ``model_order_accuracy`` and ``model_order_time`` (.png, .svg) under ``out``; returns their
-    paths."""
+    ``model_order_accuracy``, ``model_order_time`` and ``model_order_speed_accuracy``
+    (:func:`speed_accuracy`; .png, .svg) under ``out``; returns their paths."""
     out = check_output(out, key="out")
     names = list(pd.unique(table["recognizer"]))
     timing = ("the median over the images, measured when each fit was computed" if not
@@ -108,6 +154,11 @@ def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: s
         "accuracy": [f"{100 * a:.2f}" for a in picks["accuracy"]],
         "best": [f"{b['setting']} ({100 * b['accuracy']:.2f})" for b in picks["best"]],
         "margin (points)": [f"{100 * m:.2f}" for m in picks["margin"]]})  # fmt: skip
+    axes = auto_axes(scene_pinned(table))
+    scene = (f"every setting's faces rendered on the {int(table['scene_mesh'].iloc[0])}-column "
+             "mesh, so the mesh axis varies the model alone" if "resolution" in axes else
+             "the mesh axis renders the synthetic faces on the model's mesh too, so its images "
+             "are not the same scene's")  # fmt: skip
     n_probes = ", ".join(f"{n} {int(table[table['recognizer'] == n]['n_probes'].iloc[0])}"
                          for n in names)  # fmt: skip
     md = ("# Model order: held-out rank-1 accuracy (%) [95 % subject-bootstrap interval] · "
@@ -116,15 +167,16 @@ def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: s
           f"uses (MB at 4 bytes each); fit ms per image: {timing} (noisy on a shared "
           "machine).\n\n"
           f"`[model] auto` at tolerance {100 * tolerance:.1f} points: the fewest parameters "
-          f"within the tolerance of the best, among the settings of {', '.join(AUTO_AXES)} "
-          "(the mesh axis renders the synthetic faces on the model's mesh too, so its images "
-          f"are not the same scene's)\n\n{markdown_table(picks, index=False)}\n")
+          f"within the tolerance of the best, among the settings of {', '.join(axes)} "
+          f"({scene}; the image axis is the scene's, reported and never chosen)\n\n"
+          f"{markdown_table(picks, index=False)}\n")
     if command:
         md += f"\nRegenerate with `{command}`.\n"
     acc_fig, time_fig = model_order_figures(table)
     paths = {"csv": atomic_write(out / "model_order.csv", table.to_csv(index=False)),
              "md": atomic_write(out / "model_order.md", md)}  # fmt: skip
-    for key, fig in (("accuracy", acc_fig), ("time", time_fig)):
+    for key, fig in (("accuracy", acc_fig), ("time", time_fig),
+                     ("speed_accuracy", speed_accuracy(table))):  # fmt: skip
         paths[key] = atomic_write(out / f"model_order_{key}.png", figure_png(fig))
         paths[f"{key}_svg"] = atomic_write(out / f"model_order_{key}.svg", figure_svg(fig))
     return paths
