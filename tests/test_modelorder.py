@@ -16,10 +16,12 @@ import pytest
 
 from shbmm.evaluation.experiment import load_experiment
 from shbmm.evaluation.modelorder import (
+    auto_axes,
     choose,
     load_model_sweep,
     parameters,
     resolve_auto,
+    scene_pinned,
     sweep_table,
 )
 
@@ -329,3 +331,103 @@ def test_model_order_command_writes_the_table(swept, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"shbmm model-order: error: {bad}: sweep.n_beta[1]: expected at most the "
                    "model's n_shb 11, got 12"]
+
+
+# --- the scene's axes: the image size, and the mesh pinned ---------------------------------
+PINNED = SWEEP.replace("[report]", "[render]\nmesh = 41\n[report]").replace(
+    "order = [0, 2]\nn_beta = [3, 11]", "resolution = [25, 41]\nimage = [32, 128]")
+
+
+@pytest.fixture(scope="module")
+def pinned(tmp_path_factory):
+    """A sweep of the model's mesh on one scene mesh (41) and of the image side (32, 128)."""
+    folder = _files(tmp_path_factory.mktemp("pinned"), sweep=PINNED)
+    (folder / "exp.toml").write_text(EXP.replace("[report]", "[render]\nmesh = 41\n[report]")
+                                     .format(protocol="test.toml"))  # fmt: skip
+    sweep = load_model_sweep(folder / "sweep.toml")
+    return folder, sweep, sweep_table(sweep, cache=folder / "cache"), folder / "cache"
+
+
+def test_the_image_axis_sets_the_render_and_its_own_size_is_the_base(pinned):
+    _, sweep, table, _ = pinned
+    got = [(s.axis, s.value, s.model.get("resolution"), s.render.mesh, s.render.image_size,
+            s.default) for s in sweep.settings]  # fmt: skip
+    assert got == [("resolution", 25, 25, 41, None, False), ("resolution", 41, 41, 41, None, True),
+                   ("image", 32, 41, 41, 32, False), ("image", 128, 41, 41, None, True)]
+    assert table["setting"].nunique() == 3  # the base once
+    rows = table.drop_duplicates(["axis", "value"]).set_index(["axis", "value"])
+    assert rows.loc[("image", 32), "setting"].endswith("mesh 41, image 32")
+    assert list(rows["image_size"]) == [128, 128, 32, 128]
+    assert (table["scene_mesh"] == 41).all() and scene_pinned(table)
+    assert (table["converged"] > 0.9).all() and (table["n_probes"] == 30).all()
+
+
+def test_the_image_axis_fits_the_smaller_images(pinned):
+    from shbmm.evaluation.runner import compute_features
+    from shbmm.evaluation.splitting import image_table
+    from shbmm.model import cached_model_path
+
+    _, sweep, _, cache = pinned
+    s = next(s for s in sweep.settings if s.axis == "image" and s.value == 32)
+    table = image_table(sweep.experiment.protocol)
+    feats = compute_features(table, cached_model_path(cache, **s.model), settings=s.fit,
+                             options=s.render, cache=cache)  # fmt: skip
+    assert feats.cached.all() and feats.raw.shape == (len(table), 32 * 32)
+
+
+def test_with_the_scene_pinned_auto_chooses_the_mesh_never_the_image(pinned):
+    """The 25-column model on the 41-column scene competes (the same faces); the image side
+    never does, even made the smallest and most accurate setting."""
+    folder, _, table, cache = pinned
+    assert auto_axes(True) == ("order", "n_beta", "n_alpha", "resolution")
+    assert auto_axes(False) == ("order", "n_beta", "n_alpha")
+    anything = choose(table, recognizer="beta-nn/cosine", tolerance=1.0)
+    assert (anything["axis"], anything["value"]) == ("resolution", 25)
+    image = table["axis"] == "image"
+    rigged = table.assign(accuracy=np.where(image, 1.0, table["accuracy"]),
+                          parameters=np.where(image, 1, table["parameters"]))  # fmt: skip
+    c = choose(rigged, recognizer="beta-nn/cosine", tolerance=0.0)
+    assert c["axis"] == "resolution" and c["best"]["accuracy"] < 1.0
+    # unpinned (scene meshes differ), the mesh axis is out, and this sweep has no other
+    unpinned = table.assign(scene_mesh=np.where(table["axis"] == "resolution",
+                                                table["value"], 41))  # fmt: skip
+    assert not scene_pinned(unpinned)
+    with pytest.raises(ValueError, match=r"axes: the sweep has no setting of \['order', "
+                       r"'n_beta', 'n_alpha'\]; allowed: 'resolution', 'image'"):
+        choose(unpinned, recognizer="beta-nn/cosine", tolerance=1.0)
+    exp, choice = resolve_auto(load_experiment(folder / "exp.toml"), cache=cache)
+    want = choose(table, recognizer="delit-nn/correlation", tolerance=0.05)
+    assert (choice["axis"], choice["value"]) == (want["axis"], want["value"])
+    assert exp.render.mesh == 41 and exp.model.get("resolution", 113) == (
+        want["value"] if want["axis"] == "resolution" else 41)
+
+
+def test_an_auto_experiment_must_render_the_sweeps_scene(pinned, tmp_path):
+    folder, *_ = pinned
+    (tmp_path / "sweep.toml").write_text((folder / "sweep.toml").read_text())
+    for name in ("heldout.toml", "test.toml"):
+        (tmp_path / name).write_text((folder / name).read_text())
+    (tmp_path / "exp.toml").write_text(EXP.format(protocol="test.toml"))  # no [render] mesh
+    with pytest.raises(ValueError, match=r"exp\.toml: render: differs from the \[render\] of"):
+        load_experiment(tmp_path / "exp.toml")
+    only_mesh = PINNED.replace("image = [32, 128]", "")
+    (tmp_path / "sweep.toml").write_text(only_mesh)  # pinned: the mesh axis alone will do
+    (tmp_path / "exp.toml").write_text(EXP.replace("[report]", "[render]\nmesh = 41\n[report]")
+                                       .format(protocol="test.toml"))  # fmt: skip
+    assert load_experiment(tmp_path / "exp.toml").auto is not None
+    (tmp_path / "sweep.toml").write_text(only_mesh.replace("resolution = [25, 41]", "image = [32]"))
+    with pytest.raises(ValueError, match=r"sweeps none of the axes auto chooses from; allowed: "
+                       r"'order', 'n_beta', 'n_alpha', 'resolution'"):
+        load_experiment(tmp_path / "exp.toml")
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("image = [32, 128]", "image = [8]", "sweep.toml: sweep.image[0]: expected an integer from 16 "
+     "to 1024 or None, got 8"),
+    ("mesh = 41", "mesh = 4", "sweep.toml: render.mesh: expected an integer >= 16 or None"),
+])  # fmt: skip
+def test_bad_scene_axes_are_refused(tmp_path, old, new, message):
+    _files(tmp_path, sweep=PINNED.replace(old, new))
+    with pytest.raises(ValueError) as err:
+        load_model_sweep(tmp_path / "sweep.toml")
+    assert message in str(err.value) and "\n" not in str(err.value)

@@ -3,12 +3,20 @@ numbers, each recognizer's choice is :func:`choose`'s, the figures plot the tabl
 
 from __future__ import annotations
 
+import tempfile
+
 import numpy as np
 import pandas as pd
 import pytest
 
 from shbmm.evaluation.modelorder import choose
-from shbmm.evaluation.modelorder_report import auto_note, model_order_figures, write_model_order
+from shbmm.evaluation.modelorder_report import (
+    auto_note,
+    model_order_figures,
+    model_order_points,
+    speed_accuracy,
+    write_model_order,
+)
 
 #: (axis, value, default, setting, parameters, fit ms) x accuracy of two recognizers
 _SETTINGS = [
@@ -91,3 +99,49 @@ def test_the_mesh_axis_is_reported_but_never_chosen():
     assert everything["setting"].endswith("mesh 21")
     with pytest.raises(ValueError, match=r"axes: the sweep has no setting of \['n_alpha'\]"):
         choose(both, recognizer="beta-nn/cosine", tolerance=0.01, axes=("n_alpha",))
+
+
+def test_the_speed_accuracy_points_are_one_per_recognizer_and_setting():
+    """Time per probe is the fit's per image plus the matching's per probe; the base, listed on
+    every axis, is one point."""
+    points = model_order_points(_table()).sort_values("recognizer", kind="stable")
+    assert list(points["label"]) == ["order 0", "default", "β 3"] * 2
+    assert list(points["recognizer"]) == ["beta-nn/cosine"] * 3 + ["delit-nn/correlation"] * 3
+    np.testing.assert_allclose(points["ms_per_probe"], [5.1, 9.1, 7.1] * 2)
+    np.testing.assert_allclose(points["accuracy"], [0.40, 0.90, 0.895, 0.60, 0.95, 0.90])
+    np.testing.assert_allclose(points["hi"] - points["accuracy"], [0.05] * 4 + [0.05, 0.05])
+
+
+def test_the_speed_accuracy_chart_draws_every_point_the_front_and_the_legend(tmp_path):
+    fig = speed_accuracy(_table())
+    ax = fig.axes[0]
+    assert ax.get_xscale() == "log"
+    xs = sorted((round(c.lines[0].get_xdata()[0], 6), round(c.lines[0].get_ydata()[0], 6))
+                for c in ax.containers)  # fmt: skip
+    assert xs == sorted(zip([5.1, 9.1, 7.1] * 2, [0.40, 0.90, 0.895, 0.60, 0.95, 0.90],
+                            strict=True))  # fmt: skip
+    # the front by hand: fastest (5.1 ms, delit order 0, 0.60), then 7.1 ms (0.90), 9.1 (0.95)
+    step = next(ln for ln in ax.get_lines() if ln.get_drawstyle() == "steps-post")
+    np.testing.assert_allclose(step.get_xdata()[:3], [5.1, 7.1, 9.1])
+    np.testing.assert_allclose(step.get_ydata()[:3], [0.60, 0.90, 0.95])
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["beta-nn/cosine",
+                                                                   "delit-nn/correlation"]
+    paths = write_model_order(_table(), tmp_path)
+    assert paths["speed_accuracy"].read_bytes()[:4] == b"\x89PNG"
+    assert paths["speed_accuracy_svg"].stat().st_size > 1000
+
+
+def test_the_report_says_when_the_mesh_competes():
+    """With every setting's faces on one mesh the mesh axis is among auto's, and the report
+    says so; without the column (or with several scene meshes) it is not."""
+    mesh = _table()[lambda t: t["setting"].str.startswith("order 0")].assign(
+        axis="resolution", value=21, setting="order 2, beta 9, alpha 9, mesh 21", parameters=10,
+        accuracy=0.99)  # fmt: skip
+    both = pd.concat([_table(), mesh], ignore_index=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        md = write_model_order(both.assign(scene_mesh=41), tmp)["md"].read_text()
+        assert "among the settings of order, n_beta, n_alpha, resolution (every setting's " \
+               "faces rendered on the 41-column mesh" in md
+        assert "| beta-nn/cosine | order 2, beta 9, alpha 9, mesh 21 | 10 |" in md
+        md = write_model_order(both, tmp)["md"].read_text()
+        assert "among the settings of order, n_beta, n_alpha (the mesh axis renders" in md
