@@ -136,7 +136,7 @@ def test_the_report_says_when_the_mesh_competes():
     says so; without the column (or with several scene meshes) it is not."""
     mesh = _table()[lambda t: t["setting"].str.startswith("order 0")].assign(
         axis="resolution", value=21, setting="order 2, beta 9, alpha 9, mesh 21", parameters=10,
-        accuracy=0.99)  # fmt: skip
+        accuracy=0.99, ci_low=0.95, ci_high=1.0)  # fmt: skip
     both = pd.concat([_table(), mesh], ignore_index=True)
     with tempfile.TemporaryDirectory() as tmp:
         md = write_model_order(both.assign(scene_mesh=41), tmp)["md"].read_text()
