@@ -83,6 +83,21 @@ def model_order_figures(table: pd.DataFrame):
     return acc_fig, time_fig
 
 
+def _picks(table: pd.DataFrame, names, tolerance: float, axes) -> str:
+    """Each recognizer's choice as a Markdown table (or why there is none)."""
+    if not table["axis"].isin(axes).any():
+        return "(the sweep has no setting of these axes: nothing to choose)"
+    picks = pd.DataFrame([choose(table, recognizer=n, tolerance=tolerance, axes=axes)
+                          for n in names])  # fmt: skip
+    picks = pd.DataFrame({
+        "recognizer": names, "chosen": picks["setting"],
+        "parameters": [f"{p:,}" for p in picks["parameters"]],
+        "accuracy": [f"{100 * a:.2f}" for a in picks["accuracy"]],
+        "best": [f"{b['setting']} ({100 * b['accuracy']:.2f})" for b in picks["best"]],
+        "margin (points)": [f"{100 * m:.2f}" for m in picks["margin"]]})  # fmt: skip
+    return markdown_table(picks, index=False)
+
+
 def model_order_points(table: pd.DataFrame) -> pd.DataFrame:
     """One point per (recognizer, setting) of a sweep table (the base once) for the
     speed-accuracy chart (:func:`shbmm.evaluation.speed.speed_accuracy_figure`).
@@ -147,13 +162,6 @@ def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: s
                                     f"{100 * r['ci_high']:.1f}] · {r['ms_per_probe']:.3f} ms")
         lines.append(row)
     md_table = markdown_table(pd.DataFrame(lines), index=False)
-    picks = pd.DataFrame([choose(table, recognizer=n, tolerance=tolerance) for n in names])
-    picks = pd.DataFrame({
-        "recognizer": names, "chosen": picks["setting"],
-        "parameters": [f"{p:,}" for p in picks["parameters"]],
-        "accuracy": [f"{100 * a:.2f}" for a in picks["accuracy"]],
-        "best": [f"{b['setting']} ({100 * b['accuracy']:.2f})" for b in picks["best"]],
-        "margin (points)": [f"{100 * m:.2f}" for m in picks["margin"]]})  # fmt: skip
     axes = auto_axes(scene_pinned(table))
     scene = (f"every setting's faces rendered on the {int(table['scene_mesh'].iloc[0])}-column "
              "mesh, so the mesh axis varies the model alone" if "resolution" in axes else
@@ -169,7 +177,7 @@ def write_model_order(table: pd.DataFrame, out: str | os.PathLike, *, command: s
           f"`[model] auto` at tolerance {100 * tolerance:.1f} points: the fewest parameters "
           f"within the tolerance of the best, among the settings of {', '.join(axes)} "
           f"({scene}; the image axis is the scene's, reported and never chosen)\n\n"
-          f"{markdown_table(picks, index=False)}\n")
+          f"{_picks(table, names, tolerance, axes)}\n")
     if command:
         md += f"\nRegenerate with `{command}`.\n"
     acc_fig, time_fig = model_order_figures(table)
