@@ -145,3 +145,11 @@ def test_the_report_says_when_the_mesh_competes():
         assert "| beta-nn/cosine | order 2, beta 9, alpha 9, mesh 21 | 10 |" in md
         md = write_model_order(both, tmp)["md"].read_text()
         assert "among the settings of order, n_beta, n_alpha (the mesh axis renders" in md
+
+
+def test_a_sweep_of_the_image_alone_reports_that_there_is_nothing_to_choose(tmp_path):
+    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128,
+                                                                                  128])
+    md = write_model_order(image, tmp_path)["md"].read_text()
+    assert "(the sweep has no setting of these axes: nothing to choose)" in md
+    assert (tmp_path / "model_order_speed_accuracy.png").is_file()
