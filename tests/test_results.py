@@ -4,6 +4,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from shbmm.evaluation.featuretable import Features
 from shbmm.evaluation.results import _feature_matrices, recognise
@@ -70,3 +71,50 @@ def test_same_pose_presets_compare_a_gallery_with_its_own_pose_only():
     assert poses == {"delit-nn/correlation": {"frontal"},
                      "delit-nn-any-pose/correlation": {"frontal", "side"}}  # fmt: skip
     assert set(rows["predicted"]) <= {"a", "b"} and (rows["rank"] >= 1).all()
+
+
+class _Unread:
+    """Stands for an entry array the run did not read: any use of it fails the test."""
+
+    def __array__(self, *args, **kwargs):
+        raise AssertionError("an array the run skipped was used")
+
+    def __getitem__(self, item):
+        raise AssertionError("an array the run skipped was used")
+
+    def __len__(self):
+        raise AssertionError("an array the run skipped was used")
+
+
+def _built(kind, feats, model):
+    """A kind's feature matrix, every row of it read (the harmonic probes are read lazily)."""
+    out = _feature_matrices([kind], feats, model)[kind]
+    return out.probes[np.arange(len(out.probes))] if hasattr(out, "probes") else out
+
+
+def test_unused_arrays_are_exactly_those_no_recognizer_reads():
+    from shbmm.evaluation.featuretable import LARGE
+    from shbmm.evaluation.results import unused_arrays
+
+    m, side, n = 4, 32, 30
+    rng = np.random.default_rng(1)
+    full = _features(m=m, n=n)
+    full.raw = rng.uniform(0, 255, (m, side * side)).astype(np.float32)
+    full.samples = rng.uniform(0, 255, (m, n)).astype(np.float32)
+    full.inliers = rng.random((m, n)) < 0.9
+    full.anchors = np.tile(np.float32([[10, 12], [22, 12], [16, 24]]), (m, 1, 1))
+    model = SimpleNamespace(shb_sigma=np.ones(7), shape_sigma=np.ones(6))
+    field = {"delit": "delit", "image": "raw", "samples": "samples", "inliers": "inliers"}
+    kinds = {}
+    for name, info in RECOGNIZERS.items():
+        kinds.setdefault(info.features, name)
+    for kind, preset in kinds.items():
+        skip = unused_arrays([f"{preset}/euclidean"])
+        feats = Features(**{**full.__dict__, **{field[k]: _Unread() for k in skip}})
+        _built(kind, feats, model)  # reads none of what it skips
+        for k in set(LARGE) - skip:  # and each array it keeps is one it reads
+            less = Features(**{**full.__dict__, field[k]: _Unread()})
+            with pytest.raises(AssertionError, match="skipped was used"):
+                _built(kind, less, model)
+    assert unused_arrays(["beta-nn/cosine", "raw-pixels/correlation"]) == {
+        "delit", "samples", "inliers"}

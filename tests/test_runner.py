@@ -248,6 +248,25 @@ def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
     _same_features(cold, warm)
 
 
+def test_skipped_arrays_are_neither_read_nor_kept(tiny, monkeypatch, tmp_path):
+    from shbmm._util import store as store_mod
+
+    table, model_path, cache, cold, _ = tiny
+    reads = []
+    real = store_mod.load_checked_arrays
+    monkeypatch.setattr(store_mod, "load_checked_arrays",
+                        lambda path, skip=(): reads.append(skip) or real(path, skip))  # fmt: skip
+    skip = frozenset({"samples", "inliers", "image"})
+    warm = compute_features(table, model_path, cache=cache, skip=skip)
+    assert reads and all(r == skip for r in reads) and warm.cached.all()
+    assert warm.samples is None and warm.inliers is None and warm.raw is None
+    for name in ("beta", "alpha", "ell", "delit", "anchors", "converged"):
+        np.testing.assert_array_equal(getattr(warm, name), getattr(cold, name), err_msg=name)
+    fresh = compute_features(table, model_path, cache=tmp_path / "c", skip=skip)  # computed
+    assert not fresh.cached.any() and fresh.samples is None and fresh.raw is None
+    np.testing.assert_array_equal(fresh.beta, cold.beta)
+
+
 def test_only_the_missing_images_are_rendered(tiny, tmp_path, monkeypatch):
     table, model_path, cache, cold, _ = tiny
     copy = tmp_path / "cache"

@@ -85,17 +85,40 @@ def test_checked_arrays_round_trip_layout_and_checksum(tmp_path):
     raw = p.read_bytes()
     n = int.from_bytes(raw[8:16], "little")
     header = json.loads(raw[16:16 + n])
-    assert raw[:8] == MAGIC and header["crc32"] == array_crc32(arrays)
+    assert raw[:8] == MAGIC
+    assert [row[5] for row in header["arrays"]] == [array_crc32({k: a}) for k, a in arrays.items()]
     variants = [{**arrays, "a": arrays["a"].T}, {**arrays, "a": arrays["a"].astype(np.float32)},
                 {"A": arrays["a"]}, {**arrays, "f": arrays["f"] + 1}]  # shape, dtype, name, bytes
     assert len({array_crc32(v) for v in variants} | {array_crc32(arrays)}) == 5
     start = -(-(16 + n) // 64) * 64  # the documented layout, read here without the reader
-    name, dtype, shape, offset, nbytes = header["arrays"][0]
+    name, dtype, shape, offset, nbytes, _ = header["arrays"][0]
     a = np.frombuffer(raw, np.dtype(dtype), count=6, offset=start + offset).reshape(shape)
     assert name == "a" and nbytes == 48 and a.tolist() == arrays["a"].tolist()
     with pytest.raises(ValueError, match=r"^o: object arrays cannot be stored"):
         save_checked_arrays(tmp_path / "y.arrays", {"o": np.array([{}], dtype=object)})
     assert sorted(q.name for q in tmp_path.iterdir()) == ["x.arrays"]
+
+
+def test_partial_read_reads_and_checks_only_the_arrays_it_keeps(tmp_path):
+    from shbmm._util.store import load_checked_arrays, save_checked_arrays
+
+    # 3 KB then 40 KB arrays: the second lies beyond the first 4 KB the reader starts with
+    arrays = {"small": np.arange(400.0), "big": np.arange(5000.0), "s": np.array("x")}
+    p = save_checked_arrays(tmp_path / "x.arrays", arrays)
+    part = load_checked_arrays(p, skip=["big"])
+    assert list(part) == ["small", "s"]
+    np.testing.assert_array_equal(part["small"], arrays["small"])
+    part["small"][0] = 1.0  # writable
+    both = load_checked_arrays(p, skip=["small", "s"])
+    np.testing.assert_array_equal(both["big"], arrays["big"])
+    data = bytearray(p.read_bytes())
+    at = data.rindex(np.float64(4999.0).tobytes())  # the last value of "big"
+    data[at] ^= 0x01
+    p.write_bytes(bytes(data))
+    assert list(load_checked_arrays(p, skip=["big"])) == ["small", "s"]  # not read: not checked
+    for skip in ((), ("small",)):  # read: refused, with the array's name
+        with pytest.raises(ValueError, match=rf"^{re.escape(str(p))}: crc32: .*'big'"):
+            load_checked_arrays(p, skip=skip)
 
 
 @pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "text", "npz", "altered",
@@ -181,10 +204,18 @@ def test_entry_store_paths_are_hex_keys_inside_the_cache(tmp_path):
     assert store.path(other).exists() and store.read(other, remove=True)[0] is None
     assert not store.path(other).exists()
     spec = {"v": ("int64", (3,)), "meta": ("U", ())}
-    picky = EntryStore(tmp_path, "fits", 1, check=lambda p, a: check_arrays(p, a, spec))
+    seen = []
+
+    def check(p, a, skipped):
+        seen.append(skipped)
+        check_arrays(p, a, {k: v for k, v in spec.items() if k not in skipped})
+
+    picky = EntryStore(tmp_path, "fits", 1, check=check)
     assert not picky.write(key, {"w": np.arange(3)})  # would not read back: not stored
     assert not store.path(key).exists()
     assert picky.write(key, {"v": np.arange(3)}) and picky.read(key)[1] is None
+    arrays, problem = picky.read(key, skip=["v", "meta"])  # meta is always read and checked
+    assert problem is None and list(arrays) == ["meta"] and seen[-1] == {"v"}
 
 
 def test_stale_temporaries_only_old_and_only_atomic_writes_own(tmp_path):

@@ -8,11 +8,13 @@ here (no handle outlives the call). Two layouts:
 - ``.npz`` (:func:`save_checked_npz`, the SHA-256 of :func:`array_sha256` under the key
   ``sha256``), for files users open with ``numpy.load`` (models);
 - a flat file (:func:`save_checked_arrays`): a JSON header then the raw arrays, read with one
-  ``read`` and no per-array parsing, for the thousands of small cache entries a run reads. Its
-  checksum is the CRC-32 of :func:`array_crc32`: the check is against damage (a truncated,
-  torn or bit-flipped file), not against tampering, and CRC-32 finds every burst of up to 32
-  bits and other damage but for a chance of 2⁻³², at ~4× the speed of SHA-256 (hashing was most
-  of the time a warm run spent reading its 3600 Table-1 entries).
+  ``read`` and no per-array parsing, for the thousands of small cache entries a run reads. Each
+  array has its own checksum, the CRC-32 of :func:`array_crc32`, so a reader can read and check
+  only the arrays it needs (a Table-1 run needs neither the vertex samples nor the inlier flags
+  of the 195 KB fit entries). The check is against damage (a truncated, torn or bit-flipped
+  file), not against tampering: CRC-32 finds every burst of up to 32 bits and other damage but
+  for a chance of 2⁻³², at ~4× the speed of SHA-256 (hashing was most of the time a warm run
+  spent reading its 3600 Table-1 entries).
 
 Writes go through the one atomic writer, :func:`shbmm._util.io.atomic_write`.
 """
@@ -56,7 +58,7 @@ CHECKSUM_KEY = "sha256"
 STALE_SECONDS = 3600.0
 #: First bytes of a :func:`save_checked_arrays` file; then the header's length (uint64, little
 #: endian), the JSON header, and the arrays' bytes from the next multiple of :data:`_ALIGN`.
-MAGIC = b"SHBMMAR2"
+MAGIC = b"SHBMMAR3"
 _ALIGN = 64
 
 
@@ -179,17 +181,19 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
     Notes
     -----
     Layout: :data:`MAGIC`; the header's byte length as ``<u8``; the UTF-8 JSON header
-    ``{"arrays": [[name, dtype, shape, offset, nbytes], ...], "crc32": ...}``; zero padding to a
-    multiple of 64 bytes; then each array's C-order bytes at its ``offset`` from there.
+    ``{"arrays": [[name, dtype, shape, offset, nbytes, crc32], ...]}`` (``crc32``: the array's
+    :func:`array_crc32`); zero padding to a multiple of 64 bytes; then each array's C-order
+    bytes at its ``offset`` from there.
     """
     payload = {str(k): np.array(v, order="C", copy=None) for k, v in arrays.items()}
     table, offset = [], 0
     for name, a in payload.items():
         if a.dtype.hasobject:
             fail(None, name, "object arrays cannot be stored (they would need pickle)")
-        table.append([name, a.dtype.str, list(a.shape), offset, a.nbytes])
+        table.append([name, a.dtype.str, list(a.shape), offset, a.nbytes,
+                      array_crc32({name: a})])  # fmt: skip
         offset += -(-a.nbytes // _ALIGN) * _ALIGN
-    header = json.dumps({"arrays": table, "crc32": array_crc32(payload)}).encode()
+    header = json.dumps({"arrays": table}).encode()
     start = -(-(len(MAGIC) + 8 + len(header)) // _ALIGN) * _ALIGN
 
     def write(fh):
@@ -202,41 +206,67 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
     return atomic_write(path, write)
 
 
-def load_checked_arrays(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Every array of a :func:`save_checked_arrays` file, its checksum verified.
+#: Bytes :func:`load_checked_arrays` reads first: the header of a cache entry, and more.
+_HEAD = 4096
+
+
+def load_checked_arrays(path: str | os.PathLike,
+                        skip: Iterable[str] = ()) -> dict[str, np.ndarray]:  # fmt: skip
+    """The arrays of a :func:`save_checked_arrays` file, each one's checksum verified.
+
+    Parameters
+    ----------
+    path : path-like
+    skip : iterable of str
+        Names of arrays not to read (their bytes are neither read nor checked). Default: read
+        every array, in one read.
 
     Returns
     -------
     dict of str to ndarray
-        Writable arrays sharing one buffer (the file's bytes, read once).
+        Writable arrays, in the file's order.
 
     Raises
     ------
     ConfigError
         ``<path>: <file>: not a readable array file (...)`` for a missing, empty, truncated or
-        malformed file, ``<path>: crc32: ...`` when the checksum does not match the arrays.
+        malformed file, ``<path>: crc32: ...`` when an array read does not match its checksum.
     """
     try:
         with open(path, "rb") as fh:
-            buf = bytearray(os.fstat(fh.fileno()).st_size)
+            size = os.fstat(fh.fileno()).st_size
+            skip = frozenset(skip)
+            buf = bytearray(min(size, _HEAD) if skip else size)
             got = fh.readinto(buf)
-        if got != len(buf) or buf[: len(MAGIC)] != MAGIC:
-            raise ValueError("no shbmm array-file header")
-        n = int.from_bytes(buf[len(MAGIC): len(MAGIC) + 8], "little")
-        doc = json.loads(bytes(buf[len(MAGIC) + 8: len(MAGIC) + 8 + n]))
-        start = -(-(len(MAGIC) + 8 + n) // _ALIGN) * _ALIGN
-        arrays = {}
-        for name, dtype, shape, offset, nbytes in doc["arrays"]:
-            dt = np.dtype(dtype)
-            if dt.hasobject or offset < 0 or start + offset + nbytes > len(buf):
-                raise ValueError(f"array {name!r} lies outside the file or holds objects")
-            arrays[name] = np.frombuffer(buf, dt, count=nbytes // max(dt.itemsize, 1),
-                                         offset=start + offset).reshape(shape)  # fmt: skip
-        stored = doc["crc32"]
+            if got != len(buf) or buf[: len(MAGIC)] != MAGIC:
+                raise ValueError("no shbmm array-file header")
+            n = int.from_bytes(buf[len(MAGIC): len(MAGIC) + 8], "little")
+            if len(MAGIC) + 8 + n > len(buf):  # a long header: read the rest of it
+                buf += fh.read(len(MAGIC) + 8 + n - len(buf))
+            doc = json.loads(bytes(buf[len(MAGIC) + 8: len(MAGIC) + 8 + n]))
+            start = -(-(len(MAGIC) + 8 + n) // _ALIGN) * _ALIGN
+            arrays, crcs = {}, {}
+            for name, dtype, shape, offset, nbytes, crc in doc["arrays"]:
+                if name in skip:
+                    continue
+                dt = np.dtype(dtype)
+                if dt.hasobject or offset < 0 or start + offset + nbytes > size:
+                    raise ValueError(f"array {name!r} lies outside the file or holds objects")
+                if not skip:  # one buffer, read once
+                    data, at = buf, start + offset
+                else:
+                    data, at = bytearray(nbytes), 0
+                    fh.seek(start + offset)
+                    if fh.readinto(data) != nbytes:
+                        raise ValueError(f"array {name!r} is truncated")
+                arrays[name] = np.frombuffer(data, dt, count=nbytes // max(dt.itemsize, 1),
+                                             offset=at).reshape(shape)  # fmt: skip
+                crcs[name] = crc
     except Exception as exc:  # OSError, JSON, bad header fields, reshape, ...
         fail(path, "<file>", f"not a readable array file ({type(exc).__name__}: {exc})")
-    if stored != array_crc32(arrays):
-        fail(path, "crc32", "the checksum does not match the arrays")
+    for name, a in arrays.items():
+        if crcs[name] != array_crc32({name: a}):
+            fail(path, "crc32", f"the checksum of {name!r} does not match its bytes")
     return arrays
 
 
@@ -341,14 +371,15 @@ class EntryStore:
     format : int
         Version of the entries' layout.
     check : callable, optional
-        ``check(path, arrays)`` raises ValueError for an entry that lacks something (keys,
-        dtypes, shapes, values); ``meta`` is checked here.
+        ``check(path, arrays, skipped)`` raises ValueError for an entry that lacks something
+        (keys, dtypes, shapes, values) but the arrays of ``skipped`` (a frozenset: those a
+        partial read left out); ``meta`` is checked here.
     """
 
     _KEY = re.compile(r"[0-9a-f]{64}")
 
     def __init__(self, root: str | os.PathLike, kind: str, format: int,
-                 check: Callable[[Path, dict], None] | None = None):  # fmt: skip
+                 check: Callable[[Path, dict, frozenset], None] | None = None):  # fmt: skip
         self.root, self.kind, self.format, self.check = Path(root), kind, int(format), check
 
     def path(self, key: str) -> Path:
@@ -360,23 +391,27 @@ class EntryStore:
     def _meta(self, key: str) -> np.ndarray:
         return np.array(json.dumps({"format": self.format, "key": key}))
 
-    def verify(self, path: Path, key: str, arrays: dict) -> None:
-        """Raise ValueError ``<path>: <key>: <problem>`` unless ``arrays`` is a good entry."""
+    def verify(self, path: Path, key: str, arrays: dict, skipped=frozenset()) -> None:
+        """Raise ValueError ``<path>: <key>: <problem>`` unless ``arrays`` is a good entry
+        (but for the arrays of ``skipped``, not read)."""
         meta = arrays.get("meta")
         if meta is None or meta.shape != () or str(meta) != str(self._meta(key)):
             fail(path, "meta", f"expected format {self.format} and this file's key")
         if self.check is not None:
-            self.check(path, arrays)
+            self.check(path, arrays, frozenset(skipped))
 
-    def read(self, key: str, *, remove: bool = False) -> tuple[dict | None, str | None]:
-        """``(arrays or None, problem or None)``: the checked entry of ``key``, None when
-        absent or damaged; a damaged one is deleted when ``remove``."""
+    def read(self, key: str, *, remove: bool = False,
+             skip: Iterable[str] = ()) -> tuple[dict | None, str | None]:  # fmt: skip
+        """``(arrays or None, problem or None)``: the checked entry of ``key`` without the
+        arrays of ``skip`` (not read), None when absent or damaged; a damaged one is deleted
+        when ``remove``."""
         path = self.path(key)
         if not path.is_file():
             return None, None
+        skip = frozenset(skip) - {"meta"}
         try:
-            arrays = load_checked_arrays(path)
-            self.verify(path, key, arrays)
+            arrays = load_checked_arrays(path, skip)
+            self.verify(path, key, arrays, skip)
         except ValueError as exc:
             if remove:
                 with contextlib.suppress(OSError):  # a read-only cache: the rewrite will fail

@@ -54,7 +54,7 @@ def distance_key(name: str, params: dict, probe_keys, gallery_keys) -> str:
 
 
 def _store(cache: Path, shape: tuple) -> EntryStore:
-    def check(path, arrays):
+    def check(path, arrays, skipped=frozenset()):  # always read whole
         check_arrays(path, arrays, {"dist": ("float64", shape), "seconds": ("float64", ()),
                                     "meta": ("U", ())}, no_inf=("dist",))  # fmt: skip
         if arrays["seconds"] < 0:

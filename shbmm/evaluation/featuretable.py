@@ -15,8 +15,11 @@ import numpy as np
 
 from shbmm._util.io import release, scratch_array
 
-__all__ = ["MEMMAP_BYTES", "FeatureRows", "Features"]
+__all__ = ["LARGE", "MEMMAP_BYTES", "FeatureRows", "Features"]
 
+#: The large arrays of a fit-cache entry, which a run reads only when a recognizer needs them
+#: (:func:`shbmm.evaluation.results.entry_arrays`); every entry's other arrays are small.
+LARGE = ("delit", "image", "samples", "inliers")
 #: Size (bytes) of a run's de-lit, raw-pixel and vertex-sample matrices beyond which they are
 #: memory-mapped files rather than arrays in memory (the paper's Table 1: in memory).
 MEMMAP_BYTES = 1 << 30
@@ -30,10 +33,11 @@ class Features:
     ----------
     image_ids : list of str
     beta, alpha : (m, kb), (m, ks) ndarray
-    delit : (m, n) float32 ndarray
+    delit : (m, n) float32 ndarray or None
         De-lit value (Eq. 13) per model vertex, NaN where the vertex was not seen.
-    raw : (m, H*W) float32 ndarray
-        The image itself (for raw-pixel baselines).
+    raw : (m, H*W) float32 ndarray or None
+        The image itself (for raw-pixel baselines). This and the other large arrays
+        (:data:`LARGE`) are None when the run read them for no recognizer.
     converged : (m,) bool ndarray
     reasons : list of str
     fit_seconds : (m,) ndarray
@@ -57,8 +61,8 @@ class Features:
     image_ids: list[str]
     beta: np.ndarray
     alpha: np.ndarray
-    delit: np.ndarray
-    raw: np.ndarray
+    delit: np.ndarray | None
+    raw: np.ndarray | None
     converged: np.ndarray
     reasons: list[str]
     fit_seconds: np.ndarray
@@ -88,7 +92,9 @@ class FeatureRows:
                          "ell": "ell"}  # entry key -> Features field
     _MAPPED: ClassVar = ("delit", "raw", "samples")  # the large ones
 
-    def __init__(self, image_ids: list, cache: Path | None):
+    def __init__(self, image_ids: list, cache: Path | None, skip=()):
+        """``skip``: entry arrays (of :data:`LARGE`) not kept; their Features fields are None."""
+        self.fields = {k: v for k, v in self._ARRAYS.items() if k not in skip}
         self.ids, self.row = image_ids, {k: i for i, k in enumerate(image_ids)}
         self.scratch = (cache if cache is not None else Path(tempfile.gettempdir())) / "scratch"
         self.mapped = False
@@ -101,9 +107,10 @@ class FeatureRows:
     def put(self, image_id: str, entry: dict, cached: bool, key: str) -> None:
         i = self.row[image_id]
         if not self.arrays:
-            big = sum(np.ravel(entry[k]).nbytes for k in ("delit", "image", "samples"))
+            big = sum(np.ravel(entry[k]).nbytes for k in ("delit", "image", "samples")
+                      if k in self.fields)  # fmt: skip
             self.mapped = len(self.ids) * big > MEMMAP_BYTES
-        for field, name in self._ARRAYS.items():
+        for field, name in self.fields.items():
             a = np.ravel(entry[field])
             if name not in self.arrays:
                 shape = (len(self.ids), a.size)
@@ -120,11 +127,13 @@ class FeatureRows:
         self.done += 1
         if self.mapped and self.done % 256 == 0:
             for name in self._MAPPED:
-                release(self.arrays[name])
+                if name in self.arrays:
+                    release(self.arrays[name])
 
     def features(self, repaired: list) -> Features:
         if self.done != len(self.ids):  # pragma: no cover - every item returns all its rows
             raise RuntimeError(f"{len(self.ids) - self.done} images have no features")
+        arrays = {name: self.arrays.get(name) for name in (*self._ARRAYS.values(), "anchors")}
         return Features(image_ids=self.ids, converged=self.converged, reasons=self.reasons,
                         fit_seconds=self.seconds, cached=self.cached, repaired=repaired,
-                        keys=self.keys, **self.arrays)  # fmt: skip
+                        keys=self.keys, **arrays)  # fmt: skip

@@ -28,7 +28,7 @@ __all__ = ["CODE", "ENTRY_FORMAT", "code_versions", "fit_key", "fit_store", "loo
            "recipe", "recipe_key"]  # fmt: skip
 
 #: Layout of a fit-cache entry (its keys and dtypes); part of every key.
-ENTRY_FORMAT = 4
+ENTRY_FORMAT = 5
 
 #: The code that makes a fit-cache entry, by stage: modules (with every shbmm module they import,
 #: :func:`shbmm._util.provenance.code_version`) and this module's functions that compose the
@@ -111,7 +111,7 @@ def _fields(settings) -> dict:
 def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
     """The fit cache of ``cache`` for this model, these settings and images of ``shape``: every
     entry holds these arrays (dtype, shape; alpha any 1-D), finite β, α, ℓ, image and time
-    (>= 0), and de-lit values that are numbers or NaN."""
+    (>= 0), and de-lit values that are numbers or NaN (a partial read: those of its arrays)."""
     spec = {"beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
             "alpha": ("float32", None), "ell": ("float64", (n_terms(settings.order),)),
             "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
@@ -120,10 +120,12 @@ def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
             "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
             "meta": ("U", ())}  # fmt: skip
 
-    def check(path, arrays):
-        check_arrays(path, arrays, spec, finite=("beta", "alpha", "ell", "image", "seconds"),
-                     no_inf=("delit", "samples", "anchors"))  # fmt: skip
-        if arrays["seconds"] < 0:
+    def check(path, arrays, skipped=frozenset()):  # skipped: not read (EntryStore.read)
+        want = {k: v for k, v in spec.items() if k not in skipped}
+        check_arrays(path, arrays, want,
+                     finite=[k for k in ("beta", "alpha", "ell", "image", "seconds") if k in want],
+                     no_inf=[k for k in ("delit", "samples", "anchors") if k in want])  # fmt: skip
+        if "seconds" in want and arrays["seconds"] < 0:
             fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
 
     return EntryStore(cache, "fits", ENTRY_FORMAT, check)

@@ -132,6 +132,8 @@ def _rates(cell: dict):
 
 def roc_figure(results: dict):
     """ROC curves (TAR against FAR, log FAR), one panel per cell, from results.json."""
+    from matplotlib.ticker import NullLocator
+
     colours = recognizer_colours(results["recognizers"])
     cells = _cells(results)
     fig, axes = _grid(len(cells))
@@ -144,6 +146,8 @@ def roc_figure(results: dict):
                             label=name, lw=1.2)  # fmt: skip
                     ax.plot([eer], [1 - eer], "o", ms=3, color=colours[name])
         ax.set_xscale("log")
+        # no minor ticks: at 8 a decade over every panel they were most of the figure's time
+        ax.xaxis.set_minor_locator(NullLocator())
         ax.set_title(cell_label(gallery, probe), fontsize=9)
         ax.grid(alpha=0.3)
     for ax in axes[: len(cells)]:

@@ -16,6 +16,7 @@ import pandas as pd
 from shbmm._util.io import release
 from shbmm._util.validation import fail
 from shbmm.evaluation.distcache import cached_distances, distance_key
+from shbmm.evaluation.featuretable import LARGE
 from shbmm.evaluation.metrics import true_rank
 from shbmm.evaluation.scores import ScoreBlock
 from shbmm.recognize import (
@@ -35,12 +36,17 @@ if TYPE_CHECKING:
     from shbmm.evaluation.experiment import Experiment
     from shbmm.evaluation.featuretable import Features
 
-__all__ = ["recognise"]
+__all__ = ["recognise", "unused_arrays"]
+
+#: The large fit-cache entry arrays (:data:`~shbmm.evaluation.featuretable.LARGE`) each feature
+#: kind reads in :func:`_feature_matrices` (and :mod:`shbmm.evaluation.world`); others: none.
+_KIND_ARRAYS = {"delit": ("delit",), "harmonic": ("samples", "inliers"),
+                "harmonic_all": ("samples",), "raw": ("image",),
+                **{kind: ("image",) for kind in CROP_KINDS}}  # fmt: skip
 
 #: Probes whose distances are computed together (bounds the temporaries of NaN-aware metrics:
 #: about 6 arrays of ``PROBE_CHUNK`` × features).
 PROBE_CHUNK = 2048
-
 
 
 class _Samples:
@@ -64,6 +70,15 @@ class _Sides(NamedTuple):
 
     gallery: np.ndarray
     probes: _Samples
+
+
+def unused_arrays(names) -> frozenset:
+    """The large fit-cache entry arrays that no recognizer of ``names`` (``"<preset>/<metric>"``)
+    reads: a run of them need not read those from the cache (a Table-1 run of the paper's
+    recognizers skips the vertex samples and inlier flags, a third of each entry)."""
+    used = {a for n in names for a in _KIND_ARRAYS.get(RECOGNIZERS[n.partition("/")[0]].features,
+                                                        ())}  # fmt: skip
+    return frozenset(LARGE) - used
 
 
 def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:

@@ -47,7 +47,7 @@ from shbmm.evaluation import cluster, diskrun, fitcache
 from shbmm.evaluation.featuretable import FeatureRows, Features
 from shbmm.evaluation.oraclefit import oracle_compute
 from shbmm.evaluation.protocol import protocol_rig
-from shbmm.evaluation.results import recognise
+from shbmm.evaluation.results import recognise, unused_arrays
 from shbmm.evaluation.scores import keep_scores
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.evaluation.stages import StageClock, peak_rss_mb
@@ -235,7 +235,7 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
                      settings: FitSettings | None = None, options: RenderOptions | None = None,
                      cache: str | os.PathLike | None = None, workers: int = 1,
                      progress=None, clock: StageClock | None = None,
-                     scheduler=None, oracles=None) -> Features:  # fmt: skip
+                     scheduler=None, oracles=None, skip=()) -> Features:  # fmt: skip
     """Render (or read), fit and featurise every image of an image table.
 
     Parameters
@@ -258,6 +258,10 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         Run the items not cached on a Dask cluster (:mod:`shbmm.evaluation.cluster`).
     oracles : shbmm.fitting.oracle.Oracles, optional
         Fit with these stages given the truth (:mod:`shbmm.evaluation.oraclefit`).
+    skip : iterable of str
+        Large entry arrays (:data:`~shbmm.evaluation.featuretable.LARGE`) no recognizer of the
+        run needs (:func:`shbmm.evaluation.results.entry_arrays`): not read from the cache, not
+        kept; their Features fields are None.
     """
     clock = clock if clock is not None else StageClock()
     settings = settings or FitSettings()
@@ -268,14 +272,14 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         EntryStore(cache_dir, "fits", fitcache.ENTRY_FORMAT).clean()
     items, code = work_items(table), fitcache.code_versions()
     model = _model(str(model_path))
-    rows = FeatureRows(list(table["image_id"]), cache_dir)
+    rows = FeatureRows(list(table["image_id"]), cache_dir, skip)
     repaired, pending = [], []
     with clock.stage("cache reads"):
         for it in items:  # read here what is cached: a warm run starts no worker, waits for none
             keys, store = diskrun.lookup_item(it, model, settings, options, cache_dir, code,
                                               oracles)  # fmt: skip
             have = {i: e for i, k in enumerate(keys)
-                    if store and (e := store.read(k)[0]) is not None}  # fmt: skip
+                    if store and (e := store.read(k, skip=skip)[0]) is not None}  # fmt: skip
             for i, e in have.items():
                 rows.put(it["rows"][i]["image_id"], e, True, keys[i])
             if len(have) < len(keys):
@@ -399,8 +403,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
         report = progress(len(everything)) if progress else None
         feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
                                  cache=fit_cache, workers=n_workers, clock=clock,
-                                 progress=report, scheduler=scheduler,
-                                 oracles=exp.oracle)  # fmt: skip
+                                 progress=report, scheduler=scheduler, oracles=exp.oracle,
+                                 skip=unused_arrays(exp.recognizers))  # fmt: skip
     finally:
         _LOG.removeFilter(count)
     t_fit = time.perf_counter() - t0

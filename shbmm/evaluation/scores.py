@@ -10,7 +10,8 @@ probe gives exactly the ranks of per_probe.csv (:mod:`shbmm.evaluation.metrics`)
 
 File layout
 -----------
-A checked, compressed ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle):
+A checked ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle), not deflated:
+deflating Table 1's 1.07 M scores (10 MB to 6.5 MB) took 0.4 s, a twentieth of a rerun:
 
 ================================  ==========================================================
 ``polarity``                      the sentence above, as a string
@@ -118,7 +119,7 @@ def save_scores(path: str | os.PathLike, blocks: list[ScoreBlock], table: pd.Dat
         arrays[f"b{k}_scores"] = b.scores
         arrays[f"b{k}_probe"] = row_of.loc[b.probe_ids].to_numpy()
         arrays[f"b{k}_gallery"] = row_of.loc[b.gallery_ids].to_numpy()
-    return save_checked_npz(path, arrays, compress=True)
+    return save_checked_npz(path, arrays)
 
 
 def load_scores(path: str | os.PathLike) -> tuple[list[ScoreBlock], pd.DataFrame]:

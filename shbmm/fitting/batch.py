@@ -52,7 +52,9 @@ class _Shared:
         self.G_by_beta = np.ascontiguousarray(self.G.transpose(1, 0, 2, 3)).reshape(k, -1)
         # (T T, k k): AᵀA = Σ_ij ℓ_i ℓ_j G_ij is one row of (ℓ ⊗ ℓ) times this
         self.G_by_ells = np.ascontiguousarray(self.G.transpose(0, 2, 1, 3)).reshape(t * t, k * k)
-        self.flat64 = self.flat.astype(float)  # once per batch: the image-dependent products
+        # the image-dependent products stay float64: the β step's right-hand side Aᵀy − (bᵀA)ᵀℓ
+        # is a difference of near-equal terms (in float32 they moved β by ~5e-5 relative)
+        self.flat64 = self.flat.astype(float)  # once per batch
         self.C = (self.mean.T @ self.flat64).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
         self.M = self.mean.T @ self.mean
 
@@ -89,7 +91,7 @@ class _Image:
         self.yy = float(self.y0 @ self.y0)
         self.rprev_sq: float | None = None
         self.it, self.converged, self.reason, self.done = 0, False, "", False
-        self.cond_ell = np.nan
+        self.n_ell: np.ndarray | None = None  # the last ℓ step's normal matrix (its cond is kept)
         self.lhs: np.ndarray | None = None  # the last β step's normal matrix (its cond is kept)
         self._at: np.ndarray | None = None  # the β the products over V were taken at
         self._over_v: tuple = ()
@@ -142,8 +144,7 @@ class _Image:
     def lighting(self, sh: _Shared) -> tuple[float, float]:
         """Step 2 (ℓ from ``b ℓ = I``) and 3: the residual RMS over the inliers."""
         n, g, yy, _, _ = self.normal(sh, self.beta)
-        w = np.linalg.eigvalsh(n)
-        self.cond_ell = float(np.sqrt(w[-1] / w[0])) if w[0] > 0 else np.inf
+        self.n_ell = n  # its condition number is taken once, of the last step's (``cond_ell``)
         self.ell = _solve_psd(n, g)
         sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
         return float(np.sqrt(sq / self.n_in)), sq
@@ -156,7 +157,7 @@ class _Image:
         # the residual before this step over these inliers: the next iteration's r_prev
         self.rprev_sq = max(yy - 2 * ell @ g + ell @ n @ ell, 0.0)
         ata = ata_v
-        s_ba = np.tensordot(sh.C + h, ell, axes=(1, 0))  # (T, k): bᵀA
+        s_ba = ell @ (sh.C + h)  # (T, k): bᵀA, [j, c] = Σ_i ℓ_i (C + H)[j, i, c]
         a_y = ell @ self.P  # Aᵀy
         if len(self.e_y):
             ea32 = ell.astype(self.e_basis.dtype) @ self.e_basis  # (|E|, k): A at E
@@ -174,10 +175,22 @@ class _Image:
         return float(np.linalg.norm(dbeta) / self.prior_scale)
 
 
+def _cond(a: np.ndarray | None, *, root: bool = False) -> float:
+    """2-norm condition number of a symmetric positive semi-definite matrix (its eigenvalue
+    ratio; inf when singular, NaN for None); ``root``: of its square root (ℓ's design matrix)."""
+    if a is None:
+        return np.nan
+    w = np.linalg.eigvalsh(a)
+    if w[0] <= 0:
+        return np.inf
+    return float(np.sqrt(w[-1] / w[0]) if root else w[-1] / w[0])
+
+
 def _solve_psd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a⁻¹ b`` for a symmetric positive semi-definite ``a`` (least squares when singular)."""
-    try:
-        return scipy.linalg.solve(a, b, assume_a="pos")
+    try:  # Cholesky, as scipy.linalg.solve(assume_a="pos"), without its per-call checks
+        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(a, check_finite=False), b,
+                                      check_finite=False)  # fmt: skip
     except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
         return np.linalg.lstsq(a, b, rcond=None)[0]
 
@@ -268,8 +281,8 @@ def estimate_beta_ell_batch(
         out.append({
             "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": rendered,
             "iterations": im.it, "converged": im.converged and not im.reason,
-            "reason": im.reason, "cond_ell": im.cond_ell,
-            "cond_beta": float(np.linalg.cond(im.lhs)) if im.lhs is not None else np.nan,
+            "reason": im.reason, "cond_ell": _cond(im.n_ell, root=True),
+            "cond_beta": _cond(im.lhs),
             "thresholds": (float(im.low), float(im.high)),
         })  # fmt: skip
     return out
