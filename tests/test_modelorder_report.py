@@ -153,3 +153,16 @@ def test_a_sweep_of_the_image_alone_reports_that_there_is_nothing_to_choose(tmp_
     md = write_model_order(image, tmp_path)["md"].read_text()
     assert "(the sweep has no setting of these axes: nothing to choose)" in md
     assert (tmp_path / "model_order_speed_accuracy.png").is_file()
+
+
+def test_the_image_panel_plots_against_the_image_side():
+    """The image axis keeps the model: its panel's x is the side in pixels, not the size."""
+    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128,
+                                                                                  128])
+    acc, time = model_order_figures(pd.concat([_table(), image], ignore_index=True))
+    panel = acc.axes[2]
+    assert panel.get_title() == "image" and panel.get_xlabel() == "image side (pixels)"
+    bars = next(c for c in panel.containers if c.get_label() == "beta-nn/cosine")
+    assert list(bars.lines[0].get_xdata()) == [32.0, 128.0]
+    fit = next(ln for ln in time.axes[2].get_lines() if ln.get_label() == "fit: ms per image")
+    assert list(fit.get_xdata()) == [32.0, 128.0]

@@ -42,9 +42,10 @@ def _axis_rows(table: pd.DataFrame, axis: str) -> pd.DataFrame:
 
 
 def model_order_figures(table: pd.DataFrame):
-    """Two figures, one panel per axis, x = model parameters (millions), each setting's value
-    written along the bottom: rank-1 accuracy with its interval per recognizer; fit ms per
-    image (black) and ms per probe per recognizer (dashed, log scale)."""
+    """Two figures, one panel per axis, x = model parameters (millions; the image axis: the
+    image side in pixels, the model being the same), each setting's value written along the
+    bottom: rank-1 accuracy with its interval per recognizer; fit ms per image (black) and ms
+    per probe per recognizer (dashed, log scale)."""
     axes_names = list(pd.unique(table["axis"]))
     names = list(pd.unique(table["recognizer"]))
     colours = {n: f"C{i % 10}" for i, n in enumerate(names)}
@@ -53,25 +54,28 @@ def model_order_figures(table: pd.DataFrame):
     time_fig, time_axes = new_figure(1, len(axes_names), figsize=(w, 3.5), squeeze=False)
     for ax_acc, ax_t, axis in zip(acc_axes[0], time_axes[0], axes_names, strict=True):
         rows = _axis_rows(table, axis)
+        xs = (lambda r: r["value"].to_numpy(float)) if axis == "image" else (
+            lambda r: 1e-6 * r["parameters"].to_numpy(float))  # fmt: skip
         for name in names:
             r = rows[rows["recognizer"] == name]
-            x, y = 1e-6 * r["parameters"].to_numpy(), 100 * r["accuracy"].to_numpy()
+            x, y = xs(r), 100 * r["accuracy"].to_numpy()
             err = np.vstack([y - 100 * r["ci_low"].to_numpy(), 100 * r["ci_high"].to_numpy() - y])
             ax_acc.errorbar(x, y, yerr=err, marker="o", ms=3.5, capsize=2, lw=1,
                             color=colours[name], label=name)  # fmt: skip
             ax_t.plot(x, r["ms_per_probe"], marker="s", ms=3, ls="--", lw=0.9,
                       color=colours[name], label=f"{name}: match ms per probe")  # fmt: skip
         first = rows.drop_duplicates("setting")
-        ax_t.plot(1e-6 * first["parameters"], first["fit_ms_per_image"], marker="o", ms=4,
+        ax_t.plot(xs(first), first["fit_ms_per_image"], marker="o", ms=4,
                   color="k", label="fit: ms per image")  # fmt: skip
         ax_t.set_yscale("log")
         for ax in (ax_acc, ax_t):
             ax.set_title(axis, fontsize=8.5)
-            ax.set_xlabel("model parameters used by the fit (millions)", fontsize=7)
+            ax.set_xlabel("image side (pixels)" if axis == "image" else
+                          "model parameters used by the fit (millions)", fontsize=7)  # fmt: skip
             ax.tick_params(labelsize=7)
             ax.grid(alpha=0.3)
-            for p, v in zip(first["parameters"], first["value"], strict=True):
-                ax.annotate(str(v), (1e-6 * p, 0.03), xycoords=ax.get_xaxis_transform(),
+            for p, v in zip(xs(first), first["value"], strict=True):
+                ax.annotate(str(v), (p, 0.03), xycoords=ax.get_xaxis_transform(),
                             fontsize=6.5, ha="center", color="0.3")  # fmt: skip
     acc_axes[0][0].set_ylabel("rank-1 accuracy, held out (%)", fontsize=8)
     time_axes[0][0].set_ylabel("milliseconds", fontsize=8)
