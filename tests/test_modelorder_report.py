@@ -126,6 +126,10 @@ def test_the_speed_accuracy_chart_draws_every_point_the_front_and_the_legend(tmp
     np.testing.assert_allclose(step.get_ydata()[:3], [0.60, 0.90, 0.95])
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["beta-nn/cosine",
                                                                    "delit-nn/correlation"]
+    fewer = _table().assign(n_probes=lambda t: np.where(t["recognizer"] == "beta-nn/cosine",
+                                                        30, 12))  # fmt: skip
+    legend = [t.get_text() for t in speed_accuracy(fewer).axes[0].get_legend().get_texts()]
+    assert legend == ["beta-nn/cosine", "delit-nn/correlation (12 probes, fewer: same pose)"]
     paths = write_model_order(_table(), tmp_path)
     assert paths["speed_accuracy"].read_bytes()[:4] == b"\x89PNG"
     assert paths["speed_accuracy_svg"].stat().st_size > 1000

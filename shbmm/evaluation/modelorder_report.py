@@ -129,14 +129,18 @@ def model_order_points(table: pd.DataFrame) -> pd.DataFrame:
 def speed_accuracy(table: pd.DataFrame):
     """The sweep's speed-accuracy chart: :func:`model_order_points` drawn by
     :func:`~shbmm.evaluation.speed.speed_accuracy_figure` (log time, interval, Pareto front over
-    every point, labels that do not overlap), a legend naming each recognizer's colour."""
+    every point, labels that do not overlap), a legend naming each recognizer's colour and,
+    for one that ran on fewer probes than another (same-pose de-lit NN), how many."""
     from matplotlib.lines import Line2D
 
     points = model_order_points(table)
     fig = speed_accuracy_figure(points, title="Model order, held-out subjects: time per probe "
                                 "(fit + matching) against rank-1")  # fmt: skip
     colours = recognizer_colours(points["recognizer"])
-    handles = [Line2D([], [], marker="o", ls="none", color=c, label=n)
+    probes = table.groupby("recognizer")["n_probes"].max()
+    fewer = {n: f" ({probes[n]} probes, fewer: same pose)" if probes[n] < probes.max() else ""
+             for n in colours}  # a same-pose recognizer's accuracy is over fewer, easier probes
+    handles = [Line2D([], [], marker="o", ls="none", color=c, label=n + fewer[n])
                for n, c in colours.items()]  # fmt: skip
     fig.axes[0].legend(handles=handles, loc="lower right", fontsize=7.5, framealpha=0.9)
     return fig
