@@ -129,7 +129,7 @@ def test_the_speed_accuracy_chart_draws_every_point_the_front_and_the_legend(tmp
     fewer = _table().assign(n_probes=lambda t: np.where(t["recognizer"] == "beta-nn/cosine",
                                                         30, 12))  # fmt: skip
     legend = [t.get_text() for t in speed_accuracy(fewer).axes[0].get_legend().get_texts()]
-    assert legend == ["beta-nn/cosine", "delit-nn/correlation (12 probes, fewer: same pose)"]
+    assert legend == ["beta-nn/cosine", "delit-nn/correlation (12 probes)"]
     paths = write_model_order(_table(), tmp_path)
     assert paths["speed_accuracy"].read_bytes()[:4] == b"\x89PNG"
     assert paths["speed_accuracy_svg"].stat().st_size > 1000

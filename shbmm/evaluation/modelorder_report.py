@@ -138,7 +138,7 @@ def speed_accuracy(table: pd.DataFrame):
                                 "(fit + matching) against rank-1")  # fmt: skip
     colours = recognizer_colours(points["recognizer"])
     probes = table.groupby("recognizer")["n_probes"].max()
-    fewer = {n: f" ({probes[n]} probes, fewer: same pose)" if probes[n] < probes.max() else ""
+    fewer = {n: f" ({probes[n]} probes)" if probes[n] < probes.max() else ""
              for n in colours}  # a same-pose recognizer's accuracy is over fewer, easier probes
     handles = [Line2D([], [], marker="o", ls="none", color=c, label=n + fewer[n])
                for n, c in colours.items()]  # fmt: skip
