@@ -164,7 +164,7 @@ def test_a_coarse_model_fits_a_fine_mesh_scene(small_model):
     """The 41-column model on faces rendered on the 113-column mesh (what the model-order
     sweep's resolution axis now does): its own vertices are sampled and its own visibility
     computed, so frontal and side fits stay within 3 degrees and 0.1 of the light (measured:
-    at most 1.7 degrees, 0.08), no worse than on the model's own mesh by more than 0.02."""
+    at most 1.7 degrees, 0.085), no worse than on the model's own mesh by more than 0.02."""
     for s in (0, 1):
         for pose in ("frontal", "side"):
             fine, own = _fits(small_model, s, pose, 113), _fits(small_model, s, pose, 41)
