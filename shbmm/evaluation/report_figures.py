@@ -112,7 +112,7 @@ def cmc_figure(results: dict, per_probe: pd.DataFrame, k_max: int = 10):
             curve = (r[:, None] <= k).mean(0)
             low = min(low, curve[0])
             ax.plot(k, curve, marker="o", ms=3, lw=1.2, color=colours[name], label=name)
-        ax.set_title(cell_label(gallery, probe), fontsize=9)
+        ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylim(max(0.0, low - 0.08 * (1 - low) - 0.01), 1.0 + 0.04 * (1 - low) + 0.002)
@@ -148,7 +148,7 @@ def roc_figure(results: dict):
         ax.set_xscale("log")
         # no minor ticks: at 8 a decade over every panel they were most of the figure's time
         ax.xaxis.set_minor_locator(NullLocator())
-        ax.set_title(cell_label(gallery, probe), fontsize=9)
+        ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
     for ax in axes[: len(cells)]:
         ax.set_ylim(0, 1.01)
@@ -173,7 +173,7 @@ def det_figure(results: dict):
                     ax.step(clip(fr[0]), clip(1 - fr[1]), where="post", color=colours[name],
                             label=name, lw=1.2)  # fmt: skip
         ax.plot(clip(ticks), clip(ticks), color="#999", lw=0.6, ls=":")
-        ax.set_title(cell_label(gallery, probe), fontsize=9)
+        ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
     for ax in axes[: len(cells)]:
         ax.set_xticks(clip(ticks), [f"{100 * t:g}" for t in ticks])

@@ -38,6 +38,10 @@ from shbmm.fitting.solver import _null_space, _robust_sd
 __all__ = ["estimate_beta_ell_batch"]
 
 
+#: Rows of the basis converted to float64 at a time (a block stays in cache).
+_ROWS = 1024
+
+
 class _Shared:
     """What depends on the sampled basis only (see the module docstring)."""
 
@@ -52,16 +56,19 @@ class _Shared:
         self.G_by_beta = np.ascontiguousarray(self.G.transpose(1, 0, 2, 3)).reshape(k, -1)
         # (T T, k k): AᵀA = Σ_ij ℓ_i ℓ_j G_ij is one row of (ℓ ⊗ ℓ) times this
         self.G_by_ells = np.ascontiguousarray(self.G.transpose(0, 2, 1, 3)).reshape(t * t, k * k)
-        # the image-dependent products stay float64: the β step's right-hand side Aᵀy − (bᵀA)ᵀℓ
-        # is a difference of near-equal terms (in float32 they moved β by ~5e-5 relative)
-        self.flat64 = self.flat.astype(float)  # once per batch
-        self.C = (self.mean.T @ self.flat64).reshape(t, t, k)  # C[j, i] = b̄_jᵀ B_i
         self.M = self.mean.T @ self.mean
 
-    def projections(self, ys: np.ndarray) -> np.ndarray:
-        """(m, T, k) ``P[:, i] = B_iᵀ y`` of every image (NaN samples as 0): one product."""
-        y0 = np.where(np.isfinite(ys), ys, 0.0)
-        return (y0 @ self.flat64).reshape(len(ys), self.t, self.k)
+    def products(self, ys: np.ndarray) -> np.ndarray:
+        """Set ``C[j, i] = b̄_jᵀ B_i`` and return the (m, T, k) ``P[:, i] = B_iᵀ y`` of every
+        image (NaN samples as 0): one float64 product over the basis, by row blocks (no
+        float64 copy of the whole basis). Float64, unlike G: the β step's right-hand side
+        Aᵀy − (bᵀA)ᵀℓ is a difference of near-equal terms (in float32 β moved by ~5e-5)."""
+        left = np.vstack([self.mean.T, np.where(np.isfinite(ys), ys, 0.0)])  # (T + m, v)
+        out = np.zeros((len(left), self.t * self.k))
+        for a in range(0, self.v, _ROWS):
+            out += left[:, a: a + _ROWS] @ self.flat[a: a + _ROWS].astype(float)
+        self.C = out[: self.t].reshape(self.t, self.t, self.k)
+        return out[self.t:].reshape(len(ys), self.t, self.k)
 
     def shading(self, ells: np.ndarray, betas: np.ndarray) -> np.ndarray:
         """(m, v) ``(b̄ + B β) ℓ`` at every sample for rows of ``ells`` (m, T), ``betas`` (m, k).
@@ -233,7 +240,7 @@ def estimate_beta_ell_batch(
         raise ValueError(f"samples: expected shape (m, {v}), got {ys.shape}")
     sh = _Shared(mean_basis, basis)
     null = _null_space(gauge, k)
-    proj = sh.projections(ys)
+    proj = sh.products(ys)
     imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, proj, strict=True)]
     need = max(3 * t, 20)
     for it in range(1, s.max_iter + 1):
