@@ -203,16 +203,14 @@ class SHBMM:
         if alpha is None:
             return self.mean_shape.copy()
         a = np.asarray(alpha, dtype=float)
-        basis = self.shape_basis[:, : len(a)]  # the product in its dtype: no float64 copy of it
-        return self.mean_shape + (basis @ a.astype(basis.dtype)).reshape(-1, 3)
+        return self.mean_shape + (self.shape_basis[:, : len(a)] @ a).reshape(-1, 3)
 
     def shb(self, beta: np.ndarray | None = None) -> np.ndarray:
         """Per-vertex SH basis ``(n, T)`` of ``b_mean + B beta``."""
         if beta is None:
             return self.mean_shb.copy()
         b = np.asarray(beta, dtype=float)
-        basis = self.shb_basis[:, : len(b)]
-        return self.mean_shb + (basis @ b.astype(basis.dtype)).reshape(self.mean_shb.shape)
+        return self.mean_shb + (self.shb_basis[:, : len(b)] @ b).reshape(self.mean_shb.shape)
 
     def normals(self, alpha: np.ndarray | None = None) -> np.ndarray:
         """Unit vertex normals ``(n, 3)`` of a model shape."""
