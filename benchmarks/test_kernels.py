@@ -77,15 +77,26 @@ def test_nan_aware_correlation_table1_size(benchmark):
     assert d.shape == (3600, 90)
 
 
-def test_read_cache_entry(benchmark, tmp_path):
-    """One fit-cache entry of Table 1's layout (~127 KB), checksum verified."""
-    from shbmm._util.store import load_checked_arrays, save_checked_arrays
+def _entry(tmp_path):
+    """A fit-cache entry of Table 1's layout (format 5, ~195 KB)."""
+    from shbmm._util.store import save_checked_arrays
 
-    rng = np.random.default_rng(0)
+    rng, n = np.random.default_rng(0), 12769
     arrays = {"beta": rng.random(99, np.float32), "alpha": rng.random(99, np.float32),
-              "ell": rng.random(9), "delit": rng.random(12769, np.float32),
-              "image": rng.random((128, 128), np.float32), "converged": np.bool_(True),
-              "reason": np.array(""), "seconds": np.float64(0.02), "meta": np.array("{}")}
-    path = save_checked_arrays(tmp_path / "e.arrays", arrays)
-    out = benchmark(load_checked_arrays, path)
-    assert set(out) == set(arrays)
+              "ell": rng.random(9), "delit": rng.random(n, np.float32),
+              "image": rng.random((128, 128), np.float32), "samples": rng.random(n, np.float32),
+              "inliers": rng.random(n) < 0.9, "anchors": rng.random((3, 2), np.float32),
+              "converged": np.bool_(True), "reason": np.array(""),
+              "seconds": np.float64(0.02), "meta": np.array("{}")}  # fmt: skip
+    return save_checked_arrays(tmp_path / "e.arrays", arrays), arrays
+
+
+@pytest.mark.parametrize("skip", [(), ("samples", "inliers")], ids=["all", "table1"])
+def test_read_cache_entry(benchmark, tmp_path, skip):
+    """One fit-cache entry, checksums verified: every array, or what Table 1's recognizers
+    read (no vertex samples or inlier flags)."""
+    from shbmm._util.store import load_checked_arrays
+
+    path, arrays = _entry(tmp_path)
+    out = benchmark(load_checked_arrays, path, skip)
+    assert set(out) == set(arrays) - set(skip)
