@@ -41,7 +41,7 @@ from shbmm.evaluation import diskrun
 from shbmm.evaluation.intervals import clustered_ci
 from shbmm.evaluation.metrics import mcnemar
 from shbmm.evaluation.report import PAPER_TABLE1, markdown_table
-from shbmm.evaluation.results import recognise
+from shbmm.evaluation.results import recognise, unused_arrays
 from shbmm.evaluation.runner import compute_features
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.model import cached_model_path, load_model
@@ -108,7 +108,7 @@ def _per_probe(exp, cache: Path, workers: int, progress=None) -> tuple[pd.DataFr
     table = image_table(protocol)
     feats = compute_features(table, model_path, settings=exp.fit, options=exp.render,
                              cache=cache, workers=workers, oracles=exp.oracle,
-                             progress=progress)  # fmt: skip
+                             progress=progress, skip=unused_arrays(exp.recognizers))  # fmt: skip
     per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=cache)
     counts = {"images": len(feats.image_ids), "fits_cached": int(feats.cached.sum()),
               "not_converged": int((~feats.converged).sum())}  # fmt: skip

@@ -66,7 +66,7 @@ from shbmm._util.validation import (
 from shbmm.evaluation.experiment import Experiment, load_experiment
 from shbmm.evaluation.intervals import bootstrap_ci
 from shbmm.evaluation.protocol import parse_protocol, protocol_rig
-from shbmm.evaluation.results import recognise
+from shbmm.evaluation.results import recognise, unused_arrays
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.evaluation.world import fit_world, world_table
 
@@ -295,7 +295,8 @@ def _per_probe(exp: Experiment, cache: Path, workers, progress) -> tuple[pd.Data
     model = _model(str(model_path))
     feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
                              cache=cache, workers=workers or exp.workers,
-                             progress=progress(len(everything)) if progress else None)  # fmt: skip
+                             progress=progress(len(everything)) if progress else None,
+                             skip=unused_arrays(exp.recognizers))  # fmt: skip
     learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
     per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=cache,
                           learned=learned)  # fmt: skip
