@@ -193,3 +193,15 @@ def test_in_profile_a_coarse_models_error_is_its_landmark_vertices(small_model):
         plain = _fits(small_model, s, "profile", 113, lights=("f08",))[0][0]
         given = _fits(small_model, s, "profile", 113, lights=("f08",), landmarks=theirs)[0][0]
         assert plain > 5.0 and given < 5.0 and given < 0.6 * plain
+
+
+def test_an_oracle_fit_refuses_a_scene_mesh_other_than_the_models(sized):
+    """The oracle's truth (vertices, own basis) is the render's face, so its mesh must be the
+    model's: compute_features called directly says so before rendering anything."""
+    from shbmm.fitting.oracle import Oracles
+
+    table, path, _ = sized
+    with pytest.raises(ValueError) as err:
+        compute_features(table, path, options=RenderOptions(mesh=57), oracles=Oracles(pose=True))
+    assert str(err.value) == ("render.mesh: oracle fits take the truth on the model's own mesh "
+                              "(41 columns), got 57")
