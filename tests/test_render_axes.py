@@ -93,6 +93,20 @@ def test_bad_sizes_in_an_experiment_file_are_one_line(tmp_path, protocol, extra,
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
+def test_a_sweep_of_the_image_size_of_images_on_disk_is_refused(tmp_path):
+    from shbmm.evaluation.modelorder import load_model_sweep
+
+    (tmp_path / "p.toml").write_text(DISK)
+    (tmp_path / "CY" / "yaleB01").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "CY" / "yaleB01" / "yaleB01_P00A+000E+00.pgm"),
+                np.zeros((16, 16), np.uint8))  # fmt: skip
+    (tmp_path / "s.toml").write_text(EXP.format(extra="[sweep]\nimage = [32]"))
+    with pytest.raises(ValueError) as err:
+        load_model_sweep(tmp_path / "s.toml")
+    assert str(err.value) == (f"{tmp_path / 's.toml'}: sweep.image: sets how synthetic faces are "
+                              "rendered; the protocol's dataset 'yaleb-folder' is images on disk")
+
+
 # --- fit-cache keys -------------------------------------------------------------------------
 def _keys(options, resolution, *, rig="pie", h="a" * 64):
     item = {"seed": 3, "pose": "frontal", "rig": rig,

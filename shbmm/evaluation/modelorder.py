@@ -190,6 +190,9 @@ def load_model_sweep(path: str | os.PathLike) -> ModelSweep:
     axes = check_table(path, "sweep", doc.get("sweep", {}), AXES)
     if not axes:
         fail(path, "sweep", "expected at least one axis", list(AXES))
+    if "image" in axes and exp.protocol.data is not None:
+        fail(path, "sweep.image", "sets how synthetic faces are rendered; the protocol's "
+             f"dataset {exp.protocol.dataset!r} is images on disk")  # fmt: skip
     rig = protocol_rig(exp.protocol)
     base = Setting("", 0, exp.model, _full(exp.model, exp.fit), _render(exp.render, rig), True).key
     settings = []
