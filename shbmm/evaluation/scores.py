@@ -11,7 +11,7 @@ probe gives exactly the ranks of per_probe.csv (:mod:`shbmm.evaluation.metrics`)
 File layout
 -----------
 A checked ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle), not deflated:
-deflating Table 1's 1.07 M scores (10 MB to 6.5 MB) took 0.4 s, a twentieth of a rerun:
+deflating Table 1's 1.07 M scores (9.3 MB to 6.5 MB) took 0.4 s, a twentieth of a rerun:
 
 ================================  ==========================================================
 ``polarity``                      the sentence above, as a string
