@@ -18,7 +18,7 @@ from shbmm._util.io import release, scratch_array
 __all__ = ["LARGE", "MEMMAP_BYTES", "FeatureRows", "Features"]
 
 #: The large arrays of a fit-cache entry, which a run reads only when a recognizer needs them
-#: (:func:`shbmm.evaluation.results.entry_arrays`); every entry's other arrays are small.
+#: (:func:`shbmm.evaluation.results.unused_arrays`); every entry's other arrays are small.
 LARGE = ("delit", "image", "samples", "inliers")
 #: Size (bytes) of a run's de-lit, raw-pixel and vertex-sample matrices beyond which they are
 #: memory-mapped files rather than arrays in memory (the paper's Table 1: in memory).

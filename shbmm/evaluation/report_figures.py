@@ -146,7 +146,7 @@ def roc_figure(results: dict):
                             label=name, lw=1.2)  # fmt: skip
                     ax.plot([eer], [1 - eer], "o", ms=3, color=colours[name])
         ax.set_xscale("log")
-        # no minor ticks: at 8 a decade over every panel they were most of the figure's time
+        # no minor ticks: eight a decade in every panel took a third of the PNG's time
         ax.xaxis.set_minor_locator(NullLocator())
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)

@@ -260,7 +260,7 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         Fit with these stages given the truth (:mod:`shbmm.evaluation.oraclefit`).
     skip : iterable of str
         Large entry arrays (:data:`~shbmm.evaluation.featuretable.LARGE`) no recognizer of the
-        run needs (:func:`shbmm.evaluation.results.entry_arrays`): not read from the cache, not
+        run needs (:func:`shbmm.evaluation.results.unused_arrays`): not read from the cache, not
         kept; their Features fields are None.
     """
     clock = clock if clock is not None else StageClock()
