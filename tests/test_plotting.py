@@ -53,3 +53,13 @@ def test_png_size_follows_figsize_and_dpi(tmp_path):
 def test_a_figure_without_axes():
     fig, axes = new_figure(0, figsize=(1, 1))
     assert axes is None and fig.axes == []
+
+
+def test_svg_keeps_text_as_text_and_is_reproducible():
+    from shbmm._util.plotting import figure_svg, new_figure
+
+    fig, ax = new_figure(figsize=(3, 2))
+    ax.set_title("frontal → side")
+    svg = figure_svg(fig)
+    assert b"frontal \xe2\x86\x92 side</text>" in svg  # a <text> element, not glyph paths
+    assert figure_svg(fig) == svg  # no timestamp: the same figure, the same bytes

@@ -53,8 +53,12 @@ def figure_png(fig, *, dpi: int = DPI) -> bytes:
 def figure_svg(fig) -> bytes:
     """The SVG bytes of a figure (text kept as text, no timestamp: the same figure gives the
     same bytes)."""
+    from matplotlib import rc_context
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="svg", metadata={"Date": None})
+    # matplotlib's defaults draw glyphs as paths and salt the element ids at random
+    with rc_context({"svg.fonttype": "none", "svg.hashsalt": "shbmm"}):
+        fig.savefig(buf, format="svg", metadata={"Date": None})
     return buf.getvalue()
 
 
