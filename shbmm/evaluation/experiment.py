@@ -251,9 +251,10 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
         if getattr(render, key) is not None and protocol.data is not None:
             fail(path, f"render.{key}", "sets how synthetic faces are rendered; the protocol's "
                  f"dataset {protocol.dataset!r} is images on disk")  # fmt: skip
-    if oracle.active and render.mesh not in (None, model.get("resolution", 113)):
+    own = model.get("resolution", 113)  # the model's mesh (build_model's default)
+    if oracle.active and render.mesh not in (None, own):
         fail(path, "render.mesh", "oracle fits take the truth on the model's own mesh "
-             f"({model.get('resolution', 113)} columns); leave it out")  # fmt: skip
+             f"({own} columns); leave it out")  # fmt: skip
     _world_recognizers(path, recognizers, protocol)
     return Experiment(
         name=name,

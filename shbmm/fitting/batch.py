@@ -43,9 +43,10 @@ _ROWS = 1024
 
 
 class _Shared:
-    """What depends on the sampled basis only (see the module docstring)."""
+    """What depends on the sampled basis only, and the images' projections on it (see the
+    module docstring)."""
 
-    def __init__(self, mean_basis: np.ndarray, basis: np.ndarray):
+    def __init__(self, mean_basis: np.ndarray, basis: np.ndarray, ys: np.ndarray):
         v, t, k = basis.shape
         self.v, self.t, self.k = v, t, k
         self.mean = np.asarray(mean_basis, dtype=float)  # (v, T)
@@ -57,18 +58,16 @@ class _Shared:
         # (T T, k k): AᵀA = Σ_ij ℓ_i ℓ_j G_ij is one row of (ℓ ⊗ ℓ) times this
         self.G_by_ells = np.ascontiguousarray(self.G.transpose(0, 2, 1, 3)).reshape(t * t, k * k)
         self.M = self.mean.T @ self.mean
-
-    def products(self, ys: np.ndarray) -> np.ndarray:
-        """Set ``C[j, i] = b̄_jᵀ B_i`` and return the (m, T, k) ``P[:, i] = B_iᵀ y`` of every
-        image (NaN samples as 0): one float64 product over the basis, by row blocks (no
-        float64 copy of the whole basis). Float64, unlike G: the β step's right-hand side
-        Aᵀy − (bᵀA)ᵀℓ is a difference of near-equal terms (in float32 β moved by ~5e-5)."""
+        # C[j, i] = b̄_jᵀ B_i and each image's P[:, i] = B_iᵀ y (m, T, k; NaN samples as 0):
+        # one float64 product over the basis, by row blocks (no float64 copy of the whole
+        # basis). Float64, unlike G: the β step's right-hand side Aᵀy − (bᵀA)ᵀℓ is a
+        # difference of near-equal terms (in float32 β moved by ~5e-5).
         left = np.vstack([self.mean.T, np.where(np.isfinite(ys), ys, 0.0)])  # (T + m, v)
-        out = np.zeros((len(left), self.t * self.k))
-        for a in range(0, self.v, _ROWS):
+        out = np.zeros((len(left), t * k))
+        for a in range(0, v, _ROWS):
             out += left[:, a: a + _ROWS] @ self.flat[a: a + _ROWS].astype(float)
-        self.C = out[: self.t].reshape(self.t, self.t, self.k)
-        return out[self.t:].reshape(len(ys), self.t, self.k)
+        self.C = out[:t].reshape(t, t, k)
+        self.P = out[t:].reshape(len(ys), t, k)
 
     def shading(self, ells: np.ndarray, betas: np.ndarray) -> np.ndarray:
         """(m, v) ``(b̄ + B β) ℓ`` at every sample for rows of ``ells`` (m, T), ``betas`` (m, k).
@@ -238,10 +237,9 @@ def estimate_beta_ell_batch(
     v, t, k = basis.shape
     if ys.shape[1] != v:
         raise ValueError(f"samples: expected shape (m, {v}), got {ys.shape}")
-    sh = _Shared(mean_basis, basis)
+    sh = _Shared(mean_basis, basis, ys)
     null = _null_space(gauge, k)
-    proj = sh.products(ys)
-    imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, proj, strict=True)]
+    imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, sh.P, strict=True)]
     need = max(3 * t, 20)
     for it in range(1, s.max_iter + 1):
         active = [x for x in imgs if not x.done]
