@@ -112,6 +112,13 @@ class _Image:
         self.e_basis = sh.flat[e].reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
+        self._eb_at(self.beta)  # while the gathered rows are in cache
+
+    def _eb_at(self, beta: np.ndarray) -> None:
+        """``b`` at the excluded samples at ``beta`` (|E|, T), kept for :meth:`normal`: taken
+        when the rows have just been gathered or read, while they are in cache."""
+        flat = self.e_basis.reshape(-1, self.e_basis.shape[2])  # (|E| T, k): one product
+        self._eb = (beta, self.e_mean + (flat @ beta.astype(flat.dtype)).reshape(self.e_mean.shape))
 
     def set_inliers(self, inl: np.ndarray, sh: _Shared) -> None:
         if not np.array_equal(inl, self.inl):
@@ -139,8 +146,9 @@ class _Image:
         n, g, h = self._over_v
         yy, eb = self.yy, None
         if len(self.e_y):
-            flat = self.e_basis.reshape(-1, sh.k)  # (|E| T, k): one matrix-vector product
-            eb = self.e_mean + (flat @ beta.astype(flat.dtype)).reshape(-1, sh.t)  # (|E|, T)
+            if self._eb[0] is not beta:
+                self._eb_at(beta)
+            eb = self._eb[1]  # (|E|, T)
             n = n - eb.T @ eb
             g = g - eb.T @ self.e_y
             yy = yy - float(self.e_y @ self.e_y)
@@ -178,6 +186,7 @@ class _Image:
         self.lhs = lhs
         dbeta = null @ np.linalg.solve(lhs, rhs)
         self.beta = self.beta + dbeta
+        self._eb_at(self.beta)  # the next ℓ step's, while the excluded rows are in cache
         return float(np.linalg.norm(dbeta) / self.prior_scale)
 
 
