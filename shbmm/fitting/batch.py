@@ -102,6 +102,7 @@ class _Image:
         self._at: np.ndarray | None = None  # the β the products over V were taken at
         self._over_v: tuple = ()
         self.low = self.high = np.inf
+        self._rows = np.empty((0, sh.t * sh.k), sh.flat.dtype)  # the gathered rows' buffer
         self._excluded(sh)
 
     def _excluded(self, sh: _Shared) -> None:
@@ -109,7 +110,11 @@ class _Image:
         self._normal = None  # products over the inliers: of the old set
         e = np.flatnonzero(~self.inl)
         self.e_mean = sh.mean[e]  # (|E|, T)
-        self.e_basis = sh.flat[e].reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
+        if len(self._rows) < len(e):  # grown: a new buffer (the old one's pages are not reused)
+            self._rows = np.empty((len(e) + len(e) // 4 + 16, sh.t * sh.k), sh.flat.dtype)
+        rows = self._rows[: len(e)]  # into pages touched already: no page faults per gather
+        np.take(sh.flat, e, axis=0, out=rows, mode="clip")  # e is in range: nothing clipped
+        self.e_basis = rows.reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
         self._eb_at(self.beta)  # while the gathered rows are in cache
