@@ -82,3 +82,39 @@ def test_git_revision_is_unknown_outside_a_checkout(monkeypatch):
 
     monkeypatch.setattr(provenance.subprocess, "run", run)
     assert git_revision() == "unknown"
+
+
+def test_the_statement_walk_finds_every_import_ast_walk_finds():
+    import ast
+
+    from shbmm._util.provenance import PACKAGE_ROOT, _statements, _tree
+
+    def kinds(nodes):
+        return sorted(ast.dump(n) for n in nodes if isinstance(n, ast.Import | ast.ImportFrom))
+
+    files = sorted(PACKAGE_ROOT.rglob("*.py"))
+    assert len(files) > 50
+    for path in files:  # the package's own files, lazy imports in functions included
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        assert kinds(_statements(_tree(path))) == kinds(ast.walk(tree)), path
+
+
+def test_source_files_follow_imports_nested_in_any_block(tmp_path):
+    from shbmm._util.provenance import source_files
+
+    root = tmp_path / "shbmm"
+    (root / "sub").mkdir(parents=True)
+    for name in ("__init__", "sub/__init__", *(f"sub/m{i}" for i in range(7))):
+        (root / f"{name}.py").write_text("", encoding="utf-8")
+    (root / "top.py").write_text(
+        "def f():\n    import shbmm.sub.m0\n"
+        "class C:\n    def g(self):\n        if x:\n            pass\n"
+        "        else:\n            from shbmm.sub import m1\n"
+        "try:\n    pass\nexcept ImportError:\n    import shbmm.sub.m2\n"
+        "finally:\n    from shbmm.sub.m3 import y\n"
+        "with a:\n    for i in b:\n        pass\n    else:\n        import shbmm.sub.m4\n"
+        "match v:\n    case 1:\n        import shbmm.sub.m5\n"
+        "while w:\n    async def h():\n        import shbmm.sub.m6\n",
+        encoding="utf-8")  # fmt: skip
+    names = {p.name for p in source_files("shbmm.top", root=root)}
+    assert {f"m{i}.py" for i in range(7)} <= names

@@ -73,11 +73,33 @@ def _module_file(name: str, root: Path) -> Path | None:
     return p / "__init__.py" if (p / "__init__.py").is_file() else None
 
 
+@lru_cache(maxsize=512)
+def _parsed(path: Path, stamp: tuple[int, int]) -> ast.Module:
+    """The syntax tree of a file, once per process and ``stamp`` (its mtime and size)."""
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
+def _tree(path: Path) -> ast.Module:
+    st = path.stat()
+    return _parsed(path, (st.st_mtime_ns, st.st_size))
+
+
+def _statements(tree: ast.Module):
+    """Every statement of a tree at any depth (imports are statements: no expression is
+    visited, which is most of a tree's nodes)."""
+    todo = list(tree.body)
+    while todo:
+        node = todo.pop()
+        yield node
+        for name in ("body", "orelse", "finalbody", "handlers", "cases"):
+            todo.extend(getattr(node, name, None) or ())
+
+
 def _imports(path: Path, root: Path) -> set[Path]:
     """Files of the ``shbmm`` modules ``path`` imports anywhere (lazy imports too). A name taken
     from a package that is not one of its modules (a re-export) stands for the whole package."""
     out: set[Path] = set()
-    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+    for node in _statements(_tree(path)):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names if a.name.split(".")[0] == "shbmm"]
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and (
@@ -134,7 +156,7 @@ def source_files(*modules: str, root: str | os.PathLike | None = None) -> list[P
 def _function_source(path: Path, func: str) -> str:
     """Source text of the top-level function ``func`` of the file ``path``."""
     text = path.read_text(encoding="utf-8")
-    for node in ast.parse(text).body:
+    for node in _tree(path).body:
         if isinstance(node, ast.FunctionDef) and node.name == func:
             return ast.get_source_segment(text, node) or ""
     raise ValueError(f"modules: no function {func!r} in {path}")
