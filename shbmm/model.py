@@ -124,8 +124,9 @@ def _orthonormal(basis: np.ndarray) -> np.ndarray:
         return q * np.sign(np.diag(r))
 
 
-def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace: int = EXEMPLAR):
-    """Shape and SHB vectors of exemplar faces.
+def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace: int = EXEMPLAR,
+                     workers: int = 1):  # fmt: skip
+    """Shape and SHB vectors of exemplar faces (on ``workers`` joblib processes: the same).
 
     Returns
     -------
@@ -133,6 +134,12 @@ def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace:
     shbs : (m, T n) ndarray
         ``albedo * sh_basis(normals)``, vertex-major.
     """
+    if workers > 1:  # a run's joblib workers, started here and reused by its fits
+        from joblib import Parallel, delayed
+
+        parts = Parallel(n_jobs=workers)(delayed(exemplar_vectors)(c, resolution=resolution,
+            order=order, namespace=namespace) for c in np.array_split(list(seeds), workers))
+        return tuple(np.concatenate(p) for p in zip(*parts, strict=True))  # fmt: skip
     faces = [make_face(int(s), namespace=namespace, resolution=resolution) for s in seeds]
     shapes = np.stack([f.vertices.ravel() for f in faces])
     shbs = np.stack([sh.sh_basis(f.normals, order=order, albedo=f.albedo).ravel() for f in faces])
@@ -300,14 +307,8 @@ def _check_arrays(path: Path, a: dict, meta: dict, topology: FaceMesh | None = N
     ks, kb = (meta["provenance"].get(k) for k in ("n_shape", "n_shb"))
     if type(ks) is not int or type(kb) is not int:
         fail(path, "meta", "expected the provenance's component counts n_shape and n_shb")
-    expected = {
-        "mean_shape": (n, 3),
-        "shape_basis": (3 * n, ks),
-        "shape_sigma": (ks,),
-        "mean_shb": (n, t),
-        "shb_basis": (t * n, kb),
-        "shb_sigma": (kb,),
-    }
+    expected = {"mean_shape": (n, 3), "shape_basis": (3 * n, ks), "shape_sigma": (ks,),
+                "mean_shb": (n, t), "shb_basis": (t * n, kb), "shb_sigma": (kb,)}
     for k, shape in expected.items():
         if a[k].shape != shape:
             fail(path, k, f"expected shape {shape}, got {a[k].shape}")
@@ -352,7 +353,8 @@ def model_provenance(
     }
 
 
-def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
+def cached_model_path(cache: str | os.PathLike | None = None, *, workers: int = 1,
+                      **kwargs) -> Path:  # fmt: skip
     """Path of the model built with ``kwargs`` (see :func:`build_model`) in the cache, building
     and saving it first when absent. The file name carries the provenance hash, so changing any
     argument or the face generator builds a new model.
@@ -373,7 +375,7 @@ def cached_model_path(cache: str | os.PathLike | None = None, **kwargs) -> Path:
     with file_lock(folder / f".shbmm-{key}.lock"):
         if not _good(path, report=True):  # not built meanwhile by another process
             path.unlink(missing_ok=True)
-            build_model(**kwargs).save(path)
+            build_model(**kwargs, workers=workers).save(path)
     return path
 
 
@@ -387,9 +389,8 @@ def _good(path: Path, *, report: bool = False) -> bool:
         return True
     except ValueError as exc:
         if report:
-            logging.getLogger("shbmm.cache").warning(
-                "shbmm: cache: %s; removed, rebuilding the model", exc
-            )
+            logging.getLogger("shbmm.cache").warning("shbmm: cache: %s; removed, rebuilding the "
+                                                     "model", exc)  # fmt: skip
         return False
 
 
@@ -407,6 +408,7 @@ def build_model(
     n_shb: int | None = None,
     first_seed: int = 0,
     dtype: type = np.float32,
+    workers: int = 1,
 ) -> SHBMM:
     """Build an SHBMM from synthetic exemplar faces.
 
@@ -424,6 +426,8 @@ def build_model(
         Components kept (default all, ``m - 1``).
     dtype : numpy dtype
         Storage type of means and bases (float32 halves the file; float64 for exact tests).
+    workers : int
+        joblib processes making the exemplar faces (the same model).
 
     Returns
     -------
@@ -433,18 +437,11 @@ def build_model(
                                   n_shape=n_shape, n_shb=n_shb, first_seed=first_seed,
                                   dtype=dtype)  # fmt: skip
     seeds = range(first_seed, first_seed + n_exemplars)
-    shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order)
+    shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order, workers=workers)
     s_mean, s_basis, s_sigma = pca(shapes, n_shape)
     b_mean, b_basis, b_sigma = pca(shbs, n_shb)
     t = sh.n_terms(order)
-    return SHBMM(
-        mean_shape=s_mean.reshape(-1, 3).astype(dtype),
-        shape_basis=s_basis.astype(dtype),
-        shape_sigma=s_sigma,
-        mean_shb=b_mean.reshape(-1, t).astype(dtype),
-        shb_basis=b_basis.astype(dtype),
-        shb_sigma=b_sigma,
-        order=order,
-        resolution=resolution,
-        provenance=provenance,
-    )
+    return SHBMM(mean_shape=s_mean.reshape(-1, 3).astype(dtype), shape_basis=s_basis.astype(dtype),
+                 shape_sigma=s_sigma, mean_shb=b_mean.reshape(-1, t).astype(dtype),
+                 shb_basis=b_basis.astype(dtype), shb_sigma=b_sigma, order=order,
+                 resolution=resolution, provenance=provenance)

@@ -268,3 +268,11 @@ def test_orthonormal_is_the_q_of_qr_with_a_positive_diagonal_and_keeps_zero_colu
     assert not got[:, 5].any() and np.isfinite(got).all()
     keep = np.arange(12) != 5
     np.testing.assert_allclose(got[:, keep].T @ got[:, keep], np.eye(11), atol=1e-14)
+
+
+def test_exemplars_made_on_workers_give_the_same_model():
+    one = build_model(5, resolution=21, order=1)
+    two = build_model(5, resolution=21, order=1, workers=2)
+    for name in ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
+    assert two.hash == one.hash  # the workers are not part of the model's identity

@@ -29,7 +29,7 @@ import logging
 import os
 import platform
 import time
-from functools import lru_cache
+from functools import lru_cache, partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -396,10 +396,11 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     _LOG.addFilter(count)  # every repair this run reports (model and fits)
     clock = clock if clock is not None else StageClock()
     try:
-        with clock.stage("model", 1):
-            model_path = diskrun.model_file(fit_cache, exp.model, synthetic=cached_model_path)
-            model = _model(str(model_path))  # checked here, and shared with compute_features
         n_workers = workers or exp.workers
+        with clock.stage("model", 1):  # a new model's exemplar faces made on the run's workers
+            build = partial(cached_model_path, workers=n_workers if scheduler is None else 1)
+            model_path = diskrun.model_file(fit_cache, exp.model, synthetic=build)
+            model = _model(str(model_path))  # checked here, and shared with compute_features
         report = progress(len(everything)) if progress else None
         feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
                                  cache=fit_cache, workers=n_workers, clock=clock,
