@@ -223,3 +223,40 @@ def test_report_html_headings_tables_and_marks(tiny_run):
     marks = [("beyond" if "↑" in v else "short") for v in table.to_numpy().ravel()
              if "↑" in v or "↓" in v]  # fmt: skip
     assert o.classes == marks
+
+
+def test_the_figure_worker_writes_the_bytes_of_the_figures_drawn_here(tiny_run, tmp_path, caplog):
+    import logging
+
+    from shbmm._util import plotting
+    from shbmm._util.plotting import figure_png, figure_svg
+    from shbmm.evaluation import report_figures as rf
+
+    results, per_probe = tiny_run[1], pd.read_csv(tiny_run[0] / "per_probe.csv")
+    plotting.start_worker()
+    assert plotting._WORKER.ready(60.0)  # warm: it takes its share (ROC and DET, from the back)
+    one = write_tables(results, per_probe, tmp_path / "one", stem="t", paper="table1", workers=1)
+    with caplog.at_level(logging.DEBUG, logger="shbmm._util.plotting"):
+        two = write_tables(results, per_probe, tmp_path / "two", stem="t", paper="table1",
+                           workers=2)  # fmt: skip
+    assert "in the worker" in caplog.text and ", here" in caplog.text
+    names = sorted(p.name for p in (tmp_path / "one").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "two").iterdir())
+    assert {"roc.png", "det.svg", "cmc.svg", "report.html"} <= set(names)
+    for name in names:
+        assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
+    # and frozen ticks change nothing: the figures as their functions make them, drawn plainly
+    for key, fig in {"cmc": rf.cmc_figure(results, per_probe), "roc": rf.roc_figure(results),
+                     "det": rf.det_figure(results),
+                     "illumination": rf.illumination_figure(results, per_probe)}.items():
+        assert one[key].read_bytes() == figure_png(fig), key
+        assert one[f"{key}_svg"].read_bytes() == figure_svg(fig), key
+    assert two.keys() == one.keys()
+
+
+def test_write_tables_refuses_a_bad_number_of_workers(results, per_probe, tmp_path):
+    from shbmm._util.validation import ConfigError
+
+    with pytest.raises(ConfigError, match=r"^workers: expected an integer >= 1 or None, got 0$"):
+        write_tables(results, per_probe, tmp_path / "out", stem="hand", workers=0)
+    assert not (tmp_path / "out").exists()  # checked before anything is written

@@ -18,7 +18,8 @@ from pathlib import Path
 import pandas as pd
 
 from shbmm._util.io import atomic_write
-from shbmm._util.plotting import figure_png, figure_svg
+from shbmm._util.plotting import draw_figures
+from shbmm._util.validation import check_int
 from shbmm.evaluation import report_figures as rf
 from shbmm.evaluation.lee2005 import write_lee_table
 from shbmm.evaluation.speed import speed_accuracy_figure, speed_points
@@ -227,8 +228,8 @@ figcaption{color:#555;font-size:13px}"""
 
 def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
                  paper: dict | str | None = None, notes: str = "", cmc_rank: int = 10,
-                 order: list[str] | None = None,
-                 bootstrap: int = 1000) -> dict[str, Path]:  # fmt: skip
+                 order: list[str] | None = None, bootstrap: int = 1000,
+                 workers: int | None = None) -> dict[str, Path]:  # fmt: skip
     """Write ``<stem>.md/.csv/.tex``, the figures ``cmc``, ``per_illumination``,
     ``speed_accuracy`` (:mod:`shbmm.evaluation.speed`), ``roc`` and ``det`` (``.png`` and
     ``.svg``; ROC and DET only when the cells have verification metrics), for
@@ -252,8 +253,13 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
         The rig's illuminations in rig order (the per-illumination figure's x axis).
     bootstrap : int
         Replicates of the speed-accuracy chart's subject bootstrap (seed: the run's).
+    workers : int, optional
+        Processes that draw the figures (:func:`shbmm._util.plotting.draw_figures`): 1 draws
+        them all here; 2 or more also in the figure worker, the same bytes. Default: the
+        worker too when a second CPU is idle.
     """
     out = Path(out)
+    workers = check_int(None, "workers", workers, low=1, none=True)
     numbers, title, published = _paper(paper)
     table = cell_table(results, paper=numbers).rename_axis("recognizer")
     tests, ver = mcnemar_table(results), verification_table(results)
@@ -280,11 +286,13 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
     }
     seed = results.get("provenance", {}).get("seeds", {}).get("bootstrap", 0)
     speed = speed_points(results, per_probe, n_boot=bootstrap, seed=seed)
-    figs = {"cmc": rf.cmc_figure(results, per_probe, cmc_rank),
-            "illumination": rf.illumination_figure(results, per_probe, order),
-            "speed": speed_accuracy_figure(speed, title=results["experiment"])}  # fmt: skip
+    # this process draws from the front, the figure worker from the back: ROC and DET need
+    # only results.json (no per-probe rows to send, no pandas to import there)
+    figs = {"cmc": (rf.cmc_figure, (results, per_probe, cmc_rank), {}),
+            "illumination": (rf.illumination_figure, (results, per_probe, order), {}),
+            "speed": (speed_accuracy_figure, (speed,), {"title": results["experiment"]})}
     if not ver.empty:
-        figs |= {"roc": rf.roc_figure(results), "det": rf.det_figure(results)}
+        figs |= {"roc": (rf.roc_figure, (results,), {}), "det": (rf.det_figure, (results,), {})}
     files = {"cmc": "cmc", "illumination": "per_illumination", "roc": "roc", "det": "det",
              "speed": "speed_accuracy"}  # fmt: skip
     lee = None
@@ -293,10 +301,10 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
                                          published_table=_published_lee())  # fmt: skip
         paths |= lee_paths
     png = {}
-    for key, fig in figs.items():
-        png[key] = figure_png(fig)
+    drawn = draw_figures(figs, workers=workers, freeze=True, modules=(rf.__name__,))
+    for key, (png[key], svg) in drawn.items():
         paths[key] = atomic_write(out / f"{files[key]}.png", png[key])
-        paths[f"{key}_svg"] = atomic_write(out / f"{files[key]}.svg", figure_svg(fig))
+        paths[f"{key}_svg"] = atomic_write(out / f"{files[key]}.svg", svg)
     paths["html"] = atomic_write(out / "report.html", _html(
         results, table, legend, notes, tests, ver, png, title, published, lee))  # fmt: skip
     return paths

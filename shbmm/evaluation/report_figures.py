@@ -9,11 +9,14 @@ cross-pose panels).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import pandas as pd
-from scipy import stats
 
 from shbmm._util.plotting import new_figure
+
+if TYPE_CHECKING:  # imported where used: the figure worker draws ROC and DET without them
+    import pandas as pd
 
 __all__ = [
     "cell_label",
@@ -161,11 +164,13 @@ def roc_figure(results: dict):
 
 def det_figure(results: dict):
     """DET curves (FRR against FAR on normal-deviate axes), one panel per cell."""
+    from scipy.special import ndtri  # the normal quantile, as scipy.stats.norm.ppf computes it
+
     colours = recognizer_colours(results["recognizers"])
     cells = _cells(results)
     fig, axes = _grid(len(cells))
     ticks = np.array([1e-3, 1e-2, 0.05, 0.2, 0.5, 0.8, 0.95])
-    clip = lambda p: stats.norm.ppf(np.clip(p, 5e-4, 1 - 5e-4))  # noqa: E731
+    clip = lambda p: ndtri(np.clip(p, 5e-4, 1 - 5e-4))  # noqa: E731
     for ax, (gallery, probe) in zip(axes, cells, strict=False):
         for name, rec in results["recognizers"].items():
             for c in rec["cells"]:
@@ -189,6 +194,8 @@ def det_figure(results: dict):
 
 def _categories(per_probe: pd.DataFrame) -> pd.Series:
     """Each probe's category: its light, or 'multi-light' for every weighted sum."""
+    import pandas as pd
+
     kind = per_probe.get("probe_kind", pd.Series("single", index=per_probe.index))
     return per_probe["probe_illumination"].astype(str).where(kind != "multi", "multi-light")
 

@@ -24,7 +24,6 @@ import numpy as np
 import pandas as pd
 
 from shbmm._util.plotting import DPI, new_figure
-from shbmm.evaluation.intervals import bootstrap_ci
 from shbmm.evaluation.report_figures import recognizer_colours
 
 __all__ = ["pareto_front", "place_labels", "speed_accuracy_figure", "speed_points"]
@@ -54,6 +53,8 @@ def speed_points(results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000,
         ``label, recognizer, ms_per_probe, accuracy, lo, hi, n_probes``; ``ms_per_probe`` falls
         back to ``fit_ms_per_image + match_ms_per_probe`` for a file without stage times.
     """
+    from shbmm.evaluation.intervals import bootstrap_ci  # SciPy: not needed to draw the chart
+
     rows = []
     for name, rec in results["recognizers"].items():
         g = per_probe[per_probe["recognizer"] == name]
