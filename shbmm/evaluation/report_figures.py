@@ -117,11 +117,11 @@ def cmc_figure(results: dict, per_probe: pd.DataFrame, k_max: int = 10):
             ax.plot(k, curve, marker="o", ms=3, lw=1.2, color=colours[name], label=name)
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_ylim(max(0.0, low - 0.08 * (1 - low) - 0.01), 1.0 + 0.04 * (1 - low) + 0.002)
         ax.set_xlabel("rank", fontsize=8)
         ax.set_ylabel("identification rate", fontsize=8)
         ax.tick_params(labelsize=8)
+    axes[0].xaxis.set_major_locator(MaxNLocator(integer=True))  # shared by every panel
     _legend(fig, axes, f"{results['experiment']}: CMC per cell (gallery → probe)")
     return fig
 
@@ -148,13 +148,14 @@ def roc_figure(results: dict):
                     ax.step(fr[0], fr[1], where="post", color=colours[name],
                             label=name, lw=1.2)  # fmt: skip
                     ax.plot([eer], [1 - eer], "o", ms=3, color=colours[name])
-        ax.set_xscale("log")
-        # no minor ticks: eight a decade in every panel took a third of the PNG's time
-        ax.xaxis.set_minor_locator(NullLocator())
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
+    # the panels share their axes: scale, locators and limits are set once for all
+    axes[0].set_xscale("log")
+    # no minor ticks: eight a decade in every panel took a third of the PNG's time
+    axes[0].xaxis.set_minor_locator(NullLocator())
+    axes[0].set_ylim(0, 1.01)
     for ax in axes[: len(cells)]:
-        ax.set_ylim(0, 1.01)
         ax.set_xlabel("false accept rate", fontsize=8)
         ax.set_ylabel("true accept rate", fontsize=8)
         ax.tick_params(labelsize=8)
@@ -180,11 +181,12 @@ def det_figure(results: dict):
         ax.plot(clip(ticks), clip(ticks), color="#999", lw=0.6, ls=":")
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
+    # the panels share their axes: ticks and limits are set once for all
+    axes[0].set_xticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
+    axes[0].set_yticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
+    axes[0].set_xlim(clip(5e-4), clip(0.99))
+    axes[0].set_ylim(clip(5e-4), clip(0.99))
     for ax in axes[: len(cells)]:
-        ax.set_xticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
-        ax.set_yticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
-        ax.set_xlim(clip(5e-4), clip(0.99))
-        ax.set_ylim(clip(5e-4), clip(0.99))
         ax.set_xlabel("false accept rate (%)", fontsize=8)
         ax.set_ylabel("false reject rate (%)", fontsize=8)
         ax.tick_params(labelsize=7)
@@ -200,13 +202,20 @@ def _categories(per_probe: pd.DataFrame) -> pd.Series:
     return per_probe["probe_illumination"].astype(str).where(kind != "multi", "multi-light")
 
 
+def _subsets(per_probe: pd.DataFrame, cats: pd.Series) -> dict:
+    """Category -> probe subset (of its last probe, as ``dict(zip(cats, subsets))``)."""
+    import pandas as pd
+
+    last = pd.DataFrame({"cat": cats.to_numpy(), "subset": per_probe["probe_subset"].to_numpy()}
+                        ).drop_duplicates("cat", keep="last")  # fmt: skip
+    return dict(zip(last["cat"], last["subset"], strict=True))
+
+
 def _order(per_probe: pd.DataFrame, cats: pd.Series, order: list[str] | None) -> list[str]:
     """Lights in rig order (by subset first where the rig has subsets), multi-light last."""
-    present = list(dict.fromkeys(cats))
+    present = list(cats.unique())  # in order of appearance, as dict.fromkeys
     rank = {n: i for i, n in enumerate(order or sorted(present))}
-    subset = {}
-    if "probe_subset" in per_probe:
-        subset = dict(zip(cats, per_probe["probe_subset"], strict=True))
+    subset = _subsets(per_probe, cats) if "probe_subset" in per_probe else {}
     key = lambda n: (n == "multi-light", subset.get(n, 0), rank.get(n, len(rank)), n)  # noqa: E731
     return sorted(present, key=key)
 
@@ -226,7 +235,8 @@ def illumination_figure(results: dict, per_probe: pd.DataFrame, order: list[str]
     cats = _categories(per_probe)
     names = _order(per_probe, cats, order)
     acc = per_probe.groupby([cats.rename("cat"), "recognizer"], sort=False)["correct"].mean()
-    recs = [r for r in colours if r in set(per_probe["recognizer"])]
+    ran = set(per_probe["recognizer"].unique())
+    recs = [r for r in colours if r in ran]
     fig, ax = new_figure(figsize=(max(6.0, 0.24 * len(names) + 2.0), 3.8))
     x = np.arange(len(names))
     width = 0.7 / max(len(recs), 1)
@@ -236,7 +246,7 @@ def illumination_figure(results: dict, per_probe: pd.DataFrame, order: list[str]
         ax.plot(x + (i - (len(recs) - 1) / 2) * width, y, ls="none", marker="o", ms=4,
                 color=colours[name], label=f"{name} ({n_cells} cells)")  # fmt: skip
     if "probe_subset" in per_probe and per_probe["probe_subset"].gt(0).all():
-        sub = dict(zip(cats, per_probe["probe_subset"], strict=True))
+        sub = _subsets(per_probe, cats)
         for i, n in enumerate(names):
             if sub.get(n, 0) % 2 == 0:
                 ax.axvspan(i - 0.5, i + 0.5, color="#000", alpha=0.04, lw=0)
