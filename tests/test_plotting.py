@@ -207,3 +207,29 @@ def test_a_worker_that_cannot_start_leaves_every_figure_to_this_process(monkeypa
 def test_idle_cpus_counts_at_most_the_cpus_this_process_may_use():
     n = idle_cpus(0.05)
     assert n is None or 0.0 <= n <= len(os.sched_getaffinity(0)) + 1e-9
+
+
+def test_a_forked_process_starts_its_own_worker_and_leaves_the_parents_alone(monkeypatch):
+    class Fake:  # a worker without a process
+        def __init__(self, modules=()):
+            self.pid, self.closed = os.getpid(), False
+
+        def alive(self):
+            return not self.closed
+
+        def close(self, kill=False):
+            self.closed = True
+
+    monkeypatch.setattr(plotting, "_Worker", Fake)
+    parents = Fake()
+    parents.pid = -1  # as a fork sees the worker of the process it was forked from
+    monkeypatch.setattr(plotting, "_WORKER", parents)
+    plotting.start_worker()
+    mine = plotting._WORKER
+    assert mine is not parents and mine.pid == os.getpid() and not parents.closed
+    monkeypatch.setattr(plotting, "_WORKER", parents)
+    plotting.stop_worker()  # not ours: forgotten, not stopped
+    assert plotting._WORKER is None and not parents.closed
+    plotting._WORKER = mine
+    plotting.stop_worker()
+    assert mine.closed and plotting._WORKER is None

@@ -260,3 +260,19 @@ def test_write_tables_refuses_a_bad_number_of_workers(results, per_probe, tmp_pa
     with pytest.raises(ConfigError, match=r"^workers: expected an integer >= 1 or None, got 0$"):
         write_tables(results, per_probe, tmp_path / "out", stem="hand", workers=0)
     assert not (tmp_path / "out").exists()  # checked before anything is written
+
+
+def test_a_worker_started_ahead_is_warm_for_the_report(results, per_probe, tmp_path, caplog):
+    import logging
+
+    from shbmm._util import plotting
+    from shbmm.evaluation.report import start_figure_worker
+
+    plotting.stop_worker()
+    start_figure_worker()  # returns at once
+    worker = plotting._WORKER
+    assert worker.alive() and worker.ready(60.0)
+    with caplog.at_level(logging.DEBUG, logger="shbmm._util.plotting"):
+        paths = write_tables(results, per_probe, tmp_path, stem="hand", workers=2)
+    assert plotting._WORKER is worker and "in the worker" in caplog.text  # it was used
+    assert paths["speed_svg"].read_bytes().startswith(b"<?xml")

@@ -214,7 +214,8 @@ _COMMAND = ("import json, sys; a = json.loads(sys.argv[1]); sys.path[:] = a['pat
 
 
 class _Worker:
-    """One figure process and the socket to it."""
+    """One figure process and the socket to it (one figure at a time: ``lock``), of the
+    process ``pid`` that started it (a fork of that process starts its own)."""
 
     def __init__(self, modules: tuple[str, ...]):
         import json
@@ -229,7 +230,7 @@ class _Worker:
                                          pass_fds=(theirs.fileno(),),
                                          stdin=subprocess.DEVNULL)  # fmt: skip
             self.conn = Connection(ours.detach())
-        self.is_ready = False
+        self.is_ready, self.pid, self.lock = False, os.getpid(), threading.Lock()
 
     def alive(self) -> bool:
         return self.proc.poll() is None
@@ -237,17 +238,19 @@ class _Worker:
     def ready(self, timeout: float) -> bool:
         """Whether the worker has warmed up (waits up to ``timeout`` s); raises EOFError when
         it died first."""
-        if not self.is_ready and self.conn.poll(timeout):
-            kind, _ = self.conn.recv()
-            self.is_ready = kind == "ready"
-        return self.is_ready
+        with self.lock:
+            if not self.is_ready and self.conn.poll(timeout):
+                kind, _ = self.conn.recv()
+                self.is_ready = kind == "ready"
+            return self.is_ready
 
     def draw(self, msg: tuple, timeout: float) -> tuple[bytes, bytes]:
         """``_draw(*msg)`` in the worker."""
-        self.conn.send(msg)  # pickled first: an unpicklable task raises, nothing sent
-        if not self.conn.poll(timeout):
-            raise TimeoutError(f"no figure after {timeout:g} s")
-        kind, value = self.conn.recv()
+        with self.lock:
+            self.conn.send(msg)  # pickled first: an unpicklable task raises, nothing sent
+            if not self.conn.poll(timeout):
+                raise TimeoutError(f"no figure after {timeout:g} s")
+            kind, value = self.conn.recv()
         if kind != "ok":
             raise _TaskError(value)
         return value
@@ -284,6 +287,8 @@ def start_worker(modules=()) -> None:
     """
     global _WORKER
     with _WORKER_LOCK:
+        if _WORKER is not None and _WORKER.pid != os.getpid():  # a fork: the parent's worker
+            _WORKER = None
         if _WORKER is None or not _WORKER.alive():
             if _WORKER is not None:
                 _WORKER.close(kill=True)
@@ -295,7 +300,7 @@ def stop_worker() -> None:
     global _WORKER
     with _WORKER_LOCK:
         worker, _WORKER = _WORKER, None
-    if worker is not None:
+    if worker is not None and worker.pid == os.getpid():  # never a parent's, from a fork
         worker.close()
 
 

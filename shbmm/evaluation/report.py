@@ -18,7 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from shbmm._util.io import atomic_write
-from shbmm._util.plotting import draw_figures
+from shbmm._util.plotting import draw_figures, start_worker
 from shbmm._util.validation import check_int
 from shbmm.evaluation import report_figures as rf
 from shbmm.evaluation.lee2005 import write_lee_table
@@ -34,6 +34,7 @@ __all__ = [
     "latex_escape",
     "markdown_table",
     "mcnemar_table",
+    "start_figure_worker",
     "verification_table",
     "write_tables",
 ]
@@ -224,6 +225,18 @@ padding:4px 8px;font-variant-numeric:tabular-nums;text-align:left}thead th{backg
 tbody th{font-weight:normal;white-space:nowrap}.muted{color:#666}td.beyond{background:#e3f4e1}
 td.short{background:#fbe3e1}figure{margin:0.5em 0 1.5em}img{max-width:min(100%,900px)}
 figcaption{color:#555;font-size:13px}"""
+
+
+def start_figure_worker() -> None:
+    """Start the figure worker of :func:`write_tables` now and return at once.
+
+    For a caller with other work to do before the report (:func:`run_experiment
+    <shbmm.evaluation.runner.run_experiment>` reading its cache): the worker's start-up (an
+    interpreter, matplotlib, pandas and the figure modules, about a second of one CPU) then
+    overlaps that work, and at report time it is warm. Without this call, :func:`write_tables`
+    starts it when it needs it.
+    """
+    start_worker(("pandas", rf.__name__, "shbmm.evaluation.speed"))
 
 
 def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
