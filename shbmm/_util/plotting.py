@@ -127,7 +127,7 @@ def freeze_ticks(fig) -> None:
                 continue
             done.add(id(axis.major))
             lo, hi = sorted(axis.get_view_interval())  # the view, autoscaled if it must be
-            view = axis.get_transform().transform([lo, hi])
+            view = sorted(axis.get_transform().transform([lo, hi]))
             tol = 1e-10 * (view[1] - view[0])  # as Axis._update_ticks: a closed view, 1e-10
             fixed = []
             for locs, ticker in ((axis.get_majorticklocs(), axis.major),
@@ -358,8 +358,8 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
         back: put the figures whose arguments are cheapest to send last.
     workers : int or None
         Processes that draw: 1 only this one; 2 or more this one and the worker (one); None
-        the worker too when this process may use two CPUs and, measured over 0.15 s while
-        this one draws its first figure, at least half of another is idle
+        the worker too when this process may use two CPUs (on POSIX) and, measured over
+        0.15 s while this one draws its first figure, at least half of another is idle
         (:func:`idle_cpus`; a machine busy with other work draws faster in one process).
     freeze : bool
         Freeze each figure's ticks before drawing it (:func:`freeze_ticks`; the same bytes
@@ -376,9 +376,9 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
     """
     keys = list(figures)
     auto = workers is None
-    if auto:
+    if auto:  # the worker gets its socket by descriptor: POSIX only
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        workers = min(2, cpus if isinstance(cpus, int) else len(cpus))
+        workers = min(2, cpus if isinstance(cpus, int) else len(cpus)) if os.name == "posix" else 1
     if workers < 2 or len(keys) < 2:
         return {k: _draw(figures[k], None, freeze) for k in keys}
     out: dict[str, tuple[bytes, bytes]] = {}
