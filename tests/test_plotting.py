@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from shbmm._util import plotting
+from shbmm._util import figworker
 from shbmm._util.io import read_png
 from shbmm._util.plotting import (
     DPI,
@@ -18,7 +18,6 @@ from shbmm._util.plotting import (
     figure_png,
     figure_svg,
     freeze_ticks,
-    idle_cpus,
     new_figure,
     save_figure,
 )
@@ -112,9 +111,9 @@ def _ticks(fig) -> int:
 
 
 def _warm_worker():
-    plotting.start_worker()
-    assert plotting._WORKER.ready(60.0)
-    return plotting._WORKER
+    figworker.start_worker()
+    assert figworker._WORKER.ready(60.0)
+    return figworker._WORKER
 
 
 def _figures(n: int = 4) -> dict:
@@ -162,7 +161,7 @@ def test_a_worker_that_dies_or_hangs_is_dropped_and_its_figure_drawn_here(action
         both = draw_figures(figures, workers=2, timeout=1.0)
     assert both == draw_figures(figures, workers=1)
     assert "figure worker dropped" in caplog.text
-    assert worker.proc.poll() is not None and plotting._WORKER is not worker  # gone
+    assert worker.proc.poll() is not None and figworker._WORKER is not worker  # gone
     assert draw_figures(_figures(2), workers=2) == draw_figures(_figures(2), workers=1)
 
 
@@ -171,7 +170,7 @@ def test_a_figure_that_fails_in_the_worker_is_drawn_here_and_the_worker_kept(cap
     figures = _figures(3) | {"odd": (_worker_only, ("raise", os.getpid()), {})}
     with caplog.at_level(logging.WARNING, logger="shbmm._util.plotting"):
         assert draw_figures(figures, workers=2) == draw_figures(figures, workers=1)
-    assert not caplog.records and plotting._WORKER is worker and worker.alive()
+    assert not caplog.records and figworker._WORKER is worker and worker.alive()
 
 
 def test_figures_the_worker_cannot_get_are_drawn_here(caplog):
@@ -186,50 +185,19 @@ def test_no_worker_is_started_for_one_process_or_a_busy_machine(monkeypatch):
     def refuse(*_a, **_k):
         raise AssertionError("a worker was started")
 
-    monkeypatch.setattr(plotting, "start_worker", refuse)
+    monkeypatch.setattr(figworker, "start_worker", refuse)
     assert list(draw_figures(_figures(2), workers=1)) == ["f0", "f1"]
-    monkeypatch.setattr(plotting, "idle_cpus", lambda *a: 0.2)  # another job on the other CPU
+    monkeypatch.setattr(figworker, "idle_cpus", lambda *a: 0.2)  # another job on the other CPU
     assert list(draw_figures(_figures(2), workers=None)) == ["f0", "f1"]
 
 
 def test_a_worker_that_cannot_start_leaves_every_figure_to_this_process(monkeypatch, caplog):
-    plotting.stop_worker()
+    figworker.stop_worker()
 
     def cannot(*_a, **_k):
         raise OSError("no more processes")
 
-    monkeypatch.setattr(plotting, "_Worker", cannot)
+    monkeypatch.setattr(figworker, "_Worker", cannot)
     with caplog.at_level(logging.WARNING, logger="shbmm._util.plotting"):
         assert draw_figures(_figures(2), workers=2) == draw_figures(_figures(2), workers=1)
     assert "no figure worker (no more processes); drawing serially" in caplog.text
-
-
-def test_idle_cpus_counts_at_most_the_cpus_this_process_may_use():
-    n = idle_cpus(0.05)
-    assert n is None or 0.0 <= n <= len(os.sched_getaffinity(0)) + 1e-9
-
-
-def test_a_forked_process_starts_its_own_worker_and_leaves_the_parents_alone(monkeypatch):
-    class Fake:  # a worker without a process
-        def __init__(self, modules=()):
-            self.pid, self.closed = os.getpid(), False
-
-        def alive(self):
-            return not self.closed
-
-        def close(self, kill=False):
-            self.closed = True
-
-    monkeypatch.setattr(plotting, "_Worker", Fake)
-    parents = Fake()
-    parents.pid = -1  # as a fork sees the worker of the process it was forked from
-    monkeypatch.setattr(plotting, "_WORKER", parents)
-    plotting.start_worker()
-    mine = plotting._WORKER
-    assert mine is not parents and mine.pid == os.getpid() and not parents.closed
-    monkeypatch.setattr(plotting, "_WORKER", parents)
-    plotting.stop_worker()  # not ours: forgotten, not stopped
-    assert plotting._WORKER is None and not parents.closed
-    plotting._WORKER = mine
-    plotting.stop_worker()
-    assert mine.closed and plotting._WORKER is None

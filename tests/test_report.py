@@ -228,13 +228,13 @@ def test_report_html_headings_tables_and_marks(tiny_run):
 def test_the_figure_worker_writes_the_bytes_of_the_figures_drawn_here(tiny_run, tmp_path, caplog):
     import logging
 
-    from shbmm._util import plotting
+    from shbmm._util import figworker
     from shbmm._util.plotting import figure_png, figure_svg
     from shbmm.evaluation import report_figures as rf
 
     results, per_probe = tiny_run[1], pd.read_csv(tiny_run[0] / "per_probe.csv")
-    plotting.start_worker()
-    assert plotting._WORKER.ready(60.0)  # warm: it takes its share (ROC and DET, from the back)
+    figworker.start_worker()
+    assert figworker._WORKER.ready(60.0)  # warm: it takes its share (ROC and DET, from the back)
     one = write_tables(results, per_probe, tmp_path / "one", stem="t", paper="table1", workers=1)
     with caplog.at_level(logging.DEBUG, logger="shbmm._util.plotting"):
         two = write_tables(results, per_probe, tmp_path / "two", stem="t", paper="table1",
@@ -265,14 +265,14 @@ def test_write_tables_refuses_a_bad_number_of_workers(results, per_probe, tmp_pa
 def test_a_worker_started_ahead_is_warm_for_the_report(results, per_probe, tmp_path, caplog):
     import logging
 
-    from shbmm._util import plotting
+    from shbmm._util import figworker
     from shbmm.evaluation.report import start_figure_worker
 
-    plotting.stop_worker()
+    figworker.stop_worker()
     start_figure_worker()  # returns at once
-    worker = plotting._WORKER
+    worker = figworker._WORKER
     assert worker.alive() and worker.ready(60.0)
     with caplog.at_level(logging.DEBUG, logger="shbmm._util.plotting"):
         paths = write_tables(results, per_probe, tmp_path, stem="hand", workers=2)
-    assert plotting._WORKER is worker and "in the worker" in caplog.text  # it was used
+    assert figworker._WORKER is worker and "in the worker" in caplog.text  # it was used
     assert paths["speed_svg"].read_bytes().startswith(b"<?xml")

@@ -7,20 +7,18 @@ working) and needs no ``close``. PNGs are rendered by the Agg canvas that ``save
 that format on any backend.
 
 :func:`draw_figures` draws several figures, each as PNG and SVG bytes. With ``workers >= 2``
-one *figure worker* draws beside this process: a fresh interpreter (never a fork of a large
-parent), which imports matplotlib and draws a throw-away figure once (fonts, the
-mathtext parser) and is then kept for later calls until :func:`stop_worker` or exit.
-:func:`start_worker` starts it ahead of need, so that its start-up overlaps other work. This
-process takes the figures from the front of the list and the worker from the back, one at a
-time and only once it is ready, so a worker that starts late does less and never delays the
-rest. The bytes are the same as drawn here (the same code; matplotlib settings changed in this
-process are sent with each figure); a worker that fails, dies or exceeds the time limit is
-dropped with a warning on the ``shbmm`` log and its figure drawn here.
+(or by default when a second CPU is idle) the *figure worker* of :mod:`shbmm._util.figworker`
+draws beside this process: a fresh interpreter, started once and kept, warm after its first
+second (:func:`~shbmm._util.figworker.start_worker` starts it ahead of need). This process
+takes the figures from the front of the list and the worker from the back, one at a time and
+only once it is ready, so a worker that starts late does less and never delays the rest. The
+bytes are the same as drawn here (the same code; matplotlib settings changed in this process
+are sent with each figure); a worker that fails, dies or exceeds the time limit is dropped
+with a warning on the ``shbmm`` log and its figure drawn here.
 """
 
 from __future__ import annotations
 
-import atexit
 import io
 import logging
 import os
@@ -31,17 +29,16 @@ from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 
+from shbmm._util import figworker
+
 __all__ = [
     "DPI",
     "draw_figures",
     "figure_png",
     "figure_svg",
     "freeze_ticks",
-    "idle_cpus",
     "new_figure",
     "save_figure",
-    "start_worker",
-    "stop_worker",
 ]
 
 #: Resolution of every PNG figure shbmm writes.
@@ -176,173 +173,6 @@ def _rc_changes() -> dict:
             if k not in _PROCESS_RC and not (k in orig and dict.__getitem__(orig, k) == v)}
 
 
-def _serve(fd: int, modules: tuple[str, ...]) -> None:  # pragma: no cover - the worker's
-    """The worker's loop on the socket ``fd``: warm up, say ``ready``, then draw each task
-    received until EOF."""
-    import importlib
-    import pickle
-    import traceback
-    from multiprocessing.connection import Connection
-
-    conn = Connection(fd)
-    try:
-        for name in modules:
-            importlib.import_module(name)
-        fig, ax = new_figure(figsize=(1.0, 1.0))  # fonts, the mathtext parser, both canvases
-        ax.set_xscale("log")
-        ax.plot([1e-3, 1.0], [0.0, 1.0])
-        ax.set_title("warm-up")
-        figure_png(fig)
-        figure_svg(fig)
-        conn.send(("ready", None))
-        while raw := conn.recv_bytes():
-            try:  # unpickled here: a task naming what this process cannot import is an error
-                if (msg := pickle.loads(raw)) is None:
-                    break
-                conn.send(("ok", _draw(*msg)))
-            except Exception:
-                conn.send(("error", traceback.format_exc(limit=6)))
-    except (EOFError, OSError, KeyboardInterrupt):
-        pass
-
-
-#: The worker's command: this interpreter, this process's import path, then :func:`_serve`
-#: (a fresh interpreter, not multiprocessing's spawn, which would run the caller's script
-#: again in it when that script has no ``if __name__ == "__main__"`` guard).
-_COMMAND = ("import json, sys; a = json.loads(sys.argv[1]); sys.path[:] = a['path']; "
-            "from shbmm._util.plotting import _serve; _serve(a['fd'], tuple(a['modules']))")
-
-
-class _Worker:
-    """One figure process and the socket to it (one figure at a time: ``lock``), of the
-    process ``pid`` that started it (a fork of that process starts its own)."""
-
-    def __init__(self, modules: tuple[str, ...]):
-        import json
-        import socket
-        import subprocess
-        from multiprocessing.connection import Connection
-
-        ours, theirs = socket.socketpair()
-        with ours, theirs:
-            args = json.dumps({"path": sys.path, "fd": theirs.fileno(), "modules": modules})
-            self.proc = subprocess.Popen([sys.executable, "-c", _COMMAND, args],
-                                         pass_fds=(theirs.fileno(),),
-                                         stdin=subprocess.DEVNULL)  # fmt: skip
-            self.conn = Connection(ours.detach())
-        self.is_ready, self.pid, self.lock = False, os.getpid(), threading.Lock()
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def ready(self, timeout: float) -> bool:
-        """Whether the worker has warmed up (waits up to ``timeout`` s); raises EOFError when
-        it died first."""
-        with self.lock:
-            if not self.is_ready and self.conn.poll(timeout):
-                kind, _ = self.conn.recv()
-                self.is_ready = kind == "ready"
-            return self.is_ready
-
-    def draw(self, msg: tuple, timeout: float) -> tuple[bytes, bytes]:
-        """``_draw(*msg)`` in the worker."""
-        with self.lock:
-            self.conn.send(msg)  # pickled first: an unpicklable task raises, nothing sent
-            if not self.conn.poll(timeout):
-                raise TimeoutError(f"no figure after {timeout:g} s")
-            kind, value = self.conn.recv()
-        if kind != "ok":
-            raise _TaskError(value)
-        return value
-
-    def close(self, *, kill: bool = False) -> None:
-        if not kill:
-            try:
-                self.conn.send(None)
-                self.proc.wait(timeout=5.0)
-            except Exception:
-                pass
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait()
-        self.conn.close()
-
-
-class _TaskError(Exception):
-    """The worker's maker raised (the worker itself is fine)."""
-
-
-_WORKER: _Worker | None = None
-_WORKER_LOCK = threading.Lock()
-atexit.register(lambda: stop_worker())  # before the interpreter goes: no process left behind
-
-
-def start_worker(modules=()) -> None:
-    """Start the figure worker of :func:`draw_figures` unless one is running; return at once.
-
-    Parameters
-    ----------
-    modules : sequence of str
-        Modules the worker imports while warming up (the figure makers' modules).
-    """
-    global _WORKER
-    with _WORKER_LOCK:
-        if _WORKER is not None and _WORKER.pid != os.getpid():  # a fork: the parent's worker
-            _WORKER = None
-        if _WORKER is None or not _WORKER.alive():
-            if _WORKER is not None:
-                _WORKER.close(kill=True)
-            _WORKER = _Worker(tuple(modules))
-
-
-def stop_worker() -> None:
-    """Stop the figure worker, if one is running (a later :func:`draw_figures` starts another)."""
-    global _WORKER
-    with _WORKER_LOCK:
-        worker, _WORKER = _WORKER, None
-    if worker is not None and worker.pid == os.getpid():  # never a parent's, from a fork
-        worker.close()
-
-
-def _drop(worker: _Worker, why: BaseException) -> None:
-    global _WORKER
-    last = (str(why).strip().splitlines() or [""])[-1]
-    _LOG.warning("figure worker dropped (%s: %s); its figures are drawn here",
-                 type(why).__name__, last)  # fmt: skip
-    with _WORKER_LOCK:
-        if _WORKER is worker:
-            _WORKER = None
-    worker.close(kill=True)
-
-
-def idle_cpus(seconds: float = 0.15) -> float | None:
-    """How many of the CPUs this process may use were idle over the next ``seconds``
-    (``/proc/stat``); None where that cannot be read (not Linux).
-
-    Examples
-    --------
-    >>> n = idle_cpus(0.05)
-    >>> n is None or 0.0 <= n <= len(os.sched_getaffinity(0))
-    True
-    """
-    try:
-        cpus = {f"cpu{i}" for i in os.sched_getaffinity(0)}
-
-        def ticks() -> dict[str, tuple[int, int]]:  # cpu -> (idle + iowait, all but guest)
-            with open("/proc/stat") as fh:
-                rows = [line.split() for line in fh if line.startswith("cpu")]
-            return {r[0]: (int(r[4]) + int(r[5]), sum(map(int, r[1:9]))) for r in rows
-                    if r[0] in cpus}  # fmt: skip
-
-        before = ticks()
-        time.sleep(seconds)
-        after = ticks()
-        spans = [(after[c][0] - before[c][0], after[c][1] - before[c][1]) for c in after]
-        return sum(idle / total for idle, total in spans if total > 0) if spans else None
-    except (OSError, ValueError, AttributeError, KeyError, IndexError):
-        return None
-
-
 def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: int | None = 1,
                  freeze: bool = False, modules=(),
                  timeout: float = 120.0) -> dict[str, tuple[bytes, bytes]]:  # fmt: skip
@@ -360,12 +190,13 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
         Processes that draw: 1 only this one; 2 or more this one and the worker (one); None
         the worker too when this process may use two CPUs (on POSIX) and, measured over
         0.15 s while this one draws its first figure, at least half of another is idle
-        (:func:`idle_cpus`; a machine busy with other work draws faster in one process).
+        (:func:`~shbmm._util.figworker.idle_cpus`; a machine busy with other work draws
+        faster in one process).
     freeze : bool
         Freeze each figure's ticks before drawing it (:func:`freeze_ticks`; the same bytes
         for figures whose limits are final when made).
     modules : sequence of str
-        Imported by a worker started here (:func:`start_worker`).
+        Imported by a worker started here (:func:`~shbmm._util.figworker.start_worker`).
     timeout : float
         Seconds a figure may take in the worker before the worker is dropped.
 
@@ -386,11 +217,10 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
     rc, t0 = _rc_changes(), time.perf_counter()
 
     def feed() -> None:  # in a thread: hands the worker the last figure left, one at a time
-        if auto and (idle := idle_cpus()) is not None and idle < 0.5:
+        if auto and (idle := figworker.idle_cpus()) is not None and idle < 0.5:
             return _LOG.debug("%.2f CPUs idle: every figure drawn here", idle)
         try:
-            start_worker(modules)
-            worker = _WORKER
+            worker = figworker.running(modules)
         except Exception as exc:  # no process can be started here: all drawn here
             return _LOG.warning("no figure worker (%s); drawing serially", exc)
         while True:
@@ -401,7 +231,7 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
                             return
                     continue
             except (EOFError, OSError) as exc:
-                return _drop(worker, exc)
+                return figworker.drop(worker, exc)
             with lock:
                 if not todo:
                     return
@@ -411,12 +241,12 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
                 out[key] = worker.draw((figures[key], rc, freeze), timeout)
                 _LOG.debug("figure %s: %.3f-%.3f s, in the worker", key, t - t0,
                            time.perf_counter() - t0)  # fmt: skip
-            except _TaskError as exc:
+            except figworker.TaskError as exc:
                 _LOG.debug("figure %s failed in the worker: %s", key, exc)
                 left.append(key)
             except (TimeoutError, EOFError, OSError) as exc:
                 left.append(key)
-                return _drop(worker, exc)
+                return figworker.drop(worker, exc)
             except Exception:  # could not be sent (pickling): drawn here
                 left.append(key)
 

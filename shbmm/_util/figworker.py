@@ -1,0 +1,202 @@
+"""The figure worker of :func:`shbmm._util.plotting.draw_figures`: one other process that
+draws figures beside this one.
+
+It is a fresh interpreter (never a fork of a large parent; not multiprocessing's spawn either,
+which runs the caller's script again when it has no ``if __name__ == "__main__"`` guard) with
+this process's import path, connected by a socket pair. It imports the modules it is given and
+draws a throw-away figure (fonts, the mathtext parser, both canvases), says it is ready, then
+draws one figure at a time until its socket closes. It is started once (:func:`start_worker`,
+also ahead of need) and kept for later figures until :func:`stop_worker` or exit; a fork of
+this process starts its own and never stops its parent's. :func:`idle_cpus` says whether a CPU
+is free for it.
+"""
+
+from __future__ import annotations
+
+import atexit
+import logging
+import os
+import sys
+import threading
+import time
+
+__all__ = ["TaskError", "drop", "idle_cpus", "running", "start_worker", "stop_worker"]
+
+_LOG = logging.getLogger("shbmm._util.plotting")  # the figures' logger: one place to look
+
+
+def idle_cpus(seconds: float = 0.15) -> float | None:
+    """How many of the CPUs this process may use were idle over the next ``seconds``
+    (``/proc/stat``); None where that cannot be read (not Linux).
+
+    Examples
+    --------
+    >>> n = idle_cpus(0.05)
+    >>> n is None or 0.0 <= n <= len(os.sched_getaffinity(0))
+    True
+    """
+    try:
+        cpus = {f"cpu{i}" for i in os.sched_getaffinity(0)}
+
+        def ticks() -> dict[str, tuple[int, int]]:  # cpu -> (idle + iowait, all but guest)
+            with open("/proc/stat") as fh:
+                rows = [line.split() for line in fh if line.startswith("cpu")]
+            return {r[0]: (int(r[4]) + int(r[5]), sum(map(int, r[1:9]))) for r in rows
+                    if r[0] in cpus}  # fmt: skip
+
+        before = ticks()
+        time.sleep(seconds)
+        after = ticks()
+        spans = [(after[c][0] - before[c][0], after[c][1] - before[c][1]) for c in after]
+        return sum(idle / total for idle, total in spans if total > 0) if spans else None
+    except (OSError, ValueError, AttributeError, KeyError, IndexError):
+        return None
+
+
+def _serve(fd: int, modules: tuple[str, ...]) -> None:  # pragma: no cover - the worker's
+    """The worker's loop on the socket ``fd``: warm up, say ``ready``, then draw each task
+    received until EOF."""
+    import importlib
+    import pickle
+    import traceback
+    from multiprocessing.connection import Connection
+
+    from shbmm._util.plotting import _draw, figure_png, figure_svg, new_figure
+
+    conn = Connection(fd)
+    try:
+        for name in modules:
+            importlib.import_module(name)
+        fig, ax = new_figure(figsize=(1.0, 1.0))  # fonts, the mathtext parser, both canvases
+        ax.set_xscale("log")
+        ax.plot([1e-3, 1.0], [0.0, 1.0])
+        ax.set_title("warm-up")
+        figure_png(fig)
+        figure_svg(fig)
+        conn.send(("ready", None))
+        while raw := conn.recv_bytes():
+            try:  # unpickled here: a task naming what this process cannot import is an error
+                if (msg := pickle.loads(raw)) is None:
+                    break
+                conn.send(("ok", _draw(*msg)))
+            except Exception:
+                conn.send(("error", traceback.format_exc(limit=6)))
+    except (EOFError, OSError, KeyboardInterrupt):
+        pass
+
+
+#: The worker's command: this interpreter, this process's import path, then :func:`_serve`
+#: (a fresh interpreter, not multiprocessing's spawn, which would run the caller's script
+#: again in it when that script has no ``if __name__ == "__main__"`` guard).
+_COMMAND = ("import json, sys; a = json.loads(sys.argv[1]); sys.path[:] = a['path']; "
+            "from shbmm._util.figworker import _serve; _serve(a['fd'], tuple(a['modules']))")
+
+
+class _Worker:
+    """One figure process and the socket to it (one figure at a time: ``lock``), of the
+    process ``pid`` that started it (a fork of that process starts its own)."""
+
+    def __init__(self, modules: tuple[str, ...]):
+        import json
+        import socket
+        import subprocess
+        from multiprocessing.connection import Connection
+
+        ours, theirs = socket.socketpair()
+        with ours, theirs:
+            args = json.dumps({"path": sys.path, "fd": theirs.fileno(), "modules": modules})
+            self.proc = subprocess.Popen([sys.executable, "-c", _COMMAND, args],
+                                         pass_fds=(theirs.fileno(),),
+                                         stdin=subprocess.DEVNULL)  # fmt: skip
+            self.conn = Connection(ours.detach())
+        self.is_ready, self.pid, self.lock = False, os.getpid(), threading.Lock()
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def ready(self, timeout: float) -> bool:
+        """Whether the worker has warmed up (waits up to ``timeout`` s); raises EOFError when
+        it died first."""
+        with self.lock:
+            if not self.is_ready and self.conn.poll(timeout):
+                kind, _ = self.conn.recv()
+                self.is_ready = kind == "ready"
+            return self.is_ready
+
+    def draw(self, msg: tuple, timeout: float) -> tuple[bytes, bytes]:
+        """``_draw(*msg)`` in the worker."""
+        with self.lock:
+            self.conn.send(msg)  # pickled first: an unpicklable task raises, nothing sent
+            if not self.conn.poll(timeout):
+                raise TimeoutError(f"no figure after {timeout:g} s")
+            kind, value = self.conn.recv()
+        if kind != "ok":
+            raise TaskError(value)
+        return value
+
+    def close(self, *, kill: bool = False) -> None:
+        if not kill:
+            try:
+                self.conn.send(None)
+                self.proc.wait(timeout=5.0)
+            except Exception:
+                pass
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait()
+        self.conn.close()
+
+
+class TaskError(Exception):
+    """The worker's maker raised (the worker itself is fine)."""
+
+
+_WORKER: _Worker | None = None
+_WORKER_LOCK = threading.Lock()
+atexit.register(lambda: stop_worker())  # before the interpreter goes: no process left behind
+
+
+def start_worker(modules=()) -> None:
+    """Start the figure worker unless one is running; return at once.
+
+    Parameters
+    ----------
+    modules : sequence of str
+        Modules the worker imports while warming up (the figure makers' modules).
+    """
+    global _WORKER
+    with _WORKER_LOCK:
+        if _WORKER is not None and _WORKER.pid != os.getpid():  # a fork: the parent's worker
+            _WORKER = None
+        if _WORKER is None or not _WORKER.alive():
+            if _WORKER is not None:
+                _WORKER.close(kill=True)
+            _WORKER = _Worker(tuple(modules))
+
+
+def stop_worker() -> None:
+    """Stop the figure worker, if one is running (a later :func:`start_worker` starts another)."""
+    global _WORKER
+    with _WORKER_LOCK:
+        worker, _WORKER = _WORKER, None
+    if worker is not None and worker.pid == os.getpid():  # never a parent's, from a fork
+        worker.close()
+
+
+def running(modules=()) -> _Worker:
+    """This process's figure worker, started now if none is running (:func:`start_worker`)."""
+    start_worker(modules)
+    return _WORKER
+
+
+def drop(worker: _Worker, why: BaseException) -> None:
+    """Stop a worker that failed (it is killed; the next :func:`start_worker` starts another),
+    with a warning naming why."""
+    global _WORKER
+    last = (str(why).strip().splitlines() or [""])[-1]
+    _LOG.warning("figure worker dropped (%s: %s); its figures are drawn here",
+                 type(why).__name__, last)  # fmt: skip
+    with _WORKER_LOCK:
+        if _WORKER is worker:
+            _WORKER = None
+    worker.close(kill=True)
