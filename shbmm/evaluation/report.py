@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from shbmm._util.io import atomic_write
 from shbmm._util.figworker import start_worker
+from shbmm._util.io import atomic_write
 from shbmm._util.plotting import draw_figures
 from shbmm._util.validation import check_int
 from shbmm.evaluation import report_figures as rf
