@@ -846,3 +846,22 @@ def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, mon
     whole = pairwise_distances(np.asarray(x), np.asarray(x)[gallery], metric="correlation")
     np.testing.assert_allclose(shared.dist, whole, rtol=0, atol=1e-6)
     assert np.isnan(shared.dist).sum() == np.isnan(whole).sum()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
+        tiny_run, tmp_path, monkeypatch, workers):  # fmt: skip
+    from conftest import write_tiny
+
+    from shbmm.evaluation import report
+    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.evaluation.runner import run_experiment
+
+    calls, real = [], report.write_tables
+    monkeypatch.setattr(report, "start_figure_worker", lambda: calls.append("start"))
+    monkeypatch.setattr(report, "write_tables",
+                        lambda *a, **kw: calls.append(kw["workers"]) or real(*a, **kw))
+    exp = load_experiment(write_tiny(tmp_path))
+    run_experiment(exp, tmp_path / "run", cache=tiny_run[2], workers=workers)
+    # started before the run's work; one process asked for: the figures drawn in it alone
+    assert calls == (["start", None] if workers > 1 else [1])

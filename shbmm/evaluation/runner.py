@@ -374,7 +374,7 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     dict
         The results.json document.
     """
-    from shbmm.evaluation.report import write_tables
+    from shbmm.evaluation.report import start_figure_worker, write_tables
 
     workers = check_int(None, "workers", workers, low=1, none=True)
     cluster.check_scheduler(scheduler)  # before any work
@@ -382,6 +382,8 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     fit_cache = check_output(cache_root(cache), key="cache")
     check_name(None, "name", exp.name)  # the stem of the report files
     t0 = time.perf_counter()
+    if (workers or exp.workers) > 1:  # its start-up beside the run's: warm at report time
+        start_figure_worker()
     choice = None
     if exp.auto is not None:  # [model] auto: chosen first, on the sweep's held-out subjects
         from shbmm.evaluation.modelorder import resolve_auto
@@ -434,7 +436,7 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
         atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
         files = write_tables(results, per_probe, out, stem=exp.name, paper=exp.report["paper"],
                              cmc_rank=exp.report["cmc_rank"], bootstrap=exp.report["bootstrap"],
-                             notes=_auto_note(choice),
+                             notes=_auto_note(choice), workers=1 if n_workers == 1 else None,
                              order=list(protocol_rig(protocol).illuminations))  # fmt: skip
         if world is not None:  # who the learned recognizers learned on (Bob's train_world)
             cols = [c for c in ("image_id", "subject", "pose", "illumination", "kind", "subset")
