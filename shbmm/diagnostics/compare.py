@@ -52,6 +52,7 @@ def _run(checkout: Path, experiment: Path, out: Path, cache: Path, workers) -> t
     env = {**os.environ, "PYTHONPATH": str(checkout), "SHBMM_CACHE": str(cache)}
     cmd = [sys.executable, "-c", _MAIN, "run", str(experiment), "--out", str(out)]
     cmd += ["--workers", str(workers)] if workers else []
+    os.sync()  # the other side's files written out first: their write-back is not timed here
     t = time.perf_counter()
     proc = subprocess.Popen(cmd, env=env, cwd=checkout, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)  # fmt: skip
