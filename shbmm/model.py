@@ -134,11 +134,11 @@ def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace:
     shbs : (m, T n) ndarray
         ``albedo * sh_basis(normals)``, vertex-major.
     """
-    if workers > 1:  # a run's joblib workers, started here and reused by its fits
-        from joblib import Parallel, delayed
+    if (n := min(workers, len(seeds := [int(s) for s in seeds]))) > 1:  # no empty chunk
+        from joblib import Parallel, delayed  # a run's workers, started here, reused by its fits
 
-        parts = Parallel(n_jobs=workers)(delayed(exemplar_vectors)(c, resolution=resolution,
-            order=order, namespace=namespace) for c in np.array_split(list(seeds), workers))
+        parts = Parallel(n_jobs=n)(delayed(exemplar_vectors)(c, resolution=resolution,
+            order=order, namespace=namespace) for c in np.array_split(seeds, n))
         return tuple(np.concatenate(p) for p in zip(*parts, strict=True))  # fmt: skip
     faces = [make_face(int(s), namespace=namespace, resolution=resolution) for s in seeds]
     shapes = np.stack([f.vertices.ravel() for f in faces])

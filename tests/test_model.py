@@ -276,3 +276,6 @@ def test_exemplars_made_on_workers_give_the_same_model():
     for name in ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma"):
         np.testing.assert_array_equal(getattr(two, name), getattr(one, name), err_msg=name)
     assert two.hash == one.hash  # the workers are not part of the model's identity
+    few = exemplar_vectors(range(2), resolution=21, order=1, workers=4)  # more workers than faces
+    for a, b in zip(few, exemplar_vectors(range(2), resolution=21, order=1), strict=True):
+        np.testing.assert_array_equal(a, b)
