@@ -3,6 +3,7 @@ import pandas as pd
 import pytest
 
 from shbmm._util.io import read_png
+from shbmm._util.rng import image_seed
 from shbmm.cli import main
 from shbmm.data.synthetic import landmark_columns, render_subject, synthetic_table, write_synthetic
 from shbmm.scene.rigs import get_rig
@@ -109,3 +110,22 @@ def test_detected_landmarks_add_named_noise_of_the_given_sd():
     assert np.array_equal(a, detected_landmarks(exact, o, "pie", 3, "side"), equal_nan=True)
     assert not np.array_equal(a, detected_landmarks(exact, o, "pie", 3, "frontal"))
     assert not np.array_equal(a, detected_landmarks(exact, o, "pie", 4, "side"))
+
+
+@pytest.mark.parametrize("cast", [True, False])
+def test_render_subject_equals_one_render_per_illumination(cast):
+    """One cast-shadow call for all the lights of a view gives each image and shadow mask of
+    its own render (ambient-only f01 has no light: an empty slice)."""
+    from shbmm.scene.faces import SUBJECT, make_face
+    from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
+
+    rig, ills = get_rig("pie"), ["f01", "f08", "f03", "f17"]
+    opts = RenderOptions(cast_shadows=cast)
+    face = make_face(4, namespace=SUBJECT, resolution=60)
+    geom = prepare(face, rig_camera(rig, "side"))
+    got = render_subject(4, rig, "side", ills, options=opts, resolution=60)
+    for ill, r in zip(ills, got, strict=True):
+        one = render_rig(face, rig, "side", ill, options=opts, geometry=geom,
+                         seed=image_seed(4, "side", ill, 0))  # fmt: skip
+        assert np.array_equal(r.image, one.image) and np.array_equal(r.shadow, one.shadow)
+    assert got[3].shadow.any() == cast  # f17, a side flash on a side view: some cast shadow

@@ -281,3 +281,16 @@ def test_strength_options_are_checked(field, value, message):
     with pytest.raises(ValueError) as info:
         RenderOptions(**{field: value})
     assert str(info.value) == f"{field}: {message}"
+
+
+def test_shade_takes_given_shadow_masks_and_checks_their_shape(geom):
+    d = light_direction(40, 20)[None]
+    own = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False))
+    given = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False),
+                  shadows=own.shadow[0][geom.pixels[:, 0], geom.pixels[:, 1]][:, None])
+    assert np.array_equal(own.image, given.image) and own.shadow.any()
+    none = np.zeros((len(geom.points), 1), dtype=bool)
+    lit = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False), shadows=none)
+    assert not lit.shadow.any() and (lit.image >= own.image).all()
+    with pytest.raises(ValueError, match=r"shadows: expected shape \(\d+, 1\), got \(3, 1\)"):
+        shade(geom, d, [1.0], 0.1, shadows=np.zeros((3, 1), dtype=bool))

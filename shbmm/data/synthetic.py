@@ -24,8 +24,9 @@ import pandas as pd
 from shbmm._util.io import atomic_write, write_png
 from shbmm._util.rng import image_seed, named_rng
 from shbmm._util.validation import check_choice, check_int, check_list
+from shbmm.geometry.occlusion import cast_shadow
 from shbmm.scene.faces import SUBJECT, make_face
-from shbmm.scene.render import Rendering, RenderOptions, prepare, render_rig, rig_camera
+from shbmm.scene.render import Rendering, RenderOptions, prepare, rig_camera, shade
 from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = [
@@ -123,21 +124,24 @@ def render_subject(
     noise_seed: int = 0,
     resolution: int = 113,
 ) -> list[Rendering]:
-    """Render one subject in one pose under several illuminations (one raster, many shadings)."""
+    """Render one subject in one pose under several illuminations: one raster, and one
+    :func:`~shbmm.geometry.occlusion.cast_shadow` call for all their lights (each image equals
+    :func:`~shbmm.scene.render.render_rig`'s)."""
     face = make_face(seed, namespace=SUBJECT, resolution=resolution)
     geom = prepare(face, rig_camera(rig, pose))
-    return [
-        render_rig(
-            face,
-            rig,
-            pose,
-            ill,
-            options=options,
-            geometry=geom,
-            seed=image_seed(seed, pose, ill, noise_seed),
-        )
-        for ill in illuminations
-    ]
+    lights = [rig.lights(pose, ill) for ill in illuminations]
+    cuts = np.cumsum([0] + [len(d) for d, _, _ in lights])
+    shadows = None
+    if (options or RenderOptions()).cast_shadows and cuts[-1]:
+        dirs = np.concatenate([np.reshape(d, (-1, 3)) for d, _, _ in lights])
+        shadows = cast_shadow(geom.points, geom.normals, geom.vertices_cam,
+                              face.mesh.triangles, dirs)  # fmt: skip
+    out = []
+    for ill, (d, e, amb), a, b in zip(illuminations, lights, cuts[:-1], cuts[1:], strict=True):
+        cast = None if shadows is None else shadows[:, a:b]
+        seed_i = image_seed(seed, pose, ill, noise_seed)
+        out.append(shade(geom, d, e, amb, options=options, seed=seed_i, shadows=cast))
+    return out
 
 
 def detected_landmarks(

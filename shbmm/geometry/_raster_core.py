@@ -81,14 +81,15 @@ def _expand(counts):
     return item, np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
-def _geometry(x, y, h, triangles, keep):
-    """Per-triangle barycentric maps in the (x, y) plane of vertex columns (x, y, h).
+def _geometry(xyh, triangles, keep):
+    """Per-triangle barycentric maps in the (x, y) plane of vertex rows ``xyh`` (3, n).
 
     ``b1 = m0·(x−x0) + m1·(y−y0)``, ``b2 = m2·(x−x0) + m3·(y−y0)``, ``b0 = 1 − b1 − b2``; ``lo``
     and ``hi`` are bounding boxes widened by the coverage tolerance. Only finite, non-degenerate
     triangles passing ``keep(xlo, xhi, ylo, yhi, hs)`` are kept; ``ids`` are their indices.
     """
-    xs, ys, hs = (tuple(c[k] for k in triangles.T) for c in (x, y, h))
+    # one gather of all nine corner coordinates: (x, y, h) × (corner 0, 1, 2) × triangle
+    xs, ys, hs = np.take(np.asarray(xyh), np.ascontiguousarray(triangles.T), axis=1)
     with np.errstate(invalid="ignore", over="ignore"):
         xlo, xhi = np.minimum.reduce(xs), np.maximum.reduce(xs)
         ylo, yhi = np.minimum.reduce(ys), np.maximum.reduce(ys)

@@ -112,7 +112,7 @@ def rasterize(vertices, triangles, shape):
     def on_image(x0, x1, y0, y1, _):
         return (x1 >= 0) & (x0 <= w - 1) & (y1 >= 0) & (y0 <= h - 1)
 
-    g = _geometry(*vertices.T, triangles, on_image)
+    g = _geometry(vertices.T, triangles, on_image)
     c0 = np.clip(np.ceil(g.lo[0]), 0, w - 1).astype(np.int64)
     r0 = np.clip(np.ceil(g.lo[1]), 0, h - 1).astype(np.int64)
     ncol = np.clip(np.floor(g.hi[0]), 0, w - 1).astype(np.int64) - c0 + 1

@@ -325,6 +325,7 @@ def shade(
     *,
     options: RenderOptions | None = None,
     seed: int | np.random.Generator | None = 0,
+    shadows: np.ndarray | None = None,
 ) -> Rendering:
     """Light a prepared face.
 
@@ -341,6 +342,8 @@ def shade(
     options : RenderOptions, optional
     seed : int or Generator
         Sensor noise.
+    shadows : (p, k) ndarray of bool, optional
+        The lights' cast-shadow masks at ``geom.points`` if taken already (``cast_shadow``).
 
     Returns
     -------
@@ -353,12 +356,13 @@ def shade(
     rng = np.random.default_rng(seed)
     h, w = geom.camera.shape
     cos = geom.normals @ d.T  # (p, k)
-    if o.cast_shadows and len(d):
-        shadow_px = cast_shadow(
-            geom.points, geom.normals, geom.vertices_cam, geom.face.mesh.triangles, d
-        )
-    else:
-        shadow_px = np.zeros(cos.shape, dtype=bool)
+    if not (o.cast_shadows and len(d)):
+        shadows = np.zeros(cos.shape, dtype=bool)
+    elif shadows is None:
+        tris = geom.face.mesh.triangles
+        shadows = cast_shadow(geom.points, geom.normals, geom.vertices_cam, tris, d)
+    if (shadow_px := np.asarray(shadows, dtype=bool)).shape != cos.shape:
+        raise ValueError(f"shadows: expected shape {cos.shape}, got {shadow_px.shape}")
     # share of each light reaching each pixel: exactly ~shadow at full strength (as always was)
     passed = ~shadow_px if o.shadow_strength == 1.0 else 1.0 - o.shadow_strength * shadow_px
     if o.band_limited and len(d):  # order-2 irradiance of each light, the same shadows
