@@ -97,3 +97,19 @@ def test_fit_images_keeps_bad_images_apart(default_model, lightings):
     with pytest.raises(ValueError, match="images: expected one size"):
         fit_images([images[0], images[0][:64]], lm, default_model)
     assert fit_images([], lm, default_model) == []
+
+
+def test_solve_psd_is_scipys_cholesky_and_least_squares_when_singular():
+    import scipy.linalg
+
+    from shbmm.fitting.batch import _solve_psd
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((9, 40))
+    a, b = x @ x.T, rng.standard_normal((9, 5))
+    want = scipy.linalg.cho_solve(scipy.linalg.cho_factor(a), b)
+    assert np.array_equal(_solve_psd(a, b), want)  # the same LAPACK routines: the same bits
+    assert np.array_equal(_solve_psd(a, b[:, 0]), want[:, 0])
+    low = x[:4].T @ x[:4]  # rank 4 of 40: singular, least squares
+    bb = rng.standard_normal(40)
+    np.testing.assert_allclose(_solve_psd(low, bb), np.linalg.lstsq(low, bb, rcond=None)[0])

@@ -30,7 +30,8 @@ rounding, not bit for bit (``tests/test_batch.py`` measures the difference).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 
 from shbmm.fitting.settings import FitSettings
 from shbmm.fitting.solver import _null_space, _robust_sd
@@ -207,12 +208,17 @@ def _cond(a: np.ndarray | None, *, root: bool = False) -> float:
 
 
 def _solve_psd(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a⁻¹ b`` for a symmetric positive semi-definite ``a`` (least squares when singular)."""
-    try:  # Cholesky, as scipy.linalg.solve(assume_a="pos"), without its per-call checks
-        return scipy.linalg.cho_solve(scipy.linalg.cho_factor(a, check_finite=False), b,
-                                      check_finite=False)  # fmt: skip
-    except (np.linalg.LinAlgError, scipy.linalg.LinAlgError):
-        return np.linalg.lstsq(a, b, rcond=None)[0]
+    """``a⁻¹ b`` for a symmetric positive semi-definite ``a`` (least squares when singular).
+
+    Cholesky by LAPACK's ``potrf``/``potrs`` called directly: the routines and so the numbers
+    of ``scipy.linalg.cho_factor``/``cho_solve``, without their per-call wrappers (half the
+    time at these sizes)."""
+    c, info = _potrf(a, lower=False, clean=False)
+    if info == 0:
+        x, info = _potrs(c, b, lower=False)
+        if info == 0:
+            return x
+    return np.linalg.lstsq(a, b, rcond=None)[0]
 
 
 def estimate_beta_ell_batch(
