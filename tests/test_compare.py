@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from shbmm.diagnostics.compare import compare_runs, same_cells
+from shbmm.diagnostics.compare import compare_runs, run_order, same_cells
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -92,3 +92,12 @@ def test_the_cli_refuses_a_bad_edit_in_one_line(tmp_path, capsys):
     exp = _files(tmp_path)
     assert main(["bench", "compare", str(exp), "--against", ".", "--edit", "novalue"]) != 0
     assert "--edit: expected 'OLD=NEW'" in capsys.readouterr().err
+
+
+def test_rounds_alternate_which_side_runs_first():
+    assert run_order(1) == [(0, "against"), (0, "this")]
+    order = run_order(4)
+    assert [k for _, k in order] == ["against", "this", "this", "against"] * 2
+    assert [r for r, _ in order] == [0, 0, 1, 1, 2, 2, 3, 3]
+    firsts = [k for i, (_, k) in enumerate(order) if i % 2 == 0]
+    assert firsts.count("against") == firsts.count("this") == 2

@@ -2,10 +2,11 @@
 
 ``shbmm bench compare EXPERIMENT --against REV`` runs ``shbmm run EXPERIMENT`` with the code of
 git revision ``REV`` (a temporary ``git worktree``, or a checkout folder given as ``REV``) and
-with this checkout's code, alternating A, B, A, B ... so that a load on a shared machine falls on
-both, and prints the median wall time and the peak memory of each, their ratio, and whether the
-two gave the same cells. Both sides read the same experiment and protocol files (this
-checkout's), each with caches of its own:
+with this checkout's code, in rounds A B, B A, A B ... (:func:`run_order`), so that a load on a
+shared machine falls on both and neither side always runs right after the other (a cold run
+right after one that wrote gigabytes of cache was 5-13 s slower). It prints the median wall
+time and the peak memory of each, their ratio, and whether the two gave the same cells. Both
+sides read the same experiment and protocol files (this checkout's), each with caches of its own:
 
 - ``cold``: every run from an empty cache (the model build included);
 - warm (default): a first run of each side fills its cache and is not counted;
@@ -32,7 +33,7 @@ import numpy as np
 
 from shbmm._util.validation import check_int, fail
 
-__all__ = ["compare_runs", "same_cells"]
+__all__ = ["compare_runs", "run_order", "same_cells"]
 
 # Runs the CLI of whichever checkout is first on PYTHONPATH (old layouts have no __main__).
 _MAIN = "import sys; from shbmm.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -102,6 +103,14 @@ def same_cells(a: dict, b: dict) -> tuple[int, int]:
     return equal, total
 
 
+def run_order(repeats: int) -> list[tuple[int, str]]:
+    """The counted runs ``(round, side)``: ``against`` first in even rounds, ``this`` first in
+    odd ones (A B, B A, ...), so that with an even ``repeats`` each side runs first and second
+    equally often."""
+    sides = ("against", "this")
+    return [(r, k) for r in range(repeats) for k in (sides if r % 2 == 0 else sides[::-1])]
+
+
 def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = False,
                  edit: tuple[str, str] | None = None, workers: int | None = None,
                  root: str | os.PathLike | None = None) -> dict:  # fmt: skip
@@ -165,18 +174,18 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
                 if not cold:  # fill each side's cache once: that run is a cold one, kept apart
                     res[k]["first_s"], res[k]["first_peak_mb"] = _run(
                         path, experiment, scratch / k / "out", scratch / k / "cache", workers)
-            for r in range(repeats):
-                for k, path in sides.items():
-                    cache = scratch / k / ("cache" if not cold else f"cold{r}")
-                    if edit is not None:  # a fresh copy of the filled cache: files hard-linked
-                        cache = scratch / k / f"edit{r}"
-                        shutil.copytree(scratch / k / "cache", cache, copy_function=os.link)
-                    wall, peak = _run(path, edited or experiment, scratch / k / "out", cache,
-                                      workers)  # fmt: skip
-                    res[k]["wall_s"].append(wall)
-                    res[k]["peak_mb"].append(peak)
-                    if cold or edit is not None:
-                        shutil.rmtree(cache, ignore_errors=True)
+            for r, k in run_order(repeats):
+                path = sides[k]
+                cache = scratch / k / ("cache" if not cold else f"cold{r}")
+                if edit is not None:  # a fresh copy of the filled cache: files hard-linked
+                    cache = scratch / k / f"edit{r}"
+                    shutil.copytree(scratch / k / "cache", cache, copy_function=os.link)
+                wall, peak = _run(path, edited or experiment, scratch / k / "out", cache,
+                                  workers)  # fmt: skip
+                res[k]["wall_s"].append(wall)
+                res[k]["peak_mb"].append(peak)
+                if cold or edit is not None:
+                    shutil.rmtree(cache, ignore_errors=True)
             docs = [json.loads((scratch / k / "out" / "results.json").read_text()) for k in sides]
         finally:
             if not Path(against).is_dir():
