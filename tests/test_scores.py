@@ -106,6 +106,27 @@ def test_eer_recomputed_from_saved_scores_by_an_independent_method(saved):
     assert n == sum(len(r["cells"]) for r in res["recognizers"].values())
 
 
+def test_verification_added_one_recognizer_at_a_time_is_that_of_the_run(saved):
+    """add_verification on the kept scores, blocks in reverse order, gives every cell the
+    verification the run wrote (and none to a recognizer without blocks)."""
+    from shbmm.evaluation.scores import add_verification
+
+    run, _, blocks, images, pp = saved
+    res = json.loads((run / "results.json").read_text())
+    bare = json.loads(json.dumps(res))
+    for rec in bare["recognizers"].values():
+        for cell in rec["cells"]:
+            cell.pop("verification")
+    name = next(iter(bare["recognizers"]))
+    keys = ["gallery_pose", "probe_pose"]
+    add_verification(bare, blocks[::-1], images, pp, keys)
+    assert bare["recognizers"] == res["recognizers"]
+    for cell in bare["recognizers"][name]["cells"]:
+        cell.pop("verification")
+    add_verification(bare, [b for b in blocks if b.recognizer != name], images, pp, keys)
+    assert not any("verification" in c for c in bare["recognizers"][name]["cells"])
+
+
 def test_results_with_verification_follow_the_schema(tiny_run):
     jsonschema = pytest.importorskip("jsonschema")
     from shbmm.evaluation.schema import results_schema

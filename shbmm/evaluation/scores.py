@@ -219,8 +219,15 @@ def cell_scores(blocks, images, per_probe, keys) -> dict:
         as strings joined by ``\\x1f``; every pair of a probe of the cell with every gallery
         image of its split, genuine when their subjects are equal.
     """
-    subj = images.drop_duplicates("image_id").set_index("image_id")["subject"].astype(str)
-    cell_of = _cell_keys(per_probe, keys)
+    return _cell_scores(blocks, _subjects(images), _cell_keys(per_probe, keys))
+
+
+def _subjects(images: pd.DataFrame) -> pd.Series:
+    return images.drop_duplicates("image_id").set_index("image_id")["subject"].astype(str)
+
+
+def _cell_scores(blocks, subj: pd.Series, cell_of: pd.Series) -> dict:
+    """:func:`cell_scores` given the images' subjects and the per-probe rows' cell keys."""
     out: dict = {}
     for b in blocks:
         idx = pd.MultiIndex.from_arrays([[b.recognizer] * len(b.probe_ids),
@@ -237,16 +244,22 @@ def cell_scores(blocks, images, per_probe, keys) -> dict:
 def add_verification(results: dict, blocks, images, per_probe, keys) -> dict:
     """Add ``verification`` (:func:`~shbmm.evaluation.verification.verification_summary`) to
     every cell of a results document with both genuine and impostor scores, and the top-level
-    ``scores`` entry (file name and polarity); returns ``results``."""
-    by_cell = cell_scores(blocks, images, per_probe, keys)
+    ``scores`` entry (file name and polarity); returns ``results``.
+
+    One recognizer at a time: only its cells' genuine and impostor copies are held (at 10× the
+    paper's size all four recognizers' were 1 GB beside the 1 GB of scores)."""
+    subj, cell_of = _subjects(images), _cell_keys(per_probe, keys)
     for name, rec in results["recognizers"].items():
+        by_cell = _cell_scores([b for b in blocks if b.recognizer == name], subj, cell_of)
         for cell in rec["cells"]:
             key = _cell_key([*cell["gallery"].values(), *cell["probe"].values()])
-            parts = by_cell.get((name, key), [])
+            parts = by_cell.pop((name, key), [])
             gen = np.concatenate([g for _, g, _ in parts]) if parts else np.array([])
             imp = np.concatenate([i for _, _, i in parts]) if parts else np.array([])
+            del parts
             if gen.size and imp.size:
                 cell["verification"] = verification_summary(gen, imp)
+        del by_cell
     results["scores"] = {"file": SCORES_FILE, "polarity": POLARITY}
     return results
 
