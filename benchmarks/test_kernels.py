@@ -1,7 +1,8 @@
 """pytest-benchmark cases for the hot kernels of a Table-1 run, at the paper's sizes.
 
-Run with ``python -m pytest benchmarks --benchmark-only`` (medians, with the machine, in
-pytest-benchmark's table; ``--benchmark-json FILE`` keeps them). These are benchmarks, not tests:
+Run with ``python -m pytest benchmarks --benchmark-enable --benchmark-only`` (the project's
+pytest options disable benchmarks by default; medians, with the machine, in pytest-benchmark's
+table; ``--benchmark-json FILE`` keeps them). These are benchmarks, not tests:
 no case fails on a slow machine. CI runs each once (``--benchmark-disable``) so they keep working.
 """
 
