@@ -118,3 +118,22 @@ def test_unused_arrays_are_exactly_those_no_recognizer_reads():
                 _built(kind, less, model)
     assert unused_arrays(["beta-nn/cosine", "raw-pixels/correlation"]) == {
         "delit", "samples", "inliers"}
+
+
+def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch):
+    """_take copies the rows and releases the matrices it read (a memory map's, both of a
+    harmonic recognizer's samples and inliers): scattered rows map megabytes of a matrix."""
+    import shbmm.evaluation.results as R
+    from shbmm._util.io import scratch_array
+
+    released = []
+    monkeypatch.setattr(R, "release", lambda a: released.append(a))
+    m = scratch_array((50, 7), np.float32, tmp_path)
+    m[:] = np.arange(350, dtype=np.float32).reshape(50, 7)
+    got = R._take(m, [3, 41, 7])
+    assert np.array_equal(got, m[[3, 41, 7]]) and not np.shares_memory(got, m)
+    assert released == [m]
+    samples = np.where(np.arange(21).reshape(3, 7) % 2, 1.0, np.nan)
+    inl = np.ones((3, 7), bool)
+    rows = R._take(R._Samples(samples, inl), [2, 0])
+    assert rows.shape == (2, 7) and released[1:] == [samples, inl]

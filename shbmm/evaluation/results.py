@@ -192,6 +192,17 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
+def _take(x, rows):
+    """``x[rows]``, a copy; a memory-mapped matrix's pages are then given back
+    (:func:`~shbmm._util.io.release`): even a few scattered rows map megabytes of it (at 4× the
+    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, one large folio a row)."""
+    out = x[rows]
+    for a in (getattr(x, "samples", x), getattr(x, "inliers", None)):  # _Samples: both
+        if a is not None:
+            release(a)
+    return out
+
+
 def _learned_rows(name, rec, x, jobs, row_of, subj, scores, cost) -> list[pd.DataFrame]:
     """Per-probe rows of a learned recognizer ``rec`` on its ``jobs``: only the rows these
     splits compare are projected, and the projection counts in their features' time
@@ -199,7 +210,7 @@ def _learned_rows(name, rec, x, jobs, row_of, subj, scores, cost) -> list[pd.Dat
     rows = sorted({row_of[i] for sp, pr in jobs
                    for i in (*sp.gallery["image_id"], *pr["image_id"])})  # fmt: skip
     t = time.perf_counter()
-    learned_rows = rec.transform(x[rows])
+    learned_rows = rec.transform(_take(x, rows))
     cost = cost | {"features_ms": cost["features_ms"]
                    + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
     xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
@@ -215,7 +226,7 @@ def _gallery_learned(name, x, jobs, row_of, subj, scores, cost) -> list[pd.DataF
     out = []
     for sp, probes in jobs:
         gallery = sp.gallery["image_id"]
-        rec = make_recognizer(base, metric).learn(x[[row_of[i] for i in gallery]],
+        rec = make_recognizer(base, metric).learn(_take(x, [row_of[i] for i in gallery]),
                                                   subj.loc[gallery])  # fmt: skip
         out += _learned_rows(name, rec, x, [(sp, probes)], row_of, subj, scores, cost)
     return out
@@ -245,11 +256,11 @@ def _recognise(name, metric, params, x, jobs, row_of, subj, cached, scores,
         t = time.perf_counter()
         rec = make()
         gi = [row_of[i] for i in sp.gallery["image_id"]]
-        rec.fit(xg[gi], subj.loc[sp.gallery["image_id"]].to_numpy())
+        rec.fit(_take(xg, gi), subj.loc[sp.gallery["image_id"]].to_numpy())
         pi = [row_of[i] for i in probes["image_id"]]
         if shared is None:  # the metric depends on the gallery (its SDs): per split
             enrol_ms, t = 1e3 * (time.perf_counter() - t) / len(gi), time.perf_counter()
-            dist = rec.decision_distances(xp[pi])
+            dist = rec.decision_distances(_take(xp, pi))
             pair_ms = 1e3 * (time.perf_counter() - t) / (len(pi) * len(gi))
             timing = (enrol_ms, pair_ms, False)
         else:
@@ -311,7 +322,7 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     gallery = list(dict.fromkeys(i for sp, _ in jobs for i in sp.gallery["image_id"]))
     pi, gi = [row_of[i] for i in probes], [row_of[i] for i in gallery]
     t = time.perf_counter()
-    rec = make().fit(xg[gi], subj.loc[gallery].to_numpy())
+    rec = make().fit(_take(xg, gi), subj.loc[gallery].to_numpy())
     enrol = time.perf_counter() - t
 
     step = PROBE_CHUNK if xp is xg else PROBE_CHUNK // 8  # harmonic: (chunk, n) float64 rows
@@ -319,8 +330,7 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
         out = np.empty((len(pi), len(gi)))
         for c in range(0, len(pi), step):
-            out[c:c + step] = rec.decision_distances(xp[pi[c:c + step]])
-            release(getattr(xp, "samples", xp))
+            out[c:c + step] = rec.decision_distances(_take(xp, pi[c:c + step]))
         return out
 
     keys, cache = cached
