@@ -195,7 +195,7 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
 def _take(x, rows):
     """``x[rows]``, a copy; a memory-mapped matrix's pages are then given back
     (:func:`~shbmm._util.io.release`): even a few scattered rows map megabytes of it (at 4× the
-    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, one large folio a row)."""
+    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, ~2 MB a row)."""
     out = x[rows]
     for a in (getattr(x, "samples", x), getattr(x, "inliers", None)):  # _Samples: both
         if a is not None:
