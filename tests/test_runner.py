@@ -848,6 +848,32 @@ def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, mon
     assert np.isnan(shared.dist).sum() == np.isnan(whole).sum()
 
 
+def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
+    """A chunk holds at most PROBE_CHUNK_BYTES of probe features (the NaN-aware metrics'
+    temporaries are a few chunk-sized arrays); the distances depend on it only by the rounding
+    of float32 products."""
+    from shbmm.evaluation import results
+    from shbmm.recognize.neighbors import NearestNeighborRecognizer
+
+    cold = tiny[3]
+    x, ids = cold.raw, cold.image_ids
+    gallery = np.arange(0, len(x), 4)
+    subj = pd.Series(np.arange(len(x)) % 5, index=ids)
+    jobs = [(SimpleNamespace(gallery=pd.DataFrame({"image_id": [ids[g] for g in gallery]})),
+             pd.DataFrame({"image_id": ids}))]  # fmt: skip
+    sizes, real = [], NearestNeighborRecognizer.decision_distances
+    monkeypatch.setattr(NearestNeighborRecognizer, "decision_distances",
+                        lambda self, X: sizes.append(len(X)) or real(self, X))
+    run = lambda: results._shared_distances("raw-pixels/correlation", "correlation", {}, x,  # noqa: E731
+                                            jobs, cold.index(), subj, ([], None)).dist  # fmt: skip
+    whole = run()
+    assert sizes == [len(x)]  # a few rows: one chunk
+    sizes.clear()
+    monkeypatch.setattr(results, "PROBE_CHUNK_BYTES", 3 * x.shape[1] * x.itemsize + 1)
+    np.testing.assert_allclose(run(), whole, rtol=0, atol=1e-5)  # float32 products' rounding
+    assert sizes == [3] * (len(x) // 3) + ([len(x) % 3] if len(x) % 3 else [])
+
+
 @pytest.mark.parametrize("workers", [1, 2])
 def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
         tiny_run, tmp_path, monkeypatch, workers):  # fmt: skip

@@ -167,3 +167,56 @@ def test_a_damaged_or_foreign_file_is_one_line_naming_it(tmp_path):
     save_checked_npz(other, {"x": np.zeros(2)})
     with pytest.raises(ValueError, match=r"other\.npz: polarity: not a shbmm scores file"):
         load_scores(other)
+
+
+def test_blocks_past_the_limit_go_to_files_and_give_the_same_file_and_verification(
+        saved, tmp_path, monkeypatch):  # fmt: skip
+    """ScoreBlocks maps every block to a scratch file once they pass its limit (the earlier
+    ones too); the verification and scores.npz from the mapped blocks are those of the blocks
+    in memory, and each mapped block's pages are given back after it is read."""
+    import shbmm.evaluation.scores as S
+
+    run, res, blocks, images, pp = saved
+    keys = ["gallery_pose", "probe_pose"]
+    kept = S.ScoreBlocks(tmp_path / "scratch", limit=blocks[0].scores.nbytes + 1)
+    kept.append(blocks[0])
+    assert not kept.mapped and kept[0].scores is blocks[0].scores
+    for b in blocks[1:]:
+        kept.append(b)
+    assert kept.mapped and len(kept) == len(blocks)
+    assert all(isinstance(b.scores, np.memmap) for b in kept)
+    assert all(np.array_equal(a.scores, b.scores) for a, b in zip(kept, blocks, strict=True))
+    assert not list((tmp_path / "scratch").iterdir())  # nameless files: gone with the arrays
+    released = []
+    monkeypatch.setattr(S, "release", lambda a: released.append(a))
+    bare = json.loads((run / "results.json").read_text())
+    for rec in bare["recognizers"].values():
+        for cell in rec["cells"]:
+            cell.pop("verification")
+    S.add_verification(bare, kept, images, pp, keys)
+    assert bare["recognizers"] == res["recognizers"]
+    assert [id(a) for a in released] == [id(b.scores) for b in kept]
+    S.save_scores(tmp_path / "mapped.npz", kept, images)
+    S.save_scores(tmp_path / "memory.npz", blocks, images)
+    assert (tmp_path / "mapped.npz").read_bytes() == (tmp_path / "memory.npz").read_bytes()
+
+
+def test_a_checked_npz_is_numpys_layout_and_gives_mapped_pages_back(tmp_path, monkeypatch):
+    """save_checked_npz writes what numpy.savez writes (byte for byte) and releases each array
+    after hashing it and after writing it."""
+    import shbmm._util.io as io
+    import shbmm._util.store as store
+
+    arrays = {"a": np.arange(6.0).reshape(2, 3), "b": np.array(["x", "yz"]), "c": np.int64(3)}
+    store.save_checked_npz(tmp_path / "ours.npz", arrays)
+    digest = np.array(store.array_sha256(arrays))
+    np.savez(tmp_path / "numpy.npz", **arrays, sha256=digest)
+    assert (tmp_path / "ours.npz").read_bytes() == (tmp_path / "numpy.npz").read_bytes()
+    store.save_checked_npz(tmp_path / "small.npz", arrays, compress=True)
+    back = store.load_checked_npz(tmp_path / "small.npz")
+    assert all(np.array_equal(back[k], v) for k, v in arrays.items())
+    released = []
+    monkeypatch.setattr(io, "release", lambda a: released.append(a.shape))
+    monkeypatch.setattr(store, "release", lambda a: released.append(a.shape))
+    store.save_checked_npz(tmp_path / "again.npz", arrays)
+    assert len(released) == 3 + 4 and released.count((2, 3)) == 2  # hashed; written + sha256

@@ -32,6 +32,7 @@ __all__ = [
     "read_png",
     "release",
     "scratch_array",
+    "write_npz",
     "write_png",
 ]
 
@@ -122,6 +123,20 @@ def release(array: np.ndarray) -> None:
     mm = getattr(base, "_mmap", None)
     if mm is not None and hasattr(mmap, "MADV_DONTNEED"):  # not on Windows
         mm.madvise(mmap.MADV_DONTNEED)
+
+
+def write_npz(fh, arrays: dict, *, compress: bool = False) -> None:
+    """Write ``arrays`` to the binary file ``fh`` in ``numpy.savez``'s layout (one ``.npy``
+    member each, zip64, stored or deflated), giving each memory map's pages back
+    (:func:`release`) once it is written, so writing many mapped blocks holds one at a time."""
+    import zipfile
+
+    how = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(fh, mode="w", compression=how, allowZip64=True) as zf:
+        for name, a in arrays.items():
+            with zf.open(f"{name}.npy", "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(a), allow_pickle=False)
+            release(a)
 
 
 def check_output(path: str | os.PathLike, *, key: str = "--out", folder: bool = True) -> Path:

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shbmm._util.io import atomic_write
+from shbmm._util.io import atomic_write, release, write_npz
 from shbmm._util.validation import fail
 
 __all__ = [
@@ -80,6 +80,7 @@ def array_sha256(arrays: Mapping[str, np.ndarray]) -> str:
         h.update(f"{name}\0{a.dtype.str}\0{a.shape}\0".encode())
         a = np.ascontiguousarray(a)
         h.update(a.data)  # the buffer itself: no copy of a large model
+        release(a)  # a memory map's pages read here, given back
     return h.hexdigest()
 
 
@@ -121,8 +122,8 @@ def save_checked_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], 
     if CHECKSUM_KEY in payload:
         fail(None, "arrays", f"the key {CHECKSUM_KEY!r} is reserved for the checksum")
     digest = np.array(array_sha256(payload))
-    save = np.savez_compressed if compress else np.savez
-    return atomic_write(path, lambda fh: save(fh, **payload, **{CHECKSUM_KEY: digest}))
+    members = payload | {CHECKSUM_KEY: digest}  # memory maps' pages given back one by one
+    return atomic_write(path, lambda fh: write_npz(fh, members, compress=compress))
 
 
 def load_checked_npz(path: str | os.PathLike, *, checksum: bool = True) -> dict[str, np.ndarray]:

@@ -44,9 +44,11 @@ _KIND_ARRAYS = {"delit": ("delit",), "harmonic": ("samples", "inliers"),
                 "harmonic_all": ("samples",), "raw": ("image",),
                 **{kind: ("image",) for kind in CROP_KINDS}}  # fmt: skip
 
-#: Probes whose distances are computed together (bounds the temporaries of NaN-aware metrics:
-#: about 6 arrays of ``PROBE_CHUNK`` × features).
+#: Probes whose distances are computed together: at most ``PROBE_CHUNK``, and at most
+#: ``PROBE_CHUNK_BYTES`` of their features. This bounds the temporaries of NaN-aware metrics,
+#: about 6 arrays of a chunk's size: 2048 rows of 16,384 raw pixels were 6 × 134 MB.
 PROBE_CHUNK = 2048
+PROBE_CHUNK_BYTES = 32 << 20
 
 
 class _Samples:
@@ -326,6 +328,8 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     enrol = time.perf_counter() - t
 
     step = PROBE_CHUNK if xp is xg else PROBE_CHUNK // 8  # harmonic: (chunk, n) float64 rows
+    if isinstance(xp, np.ndarray) and xp.ndim == 2:  # wide features: fewer rows a chunk
+        step = max(1, min(step, PROBE_CHUNK_BYTES // max(xp.shape[1] * xp.itemsize, 1)))
 
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
         out = np.empty((len(pi), len(gi)))

@@ -48,7 +48,7 @@ from shbmm.evaluation.featuretable import FeatureRows, Features
 from shbmm.evaluation.oraclefit import oracle_compute
 from shbmm.evaluation.protocol import protocol_rig
 from shbmm.evaluation.results import recognise, unused_arrays
-from shbmm.evaluation.scores import keep_scores
+from shbmm.evaluation.scores import ScoreBlocks, keep_scores
 from shbmm.evaluation.splitting import image_table, splits
 from shbmm.evaluation.stages import StageClock, peak_rss_mb
 from shbmm.evaluation.stages import tick as _tick  # the name _entries and _compute call
@@ -411,7 +411,7 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     finally:
         _LOG.removeFilter(count)
     t_fit = time.perf_counter() - t0
-    blocks: list = []
+    blocks = ScoreBlocks(fit_cache / "scratch")  # kept scores: in files past 256 MB
     with clock.stage("distances", len(exp.recognizers)):
         learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
         test_feats = select_features(feats, list(table["image_id"])) if world is not None else feats

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from shbmm._util.io import release, scratch_array
 from shbmm._util.store import load_checked_npz, save_checked_npz
 from shbmm._util.validation import fail
 from shbmm.evaluation.verification import verification_summary
@@ -44,7 +45,9 @@ from shbmm.evaluation.verification import verification_summary
 __all__ = [
     "POLARITY",
     "SCORES_FILE",
+    "SCORES_IN_MEMORY",
     "ScoreBlock",
+    "ScoreBlocks",
     "add_verification",
     "cell_scores",
     "keep_scores",
@@ -58,6 +61,8 @@ SCORES_FILE = "scores.npz"
 #: The polarity statement stored with the scores and in results.json.
 POLARITY = "similarity: higher is more alike; score = -distance; -inf = no comparable features"
 _CONDITIONS = ("pose", "illumination", "kind", "subset")
+#: Bytes of kept scores a run holds in memory; beyond, :class:`ScoreBlocks` maps them to files.
+SCORES_IN_MEMORY = 256 << 20
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,6 +91,45 @@ class ScoreBlock:
         scores = np.where(np.isnan(d), -np.inf, -d)
         return cls(str(recognizer), str(split), np.asarray(probe_ids, dtype=str),
                    np.asarray(gallery_ids, dtype=str), scores)  # fmt: skip
+
+
+class ScoreBlocks:
+    """A run's score blocks as its recognizers compute them (``append``), in order.
+
+    Once they total more than ``limit`` bytes, every block's scores are moved to a
+    :func:`~shbmm._util.io.scratch_array` memory map in ``folder`` and its pages given back;
+    the readers here (:func:`add_verification`, :func:`save_scores`) give them back again after
+    each block, so the scores held in memory stay at about one block however many are kept (at
+    10× the paper's size the 12 blocks are 1.03 GB of float64).
+    """
+
+    def __init__(self, folder: str | os.PathLike, limit: int = SCORES_IN_MEMORY):
+        self.folder, self.limit = Path(folder), int(limit)
+        self.blocks: list[ScoreBlock] = []
+        self.nbytes = 0
+        self.mapped = False
+
+    def append(self, block: ScoreBlock) -> None:
+        self.nbytes += block.scores.nbytes
+        if not self.mapped and self.nbytes > self.limit:  # from now on, every block in a file
+            self.mapped = True
+            self.blocks = [self._mapped(b) for b in self.blocks]
+        self.blocks.append(self._mapped(block) if self.mapped else block)
+
+    def _mapped(self, block: ScoreBlock) -> ScoreBlock:
+        scores = scratch_array(block.scores.shape, block.scores.dtype, self.folder)
+        scores[...] = block.scores
+        release(scores)
+        return dataclasses.replace(block, scores=scores)
+
+    def __iter__(self):
+        return iter(self.blocks)
+
+    def __len__(self) -> int:
+        return len(self.blocks)
+
+    def __getitem__(self, i):
+        return self.blocks[i]
 
 
 def save_scores(path: str | os.PathLike, blocks: list[ScoreBlock], table: pd.DataFrame) -> Path:
@@ -238,6 +282,7 @@ def _cell_scores(blocks, subj: pd.Series, cell_of: pd.Series) -> dict:
             rows = cells == key
             s, m = b.scores[rows], same[rows]
             out.setdefault((b.recognizer, key), []).append((b.split, s[m], s[~m]))
+        release(b.scores)  # a mapped block's pages (ScoreBlocks): one block at a time
     return out
 
 
