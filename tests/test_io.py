@@ -272,6 +272,10 @@ def test_scratch_arrays_are_nameless_maps_whose_pages_can_be_released(tmp_path):
     assert resident_mb() - before < 20
     assert float(a[1999, 24_999]) == 2.5 and float(a.sum(dtype=np.float64)) == 2.5 * a.size
     release(np.ones(3))  # not a map: nothing happens
+    from shbmm._util.io import is_mapped
+
+    assert is_mapped(a) and is_mapped(np.asarray(a)[5:]) and not is_mapped(np.ones(3))
+    assert not is_mapped(np.asarray(a)[[1, 2]])  # fancy indexing copies
 
 
 def test_no_hugepage_advice_turns_numpys_switch_off():

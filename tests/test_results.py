@@ -122,7 +122,8 @@ def test_unused_arrays_are_exactly_those_no_recognizer_reads():
 
 def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch):
     """_take copies the rows and releases the matrices it read (a memory map's, both of a
-    harmonic recognizer's samples and inliers): scattered rows map megabytes of a matrix."""
+    harmonic recognizer's samples and inliers), a group of rows at a time: scattered rows map
+    megabytes of a matrix."""
     import shbmm.evaluation.results as R
     from shbmm._util.io import scratch_array
 
@@ -133,6 +134,12 @@ def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch)
     got = R._take(m, [3, 41, 7])
     assert np.array_equal(got, m[[3, 41, 7]]) and not np.shares_memory(got, m)
     assert released == [m]
+    many = list(np.random.default_rng(0).integers(0, 50, R._TAKE_ROWS + 5))
+    assert np.array_equal(R._take(m, many), np.asarray(m)[many])
+    assert released == [m] * 3  # one release a group of _TAKE_ROWS rows
+    view = np.asarray(m)  # a plain ndarray on the map, as the feature matrices are
+    assert np.array_equal(R._take(view, many), view[many]) and released[3:] == [view] * 2
+    del released[1:]
     samples = np.where(np.arange(21).reshape(3, 7) % 2, 1.0, np.nan)
     inl = np.ones((3, 7), bool)
     rows = R._take(R._Samples(samples, inl), [2, 0])

@@ -28,6 +28,7 @@ __all__ = [
     "check_image_file",
     "check_output",
     "image_size",
+    "is_mapped",
     "no_hugepage_advice",
     "read_png",
     "release",
@@ -117,12 +118,22 @@ def release(array: np.ndarray) -> None:
     """Drop the pages of a :func:`scratch_array` (or a view of it) from this process's resident
     memory (``MADV_DONTNEED``: written values stay in the page cache and the file); other
     arrays are left alone."""
-    base = array
-    while base is not None and not isinstance(base, np.memmap):
-        base = base.base
-    mm = getattr(base, "_mmap", None)
+    mm = _map_of(array)
     if mm is not None and hasattr(mmap, "MADV_DONTNEED"):  # not on Windows
         mm.madvise(mmap.MADV_DONTNEED)
+
+
+def is_mapped(array) -> bool:
+    """Whether ``array`` is, or is a view of, a memory map (``numpy.asarray`` of a
+    ``numpy.memmap`` is a plain ndarray whose base is the map)."""
+    return _map_of(array) is not None
+
+
+def _map_of(array):
+    base = array
+    while base is not None and not isinstance(base, np.memmap):
+        base = getattr(base, "base", None)
+    return getattr(base, "_mmap", None)
 
 
 def write_npz(fh, arrays: dict, *, compress: bool = False) -> None:

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import pandas as pd
 
-from shbmm._util.io import release
+from shbmm._util.io import is_mapped, release
 from shbmm._util.validation import fail
 from shbmm.evaluation.distcache import cached_distances, distance_key
 from shbmm.evaluation.featuretable import LARGE
@@ -195,14 +195,22 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
 
 
 def _take(x, rows):
-    """``x[rows]``, a copy; a memory-mapped matrix's pages are then given back
-    (:func:`~shbmm._util.io.release`): even a few scattered rows map megabytes of it (at 4× the
-    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, ~2 MB a row)."""
-    out = x[rows]
-    for a in (getattr(x, "samples", x), getattr(x, "inliers", None)):  # _Samples: both
-        if a is not None:
-            release(a)
-    return out
+    """``x[rows]``, a copy, read ``_TAKE_ROWS`` rows at a time, a memory-mapped matrix's pages
+    given back after each group (:func:`~shbmm._util.io.release`): even a few scattered rows
+    map megabytes of it (at 4× the paper's size 120 gallery rows of the de-lit matrix mapped
+    235 MB, ~2 MB a row; at 10× the 900 of the raw-pixel matrix 1.2 GB, all at once)."""
+    maps = [a for a in (getattr(x, "samples", x), getattr(x, "inliers", None)) if a is not None]
+    step = _TAKE_ROWS if any(is_mapped(m) for m in maps) else max(len(rows), 1)
+    parts = []
+    for a in range(0, max(len(rows), 1), step):  # _Samples: both its matrices
+        parts.append(x[rows[a:a + step]])
+        for m in maps:
+            release(m)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+#: Rows :func:`_take` reads between two releases of a memory map's pages.
+_TAKE_ROWS = 64
 
 
 def _learned_rows(name, rec, x, jobs, row_of, subj, scores, cost) -> list[pd.DataFrame]:
