@@ -31,6 +31,7 @@ import json
 import logging
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -57,8 +58,7 @@ FORMAT_VERSION = 1
 
 
 def _generator_hash() -> str:
-    """SHA-256 of the source files that define the faces (mesh, faces, sh, and the seeding that
-    draws each identity)."""
+    """SHA-256 of the sources that define the faces (mesh, faces, sh, the identities' seeding)."""
     from shbmm._util import rng
     from shbmm.geometry import mesh as m1
     from shbmm.scene import faces as m2
@@ -91,8 +91,7 @@ def pca(data: np.ndarray, n_components: int | None = None):
     m = len(x)
     if x.ndim != 2 or m < 2:
         raise ValueError(f"data: expected at least 2 samples in a 2-D array, got shape {x.shape}")
-    k = check_int(None, "n_components", n_components, low=1, high=m - 1, none=True)
-    k = m - 1 if k is None else k
+    k = check_int(None, "n_components", n_components, low=1, high=m - 1, none=True) or m - 1
     mean = x.mean(0)
     # SVD of the small m x m Gram matrix: the data are short and very wide.
     xc = x - mean
@@ -210,7 +209,13 @@ class SHBMM:
         if alpha is None:
             return self.mean_shape.copy()
         a = np.asarray(alpha, dtype=float)
-        return self.mean_shape + (self.shape_basis[:, : len(a)] @ a).reshape(-1, 3)
+        return self.mean_shape + (self._shape_basis64[:, : len(a)] @ a).reshape(-1, 3)
+
+    @cached_property
+    def _shape_basis64(self) -> np.ndarray:
+        """``shape_basis`` in float64, made once: the product with a float64 α cast the whole
+        float32 matrix each call (23 ms of fresh pages in a worker, 1.8 ms without; same bits)."""
+        return np.asarray(self.shape_basis, dtype=float)
 
     def shb(self, beta: np.ndarray | None = None) -> np.ndarray:
         """Per-vertex SH basis ``(n, T)`` of ``b_mean + B beta``."""
@@ -270,8 +275,7 @@ def load_model(path: str | os.PathLike, *, checksum: bool = False) -> SHBMM:
     if version != FORMAT_VERSION:
         fail(path, "format_version", f"model format version {version}, this shbmm "
              f"{__version__} reads version {FORMAT_VERSION}; rebuild the model with this version")
-    missing = [k for k in (*_ARRAYS, "meta") if k not in data]
-    if missing:
+    if missing := [k for k in (*_ARRAYS, "meta") if k not in data]:
         fail(path, "<file>", f"model file lacks key(s) {missing}")
     meta = _read_meta(path, data["meta"])
     arrays = {k: data[k] for k in _ARRAYS}
@@ -291,8 +295,7 @@ def _read_meta(path: Path, raw: np.ndarray) -> dict:
     ok = ok and type(meta.get("order")) is int and meta["order"] in sh.N_TERMS
     ok = ok and type(meta.get("resolution")) is int
     if not ok:
-        fail(path, "meta", "expected a JSON object with order (0, 1 or 2), resolution and "
-             "provenance")  # fmt: skip
+        fail(path, "meta", "expected a JSON object with order (0, 1 or 2), resolution, provenance")
     return meta
 
 

@@ -279,3 +279,20 @@ def test_exemplars_made_on_workers_give_the_same_model():
     few = exemplar_vectors(range(2), resolution=21, order=1, workers=4)  # more workers than faces
     for a, b in zip(few, exemplar_vectors(range(2), resolution=21, order=1), strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_shape_is_the_float64_product_bit_for_bit_and_converts_the_basis_once(small_model):
+    """``shape`` multiplies a float64 copy of a float32 basis made once: the numbers numpy
+    gives for the float32 basis times float64 α (full and shortened α), without the cast each
+    call; a float64 basis is used as it is."""
+    import dataclasses
+
+    assert small_model._shape_basis64 is small_model.shape_basis  # float64: no copy
+    m = dataclasses.replace(small_model, shape_basis=small_model.shape_basis.astype(np.float32))
+    rng = np.random.default_rng(3)
+    for k in (m.shape_basis.shape[1], 2):
+        a = rng.normal(size=k)
+        want = m.mean_shape + (m.shape_basis[:, :k] @ a).reshape(-1, 3)
+        assert np.array_equal(m.shape(a), want)
+    assert m._shape_basis64 is m._shape_basis64 and m._shape_basis64.dtype == np.float64
+    assert np.array_equal(m._shape_basis64, m.shape_basis)

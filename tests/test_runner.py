@@ -850,8 +850,8 @@ def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, mon
 
 def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
     """A chunk holds at most PROBE_CHUNK_BYTES of probe features (the NaN-aware metrics'
-    temporaries are a few chunk-sized arrays); the distances depend on it only by the rounding
-    of float32 products."""
+    temporaries are a few chunk-sized arrays), or as many rows as the gallery has; the
+    distances depend on it only by the rounding of float32 products."""
     from shbmm.evaluation import results
     from shbmm.recognize.neighbors import NearestNeighborRecognizer
 
@@ -872,6 +872,11 @@ def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
     monkeypatch.setattr(results, "PROBE_CHUNK_BYTES", 3 * x.shape[1] * x.itemsize + 1)
     np.testing.assert_allclose(run(), whole, rtol=0, atol=1e-5)  # float32 products' rounding
     assert sizes == [3] * (len(x) // 3) + ([len(x) % 3] if len(x) % 3 else [])
+    sizes.clear()
+    assert len(x) > 3  # every image in the gallery: more rows than the bytes allow, and so
+    jobs[0][0].gallery = pd.DataFrame({"image_id": list(ids)})  # one chunk of them all
+    run()
+    assert sizes == [len(x)]
 
 
 @pytest.mark.parametrize("workers", [1, 2])

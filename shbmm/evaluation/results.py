@@ -45,8 +45,11 @@ _KIND_ARRAYS = {"delit": ("delit",), "harmonic": ("samples", "inliers"),
                 **{kind: ("image",) for kind in CROP_KINDS}}  # fmt: skip
 
 #: Probes whose distances are computed together: at most ``PROBE_CHUNK``, and at most
-#: ``PROBE_CHUNK_BYTES`` of their features. This bounds the temporaries of NaN-aware metrics,
-#: about 6 arrays of a chunk's size: 2048 rows of 16,384 raw pixels were 6 × 134 MB.
+#: ``PROBE_CHUNK_BYTES`` of their features unless the gallery has more rows. This bounds the
+#: temporaries of NaN-aware metrics, about 6 arrays of a chunk's size: 2048 rows of 16,384 raw
+#: pixels were 6 × 134 MB. (Correlation of 2048 probes with 30 % NaN, 14,351 features, one
+#: thread: 900 gallery rows 4.4 / 4.1 / 5.1 s in chunks of 2048 / 1024 / 512; 360 rows 2.8 /
+#: 2.1 / 2.1 s.)
 PROBE_CHUNK = 2048
 PROBE_CHUNK_BYTES = 32 << 20
 
@@ -336,8 +339,10 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     enrol = time.perf_counter() - t
 
     step = PROBE_CHUNK if xp is xg else PROBE_CHUNK // 8  # harmonic: (chunk, n) float64 rows
-    if isinstance(xp, np.ndarray) and xp.ndim == 2:  # wide features: fewer rows a chunk
-        step = max(1, min(step, PROBE_CHUNK_BYTES // max(xp.shape[1] * xp.itemsize, 1)))
+    if isinstance(xp, np.ndarray) and xp.ndim == 2:  # wide features: fewer rows a chunk, but
+        # not fewer than the gallery's (its masks and centred rows are redone every chunk)
+        rows = max(PROBE_CHUNK_BYTES // max(xp.shape[1] * xp.itemsize, 1), len(gi), 1)
+        step = min(step, rows)
 
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
         out = np.empty((len(pi), len(gi)))
