@@ -113,3 +113,20 @@ def test_solve_psd_is_scipys_cholesky_and_least_squares_when_singular():
     low = x[:4].T @ x[:4]  # rank 4 of 40: singular, least squares
     bb = rng.standard_normal(40)
     np.testing.assert_allclose(_solve_psd(low, bb), np.linalg.lstsq(low, bb, rcond=None)[0])
+
+
+def test_the_solvers_median_is_numpys_bit_for_bit():
+    """The robust thresholds' median (one partition) gives numpy.median's number for finite
+    arrays of odd and even length, with ties, numpy.nanmedian's with NaN, NaN when empty."""
+    from shbmm.fitting.solver import _median, _robust_sd
+
+    rng = np.random.default_rng(7)
+    for i in range(2000):
+        n = int(rng.integers(1, 80))
+        a = rng.integers(0, 4, n).astype(float) if i % 2 else rng.normal(size=n) * 10.0 ** (i % 7)
+        assert _median(a) == np.median(a)
+    a = rng.normal(size=10_322)
+    assert _robust_sd(a) == float(1.4826 * np.median(np.abs(a - np.median(a))))
+    a[::7] = np.nan
+    assert _median(a) == np.nanmedian(a)
+    assert np.isnan(_median(np.array([]))) and _robust_sd(np.array([])) == 0.0

@@ -34,7 +34,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from shbmm.fitting.settings import FitSettings
-from shbmm.fitting.solver import _null_space, _robust_sd
+from shbmm.fitting.solver import _median, _null_space, _robust_sd
 
 __all__ = ["estimate_beta_ell_batch"]
 
@@ -86,7 +86,7 @@ class _Image:
         self.y = y
         self.usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
         self.y0 = np.where(np.isfinite(y), y, 0.0)  # NaN samples are never inliers
-        noise = s.noise_share * float(np.median(y[self.usable])) if self.usable.any() else 1.0
+        noise = s.noise_share * _median(y[self.usable]) if self.usable.any() else 1.0
         prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2
         self.prior = null.T @ (prec[:, None] * null)
         self.prior_scale = np.linalg.norm(np.asarray(sigma, float))
