@@ -372,16 +372,29 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     (root / "diagnostics" / "bench.py").write_text("# not used by a fit\n", encoding="utf-8")
     assert code_version(*fit, root=root) == before
     solver = root / "fitting" / "solver.py"  # imported by fit.py
-    solver.write_text(solver.read_text(encoding="utf-8") + "\n# changed\n", encoding="utf-8")
+    text = solver.read_text(encoding="utf-8")
+    assert '    """The paper\'s alternation for β and ℓ' in text
+    edited = "# a comment\n" + text.replace(  # a comment, a docstring, the layout
+        '    """The paper\'s alternation for β and ℓ', '    """Another docstring.\n\n    ').replace(
+        "    s = settings or FitSettings()\n", "    s = (settings\n         or FitSettings())\n")
+    solver.write_text(edited, encoding="utf-8")
+    code_version.cache_clear()
+    assert code_version(*fit, root=root) == before  # the same code
+    solver.write_text(text + "\nX = 1\n", encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) != before
     one = ("shbmm.evaluation.runner:_fill",)
     v = code_version(*one, root=root)
     path = root / "evaluation" / "runner.py"
     text = path.read_text(encoding="utf-8")
-    path.write_text(text.replace("def work_items(", "def work_items(  # other code\n"), "utf-8")
+    path.write_text(text.replace("def work_items(", "def work_items(  # other code\n")
+                    + "\nY = 2\n", "utf-8")  # fmt: skip
     code_version.cache_clear()
-    assert code_version(*one, root=root) == v  # only that function's text counts
+    assert code_version(*one, root=root) == v  # only that function's code counts
+    path.write_text(text.replace('    """The cache entries (without ``meta``) of fitted images',
+                                 '    """Another docstring'), "utf-8")  # fmt: skip
+    code_version.cache_clear()
+    assert code_version(*one, root=root) == v  # not its docstring
     changed = text.replace('"fit: non-finite beta, alpha or ell"', '"fit: not finite"')
     assert changed != text
     path.write_text(changed, "utf-8")

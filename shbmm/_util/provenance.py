@@ -1,8 +1,9 @@
 """Provenance: which machine, which code and which cache folder a result comes from.
 
-:func:`code_version` names a version of a code path by the SHA-256 of its source: the modules
+:func:`code_version` names a version of a code path by the SHA-256 of its code: the modules
 named and every ``shbmm`` module they import, at any depth, found by reading the files (nothing is
-imported), so a cache key that includes it changes whenever any of that code does.
+imported), so a cache key that includes it changes whenever any of that code does, and not when
+only its comments, docstrings or layout do.
 """
 
 from __future__ import annotations
@@ -153,6 +154,25 @@ def source_files(*modules: str, root: str | os.PathLike | None = None) -> list[P
     return sorted(seen)
 
 
+def _code_text(source: str) -> str:
+    """What source code does, as text: the dump of its syntax tree without docstrings, so that
+    comments, docstrings and layout do not count (a new Python version may dump it anew)."""
+    tree = ast.parse(source)
+    for node in (tree, *_statements(tree)):
+        body = getattr(node, "body", None)
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and (
+                body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):  # fmt: skip
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree, include_attributes=False)
+
+
+@lru_cache(maxsize=256)
+def _file_code(path: Path, stamp: tuple) -> str:
+    """:func:`_code_text` of a file (``stamp``: its mtime and size, so an edit is read anew)."""
+    return _code_text(path.read_text(encoding="utf-8"))
+
+
 def _function_source(path: Path, func: str) -> str:
     """Source text of the top-level function ``func`` of the file ``path``."""
     text = path.read_text(encoding="utf-8")
@@ -175,18 +195,21 @@ def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
     Returns
     -------
     str
-        64 hex digits over each file's path relative to ``root`` and its bytes (and each named
-        function's text).
+        64 hex digits over each file's path relative to ``root`` and its code (and each named
+        function's), as :func:`_code_text` gives it: editing a comment, a docstring or the
+        layout leaves the version, and so the fit cache's keys, as they were.
     """
     base = Path(root) if root is not None else PACKAGE_ROOT
     h = hashlib.sha256()
     whole = [m for m in modules if ":" not in m]
     for path in source_files(*whole, root=base) if whole else []:
         h.update(f"{path.relative_to(base).as_posix()}\0".encode())
-        h.update(path.read_bytes())
+        st = path.stat()
+        h.update(_file_code(path, (st.st_mtime_ns, st.st_size)).encode())
     for spec in sorted(m for m in modules if ":" in m):
         name, _, func = spec.partition(":")
-        h.update(f"{spec}\0{_function_source(_module_file(name, base), func)}\0".encode())
+        code = _code_text(_function_source(_module_file(name, base), func))
+        h.update(f"{spec}\0{code}\0".encode())
     return h.hexdigest()
 
 
