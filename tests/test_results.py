@@ -134,11 +134,15 @@ def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch)
     got = R._take(m, [3, 41, 7])
     assert np.array_equal(got, m[[3, 41, 7]]) and not np.shares_memory(got, m)
     assert released == [m]
-    many = list(np.random.default_rng(0).integers(0, 50, R._TAKE_ROWS + 5))
-    assert np.array_equal(R._take(m, many), np.asarray(m)[many])
-    assert released == [m] * 3  # one release a group of _TAKE_ROWS rows
-    view = np.asarray(m)  # a plain ndarray on the map, as the feature matrices are
+    big = scratch_array((400, 7), np.float32, tmp_path)
+    big[:] = np.arange(2800, dtype=np.float32).reshape(400, 7)
+    many = list(np.random.default_rng(0).integers(0, 400, R._TAKE_ROWS + 5))  # scattered
+    assert np.array_equal(R._take(big, many), np.asarray(big)[many])
+    assert released[1:] == [big] * 2  # one release a group of _TAKE_ROWS rows
+    view = np.asarray(big)  # a plain ndarray on the map, as the feature matrices are
     assert np.array_equal(R._take(view, many), view[many]) and released[3:] == [view] * 2
+    near = list(range(10, 10 + R._TAKE_ROWS + 5))[::-1]  # a chunk of probes: read at once
+    assert np.array_equal(R._take(view, near), view[near]) and released[5:] == [view]
     del released[1:]
     samples = np.where(np.arange(21).reshape(3, 7) % 2, 1.0, np.nan)
     inl = np.ones((3, 7), bool)

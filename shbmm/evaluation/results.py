@@ -198,12 +198,16 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
 
 
 def _take(x, rows):
-    """``x[rows]``, a copy, read ``_TAKE_ROWS`` rows at a time, a memory-mapped matrix's pages
-    given back after each group (:func:`~shbmm._util.io.release`): even a few scattered rows
-    map megabytes of it (at 4× the paper's size 120 gallery rows of the de-lit matrix mapped
-    235 MB, ~2 MB a row; at 10× the 900 of the raw-pixel matrix 1.2 GB, all at once)."""
+    """``x[rows]``, a copy; a memory-mapped matrix's pages are given back after it is read
+    (:func:`~shbmm._util.io.release`), and scattered rows are read ``_TAKE_ROWS`` at a time,
+    released after each group: even a few scattered rows map megabytes of it (at 4× the
+    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, ~2 MB a row; at 10× the
+    900 of the raw-pixel matrix 1.2 GB, all at once). Rows spanning at most twice their number
+    (a chunk of probes) are read at once."""
     maps = [a for a in (getattr(x, "samples", x), getattr(x, "inliers", None)) if a is not None]
-    step = _TAKE_ROWS if any(is_mapped(m) for m in maps) else max(len(rows), 1)
+    r = np.asarray(rows, dtype=np.int64)
+    scattered = len(r) > _TAKE_ROWS and int(r.max() - r.min()) + 1 > 2 * len(r)
+    step = _TAKE_ROWS if scattered and any(is_mapped(m) for m in maps) else max(len(r), 1)
     parts = []
     for a in range(0, max(len(rows), 1), step):  # _Samples: both its matrices
         parts.append(x[rows[a:a + step]])
