@@ -288,3 +288,21 @@ def test_no_hugepage_advice_turns_numpys_switch_off():
         assert switch(True) is False  # the value it had: off
     finally:
         switch(before)
+
+
+def test_no_leak_restart_raises_lokys_threshold_only(monkeypatch):
+    """A worker holding the model is not called leaky by loky (its threshold raised, never
+    lowered); without the private setting nothing happens."""
+    from joblib.externals.loky import process_executor as pe
+
+    from shbmm._util.io import no_leak_restart
+
+    monkeypatch.setattr(pe, "_MAX_MEMORY_LEAK_SIZE", int(3e8))
+    no_leak_restart()
+    assert pe._MAX_MEMORY_LEAK_SIZE == 4 << 30
+    monkeypatch.setattr(pe, "_MAX_MEMORY_LEAK_SIZE", 8 << 30)
+    no_leak_restart()
+    assert pe._MAX_MEMORY_LEAK_SIZE == 8 << 30
+    monkeypatch.delattr(pe, "_MAX_MEMORY_LEAK_SIZE")
+    no_leak_restart()  # a loky without it: no error
+    assert not hasattr(pe, "_MAX_MEMORY_LEAK_SIZE")

@@ -30,6 +30,7 @@ __all__ = [
     "image_size",
     "is_mapped",
     "no_hugepage_advice",
+    "no_leak_restart",
     "read_png",
     "release",
     "scratch_array",
@@ -112,6 +113,21 @@ def no_hugepage_advice() -> None:
     switch = getattr(getattr(np, "_core", np).multiarray, "_set_madvise_hugepage", None)
     if switch is not None:
         switch(False)
+
+
+def no_leak_restart(limit: int = 4 << 30) -> None:
+    """In a joblib (loky) worker: let its memory grow by up to ``limit`` bytes past what it
+    held after its first task before loky calls it a leak and restarts it.
+
+    With psutil installed, loky restarts a worker whose memory grew 300 MB past that reference.
+    A cold run's first task in each worker builds exemplar faces; its next ones hold the model
+    (~0.4 GB), so every worker was restarted once (a new process, its imports and the model read
+    again). The threshold is a private setting of loky's; where it is absent, nothing changes.
+    """
+    from joblib.externals.loky import process_executor
+
+    if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
+        process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE, limit)
 
 
 def release(array: np.ndarray) -> None:
