@@ -130,3 +130,34 @@ def test_the_solvers_median_is_numpys_bit_for_bit():
     a[::7] = np.nan
     assert _median(a) == np.nanmedian(a)
     assert np.isnan(_median(np.array([]))) and _robust_sd(np.array([])) == 0.0
+
+
+def test_sample_gram_is_the_gram_of_the_sampled_rows(default_model):
+    """The whole basis's Gram minus the unsampled rows' equals the product over the samples to
+    float32 rounding; none (the solver's own product) when the unsampled rows are the more."""
+    from shbmm.fitting.fit import _sample_gram
+
+    m, n = default_model, default_model.n_vertices
+    s = FitSettings(n_beta=20)  # a slice of the model's basis: the whole Gram's sub-block
+    idx = np.sort(np.random.default_rng(3).choice(n, int(0.8 * n), replace=False))
+    t = m.n_terms
+    rows = m.shb_basis.reshape(n, t, -1)[idx, :, :20].reshape(len(idx), -1).astype(float)
+    gram = _sample_gram(m, idx, s)
+    assert gram.shape == (t * 20, t * 20) and gram.dtype == np.float64
+    np.testing.assert_allclose(gram, rows.T @ rows, rtol=0, atol=1e-5 * np.abs(rows.T @ rows).max())
+    assert _sample_gram(m, idx[: n // 2], s) is None
+
+
+def test_batch_takes_the_callers_gram_and_checks_its_shape():
+    y, mean, basis, _, _ = _bilinear(np.random.default_rng(4))
+    flat = basis.reshape(len(basis), -1)
+    own = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT)
+    given = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT,
+                                    gram=flat.T @ flat)  # fmt: skip
+    for a, b in zip(own, given, strict=True):
+        np.testing.assert_array_equal(a["beta"], b["beta"])
+    wrong = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT,
+                                    gram=2 * flat.T @ flat)  # fmt: skip
+    assert not np.allclose(wrong[0]["beta"], own[0]["beta"])  # it is used, not recomputed
+    with pytest.raises(ValueError, match=r"gram: expected shape \(54, 54\), got \(54, 53\)"):
+        estimate_beta_ell_batch(y, mean, basis, np.ones(6), gram=np.zeros((54, 53)))

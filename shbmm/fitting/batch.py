@@ -47,12 +47,13 @@ class _Shared:
     """What depends on the sampled basis only, and the images' projections on it (see the
     module docstring)."""
 
-    def __init__(self, mean_basis: np.ndarray, basis: np.ndarray, ys: np.ndarray):
+    def __init__(self, mean_basis: np.ndarray, basis: np.ndarray, ys: np.ndarray, gram=None):
         v, t, k = basis.shape
         self.v, self.t, self.k = v, t, k
         self.mean = np.asarray(mean_basis, dtype=float)  # (v, T)
         self.flat = np.ascontiguousarray(basis).reshape(v, t * k)  # (v, T k), model dtype
-        gram = (self.flat.T @ self.flat).astype(float)  # one SYRK over the shared samples
+        if gram is None:  # one SYRK over the shared samples
+            gram = (self.flat.T @ self.flat).astype(float)
         self.G = gram.reshape(t, k, t, k)  # G[i, a, j, b] = (B_iᵀ B_j)[a, b]
         # the same numbers laid out for the two contractions each iteration takes
         self.G_by_beta = np.ascontiguousarray(self.G.transpose(1, 0, 2, 3)).reshape(k, -1)
@@ -73,8 +74,11 @@ class _Shared:
     def shading(self, ells: np.ndarray, betas: np.ndarray) -> np.ndarray:
         """(m, v) ``(b̄ + B β) ℓ`` at every sample for rows of ``ells`` (m, T), ``betas`` (m, k).
 
-        One matrix product over the basis for all images: ``(B β) ℓ = B vec(ℓ ⊗ β)``.
+        One matrix product over the basis for all images: ``(B β) ℓ = B vec(ℓ ⊗ β)``; none
+        when every β is 0 (the first iteration's: ``b̄ ℓ``, the same numbers).
         """
+        if not betas.any():
+            return ells @ self.mean.T
         w = (ells[:, :, None] * betas[:, None, :]).reshape(len(ells), -1)  # (m, T k)
         return ells @ self.mean.T + (w.astype(self.flat.dtype) @ self.flat.T).astype(float)
 
@@ -123,6 +127,9 @@ class _Image:
     def _eb_at(self, beta: np.ndarray) -> None:
         """``b`` at the excluded samples at ``beta`` (|E|, T), kept for :meth:`normal`: taken
         when the rows have just been gathered or read, while they are in cache."""
+        if not beta.any():  # β₀ = 0: b̄ (the same numbers, without a pass over the rows)
+            self._eb = (beta, self.e_mean.copy())
+            return
         flat = self.e_basis.reshape(-1, self.e_basis.shape[2])  # (|E| T, k): one product
         self._eb = (beta, self.e_mean + (flat @ beta.astype(flat.dtype)).reshape(self.e_mean.shape))
 
@@ -229,6 +236,7 @@ def estimate_beta_ell_batch(
     *,
     settings: FitSettings | None = None,
     gauge: np.ndarray | None = None,
+    gram: np.ndarray | None = None,
 ) -> list[dict]:
     """:func:`shbmm.fitting.solver.estimate_beta_ell` for images sharing their samples.
 
@@ -245,6 +253,9 @@ def estimate_beta_ell_batch(
     settings : FitSettings, optional
     gauge : (k,) ndarray, optional
         Constraint ``gauge·β = 0``.
+    gram : (T k, T k) ndarray, optional
+        ``BᵀB`` over these samples, ``basis`` flattened to rows (v, T k), if the caller has it
+        (:func:`shbmm.fitting.fit._sample_gram`); default: computed here.
 
     Returns
     -------
@@ -257,7 +268,9 @@ def estimate_beta_ell_batch(
     v, t, k = basis.shape
     if ys.shape[1] != v:
         raise ValueError(f"samples: expected shape (m, {v}), got {ys.shape}")
-    sh = _Shared(mean_basis, basis, ys)
+    if gram is not None and np.shape(gram) != (t * k, t * k):
+        raise ValueError(f"gram: expected shape ({t * k}, {t * k}), got {np.shape(gram)}")
+    sh = _Shared(mean_basis, basis, ys, gram)
     null = _null_space(gauge, k)
     imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, sh.P, strict=True)]
     need = max(3 * t, 20)
