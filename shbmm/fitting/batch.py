@@ -19,8 +19,9 @@ a small contraction of these with ℓ and β (``A = Σ_i ℓ_i B_i``):
 each taken over V and corrected by the same products over the image's excluded samples
 E = V \\ I (shadows, highlights, dark or saturated samples: usually a small share). No image
 rebuilds ``AᵀA`` over all its samples at each iteration (``O(v k²)``); the per-sample residuals
-the shadow/highlight thresholds need (first ``reweight_iter`` iterations) and the final
-rendering come from one matrix–matrix product ``B β`` for all the batch's images at once.
+the shadow/highlight thresholds need (first ``reweight_iter`` iterations), ``b`` at each image's
+excluded samples in those iterations, and the final rendering come from one matrix–matrix
+product ``B β`` for all the batch's images at once.
 
 The decisions (thresholds, inlier sets, stopping rules) are those of ``estimate_beta_ell``;
 the arithmetic differs (normal equations instead of QR and least squares), so results agree to
@@ -71,6 +72,14 @@ class _Shared:
         self.C = out[:t].reshape(t, t, k)
         self.P = out[t:].reshape(len(ys), t, k)
 
+    def basis_at(self, betas: np.ndarray) -> np.ndarray | None:
+        """(v, T, m) ``B β`` at every sample for rows of ``betas`` (m, k), in the model's dtype:
+        one matrix product over the basis for all images; None when every β is 0."""
+        if not betas.any():
+            return None
+        flat = self.flat.reshape(self.v * self.t, self.k)
+        return (flat @ betas.T.astype(flat.dtype)).reshape(self.v, self.t, len(betas))
+
     def shading(self, ells: np.ndarray, betas: np.ndarray) -> np.ndarray:
         """(m, v) ``(b̄ + B β) ℓ`` at every sample for rows of ``ells`` (m, T), ``betas`` (m, k).
 
@@ -110,8 +119,9 @@ class _Image:
         self._rows = np.empty((0, sh.t * sh.k), sh.flat.dtype)  # the gathered rows' buffer
         self._excluded(sh)
 
-    def _excluded(self, sh: _Shared) -> None:
-        """Gather the samples outside the inlier set (the corrections' rows)."""
+    def _excluded(self, sh: _Shared, b_at: np.ndarray | None = None) -> None:
+        """Gather the samples outside the inlier set (the corrections' rows); ``b_at`` (v, T):
+        ``B β`` at the current β, if known (:meth:`_Shared.basis_at`)."""
         self._normal = None  # products over the inliers: of the old set
         e = np.flatnonzero(~self.inl)
         self.e_mean = sh.mean[e]  # (|E|, T)
@@ -122,7 +132,19 @@ class _Image:
         self.e_basis = rows.reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
-        self._eb_at(self.beta)  # while the gathered rows are in cache
+        self._e = e
+        if b_at is not None:
+            self.eb_from(b_at)
+        else:
+            self._eb_at(self.beta)  # while the gathered rows are in cache
+
+    def eb_from(self, b_at: np.ndarray | None) -> None:
+        """``b`` at the excluded samples at the current β from ``b_at`` (v, T), ``B β`` at
+        every sample (None: β is 0), instead of a pass over the excluded rows."""
+        if b_at is None:
+            self._eb_at(self.beta)  # b̄ itself at β = 0
+        else:
+            self._eb = (self.beta, self.e_mean + b_at[self._e])
 
     def _eb_at(self, beta: np.ndarray) -> None:
         """``b`` at the excluded samples at ``beta`` (|E|, T), kept for :meth:`normal`: taken
@@ -133,10 +155,10 @@ class _Image:
         flat = self.e_basis.reshape(-1, self.e_basis.shape[2])  # (|E| T, k): one product
         self._eb = (beta, self.e_mean + (flat @ beta.astype(flat.dtype)).reshape(self.e_mean.shape))
 
-    def set_inliers(self, inl: np.ndarray, sh: _Shared) -> None:
+    def set_inliers(self, inl: np.ndarray, sh: _Shared, b_at: np.ndarray | None = None) -> None:
         if not np.array_equal(inl, self.inl):
             self.inl = inl
-            self._excluded(sh)
+            self._excluded(sh, b_at)
 
     def at_beta(self, sh: _Shared, gb: np.ndarray, beta: np.ndarray | None = None) -> None:
         """The products over V at ``beta`` (default the current β), given ``gb = β · G``."""
@@ -176,9 +198,10 @@ class _Image:
         sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
         return float(np.sqrt(sq / self.n_in)), sq
 
-    def beta_step(self, sh: _Shared, null: np.ndarray, ata_v: np.ndarray) -> float:
+    def beta_step(self, sh: _Shared, null: np.ndarray, ata_v: np.ndarray, take_eb: bool) -> float:
         """Step 4 on the current inliers at the current β and ℓ, given ``ata_v`` (k, k), the
-        ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij`` over V; returns ‖δβ‖ / ‖σ_b‖."""
+        ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij`` over V; returns ‖δβ‖ / ‖σ_b‖. ``take_eb``: take ``b`` at the
+        excluded samples at the new β now (else the next iteration takes it from ``B β``)."""
         n, g, yy, h, eb = self.normal(sh, self.beta)
         ell = self.ell
         # the residual before this step over these inliers: the next iteration's r_prev
@@ -199,7 +222,8 @@ class _Image:
         self.lhs = lhs
         dbeta = null @ np.linalg.solve(lhs, rhs)
         self.beta = self.beta + dbeta
-        self._eb_at(self.beta)  # the next ℓ step's, while the excluded rows are in cache
+        if take_eb:
+            self._eb_at(self.beta)  # the next ℓ step's, while the excluded rows are in cache
         return float(np.linalg.norm(dbeta) / self.prior_scale)
 
 
@@ -281,6 +305,12 @@ def estimate_beta_ell_batch(
         gbs = np.stack([x.beta for x in active]) @ sh.G_by_beta  # one pass over G for all
         for im, gb in zip(active, gbs, strict=True):
             im.at_beta(sh, gb)
+        reweight = it <= s.reweight_iter  # thresholds: cast shadows below, highlights above
+        if reweight:  # B β at every sample, for the residuals and b at E (ℓ step and new E)
+            bb = sh.basis_at(np.stack([im.beta for im in active]))
+            col = {id(im): None if bb is None else bb[:, :, j] for j, im in enumerate(active)}
+            for im in active:
+                im.eb_from(col[id(im)])
         stepping = []  # images that take a β step this iteration
         for im in active:
             im.it = it
@@ -296,16 +326,19 @@ def estimate_beta_ell_batch(
             stepping.append(im)
         if not stepping:
             break
-        if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
-            shading = sh.shading(np.stack([im.ell for im in stepping]),
-                                 np.stack([im.beta for im in stepping]))  # fmt: skip
-            for im, b in zip(stepping, shading, strict=True):
-                _reweight(im, im.y0 - b, s, sh)
+        if reweight:  # the residuals y − (b̄ + B β) ℓ, (B β) ℓ for every active image at once
+            ells = np.stack([im.ell for im in active])
+            bl = None if bb is None else np.einsum("vtm,mt->mv", bb, ells.astype(bb.dtype))
+            lin, rows = ells @ sh.mean.T, {id(im): j for j, im in enumerate(active)}
+            for im in stepping:
+                j = rows[id(im)]
+                b = lin[j] + (0.0 if bl is None else bl[j])
+                _reweight(im, im.y0 - b, s, sh, col[id(im)])
         ells = np.stack([im.ell for im in stepping])
         ll = (ells[:, :, None] * ells[:, None, :]).reshape(len(stepping), -1)  # (m, T T)
         atas = (ll @ sh.G_by_ells).reshape(len(stepping), k, k)  # one pass over G for all
         for im, ata_v in zip(stepping, atas, strict=True):  # step 4
-            if im.beta_step(sh, null, ata_v) < s.xi_beta:
+            if im.beta_step(sh, null, ata_v, take_eb=it >= s.reweight_iter) < s.xi_beta:
                 im.converged = im.done = True
     out = []
     for im in imgs:
@@ -326,9 +359,10 @@ def estimate_beta_ell_batch(
     return out
 
 
-def _reweight(im: _Image, r: np.ndarray, s: FitSettings, sh: _Shared) -> None:
-    """The shadow/highlight thresholds from the residuals ``r`` (v,) over the inliers."""
+def _reweight(im: _Image, r: np.ndarray, s: FitSettings, sh: _Shared, b_at) -> None:
+    """The shadow/highlight thresholds from the residuals ``r`` (v,) over the inliers;
+    ``b_at`` (v, T) is ``B β`` at the image's β (None: β is 0)."""
     sd = max(_robust_sd(r[im.inl]), 1e-6)
     im.low, im.high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
     lit = im.y0 >= s.shadow_ratio * (im.y0 - r)
-    im.set_inliers(im.usable & (r > -im.low) & (r < im.high) & lit, sh)
+    im.set_inliers(im.usable & (r > -im.low) & (r < im.high) & lit, sh, b_at)
