@@ -161,3 +161,21 @@ def test_batch_takes_the_callers_gram_and_checks_its_shape():
     assert not np.allclose(wrong[0]["beta"], own[0]["beta"])  # it is used, not recomputed
     with pytest.raises(ValueError, match=r"gram: expected shape \(54, 54\), got \(54, 53\)"):
         estimate_beta_ell_batch(y, mean, basis, np.ones(6), gram=np.zeros((54, 53)))
+
+
+def test_gauged_solve_is_the_null_space_solve():
+    """The bordered system gives the null-space projection's step, on the gauge's subspace."""
+    from shbmm.fitting.batch import _gauged_solve
+    from shbmm.fitting.solver import _null_space
+
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((40, 12))
+    m, c, g = x.T @ x, rng.standard_normal(12), rng.standard_normal(12)
+    null = _null_space(g, 12)
+    want = null @ np.linalg.solve(null.T @ m @ null, null.T @ c)
+    got = _gauged_solve(m, c, g / np.linalg.norm(g))
+    np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+    assert abs(g @ got) < 1e-12
+    np.testing.assert_array_equal(_gauged_solve(m, c, None), np.linalg.solve(m, c))
+    m[:, 0] = m[0, :] = 0.0  # singular off the gauge's subspace too: least squares, finite
+    assert np.isfinite(_gauged_solve(m, c, np.eye(12)[1])).all()

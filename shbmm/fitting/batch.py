@@ -31,6 +31,7 @@ rounding, not bit for bit (``tests/test_batch.py`` measures the difference).
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg.lapack import dgesv as _gesv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
@@ -95,13 +96,12 @@ class _Shared:
 class _Image:
     """One image's state in the lockstep alternation."""
 
-    def __init__(self, y: np.ndarray, proj: np.ndarray, sh: _Shared, s: FitSettings, sigma, null):
+    def __init__(self, y: np.ndarray, proj: np.ndarray, sh: _Shared, s: FitSettings, sigma):
         self.y = y
         self.usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
         self.y0 = np.where(np.isfinite(y), y, 0.0)  # NaN samples are never inliers
         noise = s.noise_share * _median(y[self.usable]) if self.usable.any() else 1.0
-        prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2
-        self.prior = null.T @ (prec[:, None] * null)
+        self.prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2  # diagonal
         self.prior_scale = np.linalg.norm(np.asarray(sigma, float))
         self.beta = np.zeros(sh.k)
         self.ell = np.zeros(sh.t)
@@ -112,7 +112,7 @@ class _Image:
         self.rprev_sq: float | None = None
         self.it, self.converged, self.reason, self.done = 0, False, "", False
         self.n_ell: np.ndarray | None = None  # the last ℓ step's normal matrix (its cond is kept)
-        self.lhs: np.ndarray | None = None  # the last β step's normal matrix (its cond is kept)
+        self.lhs: np.ndarray | None = None  # the last β step's (in β; its cond is kept)
         self._at: np.ndarray | None = None  # the β the products over V were taken at
         self._over_v: tuple = ()
         self.low = self.high = np.inf
@@ -198,10 +198,11 @@ class _Image:
         sq = max(yy - 2 * self.ell @ g + self.ell @ n @ self.ell, 0.0)
         return float(np.sqrt(sq / self.n_in)), sq
 
-    def beta_step(self, sh: _Shared, null: np.ndarray, ata_v: np.ndarray, take_eb: bool) -> float:
+    def beta_step(self, sh: _Shared, u, ata_v: np.ndarray, take_eb: bool) -> float:
         """Step 4 on the current inliers at the current β and ℓ, given ``ata_v`` (k, k), the
-        ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij`` over V; returns ‖δβ‖ / ‖σ_b‖. ``take_eb``: take ``b`` at the
-        excluded samples at the new β now (else the next iteration takes it from ``B β``)."""
+        ``AᵀA = Σ_ij ℓ_i ℓ_j G_ij`` over V, and ``u`` the unit gauge (None: none); returns
+        ‖δβ‖ / ‖σ_b‖. ``take_eb``: take ``b`` at the excluded samples at the new β now (else
+        the next iteration takes it from ``B β``)."""
         n, g, yy, h, eb = self.normal(sh, self.beta)
         ell = self.ell
         # the residual before this step over these inliers: the next iteration's r_prev
@@ -217,14 +218,32 @@ class _Image:
             a_y = a_y - ea.T @ self.e_y
         gram = ata - s_ba.T @ _solve_psd(n, s_ba)
         a_r = a_y - s_ba.T @ ell  # Aᵀ(y − bℓ)
-        lhs = null.T @ gram @ null + self.prior
-        rhs = null.T @ a_r - self.prior @ (null.T @ self.beta)
+        lhs = gram
+        lhs.flat[:: len(lhs) + 1] += self.prec  # + the prior precision (diagonal in β)
         self.lhs = lhs
-        dbeta = null @ np.linalg.solve(lhs, rhs)
+        dbeta = _gauged_solve(lhs, a_r - self.prec * self.beta, u)
         self.beta = self.beta + dbeta
         if take_eb:
             self._eb_at(self.beta)  # the next ℓ step's, while the excluded rows are in cache
         return float(np.linalg.norm(dbeta) / self.prior_scale)
+
+
+def _gauged_solve(m: np.ndarray, c: np.ndarray, u: np.ndarray | None) -> np.ndarray:
+    """``x`` of ``m x = c`` on the β with ``u·x = 0`` (``m`` symmetric, PSD; ``u`` unit or None).
+
+    The same ``x`` as ``N (Nᵀ m N)⁻¹ Nᵀ c`` for a basis ``N`` of that subspace (the one-image
+    solver's, :func:`shbmm.fitting.solver._null_space`), from the bordered system
+    ``[m u; uᵀ 0] [x; λ] = [c; 0]`` by one LU (LAPACK's ``gesv``), without the two products
+    that project ``m`` (k = 99: 55 µs of the step's 120 µs for these two lines)."""
+    if u is None:
+        return np.linalg.solve(m, c)
+    k = len(c)
+    a = np.zeros((k + 1, k + 1))
+    a[:k, :k], a[:k, k], a[k, :k] = m, u, u
+    b = np.zeros(k + 1)
+    b[:k] = c
+    _, _, x, info = _gesv(a, b)
+    return x[:k] if info == 0 else np.linalg.lstsq(a, b, rcond=None)[0][:k]
 
 
 def _cond(a: np.ndarray | None, *, root: bool = False) -> float:
@@ -296,7 +315,8 @@ def estimate_beta_ell_batch(
         raise ValueError(f"gram: expected shape ({t * k}, {t * k}), got {np.shape(gram)}")
     sh = _Shared(mean_basis, basis, ys, gram)
     null = _null_space(gauge, k)
-    imgs = [_Image(y, p, sh, s, sigma, null) for y, p in zip(ys, sh.P, strict=True)]
+    u = None if null.shape[1] == k else gauge / np.linalg.norm(gauge)  # as the null space's
+    imgs = [_Image(y, p, sh, s, sigma) for y, p in zip(ys, sh.P, strict=True)]
     need = max(3 * t, 20)
     for it in range(1, s.max_iter + 1):
         active = [x for x in imgs if not x.done]
@@ -338,7 +358,7 @@ def estimate_beta_ell_batch(
         ll = (ells[:, :, None] * ells[:, None, :]).reshape(len(stepping), -1)  # (m, T T)
         atas = (ll @ sh.G_by_ells).reshape(len(stepping), k, k)  # one pass over G for all
         for im, ata_v in zip(stepping, atas, strict=True):  # step 4
-            if im.beta_step(sh, null, ata_v, take_eb=it >= s.reweight_iter) < s.xi_beta:
+            if im.beta_step(sh, u, ata_v, take_eb=it >= s.reweight_iter) < s.xi_beta:
                 im.converged = im.done = True
     out = []
     for im in imgs:
@@ -353,7 +373,7 @@ def estimate_beta_ell_batch(
             "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": rendered,
             "iterations": im.it, "converged": im.converged and not im.reason,
             "reason": im.reason, "cond_ell": _cond(im.n_ell, root=True),
-            "cond_beta": _cond(im.lhs),
+            "cond_beta": _cond(None if im.lhs is None else null.T @ im.lhs @ null),
             "thresholds": (float(im.low), float(im.high)),
         })  # fmt: skip
     return out
