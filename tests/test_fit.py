@@ -222,6 +222,15 @@ def test_bilinear_sample_is_exact_on_affine_images():
     uv = np.array([[0.0, 0.0], [3.25, 7.5], [28.9, 18.1], [29.0, 19.0], [-0.5, 3.0]])
     got = bilinear_sample(img, uv)
     assert np.allclose(got[:4], 3 * uv[:4, 0] - 2 * uv[:4, 1] + 5) and np.isnan(got[4])
+    stack = np.stack([img, img**2, -img])  # a stack: each image's values as alone, bit for bit
+    many = bilinear_sample(stack, uv)
+    assert many.shape == (3, 5)
+    for one, row in zip(stack, many, strict=True):
+        np.testing.assert_array_equal(row, bilinear_sample(one, uv))
+    holed = img.copy()
+    holed[7, 3] = np.nan  # a NaN pixel: NaN where it weighs in, nowhere else
+    got = bilinear_sample(holed, np.array([[3.25, 7.5], [3.0, 6.5], [10.5, 10.5]]))
+    assert np.isnan(got[:2]).all() and got[2] == pytest.approx(3 * 10.5 - 2 * 10.5 + 5)
 
 
 def test_lighting_error_is_scale_free():

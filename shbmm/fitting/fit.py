@@ -440,7 +440,7 @@ def fit_images(
         kept = pose if pose_failed(pose) or not np.isfinite(pose.scale) else None
         return [f or _failed(problem, model, s, kept, shared) for f in fits]
     t0 = time.perf_counter()
-    vals = np.stack([bilinear_sample(imgs[i], sampling.screen[:, :2]) for i in todo])
+    vals = bilinear_sample(np.stack([imgs[i] for i in todo]), sampling.screen[:, :2])
     vis = sampling.visible & np.isfinite(vals).all(0)  # finite images: the same for every one
     idx = np.flatnonzero(vis)
     t_sample = (time.perf_counter() - t0) / len(todo)
