@@ -117,19 +117,17 @@ class _Image:
         self._over_v: tuple = ()
         self.low = self.high = np.inf
         self._rows = np.empty((0, sh.t * sh.k), sh.flat.dtype)  # the gathered rows' buffer
+        self._sh = sh
         self._excluded(sh)
 
     def _excluded(self, sh: _Shared, b_at: np.ndarray | None = None) -> None:
-        """Gather the samples outside the inlier set (the corrections' rows); ``b_at`` (v, T):
-        ``B β`` at the current β, if known (:meth:`_Shared.basis_at`)."""
+        """The samples outside the inlier set (the corrections' rows, gathered when first
+        used: :attr:`e_basis`); ``b_at`` (v, T): ``B β`` at the current β, if known
+        (:meth:`_Shared.basis_at`)."""
         self._normal = None  # products over the inliers: of the old set
         e = np.flatnonzero(~self.inl)
         self.e_mean = sh.mean[e]  # (|E|, T)
-        if len(self._rows) < len(e):  # grown: a new buffer (the old one's pages are not reused)
-            self._rows = np.empty((len(e) + len(e) // 4 + 16, sh.t * sh.k), sh.flat.dtype)
-        rows = self._rows[: len(e)]  # into pages touched already: no page faults per gather
-        np.take(sh.flat, e, axis=0, out=rows, mode="clip")  # e is in range: nothing clipped
-        self.e_basis = rows.reshape(len(e), sh.t, sh.k)  # model dtype: small corrections
+        self._e_basis: np.ndarray | None = None
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
         self._e = e
@@ -137,6 +135,19 @@ class _Image:
             self.eb_from(b_at)
         else:
             self._eb_at(self.beta)  # while the gathered rows are in cache
+
+    @property
+    def e_basis(self) -> np.ndarray:
+        """(|E|, T, k) ``B`` at the excluded samples, in the model's dtype: gathered on first
+        use (the set before the first thresholds is replaced before its rows are needed)."""
+        if self._e_basis is None:
+            sh, e = self._sh, self._e
+            if len(self._rows) < len(e):  # grown: a new buffer (the old one's pages not reused)
+                self._rows = np.empty((len(e) + len(e) // 4 + 16, sh.t * sh.k), sh.flat.dtype)
+            rows = self._rows[: len(e)]  # into pages touched already: no page faults per gather
+            np.take(sh.flat, e, axis=0, out=rows, mode="clip")  # e is in range: none clipped
+            self._e_basis = rows.reshape(len(e), sh.t, sh.k)
+        return self._e_basis
 
     def eb_from(self, b_at: np.ndarray | None) -> None:
         """``b`` at the excluded samples at the current β from ``b_at`` (v, T), ``B β`` at
