@@ -1,9 +1,12 @@
 """Atomic writes and 8-bit PNG images."""
 
 import os
+import platform
 import re
 import stat
 import struct
+import subprocess
+import sys
 import zlib
 from pathlib import Path
 
@@ -306,3 +309,30 @@ def test_no_leak_restart_raises_lokys_threshold_only(monkeypatch):
     monkeypatch.delattr(pe, "_MAX_MEMORY_LEAK_SIZE")
     no_leak_restart()  # a loky without it: no error
     assert not hasattr(pe, "_MAX_MEMORY_LEAK_SIZE")
+
+
+_FAULTS = """
+import resource, sys
+import numpy as np
+from shbmm._util.io import keep_freed_memory, no_hugepage_advice
+no_hugepage_advice()  # as in a worker: 4 kB pages, one fault each
+if sys.argv[1] == "keep":
+    assert keep_freed_memory()
+np.ones(1 << 23)  # 64 MB (past malloc's own adaptive threshold, 32 MB at most): once first
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(10):
+    np.ones(1 << 23)  # allocated, touched, freed
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
+def test_keep_freed_memory_reuses_pages_instead_of_faulting_new_ones():
+    """Ten 64 MB arrays made and freed: ~164,000 page faults by malloc's defaults, a few with
+    it (a fresh process each, so the test process's malloc is left alone)."""
+    faults = {}
+    for mode in ("default", "keep"):
+        out = subprocess.run([sys.executable, "-c", _FAULTS, mode], check=True,
+                             capture_output=True, text=True)  # fmt: skip
+        faults[mode] = int(out.stdout)
+    assert faults["default"] > 50_000 and faults["keep"] < 1_000, faults

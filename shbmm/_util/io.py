@@ -29,11 +29,13 @@ __all__ = [
     "check_output",
     "image_size",
     "is_mapped",
+    "keep_freed_memory",
     "no_hugepage_advice",
     "no_leak_restart",
     "read_png",
     "release",
     "scratch_array",
+    "tune_worker",
     "write_npz",
     "write_png",
 ]
@@ -115,6 +117,27 @@ def no_hugepage_advice() -> None:
         switch(False)
 
 
+def keep_freed_memory(mmap_threshold: int = 256 << 20, trim_threshold: int = 1 << 30) -> bool:
+    """In a worker process: let glibc's malloc serve blocks up to ``mmap_threshold`` bytes
+    from its heap and keep up to ``trim_threshold`` bytes of it when freed (``mallopt``).
+
+    A batch fit allocates and frees arrays of 1-40 MB (the sampled basis, ``B β`` of the batch,
+    the de-lighting's products); above malloc's threshold each is a fresh ``mmap`` whose every
+    page faults and is zeroed on first touch: 1.69 million minor faults and 5.0 s of system
+    time in a cold Table-1 run's fits, 90,000 and 1.2 s with this. A worker's memory then stays
+    near its largest batch's. Returns whether it was applied (not off glibc).
+    """
+    import ctypes
+    import platform
+
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    libc = ctypes.CDLL(None)
+    m_trim_threshold, m_mmap_threshold = -1, -3  # malloc.h
+    ok = libc.mallopt(m_mmap_threshold, ctypes.c_int(mmap_threshold))
+    return bool(ok and libc.mallopt(m_trim_threshold, ctypes.c_int(trim_threshold)))
+
+
 def no_leak_restart(limit: int = 4 << 30) -> None:
     """In a joblib (loky) worker: let its memory grow by up to ``limit`` bytes past what it
     held after its first task before loky calls it a leak and restarts it.
@@ -128,6 +151,14 @@ def no_leak_restart(limit: int = 4 << 30) -> None:
 
     if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
         process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE, limit)
+
+
+def tune_worker() -> None:
+    """What a runner's worker process sets for itself: :func:`no_hugepage_advice` (as the CLI
+    does), :func:`no_leak_restart` and :func:`keep_freed_memory` (each idempotent)."""
+    no_hugepage_advice()
+    no_leak_restart()
+    keep_freed_memory()
 
 
 def release(array: np.ndarray) -> None:

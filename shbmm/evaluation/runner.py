@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm import __version__
-from shbmm._util.io import atomic_write, check_output, no_hugepage_advice, no_leak_restart
+from shbmm._util.io import atomic_write, check_output, tune_worker
 from shbmm._util.provenance import cache_root, git_revision, machine
 from shbmm._util.store import EntryStore
 from shbmm._util.validation import check_int, check_name
@@ -192,8 +192,7 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
     """
     from threadpoolctl import threadpool_limits
 
-    no_hugepage_advice()  # a worker process: fast first touches, as in the CLI
-    no_leak_restart()  # and not restarted by loky for holding the model
+    tune_worker()  # fast first touches, freed pages reused, no restart for holding the model
     clock: dict = {"seconds": {}, "counts": {}}
     with threadpool_limits(1):  # workers already use the cores: no BLAS threads on top
         model = _model(model_path)
