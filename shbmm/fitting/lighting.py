@@ -75,7 +75,7 @@ def vertex_terms_batch(fits: list[Fit], model: SHBMM) -> list[dict[str, np.ndarr
     n, mt = model.n_vertices, model.n_terms
     flat = model.shb_basis.reshape(n, mt, -1)[:, :t, :k].reshape(n * t, k)
     betas = np.stack([f.beta for f in fits]).astype(model.shb_basis.dtype)  # (m, k)
-    u = (flat @ betas.T).T.reshape(len(fits), n, t)
+    u = (betas @ flat.T).reshape(len(fits), n, t)  # (m, n T) as made: no transposed copy
     return [_terms(model.mean_shb[:, :t] + ui, f.ell_model) for ui, f in zip(u, fits, strict=True)]
 
 
