@@ -218,6 +218,25 @@ def test_entry_store_paths_are_hex_keys_inside_the_cache(tmp_path):
     assert problem is None and list(arrays) == ["meta"] and seen[-1] == {"v"}
 
 
+def test_entry_store_write_removes_only_its_own_entrys_temporaries(tmp_path):
+    """A write under the key's lock removes what a killed writer of that entry left, and not
+    another entry's temporaries or files that merely look alike."""
+    from shbmm._util.store import EntryStore
+
+    store = EntryStore(tmp_path, "fits", 1)
+    key, other = "ab" + "0" * 62, "ab" + "1" * 62
+    folder = store.path(key).parent
+    folder.mkdir(parents=True)
+    name = store.path(key).name
+    mine = [folder / f".{name}.x1y2.tmp", folder / f".{name}.zz.tmp"]
+    kept = [folder / f".{store.path(other).name}.x1.tmp", folder / f".{name}.x1.tmpx",
+            folder / f"{name}.x1.tmp"]  # fmt: skip
+    for p in mine + kept:
+        p.write_bytes(b"")
+    assert store.write(key, {"v": np.arange(3)})
+    assert not any(p.exists() for p in mine) and all(p.exists() for p in kept)
+
+
 def test_stale_temporaries_only_old_and_only_atomic_writes_own(tmp_path):
 
     from shbmm._util.store import remove_stale_temporaries

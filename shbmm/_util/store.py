@@ -434,8 +434,11 @@ class EntryStore:
         # stored, not deflated: deflating took 10 ms an entry (twice the fit), reading it back
         # twice as long; an entry is ~127 KB (~60 KB deflated), 460 MB for the paper's Table 1
         save_checked_arrays(path, payload)
-        for orphan in path.parent.glob(f".{path.name}.*.tmp"):
-            orphan.unlink(missing_ok=True)
+        head = f".{path.name}."  # its temporaries, .<name>.*.tmp (not Path.glob: 0.5 ms a call)
+        with os.scandir(path.parent) as found:
+            orphans = [e.path for e in found if e.name.startswith(head) and e.name.endswith(".tmp")]
+        for orphan in orphans:
+            Path(orphan).unlink(missing_ok=True)
         return True
 
     def lock(self, keys: Iterable[str]):
