@@ -179,3 +179,16 @@ def test_gauged_solve_is_the_null_space_solve():
     np.testing.assert_array_equal(_gauged_solve(m, c, None), np.linalg.solve(m, c))
     m[:, 0] = m[0, :] = 0.0  # singular off the gauge's subspace too: least squares, finite
     assert np.isfinite(_gauged_solve(m, c, np.eye(12)[1])).all()
+
+
+def test_fit_images_without_conditions_is_the_same_fit(default_model, lightings):
+    """``conditions=False`` (the runner's) leaves only the condition numbers out."""
+    images, lm = lightings
+    with_c = fit_images(images[:3], lm, default_model)
+    without = fit_images(images[:3], lm, default_model, conditions=False)
+    for a, b in zip(with_c, without, strict=True):
+        assert np.isfinite(a.cond_ell) and np.isfinite(a.cond_beta) and a.cond_beta > 1
+        assert np.isnan(b.cond_ell) and np.isnan(b.cond_beta)
+        np.testing.assert_array_equal(a.beta, b.beta)
+        np.testing.assert_array_equal(a.ell, b.ell)
+        np.testing.assert_array_equal(a.inliers, b.inliers)

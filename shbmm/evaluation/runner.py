@@ -84,7 +84,7 @@ def _entries(images, landmarks, model, settings, clock: dict) -> list[dict]:
     False), as the fit stores its own failures.
     """
     t = time.perf_counter()
-    fits = fit_images(images, landmarks, model, settings=settings)
+    fits = fit_images(images, landmarks, model, settings=settings, conditions=False)  # not kept
     seconds = (time.perf_counter() - t) / max(len(images), 1)
     _tick(clock, "fit", t, len(images))
     t = time.perf_counter()

@@ -291,6 +291,7 @@ def estimate_beta_ell_batch(
     settings: FitSettings | None = None,
     gauge: np.ndarray | None = None,
     gram: np.ndarray | None = None,
+    conditions: bool = True,
 ) -> list[dict]:
     """:func:`shbmm.fitting.solver.estimate_beta_ell` for images sharing their samples.
 
@@ -310,6 +311,9 @@ def estimate_beta_ell_batch(
     gram : (T k, T k) ndarray, optional
         ``BᵀB`` over these samples, ``basis`` flattened to rows (v, T k), if the caller has it
         (:func:`shbmm.fitting.fit._sample_gram`); default: computed here.
+    conditions : bool
+        Compute ``cond_ell`` and ``cond_beta`` (False: NaN, two eigenvalue decompositions an
+        image saved).
 
     Returns
     -------
@@ -380,11 +384,12 @@ def estimate_beta_ell_batch(
             im.ell = _solve_psd(n, g)
     final = sh.shading(np.stack([im.ell for im in imgs]), np.stack([im.beta for im in imgs]))
     for im, rendered in zip(imgs, final, strict=True):
+        lhs = None if im.lhs is None or not conditions else null.T @ im.lhs @ null
         out.append({
             "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": rendered,
             "iterations": im.it, "converged": im.converged and not im.reason,
-            "reason": im.reason, "cond_ell": _cond(im.n_ell, root=True),
-            "cond_beta": _cond(None if im.lhs is None else null.T @ im.lhs @ null),
+            "reason": im.reason, "cond_ell": _cond(im.n_ell if conditions else None, root=True),
+            "cond_beta": _cond(lhs),
             "thresholds": (float(im.low), float(im.high)),
         })  # fmt: skip
     return out

@@ -392,6 +392,7 @@ def fit_images(
     *,
     settings: FitSettings | None = None,
     sampling: Sampling | None = None,
+    conditions: bool = True,
 ) -> list[Fit]:
     """Fit many images of one face in one pose (its lightings) together.
 
@@ -409,6 +410,9 @@ def fit_images(
     settings : FitSettings, optional
     sampling : Sampling, optional
         From :func:`prepare_sampling` for these landmarks, model, settings and size.
+    conditions : bool
+        Compute each fit's ``cond_ell`` and ``cond_beta`` (two eigenvalue decompositions an
+        image, ~0.4 ms); False leaves them NaN (the runner, whose cache stores neither).
 
     Returns
     -------
@@ -448,7 +452,8 @@ def fit_images(
         return [f or _failed(NO_SAMPLES, model, s, None, shared) for f in fits]
     t0 = time.perf_counter()
     ests = estimate_beta_ell_batch(vals[:, idx], **_model_terms(model, idx, s), settings=s,
-                                   gram=_sample_gram(model, idx, s))  # fmt: skip
+                                   gram=_sample_gram(model, idx, s),
+                                   conditions=conditions)  # fmt: skip
     t_solve = (time.perf_counter() - t0) / len(todo)
     for i, v, est in zip(todo, vals, ests, strict=True):
         times = shared | {"sample": shared["sample"] + t_sample, "solve": t_solve}
