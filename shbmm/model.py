@@ -217,17 +217,6 @@ class SHBMM:
         float32 matrix each call (23 ms of fresh pages in a worker, 1.8 ms without; same bits)."""
         return np.asarray(self.shape_basis, dtype=float)
 
-    @cached_property
-    def _shb_gram64(self) -> np.ndarray:
-        """(T kb, T kb) float64 Gram ``BᵀB`` of the SH basis over every vertex, rows ``(v, T kb)``
-        in 1024-row float64 blocks, made once (a batch fit's Gram over its samples is this minus
-        the rows it does not sample, :func:`shbmm.fitting.fit._sample_gram`)."""
-        flat = self.shb_basis.reshape(self.n_vertices, -1)
-        out = np.zeros((flat.shape[1],) * 2)
-        for a in range(0, len(flat), 1024):
-            out += (blk := flat[a: a + 1024].astype(float)).T @ blk
-        return out
-
     def shb(self, beta: np.ndarray | None = None) -> np.ndarray:
         """Per-vertex SH basis ``(n, T)`` of ``b_mean + B beta``."""
         if beta is None:

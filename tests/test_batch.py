@@ -132,22 +132,6 @@ def test_the_solvers_median_is_numpys_bit_for_bit():
     assert np.isnan(_median(np.array([]))) and _robust_sd(np.array([])) == 0.0
 
 
-def test_sample_gram_is_the_gram_of_the_sampled_rows(default_model):
-    """The whole basis's Gram minus the unsampled rows' equals the product over the samples to
-    float32 rounding; none (the solver's own product) when the unsampled rows are the more."""
-    from shbmm.fitting.fit import _sample_gram
-
-    m, n = default_model, default_model.n_vertices
-    s = FitSettings(n_beta=20)  # a slice of the model's basis: the whole Gram's sub-block
-    idx = np.sort(np.random.default_rng(3).choice(n, int(0.8 * n), replace=False))
-    t = m.n_terms
-    rows = m.shb_basis.reshape(n, t, -1)[idx, :, :20].reshape(len(idx), -1).astype(float)
-    gram = _sample_gram(m, idx, s)
-    assert gram.shape == (t * 20, t * 20) and gram.dtype == np.float64
-    np.testing.assert_allclose(gram, rows.T @ rows, rtol=0, atol=1e-5 * np.abs(rows.T @ rows).max())
-    assert _sample_gram(m, idx[: n // 2], s) is None
-
-
 def test_batch_takes_the_callers_gram_and_checks_its_shape():
     y, mean, basis, _, _ = _bilinear(np.random.default_rng(4))
     flat = basis.reshape(len(basis), -1)

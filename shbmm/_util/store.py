@@ -1,9 +1,8 @@
 """Checked array files and the entry stores of the caches (fits, models).
 
 A checked archive stores a checksum of its arrays (names, dtypes, shapes and bytes) and is
-refused, when read, if truncated, empty, altered or unreadable, with one
-:class:`shbmm._util.validation.ConfigError` line naming it; no pickle, and the file is opened
-here (no handle outlives the call). Two layouts:
+refused, when read, if truncated, empty, altered or unreadable, with one ConfigError line
+naming it; no pickle, and the file is opened here (no handle outlives the call). Two layouts:
 
 - ``.npz`` (:func:`save_checked_npz`, the SHA-256 of :func:`array_sha256` under the key
   ``sha256``), for files users open with ``numpy.load`` (models);
@@ -316,8 +315,8 @@ def remove_stale_temporaries(folder: str | os.PathLike, *,
     """Delete the temporary files :func:`atomic_write` left under ``folder`` (``.<name>.*.tmp``,
     any depth) that are older than ``older_than`` seconds; returns the paths removed.
 
-    A process killed mid-write leaves its temporary file behind (the destination is untouched);
-    a fresh one may belong to a write in progress, so only old ones go.
+    A killed process leaves its temporary file (not the destination); a fresh one may be a
+    write in progress, so only old ones go.
     """
     now = time.time()
     removed = []
@@ -431,14 +430,12 @@ class EntryStore:
             self.verify(path, key, payload)
         except ValueError:  # would not read back: not stored (the caller keeps its result)
             return False
-        # stored, not deflated: deflating took 10 ms an entry (twice the fit), reading it back
-        # twice as long; an entry is ~127 KB (~60 KB deflated), 460 MB for the paper's Table 1
+        # not deflated: 10 ms an entry to deflate (twice the fit), reading back twice as long
         save_checked_arrays(path, payload)
         head = f".{path.name}."  # its temporaries, .<name>.*.tmp (not Path.glob: 0.5 ms a call)
         with os.scandir(path.parent) as found:
-            orphans = [e.path for e in found if e.name.startswith(head) and e.name.endswith(".tmp")]
-        for orphan in orphans:
-            Path(orphan).unlink(missing_ok=True)
+            for e in [e for e in found if e.name.startswith(head) and e.name.endswith(".tmp")]:
+                Path(e.path).unlink(missing_ok=True)
         return True
 
     def lock(self, keys: Iterable[str]):

@@ -310,7 +310,7 @@ def estimate_beta_ell_batch(
         Constraint ``gauge·β = 0``.
     gram : (T k, T k) ndarray, optional
         ``BᵀB`` over these samples, ``basis`` flattened to rows (v, T k), if the caller has it
-        (:func:`shbmm.fitting.fit._sample_gram`); default: computed here.
+        (:func:`shbmm.fitting.gram.sample_gram`); default: computed here.
     conditions : bool
         Compute ``cond_ell`` and ``cond_beta`` (False: NaN, two eigenvalue decompositions an
         image saved).

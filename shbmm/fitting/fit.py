@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shbmm.fitting.batch import estimate_beta_ell_batch
+from shbmm.fitting.gram import sample_gram
 from shbmm.fitting.plausibility import fit_problem
 from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.fitting.sampling import (
@@ -325,22 +326,6 @@ def _model_terms(model: SHBMM, idx: np.ndarray, s: FitSettings) -> dict:
     }
 
 
-def _sample_gram(model: SHBMM, idx: np.ndarray, s: FitSettings) -> np.ndarray | None:
-    """(T k, T k) float64 ``BᵀB`` of the basis at the sampled vertices ``idx`` (sorted) as the
-    whole basis's (:attr:`SHBMM._shb_gram64`, made once) minus the unsampled rows' product,
-    when they are fewer than the sampled ones (a frontal view samples ~11,000 of 14,351
-    vertices); None when they are not (the solver takes the product over ``idx`` itself)."""
-    rest = np.setdiff1d(np.arange(model.n_vertices), idx, assume_unique=True)
-    if len(rest) >= len(idx):
-        return None
-    t, kt = sh.n_terms(s.order), model.n_terms
-    kb, kf = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta, model.shb_basis.shape[1]
-    full = model._shb_gram64.reshape(kt, kf, kt, kf)[:t, :kb, :t, :kb].reshape(t * kb, -1)
-    rows = model.shb_basis.reshape(model.n_vertices, kt, kf)[rest, :t, :kb]
-    rows = rows.reshape(len(rest), t * kb)  # a gathered copy: contiguous
-    return full - (rows.T @ rows).astype(float)  # one SYRK in the model's dtype, as before
-
-
 def _assemble(pose, vis, vals, idx, est: dict, model: SHBMM, s: FitSettings, timings) -> Fit:
     """A :class:`Fit` from the solver's result ``est`` on the samples ``vals[idx]``."""
     n = model.n_vertices
@@ -452,7 +437,7 @@ def fit_images(
         return [f or _failed(NO_SAMPLES, model, s, None, shared) for f in fits]
     t0 = time.perf_counter()
     ests = estimate_beta_ell_batch(vals[:, idx], **_model_terms(model, idx, s), settings=s,
-                                   gram=_sample_gram(model, idx, s),
+                                   gram=sample_gram(model, idx, s),
                                    conditions=conditions)  # fmt: skip
     t_solve = (time.perf_counter() - t0) / len(todo)
     for i, v, est in zip(todo, vals, ests, strict=True):
