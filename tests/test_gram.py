@@ -3,21 +3,19 @@
 import numpy as np
 
 from shbmm.fitting.gram import sample_gram, whole_gram
-from shbmm.fitting.settings import FitSettings
 
 
 def test_sample_gram_is_the_gram_of_the_sampled_rows(default_model):
     """The whole basis's Gram minus the unsampled rows' equals the product over the samples to
     float32 rounding; none (the solver's own product) when the unsampled rows are the more."""
     m, n = default_model, default_model.n_vertices
-    s = FitSettings(n_beta=20)  # a slice of the model's basis: the whole Gram's sub-block
     idx = np.sort(np.random.default_rng(3).choice(n, int(0.8 * n), replace=False))
     t = m.n_terms
     rows = m.shb_basis.reshape(n, t, -1)[idx, :, :20].reshape(len(idx), -1).astype(float)
-    gram = sample_gram(m, idx, s)
+    gram = sample_gram(m, idx, t, 20)  # a slice of the basis: the whole Gram's sub-block
     assert gram.shape == (t * 20, t * 20) and gram.dtype == np.float64
     np.testing.assert_allclose(gram, rows.T @ rows, rtol=0, atol=1e-5 * np.abs(rows.T @ rows).max())
-    assert sample_gram(m, idx[: n // 2], s) is None
+    assert sample_gram(m, idx[: n // 2], t, 20) is None
     assert whole_gram(m) is whole_gram(m)  # made once per model
 
 

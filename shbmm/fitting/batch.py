@@ -131,10 +131,7 @@ class _Image:
         self.e_y = self.y0[e]
         self.n_in = int(self.inl.sum())
         self._e = e
-        if b_at is not None:
-            self.eb_from(b_at)
-        else:
-            self._eb_at(self.beta)  # while the gathered rows are in cache
+        self.eb_from(b_at)
 
     @property
     def e_basis(self) -> np.ndarray:
@@ -343,9 +340,9 @@ def estimate_beta_ell_batch(
         reweight = it <= s.reweight_iter  # thresholds: cast shadows below, highlights above
         if reweight:  # B β at every sample, for the residuals and b at E (ℓ step and new E)
             bb = sh.basis_at(np.stack([im.beta for im in active]))
-            col = {id(im): None if bb is None else bb[:, :, j] for j, im in enumerate(active)}
-            for im in active:
-                im.eb_from(col[id(im)])
+            at = [None if bb is None else bb[:, :, j] for j in range(len(active))]  # (v, T) each
+            for im, b_at in zip(active, at, strict=True):
+                im.eb_from(b_at)
         stepping = []  # images that take a β step this iteration
         for im in active:
             im.it = it
@@ -368,7 +365,7 @@ def estimate_beta_ell_batch(
             for im in stepping:
                 j = rows[id(im)]
                 b = lin[j] + (0.0 if bl is None else bl[j])
-                _reweight(im, im.y0 - b, s, sh, col[id(im)])
+                _reweight(im, im.y0 - b, s, sh, at[j])
         ells = np.stack([im.ell for im in stepping])
         ll = (ells[:, :, None] * ells[:, None, :]).reshape(len(stepping), -1)  # (m, T T)
         atas = (ll @ sh.G_by_ells).reshape(len(stepping), k, k)  # one pass over G for all

@@ -436,9 +436,10 @@ def fit_images(
     if not idx.size:
         return [f or _failed(NO_SAMPLES, model, s, None, shared) for f in fits]
     t0 = time.perf_counter()
-    ests = estimate_beta_ell_batch(vals[:, idx], **_model_terms(model, idx, s), settings=s,
-                                   gram=sample_gram(model, idx, s),
-                                   conditions=conditions)  # fmt: skip
+    terms = _model_terms(model, idx, s)
+    _, t, kb = terms["basis"].shape  # the settings' SH terms and β size
+    ests = estimate_beta_ell_batch(vals[:, idx], **terms, settings=s, conditions=conditions,
+                                   gram=sample_gram(model, idx, t, kb))  # fmt: skip
     t_solve = (time.perf_counter() - t0) / len(todo)
     for i, v, est in zip(todo, vals, ests, strict=True):
         times = shared | {"sample": shared["sample"] + t_sample, "solve": t_solve}

@@ -15,9 +15,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from shbmm.fitting.settings import FitSettings
-from shbmm.geometry import sh
-
 if TYPE_CHECKING:
     from shbmm.model import SHBMM
 
@@ -42,15 +39,15 @@ def whole_gram(model: SHBMM) -> np.ndarray:
     return _WHOLE[key]
 
 
-def sample_gram(model: SHBMM, idx: np.ndarray, s: FitSettings) -> np.ndarray | None:
-    """(T k, T k) float64 ``BᵀB`` of the basis (``s``'s SH order and β size) at the sampled
-    vertices ``idx`` (sorted) as :func:`whole_gram` minus the unsampled rows' product, or None
-    when those rows are not fewer (the solver then takes the product over ``idx`` itself)."""
+def sample_gram(model: SHBMM, idx: np.ndarray, t: int, kb: int) -> np.ndarray | None:
+    """(t kb, t kb) float64 ``BᵀB`` of the basis's first ``t`` SH terms and ``kb`` components
+    at the sampled vertices ``idx`` (sorted) as :func:`whole_gram` minus the unsampled rows'
+    product, or None when those rows are not fewer (the solver then takes the product over
+    ``idx`` itself)."""
     rest = np.setdiff1d(np.arange(model.n_vertices), idx, assume_unique=True)
     if len(rest) >= len(idx):
         return None
-    t, kt = sh.n_terms(s.order), model.n_terms
-    kb, kf = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta, model.shb_basis.shape[1]
+    kt, kf = model.n_terms, model.shb_basis.shape[1]
     full = whole_gram(model).reshape(kt, kf, kt, kf)[:t, :kb, :t, :kb].reshape(t * kb, -1)
     rows = model.shb_basis.reshape(model.n_vertices, kt, kf)[rest, :t, :kb]
     rows = rows.reshape(len(rest), t * kb)  # a gathered copy: contiguous
