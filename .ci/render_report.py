@@ -25,9 +25,18 @@ import tempfile
 import time
 from pathlib import Path
 
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--hide-scrollbars", "--remote-debugging-pipe"]  # fmt: skip
+FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--hide-scrollbars",
+    "--remote-debugging-pipe",
+]
 
 WIDTH = 1200  # CSS pixels of the window, a desktop browser's
 
@@ -51,8 +60,12 @@ class Browser:
         self._from_r, self._from_w = os.pipe()  # and writes replies on fd 4
         self.proc = subprocess.Popen(
             [binary, *FLAGS, f"--user-data-dir={profile}", "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            pass_fds=(3, 4), preexec_fn=self._wire)  # fmt: skip
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            pass_fds=(3, 4),
+            preexec_fn=self._wire,
+        )
         os.close(self._to_r)
         os.close(self._from_w)
         self._buf, self._id, self.events = b"", 0, []
@@ -63,8 +76,13 @@ class Browser:
         os.dup2(a, 3)
         os.dup2(b, 4)
 
-    def send(self, method: str, params: dict | None = None, session: str | None = None,
-             timeout: float = 30.0) -> dict:  # fmt: skip
+    def send(
+        self,
+        method: str,
+        params: dict | None = None,
+        session: str | None = None,
+        timeout: float = 30.0,
+    ) -> dict:
         self._id += 1
         msg = {"id": self._id, "method": method, "params": params or {}}
         if session:
@@ -121,8 +139,10 @@ def problems_of(events: list[dict]) -> list[str]:
     for e in events:
         m, p = e.get("method"), e.get("params", {})
         if m == "Runtime.consoleAPICalled" and p.get("type") in ("error", "assert"):
-            out.append("console error: " + " ".join(str(a.get("value", a.get("description")))
-                                                      for a in p.get("args", [])))  # fmt: skip
+            out.append(
+                "console error: "
+                + " ".join(str(a.get("value", a.get("description"))) for a in p.get("args", []))
+            )
         elif m == "Runtime.exceptionThrown":
             out.append("uncaught exception: " + p["exceptionDetails"].get("text", ""))
         elif m == "Log.entryAdded" and p["entry"].get("level") == "error":
@@ -145,8 +165,9 @@ def check(page: Path, screenshot: Path | None, binary: str) -> list[str]:
             b.send("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
             b.wait_for("Page.loadEventFired", timeout=60)
             time.sleep(0.5)  # late console messages
-            res = b.send("Runtime.evaluate", {"expression": CHECK_IMAGES, "returnByValue": True},
-                         session=s)  # fmt: skip
+            res = b.send(
+                "Runtime.evaluate", {"expression": CHECK_IMAGES, "returnByValue": True}, session=s
+            )
             info = json.loads(res["result"]["value"])
             found = problems_of(b.events)
             if info["n"] == 0:
@@ -160,8 +181,10 @@ def check(page: Path, screenshot: Path | None, binary: str) -> list[str]:
                 tmp = screenshot.with_name(f".{screenshot.name}.tmp")
                 tmp.write_bytes(base64.b64decode(shot["data"]))
                 tmp.replace(screenshot)
-            print(f"{page}: {info['n']} images, {len(found)} problems "
-                  f"({info['width']}x{info['height']} px)")  # fmt: skip
+            print(
+                f"{page}: {info['n']} images, {len(found)} problems "
+                f"({info['width']}x{info['height']} px)"
+            )
             return found
         finally:
             b.close()

@@ -54,8 +54,9 @@ def test_cast_shadow_one_light(benchmark):
     face = make_face(0)
     geom = prepare(face, rig_camera(rig, "side"))
     light = rig.lights("side", "f05")[0][0]
-    mask = benchmark(cast_shadow, geom.points, geom.normals, geom.vertices_cam,
-                     face.mesh.triangles, light)  # fmt: skip
+    mask = benchmark(
+        cast_shadow, geom.points, geom.normals, geom.vertices_cam, face.mesh.triangles, light
+    )
     assert mask.shape == (len(geom.points), 1)
 
 
@@ -83,12 +84,20 @@ def _entry(tmp_path):
     from shbmm._util.store import save_checked_arrays
 
     rng, n = np.random.default_rng(0), 12769
-    arrays = {"beta": rng.random(99, np.float32), "alpha": rng.random(99, np.float32),
-              "ell": rng.random(9), "delit": rng.random(n, np.float32),
-              "image": rng.random((128, 128), np.float32), "samples": rng.random(n, np.float32),
-              "inliers": rng.random(n) < 0.9, "anchors": rng.random((3, 2), np.float32),
-              "converged": np.bool_(True), "reason": np.array(""),
-              "seconds": np.float64(0.02), "meta": np.array("{}")}  # fmt: skip
+    arrays = {
+        "beta": rng.random(99, np.float32),
+        "alpha": rng.random(99, np.float32),
+        "ell": rng.random(9),
+        "delit": rng.random(n, np.float32),
+        "image": rng.random((128, 128), np.float32),
+        "samples": rng.random(n, np.float32),
+        "inliers": rng.random(n) < 0.9,
+        "anchors": rng.random((3, 2), np.float32),
+        "converged": np.bool_(True),
+        "reason": np.array(""),
+        "seconds": np.float64(0.02),
+        "meta": np.array("{}"),
+    }
     return save_checked_arrays(tmp_path / "e.arrays", arrays), arrays
 
 

@@ -51,8 +51,17 @@ from shbmm.geometry.mesh import FaceMesh, face_mesh, vertex_normals
 from shbmm.geometry.topology import mesh_arrays, mesh_from_arrays
 from shbmm.scene.faces import EXEMPLAR, make_face
 
-__all__ = ["FORMAT_VERSION", "SHBMM", "build_model", "cached_model", "cached_model_path",
-           "exemplar_vectors", "load_model", "model_provenance", "pca"]  # fmt: skip
+__all__ = [
+    "FORMAT_VERSION",
+    "SHBMM",
+    "build_model",
+    "cached_model",
+    "cached_model_path",
+    "exemplar_vectors",
+    "load_model",
+    "model_provenance",
+    "pca",
+]
 
 FORMAT_VERSION = 1
 
@@ -123,8 +132,9 @@ def _orthonormal(basis: np.ndarray) -> np.ndarray:
         return q * np.sign(np.diag(r))
 
 
-def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace: int = EXEMPLAR,
-                     workers: int = 1):  # fmt: skip
+def exemplar_vectors(
+    seeds, *, resolution: int = 113, order: int = 2, namespace: int = EXEMPLAR, workers: int = 1
+):
     """Shape and SHB vectors of exemplar faces (on ``workers`` joblib processes: the same).
 
     Returns
@@ -136,9 +146,11 @@ def exemplar_vectors(seeds, *, resolution: int = 113, order: int = 2, namespace:
     if (n := min(workers, len(seeds := [int(s) for s in seeds]))) > 1:  # no empty chunk
         from joblib import Parallel, delayed  # a run's workers, started here, reused by its fits
 
-        parts = Parallel(n_jobs=n)(delayed(exemplar_vectors)(c, resolution=resolution,
-            order=order, namespace=namespace) for c in np.array_split(seeds, n))
-        return tuple(np.concatenate(p) for p in zip(*parts, strict=True))  # fmt: skip
+        parts = Parallel(n_jobs=n)(
+            delayed(exemplar_vectors)(c, resolution=resolution, order=order, namespace=namespace)
+            for c in np.array_split(seeds, n)
+        )
+        return tuple(np.concatenate(p) for p in zip(*parts, strict=True))
     faces = [make_face(int(s), namespace=namespace, resolution=resolution) for s in seeds]
     shapes = np.stack([f.vertices.ravel() for f in faces])
     shbs = np.stack([sh.sh_basis(f.normals, order=order, albedo=f.albedo).ravel() for f in faces])
@@ -236,9 +248,13 @@ class SHBMM:
         meta = {"order": self.order, "resolution": self.resolution, "provenance": self.provenance}
         return save_checked_npz(
             path,
-            {"format_version": np.int64(FORMAT_VERSION), "meta": np.array(json.dumps(meta)),
-             **arrays, **mesh_arrays(self.topology)},
-        )  # fmt: skip
+            {
+                "format_version": np.int64(FORMAT_VERSION),
+                "meta": np.array(json.dumps(meta)),
+                **arrays,
+                **mesh_arrays(self.topology),
+            },
+        )
 
 
 _ARRAYS = ("mean_shape", "shape_basis", "shape_sigma", "mean_shb", "shb_basis", "shb_sigma")
@@ -273,16 +289,25 @@ def load_model(path: str | os.PathLike, *, checksum: bool = False) -> SHBMM:
     fv = data["format_version"]
     version = int(fv) if fv.shape == () and fv.dtype.kind in "iu" else f"{fv!r}"
     if version != FORMAT_VERSION:
-        fail(path, "format_version", f"model format version {version}, this shbmm "
-             f"{__version__} reads version {FORMAT_VERSION}; rebuild the model with this version")
+        fail(
+            path,
+            "format_version",
+            f"model format version {version}, this shbmm "
+            f"{__version__} reads version {FORMAT_VERSION}; rebuild the model with this version",
+        )
     if missing := [k for k in (*_ARRAYS, "meta") if k not in data]:
         fail(path, "<file>", f"model file lacks key(s) {missing}")
     meta = _read_meta(path, data["meta"])
     arrays = {k: data[k] for k in _ARRAYS}
     topology = mesh_from_arrays(path, data, len(arrays["mean_shape"]))  # None: face_mesh's
     _check_arrays(path, arrays, meta, topology)
-    return SHBMM(**arrays, order=meta["order"], resolution=meta["resolution"],
-                 provenance=meta["provenance"], topology=topology)  # fmt: skip
+    return SHBMM(
+        **arrays,
+        order=meta["order"],
+        resolution=meta["resolution"],
+        provenance=meta["provenance"],
+        topology=topology,
+    )
 
 
 def _read_meta(path: Path, raw: np.ndarray) -> dict:
@@ -310,8 +335,14 @@ def _check_arrays(path: Path, a: dict, meta: dict, topology: FaceMesh | None = N
     ks, kb = (meta["provenance"].get(k) for k in ("n_shape", "n_shb"))
     if type(ks) is not int or type(kb) is not int:
         fail(path, "meta", "expected the provenance's component counts n_shape and n_shb")
-    expected = {"mean_shape": (n, 3), "shape_basis": (3 * n, ks), "shape_sigma": (ks,),
-                "mean_shb": (n, t), "shb_basis": (t * n, kb), "shb_sigma": (kb,)}
+    expected = {
+        "mean_shape": (n, 3),
+        "shape_basis": (3 * n, ks),
+        "shape_sigma": (ks,),
+        "mean_shb": (n, t),
+        "shb_basis": (t * n, kb),
+        "shb_sigma": (kb,),
+    }
     for k, shape in expected.items():
         if a[k].shape != shape:
             fail(path, k, f"expected shape {shape}, got {a[k].shape}")
@@ -340,8 +371,10 @@ def model_provenance(
     n_exemplars = check_int(None, "n_exemplars", n_exemplars, low=2)
     resolution = check_int(None, "resolution", resolution, low=16)
     order = int(check_choice(None, "order", order, sorted(sh.N_TERMS)))
-    n_shape, n_shb = (check_int(None, name, k, low=1, high=n_exemplars - 1, none=True)
-                      for name, k in (("n_shape", n_shape), ("n_shb", n_shb)))  # fmt: skip
+    n_shape, n_shb = (
+        check_int(None, name, k, low=1, high=n_exemplars - 1, none=True)
+        for name, k in (("n_shape", n_shape), ("n_shb", n_shb))
+    )
     first_seed = check_int(None, "first_seed", first_seed, low=0)
     return {
         "format_version": FORMAT_VERSION,
@@ -356,8 +389,9 @@ def model_provenance(
     }
 
 
-def cached_model_path(cache: str | os.PathLike | None = None, *, workers: int = 1,
-                      **kwargs) -> Path:  # fmt: skip
+def cached_model_path(
+    cache: str | os.PathLike | None = None, *, workers: int = 1, **kwargs
+) -> Path:
     """Path of the model built with ``kwargs`` (see :func:`build_model`) in the cache, building
     and saving it first when absent. The file name carries the provenance hash, so changing any
     argument or the face generator builds a new model.
@@ -392,8 +426,9 @@ def _good(path: Path, *, report: bool = False) -> bool:
         return True
     except ValueError as exc:
         if report:
-            logging.getLogger("shbmm.cache").warning("shbmm: cache: %s; removed, rebuilding the "
-                                                     "model", exc)  # fmt: skip
+            logging.getLogger("shbmm.cache").warning(
+                "shbmm: cache: %s; removed, rebuilding the model", exc
+            )
         return False
 
 
@@ -436,15 +471,28 @@ def build_model(
     -------
     SHBMM
     """
-    provenance = model_provenance(n_exemplars, resolution=resolution, order=order,
-                                  n_shape=n_shape, n_shb=n_shb, first_seed=first_seed,
-                                  dtype=dtype)  # fmt: skip
+    provenance = model_provenance(
+        n_exemplars,
+        resolution=resolution,
+        order=order,
+        n_shape=n_shape,
+        n_shb=n_shb,
+        first_seed=first_seed,
+        dtype=dtype,
+    )
     seeds = range(first_seed, first_seed + n_exemplars)
     shapes, shbs = exemplar_vectors(seeds, resolution=resolution, order=order, workers=workers)
     s_mean, s_basis, s_sigma = pca(shapes, n_shape)
     b_mean, b_basis, b_sigma = pca(shbs, n_shb)
     t = sh.n_terms(order)
-    return SHBMM(mean_shape=s_mean.reshape(-1, 3).astype(dtype), shape_basis=s_basis.astype(dtype),
-                 shape_sigma=s_sigma, mean_shb=b_mean.reshape(-1, t).astype(dtype),
-                 shb_basis=b_basis.astype(dtype), shb_sigma=b_sigma, order=order,
-                 resolution=resolution, provenance=provenance)
+    return SHBMM(
+        mean_shape=s_mean.reshape(-1, 3).astype(dtype),
+        shape_basis=s_basis.astype(dtype),
+        shape_sigma=s_sigma,
+        mean_shb=b_mean.reshape(-1, t).astype(dtype),
+        shb_basis=b_basis.astype(dtype),
+        shb_sigma=b_sigma,
+        order=order,
+        resolution=resolution,
+        provenance=provenance,
+    )

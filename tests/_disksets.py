@@ -15,8 +15,19 @@ from shbmm.scene.rigs import get_rig
 
 RES = 41  # the small model's mesh: renders share its vertices
 #: Two lights of each Yale subset and the gallery light.
-YALE_LIGHTS = ["A+000E+00", "A+005E+10", "A-010E+00", "A+000E+20", "A-025E+00", "A+000E-35",
-               "A-050E+00", "A+060E+20", "A-070E+00", "A+085E+20", "A-095E+00"]  # fmt: skip
+YALE_LIGHTS = [
+    "A+000E+00",
+    "A+005E+10",
+    "A-010E+00",
+    "A+000E+20",
+    "A-025E+00",
+    "A+000E-35",
+    "A-050E+00",
+    "A+060E+20",
+    "A-070E+00",
+    "A+085E+20",
+    "A-095E+00",
+]
 PIE_LIGHTS = ["f01", "f05", "f08", "f11", "f14"]
 
 
@@ -36,8 +47,10 @@ def write_pgm(path: Path, image: np.ndarray) -> None:
 
 
 def write_pts(path: Path, points: np.ndarray) -> None:
-    body = "\n".join("nan nan" if not np.isfinite(p).all() else f"{float(p[0])!r} {float(p[1])!r}"
-                     for p in points)  # fmt: skip
+    body = "\n".join(
+        "nan nan" if not np.isfinite(p).all() else f"{float(p[0])!r} {float(p[1])!r}"
+        for p in points
+    )
     path.write_text(f"version: 1\nn_points: {len(points)}\n{{\n{body}\n}}\n")
 
 
@@ -89,8 +102,16 @@ def manifest(root: Path, subjects=(0, 1, 2), *, corrupt="img/s001_side_f11.png")
                 rel = f"img/s{s:03d}_{pose}_{ill}.png"
                 write_pgm(root / rel, r.image)
                 kind = "ambient" if ill == "f01" else "single"
-                rows.append({"path": rel, "subject": f"person{s}", "pose": pose,
-                             "illumination": ill, "kind": kind} | own_columns(lm))  # fmt: skip
+                rows.append(
+                    {
+                        "path": rel,
+                        "subject": f"person{s}",
+                        "pose": pose,
+                        "illumination": ill,
+                        "kind": kind,
+                    }
+                    | own_columns(lm)
+                )
     (root / corrupt).write_bytes(b"")
     pd.DataFrame(rows).to_csv(root / "manifest.csv", index=False)
     return root / "manifest.csv"

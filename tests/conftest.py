@@ -109,8 +109,9 @@ def tiny_each_run(tiny_run, tmp_path_factory):
     from shbmm.evaluation.runner import run_experiment
 
     tmp = tmp_path_factory.mktemp("tiny_each")
-    res = run_experiment(load_experiment(write_tiny(tmp, gallery="each")), tmp / "run",
-                         cache=tiny_run[2])  # fmt: skip
+    res = run_experiment(
+        load_experiment(write_tiny(tmp, gallery="each")), tmp / "run", cache=tiny_run[2]
+    )
     return tmp / "run", res
 
 

@@ -49,10 +49,13 @@ def test_a_failed_fit_gives_a_nan_crop_and_settings_are_recorded():
     assert crop_settings(16)["size"] == 16
 
 
-@pytest.mark.parametrize("args, message", [
-    ((np.zeros((2, 8, 8)), np.zeros((3, 3, 2))), "expected (m, H, W) images and (m, 3, 2)"),
-    ((np.zeros((1, 8, 8)), np.zeros((1, 3, 2))), "the points coincide"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ((np.zeros((2, 8, 8)), np.zeros((3, 3, 2))), "expected (m, H, W) images and (m, 3, 2)"),
+        ((np.zeros((1, 8, 8)), np.zeros((1, 3, 2))), "the points coincide"),
+    ],
+)
 def test_bad_input_is_one_clear_error(args, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         aligned_crops(*args)

@@ -14,9 +14,16 @@ from shbmm.geometry.camera import rotation_matrix
 
 def test_anchors_are_the_group_means_of_the_projected_fitted_shape(small_model):
     rng = np.random.default_rng(0)
-    pose = PoseShape(scale=1.3, rotation=rotation_matrix(25.0, -8.0), t2d=np.array([60.0, 70.0]),
-                     alpha=rng.normal(size=6) * 5, residual_rms=0.0, n_used=10, iterations=1,
-                     converged=True)  # fmt: skip
+    pose = PoseShape(
+        scale=1.3,
+        rotation=rotation_matrix(25.0, -8.0),
+        t2d=np.array([60.0, 70.0]),
+        alpha=rng.normal(size=6) * 5,
+        residual_rms=0.0,
+        n_used=10,
+        iterations=1,
+        converged=True,
+    )
     uv = pose.screen(small_model)[:, :2]
     want = np.stack([uv[g].mean(0) for g in anchor_groups(small_model.mesh)])
     got = anchor_points(pose, small_model)
@@ -24,13 +31,24 @@ def test_anchors_are_the_group_means_of_the_projected_fitted_shape(small_model):
     np.testing.assert_allclose(got, want, atol=1e-4)
     names = small_model.mesh.landmarks
     assert [list(g) for g in anchor_groups(small_model.mesh)] == [
-        [names["ps_r"]], [names["ps_l"]], [names["sto"]]]  # fmt: skip
+        [names["ps_r"]],
+        [names["ps_l"]],
+        [names["sto"]],
+    ]
 
 
 def test_no_pose_gives_nan_and_a_mesh_without_eyes_is_refused(small_model):
     assert np.isnan(anchor_points(None, small_model)).all()
-    unposed = PoseShape(scale=np.nan, rotation=np.eye(3), t2d=np.zeros(2), alpha=np.zeros(0),
-                        residual_rms=np.nan, n_used=0, iterations=0, converged=False)  # fmt: skip
+    unposed = PoseShape(
+        scale=np.nan,
+        rotation=np.eye(3),
+        t2d=np.zeros(2),
+        alpha=np.zeros(0),
+        residual_rms=np.nan,
+        n_used=0,
+        iterations=0,
+        converged=False,
+    )
     assert np.isnan(anchor_points(unposed, small_model)).all()
     ibug = SimpleNamespace(landmarks={f"ib{i:02d}": i for i in range(1, 69)})
     assert [len(g) for g in anchor_groups(ibug)] == [6, 6, 8]

@@ -17,8 +17,9 @@ from shbmm.evaluation.api import cells_frame, load_run, run
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_run_without_an_output_folder_returns_frames_and_keeps_nothing(tiny_run, tmp_path,
-                                                                        monkeypatch):  # fmt: skip
+def test_run_without_an_output_folder_returns_frames_and_keeps_nothing(
+    tiny_run, tmp_path, monkeypatch
+):
     monkeypatch.setenv("TMPDIR", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
     import tempfile
@@ -33,7 +34,8 @@ def test_run_without_an_output_folder_returns_frames_and_keeps_nothing(tiny_run,
     theirs = cells_frame(res).set_index(["recognizer", "gallery_pose", "probe_pose"])
     assert mine[["accuracy", "eer", "n_probes"]].equals(theirs[["accuracy", "eer", "n_probes"]])
     assert isinstance(r.per_probe, pd.DataFrame) and len(r.per_probe) == sum(
-        c["n_probes"] for rec in res["recognizers"].values() for c in rec["cells"])
+        c["n_probes"] for rec in res["recognizers"].values() for c in rec["cells"]
+    )
     # the per-probe accuracy of each cell is the cell's
     acc = r.per_probe.groupby(["recognizer", "gallery_pose", "probe_pose"])["correct"].mean()
     assert np.allclose(acc.reindex(mine.index).to_numpy(), mine["accuracy"].to_numpy())
@@ -43,8 +45,19 @@ def test_run_without_an_output_folder_returns_frames_and_keeps_nothing(tiny_run,
 def test_cells_frame_columns_and_load_run(tiny_run):
     r = load_run(tiny_run[0])
     assert r.path == tiny_run[0]
-    cols = {"recognizer", "gallery_pose", "probe_pose", "accuracy", "ci95_low", "ci95_high",
-            "eer", "tar_at_far_0.1", "tar_at_far_0.01", "tar_at_far_0.001", "mcnemar_p"}
+    cols = {
+        "recognizer",
+        "gallery_pose",
+        "probe_pose",
+        "accuracy",
+        "ci95_low",
+        "ci95_high",
+        "eer",
+        "tar_at_far_0.1",
+        "tar_at_far_0.01",
+        "tar_at_far_0.001",
+        "mcnemar_p",
+    }
     assert cols <= set(r.cells.columns)
     doc = json.loads((tiny_run[0] / "results.json").read_text())
     assert len(r.cells) == sum(len(rec["cells"]) for rec in doc["recognizers"].values())
@@ -64,7 +77,7 @@ def test_the_callers_matplotlib_backend_and_pyplot_are_left_alone(tiny_run, tmp_
 import sys, matplotlib
 matplotlib.use("svg")
 from shbmm.evaluation import run
-r = run({str(exp)!r}, out={str(tmp_path / 'out')!r}, cache={str(tiny_run[2])!r})
+r = run({str(exp)!r}, out={str(tmp_path / "out")!r}, cache={str(tiny_run[2])!r})
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 assert "matplotlib.pyplot" not in sys.modules
 print(len(r.cells))

@@ -21,16 +21,23 @@ from shbmm.recognize import (
 )
 from shbmm.recognize.align import CROP_ANCHORS
 
-BASELINES = ["crop-pixels/correlation", "crop-pixels/euclidean", "histeq-pixels/correlation",
-             "tan-triggs-nn/correlation", "sqi-nn/correlation", "lbp-chi2/chi2", "lbph/chi2",
-             "eigenfaces/euclidean"]  # fmt: skip
+BASELINES = [
+    "crop-pixels/correlation",
+    "crop-pixels/euclidean",
+    "histeq-pixels/correlation",
+    "tan-triggs-nn/correlation",
+    "sqi-nn/correlation",
+    "lbp-chi2/chi2",
+    "lbph/chi2",
+    "eigenfaces/euclidean",
+]
 
 
 def _images(m=3, side=48, seed=0):
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[:side, :side]
     face = 60 + 100 * np.exp(-((xx - side / 2) ** 2 + (yy - side / 2) ** 2) / 150)
-    raw = (face[None] * rng.uniform(0.5, 1.5, (m, 1, 1)) + rng.uniform(0, 20, (m, side, side)))
+    raw = face[None] * rng.uniform(0.5, 1.5, (m, 1, 1)) + rng.uniform(0, 20, (m, side, side))
     anchors = np.tile(np.array([[16.0, 18], [32, 18], [24, 36]]), (m, 1, 1))
     anchors += rng.normal(0, 0.5, anchors.shape)
     return raw.reshape(m, -1), anchors
@@ -42,8 +49,13 @@ def test_every_kind_is_its_function_of_the_aligned_crop():
     crops = aligned_crops(raw.reshape(3, 48, 48), anchors, size=32)
     np.testing.assert_array_equal(crops_of(raw, anchors, size=32), crops)
     good = np.maximum(crops[:2], 0)
-    expect = {"crop": good, "histeq": histeq(good), "tan_triggs": tan_triggs(good),
-              "sqi": self_quotient(good), "lbp": lbp_histograms(good)}  # fmt: skip
+    expect = {
+        "crop": good,
+        "histeq": histeq(good),
+        "tan_triggs": tan_triggs(good),
+        "sqi": self_quotient(good),
+        "lbp": lbp_histograms(good),
+    }
     for kind in CROP_KINDS:
         f = baseline_features(kind, raw, anchors, size=32)
         assert f.dtype == np.float32 and len(f) == 3 and np.isnan(f[2]).all()
@@ -78,12 +90,21 @@ def test_crop_provenance_names_what_each_baseline_saw():
     assert crop_provenance(["beta-nn/cosine", "raw-pixels/correlation"]) is None
     prov = crop_provenance(["eigenfaces-no3/euclidean", "fisherfaces/euclidean", "lbp-chi2/chi2"])
     assert prov["size"] == 64 and prov["transform"].startswith("similarity")
-    assert set(prov["kinds"]) == {"crop", "lbp", "eigenfaces-no3/euclidean",
-                                  "fisherfaces/euclidean"}  # fmt: skip
+    assert set(prov["kinds"]) == {
+        "crop",
+        "lbp",
+        "eigenfaces-no3/euclidean",
+        "fisherfaces/euclidean",
+    }
     assert prov["kinds"]["fisherfaces/euclidean"]["trained_on"] == "world set"
     assert prov["kinds"]["eigenfaces-no3/euclidean"]["skip"] == 3
-    assert prov["kinds"]["lbp"] == {"points": 8, "radius": 2.0, "grid": 7, "patterns": "u2",
-                                    "cell": "histogram / pixel count"}  # fmt: skip
+    assert prov["kinds"]["lbp"] == {
+        "points": 8,
+        "radius": 2.0,
+        "grid": 7,
+        "patterns": "u2",
+        "cell": "histogram / pixel count",
+    }
     json.dumps(prov)
     assert all(RECOGNIZERS[n.split("/")[0]].features in CROP_KINDS for n in BASELINES)
 
@@ -95,8 +116,9 @@ def test_a_run_with_every_baseline(tiny_run, tmp_path):
 
     _, ref, cache = tiny_run
     exp_file = write_tiny(tmp_path)
-    text = exp_file.read_text().replace('"raw-pixels/correlation"]',
-                                        '"raw-pixels/correlation", ' + json.dumps(BASELINES)[1:])
+    text = exp_file.read_text().replace(
+        '"raw-pixels/correlation"]', '"raw-pixels/correlation", ' + json.dumps(BASELINES)[1:]
+    )
     exp_file.write_text(text)
     res = run_experiment(load_experiment(exp_file), tmp_path / "out", cache=cache)
     assert res["provenance"]["fits_cached"] == res["provenance"]["images"]  # the same fits
@@ -105,16 +127,23 @@ def test_a_run_with_every_baseline(tiny_run, tmp_path):
     assert learner["trained_on"] == "each gallery"
     for name in BASELINES:
         cells = res["recognizers"][name]["cells"]
-        assert len(cells) == 4 and all(0 <= c["accuracy"] <= 1 and c["ms_per_probe"] >= 0
-                                       for c in cells)  # fmt: skip
+        assert len(cells) == 4 and all(
+            0 <= c["accuracy"] <= 1 and c["ms_per_probe"] >= 0 for c in cells
+        )
+
     # the committed raw-pixel baseline is untouched by the new ones
     def acc(doc):
-        return [(c["gallery"], c["probe"], c["accuracy"], c["n_probes"])
-                for c in doc["recognizers"]["raw-pixels/correlation"]["cells"]]  # fmt: skip
+        return [
+            (c["gallery"], c["probe"], c["accuracy"], c["n_probes"])
+            for c in doc["recognizers"]["raw-pixels/correlation"]["cells"]
+        ]
 
     assert acc(res) == acc(ref)
     # correlation of the crop is invariant to a gain: a probe that is its gallery image x k
     # would match; here the same-pose diagonal cells beat chance (1/3) for the crop pixels
-    diag = [c for c in res["recognizers"]["crop-pixels/correlation"]["cells"]
-            if c["gallery"] == c["probe"]]  # fmt: skip
+    diag = [
+        c
+        for c in res["recognizers"]["crop-pixels/correlation"]["cells"]
+        if c["gallery"] == c["probe"]
+    ]
     assert all(c["accuracy"] > 1 / 3 for c in diag)

@@ -136,12 +136,12 @@ def test_batch_takes_the_callers_gram_and_checks_its_shape():
     y, mean, basis, _, _ = _bilinear(np.random.default_rng(4))
     flat = basis.reshape(len(basis), -1)
     own = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT)
-    given = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT,
-                                    gram=flat.T @ flat)  # fmt: skip
+    given = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT, gram=flat.T @ flat)
     for a, b in zip(own, given, strict=True):
         np.testing.assert_array_equal(a["beta"], b["beta"])
-    wrong = estimate_beta_ell_batch(y, mean, basis, np.ones(6), settings=EXACT,
-                                    gram=2 * flat.T @ flat)  # fmt: skip
+    wrong = estimate_beta_ell_batch(
+        y, mean, basis, np.ones(6), settings=EXACT, gram=2 * flat.T @ flat
+    )
     assert not np.allclose(wrong[0]["beta"], own[0]["beta"])  # it is used, not recomputed
     with pytest.raises(ValueError, match=r"gram: expected shape \(54, 54\), got \(54, 53\)"):
         estimate_beta_ell_batch(y, mean, basis, np.ones(6), gram=np.zeros((54, 53)))

@@ -29,17 +29,28 @@ def linear_model():
     # RGB colour with equal channels: an orthonormal basis of the repeated albedo basis
     c_mean = np.repeat(a_mean, 3)
     c_basis = np.repeat(a_basis, 3, axis=0) / np.sqrt(3)
-    return {"s": (s_mean, s_basis, s_sd), "c": (c_mean, c_basis, a_sd * np.sqrt(3)),
-            "tris": face_mesh(RES).triangles.astype(np.int64)}
+    return {
+        "s": (s_mean, s_basis, s_sd),
+        "c": (c_mean, c_basis, a_sd * np.sqrt(3)),
+        "tris": face_mesh(RES).triangles.astype(np.int64),
+    }
 
 
 def write_2009(path, lin, *, flip=False):
     (sm, sb, ss), (cm, cb, cs) = lin["s"], lin["c"]
     tl = lin["tris"][:, ::-1] if flip else lin["tris"]
-    savemat(path, {"shapeMU": (sm * 1e3)[:, None], "shapePC": sb * 1e3,
-                   "shapeEV": (ss * 1e3)[:, None], "texMU": (cm * 255)[:, None],
-                   "texPC": cb * 255, "texEV": (cs * 255)[:, None],
-                   "tl": (tl + 1).astype(np.float64)})  # fmt: skip
+    savemat(
+        path,
+        {
+            "shapeMU": (sm * 1e3)[:, None],
+            "shapePC": sb * 1e3,
+            "shapeEV": (ss * 1e3)[:, None],
+            "texMU": (cm * 255)[:, None],
+            "texPC": cb * 255,
+            "texEV": (cs * 255)[:, None],
+            "tl": (tl + 1).astype(np.float64),
+        },
+    )
     return path
 
 
@@ -102,12 +113,15 @@ def test_a_model_built_from_bfm_faces_fits_an_image(linear_model, tmp_path):
     assert lighting_error(f.ell, r.ell, normals=normals)[0] < 0.1
 
 
-@pytest.mark.parametrize(("mutate", "message"), [
-    (lambda d: d.pop("texEV"), "not a BFM 2009 file: lacks \\['texEV'\\]"),
-    (lambda d: d.update(shapePC=d["shapePC"][:-3]), "shapePC: expected"),
-    (lambda d: d.update(tl=d["tl"] + 10**6), "tl: expected .t, 3. triangles"),
-    (lambda d: d.update(shapeEV=-d["shapeEV"]), "shapeEV: expected variances or SDs >= 0"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("mutate", "message"),
+    [
+        (lambda d: d.pop("texEV"), "not a BFM 2009 file: lacks \\['texEV'\\]"),
+        (lambda d: d.update(shapePC=d["shapePC"][:-3]), "shapePC: expected"),
+        (lambda d: d.update(tl=d["tl"] + 10**6), "tl: expected .t, 3. triangles"),
+        (lambda d: d.update(shapeEV=-d["shapeEV"]), "shapeEV: expected variances or SDs >= 0"),
+    ],
+)
 def test_bad_files_are_one_line_naming_file_and_key(linear_model, tmp_path, mutate, message):
     from scipy.io import loadmat
 
@@ -142,13 +156,39 @@ def test_model_command_builds_from_a_bfm_file(linear_model, tmp_path, capsys):
     lm = tmp_path / "lm.txt"
     lm.write_text(" ".join(map(str, ibug_vertices(face_mesh(RES)))))
     out = tmp_path / "bfm.npz"
-    assert main(["model", "--bfm", str(path), "--exemplars", "8", "--bfm-landmarks", str(lm),
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "model",
+                "--bfm",
+                str(path),
+                "--exemplars",
+                "8",
+                "--bfm-landmarks",
+                str(lm),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     m = load_model(out)
     assert m.shape_basis.shape[1] == 7 and m.mesh.landmark_names[-1] == "ib68"
     lm.write_text("1 2 x")
-    assert main(["model", "--bfm", str(path), "--bfm-landmarks", str(lm), "--out",
-                 str(tmp_path / "b2.npz")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "model",
+                "--bfm",
+                str(path),
+                "--bfm-landmarks",
+                str(lm),
+                "--out",
+                str(tmp_path / "b2.npz"),
+            ]
+        )
+        == 2
+    )
     assert "lm.txt: expected 68 vertex indices" in capsys.readouterr().err
 
 
@@ -164,11 +204,15 @@ def test_an_experiment_builds_its_model_from_a_bfm_file_and_runs_a_disk_set(line
     write_2009(tmp_path / "bfm.mat", linear_model)
     (tmp_path / "lm.txt").write_text(" ".join(map(str, ibug_vertices(face_mesh(RES)))))
     D.pie_folder(tmp_path / "pie", subjects=(0, 1), corrupt="04001_27_14.png")
-    (tmp_path / "p.toml").write_text('name = "p"\ndataset = "pie-folder"\n[data]\npath = "pie"\n'
-                                     'landmarks = "pts"\n[gallery]\nillumination = "f08"\n')
-    exp_text = ('name = "b"\nprotocol = "p.toml"\nrecognizers = ["delit-nn/correlation"]\n'
-                '[model]\nbfm = "bfm.mat"\nbfm_landmarks = "lm.txt"\nexemplars = 12\n'
-                '[report]\nbootstrap = 50\npaper = "none"\n[run]\nworkers = 1\n')  # fmt: skip
+    (tmp_path / "p.toml").write_text(
+        'name = "p"\ndataset = "pie-folder"\n[data]\npath = "pie"\n'
+        'landmarks = "pts"\n[gallery]\nillumination = "f08"\n'
+    )
+    exp_text = (
+        'name = "b"\nprotocol = "p.toml"\nrecognizers = ["delit-nn/correlation"]\n'
+        '[model]\nbfm = "bfm.mat"\nbfm_landmarks = "lm.txt"\nexemplars = 12\n'
+        '[report]\nbootstrap = 50\npaper = "none"\n[run]\nworkers = 1\n'
+    )
     (tmp_path / "e.toml").write_text(exp_text)
     exp = load_experiment(tmp_path / "e.toml")
     assert exp.model["bfm"] == str(tmp_path / "bfm.mat") and exp.model["n_exemplars"] == 12
@@ -180,8 +224,10 @@ def test_an_experiment_builds_its_model_from_a_bfm_file_and_runs_a_disk_set(line
     cells = res["recognizers"]["delit-nn/correlation"]["cells"]
     assert all(c["accuracy"] == 1.0 for c in cells)  # 2 subjects, de-lit vertices of one model
     (tmp_path / "e2.toml").write_text(exp_text.replace('"p.toml"', '"s.toml"'))
-    (tmp_path / "s.toml").write_text('name = "s"\ndataset = "synthetic-pie"\n[subjects]\ncount = 2'
-                                     '\n[gallery]\nillumination = "f08"\n')  # fmt: skip
+    (tmp_path / "s.toml").write_text(
+        'name = "s"\ndataset = "synthetic-pie"\n[subjects]\ncount = 2'
+        '\n[gallery]\nillumination = "f08"\n'
+    )
     with pytest.raises(ValueError, match=r"e2\.toml: model\.bfm: a BFM-built model fits images"):
         load_experiment(tmp_path / "e2.toml")
     (tmp_path / "e3.toml").write_text(exp_text.replace("bfm.mat", "none.mat"))

@@ -20,8 +20,7 @@ def _rank1_four_column(path) -> tuple[int, int]:
         claimed, real, label, score = line.split(" ")
         (pos if claimed == real else neg)[label].append(float(score))
     labels = set(pos) | set(neg)
-    right = sum(1 for k in labels
-                if k in pos and not np.any(np.array(neg[k]) >= max(pos[k])))  # fmt: skip
+    right = sum(1 for k in labels if k in pos and not np.any(np.array(neg[k]) >= max(pos[k])))
     return right, len(labels)
 
 
@@ -49,8 +48,10 @@ def test_rank1_from_the_score_files_alone_equals_results_json(exported):
     for name, rec in res["recognizers"].items():
         for cell in rec["cells"]:
             stem = out / "scores" / name / cell_name(cell["gallery"], cell["probe"])
-            for count in (_rank1_four_column(stem.with_suffix(".txt")),
-                          _rank1_csv(stem.with_suffix(".csv"))):  # fmt: skip
+            for count in (
+                _rank1_four_column(stem.with_suffix(".txt")),
+                _rank1_csv(stem.with_suffix(".csv")),
+            ):
                 right, probes = count
                 assert probes == cell["n_probes"]
                 assert right / probes == cell["accuracy"], (name, cell["gallery"], cell["probe"])
@@ -71,16 +72,19 @@ def test_protocol_files_are_bobs_csv_database_layout(exported):
     assert len(enrol) == 3 and all(r["key"] == r["template_id"] for r in enrol + probe)
     with open(out / "scores" / "beta-nn" / "cosine" / "frontal-to-side.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert list(rows[0])[:4] == ["probe_template_id", "probe_subject_id", "bio_ref_template_id",
-                                 "bio_ref_subject_id"]  # fmt: skip
+    assert list(rows[0])[:4] == [
+        "probe_template_id",
+        "probe_subject_id",
+        "bio_ref_template_id",
+        "bio_ref_subject_id",
+    ]
     assert list(rows[0])[-1] == "score" and "probe_pose" in rows[0] and "bio_ref_pose" in rows[0]
     assert {r["probe_key"] for r in rows} == {r["key"] for r in probe}
     assert {r["bio_ref_template_id"] for r in rows} == {r["key"] for r in enrol}
     assert len(rows) == len(enrol) * len(probe)
 
 
-def test_a_rotating_gallery_gets_one_file_per_choice_and_pools_to_the_cell(tiny_each_run,
-                                                                             tmp_path):  # fmt: skip
+def test_a_rotating_gallery_gets_one_file_per_choice_and_pools_to_the_cell(tiny_each_run, tmp_path):
     run, res = tiny_each_run
     info = export_bob(run, tmp_path)
     cell = res["recognizers"]["beta-nn/cosine"]["cells"][0]
@@ -102,8 +106,10 @@ def test_the_command_writes_the_export(tiny_run, tmp_path, capsys):
 def test_a_folder_that_is_not_a_run_is_one_line(tmp_path, capsys):
     assert main(["export", "bob", str(tmp_path), "--out", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == (f"shbmm export: error: {tmp_path}: results.json: not found (RUN must be a "
-                   "finished `shbmm run` output folder)")  # fmt: skip
+    assert err == (
+        f"shbmm export: error: {tmp_path}: results.json: not found (RUN must be a "
+        "finished `shbmm run` output folder)"
+    )
 
 
 def test_a_run_without_scores_is_one_line(tiny_run, tmp_path, capsys):
@@ -115,10 +121,13 @@ def test_a_run_without_scores_is_one_line(tiny_run, tmp_path, capsys):
         export_bob(tmp_path, tmp_path / "b")
 
 
-@pytest.mark.parametrize(("content", "problem"), [
-    ("image_id,pose\nx,frontal\n", "<file>: expected the columns image_id, subject and"),
-    ("", "<file>: not a readable CSV (EmptyDataError"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("content", "problem"),
+    [
+        ("image_id,pose\nx,frontal\n", "<file>: expected the columns image_id, subject and"),
+        ("", "<file>: not a readable CSV (EmptyDataError"),
+    ],
+)
 def test_a_bad_world_file_is_one_line(content, problem, tiny_run, tmp_path):
     import shutil
 

@@ -107,13 +107,13 @@ def test_oracles_change_the_fit_keys_and_no_oracle_keeps_them(budget, small_mode
     plain = keys(None)
     assert keys(Oracles()) == plain  # no oracle: the plain keys, bit for bit
     seen = {tuple(plain)}
-    for o in (Oracles(pose=True), Oracles(alpha=True), Oracles(ell=True),
-              Oracles(own_basis=True)):
+    for o in (Oracles(pose=True), Oracles(alpha=True), Oracles(ell=True), Oracles(own_basis=True)):
         k = tuple(keys(o))
         assert k not in seen
         seen.add(k)
     assert oracle_doc(Oracles()) is None and oracle_doc(Oracles(ell=True))["fields"] == {
-        "ell": True}
+        "ell": True
+    }
 
 
 def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, monkeypatch):
@@ -128,15 +128,21 @@ def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, 
     assert res["provenance"]["fits_cached"] == 24  # the budget's true-pose fits, same keys
     row = budget[3][budget[3]["row"] == "true-pose"]
     cell = res["recognizers"]["beta-nn/cosine"]["cells"][0]
-    mine = row[(row["recognizer"] == "beta-nn/cosine") & (row["gallery_pose"] == "frontal")
-               & (row["probe_pose"] == "frontal")]  # fmt: skip
+    mine = row[
+        (row["recognizer"] == "beta-nn/cosine")
+        & (row["gallery_pose"] == "frontal")
+        & (row["probe_pose"] == "frontal")
+    ]
     assert 100 * cell["accuracy"] == pytest.approx(mine["accuracy"].item())
 
 
 def test_unknown_oracle_key_fails_in_one_line(tmp_path):
     allowed = "'pose', 'alpha', 'ell', 'own_basis'"
-    with pytest.raises(ValueError, match=rf"exp\.toml: oracle\.truth: unknown key; allowed: "
-                       rf"{allowed}$") as err:  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=rf"exp\.toml: oracle\.truth: unknown key; allowed: "
+        rf"{allowed}$",
+    ) as err:
         load_experiment(_files(tmp_path, "[oracle]\ntruth = true\n"))
     assert "\n" not in str(err.value)
 
@@ -147,9 +153,16 @@ def test_bad_oracle_value_names_the_file_and_key(tmp_path):
 
 
 def test_budget_table_refuses_rows_on_other_probes():
-    base = pd.DataFrame({"recognizer": "r", "gallery_pose": "f", "probe_pose": "f",
-                         "probe": ["a", "b"], "subject": ["s", "t"],
-                         "correct": [True, False]})  # fmt: skip
+    base = pd.DataFrame(
+        {
+            "recognizer": "r",
+            "gallery_pose": "f",
+            "probe_pose": "f",
+            "probe": ["a", "b"],
+            "subject": ["s", "t"],
+            "correct": [True, False],
+        }
+    )
     other = base.assign(probe=["a", "c"])
     cells = ["gallery_pose", "probe_pose"]
     with pytest.raises(ValueError, match=r"per_probe\['x'\]: cell .* not on the baseline"):
@@ -163,8 +176,10 @@ def test_budget_table_refuses_rows_on_other_probes():
 
 def test_cli_refuses_an_unknown_row(tmp_path, capsys):
     path = _files(tmp_path)
-    assert main(["error-budget", str(path), "--rows", "true-nothing", "--out",
-                 str(tmp_path / "o")]) == 2  # fmt: skip
+    assert (
+        main(["error-budget", str(path), "--rows", "true-nothing", "--out", str(tmp_path / "o")])
+        == 2
+    )
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "--rows[0]: " in err and "true-pose" in err
 
@@ -175,14 +190,26 @@ def test_keep_reuses_rows_of_the_same_experiment_only(budget, tmp_path):
     tmp, exp, rows, df = budget
     shutil.copytree(tmp / "out", tmp_path / "out")
     calls = []
-    kept = run_budget(exp, tmp_path / "out", cache=tmp / "cache", rows=rows, keep=True,
-                      progress=lambda row, n: calls.append(row))  # fmt: skip
+    kept = run_budget(
+        exp,
+        tmp_path / "out",
+        cache=tmp / "cache",
+        rows=rows,
+        keep=True,
+        progress=lambda row, n: calls.append(row),
+    )
     assert calls == ["baseline"]  # only the baseline ran (from the cache)
     pd.testing.assert_frame_equal(kept, df, check_exact=False, atol=1e-4)
     doc = json.loads((tmp_path / "out" / "error_budget.json").read_text())
     assert [m.get("kept", False) for m in doc["rows"]] == [False, True, True]
     other = load_experiment(_files(tmp_path, "# another file\n"))  # other bytes: nothing kept
     calls.clear()
-    run_budget(other, tmp_path / "out", cache=tmp / "cache", rows=rows, keep=True,
-               progress=lambda row, n: calls.append(row))  # fmt: skip
+    run_budget(
+        other,
+        tmp_path / "out",
+        cache=tmp / "cache",
+        rows=rows,
+        keep=True,
+        progress=lambda row, n: calls.append(row),
+    )
     assert calls == [r.name for r in rows]

@@ -175,21 +175,31 @@ BAD_ARGS = [
     (["model", "--exemplars", "1"], "--exemplars", "expected an integer >= 2, got 1"),
     (["model", "--resolution", "8"], "--resolution", "expected an integer >= 16, got 8"),
     (["model", "--n-shb", "0"], "--n-shb", "expected an integer >= 1, got 0"),
-    (["check", "r.json", "--baseline", "b.json", "--alpha", "2"], "--alpha",
-     "expected a number in (0, 1), got 2.0"),
-    (["check", "r.json", "--baseline", "b.json", "--alpha", "nan"], "--alpha",
-     "expected a number in (0, 1), got nan"),
+    (
+        ["check", "r.json", "--baseline", "b.json", "--alpha", "2"],
+        "--alpha",
+        "expected a number in (0, 1), got 2.0",
+    ),
+    (
+        ["check", "r.json", "--baseline", "b.json", "--alpha", "nan"],
+        "--alpha",
+        "expected a number in (0, 1), got nan",
+    ),
     (["stats", "--subjects", "1"], "--subjects", "expected an integer >= 2, got 1"),
     (["fit-report", "--noise", "-1"], "--noise", "expected a number >= 0, got -1.0"),
     (["shadow-report", "--subjects", "0"], "--subjects", "expected an integer >= 1, got 0"),
     (["delight-variance", "--subject", "-1"], "--subject", "expected an integer >= 0, got -1"),
-    (["fit", "i.png", "--landmarks", "l.csv", "--out", "o", "--gamma", "0"], "--gamma",
-     "expected a number > 0, got 0.0"),
-]  # fmt: skip
+    (
+        ["fit", "i.png", "--landmarks", "l.csv", "--out", "o", "--gamma", "0"],
+        "--gamma",
+        "expected a number > 0, got 0.0",
+    ),
+]
 
 
-@pytest.mark.parametrize(("argv", "option", "problem"), BAD_ARGS,
-                         ids=[" ".join(a[:1] + a[-2:]) for a, _, _ in BAD_ARGS])  # fmt: skip
+@pytest.mark.parametrize(
+    ("argv", "option", "problem"), BAD_ARGS, ids=[" ".join(a[:1] + a[-2:]) for a, _, _ in BAD_ARGS]
+)
 def test_bad_numeric_arguments_exit_2_naming_the_option(argv, option, problem, capsys):
     with pytest.raises(SystemExit) as info:
         main(argv)
@@ -247,31 +257,60 @@ def _up_front_cases(tmp: Path):
         ([*fit, "--out", str(taken)], f"--out: {taken} is an existing file, not a folder"),
         ([*fit, "--out", str(taken / "sub")], f"--out: {taken / 'sub'} cannot be created"),
         ([*fit, "--out", "/proc/shbmm-x"], "--out: /proc/shbmm-x is not writable"),
-        (["fit", str(absurd), "--landmarks", "l.csv", *missing_model, "--out", str(tmp / "o")],
-         f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 4096"),
-        (["relight", "a.png", "b.png", "--landmarks", "l.csv", *missing_model, "--out",
-          str(taken)], f"--out: {taken} is an existing file"),
+        (
+            ["fit", str(absurd), "--landmarks", "l.csv", *missing_model, "--out", str(tmp / "o")],
+            f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 4096",
+        ),
+        (
+            [
+                "relight",
+                "a.png",
+                "b.png",
+                "--landmarks",
+                "l.csv",
+                *missing_model,
+                "--out",
+                str(taken),
+            ],
+            f"--out: {taken} is an existing file",
+        ),
         (["synth", "--subjects", "1", "--out", str(taken)], f"--out: {taken} is an existing"),
         (["model", "--exemplars", "2", "--out", str(tmp)], f"--out: {tmp} is an existing folder"),
         (["figure", "scene", "--out", str(taken / "f.png")], f"--out: {taken / 'f.png'} cannot"),
         (["run", "eval/quick.toml", "--out", str(taken)], f"--out: {taken} is an existing file"),
-        (["run", "eval/quick.toml", "--out", str(tmp / "r"), "--cache", str(taken)],
-         f"--cache: {taken} is an existing file"),
-        (["run", "eval/quick.toml", "--out", str(tmp / "r"), "--workers", "4096"],
-         "--workers: 4096 is more than the"),
-        (["check", "r.json", "--baseline", str(tmp), "--update"],
-         f"--baseline: {tmp} is an existing folder, not a file"),
-    ]  # fmt: skip
+        (
+            ["run", "eval/quick.toml", "--out", str(tmp / "r"), "--cache", str(taken)],
+            f"--cache: {taken} is an existing file",
+        ),
+        (
+            ["run", "eval/quick.toml", "--out", str(tmp / "r"), "--workers", "4096"],
+            "--workers: 4096 is more than the",
+        ),
+        (
+            ["check", "r.json", "--baseline", str(tmp), "--update"],
+            f"--baseline: {tmp} is an existing folder, not a file",
+        ),
+    ]
 
 
-UP_FRONT = ["fit out=file", "fit out under a file", "fit out unwritable", "fit absurd image",
-            "relight out=file", "synth out=file", "model out=folder", "figure out under a file",
-            "run out=file", "run cache=file", "run workers", "check baseline=folder"]  # fmt: skip
+UP_FRONT = [
+    "fit out=file",
+    "fit out under a file",
+    "fit out unwritable",
+    "fit absurd image",
+    "relight out=file",
+    "synth out=file",
+    "model out=folder",
+    "figure out under a file",
+    "run out=file",
+    "run cache=file",
+    "run workers",
+    "check baseline=folder",
+]
 
 
 @pytest.mark.parametrize("case", range(len(UP_FRONT)), ids=UP_FRONT)
-def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, monkeypatch,
-                                                             case):  # fmt: skip
+def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, monkeypatch, case):
     import shbmm.evaluation
 
     def no_work(*args, **kwargs):
@@ -284,8 +323,9 @@ def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, m
     assert _one_error_line(capsys, argv[0]).startswith(start)
 
 
-def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(tmp_path, capsys,
-                                                                       monkeypatch):  # fmt: skip
+def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(
+    tmp_path, capsys, monkeypatch
+):
     import shbmm.cli._common as common
     import shbmm.evaluation
 
@@ -305,8 +345,10 @@ def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(tmp_path,
     capsys.readouterr()
     assert main(args) == 2 and calls == [3, None]  # the file says workers = 2: a warning
     err = capsys.readouterr().err.splitlines()
-    assert err[0] == ("shbmm run: warning: eval/quick.toml: run.workers = 2 is more than the 1 "
-                      "cores here; running 2 processes (--workers N overrides)")  # fmt: skip
+    assert err[0] == (
+        "shbmm run: warning: eval/quick.toml: run.workers = 2 is more than the 1 "
+        "cores here; running 2 processes (--workers N overrides)"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -367,8 +409,9 @@ def test_version_and_python_dash_m_shbmm(capsys):
     with pytest.raises(SystemExit) as exit_:
         main(["--version"])
     assert exit_.value.code == 0 and capsys.readouterr().out == f"shbmm {__version__}\n"
-    out = subprocess.run([sys.executable, "-m", "shbmm", "--version"], capture_output=True,
-                         text=True)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-m", "shbmm", "--version"], capture_output=True, text=True
+    )
     assert out.returncode == 0 and out.stdout == f"shbmm {__version__}\n"
 
 
@@ -398,13 +441,17 @@ def test_help_shows_the_defaults(capsys):
     # every option with a value other than None / False names its default
     for name, cmd in _commands().items():
         for a in cmd._actions:
-            if a.option_strings and a.default not in (None, False, "==SUPPRESS==") \
-                    and a.dest != "help":  # fmt: skip
+            if (
+                a.option_strings
+                and a.default not in (None, False, "==SUPPRESS==")
+                and a.dest != "help"
+            ):
                 assert "default" in cmd.formatter_class("x")._get_help_string(a), (name, a.dest)
 
 
-def test_progress_is_a_log_line_when_stderr_is_not_a_terminal(tiny_run, tmp_path, capsys,
-                                                               monkeypatch):  # fmt: skip
+def test_progress_is_a_log_line_when_stderr_is_not_a_terminal(
+    tiny_run, tmp_path, capsys, monkeypatch
+):
     from conftest import write_tiny
 
     from shbmm.cli._common import Progress

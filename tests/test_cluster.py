@@ -88,8 +88,11 @@ def test_run_scheduler_local_n_on_worker_processes(tmp_path):
     from shbmm.cli import main
 
     (tmp_path / "tiny.toml").write_text(TINY)
-    (tmp_path / "e.toml").write_text(QUICK_SMALL.replace("quick", "tiny").format(
-        protocol="tiny.toml").replace('paper = "table1"', 'paper = "none"'))  # fmt: skip
+    (tmp_path / "e.toml").write_text(
+        QUICK_SMALL.replace("quick", "tiny")
+        .format(protocol="tiny.toml")
+        .replace('paper = "table1"', 'paper = "none"')
+    )
     run = ["run", str(tmp_path / "e.toml")]
     assert main([*run, "--out", str(tmp_path / "a"), "--cache", str(tmp_path / "c1")]) == 0
     dask = [*run, "--cache", str(tmp_path / "c2"), "--scheduler", "local:2"]

@@ -53,8 +53,9 @@ def test_a_rerun_after_an_edit_on_both_sides_gives_the_same_cells(tmp_path):
     """The same code on both sides (a checkout folder as ``against``): the edited experiment
     (its protocol path relative to the original) runs on each, from a filled cache."""
     exp = _files(tmp_path)
-    res = compare_runs(exp, str(ROOT), repeats=1, edit=("beta-nn/cosine", "beta-nn/euclidean"),
-                       root=ROOT)  # fmt: skip
+    res = compare_runs(
+        exp, str(ROOT), repeats=1, edit=("beta-nn/cosine", "beta-nn/euclidean"), root=ROOT
+    )
     assert res["cells"] == (2, 2)  # two recognizers, one frontal -> frontal cell each
     for side in ("against", "this"):
         assert len(res[side]["wall_s"]) == 1 and res[side]["median_s"] > 0
@@ -66,19 +67,29 @@ def test_a_rerun_after_an_edit_on_both_sides_gives_the_same_cells(tmp_path):
 
 
 def test_same_cells_counts_equal_accuracy_and_probes():
-    cell = {"gallery": {"pose": "frontal"}, "probe": {"pose": "side"}, "accuracy": 0.5,
-            "n_probes": 4}  # fmt: skip
+    cell = {
+        "gallery": {"pose": "frontal"},
+        "probe": {"pose": "side"},
+        "accuracy": 0.5,
+        "n_probes": 4,
+    }
     a = {"recognizers": {"x": {"cells": [cell]}, "only-a": {"cells": [cell]}}}
     b = {"recognizers": {"x": {"cells": [{**cell, "accuracy": 0.75}]}}}
     assert same_cells(a, a) == (2, 2) and same_cells(a, b) == (0, 1)
 
 
-@pytest.mark.parametrize("kwargs, message", [
-    ({"against": "no-such-revision-xyz"}, "against: git rev-parse"),
-    ({"against": ".", "edit": ("not in the file", "x")}, "edit: 'not in the file' does not occur"),
-    ({"against": ".", "edit": ("beta-nn", "x"), "cold": True}, "edit: a rerun after an edit"),
-    ({"against": ".", "repeats": 0}, "repeats: "),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"against": "no-such-revision-xyz"}, "against: git rev-parse"),
+        (
+            {"against": ".", "edit": ("not in the file", "x")},
+            "edit: 'not in the file' does not occur",
+        ),
+        ({"against": ".", "edit": ("beta-nn", "x"), "cold": True}, "edit: a rerun after an edit"),
+        ({"against": ".", "repeats": 0}, "repeats: "),
+    ],
+)
 def test_bad_arguments_are_one_clear_line(kwargs, message, tmp_path):
     exp = _files(tmp_path)
     with pytest.raises(ValueError, match=message.replace("(", r"\(")) as info:

@@ -22,8 +22,14 @@ def test_synth_writes_pngs_and_a_manifest_that_match_the_renderer(tmp_path):
     ills = ["f01", "f08", "f03"]
     man = write_synthetic(tmp_path, "pie", [1], poses=["frontal", "profile"], illuminations=ills)
     disk = pd.read_csv(tmp_path / "manifest.csv")
-    assert len(disk) == 6 and list(disk.columns[:6]) == ["path", "image_id", "subject", "pose",
-                                                        "illumination", "kind"]  # fmt: skip
+    assert len(disk) == 6 and list(disk.columns[:6]) == [
+        "path",
+        "image_id",
+        "subject",
+        "pose",
+        "illumination",
+        "kind",
+    ]
     rig = get_rig("pie")
     r = render_subject(1, rig, "profile", ills)
     row = disk[disk["image_id"] == "pie_s001_profile_f03"].iloc[0]
@@ -125,7 +131,8 @@ def test_render_subject_equals_one_render_per_illumination(cast):
     geom = prepare(face, rig_camera(rig, "side"))
     got = render_subject(4, rig, "side", ills, options=opts, resolution=60)
     for ill, r in zip(ills, got, strict=True):
-        one = render_rig(face, rig, "side", ill, options=opts, geometry=geom,
-                         seed=image_seed(4, "side", ill, 0))  # fmt: skip
+        one = render_rig(
+            face, rig, "side", ill, options=opts, geometry=geom, seed=image_seed(4, "side", ill, 0)
+        )
         assert np.array_equal(r.image, one.image) and np.array_equal(r.shadow, one.shadow)
     assert got[3].shadow.any() == cast  # f17, a side flash on a side view: some cast shadow

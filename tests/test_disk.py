@@ -53,7 +53,8 @@ def test_landmark_csv_by_subject_and_pose_or_by_file(tmp_path):
     assert row["landmark_set"] == "shbmm"
     assert np.allclose(row["landmarks"].ravel(), own, equal_nan=True)
     lm[lm["subject"] == "yaleB01"].drop(columns=["subject", "pose"]).assign(
-        path="yaleB01_P00A+000E+00.pgm").to_csv(tmp_path / "one.csv", index=False)
+        path="yaleB01_P00A+000E+00.pgm"
+    ).to_csv(tmp_path / "one.csv", index=False)
     table, skipped = disk_table(DataSource("yaleb-folder", root, str(tmp_path / "one.csv")))
     assert list(table["file"]) == ["yaleB01/yaleB01_P00A+000E+00.pgm"]
     assert sum(s["reason"].startswith("landmarks: no row") for s in skipped) == 2 * 12 - 2
@@ -64,9 +65,18 @@ def test_landmark_csv_by_subject_and_pose_or_by_file(tmp_path):
 
 def test_rig_of_a_listing():
     src = DataSource("manifest", Path("m.csv"))
-    t = pd.DataFrame({"subject": ["a", "b"], "pose": ["p", "q"], "illumination": ["l1", "amb"],
-                      "kind": ["single", "ambient"], "azimuth": [10.0, np.nan],
-                      "elevation": [0.0, np.nan], "subset": [2, 0], "file": ["x", "y"]})
+    t = pd.DataFrame(
+        {
+            "subject": ["a", "b"],
+            "pose": ["p", "q"],
+            "illumination": ["l1", "amb"],
+            "kind": ["single", "ambient"],
+            "azimuth": [10.0, np.nan],
+            "elevation": [0.0, np.nan],
+            "subset": [2, 0],
+            "file": ["x", "y"],
+        }
+    )
     rig = src.rig(t)
     assert list(rig.poses) == ["p", "q"] and rig.ambient == "amb"
     assert rig.illuminations["l1"].kind == "single" and rig.illuminations["l1"].subset == 2

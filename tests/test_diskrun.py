@@ -30,8 +30,8 @@ paper = "none"
 [run]
 workers = 1
 """
-YALE = 'illuminations = [{}]'.format(", ".join(f'"{x}"' for x in D.YALE_LIGHTS))
-PIE = 'illuminations = [{}]'.format(", ".join(f'"{x}"' for x in D.PIE_LIGHTS))
+YALE = "illuminations = [{}]".format(", ".join(f'"{x}"' for x in D.YALE_LIGHTS))
+PIE = "illuminations = [{}]".format(", ".join(f'"{x}"' for x in D.PIE_LIGHTS))
 
 
 def _run(folder: Path, name: str, protocol: str, cache: Path):
@@ -43,8 +43,10 @@ def _run(folder: Path, name: str, protocol: str, cache: Path):
 
 
 def _cells(res):
-    return {k: [(c["gallery"], c["probe"], c["accuracy"], c["n_probes"]) for c in v["cells"]]
-            for k, v in res["recognizers"].items()}  # fmt: skip
+    return {
+        k: [(c["gallery"], c["probe"], c["accuracy"], c["n_probes"]) for c in v["cells"]]
+        for k, v in res["recognizers"].items()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -52,10 +54,19 @@ def yale(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("yale")
     D.cropped_yale(tmp / "CroppedYale")
     tail = f'[images]\n{YALE}\n[gallery]\nillumination = "A+000E+00"\n[cells]\ncols = ["subset"]\n'
-    disk = _run(tmp, "yale", 'name = "yale"\ndataset = "yaleb-folder"\n[data]\npath = '
-                '"CroppedYale"\nlandmarks = "CroppedYale/landmarks.csv"\n' + tail, tmp / "cache")
-    synth = _run(tmp, "synth", 'name = "synth"\ndataset = "synthetic-yaleb"\n[subjects]\n'
-                 'count = 3\n' + tail, tmp / "cache")  # fmt: skip
+    disk = _run(
+        tmp,
+        "yale",
+        'name = "yale"\ndataset = "yaleb-folder"\n[data]\npath = '
+        '"CroppedYale"\nlandmarks = "CroppedYale/landmarks.csv"\n' + tail,
+        tmp / "cache",
+    )
+    synth = _run(
+        tmp,
+        "synth",
+        'name = "synth"\ndataset = "synthetic-yaleb"\n[subjects]\ncount = 3\n' + tail,
+        tmp / "cache",
+    )
     return tmp, disk, synth
 
 
@@ -71,8 +82,11 @@ def test_cropped_yale_folder_gives_the_subsets_table_with_the_corrupt_file_skipp
     # the same images as the synthetic rig's: every probe's match and distance are the same
     ids = per["subject"].str[-2:].astype(int) - 1
     per = per.assign(key=ids.astype(str) + per["probe_illumination"] + per["recognizer"])
-    sper = sper.assign(key=sper["subject"].str[1:].astype(int).astype(str)
-                       + sper["probe_illumination"] + sper["recognizer"])  # fmt: skip
+    sper = sper.assign(
+        key=sper["subject"].str[1:].astype(int).astype(str)
+        + sper["probe_illumination"]
+        + sper["recognizer"]
+    )
     both = per.merge(sper, on="key", suffixes=("", "_s"))
     assert len(both) == len(per) == len(sper) - 3  # the corrupt probe, in 3 recognizers
     assert (both["correct"] == both["correct_s"]).all()
@@ -100,7 +114,10 @@ def test_disk_fits_are_keyed_by_file_bytes(yale):
 
 def test_pie_style_folder_with_68_point_pts_files(tmp_path):
     D.pie_folder(tmp_path / "pie")
-    res, per = _run(tmp_path, "pie", f'''name = "pie"
+    res, per = _run(
+        tmp_path,
+        "pie",
+        f"""name = "pie"
 dataset = "pie-folder"
 [data]
 path = "pie"
@@ -113,11 +130,17 @@ per_subject_pose = 1
 lights = [2, 3]
 [gallery]
 illumination = "f08"
-''', tmp_path / "cache")
-    assert [(s["image"], s["stage"]) for s in res["skipped"] if "stage" in s] == \
-        [("04002_05_08.png", "read"), ("04002/side/f08", "gallery")]  # fmt: skip
-    cells = {(c["gallery"]["pose"], c["probe"]["pose"]): c for c in
-             res["recognizers"]["beta-nn/cosine"]["cells"]}  # fmt: skip
+""",
+        tmp_path / "cache",
+    )
+    assert [(s["image"], s["stage"]) for s in res["skipped"] if "stage" in s] == [
+        ("04002_05_08.png", "read"),
+        ("04002/side/f08", "gallery"),
+    ]
+    cells = {
+        (c["gallery"]["pose"], c["probe"]["pose"]): c
+        for c in res["recognizers"]["beta-nn/cosine"]["cells"]
+    }
     assert set(cells) == {(g, p) for g in ("frontal", "side") for p in ("frontal", "side")}
     # 3 subjects x (5 images + 1 multi-light) per pose, the gallery's own left out; subject
     # 04002's side gallery image was the corrupt file: it is left out of the side-gallery split
@@ -134,19 +157,38 @@ illumination = "f08"
 def test_manifest_with_landmark_columns_gives_the_synthetic_runs_numbers(tmp_path):
     D.manifest(tmp_path / "set")
     cols = '[gallery]\nillumination = "f08"\n'
-    res, per = _run(tmp_path, "man", 'name = "man"\ndataset = "manifest"\n[data]\npath = '
-                    f'"set/manifest.csv"\n[images]\n{PIE}\n' + cols, tmp_path / "cache")
+    res, per = _run(
+        tmp_path,
+        "man",
+        'name = "man"\ndataset = "manifest"\n[data]\npath = '
+        f'"set/manifest.csv"\n[images]\n{PIE}\n' + cols,
+        tmp_path / "cache",
+    )
     assert [s["image"] for s in res["skipped"] if "stage" in s] == ["img/s001_side_f11.png"]
-    sres, sper = _run(tmp_path, "syn", 'name = "syn"\ndataset = "synthetic-pie"\n[subjects]\n'
-                      f'count = 3\n[images]\nposes = ["frontal", "side"]\n{PIE}\n' + cols,
-                      tmp_path / "cache")  # fmt: skip
+    sres, sper = _run(
+        tmp_path,
+        "syn",
+        'name = "syn"\ndataset = "synthetic-pie"\n[subjects]\n'
+        f'count = 3\n[images]\nposes = ["frontal", "side"]\n{PIE}\n' + cols,
+        tmp_path / "cache",
+    )
     a = _cells(res)["delit-nn/correlation"]
     b = _cells(sres)["delit-nn/correlation"]
     assert [x[:2] for x in a] == [x[:2] for x in b]
-    per = per.assign(key=per["subject"].str[-1] + per["probe_pose"] + per["probe_illumination"]
-                     + per["recognizer"] + per["gallery_pose"])  # fmt: skip
-    sper = sper.assign(key=sper["subject"].str[-1] + sper["probe_pose"]
-                       + sper["probe_illumination"] + sper["recognizer"] + sper["gallery_pose"])
+    per = per.assign(
+        key=per["subject"].str[-1]
+        + per["probe_pose"]
+        + per["probe_illumination"]
+        + per["recognizer"]
+        + per["gallery_pose"]
+    )
+    sper = sper.assign(
+        key=sper["subject"].str[-1]
+        + sper["probe_pose"]
+        + sper["probe_illumination"]
+        + sper["recognizer"]
+        + sper["gallery_pose"]
+    )
     both = per.merge(sper, on="key", suffixes=("", "_s"))
     # the missing probe: under 2 gallery poses for beta-nn and raw pixels, 1 for de-lit NN
     assert len(both) == len(per) and len(sper) - len(per) == 2 + 2 + 1

@@ -15,12 +15,14 @@ PROBES, GALLERY = ["a" * 64, "b" * 64, "c" * 64], ["d" * 64, "e" * 64]
 def test_the_key_sees_recognizer_params_and_the_images_in_order():
     base = distance_key("beta-nn/cosine", {}, PROBES, GALLERY)
     assert len(base) == 64 and base == distance_key("beta-nn/cosine", {}, PROBES, GALLERY)
-    others = [distance_key("beta-nn/euclidean", {}, PROBES, GALLERY),
-              distance_key("beta-nn/cosine", {"scale": [1.0]}, PROBES, GALLERY),
-              distance_key("beta-nn/cosine", {}, PROBES[::-1], GALLERY),
-              distance_key("beta-nn/cosine", {}, PROBES[:2], GALLERY),
-              distance_key("beta-nn/cosine", {}, PROBES, GALLERY[::-1]),
-              distance_key("beta-nn/cosine", {}, PROBES + GALLERY[:1], GALLERY[1:])]  # fmt: skip
+    others = [
+        distance_key("beta-nn/euclidean", {}, PROBES, GALLERY),
+        distance_key("beta-nn/cosine", {"scale": [1.0]}, PROBES, GALLERY),
+        distance_key("beta-nn/cosine", {}, PROBES[::-1], GALLERY),
+        distance_key("beta-nn/cosine", {}, PROBES[:2], GALLERY),
+        distance_key("beta-nn/cosine", {}, PROBES, GALLERY[::-1]),
+        distance_key("beta-nn/cosine", {}, PROBES + GALLERY[:1], GALLERY[1:]),
+    ]
     assert len({base, *others}) == 7
 
 

@@ -184,8 +184,9 @@ def test_experiment_errors_name_file_and_key(tmp_path):
 
 
 # --- load_experiment checks everything it names, before anything is built or rendered -------
-def _experiment(tmp_path, *, top="", recs='["beta-nn/cosine", "delit-nn/correlation"]',
-                **tables) -> Path:  # fmt: skip
+def _experiment(
+    tmp_path, *, top="", recs='["beta-nn/cosine", "delit-nn/correlation"]', **tables
+) -> Path:
     """An experiment file on the tiny protocol; ``tables``: section -> TOML lines (a key given
     replaces the default's)."""
     (tmp_path / "tiny.toml").write_text(PROTOCOL)
@@ -215,12 +216,21 @@ BAD_EXPERIMENTS = [
     ({"recs": "[]"}, "recognizers", "expected a non-empty list, got [] (list)"),
     ({"recs": '"beta-nn"'}, "recognizers", "expected a non-empty list, got 'beta-nn' (str)"),
     ({"recs": "[3]"}, "recognizers[0]", "expected a string '<recognizer>' or"),
-    ({"recs": '["beta-nn", "beta-nn/bogus"]'}, "recognizers[1]",
-     "unknown metric 'bogus' in 'beta-nn/bogus'; allowed: 'euclidean', 'cosine', 'correlation'"),
-    ({"recs": '["beta-nn", "gabor"]'}, "recognizers[1]",
-     "unknown recognizer 'gabor'; allowed: 'beta-alpha-nn', 'beta-lda-nn', 'beta-nn'"),
-    ({"recs": '["beta-nn/cosine", "beta-nn"]'}, "recognizers[1]",
-     "duplicate of recognizers[0], 'beta-nn/cosine'"),
+    (
+        {"recs": '["beta-nn", "beta-nn/bogus"]'},
+        "recognizers[1]",
+        "unknown metric 'bogus' in 'beta-nn/bogus'; allowed: 'euclidean', 'cosine', 'correlation'",
+    ),
+    (
+        {"recs": '["beta-nn", "gabor"]'},
+        "recognizers[1]",
+        "unknown recognizer 'gabor'; allowed: 'beta-alpha-nn', 'beta-lda-nn', 'beta-nn'",
+    ),
+    (
+        {"recs": '["beta-nn/cosine", "beta-nn"]'},
+        "recognizers[1]",
+        "duplicate of recognizers[0], 'beta-nn/cosine'",
+    ),
     ({"model": "colour = 1\n"}, "model.colour", "unknown key; allowed: 'exemplars', 'resolution'"),
     ({"model": "order = 3\n"}, "model.order", "unknown value 3; allowed: 0, 1, 2"),
     ({"model": "n_shb = 20\n"}, "model.n_shb", "expected an integer from 1 to 11 or None, got 20"),
@@ -233,18 +243,27 @@ BAD_EXPERIMENTS = [
     ({"fit": "max_iter = 2.5\n"}, "fit.max_iter", "expected an integer >= 1, got 2.5 (float)"),
     ({"fit": "shadow_ratio = 2\n"}, "fit.shadow_ratio", "expected a number from 0 to 1, got 2"),
     ({"fit": "noise_share = nan\n"}, "fit.noise_share", "expected a number > 0, got nan"),
-    ({"fit": "saturation_level = 0.5\n"}, "fit.saturation_level",
-     "expected more than dark_level=1.0, got 0.5"),
+    (
+        {"fit": "saturation_level = 0.5\n"},
+        "fit.saturation_level",
+        "expected more than dark_level=1.0, got 0.5",
+    ),
     ({"fit": "n_beta = 12\n"}, "fit.n_beta", "expected at most the model's n_shb 11, got 12"),
     ({"fit": "n_alpha = 12\n"}, "fit.n_alpha", "expected at most the model's n_shape 11, got 12"),
-    ({"fit": "order = 2\n", "model": "order = 1\n"}, "fit.order",
-     "expected at most the model's SH order 1, got 2"),
+    (
+        {"fit": "order = 2\n", "model": "order = 1\n"},
+        "fit.order",
+        "expected at most the model's SH order 1, got 2",
+    ),
     ({"render": "blur = 1\n"}, "render.blur", "unknown key; allowed: 'cast_shadows'"),
     ({"render": "gamma = 0\n"}, "render.gamma", "expected a number > 0 or None, got 0"),
     ({"render": 'noise = "yes"\n'}, "render.noise", "expected true or false, got 'yes' (str)"),
     ({"render": "read_noise = -1\n"}, "render.read_noise", "expected a number >= 0, got -1"),
-    ({"report": 'paper = "table2"\n'}, "report.paper",
-     "unknown value 'table2'; allowed: 'table1', 'lee2005', 'none'"),
+    (
+        {"report": 'paper = "table2"\n'},
+        "report.paper",
+        "unknown value 'table2'; allowed: 'table1', 'lee2005', 'none'",
+    ),
     ({"report": "bootstrap = 0\n"}, "report.bootstrap", "expected an integer >= 1, got 0"),
     ({"report": "seed = -1\n"}, "report.seed", "expected an integer >= 0, got -1"),
     ({"report": "cmc_rank = true\n"}, "report.cmc_rank", "expected an integer >= 1, got True"),
@@ -252,11 +271,14 @@ BAD_EXPERIMENTS = [
     ({"run": "workers = true\n"}, "run.workers", "expected an integer >= 1, got True (bool)"),
     ({"run": "workers = 0\n"}, "run.workers", "expected an integer >= 1, got 0"),
     ({"run": "cores = 2\n"}, "run.cores", "unknown key; allowed: 'workers'"),
-]  # fmt: skip
+]
 
 
-@pytest.mark.parametrize(("changes", "key", "message"), BAD_EXPERIMENTS,
-                         ids=[f"{b[1]}-{i}" for i, b in enumerate(BAD_EXPERIMENTS)])  # fmt: skip
+@pytest.mark.parametrize(
+    ("changes", "key", "message"),
+    BAD_EXPERIMENTS,
+    ids=[f"{b[1]}-{i}" for i, b in enumerate(BAD_EXPERIMENTS)],
+)
 def test_every_experiment_key_is_checked_at_load(tmp_path, changes, key, message):
     path = _experiment(tmp_path, **changes)
     with pytest.raises(ValueError) as info:
@@ -293,8 +315,13 @@ def test_a_bad_protocol_fails_at_experiment_load_naming_the_protocol_file(tmp_pa
 
 
 def test_a_good_file_loads_normalised(tmp_path):
-    path = _experiment(tmp_path, recs='["beta-nn", "delit-nn/cosine"]', fit="floor = 6\n",
-                       render="gain = 2\n", run="workers = 3\n")  # fmt: skip
+    path = _experiment(
+        tmp_path,
+        recs='["beta-nn", "delit-nn/cosine"]',
+        fit="floor = 6\n",
+        render="gain = 2\n",
+        run="workers = 3\n",
+    )
     exp = load_experiment(path)
     assert exp.recognizers == ("beta-nn/cosine", "delit-nn/cosine")
     assert exp.fit.floor == 6.0 and type(exp.fit.floor) is float and exp.render.gain == 2.0
@@ -303,8 +330,9 @@ def test_a_good_file_loads_normalised(tmp_path):
     assert exp.protocol.name == "tiny" and exp.protocol.path == (tmp_path / "tiny.toml").resolve()
 
 
-def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(tmp_path, monkeypatch,
-                                                                       capsys):  # fmt: skip
+def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(
+    tmp_path, monkeypatch, capsys
+):
     import shbmm.evaluation.runner as runner
     import shbmm.fitting.fit as fit
     import shbmm.model as model

@@ -97,8 +97,9 @@ def test_pose_error_is_the_shape_estimate_not_the_model_or_solver(default_model,
         a = np.linalg.lstsq(basis, face.vertices.ravel() - mean, rcond=None)[0]
         span = (mean + basis @ a).reshape(-1, 3)
         assert np.sqrt(np.mean(np.sum((span - face.vertices) ** 2, 1))) < 0.5  # mm
-        fixed = types.SimpleNamespace(mean_shape=span, shape_basis=basis[:, :0],
-                                      shape_sigma=m.shape_sigma[:0], mesh=m.mesh)  # fmt: skip
+        fixed = types.SimpleNamespace(
+            mean_shape=span, shape_basis=basis[:, :0], shape_sigma=m.shape_sigma[:0], mesh=m.mesh
+        )
         for pose in ("frontal", "side", "profile"):
             lm = prepare(face, rig_camera(pie, pose)).landmarks
             oracle = fit_pose_shape(lm, fixed, n_shape=0)
@@ -258,8 +259,9 @@ def test_shared_sampling_gives_the_same_fit_and_checks_what_it_was_made_for(defa
     with pytest.raises(ValueError, match="sampling: prepared for images of"):
         fit_image(renders[0].image[:64], lm, default_model, sampling=shared)
     with pytest.raises(ValueError, match="min_cos"):
-        fit_image(renders[0].image, lm, default_model, sampling=shared,
-                  settings=FitSettings(min_cos=0.3))  # fmt: skip
+        fit_image(
+            renders[0].image, lm, default_model, sampling=shared, settings=FitSettings(min_cos=0.3)
+        )
     hopeless = prepare_sampling(np.full_like(lm, np.nan), default_model, (128, 128))
     f = fit_image(renders[0].image, lm, default_model, sampling=hopeless)
     assert not f.converged and f.reason.startswith("pose:")
@@ -292,8 +294,9 @@ BAD_SETTINGS = [
 ]
 
 
-@pytest.mark.parametrize(("field", "value", "message"), BAD_SETTINGS,
-                         ids=[f"{f}={v!r}" for f, v, _ in BAD_SETTINGS])  # fmt: skip
+@pytest.mark.parametrize(
+    ("field", "value", "message"), BAD_SETTINGS, ids=[f"{f}={v!r}" for f, v, _ in BAD_SETTINGS]
+)
 def test_fit_settings_check_every_field(field, value, message):
     with pytest.raises(ValueError) as info:
         FitSettings(**{field: value})
@@ -395,8 +398,18 @@ def small_render(small_model, pie):
 
 _SIZES = [(3, 3), (8, 8), (1, 200), (40, 9), (64, 64), (128, 128), (200, 100), (1024, 1024)]
 _IMAGES = ["face", "black", "white", "constant", "noise", "gradient", "nan", "inf", "face+nan"]
-_LANDMARKS = ["true", "scaled", "random", "collinear", "coincident", "nan rows", "far", "huge",
-              "few points", "elements"]  # fmt: skip
+_LANDMARKS = [
+    "true",
+    "scaled",
+    "random",
+    "collinear",
+    "coincident",
+    "nan rows",
+    "far",
+    "huge",
+    "few points",
+    "elements",
+]
 
 
 @st.composite
@@ -438,17 +451,32 @@ def _landmark_sets(draw, face, shape=(128, 128)):
         "far": lambda: true + draw(st.sampled_from([-1e4, 300.0, 1e6])),
         "huge": lambda: rng.uniform(-1, 1, (49, 2)) * 1e300,
         "few points": lambda: rng.uniform(0, 128, (3, 2))[rng.integers(0, 3, 49)],
-        "elements": lambda: np.array(draw(st.lists(
-            st.one_of(st.floats(-50, 200), st.sampled_from([np.nan, np.inf, -1e9])),
-            min_size=98, max_size=98))).reshape(49, 2),
+        "elements": lambda: np.array(
+            draw(
+                st.lists(
+                    st.one_of(st.floats(-50, 200), st.sampled_from([np.nan, np.inf, -1e9])),
+                    min_size=98,
+                    max_size=98,
+                )
+            )
+        ).reshape(49, 2),
     }[kind]()
 
 
 def _check_fit(f) -> None:
     """A fit is either converged with finite results, or not with a reason."""
     if f.converged:
-        for k in ("alpha", "beta", "ell", "ell_model", "scale", "rotation", "t2d",
-                  "residual_rms", "residual_rms_all"):  # fmt: skip
+        for k in (
+            "alpha",
+            "beta",
+            "ell",
+            "ell_model",
+            "scale",
+            "rotation",
+            "t2d",
+            "residual_rms",
+            "residual_rms_all",
+        ):
             assert np.isfinite(getattr(f, k)).all(), k
         assert f.posed and f.visible.any() and 0 < f.used_share <= 1
     else:

@@ -8,8 +8,15 @@ from shbmm.data.folders import parse_yale_name, pie_files, yale_files
 
 def test_yale_names_parse_as_reference_md_says():
     r = parse_yale_name("yaleB03_P06A+035E+40.pgm")
-    assert r == {"subject": "yaleB03", "pose": "P06", "illumination": "A+035E+40",
-                 "kind": "single", "azimuth": 35.0, "elevation": 40.0, "subset": 3}  # fmt: skip
+    assert r == {
+        "subject": "yaleB03",
+        "pose": "P06",
+        "illumination": "A+035E+40",
+        "kind": "single",
+        "azimuth": 35.0,
+        "elevation": 40.0,
+        "subset": 3,
+    }
     amb = parse_yale_name("yaleB11_P00_Ambient.pgm")
     assert amb["kind"] == "ambient" and amb["illumination"] == "ambient" and amb["subset"] == 0
     assert parse_yale_name("yaleB03_P00A-130E+20.pgm")["subset"] == 5
@@ -19,19 +26,29 @@ def test_yale_names_parse_as_reference_md_says():
 
 
 def test_yale_folder_lists_images_and_rejects_odd_names(tmp_path):
-    for name in ("yaleB01/yaleB01_P00A+000E+00.pgm", "yaleB01/yaleB01_P00_Ambient.pgm",
-                 "yaleB02/yaleB02_P00A-110E+65.pgm", "yaleB02/yaleB02_P00A+010E+00.pgm.bad",
-                 "yaleB02/yaleB02_P00A+011E+00.pgm", "yaleB02/notes.pgm",
-                 "yaleB02/yaleB02_P00.info"):  # fmt: skip
+    for name in (
+        "yaleB01/yaleB01_P00A+000E+00.pgm",
+        "yaleB01/yaleB01_P00_Ambient.pgm",
+        "yaleB02/yaleB02_P00A-110E+65.pgm",
+        "yaleB02/yaleB02_P00A+010E+00.pgm.bad",
+        "yaleB02/yaleB02_P00A+011E+00.pgm",
+        "yaleB02/notes.pgm",
+        "yaleB02/yaleB02_P00.info",
+    ):
         (tmp_path / name).parent.mkdir(exist_ok=True)
         (tmp_path / name).write_bytes(b"x")
     table, rejected = yale_files(tmp_path)
-    assert sorted(table["file"]) == ["yaleB01/yaleB01_P00A+000E+00.pgm",
-                                     "yaleB01/yaleB01_P00_Ambient.pgm",
-                                     "yaleB02/yaleB02_P00A-110E+65.pgm"]  # fmt: skip
+    assert sorted(table["file"]) == [
+        "yaleB01/yaleB01_P00A+000E+00.pgm",
+        "yaleB01/yaleB01_P00_Ambient.pgm",
+        "yaleB02/yaleB02_P00A-110E+65.pgm",
+    ]
     why = {r["image"]: r["reason"] for r in rejected}
-    assert set(why) == {"yaleB02/yaleB02_P00A+010E+00.pgm.bad", "yaleB02/yaleB02_P00A+011E+00.pgm",
-                        "yaleB02/notes.pgm"}  # fmt: skip
+    assert set(why) == {
+        "yaleB02/yaleB02_P00A+010E+00.pgm.bad",
+        "yaleB02/yaleB02_P00A+011E+00.pgm",
+        "yaleB02/notes.pgm",
+    }
     assert "marked bad" in why["yaleB02/yaleB02_P00A+010E+00.pgm.bad"]
     assert "not one of the 64" in why["yaleB02/yaleB02_P00A+011E+00.pgm"]
     with pytest.raises(ValueError, match="expected a folder"):

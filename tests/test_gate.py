@@ -27,10 +27,17 @@ CELLS = [  # (gallery pose, probe pose, accuracy, ci95, ci95_wilson)
 
 def _doc(experiment="tiny", sha=SHA, n=40):
     cells = [
-        {"gallery": {"pose": g}, "probe": {"pose": p}, "accuracy": a, "ci95": ci,
-         "ci95_wilson": w, "n_probes": n, "ms_per_probe": 0.1}
+        {
+            "gallery": {"pose": g},
+            "probe": {"pose": p},
+            "accuracy": a,
+            "ci95": ci,
+            "ci95_wilson": w,
+            "n_probes": n,
+            "ms_per_probe": 0.1,
+        }
         for g, p, a, ci, w in CELLS
-    ]  # fmt: skip
+    ]
     timing = {"fit_ms_per_image": 10.0, "match_ms_per_probe": 0.1}
     return {
         "schema_version": 1,
@@ -71,8 +78,15 @@ def baseline(tmp_path):
 
 
 def test_exit_statuses_are_distinct():
-    assert EXIT == {"ok": 0, "regression": 1, "usage": 2, "invalid": 3, "incompatible": 4,
-                    "empty": 5, "self_update": 6}  # fmt: skip
+    assert EXIT == {
+        "ok": 0,
+        "regression": 1,
+        "usage": 2,
+        "invalid": 3,
+        "incompatible": 4,
+        "empty": 5,
+        "self_update": 6,
+    }
     assert len(set(EXIT.values())) == len(EXIT)
 
 
@@ -323,8 +337,14 @@ def test_invalid_values_are_refused_naming_file_and_key(tmp_path, capsys, case, 
     results = _write(tmp_path / "now", docs["results"])
     baseline = tmp_path / "baseline.json"
     baseline.write_text(json.dumps(docs["baseline"]))
-    _refused(capsys, "invalid", results, baseline, key=key,
-             file=results if which == "results" else baseline)  # fmt: skip
+    _refused(
+        capsys,
+        "invalid",
+        results,
+        baseline,
+        key=key,
+        file=results if which == "results" else baseline,
+    )
 
 
 NON_FINITE = {
@@ -383,14 +403,22 @@ def test_a_bad_per_probe_csv_is_refused(tmp_path, baseline, capsys):
     pp = _per_probe(0).astype({"correct": object})
     pp.loc[3, "correct"] = None
     results = _write(tmp_path / "now", _doc(), per_probe=pp)
-    _refused(capsys, "invalid", results, baseline, key="correct",
-             file=tmp_path / "now" / "per_probe.csv")  # fmt: skip
+    _refused(
+        capsys, "invalid", results, baseline, key="correct", file=tmp_path / "now" / "per_probe.csv"
+    )
     _write(tmp_path / "now", _doc(), per_probe=_per_probe(0).drop(columns="probe_pose"))
-    _refused(capsys, "invalid", results, baseline, key="probe_pose",
-             file=tmp_path / "now" / "per_probe.csv")  # fmt: skip
+    _refused(
+        capsys,
+        "invalid",
+        results,
+        baseline,
+        key="probe_pose",
+        file=tmp_path / "now" / "per_probe.csv",
+    )
     _write(tmp_path / "now", _doc(), per_probe=pd.concat([_per_probe(0), _per_probe(0)[:1]]))
-    err = _refused(capsys, "invalid", results, baseline, key="probe",
-                   file=tmp_path / "now" / "per_probe.csv")  # fmt: skip
+    err = _refused(
+        capsys, "invalid", results, baseline, key="probe", file=tmp_path / "now" / "per_probe.csv"
+    )
     assert "row 42 repeats" in err
 
 
@@ -426,11 +454,13 @@ def test_a_baseline_of_another_experiment_fails(tmp_path):
     ("mutate", "key"),
     [
         (lambda d: d.update(recognizers={}), "recognizers: no recognizers"),
-        (lambda d: d["recognizers"]["delit-nn/correlation"].update(cells=[]),
-         "recognizers.delit-nn/correlation.cells: no cells"),
+        (
+            lambda d: d["recognizers"]["delit-nn/correlation"].update(cells=[]),
+            "recognizers.delit-nn/correlation.cells: no cells",
+        ),
     ],
     ids=["no-recognizers", "no-cells"],
-)  # fmt: skip
+)
 def test_an_empty_baseline_is_refused(tmp_path, capsys, mutate, key):
     doc = _doc()
     mutate(doc)
@@ -443,16 +473,21 @@ def test_update_from_results_without_cells_is_refused(tmp_path, capsys):
     doc = _doc()
     doc["recognizers"] = {}
     results = _write(tmp_path / "now", doc)
-    _refused(capsys, "empty", results, tmp_path / "b.json", "--update", key="recognizers",
-             file=results)  # fmt: skip
+    _refused(
+        capsys, "empty", results, tmp_path / "b.json", "--update", key="recognizers", file=results
+    )
     assert not (tmp_path / "b.json").exists()
 
 
 @pytest.mark.parametrize("target", ["same", "symlink", "hardlink", "per_probe"])
 def test_update_onto_its_own_input_is_refused(tmp_path, capsys, target):
     results = _write(tmp_path / "now", _doc(), per_probe=_per_probe(0))
-    onto = {"same": results, "symlink": tmp_path / "link.json", "hardlink": tmp_path / "hard.json",
-            "per_probe": tmp_path / "now" / "per_probe.csv"}[target]  # fmt: skip
+    onto = {
+        "same": results,
+        "symlink": tmp_path / "link.json",
+        "hardlink": tmp_path / "hard.json",
+        "per_probe": tmp_path / "now" / "per_probe.csv",
+    }[target]
     if target == "symlink":
         onto.symlink_to(results)
     elif target == "hardlink":

@@ -114,13 +114,15 @@ def test_a_band_limited_rendering_of_a_face_in_the_span_is_nearest_its_own_subsp
     first = m.provenance["exemplars"]["first_seed"]
     faces = [make_face(first + i, namespace=EXEMPLAR, resolution=m.resolution) for i in range(4)]
     true = np.stack([sh.sh_basis(f.normals, order=2, albedo=f.albedo) for f in faces])
-    beta = np.linalg.lstsq(m.shb_basis, (true - m.mean_shb).reshape(len(faces), -1).T,
-                           rcond=None)[0].T  # fmt: skip
+    beta = np.linalg.lstsq(m.shb_basis, (true - m.mean_shb).reshape(len(faces), -1).T, rcond=None)[
+        0
+    ].T
     images = harmonic_images(beta, m.mean_shb, m.shb_basis)
     np.testing.assert_allclose(images, true, atol=1e-9)  # inside the span
     rig = get_rig("pie")
-    opt = RenderOptions(band_limited=True, cast_shadows=False, noise=False, quantize=False,
-                        saturate=False)  # fmt: skip
+    opt = RenderOptions(
+        band_limited=True, cast_shadows=False, noise=False, quantize=False, saturate=False
+    )
     for pose, light in [("frontal", "f08"), ("side", "f05")]:
         r = render_rig(faces[0], rig, pose, light, options=opt)
         fit = fit_image(r.image, r.landmarks, m)
@@ -164,8 +166,11 @@ def test_experiment_file_refuses_another_metric_for_the_harmonic_recognizer(tmp_
     path = write_tiny(tmp_path)
     text = path.read_text()
     path.write_text(text.replace('"raw-pixels/correlation"]', '"harmonic-nn/cosine"]'))
-    with pytest.raises(ConfigError, match=r"exp\.toml: recognizers\[3\]: unknown metric "
-                       r"'cosine' in 'harmonic-nn/cosine'; allowed: 'residual'$"):  # fmt: skip
+    with pytest.raises(
+        ConfigError,
+        match=r"exp\.toml: recognizers\[3\]: unknown metric "
+        r"'cosine' in 'harmonic-nn/cosine'; allowed: 'residual'$",
+    ):
         load_experiment(path)
     path.write_text(text.replace('"raw-pixels/correlation"]', '"harmonic-nn"]'))
     assert load_experiment(path).recognizers[-1] == "harmonic-nn/residual"

@@ -31,8 +31,19 @@ def test_68_distinct_front_vertices_mirrored_left_right():
     # the subject's right (image left, -x) comes first, as iBUG numbers it
     assert IBUG68_CANONICAL[0, 0] < 0 and IBUG68_CANONICAL[36, 0] < 0
     # points that are anthropometric landmarks sit on the same vertices as those
-    same = {36: "ex_r", 39: "en_r", 42: "en_l", 45: "ex_l", 30: "prn", 33: "sn", 48: "ch_r",
-            54: "ch_l", 51: "ls", 57: "li", 8: "me"}  # fmt: skip
+    same = {
+        36: "ex_r",
+        39: "en_r",
+        42: "en_l",
+        45: "ex_l",
+        30: "prn",
+        33: "sn",
+        48: "ch_r",
+        54: "ch_l",
+        51: "ls",
+        57: "li",
+        8: "me",
+    }
     for i, name in same.items():
         assert idx[i] == mesh.landmarks[name], (i, name)
         assert tuple(IBUG68_CANONICAL[i]) == CANONICAL_LANDMARKS[name]
@@ -64,12 +75,15 @@ def test_pts_68_and_5_points_and_origin(tmp_path):
     assert np.isnan(np.delete(got, list(DLIB5_IN_IBUG68), axis=0)).all()
 
 
-@pytest.mark.parametrize(("text", "message"), [
-    ("x y\n", "expected a .pts file"),
-    ("version: 1\nn_points: 3\n{\n1 2\n3 4\n}\n", "n_points: says 3, the file has 2 lines"),
-    ("version: 1\nn_points: 2\n{\n1 2\n3 four\n}\n", "points: expected lines of two numbers"),
-    ("version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n", "expected 68 .iBUG. or 5 .dlib. points"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("x y\n", "expected a .pts file"),
+        ("version: 1\nn_points: 3\n{\n1 2\n3 4\n}\n", "n_points: says 3, the file has 2 lines"),
+        ("version: 1\nn_points: 2\n{\n1 2\n3 four\n}\n", "points: expected lines of two numbers"),
+        ("version: 1\nn_points: 3\n{\n1 2\n3 4\n5 6\n}\n", "expected 68 .iBUG. or 5 .dlib. points"),
+    ],
+)
 def test_pts_errors_name_the_file(tmp_path, text, message):
     (tmp_path / "x.pts").write_text(text)
     with pytest.raises(ValueError, match=message) as exc:
@@ -148,12 +162,38 @@ def test_fit_command_takes_a_pts_file(tmp_path, small_model, capsys):
     body = "\n".join(f"{x:.3f} {y:.3f}" for x, y in pts)
     (tmp_path / "face.pts").write_text(f"version: 1\nn_points: 68\n{{\n{body}\n}}\n")
     model = small_model.save(tmp_path / "m.npz")
-    assert main(["fit", str(tmp_path / "face.png"), "--landmarks", str(tmp_path / "face.pts"),
-                 "--model", str(model), "--out", str(tmp_path / "fit")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "fit",
+                str(tmp_path / "face.png"),
+                "--landmarks",
+                str(tmp_path / "face.pts"),
+                "--model",
+                str(model),
+                "--out",
+                str(tmp_path / "fit"),
+            ]
+        )
+        == 0
+    )
     with np.load(tmp_path / "fit" / "fit.npz") as z:
         assert bool(z["converged"]) and 0 < z["rotation_sd"] < 3
         assert rotation_error(z["rotation"], np.eye(3)) < 2.0
     (tmp_path / "bad.pts").write_text("version: 1\nn_points: 7\n{\n}\n")
-    assert main(["fit", str(tmp_path / "face.png"), "--landmarks", str(tmp_path / "bad.pts"),
-                 "--model", str(model), "--out", str(tmp_path / "fit2")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "fit",
+                str(tmp_path / "face.png"),
+                "--landmarks",
+                str(tmp_path / "bad.pts"),
+                "--model",
+                str(model),
+                "--out",
+                str(tmp_path / "fit2"),
+            ]
+        )
+        == 2
+    )
     assert "bad.pts: n_points: says 7" in capsys.readouterr().err

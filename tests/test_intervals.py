@@ -17,8 +17,9 @@ def test_bootstrap_cis_are_each_cells_bootstrap_ci_bit_for_bit():
         subj = rng.integers(0, s, p)
         subj[:s] = np.arange(s)  # every subject present: S = s
         cells.append(pd.DataFrame({"subject": subj, "correct": rng.random(p) < 0.8}))
-    got = bootstrap_cis([(c["correct"].to_numpy(), c["subject"].to_numpy()) for c in cells],
-                        n_boot=500, seed=3)  # fmt: skip
+    got = bootstrap_cis(
+        [(c["correct"].to_numpy(), c["subject"].to_numpy()) for c in cells], n_boot=500, seed=3
+    )
     want = [bootstrap_ci(c, n_boot=500, seed=3) for c in cells]
     assert got.tolist() == [list(w) for w in want]  # exact: the same draws, integer sums
     assert len({tuple(g) for g in got}) > 1

@@ -137,20 +137,28 @@ def _absurd(kind: str, side: int = 100_000) -> bytes:
     if kind == "png":
         ihdr = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
         idat = zlib.compress(b"\0" * 1000)
-        return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", idat) + _chunk(
-            b"IEND", b"")
+        return (
+            b"\x89PNG\r\n\x1a\n"
+            + _chunk(b"IHDR", ihdr)
+            + _chunk(b"IDAT", idat)
+            + _chunk(b"IEND", b"")
+        )
     if kind == "jpeg":  # a real JPEG whose start-of-frame segment is patched
         data = bytearray(cv2.imencode(".jpg", np.full((16, 16), 90, np.uint8))[1].tobytes())
         i = data.index(b"\xff\xc0")
-        data[i + 5:i + 9] = struct.pack(">HH", min(side, 65535), min(side, 65535))
+        data[i + 5 : i + 9] = struct.pack(">HH", min(side, 65535), min(side, 65535))
         return bytes(data)
     if kind == "bmp":
         data = bytearray(cv2.imencode(".bmp", np.full((4, 4), 90, np.uint8))[1].tobytes())
         data[18:26] = struct.pack("<ii", side, side)
         return bytes(data)
     if kind == "tiff":  # header, one IFD with ImageWidth and ImageLength as LONG
-        ifd = struct.pack("<H", 2) + struct.pack("<HHII", 256, 4, 1, side) + struct.pack(
-            "<HHII", 257, 4, 1, side) + struct.pack("<I", 0)
+        ifd = (
+            struct.pack("<H", 2)
+            + struct.pack("<HHII", 256, 4, 1, side)
+            + struct.pack("<HHII", 257, 4, 1, side)
+            + struct.pack("<I", 0)
+        )
         return b"II*\x00" + struct.pack("<I", 8) + ifd
     if kind == "pgm":
         return f"P5\n# a comment\n{side} {side}\n255\n".encode() + b"\0" * 64
@@ -216,11 +224,15 @@ def test_check_output_refuses_files_folders_and_unwritable_places(tmp_path):
     a_file.write_text("x")
     cases = [  # (arguments, the start of the one-line message)
         (dict(path=a_file), f"--out: {a_file} is an existing file, not a folder"),
-        (dict(path=a_file / "sub"),
-         f"--out: {a_file / 'sub'} cannot be created: {a_file} is a file, not a folder"),
-        (dict(path=tmp_path, folder=False, key="--baseline"),
-         f"--baseline: {tmp_path} is an existing folder, not a file"),
-    ]  # fmt: skip
+        (
+            dict(path=a_file / "sub"),
+            f"--out: {a_file / 'sub'} cannot be created: {a_file} is a file, not a folder",
+        ),
+        (
+            dict(path=tmp_path, folder=False, key="--baseline"),
+            f"--baseline: {tmp_path} is an existing folder, not a file",
+        ),
+    ]
     if Path("/proc/self").is_dir():  # not writable even for root
         cases.append((dict(path="/proc/shbmm-out/x"), "--out: /proc/shbmm-out/x is not writable"))
     for kwargs, message in cases:
@@ -332,7 +344,8 @@ def test_keep_freed_memory_reuses_pages_instead_of_faulting_new_ones():
     it (a fresh process each, so the test process's malloc is left alone)."""
     faults = {}
     for mode in ("default", "keep"):
-        out = subprocess.run([sys.executable, "-c", _FAULTS, mode], check=True,
-                             capture_output=True, text=True)  # fmt: skip
+        out = subprocess.run(
+            [sys.executable, "-c", _FAULTS, mode], check=True, capture_output=True, text=True
+        )
         faults[mode] = int(out.stdout)
     assert faults["default"] > 50_000 and faults["keep"] < 1_000, faults

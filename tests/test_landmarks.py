@@ -67,8 +67,7 @@ def test_a_one_row_manifest_of_another_image_is_refused(tmp_path):
     with pytest.raises(ValueError) as e:  # before: its landmarks were used without a check
         read_landmarks(p, NAMES, image="data/s0/frontal.png")
     assert _one_line(e).endswith(
-        "one.csv: row 2: is another image (path 's0/side.png', image_id 'side'), "
-        "not 'frontal.png'"
+        "one.csv: row 2: is another image (path 's0/side.png', image_id 'side'), not 'frontal.png'"
     )
     only_id = tmp_path / "id.csv"
     only_id.write_text("image_id,lm_prn_u,lm_prn_v\nside,1,2\n")
@@ -87,16 +86,25 @@ def test_a_one_row_manifest_of_another_image_is_refused(tmp_path):
     ("text", "image", "message"),
     [
         ("path,lm_prn_u,lm_prn_v\n", "a.png", r"m\.csv: a manifest without rows"),
-        ("path,lm_prn_u,lm_prn_v\na.png,1,x\n", "a.png",
-         r"m\.csv: row 2: lm_prn_v: expected a number or an empty cell, got 'x'"),
+        (
+            "path,lm_prn_u,lm_prn_v\na.png,1,x\n",
+            "a.png",
+            r"m\.csv: row 2: lm_prn_v: expected a number or an empty cell, got 'x'",
+        ),
         ("path,lm_prn_u,lm_prn_u\na.png,1,2\n", "a.png", r"m\.csv: lm_prn_u: column given twice"),
-        ("lm_prn_u,lm_prn_v\n1,2\n3,4\n", "a.png",
-         r"m\.csv: a manifest with 2 rows needs a path or image_id column to pick a row"),
-        ("path,lm_prn_u,lm_prn_v\na.png,1,2\ns1/a.png,3,4\n", "a.png",
-         r"m\.csv: 2 rows match image 'a\.png' \(expected 1\)"),
+        (
+            "lm_prn_u,lm_prn_v\n1,2\n3,4\n",
+            "a.png",
+            r"m\.csv: a manifest with 2 rows needs a path or image_id column to pick a row",
+        ),
+        (
+            "path,lm_prn_u,lm_prn_v\na.png,1,2\ns1/a.png,3,4\n",
+            "a.png",
+            r"m\.csv: 2 rows match image 'a\.png' \(expected 1\)",
+        ),
     ],
     ids=["no rows", "not a number", "column twice", "no key column", "two rows"],
-)  # fmt: skip
+)
 def test_bad_manifests_are_one_line_naming_file_and_row(tmp_path, text, image, message):
     p = tmp_path / "m.csv"
     p.write_text(text)

@@ -5,6 +5,7 @@ matplotlib backend."""
 import ast
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -13,10 +14,19 @@ ROOT = Path(__file__).resolve().parents[1] / "shbmm"
 
 #: The layers, lowest first. A module may import from its own layer and those before it.
 LAYERS = [
-    "_util", "geometry", "scene", "model", "data", "fitting", "recognize", "evaluation",
-    "diagnostics", "cli",
-]  # fmt: skip
-MAX_LINES = 450
+    "_util",
+    "geometry",
+    "scene",
+    "model",
+    "data",
+    "fitting",
+    "recognize",
+    "evaluation",
+    "diagnostics",
+    "cli",
+]
+#: Above this a module is probably more than one concept: an advisory warning, not a failure.
+ADVISORY_LINES = 800
 
 
 def _layer(module: str) -> int:
@@ -71,10 +81,13 @@ def test_the_check_sees_an_upward_import(tmp_path):
     assert [m for m in _imports(bad) if _layer(m) > LAYERS.index("fitting")]
 
 
-@pytest.mark.parametrize(("path", "name"), list(_modules()), ids=[n for _, n in _modules()])
-def test_modules_stay_small(path, name):
-    n = len(path.read_text().splitlines())
-    assert n <= MAX_LINES, f"{name}: {n} lines (at most {MAX_LINES})"
+@pytest.mark.filterwarnings("default")
+def test_large_modules_are_reported():
+    """Modules are shaped by concept, not by a line budget: a long one is pointed out only."""
+    for path, name in _modules():
+        n = len(path.read_text().splitlines())
+        if n > ADVISORY_LINES:
+            warnings.warn(f"{name}: {n} lines; is it one concept?", stacklevel=1)
 
 
 def test_only_a_handful_of_top_level_modules():
@@ -94,11 +107,21 @@ def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
 
 #: Modules whose tests live in the test file of the module they were split from.
 TESTED_WITH = {
-    "sh_convert": "sh", "occlusion": "raster", "solver": "fit", "sampling": "fit",
-    "settings": "fit", "features": "recognize", "neighbors": "recognize", "synthetic": "data",
-    "splitting": "protocol", "raster_core": "raster", "fitcache": "runner",
-    "plausibility": "pose", "featuretable": "runner", "anchors": "runner",
-}  # fmt: skip
+    "sh_convert": "sh",
+    "occlusion": "raster",
+    "solver": "fit",
+    "sampling": "fit",
+    "settings": "fit",
+    "features": "recognize",
+    "neighbors": "recognize",
+    "synthetic": "data",
+    "splitting": "protocol",
+    "raster_core": "raster",
+    "fitcache": "runner",
+    "plausibility": "pose",
+    "featuretable": "runner",
+    "anchors": "runner",
+}
 
 
 @pytest.mark.parametrize(

@@ -37,8 +37,9 @@ def _codes_by_hand(img, points, radius):
 @pytest.mark.parametrize(("points", "radius"), [(8, 1.0), (8, 2.0), (4, 1.5), (12, 2.5)])
 def test_codes_are_the_brute_force_definition(points, radius):
     img = np.random.default_rng(points).integers(0, 6, (11, 10)).astype(float)  # many ties
-    np.testing.assert_array_equal(lbp_codes(img, points=points, radius=radius),
-                                  _codes_by_hand(img, points, radius))  # fmt: skip
+    np.testing.assert_array_equal(
+        lbp_codes(img, points=points, radius=radius), _codes_by_hand(img, points, radius)
+    )
 
 
 def test_uniform_patterns():

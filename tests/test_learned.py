@@ -35,8 +35,9 @@ def _exact_gaussian(cov, means, n):
         labels += [c] * n
     x = np.vstack(rows)
     scale = np.sqrt((len(x) - len(means)) / len(means))  # the pooled scatter divides by m − C
-    return np.vstack([means[c] + (r - means[c]) * scale for c, r in zip(labels, x, strict=True)]), \
-        np.array(labels)
+    return np.vstack(
+        [means[c] + (r - means[c]) * scale for c, r in zip(labels, x, strict=True)]
+    ), np.array(labels)
 
 
 def test_wccn_is_the_inverse_square_root_of_the_within_covariance_in_closed_form():
@@ -64,8 +65,9 @@ def test_within_class_scatter_matches_a_direct_sum():
     rng = np.random.default_rng(2)
     x, y = rng.normal(size=(30, 4)), np.repeat(["a", "b", "c"], 10)
     _, s_w, means = within_class_scatter(x, y)
-    direct = sum(np.outer(r - x[y == c].mean(0), r - x[y == c].mean(0)) for r, c in zip(x, y,
-                 strict=True)) / (30 - 3)  # fmt: skip
+    direct = sum(
+        np.outer(r - x[y == c].mean(0), r - x[y == c].mean(0)) for r, c in zip(x, y, strict=True)
+    ) / (30 - 3)
     np.testing.assert_allclose(s_w, direct, atol=1e-12)
     np.testing.assert_allclose(means[1], x[y == "b"].mean(0))
 

@@ -28,8 +28,9 @@ def test_vertex_weights_match_a_per_vertex_computation_with_missing_values():
     np.testing.assert_allclose(w[:5], ratio / ratio.mean(), rtol=1e-5)
     assert w[5] == 0 and np.isnan(between[5])
     inv, _, _ = vertex_weights(x, y, kind="inverse-within")
-    np.testing.assert_allclose(inv[:5], (1 / np.array(want_w)) / (1 / np.array(want_w)).mean(),
-                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        inv[:5], (1 / np.array(want_w)) / (1 / np.array(want_w)).mean(), rtol=1e-5
+    )
 
 
 def _delit_world(rng, n_id, per, n=60, light=8.0):

@@ -40,8 +40,13 @@ def test_the_written_table_is_the_error_rate_of_per_probe_csv(tiny_yale_run):
 
 
 def test_ties_count_as_errors_and_subset_5_is_left_out():
-    rows = pd.DataFrame({"recognizer": ["a/cosine"] * 6, "probe_subset": [1, 2, 3, 4, 4, 5],
-                         "correct": [True, False, True, True, False, False]})  # fmt: skip
+    rows = pd.DataFrame(
+        {
+            "recognizer": ["a/cosine"] * 6,
+            "probe_subset": [1, 2, 3, 4, 4, 5],
+            "correct": [True, False, True, True, False, False],
+        }
+    )
     t = lee_error_table(rows)
     assert t.loc["a/cosine", "subsets 1 & 2 error %"] == 50.0
     assert t.loc["a/cosine", "subset 3 error %"] == 0.0

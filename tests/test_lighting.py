@@ -21,8 +21,10 @@ from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
 def subject8(pie):
     face = make_face(8)
     geom = prepare(face, rig_camera(pie, "frontal"))
-    return {ill: render_rig(face, pie, "frontal", ill, geometry=geom)
-            for ill in ("f08", "f04", "f05", "f11", "f12", "f15")}  # fmt: skip
+    return {
+        ill: render_rig(face, pie, "frontal", ill, geometry=geom)
+        for ill in ("f08", "f04", "f05", "f11", "f12", "f15")
+    }
 
 
 @pytest.fixture(scope="module")

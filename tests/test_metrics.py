@@ -352,15 +352,21 @@ def test_bad_clustered_ci_names_the_argument():
     c, s = np.array([True, False, True]), np.array(["a", "a", "b"])
     cases = [
         (lambda: clustered_ci(c, s, level=1.0), "level: expected a number in (0, 1), got 1.0"),
-        (lambda: clustered_ci(c, s, method="bca"),
-         "method: unknown value 'bca'; allowed: 'wilson', 'clopper-pearson'"),
+        (
+            lambda: clustered_ci(c, s, method="bca"),
+            "method: unknown value 'bca'; allowed: 'wilson', 'clopper-pearson'",
+        ),
         (lambda: clustered_ci(c, s[:2]), "subject: expected 1-D of length 3, got shape (2,)"),
         (lambda: clustered_ci([], []), "correct: expected a non-empty 1-D array, got shape (0,)"),
-        (lambda: clustered_ci([1.0, np.nan], ["a", "b"]),
-         "correct: expected booleans or 0/1 (no NaN)"),
-        (lambda: clustered_ci(c, np.array(["a", None, "b"], dtype=object)),
-         "subject: has missing values"),
-    ]  # fmt: skip
+        (
+            lambda: clustered_ci([1.0, np.nan], ["a", "b"]),
+            "correct: expected booleans or 0/1 (no NaN)",
+        ),
+        (
+            lambda: clustered_ci(c, np.array(["a", None, "b"], dtype=object)),
+            "subject: has missing values",
+        ),
+    ]
     for call, message in cases:
         with pytest.raises(ValueError) as info:
             call()
@@ -472,16 +478,17 @@ def test_argument_errors_are_one_line_name_then_problem():
     df = _cluster_frame(4)
     cases = [
         (lambda: bootstrap_ci(df, n_boot=0), "n_boot: expected an integer >= 1, got 0"),
-        (lambda: bootstrap_ci(df, n_boot=True), "n_boot: expected an integer >= 1, got True "
-         "(bool)"),
+        (
+            lambda: bootstrap_ci(df, n_boot=True),
+            "n_boot: expected an integer >= 1, got True (bool)",
+        ),
         (lambda: bootstrap_ci(df, level=1.0), "level: expected a number in (0, 1), got 1.0"),
         (lambda: cmc([1, 2], 0), "k_max: expected an integer >= 1, got 0"),
         (lambda: rank1([0, 1]), "ranks: expected integers >= 1"),
         (lambda: mcnemar([True, False], [True]), "correct_b: has length 1, correct_a has length 2"),
         (lambda: bootstrap_ci(df.iloc[:0]), "df: has no probes"),
-    ]  # fmt: skip
+    ]
     for call, message in cases:
         with pytest.raises(ValueError) as info:
             call()
         assert str(info.value) == message
-

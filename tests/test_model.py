@@ -80,8 +80,11 @@ def test_load_rejects_other_versions_and_non_models(tmp_path, small_model):
     del arrays["shb_basis"]
     arrays["format_version"] = np.int64(FORMAT_VERSION)
     np.savez(tmp_path / "short.npz", **arrays)
-    with pytest.raises(ValueError, match=r"short\.npz: <file>: model file lacks key\(s\) "
-                       r"\['shb_basis'\]$"):  # fmt: skip
+    with pytest.raises(
+        ValueError,
+        match=r"short\.npz: <file>: model file lacks key\(s\) "
+        r"\['shb_basis'\]$",
+    ):
         load_model(tmp_path / "short.npz")
     (tmp_path / "text.npz").write_text("hello")
     with pytest.raises(ValueError, match=r"text\.npz: <file>: not a readable \.npz archive"):
@@ -104,10 +107,12 @@ def test_build_arguments_are_checked_in_the_one_form():
         ({"n_exemplars": 3, "resolution": 8}, "resolution: expected an integer >= 16, got 8"),
         ({"n_exemplars": 3, "order": 3}, "order: unknown value 3; allowed: 0, 1, 2"),
         ({"n_exemplars": 3, "n_shb": 3}, "n_shb: expected an integer from 1 to 2 or None, got 3"),
-        ({"n_exemplars": 3, "n_shape": True}, "n_shape: expected an integer from 1 to 2 or None, "
-         "got True (bool)"),
+        (
+            {"n_exemplars": 3, "n_shape": True},
+            "n_shape: expected an integer from 1 to 2 or None, got True (bool)",
+        ),
         ({"n_exemplars": 3, "first_seed": -1}, "first_seed: expected an integer >= 0, got -1"),
-    ]:  # fmt: skip
+    ]:
         with pytest.raises(ValueError) as info:
             model_mod.model_provenance(**kwargs)
         assert str(info.value) == message
@@ -143,23 +148,43 @@ def _rewrite(path, change):
 
 
 BAD_MODELS = {
-    "nan-basis": (lambda a: a["shb_basis"].__setitem__((0, 0), np.nan),
-                  "shb_basis: contains NaN or infinite values"),
-    "short-sigma": (lambda a: a.__setitem__("shb_sigma", a["shb_sigma"][:-1]),
-                    "shb_sigma: expected shape (11,), got (10,)"),
-    "negative-sigma": (lambda a: a["shape_sigma"].__setitem__(0, -1.0),
-                       "shape_sigma: expected standard deviations >= 0"),
-    "integer-mean": (lambda a: a.__setitem__("mean_shape", a["mean_shape"].astype(np.int64)),
-                     "mean_shape: expected floating-point values, got dtype int64"),
-    "other-mesh": (lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace(
-        '"resolution": 41', '"resolution": 43'))), "mean_shape: expected shape"),
-    "bad-meta": (lambda a: a.__setitem__("meta", np.array("{not json")),
-                 "meta: expected a JSON object"),
-    "bool-order": (lambda a: a.__setitem__("meta", np.array(str(a["meta"]).replace(
-        '"order": 2', '"order": true'))), "meta: expected a JSON object"),
-    "array-version": (lambda a: a.__setitem__("format_version", np.array([1, 1])),
-                      "format_version: model format version array([1, 1])"),
-}  # fmt: skip
+    "nan-basis": (
+        lambda a: a["shb_basis"].__setitem__((0, 0), np.nan),
+        "shb_basis: contains NaN or infinite values",
+    ),
+    "short-sigma": (
+        lambda a: a.__setitem__("shb_sigma", a["shb_sigma"][:-1]),
+        "shb_sigma: expected shape (11,), got (10,)",
+    ),
+    "negative-sigma": (
+        lambda a: a["shape_sigma"].__setitem__(0, -1.0),
+        "shape_sigma: expected standard deviations >= 0",
+    ),
+    "integer-mean": (
+        lambda a: a.__setitem__("mean_shape", a["mean_shape"].astype(np.int64)),
+        "mean_shape: expected floating-point values, got dtype int64",
+    ),
+    "other-mesh": (
+        lambda a: a.__setitem__(
+            "meta", np.array(str(a["meta"]).replace('"resolution": 41', '"resolution": 43'))
+        ),
+        "mean_shape: expected shape",
+    ),
+    "bad-meta": (
+        lambda a: a.__setitem__("meta", np.array("{not json")),
+        "meta: expected a JSON object",
+    ),
+    "bool-order": (
+        lambda a: a.__setitem__(
+            "meta", np.array(str(a["meta"]).replace('"order": 2', '"order": true'))
+        ),
+        "meta: expected a JSON object",
+    ),
+    "array-version": (
+        lambda a: a.__setitem__("format_version", np.array([1, 1])),
+        "format_version: model format version array([1, 1])",
+    ),
+}
 
 
 @pytest.mark.parametrize("bad", list(BAD_MODELS))
@@ -208,8 +233,11 @@ def _nan(p):
     _rewrite(p, lambda a: a["mean_shb"].__setitem__((0, 0), np.nan))
 
 
-@pytest.mark.parametrize("damage", [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b"")],
-                         ids=["truncated", "flipped", "no-checksum", "nan", "empty"])  # fmt: skip
+@pytest.mark.parametrize(
+    "damage",
+    [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b"")],
+    ids=["truncated", "flipped", "no-checksum", "nan", "empty"],
+)
 def test_a_damaged_cached_model_is_reported_once_and_rebuilt(damage, tmp_path, caplog):
     import logging
 

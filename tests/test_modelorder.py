@@ -110,11 +110,17 @@ def test_settings_vary_one_axis_around_the_base():
 
     with tempfile.TemporaryDirectory() as tmp:
         sweep = load_model_sweep(_files(Path(tmp)) / "sweep.toml")
-    got = [(s.axis, s.value, s.model.get("order", 2), s.fit.order, s.fit.n_beta, s.default)
-           for s in sweep.settings]  # fmt: skip
+    got = [
+        (s.axis, s.value, s.model.get("order", 2), s.fit.order, s.fit.n_beta, s.default)
+        for s in sweep.settings
+    ]
     # order sets the model's basis and the fit; n_beta = the model's 11 is the full model
-    assert got == [("order", 0, 0, 0, None, False), ("order", 2, 2, 2, None, True),
-                   ("n_beta", 3, 2, 2, 3, False), ("n_beta", 11, 2, 2, None, True)]
+    assert got == [
+        ("order", 0, 0, 0, None, False),
+        ("order", 2, 2, 2, None, True),
+        ("n_beta", 3, 2, 2, 3, False),
+        ("n_beta", 11, 2, 2, None, True),
+    ]
     assert sweep.settings[1].key == sweep.settings[3].key  # the base, measured once
     assert sweep.settings[2].fit == FitSettings(n_beta=3)
 
@@ -137,8 +143,14 @@ def test_parameters_count_the_arrays_the_fit_uses(swept):
     model = cached_model(cache, n_exemplars=12, resolution=41)
     for k in (3, 11):
         # every array of the model, the SH basis cut to k columns
-        used = (model.mean_shape.size + model.shape_basis.size + model.shape_sigma.size
-                + model.mean_shb.size + model.shb_basis[:, :k].size + k)  # fmt: skip
+        used = (
+            model.mean_shape.size
+            + model.shape_basis.size
+            + model.shape_sigma.size
+            + model.mean_shb.size
+            + model.shb_basis[:, :k].size
+            + k
+        )
         row = table[(table["axis"] == "n_beta") & (table["value"] == k)].iloc[0]
         assert row["parameters"] == used
     order0 = cached_model(cache, n_exemplars=12, resolution=41, order=0)
@@ -221,19 +233,27 @@ def test_the_choice_cannot_see_the_test_probes(swept):
 
 
 # --- refusals: one line naming the file and key ----------------------------------------
-@pytest.mark.parametrize("change, message", [
-    (("[sweep]\norder = [0, 2]\nn_beta = [3, 11]\n", ""), "sweep.toml: sweep: expected at least"),
-    (("n_beta = [3, 11]", "n_beta = [3, 12]"), "sweep.toml: sweep.n_beta[1]: expected at most "
-     "the model's n_shb 11, got 12"),
-    (("n_beta = [3, 11]", "n_beta = [3, 3]"), "sweep.toml: sweep.n_beta[1]: duplicate"),
-    (("n_beta = [3, 11]", "n_beta = []"), "sweep.toml: sweep.n_beta:"),
-    (("n_beta = [3, 11]", "n_beta = [3, 1.5]"), "sweep.toml: sweep.n_beta[1]: expected an int"),
-    (("n_beta = [3, 11]", "mesh = [41]"), "sweep.toml: sweep.mesh: unknown key"),
-    (("order = [0, 2]", "order = [0, 3]"), "sweep.toml: sweep.order[1]:"),
-    (("resolution = 41", "resolution = 41\nauto = 1"), "sweep.toml: model.auto:"),
-    (("resolution = 41", 'resolution = 41\nbfm = "x.mat"'), "sweep.toml: model.bfm: a sweep"),
-    (("[report]", "[fit]\nn_beta = 11\n[report]"), None),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            ("[sweep]\norder = [0, 2]\nn_beta = [3, 11]\n", ""),
+            "sweep.toml: sweep: expected at least",
+        ),
+        (
+            ("n_beta = [3, 11]", "n_beta = [3, 12]"),
+            "sweep.toml: sweep.n_beta[1]: expected at most the model's n_shb 11, got 12",
+        ),
+        (("n_beta = [3, 11]", "n_beta = [3, 3]"), "sweep.toml: sweep.n_beta[1]: duplicate"),
+        (("n_beta = [3, 11]", "n_beta = []"), "sweep.toml: sweep.n_beta:"),
+        (("n_beta = [3, 11]", "n_beta = [3, 1.5]"), "sweep.toml: sweep.n_beta[1]: expected an int"),
+        (("n_beta = [3, 11]", "mesh = [41]"), "sweep.toml: sweep.mesh: unknown key"),
+        (("order = [0, 2]", "order = [0, 3]"), "sweep.toml: sweep.order[1]:"),
+        (("resolution = 41", "resolution = 41\nauto = 1"), "sweep.toml: model.auto:"),
+        (("resolution = 41", 'resolution = 41\nbfm = "x.mat"'), "sweep.toml: model.bfm: a sweep"),
+        (("[report]", "[fit]\nn_beta = 11\n[report]"), None),
+    ],
+)
 def test_bad_sweep_files_are_refused(tmp_path, change, message):
     old, new = change
     _files(tmp_path, sweep=SWEEP.replace(old, new))
@@ -246,24 +266,48 @@ def test_bad_sweep_files_are_refused(tmp_path, change, message):
     assert message in str(err.value) and "\n" not in str(err.value)
 
 
-@pytest.mark.parametrize("old, new, message", [
-    ('auto = {{', 'order = 2\nauto = {{', "exp.toml: model.order: set by model.auto"),
-    ('recognizer = "delit-nn/correlation" }}', 'recognizer = "delit-nn", x = 1 }}',
-     "exp.toml: model.auto.x: unknown key; allowed: 'sweep', 'tolerance', 'recognizer'"),
-    ('sweep = "sweep.toml"', 'sweep = "nope.toml"', "exp.toml: model.auto.sweep: no sweep file"),
-    ("tolerance = 0.05", "tolerance = 2", "exp.toml: model.auto.tolerance: expected a number"),
-    ('recognizer = "delit-nn/correlation"', 'recognizer = "raw-pixels/correlation"',
-     "exp.toml: model.auto.recognizer: 'raw-pixels/correlation' is not a recognizer of"),
-    ('recognizer = "delit-nn/correlation"', 'recognizer = "nope"',
-     "exp.toml: model.auto.recognizer: unknown recognizer"),
-    ("[report]", "[fit]\nn_beta = 3\n[report]", "exp.toml: fit.n_beta: set by model.auto"),
-    ("[report]", "[fit]\nnoise_share = 0.5\n[report]", "exp.toml: fit: differs from the [fit]"),
-    ("[report]", "[render]\nnoise = false\n[report]", "exp.toml: render: differs from"),
-    ("[model]\nauto = {{ sweep = \"sweep.toml\", tolerance = 0.05, recognizer = "
-     "\"delit-nn/correlation\" }}", 'model = "auto"', "exp.toml: model: expected a table"),
-    ("[model]\nauto = {{ sweep = \"sweep.toml\", tolerance = 0.05, recognizer = "
-     "\"delit-nn/correlation\" }}", "model = 5", "exp.toml: model: expected a table"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        ("auto = {{", "order = 2\nauto = {{", "exp.toml: model.order: set by model.auto"),
+        (
+            'recognizer = "delit-nn/correlation" }}',
+            'recognizer = "delit-nn", x = 1 }}',
+            "exp.toml: model.auto.x: unknown key; allowed: 'sweep', 'tolerance', 'recognizer'",
+        ),
+        (
+            'sweep = "sweep.toml"',
+            'sweep = "nope.toml"',
+            "exp.toml: model.auto.sweep: no sweep file",
+        ),
+        ("tolerance = 0.05", "tolerance = 2", "exp.toml: model.auto.tolerance: expected a number"),
+        (
+            'recognizer = "delit-nn/correlation"',
+            'recognizer = "raw-pixels/correlation"',
+            "exp.toml: model.auto.recognizer: 'raw-pixels/correlation' is not a recognizer of",
+        ),
+        (
+            'recognizer = "delit-nn/correlation"',
+            'recognizer = "nope"',
+            "exp.toml: model.auto.recognizer: unknown recognizer",
+        ),
+        ("[report]", "[fit]\nn_beta = 3\n[report]", "exp.toml: fit.n_beta: set by model.auto"),
+        ("[report]", "[fit]\nnoise_share = 0.5\n[report]", "exp.toml: fit: differs from the [fit]"),
+        ("[report]", "[render]\nnoise = false\n[report]", "exp.toml: render: differs from"),
+        (
+            '[model]\nauto = {{ sweep = "sweep.toml", tolerance = 0.05, recognizer = '
+            '"delit-nn/correlation" }}',
+            'model = "auto"',
+            "exp.toml: model: expected a table",
+        ),
+        (
+            '[model]\nauto = {{ sweep = "sweep.toml", tolerance = 0.05, recognizer = '
+            '"delit-nn/correlation" }}',
+            "model = 5",
+            "exp.toml: model: expected a table",
+        ),
+    ],
+)
 def test_bad_auto_keys_are_refused(tmp_path, old, new, message):
     _files(tmp_path)
     (tmp_path / "exp.toml").write_text(EXP.replace(old, new).format(protocol="test.toml"))
@@ -274,15 +318,21 @@ def test_bad_auto_keys_are_refused(tmp_path, old, new, message):
 
 def test_a_sweep_on_test_subjects_is_refused(tmp_path):
     _files(tmp_path, first=2)  # held-out 2..7 overlaps the test subjects 0..2
-    with pytest.raises(ValueError, match=r"exp\.toml: model\.auto\.sweep: 1 subjects \(e\.g\. "
-                       r"\[2\]\) of .*heldout\.toml are test subjects of .*test\.toml"):
+    with pytest.raises(
+        ValueError,
+        match=r"exp\.toml: model\.auto\.sweep: 1 subjects \(e\.g\. "
+        r"\[2\]\) of .*heldout\.toml are test subjects of .*test\.toml",
+    ):
         load_experiment(tmp_path / "exp.toml")
 
 
 def test_a_sweep_without_an_axis_auto_chooses_from_is_refused(tmp_path):
     _files(tmp_path, sweep=SWEEP.replace("order = [0, 2]\nn_beta = [3, 11]", "resolution = [41]"))
-    with pytest.raises(ValueError, match=r"exp\.toml: model\.auto\.sweep: .*sweep\.toml sweeps "
-                       r"none of the axes auto chooses from; allowed: 'order', 'n_beta'"):
+    with pytest.raises(
+        ValueError,
+        match=r"exp\.toml: model\.auto\.sweep: .*sweep\.toml sweeps "
+        r"none of the axes auto chooses from; allowed: 'order', 'n_beta'",
+    ):
         load_experiment(tmp_path / "exp.toml")
 
 
@@ -306,8 +356,9 @@ def test_parameters_of_a_truncated_fit():
 
     from shbmm.fitting.settings import FitSettings
 
-    model = SimpleNamespace(n_vertices=10, shb_basis=np.zeros((90, 7)),
-                            shape_basis=np.zeros((30, 5)))  # fmt: skip
+    model = SimpleNamespace(
+        n_vertices=10, shb_basis=np.zeros((90, 7)), shape_basis=np.zeros((30, 5))
+    )
     # 3n(1 + ka) + ka + T n (1 + kb) + kb
     assert parameters(model, FitSettings()) == 30 * 6 + 5 + 90 * 8 + 7
     assert parameters(model, FitSettings(order=1, n_beta=2, n_alpha=0)) == 30 + 40 * 3 + 2
@@ -318,8 +369,20 @@ def test_model_order_command_writes_the_table(swept, tmp_path, capsys):
 
     folder, table, cache = swept
     out = tmp_path / "mo"
-    assert main(["model-order", str(folder / "sweep.toml"), "--out", str(out),
-                 "--cache", str(cache), "-q"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "model-order",
+                str(folder / "sweep.toml"),
+                "--out",
+                str(out),
+                "--cache",
+                str(cache),
+                "-q",
+            ]
+        )
+        == 0
+    )
     assert "model-order: 3 settings" in capsys.readouterr().out
     back = pd.read_csv(out / "model_order.csv")
     assert list(back["accuracy"]) == pytest.approx(list(table["accuracy"]))
@@ -329,31 +392,41 @@ def test_model_order_command_writes_the_table(swept, tmp_path, capsys):
     (tmp_path / "heldout.toml").write_text(HELDOUT.format(first=50))
     assert main(["model-order", str(bad), "--out", str(out), "--cache", str(cache)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [f"shbmm model-order: error: {bad}: sweep.n_beta[1]: expected at most the "
-                   "model's n_shb 11, got 12"]
+    assert err == [
+        f"shbmm model-order: error: {bad}: sweep.n_beta[1]: expected at most the "
+        "model's n_shb 11, got 12"
+    ]
 
 
 # --- the scene's axes: the image size, and the mesh pinned ---------------------------------
 PINNED = SWEEP.replace("[report]", "[render]\nmesh = 41\n[report]").replace(
-    "order = [0, 2]\nn_beta = [3, 11]", "resolution = [25, 41]\nimage = [32, 128]")
+    "order = [0, 2]\nn_beta = [3, 11]", "resolution = [25, 41]\nimage = [32, 128]"
+)
 
 
 @pytest.fixture(scope="module")
 def pinned(tmp_path_factory):
     """A sweep of the model's mesh on one scene mesh (41) and of the image side (32, 128)."""
     folder = _files(tmp_path_factory.mktemp("pinned"), sweep=PINNED)
-    (folder / "exp.toml").write_text(EXP.replace("[report]", "[render]\nmesh = 41\n[report]")
-                                     .format(protocol="test.toml"))  # fmt: skip
+    (folder / "exp.toml").write_text(
+        EXP.replace("[report]", "[render]\nmesh = 41\n[report]").format(protocol="test.toml")
+    )
     sweep = load_model_sweep(folder / "sweep.toml")
     return folder, sweep, sweep_table(sweep, cache=folder / "cache"), folder / "cache"
 
 
 def test_the_image_axis_sets_the_render_and_its_own_size_is_the_base(pinned):
     _, sweep, table, _ = pinned
-    got = [(s.axis, s.value, s.model.get("resolution"), s.render.mesh, s.render.image_size,
-            s.default) for s in sweep.settings]  # fmt: skip
-    assert got == [("resolution", 25, 25, 41, None, False), ("resolution", 41, 41, 41, None, True),
-                   ("image", 32, 41, 41, 32, False), ("image", 128, 41, 41, None, True)]
+    got = [
+        (s.axis, s.value, s.model.get("resolution"), s.render.mesh, s.render.image_size, s.default)
+        for s in sweep.settings
+    ]
+    assert got == [
+        ("resolution", 25, 25, 41, None, False),
+        ("resolution", 41, 41, 41, None, True),
+        ("image", 32, 41, 41, 32, False),
+        ("image", 128, 41, 41, None, True),
+    ]
     assert table["setting"].nunique() == 3  # the base once
     rows = table.drop_duplicates(["axis", "value"]).set_index(["axis", "value"])
     assert rows.loc[("image", 32), "setting"].endswith("mesh 41, image 32")
@@ -370,8 +443,9 @@ def test_the_image_axis_fits_the_smaller_images(pinned):
     _, sweep, _, cache = pinned
     s = next(s for s in sweep.settings if s.axis == "image" and s.value == 32)
     table = image_table(sweep.experiment.protocol)
-    feats = compute_features(table, cached_model_path(cache, **s.model), settings=s.fit,
-                             options=s.render, cache=cache)  # fmt: skip
+    feats = compute_features(
+        table, cached_model_path(cache, **s.model), settings=s.fit, options=s.render, cache=cache
+    )
     assert feats.cached.all() and feats.raw.shape == (len(table), 32 * 32)
 
 
@@ -384,22 +458,27 @@ def test_with_the_scene_pinned_auto_chooses_the_mesh_never_the_image(pinned):
     anything = choose(table, recognizer="beta-nn/cosine", tolerance=1.0)
     assert (anything["axis"], anything["value"]) == ("resolution", 25)
     image = table["axis"] == "image"
-    rigged = table.assign(accuracy=np.where(image, 1.0, table["accuracy"]),
-                          parameters=np.where(image, 1, table["parameters"]))  # fmt: skip
+    rigged = table.assign(
+        accuracy=np.where(image, 1.0, table["accuracy"]),
+        parameters=np.where(image, 1, table["parameters"]),
+    )
     c = choose(rigged, recognizer="beta-nn/cosine", tolerance=0.0)
     assert c["axis"] == "resolution" and c["best"]["accuracy"] < 1.0
     # unpinned (scene meshes differ), the mesh axis is out, and this sweep has no other
-    unpinned = table.assign(scene_mesh=np.where(table["axis"] == "resolution",
-                                                table["value"], 41))  # fmt: skip
+    unpinned = table.assign(scene_mesh=np.where(table["axis"] == "resolution", table["value"], 41))
     assert not scene_pinned(unpinned)
-    with pytest.raises(ValueError, match=r"axes: the sweep has no setting of \['order', "
-                       r"'n_beta', 'n_alpha'\]; allowed: 'resolution', 'image'"):
+    with pytest.raises(
+        ValueError,
+        match=r"axes: the sweep has no setting of \['order', "
+        r"'n_beta', 'n_alpha'\]; allowed: 'resolution', 'image'",
+    ):
         choose(unpinned, recognizer="beta-nn/cosine", tolerance=1.0)
     exp, choice = resolve_auto(load_experiment(folder / "exp.toml"), cache=cache)
     want = choose(table, recognizer="delit-nn/correlation", tolerance=0.05)
     assert (choice["axis"], choice["value"]) == (want["axis"], want["value"])
     assert exp.render.mesh == 41 and exp.model.get("resolution", 113) == (
-        want["value"] if want["axis"] == "resolution" else 41)
+        want["value"] if want["axis"] == "resolution" else 41
+    )
 
 
 def test_an_auto_experiment_must_render_the_sweeps_scene(pinned, tmp_path):
@@ -412,20 +491,30 @@ def test_an_auto_experiment_must_render_the_sweeps_scene(pinned, tmp_path):
         load_experiment(tmp_path / "exp.toml")
     only_mesh = PINNED.replace("image = [32, 128]", "")
     (tmp_path / "sweep.toml").write_text(only_mesh)  # pinned: the mesh axis alone will do
-    (tmp_path / "exp.toml").write_text(EXP.replace("[report]", "[render]\nmesh = 41\n[report]")
-                                       .format(protocol="test.toml"))  # fmt: skip
+    (tmp_path / "exp.toml").write_text(
+        EXP.replace("[report]", "[render]\nmesh = 41\n[report]").format(protocol="test.toml")
+    )
     assert load_experiment(tmp_path / "exp.toml").auto is not None
     (tmp_path / "sweep.toml").write_text(only_mesh.replace("resolution = [25, 41]", "image = [32]"))
-    with pytest.raises(ValueError, match=r"sweeps none of the axes auto chooses from; allowed: "
-                       r"'order', 'n_beta', 'n_alpha', 'resolution'"):
+    with pytest.raises(
+        ValueError,
+        match=r"sweeps none of the axes auto chooses from; allowed: "
+        r"'order', 'n_beta', 'n_alpha', 'resolution'",
+    ):
         load_experiment(tmp_path / "exp.toml")
 
 
-@pytest.mark.parametrize("old, new, message", [
-    ("image = [32, 128]", "image = [8]", "sweep.toml: sweep.image[0]: expected an integer from 16 "
-     "to 1024 or None, got 8"),
-    ("mesh = 41", "mesh = 4", "sweep.toml: render.mesh: expected an integer >= 16 or None"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "old, new, message",
+    [
+        (
+            "image = [32, 128]",
+            "image = [8]",
+            "sweep.toml: sweep.image[0]: expected an integer from 16 to 1024 or None, got 8",
+        ),
+        ("mesh = 41", "mesh = 4", "sweep.toml: render.mesh: expected an integer >= 16 or None"),
+    ],
+)
 def test_bad_scene_axes_are_refused(tmp_path, old, new, message):
     _files(tmp_path, sweep=PINNED.replace(old, new))
     with pytest.raises(ValueError) as err:

@@ -31,11 +31,24 @@ def _table() -> pd.DataFrame:
     rows = []
     for axis, value, default, setting, params, ms, *accs in _SETTINGS:
         for name, acc in zip(("beta-nn/cosine", "delit-nn/correlation"), accs, strict=True):
-            rows.append({"axis": axis, "value": value, "default": default, "setting": setting,
-                         "parameters": params, "megabytes": 4e-6 * params, "recognizer": name,
-                         "accuracy": acc, "ci_low": acc - 0.05, "ci_high": min(acc + 0.05, 1),
-                         "n_probes": 30, "fit_ms_per_image": ms, "ms_per_probe": 0.1,
-                         "converged": 1.0})  # fmt: skip
+            rows.append(
+                {
+                    "axis": axis,
+                    "value": value,
+                    "default": default,
+                    "setting": setting,
+                    "parameters": params,
+                    "megabytes": 4e-6 * params,
+                    "recognizer": name,
+                    "accuracy": acc,
+                    "ci_low": acc - 0.05,
+                    "ci_high": min(acc + 0.05, 1),
+                    "n_probes": 30,
+                    "fit_ms_per_image": ms,
+                    "ms_per_probe": 0.1,
+                    "converged": 1.0,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -70,8 +83,11 @@ def test_the_figures_plot_the_table():
 
 
 def test_auto_note_states_the_choice_and_its_margin():
-    choice = {**choose(_table(), recognizer="beta-nn/cosine", tolerance=0.01),
-              "sweep": "eval/model_order.toml", "held_out_subjects": [100, 101, 111]}
+    choice = {
+        **choose(_table(), recognizer="beta-nn/cosine", tolerance=0.01),
+        "sweep": "eval/model_order.toml",
+        "held_out_subjects": [100, 101, 111],
+    }
     text = auto_note(choice)
     assert "order 2, beta 3" in text and "4,000 parameters" in text and "89.50 %" in text
     assert "0.50 points below the best" in text and "100–111" in text
@@ -89,13 +105,18 @@ def test_the_mesh_axis_is_reported_but_never_chosen():
     even the smallest and best mesh setting is not auto's choice (it stays in the table)."""
     table = _table()
     mesh = table[table["setting"].str.startswith("order 0")].assign(
-        axis="resolution", value=21, setting="order 2, beta 9, alpha 9, mesh 21",
-        parameters=10, accuracy=0.99)  # fmt: skip
+        axis="resolution",
+        value=21,
+        setting="order 2, beta 9, alpha 9, mesh 21",
+        parameters=10,
+        accuracy=0.99,
+    )
     both = pd.concat([table, mesh], ignore_index=True)
     c = choose(both, recognizer="beta-nn/cosine", tolerance=0.01)
     assert c["setting"] == "order 2, beta 3, alpha 9, mesh 41" and c["best"]["accuracy"] == 0.90
-    everything = choose(both, recognizer="beta-nn/cosine", tolerance=0.01,
-                        axes=("order", "n_beta", "resolution"))  # fmt: skip
+    everything = choose(
+        both, recognizer="beta-nn/cosine", tolerance=0.01, axes=("order", "n_beta", "resolution")
+    )
     assert everything["setting"].endswith("mesh 21")
     with pytest.raises(ValueError, match=r"axes: the sweep has no setting of \['n_alpha'\]"):
         choose(both, recognizer="beta-nn/cosine", tolerance=0.01, axes=("n_alpha",))
@@ -116,18 +137,24 @@ def test_the_speed_accuracy_chart_draws_every_point_the_front_and_the_legend(tmp
     fig = speed_accuracy(_table())
     ax = fig.axes[0]
     assert ax.get_xscale() == "log"
-    xs = sorted((round(c.lines[0].get_xdata()[0], 6), round(c.lines[0].get_ydata()[0], 6))
-                for c in ax.containers)  # fmt: skip
-    assert xs == sorted(zip([5.1, 9.1, 7.1] * 2, [0.40, 0.90, 0.895, 0.60, 0.95, 0.90],
-                            strict=True))  # fmt: skip
+    xs = sorted(
+        (round(c.lines[0].get_xdata()[0], 6), round(c.lines[0].get_ydata()[0], 6))
+        for c in ax.containers
+    )
+    assert xs == sorted(
+        zip([5.1, 9.1, 7.1] * 2, [0.40, 0.90, 0.895, 0.60, 0.95, 0.90], strict=True)
+    )
     # the front by hand: fastest (5.1 ms, delit order 0, 0.60), then 7.1 ms (0.90), 9.1 (0.95)
     step = next(ln for ln in ax.get_lines() if ln.get_drawstyle() == "steps-post")
     np.testing.assert_allclose(step.get_xdata()[:3], [5.1, 7.1, 9.1])
     np.testing.assert_allclose(step.get_ydata()[:3], [0.60, 0.90, 0.95])
-    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["beta-nn/cosine",
-                                                                   "delit-nn/correlation"]
-    fewer = _table().assign(n_probes=lambda t: np.where(t["recognizer"] == "beta-nn/cosine",
-                                                        30, 12))  # fmt: skip
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == [
+        "beta-nn/cosine",
+        "delit-nn/correlation",
+    ]
+    fewer = _table().assign(
+        n_probes=lambda t: np.where(t["recognizer"] == "beta-nn/cosine", 30, 12)
+    )
     legend = [t.get_text() for t in speed_accuracy(fewer).axes[0].get_legend().get_texts()]
     assert legend == ["beta-nn/cosine", "delit-nn/correlation (12 probes)"]
     paths = write_model_order(_table(), tmp_path)
@@ -139,21 +166,28 @@ def test_the_report_says_when_the_mesh_competes():
     """With every setting's faces on one mesh the mesh axis is among auto's, and the report
     says so; without the column (or with several scene meshes) it is not."""
     mesh = _table()[lambda t: t["setting"].str.startswith("order 0")].assign(
-        axis="resolution", value=21, setting="order 2, beta 9, alpha 9, mesh 21", parameters=10,
-        accuracy=0.99, ci_low=0.95, ci_high=1.0)  # fmt: skip
+        axis="resolution",
+        value=21,
+        setting="order 2, beta 9, alpha 9, mesh 21",
+        parameters=10,
+        accuracy=0.99,
+        ci_low=0.95,
+        ci_high=1.0,
+    )
     both = pd.concat([_table(), mesh], ignore_index=True)
     with tempfile.TemporaryDirectory() as tmp:
         md = write_model_order(both.assign(scene_mesh=41), tmp)["md"].read_text()
-        assert "among the settings of order, n_beta, n_alpha, resolution (every setting's " \
-               "faces rendered on the 41-column mesh" in md
+        assert (
+            "among the settings of order, n_beta, n_alpha, resolution (every setting's "
+            "faces rendered on the 41-column mesh" in md
+        )
         assert "| beta-nn/cosine | order 2, beta 9, alpha 9, mesh 21 | 10 |" in md
         md = write_model_order(both, tmp)["md"].read_text()
         assert "among the settings of order, n_beta, n_alpha (the mesh axis renders" in md
 
 
 def test_a_sweep_of_the_image_alone_reports_that_there_is_nothing_to_choose(tmp_path):
-    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128,
-                                                                                  128])
+    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128, 128])
     md = write_model_order(image, tmp_path)["md"].read_text()
     assert "(the sweep has no setting of these axes: nothing to choose)" in md
     assert (tmp_path / "model_order_speed_accuracy.png").is_file()
@@ -161,8 +195,7 @@ def test_a_sweep_of_the_image_alone_reports_that_there_is_nothing_to_choose(tmp_
 
 def test_the_image_panel_plots_against_the_image_side():
     """The image axis keeps the model: its panel's x is the side in pixels, not the size."""
-    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128,
-                                                                                  128])
+    image = _table()[lambda t: t["axis"] == "n_beta"].assign(axis="image", value=[32, 32, 128, 128])
     acc, time = model_order_figures(pd.concat([_table(), image], ignore_index=True))
     panel = acc.axes[2]
     assert panel.get_title() == "image" and panel.get_xlabel() == "image side (pixels)"

@@ -40,15 +40,17 @@ def test_subspace_distances_are_predict_collects(learner):
     dist = subspace_distances(learner, probes)
     assert dist.shape == (len(probes), learner.n_train_)
     for i in (0, 3, len(probes) - 1):
-        np.testing.assert_allclose(np.sort(dist[i]), _collected(learner.model_, probes[i]),
-                                   rtol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            np.sort(dist[i]), _collected(learner.model_, probes[i]), rtol=1e-9
+        )
         label, d = learner.model_.predict(probes[i])  # identities 0..5 are their own codes
         assert d == pytest.approx(dist[i].min(), rel=1e-9) and label == y[::2][dist[i].argmin()]
     # the recognizer preset: its distances are the model's (Eigenfaces: gallery = training)
     rec = make_recognizer("eigenfaces").learn(train, y[::2]).fit(train, y[::2])
     ref = subspace_distances(rec.learner_, probes)
-    np.testing.assert_allclose(rec.decision_distances(probes.reshape(len(probes), -1)), ref,
-                               rtol=1e-9, atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(
+        rec.decision_distances(probes.reshape(len(probes), -1)), ref, rtol=1e-9, atol=1e-9
+    )
 
 
 def test_eigenfaces_without_the_first_three():
@@ -95,8 +97,14 @@ def test_lbph_histograms_and_chi_square_are_opencvs():
     [
         (lambda: Eigenfaces().fit(np.ones((4, 10)), [0, 0, 1, 1]), "X: expected rows of square"),
         (lambda: Eigenfaces().fit(np.ones((3, 9)), [0, 0, 0]), "y: expected at least 2 identities"),
-        (lambda: Eigenfaces(skip=4).fit(np.ones((4, 9)) * np.arange(4)[:, None] ** 2,
-                                        [0, 0, 1, 1]).components_, "skip: 4 leaves none of 4"),
+        (
+            lambda: (
+                Eigenfaces(skip=4)
+                .fit(np.ones((4, 9)) * np.arange(4)[:, None] ** 2, [0, 0, 1, 1])
+                .components_
+            ),
+            "skip: 4 leaves none of 4",
+        ),
         (lambda: Fisherfaces(per_identity=1).fit(np.ones((4, 9)), [0, 0, 1, 1]), "per_identity:"),
         (lambda: Eigenfaces().fit(np.ones((4, 9)), [0, 1]), "y: expected 4 labels"),
     ],

@@ -63,8 +63,9 @@ def test_true_alpha_is_the_projection(scene, small_model):
     # independent: the projection's residual is orthogonal to the basis (normal equations)
     resid = (truth.vertices - small_model.shape(alpha)).ravel()
     assert np.abs(small_model.shape_basis.T @ resid).max() < 1e-8 * np.abs(resid).max()
-    both = fit_images_oracle(images, lm, small_model, truth,
-                             oracles=Oracles(pose=True, alpha=True))[0]  # fmt: skip
+    both = fit_images_oracle(
+        images, lm, small_model, truth, oracles=Oracles(pose=True, alpha=True)
+    )[0]
     np.testing.assert_array_equal(both.alpha, alpha)
 
 
@@ -109,27 +110,30 @@ def test_own_basis_delights_to_the_albedo(small_model):
 
     rig = get_rig("pie")
     opts = RenderOptions.ideal(band_limited=True)
-    renders = render_subject(1, rig, "frontal", ["f08"], options=opts,
-                             resolution=small_model.resolution)  # fmt: skip
+    renders = render_subject(
+        1, rig, "frontal", ["f08"], options=opts, resolution=small_model.resolution
+    )
     rows = [{"kind": "single", "illumination": "f08"}]
     truth = render_truth(renders, rows, {"f08": renders[0]}, rig.ambient, small_model.order)
     albedo = renders[0].geometry.face.albedo
     errors = {}
     for oracles in (Oracles(), Oracles(pose=True, alpha=True, own_basis=True)):
-        fit = fit_images_oracle([renders[0].image], renders[0].landmarks, small_model, truth,
-                                oracles=oracles)[0]  # fmt: skip
+        fit = fit_images_oracle(
+            [renders[0].image], renders[0].landmarks, small_model, truth, oracles=oracles
+        )[0]
         terms = _own_terms(fit, truth.basis) if oracles.own_basis else None
         d = delight(fit, small_model, terms=terms)
         seen = np.isfinite(d) & fit.inliers
         assert seen.sum() > 1000
-        errors[oracles.own_basis] = (lighting_error(fit.ell, truth.ells[0])[1],
-                                     np.median(np.abs(d[seen] / albedo[seen] - 1)))  # fmt: skip
+        errors[oracles.own_basis] = (
+            lighting_error(fit.ell, truth.ells[0])[1],
+            np.median(np.abs(d[seen] / albedo[seen] - 1)),
+        )
     assert errors[True][0] < 0.05 < errors[False][0]
     assert errors[True][1] < 0.02 < 0.2 < errors[False][1]
 
 
-@pytest.mark.parametrize(("field", "value"), [("pose", 1), ("ell", 0.5),
-                                              ("own_basis", "yes")])  # fmt: skip
+@pytest.mark.parametrize(("field", "value"), [("pose", 1), ("ell", 0.5), ("own_basis", "yes")])
 def test_bad_oracle_field_is_one_line(field, value):
     with pytest.raises(ValueError, match=rf"^{field}: ") as err:
         Oracles(**{field: value})

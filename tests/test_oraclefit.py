@@ -16,8 +16,10 @@ def test_truth_of_single_and_multi_light_images(small_model):
     names = [rig.ambient, "f05", "f11"]
     renders = render_subject(2, rig, "side", names, resolution=small_model.resolution)
     by_name = dict(zip(names, renders, strict=True))
-    rows = [{"kind": "single", "illumination": "f05"},
-            {"kind": "multi", "parents": ["f05", "f11"], "weights": [0.25, 0.75]}]  # fmt: skip
+    rows = [
+        {"kind": "single", "illumination": "f05"},
+        {"kind": "multi", "parents": ["f05", "f11"], "weights": [0.25, 0.75]},
+    ]
     truth = render_truth(renders, rows, by_name, rig.ambient, small_model.order)
     np.testing.assert_array_equal(truth.ells[0], by_name["f05"].ell)
     # independent: ambient plus the weighted flashes, projected from the rig's own lights

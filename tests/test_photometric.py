@@ -36,8 +36,14 @@ def _tan_triggs_by_hand(img, gamma=0.2, s0=1.0, s1=2.0, size=5, tau=10.0, alpha=
 def test_tan_triggs_is_bobs_chain(kw):
     img = _image()
     ref = {"gamma": 0.2, "s0": 1.0, "s1": 2.0, "size": 5, "tau": 10.0, "alpha": 0.1}
-    ref.update({"gamma": kw.get("gamma", 0.2), "s1": kw.get("sigma1", 2.0),
-                "size": kw.get("size", 5), "tau": kw.get("threshold", 10.0)})  # fmt: skip
+    ref.update(
+        {
+            "gamma": kw.get("gamma", 0.2),
+            "s1": kw.get("sigma1", 2.0),
+            "size": kw.get("size", 5),
+            "tau": kw.get("threshold", 10.0),
+        }
+    )
     np.testing.assert_allclose(tan_triggs(img, **kw), _tan_triggs_by_hand(img, **ref), atol=1e-9)
 
 
@@ -46,8 +52,14 @@ def test_tan_triggs_defaults_are_bob_bio_faces():
 
     sig = inspect.signature(tan_triggs).parameters
     got = {k: sig[k].default for k in ("gamma", "sigma0", "sigma1", "size", "threshold", "alpha")}
-    assert got == {"gamma": 0.2, "sigma0": 1.0, "sigma1": 2.0, "size": 5, "threshold": 10.0,
-                   "alpha": 0.1}  # fmt: skip
+    assert got == {
+        "gamma": 0.2,
+        "sigma0": 1.0,
+        "sigma1": 2.0,
+        "size": 5,
+        "threshold": 10.0,
+        "alpha": 0.1,
+    }
 
 
 def test_tan_triggs_analytic_properties():
@@ -55,8 +67,9 @@ def test_tan_triggs_analytic_properties():
     out = tan_triggs(img)
     # a global gain k scales I^gamma by k^gamma; the contrast equalisation divides it out
     for gamma in (1.0, 0.2):
-        np.testing.assert_allclose(tan_triggs(7.5 * img, gamma=gamma), tan_triggs(img, gamma=gamma),
-                                   atol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(
+            tan_triggs(7.5 * img, gamma=gamma), tan_triggs(img, gamma=gamma), atol=1e-9
+        )
     spiky = img.copy()
     spiky[5, 5] = 1e6  # an extreme outlier is compressed to the threshold (tanh), no further
     for tau in (10.0, 0.5):
@@ -109,7 +122,7 @@ def _weighted_by_hand(img, sigma, r):
     out = np.empty_like(img)
     for i in range(img.shape[0]):  # the definition, pixel by pixel
         for j in range(img.shape[1]):
-            w = pad[i:i + 2 * r + 1, j:j + 2 * r + 1]
+            w = pad[i : i + 2 * r + 1, j : j + 2 * r + 1]
             above = w >= w.mean()
             keep = above if above.sum() >= w.size / 2 else ~above
             out[i, j] = (g * keep * w).sum() / (g * keep).sum()
@@ -119,10 +132,18 @@ def _weighted_by_hand(img, sigma, r):
 def test_weighted_gaussian_is_the_definition():
     img = _image(3, (11, 9))
     for sigma, r in ((1.0, 2), (2.0, 4)):
-        np.testing.assert_allclose(weighted_gaussian(img, sigma=sigma, radius=r),
-                                   _weighted_by_hand(img, sigma, r), rtol=1e-12)  # fmt: skip
-    ref = np.mean([np.log1p(img) - np.log1p(_weighted_by_hand(img, s, int(np.ceil(2 * s))))
-                   for s in (1.0, 1.5, 2.0)], axis=0)  # fmt: skip
+        np.testing.assert_allclose(
+            weighted_gaussian(img, sigma=sigma, radius=r),
+            _weighted_by_hand(img, sigma, r),
+            rtol=1e-12,
+        )
+    ref = np.mean(
+        [
+            np.log1p(img) - np.log1p(_weighted_by_hand(img, s, int(np.ceil(2 * s))))
+            for s in (1.0, 1.5, 2.0)
+        ],
+        axis=0,
+    )
     np.testing.assert_allclose(self_quotient(img), ref, rtol=1e-10)
 
 

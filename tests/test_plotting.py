@@ -106,8 +106,9 @@ def _worker_only(action: str, parent: int):
 
 
 def _ticks(fig) -> int:
-    return sum(len(a.majorTicks) + len(a.minorTicks) for ax in fig.axes
-               for a in (ax.xaxis, ax.yaxis))  # fmt: skip
+    return sum(
+        len(a.majorTicks) + len(a.minorTicks) for ax in fig.axes for a in (ax.xaxis, ax.yaxis)
+    )
 
 
 def _warm_worker():

@@ -295,9 +295,13 @@ def _degenerate(x: np.ndarray, kind: str) -> np.ndarray:
 
 @pytest.mark.parametrize(
     ("kind", "words"),
-    [("collinear", "lie on a line"), ("coincident", "all coincide"),
-     ("piled", "20 of 49 landmarks at one position (0, 0)"), ("huge", "beyond ±1e+06 px")],
-)  # fmt: skip
+    [
+        ("collinear", "lie on a line"),
+        ("coincident", "all coincide"),
+        ("piled", "20 of 49 landmarks at one position (0, 0)"),
+        ("huge", "beyond ±1e+06 px"),
+    ],
+)
 def test_degenerate_landmarks_are_refused_not_fitted(model, landmarks, kind, words):
     # before: collinear points "converged" at pitch -89.5°, the huge ones raised LinAlgError
     fit = fit_pose_shape(_degenerate(landmarks[0, "frontal"], kind), model)

@@ -90,7 +90,10 @@ def _multi(t, subject):
 
 def test_subjects_first_and_count_are_consecutive_seeds():
     assert parse_protocol(_with({"subjects": {"first": 100, "count": 3}})).subjects == (
-        100, 101, 102)
+        100,
+        101,
+        102,
+    )
     assert parse_protocol(_with({"subjects": {"count": 3}})).subjects == (0, 1, 2)
 
 
@@ -144,8 +147,9 @@ def test_splits_each_flash():
 
 def test_splits_random_gallery_is_seeded():
     def galleries(seed, k=3):
-        p = parse_protocol(_with({"gallery": {"illumination": "random", "images_per_subject": k,
-                                              "seed": seed}}))  # fmt: skip
+        p = parse_protocol(
+            _with({"gallery": {"illumination": "random", "images_per_subject": k, "seed": seed}})
+        )
         return [s.gallery["image_id"].tolist() for s in splits(p, image_table(p))]
 
     a = galleries(0)
@@ -277,8 +281,14 @@ def test_bad_input_is_one_line_naming_source_and_key(changes, key, allowed):
 
 
 def test_bad_yaleb_subsets():
-    d = _with({"dataset": "synthetic-yaleb", "images": {"illuminations": {"subsets": [1, 6]}},
-               "multilight": _DELETE, "gallery.illumination": "A+000E+00"})  # fmt: skip
+    d = _with(
+        {
+            "dataset": "synthetic-yaleb",
+            "images": {"illuminations": {"subsets": [1, 6]}},
+            "multilight": _DELETE,
+            "gallery.illumination": "A+000E+00",
+        }
+    )
     with pytest.raises(ValueError, match=r"^y: images\.illuminations\.subsets: .*1, 2, 3, 4, 5$"):
         parse_protocol(d, source="y")
     d["images"]["illuminations"] = {"subsets": [1], "kinds": ["ambient"]}

@@ -55,8 +55,9 @@ def test_git_revision_is_the_checkouts_short_hash():
     rev = git_revision()
     assert isinstance(rev, str) and rev
     here = Path(provenance.__file__).resolve().parent
-    out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"],
-                         capture_output=True, text=True)  # fmt: skip
+    out = subprocess.run(
+        ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True
+    )
     if out.returncode != 0:  # an installed copy outside any checkout
         assert rev == "unknown"
     else:
@@ -115,6 +116,7 @@ def test_source_files_follow_imports_nested_in_any_block(tmp_path):
         "with a:\n    for i in b:\n        pass\n    else:\n        import shbmm.sub.m4\n"
         "match v:\n    case 1:\n        import shbmm.sub.m5\n"
         "while w:\n    async def h():\n        import shbmm.sub.m6\n",
-        encoding="utf-8")  # fmt: skip
+        encoding="utf-8",
+    )
     names = {p.name for p in source_files("shbmm.top", root=root)}
     assert {f"m{i}.py" for i in range(7)} <= names

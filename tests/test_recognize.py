@@ -218,11 +218,25 @@ def test_beta_features_read_real_fit_objects():
     from shbmm.fitting.fit import Fit
 
     n = 4
-    fields = dict(ell=np.zeros(9), ell_model=np.zeros(9), scale=1.0, rotation=np.eye(3),
-                  t2d=np.zeros(2), visible=np.ones(n, bool), inliers=np.ones(n, bool),
-                  samples=np.zeros(n), rendered=np.zeros(n), residual_rms=0.0,
-                  residual_rms_all=0.0, used_share=1.0, iterations=1, converged=True, reason="",
-                  cond_ell=1.0, cond_beta=1.0)  # fmt: skip
+    fields = dict(
+        ell=np.zeros(9),
+        ell_model=np.zeros(9),
+        scale=1.0,
+        rotation=np.eye(3),
+        t2d=np.zeros(2),
+        visible=np.ones(n, bool),
+        inliers=np.ones(n, bool),
+        samples=np.zeros(n),
+        rendered=np.zeros(n),
+        residual_rms=0.0,
+        residual_rms_all=0.0,
+        used_share=1.0,
+        iterations=1,
+        converged=True,
+        reason="",
+        cond_ell=1.0,
+        cond_beta=1.0,
+    )
     fits = [Fit(alpha=np.array([1.0, 2.0]), beta=np.array([3.0, -6.0]), **fields)] * 3
     np.testing.assert_allclose(beta_features(fits, [3.0, 2.0]), [[1.0, -3.0]] * 3)
     np.testing.assert_allclose(
@@ -276,8 +290,10 @@ def test_mahalanobis_default_scale_is_gallery_sd():
 
 def _expected_failures(est):
     if est.metric == "cosine":
-        why = ("the check's integer data has an all-zero row, whose cosine distance to anything is "
-               "undefined (NaN), so predict rightly raises for that probe")  # fmt: skip
+        why = (
+            "the check's integer data has an all-zero row, whose cosine distance to anything is "
+            "undefined (NaN), so predict rightly raises for that probe"
+        )
         return {"check_estimators_dtypes": why}
     return {}
 

@@ -203,8 +203,9 @@ BAD_OPTIONS = [
 ]
 
 
-@pytest.mark.parametrize(("field", "value", "message"), BAD_OPTIONS,
-                         ids=[f"{f}={v!r}" for f, v, _ in BAD_OPTIONS])  # fmt: skip
+@pytest.mark.parametrize(
+    ("field", "value", "message"), BAD_OPTIONS, ids=[f"{f}={v!r}" for f, v, _ in BAD_OPTIONS]
+)
 def test_render_options_check_every_field(field, value, message):
     with pytest.raises(ValueError) as info:
         RenderOptions(**{field: value})
@@ -235,23 +236,28 @@ def test_default_strengths_render_exactly_todays_formula(geom):
     expected = geom.albedo * (20.0 + lit @ np.array([200.0])) + ks * spec @ np.array([200.0])
     assert r.shadow.any()
     assert np.array_equal(_pixels(r), expected.astype(np.float32))
-    explicit = RenderOptions.ideal(cast_shadows=True, specular=True, shadow_strength=1.0,
-                                   specular_strength=1.0)  # fmt: skip
+    explicit = RenderOptions.ideal(
+        cast_shadows=True, specular=True, shadow_strength=1.0, specular_strength=1.0
+    )
     assert np.array_equal(shade(geom, d, [200.0], 20.0, options=explicit).image, r.image)
     noisy = shade(geom, d, [200.0], 20.0, seed=3)  # the default sensor: the same draws
-    assert np.array_equal(noisy.image, shade(geom, d, [200.0], 20.0, seed=3,
-                          options=RenderOptions(shadow_strength=1.0)).image)  # fmt: skip
+    assert np.array_equal(
+        noisy.image,
+        shade(geom, d, [200.0], 20.0, seed=3, options=RenderOptions(shadow_strength=1.0)).image,
+    )
 
 
 def test_shadow_strength_blends_between_no_and_opaque_shadows(geom):
     d = light_direction(60, 10)[None]
     off = shade(geom, d, [200.0], 20.0, options=RenderOptions.ideal())
     full = shade(geom, d, [200.0], 20.0, options=RenderOptions.ideal(cast_shadows=True))
-    zero = shade(geom, d, [200.0], 20.0,
-                 options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.0))
+    zero = shade(
+        geom, d, [200.0], 20.0, options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.0)
+    )
     assert np.array_equal(zero.image, off.image)
-    part = shade(geom, d, [200.0], 20.0,
-                 options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.3))
+    part = shade(
+        geom, d, [200.0], 20.0, options=RenderOptions.ideal(cast_shadows=True, shadow_strength=0.3)
+    )
     blend = 0.7 * off.linear + 0.3 * full.linear
     assert np.abs(part.linear - blend).max() < 1e-3
     assert np.array_equal(part.shadow, full.shadow) and full.shadow.any()
@@ -272,11 +278,14 @@ def test_specular_strength_scales_the_highlights_only(geom):
     assert np.abs(highlight(3.0) - 3 * one).max() < 1e-3
 
 
-@pytest.mark.parametrize(("field", "value", "message"), [
-    ("shadow_strength", 1.5, "expected a number from 0 to 1, got 1.5"),
-    ("specular_strength", -1, "expected a number >= 0, got -1"),
-    ("landmark_noise", float("inf"), "expected a number >= 0, got inf"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("shadow_strength", 1.5, "expected a number from 0 to 1, got 1.5"),
+        ("specular_strength", -1, "expected a number >= 0, got -1"),
+        ("landmark_noise", float("inf"), "expected a number >= 0, got inf"),
+    ],
+)
 def test_strength_options_are_checked(field, value, message):
     with pytest.raises(ValueError) as info:
         RenderOptions(**{field: value})
@@ -286,8 +295,14 @@ def test_strength_options_are_checked(field, value, message):
 def test_shade_takes_given_shadow_masks_and_checks_their_shape(geom):
     d = light_direction(40, 20)[None]
     own = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False))
-    given = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False),
-                  shadows=own.shadow[0][geom.pixels[:, 0], geom.pixels[:, 1]][:, None])
+    given = shade(
+        geom,
+        d,
+        [1.0],
+        0.1,
+        options=RenderOptions(noise=False),
+        shadows=own.shadow[0][geom.pixels[:, 0], geom.pixels[:, 1]][:, None],
+    )
     assert np.array_equal(own.image, given.image) and own.shadow.any()
     none = np.zeros((len(geom.points), 1), dtype=bool)
     lit = shade(geom, d, [1.0], 0.1, options=RenderOptions(noise=False), shadows=none)

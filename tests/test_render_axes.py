@@ -39,18 +39,20 @@ def test_a_resized_rig_keeps_the_face_at_the_same_share_of_the_frame():
         assert rig.poses == pie.poses and rig.illuminations == pie.illuminations
         small = prepare(face, rig_camera(rig, "side"))
         k = side / 128
-        np.testing.assert_allclose(small.landmarks, (full.landmarks + 0.5) * k - 0.5,
-                                   atol=1e-9)  # fmt: skip
+        np.testing.assert_allclose(small.landmarks, (full.landmarks + 0.5) * k - 0.5, atol=1e-9)
         assert small.raster.mask.mean() == pytest.approx(full.raster.mask.mean(), abs=0.01)
 
 
-@pytest.mark.parametrize("field, value, message", [
-    ("image_size", 8, "image_size: expected an integer from 16 to 1024 or None, got 8"),
-    ("image_size", 2048, "image_size: expected an integer from 16 to 1024 or None, got 2048"),
-    ("image_size", 64.0, "image_size: expected an integer from 16 to 1024 or None, got 64.0"),
-    ("mesh", True, "mesh: expected an integer >= 16 or None, got True (bool)"),
-    ("mesh", 15, "mesh: expected an integer >= 16 or None, got 15"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("image_size", 8, "image_size: expected an integer from 16 to 1024 or None, got 8"),
+        ("image_size", 2048, "image_size: expected an integer from 16 to 1024 or None, got 2048"),
+        ("image_size", 64.0, "image_size: expected an integer from 16 to 1024 or None, got 64.0"),
+        ("mesh", True, "mesh: expected an integer >= 16 or None, got True (bool)"),
+        ("mesh", 15, "mesh: expected an integer >= 16 or None, got 15"),
+    ],
+)
 def test_the_sizes_are_checked(field, value, message):
     with pytest.raises(ValueError) as err:
         RenderOptions(**{field: value})
@@ -65,29 +67,52 @@ exemplars = 12
 resolution = 41
 {extra}
 """
-SYNTH = 'name = "p"\ndataset = "synthetic-pie"\n[subjects]\ncount = 2\n[gallery]\n' \
-        'illumination = "f08"\n'
-DISK = 'name = "p"\ndataset = "yaleb-folder"\n[data]\npath = "CY"\nlandmarks = "pts"\n' \
-       '[gallery]\nillumination = "A+000E+00"\n[cells]\ncols = ["subset"]\n'
+SYNTH = (
+    'name = "p"\ndataset = "synthetic-pie"\n[subjects]\ncount = 2\n[gallery]\n'
+    'illumination = "f08"\n'
+)
+DISK = (
+    'name = "p"\ndataset = "yaleb-folder"\n[data]\npath = "CY"\nlandmarks = "pts"\n'
+    '[gallery]\nillumination = "A+000E+00"\n[cells]\ncols = ["subset"]\n'
+)
 
 
-@pytest.mark.parametrize("protocol, extra, message", [
-    (SYNTH, "[render]\nimage_size = 8", "e.toml: render.image_size: expected an integer from "
-     "16 to 1024 or None, got 8"),
-    (SYNTH, '[render]\nmesh = "fine"', "e.toml: render.mesh: expected an integer >= 16 or None"),
-    (SYNTH, "[render]\nmesh = 113\n[oracle]\npose = true", "e.toml: render.mesh: oracle fits "
-     "take the truth on the model's own mesh (41 columns)"),
-    (DISK, "[render]\nimage_size = 64", "e.toml: render.image_size: sets how synthetic faces "
-     "are rendered; the protocol's dataset 'yaleb-folder' is images on disk"),
-    (DISK, "[render]\nmesh = 41", "e.toml: render.mesh: sets how synthetic faces"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "protocol, extra, message",
+    [
+        (
+            SYNTH,
+            "[render]\nimage_size = 8",
+            "e.toml: render.image_size: expected an integer from 16 to 1024 or None, got 8",
+        ),
+        (
+            SYNTH,
+            '[render]\nmesh = "fine"',
+            "e.toml: render.mesh: expected an integer >= 16 or None",
+        ),
+        (
+            SYNTH,
+            "[render]\nmesh = 113\n[oracle]\npose = true",
+            "e.toml: render.mesh: oracle fits take the truth on the model's own mesh (41 columns)",
+        ),
+        (
+            DISK,
+            "[render]\nimage_size = 64",
+            "e.toml: render.image_size: sets how synthetic faces "
+            "are rendered; the protocol's dataset 'yaleb-folder' is images on disk",
+        ),
+        (DISK, "[render]\nmesh = 41", "e.toml: render.mesh: sets how synthetic faces"),
+    ],
+)
 def test_bad_sizes_in_an_experiment_file_are_one_line(tmp_path, protocol, extra, message):
     (tmp_path / "p.toml").write_text(protocol)
     (tmp_path / "e.toml").write_text(EXP.format(extra=extra))
     for name in ("A+000E+00", "A+005E+10"):  # a Yale-B folder holding two images
         (tmp_path / "CY" / "yaleB01").mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(tmp_path / "CY" / "yaleB01" / f"yaleB01_P00{name}.pgm"),
-                    np.zeros((16, 16), np.uint8))  # fmt: skip
+        cv2.imwrite(
+            str(tmp_path / "CY" / "yaleB01" / f"yaleB01_P00{name}.pgm"),
+            np.zeros((16, 16), np.uint8),
+        )
     with pytest.raises(ValueError) as err:
         load_experiment(tmp_path / "e.toml")
     assert message in str(err.value) and "\n" not in str(err.value)
@@ -98,20 +123,29 @@ def test_a_sweep_of_the_image_size_of_images_on_disk_is_refused(tmp_path):
 
     (tmp_path / "p.toml").write_text(DISK)
     (tmp_path / "CY" / "yaleB01").mkdir(parents=True)
-    cv2.imwrite(str(tmp_path / "CY" / "yaleB01" / "yaleB01_P00A+000E+00.pgm"),
-                np.zeros((16, 16), np.uint8))  # fmt: skip
+    cv2.imwrite(
+        str(tmp_path / "CY" / "yaleB01" / "yaleB01_P00A+000E+00.pgm"), np.zeros((16, 16), np.uint8)
+    )
     (tmp_path / "s.toml").write_text(EXP.format(extra="[sweep]\nimage = [32]"))
     with pytest.raises(ValueError) as err:
         load_model_sweep(tmp_path / "s.toml")
-    assert str(err.value) == (f"{tmp_path / 's.toml'}: sweep.image: sets how synthetic faces are "
-                              "rendered; the protocol's dataset 'yaleb-folder' is images on disk")
+    assert str(err.value) == (
+        f"{tmp_path / 's.toml'}: sweep.image: sets how synthetic faces are "
+        "rendered; the protocol's dataset 'yaleb-folder' is images on disk"
+    )
 
 
 # --- fit-cache keys -------------------------------------------------------------------------
 def _keys(options, resolution, *, rig="pie", h="a" * 64):
-    item = {"seed": 3, "pose": "frontal", "rig": rig,
-            "rows": [{"kind": "single", "illumination": "f05"},
-                     {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)}]}
+    item = {
+        "seed": 3,
+        "pose": "frontal",
+        "rig": rig,
+        "rows": [
+            {"kind": "single", "illumination": "f05"},
+            {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)},
+        ],
+    }
     model = SimpleNamespace(resolution=resolution, hash=h)
     keys, store = fitcache.lookup(item, model, FitSettings(), options, None, {"render": "r"})
     assert store is None
@@ -139,10 +173,13 @@ def sized(small_model, tmp_path_factory):
     return table, path, tmp / "cache"
 
 
-@pytest.mark.parametrize("options, resolution, side", [
-    (RenderOptions(image_size=32), 41, 32),
-    (RenderOptions(mesh=57), 57, 128),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "options, resolution, side",
+    [
+        (RenderOptions(image_size=32), 41, 32),
+        (RenderOptions(mesh=57), 57, 128),
+    ],
+)
 def test_the_runner_fits_the_images_of_that_size_and_mesh(sized, options, resolution, side):
     """The entries hold the images rendered at that side on that mesh (the renderer's own,
     fitted by the 41-column model), stored under their own keys and read back warm."""
@@ -217,5 +254,6 @@ def test_an_oracle_fit_refuses_a_scene_mesh_other_than_the_models(sized):
     table, path, _ = sized
     with pytest.raises(ValueError) as err:
         compute_features(table, path, options=RenderOptions(mesh=57), oracles=Oracles(pose=True))
-    assert str(err.value) == ("render.mesh: oracle fits take the truth on the model's own mesh "
-                              "(41 columns), got 57")
+    assert str(err.value) == (
+        "render.mesh: oracle fits take the truth on the model's own mesh (41 columns), got 57"
+    )

@@ -40,8 +40,11 @@ def test_markdown_table_has_header_rule_and_one_line_per_row():
 def test_markdown_table_options():
     df = pd.DataFrame({"x": np.array([0.25, 1.0], dtype=np.float32)})
     assert _rows(markdown_table(df, index=False, floatfmt="{:.1f}")) == [
-        ["x"], ["---"], ["0.2"], ["1.0"]
-    ]  # fmt: skip
+        ["x"],
+        ["---"],
+        ["0.2"],
+        ["1.0"],
+    ]
 
 
 def test_markdown_table_escapes_pipes():
@@ -50,10 +53,12 @@ def test_markdown_table_escapes_pipes():
 
 
 ACC = {  # recognizer -> (gallery pose, probe pose) -> (accuracy, lo, hi, n)
-    "beta-nn/cosine": {("frontal", "frontal"): (0.9375, 0.875, 1.0, 16),
-                       ("frontal", "side"): (0.8125, 0.6875, 0.9375, 16)},
+    "beta-nn/cosine": {
+        ("frontal", "frontal"): (0.9375, 0.875, 1.0, 16),
+        ("frontal", "side"): (0.8125, 0.6875, 0.9375, 16),
+    },
     "raw-pixels/correlation": {("frontal", "frontal"): (0.5, 0.25, 0.75, 16)},
-}  # fmt: skip
+}
 
 
 @pytest.fixture
@@ -62,23 +67,38 @@ def results():
     for name, cells in ACC.items():
         recs[name] = {
             "cells": [
-                {"gallery": {"pose": g}, "probe": {"pose": p}, "accuracy": a, "ci95": [lo, hi],
-                 "n_probes": n, "ms_per_probe": 0.1}
+                {
+                    "gallery": {"pose": g},
+                    "probe": {"pose": p},
+                    "accuracy": a,
+                    "ci95": [lo, hi],
+                    "n_probes": n,
+                    "ms_per_probe": 0.1,
+                }
                 for (g, p), (a, lo, hi, n) in cells.items()
             ],
             "timing": {"fit_ms_per_image": 100.0, "match_ms_per_probe": 0.1},
-        }  # fmt: skip
+        }
     recs["beta-nn/cosine"]["cells"][1]["mcnemar"] = {
-        "reference": "beta-nn/euclidean", "b": 4, "c": 1, "p_value": 0.375, "method": "exact"
-    }  # fmt: skip
+        "reference": "beta-nn/euclidean",
+        "b": 4,
+        "c": 1,
+        "p_value": 0.375,
+        "method": "exact",
+    }
     return {
         "schema_version": 1,
         "experiment": "hand<made>",
-        "provenance": {"shbmm": "0.1.0", "git": "abc1234", "config_sha256": "0" * 64,
-                       "machine": "test machine", "experiment_file": "eval/x.toml"},
+        "provenance": {
+            "shbmm": "0.1.0",
+            "git": "abc1234",
+            "config_sha256": "0" * 64,
+            "machine": "test machine",
+            "experiment_file": "eval/x.toml",
+        },
         "recognizers": recs,
         "skipped": [{"image": "pie_s000_frontal_f02", "reason": "no convergence"}],
-    }  # fmt: skip
+    }
 
 
 @pytest.fixture
@@ -89,9 +109,18 @@ def per_probe():
         for i in range(16):
             rank = int(rng.integers(1, 6))
             g, p = ("frontal", "frontal") if i < 8 or rec.startswith("raw") else ("frontal", "side")
-            rows.append({"recognizer": rec, "probe_illumination": f"f{i % 4:02d}",
-                         "gallery_pose": g, "probe_pose": p, "subject": f"s{i % 4}",
-                         "probe_kind": "single", "rank": rank, "correct": rank == 1})  # fmt: skip
+            rows.append(
+                {
+                    "recognizer": rec,
+                    "probe_illumination": f"f{i % 4:02d}",
+                    "gallery_pose": g,
+                    "probe_pose": p,
+                    "subject": f"s{i % 4}",
+                    "probe_kind": "single",
+                    "rank": rank,
+                    "correct": rank == 1,
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -111,8 +140,12 @@ def _parse(table: pd.DataFrame) -> dict:
             if ref is not None:  # the mark says where the paper lies against our interval
                 want = " ↑" if float(ref) < float(lo) else " ↓" if float(ref) > float(hi) else None
                 assert mark == want, txt
-            out.setdefault(rec, {})[col] = (float(ours), float(lo), float(hi),
-                                            None if ref is None else float(ref))  # fmt: skip
+            out.setdefault(rec, {})[col] = (
+                float(ours),
+                float(lo),
+                float(hi),
+                None if ref is None else float(ref),
+            )
     return out
 
 
@@ -155,9 +188,18 @@ def test_mcnemar_table_lists_only_tested_cells(results):
 
 def test_write_tables_writes_every_file_with_the_input_numbers(results, per_probe, tmp_path):
     paths = write_tables(results, per_probe, tmp_path / "out", stem="hand", paper=PAPER_TABLE1)
-    names = {"hand.md", "hand.csv", "hand.tex", "cmc.png", "per_illumination.png", "cmc.svg",
-             "per_illumination.svg", "speed_accuracy.png", "speed_accuracy.svg",
-             "report.html"}  # no ROC / DET: no verification metrics
+    names = {
+        "hand.md",
+        "hand.csv",
+        "hand.tex",
+        "cmc.png",
+        "per_illumination.png",
+        "cmc.svg",
+        "per_illumination.svg",
+        "speed_accuracy.png",
+        "speed_accuracy.svg",
+        "report.html",
+    }  # no ROC / DET: no verification metrics
     assert {p.name for p in paths.values()} == names
     assert {p.name for p in (tmp_path / "out").iterdir()} == names  # no temporary files left
     csv = pd.read_csv(paths["csv"], index_col=0, keep_default_na=False)
@@ -182,7 +224,8 @@ def test_latex_escapes_every_special_character():
 
     assert latex_escape("a_b & 5% $x$ #1 {y} ~ ^ \\ → –") == (
         r"a\_b \& 5\% \$x\$ \#1 \{y\} \textasciitilde{} \textasciicircum{} \textbackslash{} "
-        r"$\to$ --")  # fmt: skip
+        r"$\to$ --"
+    )
 
 
 def test_report_html_headings_tables_and_marks(tiny_run):
@@ -209,19 +252,26 @@ def test_report_html_headings_tables_and_marks(tiny_run):
     page = (tiny_run[0] / "report.html").read_text()
     o = Outline()
     o.feed(page)
-    assert o.h2 == ["Rank-1 identification accuracy",
-                    "Published: Zhang, Wang & Samaras 2005, Table 1: rank-1 accuracy (%) on "
-                    "CMU-PIE", "McNemar's paired test against Euclidean distance",
-                    "Verification from the saved scores", "Cumulative match characteristic",
-                    "Accuracy per probe light", "Speed against accuracy"]  # fmt: skip
+    assert o.h2 == [
+        "Rank-1 identification accuracy",
+        "Published: Zhang, Wang & Samaras 2005, Table 1: rank-1 accuracy (%) on CMU-PIE",
+        "McNemar's paired test against Euclidean distance",
+        "Verification from the saved scores",
+        "Cumulative match characteristic",
+        "Accuracy per probe light",
+        "Speed against accuracy",
+    ]
     assert o.tables == 4 and len(o.imgs) == 5
     assert all(s.startswith("data:image/png;base64,") for s in o.imgs)
     assert "(published) with ↑ beyond it, ↓ short of it" in html_lib.unescape(page)
     assert "brackets" not in page
     # every marked cell is marked by its numbers
     table = cell_table(tiny_run[1], paper="table1")
-    marks = [("beyond" if "↑" in v else "short") for v in table.to_numpy().ravel()
-             if "↑" in v or "↓" in v]  # fmt: skip
+    marks = [
+        ("beyond" if "↑" in v else "short")
+        for v in table.to_numpy().ravel()
+        if "↑" in v or "↓" in v
+    ]
     assert o.classes == marks
 
 
@@ -237,8 +287,9 @@ def test_the_figure_worker_writes_the_bytes_of_the_figures_drawn_here(tiny_run, 
     assert figworker._WORKER.ready(60.0)  # warm: it takes its share (ROC and DET, from the back)
     one = write_tables(results, per_probe, tmp_path / "one", stem="t", paper="table1", workers=1)
     with caplog.at_level(logging.DEBUG, logger="shbmm._util.plotting"):
-        two = write_tables(results, per_probe, tmp_path / "two", stem="t", paper="table1",
-                           workers=2)  # fmt: skip
+        two = write_tables(
+            results, per_probe, tmp_path / "two", stem="t", paper="table1", workers=2
+        )
     assert "in the worker" in caplog.text and ", here" in caplog.text
     names = sorted(p.name for p in (tmp_path / "one").iterdir())
     assert names == sorted(p.name for p in (tmp_path / "two").iterdir())
@@ -246,9 +297,12 @@ def test_the_figure_worker_writes_the_bytes_of_the_figures_drawn_here(tiny_run, 
     for name in names:
         assert (tmp_path / "one" / name).read_bytes() == (tmp_path / "two" / name).read_bytes()
     # and frozen ticks change nothing: the figures as their functions make them, drawn plainly
-    for key, fig in {"cmc": rf.cmc_figure(results, per_probe), "roc": rf.roc_figure(results),
-                     "det": rf.det_figure(results),
-                     "illumination": rf.illumination_figure(results, per_probe)}.items():
+    for key, fig in {
+        "cmc": rf.cmc_figure(results, per_probe),
+        "roc": rf.roc_figure(results),
+        "det": rf.det_figure(results),
+        "illumination": rf.illumination_figure(results, per_probe),
+    }.items():
         assert one[key].read_bytes() == figure_png(fig), key
         assert one[f"{key}_svg"].read_bytes() == figure_svg(fig), key
     assert two.keys() == one.keys()

@@ -24,17 +24,24 @@ def run(tiny_run):
 
 def _lines(fig):
     """(panel title, label, colour, x, y) of every labelled line of a figure."""
-    return [(ax.get_title(), ln.get_label(), ln.get_color(), ln.get_xdata(), ln.get_ydata())
-            for ax in fig.axes for ln in ax.get_lines()
-            if not ln.get_label().startswith("_")]  # fmt: skip
+    return [
+        (ax.get_title(), ln.get_label(), ln.get_color(), ln.get_xdata(), ln.get_ydata())
+        for ax in fig.axes
+        for ln in ax.get_lines()
+        if not ln.get_label().startswith("_")
+    ]
 
 
 def test_one_colour_per_recognizer_across_all_figures(run):
     res, pp = run
     colours = recognizer_colours(res["recognizers"])
     assert len(set(colours.values())) == len(colours)
-    for fig in (cmc_figure(res, pp), roc_figure(res), det_figure(res),
-                illumination_figure(res, pp, list(get_rig("pie").illuminations))):  # fmt: skip
+    for fig in (
+        cmc_figure(res, pp),
+        roc_figure(res),
+        det_figure(res),
+        illumination_figure(res, pp, list(get_rig("pie").illuminations)),
+    ):
         seen = _lines(fig)
         assert seen
         for _, label, colour, _, _ in seen:
@@ -52,7 +59,9 @@ def test_cmc_panels_are_per_cell_over_that_cells_probes(run):
         assert np.allclose(y, [(sel["rank"] <= k).mean() for k in x])
     # the same-pose recognizer has curves in the diagonal panels only
     assert {t for t, lab, *_ in lines if lab == "delit-nn/correlation"} == {
-        "frontal → frontal", "side → side"}
+        "frontal → frontal",
+        "side → side",
+    }
     assert fig.texts[0].get_text().startswith("tiny: CMC per cell")  # the title
     assert all(ax.get_xlabel() == "rank" and ax.get_ylabel() for ax in fig.axes if ax.lines)
 
@@ -92,9 +101,15 @@ def test_yale_lights_are_grouped_by_subset_in_rig_order():
     lights = [n for n, i in rig.illuminations.items() if i.kind == "single"]
     sub = {n: rig.illuminations[n].subset for n in lights}
     rng = np.random.default_rng(0)
-    pp = pd.DataFrame({"recognizer": "beta-nn/cosine", "probe_illumination": lights[::-1],
-                       "probe_kind": "single", "probe_subset": [sub[n] for n in lights[::-1]],
-                       "correct": rng.random(len(lights)) < 0.5})  # fmt: skip
+    pp = pd.DataFrame(
+        {
+            "recognizer": "beta-nn/cosine",
+            "probe_illumination": lights[::-1],
+            "probe_kind": "single",
+            "probe_subset": [sub[n] for n in lights[::-1]],
+            "correct": rng.random(len(lights)) < 0.5,
+        }
+    )
     res = {"experiment": "y", "recognizers": {"beta-nn/cosine": {"cells": []}}}
     ax = illumination_figure(res, pp, list(rig.illuminations)).axes[0]
     names = [t.get_text() for t in ax.get_xticklabels()]

@@ -61,15 +61,22 @@ def test_same_pose_presets_compare_a_gallery_with_its_own_pose_only():
         }
     )
     gallery = table.iloc[:2]
-    split = Split("pose=frontal,illumination=f08", gallery, table.iloc[2:],
-                  {"pose": "frontal", "illumination": "f08"}, "pose=frontal",
-                  {"pose": "frontal"})  # fmt: skip
+    split = Split(
+        "pose=frontal,illumination=f08",
+        gallery,
+        table.iloc[2:],
+        {"pose": "frontal", "illumination": "f08"},
+        "pose=frontal",
+        {"pose": "frontal"},
+    )
     model = SimpleNamespace(shb_sigma=np.ones(5), shape_sigma=np.ones(4))
     exp = SimpleNamespace(recognizers=("delit-nn/correlation", "delit-nn-any-pose/correlation"))
     rows = recognise(exp, [split], table, feats, model)
     poses = rows.groupby("recognizer")["probe_pose"].agg(set).to_dict()
-    assert poses == {"delit-nn/correlation": {"frontal"},
-                     "delit-nn-any-pose/correlation": {"frontal", "side"}}  # fmt: skip
+    assert poses == {
+        "delit-nn/correlation": {"frontal"},
+        "delit-nn-any-pose/correlation": {"frontal", "side"},
+    }
     assert set(rows["predicted"]) <= {"a", "b"} and (rows["rank"] >= 1).all()
 
 
@@ -117,7 +124,10 @@ def test_unused_arrays_are_exactly_those_no_recognizer_reads():
             with pytest.raises(AssertionError, match="skipped was used"):
                 _built(kind, less, model)
     assert unused_arrays(["beta-nn/cosine", "raw-pixels/correlation"]) == {
-        "delit", "samples", "inliers"}
+        "delit",
+        "samples",
+        "inliers",
+    }
 
 
 def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch):

@@ -110,21 +110,35 @@ def _table(subjects, poses, illuminations, multi=()):
     rows = []
     for seed, pose, name, parents, weights in multi:
         base = t[(t["seed"] == seed) & (t["pose"] == pose)].iloc[0].to_dict()
-        rows.append(base | {"image_id": f"pie_s{seed:03d}_{pose}_{name}", "illumination": name,
-                            "kind": "multi", "parents": tuple(parents),
-                            "weights": tuple(weights)})  # fmt: skip
+        rows.append(
+            base
+            | {
+                "image_id": f"pie_s{seed:03d}_{pose}_{name}",
+                "illumination": name,
+                "kind": "multi",
+                "parents": tuple(parents),
+                "weights": tuple(weights),
+            }
+        )
     return pd.concat([t, pd.DataFrame(rows)], ignore_index=True) if rows else t
 
 
 def test_work_items_group_by_subject_and_pose_in_a_fixed_order():
-    table = _table([4, 1], ["side", "frontal"], ["f08", "f05"],
-                   multi=[(1, "side", "m00", ("f02", "f08"), (0.5, 0.5))])  # fmt: skip
+    table = _table(
+        [4, 1],
+        ["side", "frontal"],
+        ["f08", "f05"],
+        multi=[(1, "side", "m00", ("f02", "f08"), (0.5, 0.5))],
+    )
     shuffled = table.sample(frac=1.0, random_state=3).reset_index(drop=True)
     for t in (table, shuffled):
         items = work_items(t)
         assert [(it["seed"], it["pose"]) for it in items] == [
-            (1, "frontal"), (1, "side"), (4, "frontal"), (4, "side")
-        ]  # fmt: skip
+            (1, "frontal"),
+            (1, "side"),
+            (4, "frontal"),
+            (4, "side"),
+        ]
         for it in items:
             assert it["rig"] == "pie"
             rows = t[(t["seed"] == it["seed"]) & (t["pose"] == it["pose"])]
@@ -145,8 +159,12 @@ def tiny(small_model, tmp_path_factory):
     """Ambient, two flashes and a multi-light image of one subject, fitted twice (cold, warm)."""
     tmp = tmp_path_factory.mktemp("runner")
     model_path = small_model.save(tmp / "model.npz")
-    table = _table([3], ["frontal"], ["f01", "f05", "f08"],
-                   multi=[(3, "frontal", "m00", ("f05", "f08"), (0.6, 0.3))])  # fmt: skip
+    table = _table(
+        [3],
+        ["frontal"],
+        ["f01", "f05", "f08"],
+        multi=[(3, "frontal", "m00", ("f05", "f08"), (0.6, 0.3))],
+    )
     cache = tmp / "cache"
     cold = compute_features(table, model_path, cache=cache)
     warm = compute_features(table, model_path, cache=cache)
@@ -227,8 +245,20 @@ def test_entries_hold_ell_and_the_image_and_read_back_exactly(tiny, small_model)
     np.testing.assert_array_equal(cold.ell, warm.ell)
     path = sorted(cache.rglob("*.arrays"))[0]
     arrays = load_checked_arrays(path)
-    assert set(arrays) == {"beta", "alpha", "ell", "delit", "image", "samples", "inliers",
-                           "anchors", "converged", "reason", "seconds", "meta"}  # fmt: skip
+    assert set(arrays) == {
+        "beta",
+        "alpha",
+        "ell",
+        "delit",
+        "image",
+        "samples",
+        "inliers",
+        "anchors",
+        "converged",
+        "reason",
+        "seconds",
+        "meta",
+    }
     assert arrays["image"].shape == (128, 128) and arrays["ell"].dtype == np.float64
     assert json.loads(str(arrays["meta"])) == {"format": fitcache.ENTRY_FORMAT, "key": path.stem}
 
@@ -254,8 +284,11 @@ def test_skipped_arrays_are_neither_read_nor_kept(tiny, monkeypatch, tmp_path):
     table, model_path, cache, cold, _ = tiny
     reads = []
     real = store_mod.load_checked_arrays
-    monkeypatch.setattr(store_mod, "load_checked_arrays",
-                        lambda path, skip=(): reads.append(skip) or real(path, skip))  # fmt: skip
+    monkeypatch.setattr(
+        store_mod,
+        "load_checked_arrays",
+        lambda path, skip=(): reads.append(skip) or real(path, skip),
+    )
     skip = frozenset({"samples", "inliers", "image"})
     warm = compute_features(table, model_path, cache=cache, skip=skip)
     assert reads and all(r == skip for r in reads) and warm.cached.all()
@@ -322,14 +355,20 @@ def test_recipe_keys_change_with_every_part_of_the_recipe():
     base = key()
     assert key() == base and len(base) == 64
     variants = [
-        key(it=item | {"seed": 4}), key(it=item | {"pose": "side"}),
-        key(it=item | {"rig": "yaleb"}), key(row=single | {"illumination": "f08"}),
-        key(opts=RenderOptions(cast_shadows=False)), key(opts=RenderOptions(gain=1.5)),
-        key(res=42), key(h="b" * 64), key(s=FitSettings(max_iter=7)), key(row=multi),
+        key(it=item | {"seed": 4}),
+        key(it=item | {"pose": "side"}),
+        key(it=item | {"rig": "yaleb"}),
+        key(row=single | {"illumination": "f08"}),
+        key(opts=RenderOptions(cast_shadows=False)),
+        key(opts=RenderOptions(gain=1.5)),
+        key(res=42),
+        key(h="b" * 64),
+        key(s=FitSettings(max_iter=7)),
+        key(row=multi),
         key(row=multi | {"weights": (0.6, 0.4000001)}),
         key(row=multi | {"parents": ("f05", "f09")}),
         *(key(c=code | {stage: "changed"}) for stage in code),
-    ]  # fmt: skip
+    ]
     assert len({base, *variants}) == len(variants) + 1
 
 
@@ -343,15 +382,32 @@ def test_fit_key_includes_the_code_version(key_inputs):
 def test_code_stages_cover_the_modules_that_make_an_entry():
     from shbmm._util.provenance import source_files
 
-    names = {stage: {p.relative_to(p.parents[1]).as_posix() if p.parent.name != "shbmm"
-                     else p.name for p in source_files(*mods)}
-             for stage, mods in fitcache.CODE.items()}  # fmt: skip
-    assert {"scene/render.py", "scene/faces.py", "scene/rigs.py", "geometry/raster.py",
-            "geometry/occlusion.py", "data/synthetic.py", "data/multilight.py",
-            "_util/rng.py"} <= names["render"]  # fmt: skip
-    assert {"fitting/fit.py", "fitting/solver.py", "fitting/batch.py", "fitting/pose.py",
-            "fitting/sampling.py",
-            "model.py", "geometry/sh.py"} <= names["fit"]  # fmt: skip
+    names = {
+        stage: {
+            p.relative_to(p.parents[1]).as_posix() if p.parent.name != "shbmm" else p.name
+            for p in source_files(*mods)
+        }
+        for stage, mods in fitcache.CODE.items()
+    }
+    assert {
+        "scene/render.py",
+        "scene/faces.py",
+        "scene/rigs.py",
+        "geometry/raster.py",
+        "geometry/occlusion.py",
+        "data/synthetic.py",
+        "data/multilight.py",
+        "_util/rng.py",
+    } <= names["render"]
+    assert {
+        "fitting/fit.py",
+        "fitting/solver.py",
+        "fitting/batch.py",
+        "fitting/pose.py",
+        "fitting/sampling.py",
+        "model.py",
+        "geometry/sh.py",
+    } <= names["fit"]
     assert "fitting/lighting.py" in names["delight"]
     assert "evaluation/runner.py" in names["features"]
     every = set().union(*names.values())
@@ -375,8 +431,10 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     text = solver.read_text(encoding="utf-8")
     assert '    """The paper\'s alternation for β and ℓ' in text
     edited = "# a comment\n" + text.replace(  # a comment, a docstring, the layout
-        '    """The paper\'s alternation for β and ℓ', '    """Another docstring.\n\n    ').replace(
-        "    s = settings or FitSettings()\n", "    s = (settings\n         or FitSettings())\n")
+        '    """The paper\'s alternation for β and ℓ', '    """Another docstring.\n\n    '
+    ).replace(
+        "    s = settings or FitSettings()\n", "    s = (settings\n         or FitSettings())\n"
+    )
     solver.write_text(edited, encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) == before  # the same code
@@ -387,12 +445,18 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     v = code_version(*one, root=root)
     path = root / "evaluation" / "runner.py"
     text = path.read_text(encoding="utf-8")
-    path.write_text(text.replace("def work_items(", "def work_items(  # other code\n")
-                    + "\nY = 2\n", "utf-8")  # fmt: skip
+    path.write_text(
+        text.replace("def work_items(", "def work_items(  # other code\n") + "\nY = 2\n", "utf-8"
+    )
     code_version.cache_clear()
     assert code_version(*one, root=root) == v  # only that function's code counts
-    path.write_text(text.replace('    """The cache entries (without ``meta``) of fitted images',
-                                 '    """Another docstring'), "utf-8")  # fmt: skip
+    path.write_text(
+        text.replace(
+            '    """The cache entries (without ``meta``) of fitted images',
+            '    """Another docstring',
+        ),
+        "utf-8",
+    )
     code_version.cache_clear()
     assert code_version(*one, root=root) == v  # not its docstring
     changed = text.replace('"fit: non-finite beta, alpha or ell"', '"fit: not finite"')
@@ -464,29 +528,44 @@ DAMAGE = {
     "garbage": (_garbage, "<file>: not a readable array file"),
     "flipped-byte": (_flip(0.5), ""),
     "npz": (_npz_copy, "<file>: not a readable array file (ValueError: no shbmm array-file"),
-    "nan-beta": (_resave(lambda a: a["beta"].__setitem__(0, np.nan)),
-                 "beta: contains NaN or infinite values"),
-    "inf-delit": (_resave(lambda a: a["delit"].__setitem__(0, np.inf)),
-                  "delit: contains infinite values"),
+    "nan-beta": (
+        _resave(lambda a: a["beta"].__setitem__(0, np.nan)),
+        "beta: contains NaN or infinite values",
+    ),
+    "inf-delit": (
+        _resave(lambda a: a["delit"].__setitem__(0, np.inf)),
+        "delit: contains infinite values",
+    ),
     "missing-key": (_resave(lambda a: a.pop("beta")), "<file>: expected the keys"),
-    "short-beta": (_resave(lambda a: a.__setitem__("beta", a["beta"][:3])),
-                   "beta: expected shape (11,), got (3,)"),
-    "float64-delit": (_resave(lambda a: a.__setitem__("delit", a["delit"].astype(float))),
-                      "delit: expected dtype float32, got float64"),
-    "small-image": (_resave(lambda a: a.__setitem__("image", a["image"][:64])),
-                    "image: expected shape (128, 128), got (64, 128)"),
-    "negative-time": (_resave(lambda a: a.__setitem__("seconds", np.float64(-1))),
-                      "seconds: expected a time >= 0"),
-    "other-key": (_resave(lambda a: a.__setitem__("meta", np.array('{"format": 3, "key": "0"}'))),
-                  f"meta: expected format {fitcache.ENTRY_FORMAT} and this file's key"),
-    "inf-anchor": (_resave(lambda a: a["anchors"].__setitem__((0, 0), np.inf)),
-                   "anchors: contains infinite values"),
-}  # fmt: skip
+    "short-beta": (
+        _resave(lambda a: a.__setitem__("beta", a["beta"][:3])),
+        "beta: expected shape (11,), got (3,)",
+    ),
+    "float64-delit": (
+        _resave(lambda a: a.__setitem__("delit", a["delit"].astype(float))),
+        "delit: expected dtype float32, got float64",
+    ),
+    "small-image": (
+        _resave(lambda a: a.__setitem__("image", a["image"][:64])),
+        "image: expected shape (128, 128), got (64, 128)",
+    ),
+    "negative-time": (
+        _resave(lambda a: a.__setitem__("seconds", np.float64(-1))),
+        "seconds: expected a time >= 0",
+    ),
+    "other-key": (
+        _resave(lambda a: a.__setitem__("meta", np.array('{"format": 3, "key": "0"}'))),
+        f"meta: expected format {fitcache.ENTRY_FORMAT} and this file's key",
+    ),
+    "inf-anchor": (
+        _resave(lambda a: a["anchors"].__setitem__((0, 0), np.inf)),
+        "anchors: contains infinite values",
+    ),
+}
 
 
 @pytest.mark.parametrize("damage", list(DAMAGE))
-def test_damaged_cache_entry_is_reported_once_removed_and_refitted(damage, tiny, tmp_path,
-                                                                  caplog):  # fmt: skip
+def test_damaged_cache_entry_is_reported_once_removed_and_refitted(damage, tiny, tmp_path, caplog):
     table, model_path, cache, cold, _ = tiny
     copy = tmp_path / "cache"
     shutil.copytree(cache, copy)
@@ -591,8 +670,13 @@ def _run_files(folder, workers=1):
 
 
 def _cells(res):
-    return {name: [(c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
-                   for c in rec["cells"]] for name, rec in res["recognizers"].items()}  # fmt: skip
+    return {
+        name: [
+            (c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
+            for c in rec["cells"]
+        ]
+        for name, rec in res["recognizers"].items()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -623,8 +707,12 @@ def _cli_run(exp_path, out, cache, workers=None):
     env = os.environ | {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
     args = ["run", str(exp_path), "--out", str(out), "--cache", str(cache)]
     args += ["--workers", str(workers)] if workers else []
-    return subprocess.Popen([sys.executable, "-c", _MAIN, *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-c", _MAIN, *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, tmp_path, caplog):
@@ -646,8 +734,9 @@ def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, t
     assert ref["provenance"]["cache_repaired"] == 0
 
 
-def test_results_json_is_written_last_and_an_old_one_removed_first(reference, tmp_path,
-                                                                  monkeypatch):  # fmt: skip
+def test_results_json_is_written_last_and_an_old_one_removed_first(
+    reference, tmp_path, monkeypatch
+):
     import shbmm.evaluation.report as report
     from shbmm.evaluation.experiment import load_experiment
     from shbmm.evaluation.runner import run_experiment
@@ -747,8 +836,9 @@ def test_two_concurrent_runs_on_one_cache_compute_each_fit_once(reference, tmp_p
     assert len(list((cache / "fits").rglob("*.arrays"))) == n
 
 
-def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(reference, tmp_path,
-                                                                         monkeypatch):  # fmt: skip
+def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(
+    reference, tmp_path, monkeypatch
+):
     from shbmm.evaluation import results
     from shbmm.evaluation.experiment import load_experiment
     from shbmm.evaluation.runner import run_experiment
@@ -776,7 +866,8 @@ def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(referen
     assert res["provenance"]["fits_cached"] == res["provenance"]["images"]
     for name in ("delit-nn/correlation", "raw-pixels/correlation"):
         assert _cells({"recognizers": {name: res["recognizers"][name]}}) == _cells(
-            {"recognizers": {name: ref["recognizers"][name]}})
+            {"recognizers": {name: ref["recognizers"][name]}}
+        )
     fresh = run_experiment(load_experiment(changed), tmp_path / "fresh", cache=tmp_path / "c2")
     assert _cells(fresh) == _cells(res)  # the cache changes no number
 
@@ -812,8 +903,18 @@ def test_every_run_keeps_its_stage_times_and_bench_run_prints_them(reference, tm
 
     exp_path, cache, ref = reference
     stages = ref["provenance"]["stages"]
-    assert list(stages["wall_s"]) == ["model", "cache reads", "render", "fit", "de-light",
-                                      "store", "features", "distances", "metrics", "report"]
+    assert list(stages["wall_s"]) == [
+        "model",
+        "cache reads",
+        "render",
+        "fit",
+        "de-light",
+        "store",
+        "features",
+        "distances",
+        "metrics",
+        "report",
+    ]
     assert stages["counts"]["fit"] == ref["provenance"]["images"] == stages["counts"]["store"]
     parallel = sum(stages["wall_s"][k] for k in ("render", "fit", "de-light", "store"))
     assert parallel == pytest.approx(stages["parallel_wall_s"])
@@ -833,7 +934,8 @@ def test_every_run_keeps_its_stage_times_and_bench_run_prints_them(reference, tm
     assert "tinyrun: 4 subjects, 40 images" in capsys.readouterr().out
     assert main(["bench", "run"]) == 2
     assert capsys.readouterr().err.strip() == (
-        "shbmm bench: error: bench run: expected an EXPERIMENT file (e.g. eval/table1.toml)")
+        "shbmm bench: error: bench run: expected an EXPERIMENT file (e.g. eval/table1.toml)"
+    )
 
 
 def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, monkeypatch):
@@ -850,10 +952,15 @@ def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, mon
     monkeypatch.setattr(results, "PROBE_CHUNK", 4)  # many chunks, a short last one
     subj = pd.Series(np.arange(len(x)) % 5, index=mapped.image_ids)
     ids = mapped.image_ids
-    jobs = [(SimpleNamespace(gallery=pd.DataFrame({"image_id": [ids[g] for g in gallery]})),
-             pd.DataFrame({"image_id": ids}))]  # fmt: skip
-    shared = results._shared_distances("delit-nn/correlation", "correlation", {}, x, jobs,
-                                       mapped.index(), subj, ([], None))  # fmt: skip
+    jobs = [
+        (
+            SimpleNamespace(gallery=pd.DataFrame({"image_id": [ids[g] for g in gallery]})),
+            pd.DataFrame({"image_id": ids}),
+        )
+    ]
+    shared = results._shared_distances(
+        "delit-nn/correlation", "correlation", {}, x, jobs, mapped.index(), subj, ([], None)
+    )
     from shbmm.recognize.features import pairwise_distances
 
     whole = pairwise_distances(np.asarray(x), np.asarray(x)[gallery], metric="correlation")
@@ -872,13 +979,30 @@ def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
     x, ids = cold.raw, cold.image_ids
     gallery = np.arange(0, len(x), 4)
     subj = pd.Series(np.arange(len(x)) % 5, index=ids)
-    jobs = [(SimpleNamespace(gallery=pd.DataFrame({"image_id": [ids[g] for g in gallery]})),
-             pd.DataFrame({"image_id": ids}))]  # fmt: skip
+    jobs = [
+        (
+            SimpleNamespace(gallery=pd.DataFrame({"image_id": [ids[g] for g in gallery]})),
+            pd.DataFrame({"image_id": ids}),
+        )
+    ]
     sizes, real = [], NearestNeighborRecognizer.decision_distances
-    monkeypatch.setattr(NearestNeighborRecognizer, "decision_distances",
-                        lambda self, X: sizes.append(len(X)) or real(self, X))
-    run = lambda: results._shared_distances("raw-pixels/correlation", "correlation", {}, x,  # noqa: E731
-                                            jobs, cold.index(), subj, ([], None)).dist  # fmt: skip
+    monkeypatch.setattr(
+        NearestNeighborRecognizer,
+        "decision_distances",
+        lambda self, X: sizes.append(len(X)) or real(self, X),
+    )
+    run = lambda: (  # noqa: E731
+        results._shared_distances(
+            "raw-pixels/correlation",
+            "correlation",
+            {},
+            x,
+            jobs,
+            cold.index(),
+            subj,
+            ([], None),
+        ).dist
+    )
     whole = run()
     assert sizes == [len(x)]  # a few rows: one chunk
     sizes.clear()
@@ -894,7 +1018,8 @@ def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
 
 @pytest.mark.parametrize("workers", [1, 2])
 def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
-        tiny_run, tmp_path, monkeypatch, workers):  # fmt: skip
+    tiny_run, tmp_path, monkeypatch, workers
+):
     from conftest import write_tiny
 
     from shbmm.evaluation import report
@@ -903,8 +1028,9 @@ def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
 
     calls, real = [], report.write_tables
     monkeypatch.setattr(report, "start_figure_worker", lambda: calls.append("start"))
-    monkeypatch.setattr(report, "write_tables",
-                        lambda *a, **kw: calls.append(kw["workers"]) or real(*a, **kw))
+    monkeypatch.setattr(
+        report, "write_tables", lambda *a, **kw: calls.append(kw["workers"]) or real(*a, **kw)
+    )
     exp = load_experiment(write_tiny(tmp_path))
     run_experiment(exp, tmp_path / "run", cache=tiny_run[2], workers=workers)
     # started before the run's work; one process asked for: the figures drawn in it alone

@@ -49,7 +49,8 @@ def test_ranks_recomputed_from_the_scores_equal_per_probe_csv(saved):
     mine = mine.set_index(["recognizer", "split", "probe"])["score"].rename("true_score")
     joined = best.join(mine, on=["recognizer", "split", "probe"])
     others = joined["gallery_subject"] != joined["probe"].map(
-        images.set_index("image_id")["subject"])
+        images.set_index("image_id")["subject"]
+    )
     beats = (joined["score"] >= joined["true_score"]) & others
     rank = beats.groupby([joined["recognizer"], joined["split"], joined["probe"]]).sum() + 1
     got = pp.set_index(["recognizer", "split", "probe"])["rank"]
@@ -90,9 +91,11 @@ def test_eer_recomputed_from_saved_scores_by_an_independent_method(saved):
     n = 0
     for name, rec in res["recognizers"].items():
         for cell in rec["cells"]:
-            sel = long[(long["recognizer"] == name)
-                       & (long["gallery_pose"] == cell["gallery"]["pose"])
-                       & (long["probe_pose"] == cell["probe"]["pose"])]  # fmt: skip
+            sel = long[
+                (long["recognizer"] == name)
+                & (long["gallery_pose"] == cell["gallery"]["pose"])
+                & (long["probe_pose"] == cell["probe"]["pose"])
+            ]
             gen = sel.loc[sel["genuine"], "score"].to_numpy()
             imp = sel.loc[~sel["genuine"], "score"].to_numpy()
             v = cell["verification"]
@@ -146,11 +149,20 @@ def test_nan_distances_become_minus_infinity():
 
 
 def test_a_round_trip_keeps_every_number(tmp_path):
-    table = pd.DataFrame({"image_id": ["a", "b", "c"], "subject": ["s0", "s1", "s0"],
-                          "pose": ["frontal"] * 3, "subset": [1, 2, 3]})  # fmt: skip
+    table = pd.DataFrame(
+        {
+            "image_id": ["a", "b", "c"],
+            "subject": ["s0", "s1", "s0"],
+            "pose": ["frontal"] * 3,
+            "subset": [1, 2, 3],
+        }
+    )
     rng = np.random.default_rng(0)
-    blocks = [ScoreBlock.from_distances("beta-nn/cosine", "pose=frontal", ["c"], ["a", "b"],
-                                        rng.normal(size=(1, 2)))]  # fmt: skip
+    blocks = [
+        ScoreBlock.from_distances(
+            "beta-nn/cosine", "pose=frontal", ["c"], ["a", "b"], rng.normal(size=(1, 2))
+        )
+    ]
     save_scores(tmp_path / "scores.npz", blocks, table)
     back, images = load_scores(tmp_path / "scores.npz")
     assert back[0].scores.tolist() == blocks[0].scores.tolist()
@@ -170,7 +182,8 @@ def test_a_damaged_or_foreign_file_is_one_line_naming_it(tmp_path):
 
 
 def test_blocks_past_the_limit_go_to_files_and_give_the_same_file_and_verification(
-        saved, tmp_path, monkeypatch):  # fmt: skip
+    saved, tmp_path, monkeypatch
+):
     """ScoreBlocks maps every block to a scratch file once they pass its limit (the earlier
     ones too); the verification and scores.npz from the mapped blocks are those of the blocks
     in memory, and each mapped block's pages are given back after it is read."""

@@ -72,8 +72,9 @@ def ideal8(pie):
     face = make_face(8)
     geom = prepare(face, rig_camera(pie, "frontal"))
     opts = RenderOptions.ideal()
-    return {i: render_rig(face, pie, "frontal", i, geometry=geom, options=opts)
-            for i in SIDE_FLASHES}  # fmt: skip
+    return {
+        i: render_rig(face, pie, "frontal", i, geometry=geom, options=opts) for i in SIDE_FLASHES
+    }
 
 
 def test_fitted_light_direction_is_close_to_the_flash_on_ideal_renders(ideal8, default_model):

@@ -14,8 +14,11 @@ def _brute_front(ms, acc):
     strictly), one per tie."""
     keep = []
     for i in range(len(ms)):
-        beaten = any((ms[j] <= ms[i] and acc[j] >= acc[i]) and (ms[j] < ms[i] or acc[j] > acc[i]
-                     or j < i) for j in range(len(ms)) if j != i)  # fmt: skip
+        beaten = any(
+            (ms[j] <= ms[i] and acc[j] >= acc[i]) and (ms[j] < ms[i] or acc[j] > acc[i] or j < i)
+            for j in range(len(ms))
+            if j != i
+        )
         if not beaten:
             keep.append(i)
     return sorted(keep, key=lambda i: ms[i])
@@ -52,9 +55,15 @@ def test_labels_of_many_close_points_do_not_overlap():
     k = 14
     ms = 10 ** rng.uniform(0, 0.3, k)  # all within a factor of 2 in time
     acc = rng.uniform(0.9, 0.95, k)  # and 5 points of accuracy
-    pts = pd.DataFrame({"label": [f"recognizer-{i}-nn/correlation" for i in range(k)],
-                        "ms_per_probe": ms, "accuracy": acc, "lo": acc - 0.02,
-                        "hi": np.minimum(acc + 0.02, 1)})  # fmt: skip
+    pts = pd.DataFrame(
+        {
+            "label": [f"recognizer-{i}-nn/correlation" for i in range(k)],
+            "ms_per_probe": ms,
+            "accuracy": acc,
+            "lo": acc - 0.02,
+            "hi": np.minimum(acc + 0.02, 1),
+        }
+    )
     anns, boxes, frame = _text_boxes(speed_accuracy_figure(pts, title="close points"))
     assert sorted(a.get_text() for a in anns) == sorted(pts["label"])
     for i in range(k):
@@ -76,10 +85,14 @@ def test_points_are_pooled_accuracy_and_the_timing_blocks_total(tiny_yale_run):
         assert p["lo"] <= p["accuracy"] <= p["hi"]
         assert p["ms_per_probe"] == res["recognizers"][p["recognizer"]]["timing"]["ms_per_probe"]
     assert (pts["label"] == pts["recognizer"]).all()  # one pose: every recognizer, every probe
-    fewer = speed_points(res, per_probe[(per_probe["recognizer"] != "beta-nn/cosine")
-                                        | (per_probe["probe_subset"] != 4)], n_boot=10)  # fmt: skip
+    fewer = speed_points(
+        res,
+        per_probe[(per_probe["recognizer"] != "beta-nn/cosine") | (per_probe["probe_subset"] != 4)],
+        n_boot=10,
+    )
     assert fewer.set_index("recognizer").loc["beta-nn/cosine", "label"] == (
-        f"beta-nn/cosine ({len(per_probe) // 5 - 3} probes)")
+        f"beta-nn/cosine ({len(per_probe) // 5 - 3} probes)"
+    )
 
 
 def test_every_run_writes_the_chart_and_links_it(tiny_yale_run):
@@ -92,6 +105,7 @@ def test_every_run_writes_the_chart_and_links_it(tiny_yale_run):
 
 
 def test_an_empty_chart_says_so():
-    fig = speed_accuracy_figure(pd.DataFrame(columns=["label", "ms_per_probe", "accuracy", "lo",
-                                                      "hi"]))  # fmt: skip
+    fig = speed_accuracy_figure(
+        pd.DataFrame(columns=["label", "ms_per_probe", "accuracy", "lo", "hi"])
+    )
     assert [t.get_text() for t in fig.axes[0].texts] == ["no recognizer results"]

@@ -45,7 +45,9 @@ bootstrap = 50
 workers = 1
 """
 
-NOISE = HEAD.format(name="noise", protocol="tinypie") + """
+NOISE = (
+    HEAD.format(name="noise", protocol="tinypie")
+    + """
 [sweep]
 axis = "Sensor noise"
 severity = "read-noise SD"
@@ -54,14 +56,18 @@ values = [0, 150]
 "render.read_noise" = [0, 150]
 "render.shot_noise" = [0, 0]
 """
+)
 
-ANGLE = HEAD.format(name="angle", protocol="tinyyale") + """
+ANGLE = (
+    HEAD.format(name="angle", protocol="tinyyale")
+    + """
 [sweep]
 axis = "Light angle"
 severity = "degrees"
 by = "light_angle"
 edges = [0, 20, 60, 130]
 """
+)
 
 
 def _folder(tmp, sweeps: dict):
@@ -80,8 +86,10 @@ def tiny_stability(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stability")
     folder = _folder(tmp, {"noise": NOISE, "angle": ANGLE})
     out = tmp / "out"
-    assert main(["stability", str(folder), "--out", str(out), "--cache", str(tmp / "cache"),
-                 "-q"]) == 0  # fmt: skip
+    assert (
+        main(["stability", str(folder), "--out", str(out), "--cache", str(tmp / "cache"), "-q"])
+        == 0
+    )
     return out, pd.read_csv(out / "points.csv")
 
 
@@ -121,12 +129,14 @@ def test_light_angle_bins_hold_the_probes_of_their_angles(tiny_stability):
 
 
 def test_summarise_point_pools_probes_and_counts_converged_images():
-    per_probe = pd.DataFrame({
-        "recognizer": ["a"] * 4 + ["b"] * 4,
-        "probe": ["p1", "p2", "p3", "p4"] * 2,
-        "subject": ["s1", "s1", "s2", "s2"] * 2,
-        "correct": [True, False, True, True, False, False, True, False],
-    })  # fmt: skip
+    per_probe = pd.DataFrame(
+        {
+            "recognizer": ["a"] * 4 + ["b"] * 4,
+            "probe": ["p1", "p2", "p3", "p4"] * 2,
+            "subject": ["s1", "s1", "s2", "s2"] * 2,
+            "correct": [True, False, True, True, False, False, True, False],
+        }
+    )
     converged = pd.Series([True, True, False, True, False], index=["p1", "p2", "p3", "p4", "g"])
     out = {r["recognizer"]: r for r in summarise_point(per_probe, converged, ["a", "b", "c"])}
     assert out["a"]["accuracy"] == 0.75 and out["b"]["accuracy"] == 0.25
@@ -136,8 +146,10 @@ def test_summarise_point_pools_probes_and_counts_converged_images():
 
 
 def test_protocol_keys_make_each_points_protocol(tmp_path):
-    text = NOISE.replace('"render.read_noise" = [0, 150]\n"render.shot_noise" = [0, 0]',
-                         '"protocol.subjects.count" = [2, 3]\n"render.gain" = [1, 1.5]')
+    text = NOISE.replace(
+        '"render.read_noise" = [0, 150]\n"render.shot_noise" = [0, 0]',
+        '"protocol.subjects.count" = [2, 3]\n"render.gain" = [1, 1.5]',
+    )
     sw = load_sweep(_folder(tmp_path, {"noise": text}) / "noise.toml")
     (_, a), (_, b) = sw.points
     assert a.protocol.subjects == (0, 1) and b.protocol.subjects == (0, 1, 2)
@@ -148,22 +160,40 @@ def test_protocol_keys_make_each_points_protocol(tmp_path):
 
 BAD = [
     ("", "", "sweep: missing required table"),
-    ("values = [0, 150]", "values = [0, 150, 200]",
-     "sweep.set.render.read_noise: expected a list of 3 values"),
+    (
+        "values = [0, 150]",
+        "values = [0, 150, 200]",
+        "sweep.set.render.read_noise: expected a list of 3 values",
+    ),
     ("values = [0, 150]", "values = [0, 0]", "sweep.values: expected strictly increasing"),
-    ('"render.read_noise" = [0, 150]', '"render.read_noise" = [0, -1]',
-     "sweep.set.render.read_noise[1]: expected a number >= 0, got -1"),
+    (
+        '"render.read_noise" = [0, 150]',
+        '"render.read_noise" = [0, -1]',
+        "sweep.set.render.read_noise[1]: expected a number >= 0, got -1",
+    ),
     ('"render.read_noise"', '"render.reed_noise"', "sweep.set.render.reed_noise: unknown field"),
     ('"render.read_noise"', '"scene.read_noise"', "sweep.set.scene.read_noise: unknown key"),
-    ('"render.read_noise" = [0, 150]', '"protocol.subjects.count" = [3, 1]',
-     "sweep.set.protocol.subjects.count[1]: expected an integer >= 2, got 1"),
+    (
+        '"render.read_noise" = [0, 150]',
+        '"protocol.subjects.count" = [3, 1]',
+        "sweep.set.protocol.subjects.count[1]: expected an integer >= 2, got 1",
+    ),
     ('severity = "read-noise SD"', 'severity = "sd"\nstrength = 2', "sweep.strength: unknown key"),
-    ('axis = "Sensor noise"', 'axis = "Sensor noise"\nby = "light_angle"',
-     "sweep: expected exactly one of set"),
-    ('values = [0, 150]', 'values = [0, 150]\nscale = "log"',
-     "sweep.scale: a log axis needs severities > 0"),
-    ('[sweep.set]\n"render.read_noise" = [0, 150]\n"render.shot_noise" = [0, 0]', "set = 5",
-     "sweep.set: expected a table, got 5 (int)"),
+    (
+        'axis = "Sensor noise"',
+        'axis = "Sensor noise"\nby = "light_angle"',
+        "sweep: expected exactly one of set",
+    ),
+    (
+        "values = [0, 150]",
+        'values = [0, 150]\nscale = "log"',
+        "sweep.scale: a log axis needs severities > 0",
+    ),
+    (
+        '[sweep.set]\n"render.read_noise" = [0, 150]\n"render.shot_noise" = [0, 0]',
+        "set = 5",
+        "sweep.set: expected a table, got 5 (int)",
+    ),
 ]
 
 
@@ -187,16 +217,18 @@ def _error(fn, *args, **kwargs) -> str:
 
 
 def test_bad_binned_sweeps_and_folders(tmp_path):
-    folder = _folder(tmp_path, {"angle": ANGLE.replace("edges = [0, 20, 60, 130]",
-                                                       "edges = [0, 60, 20]")})  # fmt: skip
+    folder = _folder(
+        tmp_path, {"angle": ANGLE.replace("edges = [0, 20, 60, 130]", "edges = [0, 60, 20]")}
+    )
     assert "angle.toml: sweep.edges: expected increasing edges" in _error(load_sweeps, folder)
     (folder / "angle.toml").write_text(ANGLE.replace('"light_angle"', '"elevation"'))
     assert _error(load_sweeps, folder).endswith(
-        "angle.toml: sweep.by: unknown value 'elevation'; allowed: 'light_angle', "
-        "'yaw_difference'")  # fmt: skip
+        "angle.toml: sweep.by: unknown value 'elevation'; allowed: 'light_angle', 'yaw_difference'"
+    )
     (folder / "angle.toml").write_text(ANGLE)
     assert _error(load_sweeps, folder, ["noise"], key="--only").startswith("--only[0]: ")
     (tmp_path / "empty").mkdir()
-    assert _error(load_sweeps, tmp_path / "empty").endswith("empty: <folder>: holds no sweep "
-                                                            "file (*.toml)")  # fmt: skip
+    assert _error(load_sweeps, tmp_path / "empty").endswith(
+        "empty: <folder>: holds no sweep file (*.toml)"
+    )
     assert "nowhere: <folder>: not a folder" in _error(load_sweeps, tmp_path / "nowhere")

@@ -40,16 +40,34 @@ def _points(curves: dict, severity=(0.0, 1.0, 2.0, 3.0), sweep="noise"):
     rows = []
     for rec, acc in curves.items():
         for k, (s, a) in enumerate(zip(severity, acc, strict=True)):
-            rows.append({"sweep": sweep, "axis": "Sensor noise", "severity_label": "k",
-                         "scale": "linear", "point": k, "severity": s, "recognizer": rec,
-                         "accuracy": a, "ci_low": max(a - 0.1, 0), "ci_high": min(a + 0.1, 1),
-                         "n_probes": 40, "converged": 1 - 0.1 * k, "n_images": 40})  # fmt: skip
+            rows.append(
+                {
+                    "sweep": sweep,
+                    "axis": "Sensor noise",
+                    "severity_label": "k",
+                    "scale": "linear",
+                    "point": k,
+                    "severity": s,
+                    "recognizer": rec,
+                    "accuracy": a,
+                    "ci_low": max(a - 0.1, 0),
+                    "ci_high": min(a + 0.1, 1),
+                    "n_probes": 40,
+                    "converged": 1 - 0.1 * k,
+                    "n_images": 40,
+                }
+            )
     return pd.DataFrame(rows)
 
 
 def test_summary_table_gives_each_recognizers_crossings():
-    pts = _points({"a/cosine": [1.0, 0.95, 0.7, 0.3], "b/correlation": [0.8, 0.6, 0.55, 0.52],
-                   "c/cosine": [np.nan] * 4})  # fmt: skip
+    pts = _points(
+        {
+            "a/cosine": [1.0, 0.95, 0.7, 0.3],
+            "b/correlation": [0.8, 0.6, 0.55, 0.52],
+            "c/cosine": [np.nan] * 4,
+        }
+    )
     t = summary_table(pts.sample(frac=1, random_state=0))  # row order does not matter
     t = t.set_index("recognizer")
     assert t.loc["a/cosine", "below 90 %"] == "1.2" and t.loc["a/cosine", "below 50 %"] == "2.5"
@@ -61,8 +79,12 @@ def test_summary_table_gives_each_recognizers_crossings():
 
 
 def test_write_stability_writes_a_figure_per_sweep_and_the_tables(tmp_path):
-    pts = pd.concat([_points({"a/cosine": [1.0, 0.95, 0.7, 0.3]}),
-                     _points({"a/cosine": [1.0, 1.0, 0.4]}, (10.0, 100.0, 500.0), "gallery")])
+    pts = pd.concat(
+        [
+            _points({"a/cosine": [1.0, 0.95, 0.7, 0.3]}),
+            _points({"a/cosine": [1.0, 1.0, 0.4]}, (10.0, 100.0, 500.0), "gallery"),
+        ]
+    )
     paths = write_stability(pts, tmp_path / "out", command="shbmm stability x")
     for name in ("noise", "gallery"):
         assert (tmp_path / "out" / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -9,15 +9,22 @@ from shbmm.evaluation.stages import PARALLEL, STAGES, StageClock, stage_table
 
 def test_parallel_stages_share_the_parallel_wall_time_by_worker_time():
     clock = StageClock()
-    clock.merge({"seconds": {"render": 1.0, "fit": 3.0}, "counts": {"render": 4, "fit": 4},
-                 "peak_mb": 10.0})  # fmt: skip
-    clock.merge({"seconds": {"fit": 4.0, "de-light": 1.0, "store": 1.0},
-                 "counts": {"fit": 6, "de-light": 10}, "peak_mb": 30.0})  # fmt: skip
+    clock.merge(
+        {"seconds": {"render": 1.0, "fit": 3.0}, "counts": {"render": 4, "fit": 4}, "peak_mb": 10.0}
+    )
+    clock.merge(
+        {
+            "seconds": {"fit": 4.0, "de-light": 1.0, "store": 1.0},
+            "counts": {"fit": 6, "de-light": 10},
+            "peak_mb": 30.0,
+        }
+    )
     clock.parallel_wall = 5.0  # two workers, 10 worker-seconds in 5 s
     clock.add("distances", 2.0, 3)
     wall = clock.wall()
-    assert wall == pytest.approx({"render": 0.5, "fit": 3.5, "de-light": 0.5, "store": 0.5,
-                                  "distances": 2.0})  # fmt: skip
+    assert wall == pytest.approx(
+        {"render": 0.5, "fit": 3.5, "de-light": 0.5, "store": 0.5, "distances": 2.0}
+    )
     assert sum(wall[k] for k in PARALLEL) == pytest.approx(clock.parallel_wall)
     doc = clock.document()
     assert doc["counts"]["fit"] == 10 and doc["worker_peak_rss_mb"] == 30.0

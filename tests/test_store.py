@@ -22,9 +22,12 @@ def test_checked_npz_round_trip_and_checksum(tmp_path):
     with np.load(p) as z:
         assert str(z["sha256"]) == array_sha256(arrays)
     # the digest sees names, dtypes, shapes and bytes
-    variants = [{**arrays, "a": arrays["a"].astype(np.float32)}, {**arrays, "a": arrays["a"].T},
-                {**arrays, "a": arrays["a"].reshape(3, 2)}, {"c": arrays["a"], "s": arrays["s"],
-                                                              "b": arrays["b"]}]  # fmt: skip
+    variants = [
+        {**arrays, "a": arrays["a"].astype(np.float32)},
+        {**arrays, "a": arrays["a"].T},
+        {**arrays, "a": arrays["a"].reshape(3, 2)},
+        {"c": arrays["a"], "s": arrays["s"], "b": arrays["b"]},
+    ]
     variants.append({**arrays, "b": np.array([True])})  # a 0-d array is not its 1-d view
     assert len({array_sha256(v) for v in variants} | {array_sha256(arrays)}) == 6
     assert array_sha256(dict(reversed(list(arrays.items())))) == array_sha256(arrays)
@@ -33,8 +36,9 @@ def test_checked_npz_round_trip_and_checksum(tmp_path):
     assert sorted(q.name for q in tmp_path.iterdir()) == ["x.npz"]
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "text", "npy", "pickle",
-                                  "altered", "unchecked"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind", ["missing", "empty", "truncated", "text", "npy", "pickle", "altered", "unchecked"]
+)
 def test_load_checked_npz_refuses_bad_files_in_one_line(kind, tmp_path):
     import gc
 
@@ -73,8 +77,13 @@ def test_load_checked_npz_refuses_bad_files_in_one_line(kind, tmp_path):
 def test_checked_arrays_round_trip_layout_and_checksum(tmp_path):
     from shbmm._util.store import MAGIC, array_crc32, load_checked_arrays, save_checked_arrays
 
-    arrays = {"a": np.arange(6.0).reshape(2, 3), "s": np.array("naïve"), "b": np.bool_(True),
-              "f": np.arange(5, dtype=np.float32)[::2], "e": np.zeros((0, 3), np.int16)}
+    arrays = {
+        "a": np.arange(6.0).reshape(2, 3),
+        "s": np.array("naïve"),
+        "b": np.bool_(True),
+        "f": np.arange(5, dtype=np.float32)[::2],
+        "e": np.zeros((0, 3), np.int16),
+    }
     p = save_checked_arrays(tmp_path / "x.arrays", arrays)
     back = load_checked_arrays(p)
     assert list(back) == list(arrays)
@@ -84,11 +93,15 @@ def test_checked_arrays_round_trip_layout_and_checksum(tmp_path):
     back["a"][0, 0] = 7.0  # writable, as the arrays of an .npz are
     raw = p.read_bytes()
     n = int.from_bytes(raw[8:16], "little")
-    header = json.loads(raw[16:16 + n])
+    header = json.loads(raw[16 : 16 + n])
     assert raw[:8] == MAGIC
     assert [row[5] for row in header["arrays"]] == [array_crc32({k: a}) for k, a in arrays.items()]
-    variants = [{**arrays, "a": arrays["a"].T}, {**arrays, "a": arrays["a"].astype(np.float32)},
-                {"A": arrays["a"]}, {**arrays, "f": arrays["f"] + 1}]  # shape, dtype, name, bytes
+    variants = [
+        {**arrays, "a": arrays["a"].T},
+        {**arrays, "a": arrays["a"].astype(np.float32)},
+        {"A": arrays["a"]},
+        {**arrays, "f": arrays["f"] + 1},
+    ]  # shape, dtype, name, bytes
     assert len({array_crc32(v) for v in variants} | {array_crc32(arrays)}) == 5
     start = -(-(16 + n) // 64) * 64  # the documented layout, read here without the reader
     name, dtype, shape, offset, nbytes, _ = header["arrays"][0]
@@ -121,8 +134,10 @@ def test_partial_read_reads_and_checks_only_the_arrays_it_keeps(tmp_path):
             load_checked_arrays(p, skip=skip)
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "text", "npz", "altered",
-                                  "header", "offset", "object"])  # fmt: skip
+@pytest.mark.parametrize(
+    "kind",
+    ["missing", "empty", "truncated", "text", "npz", "altered", "header", "offset", "object"],
+)
 def test_load_checked_arrays_refuses_bad_files_in_one_line(kind, tmp_path):
     import gc
 
@@ -146,11 +161,14 @@ def test_load_checked_arrays_refuses_bad_files_in_one_line(kind, tmp_path):
     elif kind == "altered":
         data[2000] ^= 0x04  # inside the stored array
     elif kind in ("header", "offset", "object"):
-        doc = json.loads(bytes(data[16:16 + n]))
+        doc = json.loads(bytes(data[16 : 16 + n]))
         doc["arrays"][0][{"header": 2, "offset": 3, "object": 1}[kind]] = {
-            "header": [999], "offset": 10**6, "object": "|O"}[kind]  # fmt: skip
+            "header": [999],
+            "offset": 10**6,
+            "object": "|O",
+        }[kind]
         body = json.dumps(doc).encode()
-        data = data[:8] + len(body).to_bytes(8, "little") + body + data[16 + n:]
+        data = data[:8] + len(body).to_bytes(8, "little") + body + data[16 + n :]
     if kind != "missing":
         p.write_bytes(bytes(data))
     key = "crc32" if kind == "altered" else "<file>"
@@ -172,9 +190,11 @@ def test_check_arrays_names_the_file_and_key(tmp_path):
         ({"y": np.zeros((2, 2))}, "f.npz: y: expected shape (k,), got (2, 2)"),
         ({"s": np.array(3)}, "f.npz: s: expected dtype U, got int64"),
         ({"x": np.array([0, np.inf, 0], np.float32)}, "f.npz: x: contains NaN or infinite"),
-        ({"z": np.zeros(1)}, "f.npz: <file>: expected the keys ['s', 'x', 'y'], missing [], "
-         "unexpected ['z']"),
-    ]:  # fmt: skip
+        (
+            {"z": np.zeros(1)},
+            "f.npz: <file>: expected the keys ['s', 'x', 'y'], missing [], unexpected ['z']",
+        ),
+    ]:
         with pytest.raises(ValueError) as info:
             check_arrays("f.npz", ok | change, spec, finite=("x",))
         assert str(info.value).startswith(message)
@@ -229,8 +249,11 @@ def test_entry_store_write_removes_only_its_own_entrys_temporaries(tmp_path):
     folder.mkdir(parents=True)
     name = store.path(key).name
     mine = [folder / f".{name}.x1y2.tmp", folder / f".{name}.zz.tmp"]
-    kept = [folder / f".{store.path(other).name}.x1.tmp", folder / f".{name}.x1.tmpx",
-            folder / f"{name}.x1.tmp"]  # fmt: skip
+    kept = [
+        folder / f".{store.path(other).name}.x1.tmp",
+        folder / f".{name}.x1.tmpx",
+        folder / f"{name}.x1.tmp",
+    ]
     for p in mine + kept:
         p.write_bytes(b"")
     assert store.write(key, {"v": np.arange(3)})
@@ -261,23 +284,34 @@ def test_file_lock_excludes_other_processes_and_dies_with_its_holder(tmp_path):
     from shbmm._util.store import file_lock
 
     lock = tmp_path / "locks" / "x.lock"
-    probe = ("import fcntl, os, sys\nfd = os.open(sys.argv[1], os.O_RDWR)\ntry:\n"
-             "    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n    print('free')\n"
-             "except BlockingIOError:\n    print('held')\n")  # fmt: skip
+    probe = (
+        "import fcntl, os, sys\nfd = os.open(sys.argv[1], os.O_RDWR)\ntry:\n"
+        "    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n    print('free')\n"
+        "except BlockingIOError:\n    print('held')\n"
+    )
 
     def state():
-        out = subprocess.run([sys.executable, "-c", probe, str(lock)], capture_output=True,
-                             text=True, check=True)  # fmt: skip
+        out = subprocess.run(
+            [sys.executable, "-c", probe, str(lock)], capture_output=True, text=True, check=True
+        )
         return out.stdout.strip()
 
     with file_lock(lock):
         assert state() == "held"
     assert state() == "free"
-    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, os, sys, time\n"
-                               "fd = os.open(sys.argv[1], os.O_RDWR)\n"
-                               "fcntl.flock(fd, fcntl.LOCK_EX)\nprint('ok', flush=True)\n"
-                               "time.sleep(60)\n", str(lock)], stdout=subprocess.PIPE,
-                              text=True)  # fmt: skip
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import fcntl, os, sys, time\n"
+            "fd = os.open(sys.argv[1], os.O_RDWR)\n"
+            "fcntl.flock(fd, fcntl.LOCK_EX)\nprint('ok', flush=True)\n"
+            "time.sleep(60)\n",
+            str(lock),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert holder.stdout.readline().strip() == "ok"
     assert state() == "held"
     holder.kill()  # SIGKILL: the kernel drops the lock

@@ -13,9 +13,16 @@ import pytest
 from shbmm.evaluation.schema import results_schema
 from shbmm.evaluation.timing import TIMING_COLUMNS, timing_block
 
-FIELDS = {"fit_ms_per_image", "match_ms_per_probe", "enrol_ms_per_image",
-          "features_ms_per_probe", "match_ms_per_pair", "ms_per_probe", "fit_included",
-          "distances_cached"}  # fmt: skip
+FIELDS = {
+    "fit_ms_per_image",
+    "match_ms_per_probe",
+    "enrol_ms_per_image",
+    "features_ms_per_probe",
+    "match_ms_per_pair",
+    "ms_per_probe",
+    "fit_included",
+    "distances_cached",
+}
 
 
 def _rows(name, **cols):
@@ -24,13 +31,25 @@ def _rows(name, **cols):
 
 
 def test_the_block_is_the_means_of_the_rows_and_the_total_their_sum():
-    rows = _rows("beta-nn/cosine", ms_per_probe=[1.0, 3.0], features_ms=[10.0, 14.0],
-                 enrol_ms_per_image=[0.5, 0.5], match_ms_per_pair=[0.1, 0.3],
-                 distances_cached=[False, True])  # fmt: skip
+    rows = _rows(
+        "beta-nn/cosine",
+        ms_per_probe=[1.0, 3.0],
+        features_ms=[10.0, 14.0],
+        enrol_ms_per_image=[0.5, 0.5],
+        match_ms_per_pair=[0.1, 0.3],
+        distances_cached=[False, True],
+    )
     t = timing_block(rows, 11.0)
-    assert t == {"fit_ms_per_image": 11.0, "match_ms_per_probe": 2.0, "enrol_ms_per_image": 0.5,
-                 "features_ms_per_probe": 12.0, "match_ms_per_pair": 0.2, "ms_per_probe": 14.0,
-                 "fit_included": True, "distances_cached": True}  # fmt: skip
+    assert t == {
+        "fit_ms_per_image": 11.0,
+        "match_ms_per_probe": 2.0,
+        "enrol_ms_per_image": 0.5,
+        "features_ms_per_probe": 12.0,
+        "match_ms_per_pair": 0.2,
+        "ms_per_probe": 14.0,
+        "fit_included": True,
+        "distances_cached": True,
+    }
     raw = timing_block(rows.assign(recognizer="raw-pixels/correlation"), 11.0)
     assert raw["fit_included"] is False
 
@@ -48,17 +67,20 @@ def test_a_run_times_every_stage_of_every_recognizer(tiny_yale_run):
     for name, rec in res["recognizers"].items():
         t = rec["timing"]
         assert set(t) == FIELDS, name
-        assert t["ms_per_probe"] == pytest.approx(t["features_ms_per_probe"]
-                                                  + t["match_ms_per_probe"])  # fmt: skip
+        assert t["ms_per_probe"] == pytest.approx(
+            t["features_ms_per_probe"] + t["match_ms_per_probe"]
+        )
         mine = per_probe[per_probe["recognizer"] == name]
         assert t["features_ms_per_probe"] == pytest.approx(mine["features_ms"].mean())
-        cells = np.average([c["ms_per_probe"] for c in rec["cells"]],
-                           weights=[c["n_probes"] for c in rec["cells"]])  # fmt: skip
+        cells = np.average(
+            [c["ms_per_probe"] for c in rec["cells"]], weights=[c["n_probes"] for c in rec["cells"]]
+        )
         assert t["match_ms_per_probe"] == pytest.approx(cells)
         assert t["distances_cached"] is False  # a cold run computed them
     # the fit is part of the SHBMM features, not of the raw image's
-    raw, beta = (res["recognizers"][k]["timing"] for k in ("raw-pixels/correlation",
-                                                           "beta-nn/cosine"))  # fmt: skip
+    raw, beta = (
+        res["recognizers"][k]["timing"] for k in ("raw-pixels/correlation", "beta-nn/cosine")
+    )
     assert not raw["fit_included"] and beta["fit_included"]
     assert raw["features_ms_per_probe"] < 0.1 * beta["features_ms_per_probe"]
 
@@ -79,5 +101,7 @@ def test_a_warm_rerun_reports_the_times_of_the_cached_computations(tiny_yale_run
     a = pd.read_csv(folder / "per_probe.csv")
     b = pd.read_csv(tmp_path / "warm" / "per_probe.csv")
     assert (a["correct"] == b["correct"]).all()
-    assert json.loads((tmp_path / "warm" / "results.json").read_text())["recognizers"].keys() == \
-        cold["recognizers"].keys()
+    assert (
+        json.loads((tmp_path / "warm" / "results.json").read_text())["recognizers"].keys()
+        == cold["recognizers"].keys()
+    )

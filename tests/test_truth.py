@@ -90,13 +90,26 @@ def test_paper_delighting_numbers():
 
 
 def test_fit_accuracy_one_row_per_image_close_to_the_truth(small_model):
-    df = fit_accuracy(small_model, subjects=(0, 1), poses=("frontal",),
-                      illuminations=("f08", "f04"))  # fmt: skip
+    df = fit_accuracy(
+        small_model, subjects=(0, 1), poses=("frontal",), illuminations=("f08", "f04")
+    )
     assert list(zip(df["subject"], df["pose"], df["illumination"], strict=True)) == [
-        (0, "frontal", "f08"), (0, "frontal", "f04"), (1, "frontal", "f08"), (1, "frontal", "f04")
-    ]  # fmt: skip
-    for col in ("rotation_error", "rotation_sd", "ell_error", "ell_error_coef", "residual_rms",
-                "used_share", "converged", "iterations", "fit_s"):  # fmt: skip
+        (0, "frontal", "f08"),
+        (0, "frontal", "f04"),
+        (1, "frontal", "f08"),
+        (1, "frontal", "f04"),
+    ]
+    for col in (
+        "rotation_error",
+        "rotation_sd",
+        "ell_error",
+        "ell_error_coef",
+        "residual_rms",
+        "used_share",
+        "converged",
+        "iterations",
+        "fit_s",
+    ):
         assert col in df.columns, col
     assert df["converged"].all()
     assert (df["rotation_error"] >= 0).all() and (df["rotation_error"] < 3.0).all()

@@ -89,12 +89,15 @@ def test_check_int_accepts_and_normalises():
         ({}, float("inf"), "k: expected a finite number, got inf"),
         ({"low": 0}, -1, "k: expected a number >= 0, got -1"),
         ({"low": 0, "low_open": True}, 0.0, "k: expected a number > 0, got 0.0"),
-        ({"low": 0, "high": 1, "low_open": True, "high_open": True}, 1,
-         "k: expected a number in (0, 1), got 1"),
+        (
+            {"low": 0, "high": 1, "low_open": True, "high_open": True},
+            1,
+            "k: expected a number in (0, 1), got 1",
+        ),
         ({"low": -1, "high": 1}, 2.0, "k: expected a number from -1 to 1, got 2.0"),
         ({"low": 0, "none": True}, -1, "k: expected a number >= 0 or None, got -1"),
     ],
-)  # fmt: skip
+)
 def test_check_float_rejects(kwargs, value, message):
     with pytest.raises(ValueError) as info:
         check_float(None, "k", value, **kwargs)
@@ -165,8 +168,9 @@ def test_check_fields_checks_and_stores_normalised():
         count: int = 2
 
         def __post_init__(self):
-            check_fields(self, {"level": partial(check_float, low=0),
-                                "count": partial(check_int, low=1)})  # fmt: skip
+            check_fields(
+                self, {"level": partial(check_float, low=0), "count": partial(check_int, low=1)}
+            )
 
     s = Settings()
     assert type(s.level) is float and s.level == 1.0 and s.count == 2
@@ -196,9 +200,11 @@ def test_load_toml_errors_name_the_file(tmp_path):
 def test_arg_type_for_argparse():
     count = arg_type(int, check_int, low=1)
     assert count("3") == 3
-    for text, problem in [("0", "expected an integer >= 1, got 0"),
-                          ("x", "expected an integer >= 1, got 'x'"),
-                          ("1.5", "expected an integer >= 1, got '1.5'")]:  # fmt: skip
+    for text, problem in [
+        ("0", "expected an integer >= 1, got 0"),
+        ("x", "expected an integer >= 1, got 'x'"),
+        ("1.5", "expected an integer >= 1, got '1.5'"),
+    ]:
         with pytest.raises(argparse.ArgumentTypeError) as info:
             count(text)
         assert str(info.value) == problem

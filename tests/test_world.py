@@ -21,11 +21,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _proto(world=None, **extra):
     doc = {
-        "name": "w", "dataset": "synthetic-pie", "subjects": {"count": 3},
+        "name": "w",
+        "dataset": "synthetic-pie",
+        "subjects": {"count": 3},
         "images": {"poses": ["frontal", "side"], "illuminations": ["f01", "f05", "f08", "f11"]},
         "multilight": {"per_subject_pose": 1, "lights": [2, 3]},
         "gallery": {"illumination": "f08"},
-    }  # fmt: skip
+    }
     if world is not None:
         doc["world"] = world
     return doc | extra
@@ -37,8 +39,16 @@ def test_world_defaults_to_the_test_layout():
     assert w.subjects == (100, 101, 102, 103)
     assert w.poses == p.images_poses and w.illuminations == p.images_illuminations
     assert w.multilight.per_subject_pose == 1 and w.multilight.lights == (2, 3)
-    small = parse_protocol(_proto({"subjects": {"list": [7, 9]}, "poses": ["side"],
-                                   "illuminations": ["f05", "f11"], "multilight": 0}))
+    small = parse_protocol(
+        _proto(
+            {
+                "subjects": {"list": [7, 9]},
+                "poses": ["side"],
+                "illuminations": ["f05", "f11"],
+                "multilight": 0,
+            }
+        )
+    )
     assert small.world.subjects == (7, 9) and small.world.multilight is None
     assert parse_protocol(_proto()).world is None
 
@@ -46,9 +56,11 @@ def test_world_defaults_to_the_test_layout():
 @pytest.mark.parametrize(
     ("world", "message"),
     [
-        ({"subjects": {"first": 2, "count": 4}},
-         "w: world.subjects: 1 seeds (2) are also test subjects; a world set must be other "
-         "identities"),
+        (
+            {"subjects": {"first": 2, "count": 4}},
+            "w: world.subjects: 1 seeds (2) are also test subjects; a world set must be other "
+            "identities",
+        ),
         ({"subjects": {"list": [0, 1, 50]}}, "2 seeds (0, 1) are also test subjects"),
         ({"subjects": {"count": 5}}, "3 seeds (0, 1, 2) are also test subjects"),
         ({}, "world.subjects: missing required key"),
@@ -57,8 +69,10 @@ def test_world_defaults_to_the_test_layout():
         ({"subjects": {"first": 10, "count": 1}}, "world.subjects.count: expected an integer"),
         ({"subjects": {"first": 10, "count": 2}, "poses": ["top"]}, "world.poses: unknown"),
         ({"subjects": {"first": 10, "count": 2}, "size": 3}, "world.size: unknown key"),
-        ({"subjects": {"first": 10, "count": 2}, "illuminations": ["f05"]},
-         "world.multilight: multi-light images"),
+        (
+            {"subjects": {"first": 10, "count": 2}, "illuminations": ["f05"]},
+            "world.multilight: multi-light images",
+        ),
         ({"subjects": {"first": 10, "count": 2}, "multilight": -1}, "world.multilight: expected"),
     ],
 )
@@ -89,15 +103,25 @@ def _fake_features(table, rng):
     delit = base[:, 12:].astype(np.float32)
     delit[rng.random(delit.shape) < 0.1] = np.nan
     return Features(
-        image_ids=list(table["image_id"]), beta=base[:, :12].astype(np.float32),
-        alpha=np.zeros((m, 2), np.float32), delit=delit, raw=np.zeros((m, 4), np.float32),
-        converged=np.ones(m, bool), reasons=[""] * m, fit_seconds=np.ones(m),
-        cached=np.zeros(m, bool), ell=np.zeros((m, 9)),
-    )  # fmt: skip
+        image_ids=list(table["image_id"]),
+        beta=base[:, :12].astype(np.float32),
+        alpha=np.zeros((m, 2), np.float32),
+        delit=delit,
+        raw=np.zeros((m, 4), np.float32),
+        converged=np.ones(m, bool),
+        reasons=[""] * m,
+        fit_seconds=np.ones(m),
+        cached=np.zeros(m, bool),
+        ell=np.zeros((m, 9)),
+    )
 
 
-NAMES = ("beta-wccn-nn/cosine", "beta-lda-nn/cosine", "delit-weighted-nn/correlation",
-         "delit-wccn-nn/cosine")
+NAMES = (
+    "beta-wccn-nn/cosine",
+    "beta-lda-nn/cosine",
+    "delit-weighted-nn/correlation",
+    "delit-wccn-nn/cosine",
+)
 
 
 def test_learned_state_depends_only_on_the_world_set():
@@ -108,8 +132,14 @@ def test_learned_state_depends_only_on_the_world_set():
     feats = _fake_features(both, rng)
     model = SimpleNamespace(shb_sigma=np.ones(12))
     ref = {k: state_arrays(r) for k, r in fit_world(NAMES, world, feats, model).items()}
-    assert set(ref) == {(NAMES[0], None), (NAMES[1], None), (NAMES[2], "frontal"),
-                        (NAMES[2], "side"), (NAMES[3], "frontal"), (NAMES[3], "side")}  # fmt: skip
+    assert set(ref) == {
+        (NAMES[0], None),
+        (NAMES[1], None),
+        (NAMES[2], "frontal"),
+        (NAMES[2], "side"),
+        (NAMES[3], "frontal"),
+        (NAMES[3], "side"),
+    }
     # permute the test rows, drop two test subjects, change the rest of the test features
     keep = test[~test["subject"].isin(["s000", "s003"])].sample(frac=1, random_state=1)
     other = select_features(feats, list(keep["image_id"]) + list(world["image_id"]))
@@ -124,8 +154,9 @@ def test_learned_state_depends_only_on_the_world_set():
     # ... while another world does change it
     world2 = world[world["seed"] != 100]
     changed = fit_world(NAMES, world2, feats, model)
-    assert not np.array_equal(state_arrays(changed[NAMES[0], None])["components_"],
-                              ref[NAMES[0], None]["components_"])  # fmt: skip
+    assert not np.array_equal(
+        state_arrays(changed[NAMES[0], None])["components_"], ref[NAMES[0], None]["components_"]
+    )
 
 
 def test_world_images_are_never_gallery_or_probe():
@@ -191,8 +222,10 @@ def _files(tmp_path, world="[world]\nsubjects = { first = 1000, count = 5 }", re
     ("world", "message"),
     [
         ("", "e.toml: recognizers[2]: 'beta-wccn-nn/cosine' learns on a world set; the protocol"),
-        ("[world]\nsubjects = { first = 1000, count = 5 }\nposes = ['side']",
-         "recognizers[4]: 'delit-weighted-nn/correlation' learns per gallery pose; the [world]"),
+        (
+            "[world]\nsubjects = { first = 1000, count = 5 }\nposes = ['side']",
+            "recognizers[4]: 'delit-weighted-nn/correlation' learns per gallery pose; the [world]",
+        ),
     ],
 )
 def test_an_experiment_refuses_learned_recognizers_without_their_world(tmp_path, world, message):
@@ -208,8 +241,12 @@ def test_end_to_end_run_and_world_size(tmp_path, capsys):
     prov = res["provenance"]
     assert prov["world"]["subjects"] == list(range(1000, 1005))
     assert prov["images"] == 3 * 2 * 5 + 5 * 2 * 5 and prov["world"]["images"] == 50
-    assert set(prov["world"]["shrinkage"]) == {NAMES[0], NAMES[1], f"{NAMES[3]}@frontal",
-                                               f"{NAMES[3]}@side"}  # fmt: skip
+    assert set(prov["world"]["shrinkage"]) == {
+        NAMES[0],
+        NAMES[1],
+        f"{NAMES[3]}@frontal",
+        f"{NAMES[3]}@side",
+    }
     assert all(not s["image"].split("_")[1].startswith("s1") for s in res["skipped"])
     per_probe = pd.read_csv(tmp_path / "out" / "per_probe.csv")
     assert set(per_probe["subject"]) == {"s000", "s001", "s002"}
@@ -239,8 +276,19 @@ def test_end_to_end_run_and_world_size(tmp_path, capsys):
     md = (tmp_path / "out" / "tinyw.md").read_text()
     assert "beta-wccn-nn/cosine" in md and "unlearned" in md
     # the world-size curve: the same fits (all cached now), smaller worlds of the same people
-    rc = main(["world-size", str(tmp_path / "e.toml"), "--sizes", "4", "5", "--out",
-               str(tmp_path / "ws"), "--cache", str(tmp_path / "cache")])  # fmt: skip
+    rc = main(
+        [
+            "world-size",
+            str(tmp_path / "e.toml"),
+            "--sizes",
+            "4",
+            "5",
+            "--out",
+            str(tmp_path / "ws"),
+            "--cache",
+            str(tmp_path / "cache"),
+        ]
+    )
     assert rc == 0
     curve = pd.read_csv(tmp_path / "ws" / "world_size.csv")
     assert set(curve["world_size"]) == {0, 4, 5}
@@ -251,8 +299,21 @@ def test_end_to_end_run_and_world_size(tmp_path, capsys):
     assert (tmp_path / "ws" / "world_size.png").stat().st_size > 1000
     assert "Regenerate with `shbmm world-size" in (tmp_path / "ws" / "world_size.md").read_text()
     capsys.readouterr()
-    assert main(["world-size", str(tmp_path / "e.toml"), "--sizes", "9", "--out",
-                 str(tmp_path / "ws2"), "--cache", str(tmp_path / "cache")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "world-size",
+                str(tmp_path / "e.toml"),
+                "--sizes",
+                "9",
+                "--out",
+                str(tmp_path / "ws2"),
+                "--cache",
+                str(tmp_path / "cache"),
+            ]
+        )
+        == 2
+    )
     assert "sizes[0]: expected an integer from 4 to 5, got 9" in capsys.readouterr().err
     with pytest.raises(SystemExit) as info:  # argparse: usage error
         main(["world-size", str(tmp_path / "e.toml"), "--sizes", "3"])

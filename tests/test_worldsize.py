@@ -14,18 +14,28 @@ def _curve(means: dict) -> pd.DataFrame:
     for name, by_size in means.items():
         for k, acc in by_size.items():
             for g, d in (("frontal", -0.01), ("side", 0.01)):
-                rows.append({"recognizer": name, "world_size": k, "gallery_pose": g,
-                             "probe_pose": g, "accuracy": acc + d, "n_probes": 10,
-                             "shrinkage": 0.1 if k else float("nan")})  # fmt: skip
+                rows.append(
+                    {
+                        "recognizer": name,
+                        "world_size": k,
+                        "gallery_pose": g,
+                        "probe_pose": g,
+                        "accuracy": acc + d,
+                        "n_probes": 10,
+                        "shrinkage": 0.1 if k else float("nan"),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
-CURVE = _curve({
-    "beta-nn/cosine": {0: 0.90},
-    "beta-wccn-nn/cosine": {5: 0.90, 10: 0.95, 20: 0.97, 40: 0.974, 80: 0.976},
-    "delit-nn/correlation": {0: 0.88},
-    "delit-weighted-nn/correlation": {5: 0.93, 10: 0.92, 20: 0.96, 40: 0.99, 80: 0.98},
-})  # fmt: skip
+CURVE = _curve(
+    {
+        "beta-nn/cosine": {0: 0.90},
+        "beta-wccn-nn/cosine": {5: 0.90, 10: 0.95, 20: 0.97, 40: 0.974, 80: 0.976},
+        "delit-nn/correlation": {0: 0.88},
+        "delit-weighted-nn/correlation": {5: 0.93, 10: 0.92, 20: 0.96, 40: 0.99, 80: 0.98},
+    }
+)
 
 
 def test_saturation_is_where_no_larger_world_gains_more_than_the_tolerance():
@@ -42,8 +52,10 @@ def test_saturation_is_where_no_larger_world_gains_more_than_the_tolerance():
 def test_write_world_size_writes_the_means_the_figure_and_the_command(tmp_path):
     paths = write_world_size(CURVE, tmp_path / "ws", command="shbmm world-size x.toml")
     md = paths["md"].read_text()
-    assert ("| beta-wccn-nn/cosine | 90.00 (beta-nn/cosine) | 90.00 | 95.00 | 97.00 | 97.40 | "
-            "97.60 | 40 |") in md
+    assert (
+        "| beta-wccn-nn/cosine | 90.00 (beta-nn/cosine) | 90.00 | 95.00 | 97.00 | 97.40 | "
+        "97.60 | 40 |"
+    ) in md
     assert "| delit-weighted-nn/correlation | 88.00 (delit-nn/correlation) | 93.00 |" in md
     assert "Regenerate with `shbmm world-size x.toml`" in md
     assert paths["png"].read_bytes()[:4] == b"\x89PNG"
@@ -68,14 +80,30 @@ illumination = "f08"
     ("extra", "recs", "sizes", "message"),
     [
         ("", '["beta-nn"]', [5], "has no [world] to vary"),
-        ("[world]\nsubjects = { first = 10, count = 6 }", '["beta-nn"]', [5],
-         "recognizers: no learned recognizer to vary the world of"),
-        ("[world]\nsubjects = { first = 10, count = 6 }", '["beta-wccn-nn"]', [8],
-         "sizes[0]: expected an integer from 4 to 6, got 8"),
-        ("[world]\nsubjects = { first = 10, count = 6 }", '["beta-wccn-nn"]', [5, 5],
-         "sizes[1]: duplicate of sizes[0]"),
-        ("[world]\nsubjects = { first = 10, count = 6 }\n[cells]\ncols = []",
-         '["beta-wccn-nn"]', [5], "needs cells by gallery pose and probe pose"),
+        (
+            "[world]\nsubjects = { first = 10, count = 6 }",
+            '["beta-nn"]',
+            [5],
+            "recognizers: no learned recognizer to vary the world of",
+        ),
+        (
+            "[world]\nsubjects = { first = 10, count = 6 }",
+            '["beta-wccn-nn"]',
+            [8],
+            "sizes[0]: expected an integer from 4 to 6, got 8",
+        ),
+        (
+            "[world]\nsubjects = { first = 10, count = 6 }",
+            '["beta-wccn-nn"]',
+            [5, 5],
+            "sizes[1]: duplicate of sizes[0]",
+        ),
+        (
+            "[world]\nsubjects = { first = 10, count = 6 }\n[cells]\ncols = []",
+            '["beta-wccn-nn"]',
+            [5],
+            "needs cells by gallery pose and probe pose",
+        ),
     ],
 )
 def test_world_size_curve_refuses_what_it_cannot_vary(tmp_path, extra, recs, sizes, message):

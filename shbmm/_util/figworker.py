@@ -41,8 +41,9 @@ def idle_cpus(seconds: float = 0.15) -> float | None:
         def ticks() -> dict[str, tuple[int, int]]:  # cpu -> (idle + iowait, all but guest)
             with open("/proc/stat") as fh:
                 rows = [line.split() for line in fh if line.startswith("cpu")]
-            return {r[0]: (int(r[4]) + int(r[5]), sum(map(int, r[1:9]))) for r in rows
-                    if r[0] in cpus}  # fmt: skip
+            return {
+                r[0]: (int(r[4]) + int(r[5]), sum(map(int, r[1:9]))) for r in rows if r[0] in cpus
+            }
 
         before = ticks()
         time.sleep(seconds)
@@ -88,8 +89,10 @@ def _serve(fd: int, modules: tuple[str, ...]) -> None:  # pragma: no cover - the
 #: The worker's command: this interpreter, this process's import path, then :func:`_serve`
 #: (a fresh interpreter, not multiprocessing's spawn, which would run the caller's script
 #: again in it when that script has no ``if __name__ == "__main__"`` guard).
-_COMMAND = ("import json, sys; a = json.loads(sys.argv[1]); sys.path[:] = a['path']; "
-            "from shbmm._util.figworker import _serve; _serve(a['fd'], tuple(a['modules']))")
+_COMMAND = (
+    "import json, sys; a = json.loads(sys.argv[1]); sys.path[:] = a['path']; "
+    "from shbmm._util.figworker import _serve; _serve(a['fd'], tuple(a['modules']))"
+)
 
 
 class _Worker:
@@ -105,9 +108,11 @@ class _Worker:
         ours, theirs = socket.socketpair()
         with ours, theirs:
             args = json.dumps({"path": sys.path, "fd": theirs.fileno(), "modules": modules})
-            self.proc = subprocess.Popen([sys.executable, "-c", _COMMAND, args],
-                                         pass_fds=(theirs.fileno(),),
-                                         stdin=subprocess.DEVNULL)  # fmt: skip
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", _COMMAND, args],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+            )
             self.conn = Connection(ours.detach())
         self.is_ready, self.pid, self.lock = False, os.getpid(), threading.Lock()
 
@@ -194,8 +199,9 @@ def drop(worker: _Worker, why: BaseException) -> None:
     with a warning naming why."""
     global _WORKER
     last = (str(why).strip().splitlines() or [""])[-1]
-    _LOG.warning("figure worker dropped (%s: %s); its figures are drawn here",
-                 type(why).__name__, last)  # fmt: skip
+    _LOG.warning(
+        "figure worker dropped (%s: %s); its figures are drawn here", type(why).__name__, last
+    )
     with _WORKER_LOCK:
         if _WORKER is worker:
             _WORKER = None

@@ -286,8 +286,11 @@ def _tiff_size(fh, head: bytes) -> tuple[int, int] | None:
             return None
         tag, kind = struct.unpack(e + "HH", entry[:4])
         if tag in (256, 257):  # ImageWidth, ImageLength: SHORT (3) or LONG
-            size[tag] = struct.unpack(e + "H", entry[8:10])[0] if kind == 3 else struct.unpack(
-                e + "I", entry[8:12])[0]
+            size[tag] = (
+                struct.unpack(e + "H", entry[8:10])[0]
+                if kind == 3
+                else struct.unpack(e + "I", entry[8:12])[0]
+            )
     return (size[256], size[257]) if len(size) == 2 else None
 
 
@@ -337,8 +340,12 @@ def _check_size(path, width: int, height: int, how: str, max_side: int) -> None:
     if width < 1 or height < 1:
         fail(None, str(path), f"image of {width} x {height} pixels ({how}): empty")
     if max(width, height) > max_side:
-        fail(None, str(path), f"image of {width} x {height} pixels ({how}), more than the "
-             f"{max_side} pixels per side read; downscale it first")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            f"image of {width} x {height} pixels ({how}), more than the "
+            f"{max_side} pixels per side read; downscale it first",
+        )
 
 
 def check_image_file(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> Path:
@@ -364,8 +371,12 @@ def check_image_file(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE)
     if not path.is_file() or path.stat().st_size == 0:
         fail(None, str(path), "not a readable image file")
     if path.stat().st_size > MAX_IMAGE_BYTES:
-        fail(None, str(path), f"not a readable image file ({path.stat().st_size} bytes, more "
-             f"than the {MAX_IMAGE_BYTES} read)")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            f"not a readable image file ({path.stat().st_size} bytes, more "
+            f"than the {MAX_IMAGE_BYTES} read)",
+        )
     try:
         size = image_size(path)
     except (OSError, struct.error):

@@ -127,8 +127,10 @@ def freeze_ticks(fig) -> None:
             view = sorted(axis.get_transform().transform([lo, hi]))
             tol = 1e-10 * (view[1] - view[0])  # as Axis._update_ticks: a closed view, 1e-10
             fixed = []
-            for locs, ticker in ((axis.get_majorticklocs(), axis.major),
-                                 (axis.get_minorticklocs(), axis.minor)):  # fmt: skip
+            for locs, ticker in (
+                (axis.get_majorticklocs(), axis.major),
+                (axis.get_minorticklocs(), axis.minor),
+            ):
                 labels = ticker.formatter.format_ticks(locs)
                 offset = ticker.formatter.get_offset()
                 with np.errstate(invalid="ignore", divide="ignore"):
@@ -169,13 +171,21 @@ def _rc_changes() -> dict:
         return {}
     orig = mpl.rcParamsOrig
     # dict's own items: RcParams' getter would resolve the backend (and import pyplot)
-    return {k: v for k, v in dict.items(mpl.rcParams)
-            if k not in _PROCESS_RC and not (k in orig and dict.__getitem__(orig, k) == v)}
+    return {
+        k: v
+        for k, v in dict.items(mpl.rcParams)
+        if k not in _PROCESS_RC and not (k in orig and dict.__getitem__(orig, k) == v)
+    }
 
 
-def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: int | None = 1,
-                 freeze: bool = False, modules=(),
-                 timeout: float = 120.0) -> dict[str, tuple[bytes, bytes]]:  # fmt: skip
+def draw_figures(
+    figures: dict[str, tuple[Callable, tuple, dict]],
+    *,
+    workers: int | None = 1,
+    freeze: bool = False,
+    modules=(),
+    timeout: float = 120.0,
+) -> dict[str, tuple[bytes, bytes]]:
     """PNG and SVG bytes of figures, drawn here and, when there is a CPU for it, in the figure
     worker.
 
@@ -239,8 +249,9 @@ def draw_figures(figures: dict[str, tuple[Callable, tuple, dict]], *, workers: i
             try:
                 t = time.perf_counter()
                 out[key] = worker.draw((figures[key], rc, freeze), timeout)
-                _LOG.debug("figure %s: %.3f-%.3f s, in the worker", key, t - t0,
-                           time.perf_counter() - t0)  # fmt: skip
+                _LOG.debug(
+                    "figure %s: %.3f-%.3f s, in the worker", key, t - t0, time.perf_counter() - t0
+                )
             except figworker.TaskError as exc:
                 _LOG.debug("figure %s failed in the worker: %s", key, exc)
                 left.append(key)

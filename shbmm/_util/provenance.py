@@ -103,8 +103,12 @@ def _imports(path: Path, root: Path) -> set[Path]:
     for node in _statements(_tree(path)):
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names if a.name.split(".")[0] == "shbmm"]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and (
-                node.module.split(".")[0] == "shbmm"):  # fmt: skip
+        elif (
+            isinstance(node, ast.ImportFrom)
+            and node.level == 0
+            and node.module
+            and (node.module.split(".")[0] == "shbmm")
+        ):
             names = [node.module]
             base = _module_file(node.module, root)
             for a in node.names:
@@ -161,8 +165,11 @@ def _code_text(source: str) -> str:
     for node in (tree, *_statements(tree)):
         body = getattr(node, "body", None)
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and (
-                body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
-                and isinstance(body[0].value.value, str)):  # fmt: skip
+            body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
             node.body = body[1:] or [ast.Pass()]
     return ast.dump(tree, include_attributes=False)
 

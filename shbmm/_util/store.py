@@ -104,8 +104,9 @@ def array_crc32(arrays: Mapping[str, np.ndarray]) -> int:
     return crc
 
 
-def save_checked_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *,
-                     compress: bool = False) -> Path:  # fmt: skip
+def save_checked_npz(
+    path: str | os.PathLike, arrays: Mapping[str, np.ndarray], *, compress: bool = False
+) -> Path:
     """Write ``arrays`` atomically as an ``.npz`` with their :func:`array_sha256` under
     :data:`CHECKSUM_KEY`; returns the path.
 
@@ -190,8 +191,7 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
     for name, a in payload.items():
         if a.dtype.hasobject:
             fail(None, name, "object arrays cannot be stored (they would need pickle)")
-        table.append([name, a.dtype.str, list(a.shape), offset, a.nbytes,
-                      array_crc32({name: a})])  # fmt: skip
+        table.append([name, a.dtype.str, list(a.shape), offset, a.nbytes, array_crc32({name: a})])
         offset += -(-a.nbytes // _ALIGN) * _ALIGN
     header = json.dumps({"arrays": table}).encode()
     start = -(-(len(MAGIC) + 8 + len(header)) // _ALIGN) * _ALIGN
@@ -210,8 +210,7 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
 _HEAD = 4096
 
 
-def load_checked_arrays(path: str | os.PathLike,
-                        skip: Iterable[str] = ()) -> dict[str, np.ndarray]:  # fmt: skip
+def load_checked_arrays(path: str | os.PathLike, skip: Iterable[str] = ()) -> dict[str, np.ndarray]:
     """The arrays of a :func:`save_checked_arrays` file, each one's checksum verified.
 
     Parameters
@@ -240,10 +239,10 @@ def load_checked_arrays(path: str | os.PathLike,
             got = fh.readinto(buf)
             if got != len(buf) or buf[: len(MAGIC)] != MAGIC:
                 raise ValueError("no shbmm array-file header")
-            n = int.from_bytes(buf[len(MAGIC): len(MAGIC) + 8], "little")
+            n = int.from_bytes(buf[len(MAGIC) : len(MAGIC) + 8], "little")
             if len(MAGIC) + 8 + n > len(buf):  # a long header: read the rest of it
                 buf += fh.read(len(MAGIC) + 8 + n - len(buf))
-            doc = json.loads(bytes(buf[len(MAGIC) + 8: len(MAGIC) + 8 + n]))
+            doc = json.loads(bytes(buf[len(MAGIC) + 8 : len(MAGIC) + 8 + n]))
             start = -(-(len(MAGIC) + 8 + n) // _ALIGN) * _ALIGN
             arrays, crcs = {}, {}
             for name, dtype, shape, offset, nbytes, crc in doc["arrays"]:
@@ -259,8 +258,9 @@ def load_checked_arrays(path: str | os.PathLike,
                     fh.seek(start + offset)
                     if fh.readinto(data) != nbytes:
                         raise ValueError(f"array {name!r} is truncated")
-                arrays[name] = np.frombuffer(data, dt, count=nbytes // max(dt.itemsize, 1),
-                                             offset=at).reshape(shape)  # fmt: skip
+                arrays[name] = np.frombuffer(
+                    data, dt, count=nbytes // max(dt.itemsize, 1), offset=at
+                ).reshape(shape)
                 crcs[name] = crc
     except Exception as exc:  # OSError, JSON, bad header fields, reshape, ...
         fail(path, "<file>", f"not a readable array file ({type(exc).__name__}: {exc})")
@@ -270,9 +270,14 @@ def load_checked_arrays(path: str | os.PathLike,
     return arrays
 
 
-def check_arrays(source: str | os.PathLike, arrays: Mapping[str, np.ndarray],
-                 spec: Mapping[str, tuple[str, tuple | None]], *, finite: Iterable[str] = (),
-                 no_inf: Iterable[str] = ()) -> None:  # fmt: skip
+def check_arrays(
+    source: str | os.PathLike,
+    arrays: Mapping[str, np.ndarray],
+    spec: Mapping[str, tuple[str, tuple | None]],
+    *,
+    finite: Iterable[str] = (),
+    no_inf: Iterable[str] = (),
+) -> None:
     """Check the arrays read from a file against what the file must hold.
 
     Parameters
@@ -294,8 +299,11 @@ def check_arrays(source: str | os.PathLike, arrays: Mapping[str, np.ndarray],
     """
     missing, extra = sorted(set(spec) - set(arrays)), sorted(set(arrays) - set(spec))
     if missing or extra:
-        fail(source, "<file>", f"expected the keys {sorted(spec)}, missing {missing}, "
-             f"unexpected {extra}")  # fmt: skip
+        fail(
+            source,
+            "<file>",
+            f"expected the keys {sorted(spec)}, missing {missing}, unexpected {extra}",
+        )
     for key, (dtype, shape) in spec.items():
         a = arrays[key]
         if a.dtype.kind != "U" if dtype == "U" else a.dtype != np.dtype(dtype):
@@ -310,8 +318,9 @@ def check_arrays(source: str | os.PathLike, arrays: Mapping[str, np.ndarray],
             fail(source, key, "contains infinite values")
 
 
-def remove_stale_temporaries(folder: str | os.PathLike, *,
-                             older_than: float = STALE_SECONDS) -> list[Path]:  # fmt: skip
+def remove_stale_temporaries(
+    folder: str | os.PathLike, *, older_than: float = STALE_SECONDS
+) -> list[Path]:
     """Delete the temporary files :func:`atomic_write` left under ``folder`` (``.<name>.*.tmp``,
     any depth) that are older than ``older_than`` seconds; returns the paths removed.
 
@@ -378,8 +387,13 @@ class EntryStore:
 
     _KEY = re.compile(r"[0-9a-f]{64}")
 
-    def __init__(self, root: str | os.PathLike, kind: str, format: int,
-                 check: Callable[[Path, dict, frozenset], None] | None = None):  # fmt: skip
+    def __init__(
+        self,
+        root: str | os.PathLike,
+        kind: str,
+        format: int,
+        check: Callable[[Path, dict, frozenset], None] | None = None,
+    ):
         self.root, self.kind, self.format, self.check = Path(root), kind, int(format), check
 
     def path(self, key: str) -> Path:
@@ -400,8 +414,9 @@ class EntryStore:
         if self.check is not None:
             self.check(path, arrays, frozenset(skipped))
 
-    def read(self, key: str, *, remove: bool = False,
-             skip: Iterable[str] = ()) -> tuple[dict | None, str | None]:  # fmt: skip
+    def read(
+        self, key: str, *, remove: bool = False, skip: Iterable[str] = ()
+    ) -> tuple[dict | None, str | None]:
         """``(arrays or None, problem or None)``: the checked entry of ``key`` without the
         arrays of ``skip`` (not read), None when absent or damaged; a damaged one is deleted
         when ``remove``."""

@@ -95,8 +95,9 @@ class ConfigError(ValueError):
             Argument name -> key in the file, where they differ.
         """
         key = (rename or {}).get(self.key, self.key)
-        return ConfigError(str(source), f"{table}.{key}" if table else key, self.problem,
-                           self.allowed)  # fmt: skip
+        return ConfigError(
+            str(source), f"{table}.{key}" if table else key, self.problem, self.allowed
+        )
 
 
 def fail(source: str | Path | None, key: str, problem: str, allowed=None) -> NoReturn:
@@ -156,8 +157,17 @@ def check_int(source, key: str, value, *, low=None, high=None, none: bool = Fals
     return int(value)
 
 
-def check_float(source, key: str, value, *, low=None, high=None, low_open: bool = False,
-                high_open: bool = False, none: bool = False):  # fmt: skip
+def check_float(
+    source,
+    key: str,
+    value,
+    *,
+    low=None,
+    high=None,
+    low_open: bool = False,
+    high_open: bool = False,
+    none: bool = False,
+):
     """A finite real number (not a bool) within bounds.
 
     Parameters
@@ -198,8 +208,9 @@ def check_bool(source, key: str, value) -> bool:
     return bool(value)
 
 
-def check_str(source, key: str, value, *, pattern: str | None = None,
-              what: str = "a string") -> str:  # fmt: skip
+def check_str(
+    source, key: str, value, *, pattern: str | None = None, what: str = "a string"
+) -> str:
     """A string, matching ``pattern`` in full if given (``what`` describes it)."""
     if not isinstance(value, str) or (pattern is not None and not re.fullmatch(pattern, value)):
         fail(source, key, f"expected {what}, {got(value)}")
@@ -208,8 +219,9 @@ def check_str(source, key: str, value, *, pattern: str | None = None,
 
 def check_name(source, key: str, value) -> str:
     """A name that may become a file name: letters, digits, ``_``, ``-`` and ``.`` only."""
-    check_str(source, key, value, pattern=NAME_PATTERN,
-              what="a name of letters, digits, '_', '-' or '.'")  # fmt: skip
+    check_str(
+        source, key, value, pattern=NAME_PATTERN, what="a name of letters, digits, '_', '-' or '.'"
+    )
     if value in (".", ".."):
         fail(source, key, f"expected a name, not {value!r}")
     return value
@@ -225,8 +237,16 @@ def check_choice(source, key: str, value, allowed: Iterable):
     return value
 
 
-def check_list(source, key: str, value, *, item: Callable | None = None, min_len: int = 0,
-               max_len: int | None = None, unique: bool = False) -> list:  # fmt: skip
+def check_list(
+    source,
+    key: str,
+    value,
+    *,
+    item: Callable | None = None,
+    min_len: int = 0,
+    max_len: int | None = None,
+    unique: bool = False,
+) -> list:
     """A list; each item checked by ``item(source, f"{key}[{i}]", v)``.
 
     Returns
@@ -249,8 +269,9 @@ def check_list(source, key: str, value, *, item: Callable | None = None, min_len
     return out
 
 
-def check_table(source, key: str, value, allowed: Iterable[str], *,
-                required: Iterable[str] = ()) -> dict:  # fmt: skip
+def check_table(
+    source, key: str, value, allowed: Iterable[str], *, required: Iterable[str] = ()
+) -> dict:
     """A table (dict) with only ``allowed`` keys and every ``required`` one.
 
     ``key`` is the table's dotted key, ``""`` for the top level of a file. An unknown key is

@@ -41,8 +41,11 @@ class _Help(argparse.HelpFormatter):
     def _get_help_string(self, action):
         text = action.help or ""
         default = action.default
-        if (default in (None, False, argparse.SUPPRESS) or "default" in text
-                or not (action.option_strings or action.nargs == "?")):  # fmt: skip
+        if (
+            default in (None, False, argparse.SUPPRESS)
+            or "default" in text
+            or not (action.option_strings or action.nargs == "?")
+        ):
             return text
         return f"{text} (default: %(default)s)"
 
@@ -54,21 +57,39 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="shbmm", description=DESCRIPTION, formatter_class=fmt)
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     talk = p.add_mutually_exclusive_group()
-    talk.add_argument("-q", "--quiet", action="store_true",
-                      help="print only warnings and errors on stderr (no progress)")
+    talk.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="print only warnings and errors on stderr (no progress)",
+    )
     talk.add_argument("-v", "--verbose", action="store_true", help="print debugging messages too")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND",
-                           help="one of the commands below; `shbmm COMMAND --help` for its own")
+    sub = p.add_subparsers(
+        dest="command",
+        required=True,
+        metavar="COMMAND",
+        help="one of the commands below; `shbmm COMMAND --help` for its own",
+    )
     for part in (_scene, _images, _runs, _world, _stability, _order, _budget):
         part.add_commands(sub)
     helps = {a.dest: a.help for a in sub._choices_actions}
     for name, cmd in sub.choices.items():
         cmd.formatter_class = fmt
         talk = cmd.add_mutually_exclusive_group()  # also after the command: `shbmm run -q ...`
-        talk.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                          help="print only warnings and errors on stderr (no progress)")
-        talk.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
-                          help="print debugging messages too")
+        talk.add_argument(
+            "-q",
+            "--quiet",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="print only warnings and errors on stderr (no progress)",
+        )
+        talk.add_argument(
+            "-v",
+            "--verbose",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="print debugging messages too",
+        )
         if not cmd.description:
             cmd.description = (helps.get(name) or name)[:1].upper() + (helps.get(name) or "")[1:]
     return p

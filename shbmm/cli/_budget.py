@@ -12,15 +12,27 @@ __all__ = ["add_commands"]
 
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
-    eb = sub.add_parser("error-budget", help="what each stage costs: the experiment's cells "
-                        "with one stage at a time given the truth")  # fmt: skip
+    eb = sub.add_parser(
+        "error-budget",
+        help="what each stage costs: the experiment's cells "
+        "with one stage at a time given the truth",
+    )
     eb.add_argument("experiment", help="experiment file on a synthetic protocol")
-    eb.add_argument("--rows", nargs="+", default=None, metavar="ROW",
-                    help="budget rows to run besides the baseline (default those of "
-                    "shbmm.evaluation.budget.ROWS; also landmark-noise)")  # fmt: skip
+    eb.add_argument(
+        "--rows",
+        nargs="+",
+        default=None,
+        metavar="ROW",
+        help="budget rows to run besides the baseline (default those of "
+        "shbmm.evaluation.budget.ROWS; also landmark-noise)",
+    )
     eb.add_argument("--out", help="output folder (default reports/error_budget)")
-    eb.add_argument("--keep", action="store_true", help="keep the rows of the budget already in "
-                    "--out (same experiment, same baseline) instead of running them again")
+    eb.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the rows of the budget already in "
+        "--out (same experiment, same baseline) instead of running them again",
+    )
     eb.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     eb.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     eb.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
@@ -42,12 +54,20 @@ def _cmd_error_budget(args) -> int:
     known = [*ROWS, LANDMARK_NOISE]
     for i, name in enumerate(args.rows or []):
         check_choice(None, f"--rows[{i}]", name, [r.name for r in known[1:]])
-    rows = ROWS if args.rows is None else [r for r in known
-                                           if r.name in ("baseline", *args.rows)]  # fmt: skip
+    rows = ROWS if args.rows is None else [r for r in known if r.name in ("baseline", *args.rows)]
     t = time.perf_counter()
-    run_budget(exp, out, cache=args.cache, workers=args.workers, rows=rows,
-               progress=lambda row, n: Progress(n, f"{row}: images"), keep=args.keep)  # fmt: skip
-    print(f"error-budget: {len(rows)} rows, {time.perf_counter() - t:.1f} s; wrote {out}/"
-          "error_budget.csv, .md, .json")
+    run_budget(
+        exp,
+        out,
+        cache=args.cache,
+        workers=args.workers,
+        rows=rows,
+        progress=lambda row, n: Progress(n, f"{row}: images"),
+        keep=args.keep,
+    )
+    print(
+        f"error-budget: {len(rows)} rows, {time.perf_counter() - t:.1f} s; wrote {out}/"
+        "error_budget.csv, .md, .json"
+    )
     print((out / "error_budget.md").read_text())
     return 0

@@ -59,9 +59,11 @@ def check_workers(requested: int | None, from_file: int, *, force: bool, source:
         )
         fail(None, "--workers", problem)
     if requested is None and from_file > n:
-        print(f"shbmm run: warning: {source}: run.workers = {from_file} is more than the {n} "
-              f"cores here; running {from_file} processes (--workers N overrides)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"shbmm run: warning: {source}: run.workers = {from_file} is more than the {n} "
+            f"cores here; running {from_file} processes (--workers N overrides)",
+            file=sys.stderr,
+        )
 
 
 def load_model_arg(args):

@@ -15,8 +15,11 @@ def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
     ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image")
     ft.add_argument("image", help="image file (PNG, JPEG, ...)")
-    ft.add_argument("--landmarks", required=True,
-                    help="CSV: name,u,v rows or a synth manifest; or an iBUG .pts file")
+    ft.add_argument(
+        "--landmarks",
+        required=True,
+        help="CSV: name,u,v rows or a synth manifest; or an iBUG .pts file",
+    )
     ft.add_argument("--model", help="model .npz (default: the cached default model)")
     ft.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
     ft.add_argument("--out", required=True, help="output folder")
@@ -49,8 +52,12 @@ def add_commands(sub) -> None:
         help="ideal render shaded with the lights' order-2 SH irradiance (no terminator)",
     )
     fr.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD in pixels")
-    fr.add_argument("--landmark-set", choices=["shbmm", "ibug68", "dlib5"], default="shbmm",
-                    help="landmarks that drive the fit: the model's own, iBUG 68, dlib's 5")
+    fr.add_argument(
+        "--landmark-set",
+        choices=["shbmm", "ibug68", "dlib5"],
+        default="shbmm",
+        help="landmarks that drive the fit: the model's own, iBUG 68, dlib's 5",
+    )
     fr.add_argument("--model", help="model .npz (default: the cached default model)")
     fr.set_defaults(func=_cmd_fit_report)
 
@@ -83,8 +90,10 @@ def _read_inputs(args, pairs):
 
         model = landmark_model(model, "ibug68")
     names = model.mesh.landmark_names
-    lms = [read_pts(lm) if str(lm).lower().endswith(".pts") else
-           read_landmarks(lm, names, image=image) for image, lm in pairs]  # fmt: skip
+    lms = [
+        read_pts(lm) if str(lm).lower().endswith(".pts") else read_landmarks(lm, names, image=image)
+        for image, lm in pairs
+    ]
     return model, list(zip(images, lms, strict=True))
 
 
@@ -230,8 +239,13 @@ def _cmd_fit_report(args) -> int:
         opts, label = RenderOptions.ideal(band_limited=True), "ideal render, order-2 SH shading"
     else:
         opts, label = RenderOptions.ideal(), "ideal render"
-    df = fit_accuracy(model, range(args.subjects), options=opts, landmark_noise=args.noise,
-                      landmark_set=args.landmark_set)  # fmt: skip
+    df = fit_accuracy(
+        model,
+        range(args.subjects),
+        options=opts,
+        landmark_noise=args.noise,
+        landmark_set=args.landmark_set,
+    )
     print(
         f"fit accuracy, {args.subjects} subjects, {label}, landmark noise {args.noise} px, "
         f"landmarks {args.landmark_set}: "

@@ -17,11 +17,17 @@ def add_commands(sub) -> None:
     rn.add_argument("experiment", help="experiment file (TOML)")
     rn.add_argument("--out", help="output folder (default reports/<name>)")
     rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
-    rn.add_argument("--workers", type=count(1), default=None,
-                    help="override [run] workers (at most the cores unless --force)")  # fmt: skip
+    rn.add_argument(
+        "--workers",
+        type=count(1),
+        default=None,
+        help="override [run] workers (at most the cores unless --force)",
+    )
     rn.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
-    rn.add_argument("--scheduler", help="fit on a Dask cluster: local:N or a scheduler address "
-                    "(optional extra shbmm[dask])")  # fmt: skip
+    rn.add_argument(
+        "--scheduler",
+        help="fit on a Dask cluster: local:N or a scheduler address (optional extra shbmm[dask])",
+    )
     rn.set_defaults(func=_cmd_run)
 
     ck = sub.add_parser("check", help="compare results.json with a baseline")
@@ -31,11 +37,14 @@ def add_commands(sub) -> None:
     ck.add_argument("--alpha", type=share, default=0.05, help="paired-test significance level")
     ck.set_defaults(func=_cmd_check)
 
-    ex = sub.add_parser("export", help="write a finished run in another toolkit's formats",
-                        description="Write a finished run (a `shbmm run` output folder) in "
-                        "another toolkit's formats. bob: bob.bio.base's CSVDatabase protocol "
-                        "files per cell and bob's score files (CSV and four-column text) per "
-                        "recognizer and cell; scores are similarities, higher is more alike.")
+    ex = sub.add_parser(
+        "export",
+        help="write a finished run in another toolkit's formats",
+        description="Write a finished run (a `shbmm run` output folder) in "
+        "another toolkit's formats. bob: bob.bio.base's CSVDatabase protocol "
+        "files per cell and bob's score files (CSV and four-column text) per "
+        "recognizer and cell; scores are similarities, higher is more alike.",
+    )
     ex.add_argument("format", choices=["bob"], help="target format")
     ex.add_argument("run", metavar="RUN", help="a `shbmm run` output folder")
     ex.add_argument("--out", required=True, help="output folder")
@@ -58,7 +67,11 @@ def _cmd_run(args) -> int:
         parse_scheduler(args.scheduler)
     t = time.perf_counter()
     res = run_experiment(
-        exp, out, cache=args.cache, workers=args.workers, progress=lambda n: Progress(n, "images"),
+        exp,
+        out,
+        cache=args.cache,
+        workers=args.workers,
+        progress=lambda n: Progress(n, "images"),
         **({"scheduler": args.scheduler} if args.scheduler else {}),
     )
     prov = res["provenance"]
@@ -143,19 +156,25 @@ def bench_run(args) -> int:
         shutil.rmtree(scratch, ignore_errors=True)
     med = {k: float(np.median([d["wall_s"].get(k, 0.0) for d in docs])) for k in docs[0]["wall_s"]}
     doc = {**docs[-1], "wall_s": med}
-    table = pd.DataFrame(stage_table(doc, float(np.median(totals))),
-                         columns=["stage", "seconds", "share", "rate", "peak RSS MB"])
+    table = pd.DataFrame(
+        stage_table(doc, float(np.median(totals))),
+        columns=["stage", "seconds", "share", "rate", "peak RSS MB"],
+    )
     print(f"machine: {machine()}")
-    print(f"{exp.name}: {len(exp.protocol.subjects)} subjects, "
-          f"{res['provenance']['images']} images, {res['provenance']['workers']} "
-          f"workers, {'cold (empty cache)' if args.cold else 'cache ' + str(cache)}; median of "
-          f"{repeats} run(s); peak RSS {peak_rss_mb():.0f} MB here"
-          + (f", {doc['worker_peak_rss_mb']:.0f} MB in a worker" if doc["parallel_wall_s"] else "")
-          + "\n")  # fmt: skip
+    print(
+        f"{exp.name}: {len(exp.protocol.subjects)} subjects, "
+        f"{res['provenance']['images']} images, {res['provenance']['workers']} "
+        f"workers, {'cold (empty cache)' if args.cold else 'cache ' + str(cache)}; median of "
+        f"{repeats} run(s); peak RSS {peak_rss_mb():.0f} MB here"
+        + (f", {doc['worker_peak_rss_mb']:.0f} MB in a worker" if doc["parallel_wall_s"] else "")
+        + "\n"
+    )
     print(markdown_table(table, index=False))
     if doc["parallel_wall_s"]:
-        print("\nrender, fit, de-light and store run in the workers: their seconds are their "
-              f"share of the {doc['parallel_wall_s']:.2f} s the parallel section took")
+        print(
+            "\nrender, fit, de-light and store run in the workers: their seconds are their "
+            f"share of the {doc['parallel_wall_s']:.2f} s the parallel section took"
+        )
     return 0
 
 
@@ -173,22 +192,36 @@ def bench_compare(args) -> int:
         if not sep or not old:
             raise ValueError(f"--edit: expected 'OLD=NEW', got {args.edit!r}")
         edit = (old, new)
-    res = compare_runs(args.experiment, args.against, repeats=args.repeats or 3, cold=args.cold,
-                       edit=edit, workers=args.workers)  # fmt: skip
+    res = compare_runs(
+        args.experiment,
+        args.against,
+        repeats=args.repeats or 3,
+        cold=args.cold,
+        edit=edit,
+        workers=args.workers,
+    )
     a, b = res["against"], res["this"]
     print(f"machine: {machine()}")
     print(f"{args.experiment}: {res['mode']}, {res['repeats']} run(s) per side, alternating\n")
     print(f"| | {a['label']} | {b['label']} | ratio |\n|---|---|---|---|")
-    print(f"| median wall time | {a['median_s']:.2f} s | {b['median_s']:.2f} s "
-          f"| {res['ratio']:.2f}x |")
-    print(f"| runs | {', '.join(f'{s:.2f}' for s in a['wall_s'])} s "
-          f"| {', '.join(f'{s:.2f}' for s in b['wall_s'])} s | |")
-    print(f"| peak RSS (largest process) | {a['median_peak_mb']:.0f} MB "
-          f"| {b['median_peak_mb']:.0f} MB | |")
+    print(
+        f"| median wall time | {a['median_s']:.2f} s | {b['median_s']:.2f} s "
+        f"| {res['ratio']:.2f}x |"
+    )
+    print(
+        f"| runs | {', '.join(f'{s:.2f}' for s in a['wall_s'])} s "
+        f"| {', '.join(f'{s:.2f}' for s in b['wall_s'])} s | |"
+    )
+    print(
+        f"| peak RSS (largest process) | {a['median_peak_mb']:.0f} MB "
+        f"| {b['median_peak_mb']:.0f} MB | |"
+    )
     if "first_s" in a:  # the warm modes' first run, from empty caches (one run each)
-        print(f"| first run, empty cache (model build included) | {a['first_s']:.2f} s, "
-              f"{a['first_peak_mb']:.0f} MB | {b['first_s']:.2f} s, {b['first_peak_mb']:.0f} MB "
-              f"| {a['first_s'] / b['first_s']:.2f}x |")
+        print(
+            f"| first run, empty cache (model build included) | {a['first_s']:.2f} s, "
+            f"{a['first_peak_mb']:.0f} MB | {b['first_s']:.2f} s, {b['first_peak_mb']:.0f} MB "
+            f"| {a['first_s'] / b['first_s']:.2f}x |"
+        )
     equal, total = res["cells"]
     print(f"\ncells equal (accuracy and probes, recognizers both ran): {equal}/{total}")
     return 0
@@ -198,6 +231,8 @@ def _cmd_export(args) -> int:
     from shbmm.evaluation.bob import export_bob
 
     info = export_bob(args.run, args.out)
-    print(f"wrote {len(info['protocols'])} protocols (bob.bio.base CSVDatabase) and "
-          f"{2 * len(info['scores'])} score files under {args.out}/")
+    print(
+        f"wrote {len(info['protocols'])} protocols (bob.bio.base CSVDatabase) and "
+        f"{2 * len(info['scores'])} score files under {args.out}/"
+    )
     return 0

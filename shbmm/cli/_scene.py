@@ -28,10 +28,12 @@ def add_commands(sub) -> None:
     m.add_argument("--exemplars", type=count(2), default=100, help="exemplar faces in the PCA")
     m.add_argument("--resolution", type=count(16), default=113, help="mesh columns")
     m.add_argument("--order", type=int, choices=[0, 1, 2], default=2, help="SH order")
-    m.add_argument("--n-shape", type=count(1), default=None,
-                   help="shape components kept (default all)")
-    m.add_argument("--n-shb", type=count(1), default=None,
-                   help="SH-basis components kept (default all)")
+    m.add_argument(
+        "--n-shape", type=count(1), default=None, help="shape components kept (default all)"
+    )
+    m.add_argument(
+        "--n-shb", type=count(1), default=None, help="SH-basis components kept (default all)"
+    )
     m.add_argument("--out", default="shbmm_model.npz", help="model file to write")
     m.add_argument("--bfm", help="sample the exemplars from a Basel Face Model file (.mat, .h5)")
     m.add_argument("--bfm-landmarks", help="text file: the BFM's 68 iBUG landmark vertices")
@@ -49,24 +51,42 @@ def add_commands(sub) -> None:
     st.add_argument("--exemplars", type=count(2), default=100, help="exemplars of the PCA")
     st.set_defaults(func=_cmd_stats)
     b = sub.add_parser("bench", help="benchmark the scene and model stages, or a whole run")
-    b.add_argument("what", nargs="?",
-                   choices=["scene", "fit", "pose", "raster", "run", "compare"], default="scene",
-                   help="which stages to time (run: a whole experiment; compare: a whole "
-                        "experiment with this code and with --against's, side by side)")
+    b.add_argument(
+        "what",
+        nargs="?",
+        choices=["scene", "fit", "pose", "raster", "run", "compare"],
+        default="scene",
+        help="which stages to time (run: a whole experiment; compare: a whole "
+        "experiment with this code and with --against's, side by side)",
+    )
     b.add_argument("experiment", nargs="?", help="experiment file (bench run)")
-    b.add_argument("--repeats", type=count(1), default=None,
-                   help="timings per stage, median (default 7; bench run: 1)")
-    b.add_argument("--cold", action="store_true",
-                   help="bench run from an empty temporary cache (model build included)")
+    b.add_argument(
+        "--repeats",
+        type=count(1),
+        default=None,
+        help="timings per stage, median (default 7; bench run: 1)",
+    )
+    b.add_argument(
+        "--cold",
+        action="store_true",
+        help="bench run from an empty temporary cache (model build included)",
+    )
     b.add_argument("--cache", help="bench run: cache folder (default $SHBMM_CACHE)")
     b.add_argument("--out", help="bench run: output folder (default a temporary one)")
     b.add_argument("--workers", type=count(1), default=None, help="bench run: joblib workers")
-    b.add_argument("--subjects", type=count(2), default=None,
-                   help="bench run: this many subjects (seeds 0..N-1) instead of the protocol's, "
-                        "to measure how time and memory scale")  # fmt: skip
+    b.add_argument(
+        "--subjects",
+        type=count(2),
+        default=None,
+        help="bench run: this many subjects (seeds 0..N-1) instead of the protocol's, "
+        "to measure how time and memory scale",
+    )
     b.add_argument("--against", help="bench compare: a git revision (or a checkout folder)")
-    b.add_argument("--edit", help="bench compare: 'OLD=NEW', time reruns of the experiment "
-                                  "with OLD replaced by NEW (e.g. a recognizer's metric)")
+    b.add_argument(
+        "--edit",
+        help="bench compare: 'OLD=NEW', time reruns of the experiment "
+        "with OLD replaced by NEW (e.g. a recognizer's metric)",
+    )
     b.add_argument("--model", help="model .npz for fit/pose (default: the cached default model)")
     b.add_argument("--model-repeats", type=count(1), default=3, help="timings of the model build")
     b.add_argument("--noise", type=noise, default=0.0, help="landmark noise SD (pose), pixels")
@@ -112,8 +132,15 @@ def _cmd_model(args) -> int:
     if args.bfm:
         from shbmm.data.bfm import build_bfm_model
 
-        m = build_bfm_model(args.bfm, args.exemplars, order=args.order, n_shape=args.n_shape,
-                            n_shb=args.n_shb, seed=args.seed, landmarks=args.bfm_landmarks)
+        m = build_bfm_model(
+            args.bfm,
+            args.exemplars,
+            order=args.order,
+            n_shape=args.n_shape,
+            n_shb=args.n_shb,
+            seed=args.seed,
+            landmarks=args.bfm_landmarks,
+        )
     else:
         m = build_model(
             args.exemplars,

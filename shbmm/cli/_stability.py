@@ -12,11 +12,19 @@ __all__ = ["add_commands"]
 
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
-    st = sub.add_parser("stability", help="run stress sweeps (a folder of sweep files) and write "
-                        "one figure per axis and the summary table")  # fmt: skip
+    st = sub.add_parser(
+        "stability",
+        help="run stress sweeps (a folder of sweep files) and write "
+        "one figure per axis and the summary table",
+    )
     st.add_argument("folder", help="folder of sweep files (eval/stability)")
-    st.add_argument("--only", nargs="+", default=None, metavar="NAME",
-                    help="run only these sweeps (by the name = of their file)")  # fmt: skip
+    st.add_argument(
+        "--only",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="run only these sweeps (by the name = of their file)",
+    )
     st.add_argument("--out", help="output folder (default reports/stability)")
     st.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     st.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
@@ -41,13 +49,21 @@ def _cmd_stability(args) -> int:
     t0, parts = time.perf_counter(), []
     for sw in sweeps:
         t = time.perf_counter()
-        parts.append(run_sweep(sw, cache=args.cache, workers=args.workers,
-                               progress=lambda n, name=sw.name: Progress(n, f"{name}: images")))
+        parts.append(
+            run_sweep(
+                sw,
+                cache=args.cache,
+                workers=args.workers,
+                progress=lambda n, name=sw.name: Progress(n, f"{name}: images"),
+            )
+        )
         print(f"stability: {sw.name}: {len(sw.points)} run(s), {time.perf_counter() - t:.1f} s")
     command = f"shbmm stability {args.folder} --out {out}"
     command += " --only " + " ".join(args.only) if args.only else ""
     paths = write_stability(pd.concat(parts, ignore_index=True), out, command=command)
-    print(f"stability: {len(sweeps)} sweeps, {time.perf_counter() - t0:.1f} s; wrote "
-          f"{len(paths)} files under {out}")
+    print(
+        f"stability: {len(sweeps)} sweeps, {time.perf_counter() - t0:.1f} s; wrote "
+        f"{len(paths)} files under {out}"
+    )
     print(paths["summary.md"].read_text())
     return 0

@@ -5,6 +5,16 @@ manifest, disk), iBUG 68-point landmarks (ibug), Basel Face Model import (bfm)."
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
-    __name__, ["bfm", "disk", "folders", "ibug", "images", "landmarks", "manifest", "multilight",
-               "synthetic"]
+    __name__,
+    [
+        "bfm",
+        "disk",
+        "folders",
+        "ibug",
+        "images",
+        "landmarks",
+        "manifest",
+        "multilight",
+        "synthetic",
+    ],
 )

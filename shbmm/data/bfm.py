@@ -53,8 +53,15 @@ from shbmm.geometry.mesh import vertex_normals
 from shbmm.geometry.topology import free_mesh
 from shbmm.model import FORMAT_VERSION, SHBMM, pca
 
-__all__ = ["MorphableModel", "bfm_exemplar_vectors", "bfm_model_args", "build_bfm_model",
-           "cached_bfm_model_path", "read_bfm", "sample_faces"]  # fmt: skip
+__all__ = [
+    "MorphableModel",
+    "bfm_exemplar_vectors",
+    "bfm_model_args",
+    "build_bfm_model",
+    "cached_bfm_model_path",
+    "read_bfm",
+    "sample_faces",
+]
 
 _LUMA = np.array([0.299, 0.587, 0.114])
 
@@ -106,35 +113,53 @@ def _mat(path: Path) -> dict:
     if missing:
         fail(None, str(path), f"not a BFM 2009 file: lacks {missing}", list(keys))
     arr = {k: np.asarray(data[k]) for k in keys}
-    return {"shape": (arr["shapeMU"], arr["shapePC"], arr["shapeEV"], False),
-            "color": (arr["texMU"], arr["texPC"], arr["texEV"], False),
-            "cells": arr["tl"].astype(np.int64) - 1, "scale": 1e-3, "color_scale": 1 / 255,
-            "names": ("shapeMU", "shapePC", "shapeEV", "texMU", "texPC", "texEV", "tl")}
+    return {
+        "shape": (arr["shapeMU"], arr["shapePC"], arr["shapeEV"], False),
+        "color": (arr["texMU"], arr["texPC"], arr["texEV"], False),
+        "cells": arr["tl"].astype(np.int64) - 1,
+        "scale": 1e-3,
+        "color_scale": 1 / 255,
+        "names": ("shapeMU", "shapePC", "shapeEV", "texMU", "texPC", "texEV", "tl"),
+    }
 
 
 def _h5(path: Path) -> dict:
     try:
         import h5py
     except ImportError:
-        fail(None, str(path), "reading a BFM 2017 .h5 file needs h5py: "
-             "python -m pip install 'shbmm[bfm]'")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            "reading a BFM 2017 .h5 file needs h5py: python -m pip install 'shbmm[bfm]'",
+        )
     try:
         fh = h5py.File(path, "r")
     except OSError as exc:
         fail(None, str(path), f"not a readable HDF5 file ({exc})")
     with fh:
-        keys = ("shape/model/mean", "shape/model/pcaBasis", "shape/model/pcaVariance",
-                "color/model/mean", "color/model/pcaBasis", "color/model/pcaVariance",
-                "shape/representer/cells")  # fmt: skip
+        keys = (
+            "shape/model/mean",
+            "shape/model/pcaBasis",
+            "shape/model/pcaVariance",
+            "color/model/mean",
+            "color/model/pcaBasis",
+            "color/model/pcaVariance",
+            "shape/representer/cells",
+        )
         missing = [k for k in keys if k not in fh]
         if missing:
             fail(None, str(path), f"not a BFM 2017 file: lacks /{missing[0]}", list(keys))
         a = {k: np.asarray(fh[k]) for k in keys}
     cells = a["shape/representer/cells"].astype(np.int64)
     cells = cells.T if cells.ndim == 2 and cells.shape[0] == 3 and cells.shape[1] != 3 else cells
-    return {"shape": (a[keys[0]], a[keys[1]], a[keys[2]], True),
-            "color": (a[keys[3]], a[keys[4]], a[keys[5]], True),
-            "cells": cells, "scale": 1.0, "color_scale": 1.0, "names": keys}
+    return {
+        "shape": (a[keys[0]], a[keys[1]], a[keys[2]], True),
+        "color": (a[keys[3]], a[keys[4]], a[keys[5]], True),
+        "cells": cells,
+        "scale": 1.0,
+        "color_scale": 1.0,
+        "names": keys,
+    }
 
 
 def _pcs(path, names, mean, basis, spread, variance: bool, scale: float):
@@ -180,15 +205,26 @@ def read_bfm(path: str | os.PathLike) -> MorphableModel:
     n = len(s_mean)
     if tris.ndim != 2 or tris.shape[1] != 3 or tris.min() < 0 or tris.max() >= n:
         base = " counted from 1" if suffix == ".mat" else ""
-        fail(path, names[6], f"expected (t, 3) triangles of vertices 0..{n - 1}{base}, "
-             f"got shape {tris.shape}")  # fmt: skip
+        fail(
+            path,
+            names[6],
+            f"expected (t, 3) triangles of vertices 0..{n - 1}{base}, got shape {tris.shape}",
+        )
     normals = vertex_normals(s_mean, tris)
     if np.mean(np.sum(normals * (s_mean - s_mean.mean(0)), axis=1) < 0) > 0.5:
         tris = tris[:, ::-1]  # wound clockwise: flip so that normals point out of the face
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return MorphableModel(s_mean, s_basis, s_sd, c_mean, c_basis, c_sd,
-                          np.ascontiguousarray(tris, dtype=np.int32),
-                          "2009" if suffix == ".mat" else "2017", digest)  # fmt: skip
+    return MorphableModel(
+        s_mean,
+        s_basis,
+        s_sd,
+        c_mean,
+        c_basis,
+        c_sd,
+        np.ascontiguousarray(tris, dtype=np.int32),
+        "2009" if suffix == ".mat" else "2017",
+        digest,
+    )
 
 
 def sample_faces(bfm: MorphableModel, n: int, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -212,8 +248,12 @@ def bfm_exemplar_vectors(bfm: MorphableModel, n: int, *, order: int = 2, seed: i
     :func:`shbmm.model.exemplar_vectors` makes them from synthetic faces."""
     shapes, albedo = sample_faces(bfm, n, seed=seed)
     normals = vertex_normals(shapes, bfm.triangles)
-    shbs = np.stack([sh.sh_basis(nm, order=order, albedo=a).ravel()
-                     for nm, a in zip(normals, albedo, strict=True)])  # fmt: skip
+    shbs = np.stack(
+        [
+            sh.sh_basis(nm, order=order, albedo=a).ravel()
+            for nm, a in zip(normals, albedo, strict=True)
+        ]
+    )
     return shapes.reshape(n, -1), shbs
 
 
@@ -227,8 +267,11 @@ def _landmarks(landmarks, n_vertices: int) -> dict[str, int]:
         try:
             landmarks = [int(x) for x in p.read_text().split()]
         except (OSError, ValueError) as exc:
-            fail(None, str(p), f"expected 68 vertex indices (iBUG order), whitespace-separated "
-                 f"({exc})")  # fmt: skip
+            fail(
+                None,
+                str(p),
+                f"expected 68 vertex indices (iBUG order), whitespace-separated ({exc})",
+            )
     if isinstance(landmarks, Mapping):
         out = {str(k): int(v) for k, v in landmarks.items()}
     else:
@@ -243,10 +286,17 @@ def _landmarks(landmarks, n_vertices: int) -> dict[str, int]:
     return out
 
 
-def build_bfm_model(path: str | os.PathLike, n_exemplars: int = 100, *, order: int = 2,
-                    n_shape: int | None = None, n_shb: int | None = None, seed: int = 0,
-                    landmarks: Sequence[int] | Mapping[str, int] | str | None = None,
-                    dtype: type = np.float32) -> SHBMM:  # fmt: skip
+def build_bfm_model(
+    path: str | os.PathLike,
+    n_exemplars: int = 100,
+    *,
+    order: int = 2,
+    n_shape: int | None = None,
+    n_shb: int | None = None,
+    seed: int = 0,
+    landmarks: Sequence[int] | Mapping[str, int] | str | None = None,
+    dtype: type = np.float32,
+) -> SHBMM:
     """The SHBMM of ``n_exemplars`` faces sampled from a Basel Face Model file.
 
     Parameters
@@ -270,22 +320,38 @@ def build_bfm_model(path: str | os.PathLike, n_exemplars: int = 100, *, order: i
     bfm = read_bfm(path)
     order = int(check_choice(None, "order", order, sorted(sh.N_TERMS)))
     n_exemplars = check_int(None, "n_exemplars", n_exemplars, low=2)
-    n_shape, n_shb = (check_int(None, k, v, low=1, high=n_exemplars - 1, none=True)
-                      for k, v in (("n_shape", n_shape), ("n_shb", n_shb)))  # fmt: skip
+    n_shape, n_shb = (
+        check_int(None, k, v, low=1, high=n_exemplars - 1, none=True)
+        for k, v in (("n_shape", n_shape), ("n_shb", n_shb))
+    )
     lm = _landmarks(landmarks, bfm.n_vertices)
     shapes, shbs = bfm_exemplar_vectors(bfm, n_exemplars, order=order, seed=seed)
     s_mean, s_basis, s_sigma = pca(shapes, n_shape)
     b_mean, b_basis, b_sigma = pca(shbs, n_shb)
-    prov = {"format_version": FORMAT_VERSION, "shbmm": __version__,
-            "bfm": {"version": bfm.version, "sha256": bfm.sha256, "file": Path(path).name},
-            "exemplars": {"draw": "bfm-exemplars", "seed": int(seed), "count": n_exemplars},
-            "resolution": 0, "order": order, "n_shape": s_basis.shape[1], "n_shb": b_basis.shape[1],
-            "dtype": np.dtype(dtype).name, "landmarks": lm}  # fmt: skip
-    return SHBMM(mean_shape=s_mean.reshape(-1, 3).astype(dtype),
-                 shape_basis=s_basis.astype(dtype), shape_sigma=s_sigma,
-                 mean_shb=b_mean.reshape(-1, sh.n_terms(order)).astype(dtype),
-                 shb_basis=b_basis.astype(dtype), shb_sigma=b_sigma, order=order, resolution=0,
-                 provenance=prov, topology=free_mesh(s_mean.reshape(-1, 3), bfm.triangles, lm))
+    prov = {
+        "format_version": FORMAT_VERSION,
+        "shbmm": __version__,
+        "bfm": {"version": bfm.version, "sha256": bfm.sha256, "file": Path(path).name},
+        "exemplars": {"draw": "bfm-exemplars", "seed": int(seed), "count": n_exemplars},
+        "resolution": 0,
+        "order": order,
+        "n_shape": s_basis.shape[1],
+        "n_shb": b_basis.shape[1],
+        "dtype": np.dtype(dtype).name,
+        "landmarks": lm,
+    }
+    return SHBMM(
+        mean_shape=s_mean.reshape(-1, 3).astype(dtype),
+        shape_basis=s_basis.astype(dtype),
+        shape_sigma=s_sigma,
+        mean_shb=b_mean.reshape(-1, sh.n_terms(order)).astype(dtype),
+        shb_basis=b_basis.astype(dtype),
+        shb_sigma=b_sigma,
+        order=order,
+        resolution=0,
+        provenance=prov,
+        topology=free_mesh(s_mean.reshape(-1, 3), bfm.triangles, lm),
+    )
 
 
 _ARGS = ("bfm", "bfm_landmarks", "exemplars", "order", "n_shape", "n_shb", "seed")
@@ -307,17 +373,30 @@ def bfm_model_args(source, table) -> dict:
                 fail(source, f"model.{key}", f"no file {f}")
             files[key] = str(f)
     m = check_int(source, "model.exemplars", table.get("exemplars", 100), low=2)
-    return {"bfm": files["bfm"], "landmarks": files.get("bfm_landmarks"), "n_exemplars": m,
-            "order": int(check_choice(source, "model.order", table.get("order", 2), [0, 1, 2])),
-            "n_shape": check_int(source, "model.n_shape", table.get("n_shape"), low=1,
-                                 high=m - 1, none=True),
-            "n_shb": check_int(source, "model.n_shb", table.get("n_shb"), low=1, high=m - 1,
-                               none=True),
-            "seed": check_int(source, "model.seed", table.get("seed", 0), low=0)}  # fmt: skip
+    return {
+        "bfm": files["bfm"],
+        "landmarks": files.get("bfm_landmarks"),
+        "n_exemplars": m,
+        "order": int(check_choice(source, "model.order", table.get("order", 2), [0, 1, 2])),
+        "n_shape": check_int(
+            source, "model.n_shape", table.get("n_shape"), low=1, high=m - 1, none=True
+        ),
+        "n_shb": check_int(source, "model.n_shb", table.get("n_shb"), low=1, high=m - 1, none=True),
+        "seed": check_int(source, "model.seed", table.get("seed", 0), low=0),
+    }
 
 
-def cached_bfm_model_path(cache, *, bfm, landmarks=None, n_exemplars: int = 100, order: int = 2,
-                          n_shape=None, n_shb=None, seed: int = 0) -> Path:  # fmt: skip
+def cached_bfm_model_path(
+    cache,
+    *,
+    bfm,
+    landmarks=None,
+    n_exemplars: int = 100,
+    order: int = 2,
+    n_shape=None,
+    n_shb=None,
+    seed: int = 0,
+) -> Path:
     """Path of the model :func:`build_bfm_model` makes with these arguments, in the model cache
     (``<cache>/models/bfm-<key>.npz``, the key a SHA-256 of the BFM file's and landmark file's
     bytes and the arguments), built and saved first when absent or damaged (a lock beside it)."""
@@ -326,9 +405,17 @@ def cached_bfm_model_path(cache, *, bfm, landmarks=None, n_exemplars: int = 100,
     from shbmm.model import load_model
 
     blobs = [Path(bfm).read_bytes()] + ([Path(landmarks).read_bytes()] if landmarks else [])
-    doc = {"format_version": FORMAT_VERSION, "shbmm": __version__, "n_exemplars": n_exemplars,
-           "order": order, "n_shape": n_shape, "n_shb": n_shb, "seed": seed,
-           "suffix": Path(bfm).suffix.lower(), "landmarks": landmarks is not None}  # fmt: skip
+    doc = {
+        "format_version": FORMAT_VERSION,
+        "shbmm": __version__,
+        "n_exemplars": n_exemplars,
+        "order": order,
+        "n_shape": n_shape,
+        "n_shb": n_shb,
+        "seed": seed,
+        "suffix": Path(bfm).suffix.lower(),
+        "landmarks": landmarks is not None,
+    }
     key = json_sha256(doc, *(hashlib.sha256(b).digest() for b in blobs))[:16]
     folder = cache_root(cache) / "models"
     path = folder / f"bfm-{key}.npz"
@@ -345,6 +432,13 @@ def cached_bfm_model_path(cache, *, bfm, landmarks=None, n_exemplars: int = 100,
     with file_lock(folder / f".bfm-{key}.lock"):
         if not good():
             path.unlink(missing_ok=True)
-            build_bfm_model(bfm, n_exemplars, order=order, n_shape=n_shape, n_shb=n_shb,
-                            seed=seed, landmarks=landmarks).save(path)  # fmt: skip
+            build_bfm_model(
+                bfm,
+                n_exemplars,
+                order=order,
+                n_shape=n_shape,
+                n_shb=n_shb,
+                seed=seed,
+                landmarks=landmarks,
+            ).save(path)
     return path

@@ -85,8 +85,9 @@ class DataSource:
         if self.kind == "yaleb-folder":
             return yale_files(self.path)
         if self.kind == "pie-folder":
-            return pie_files(self.path, pattern=self.pattern, poses=dict(self.poses),
-                             ambient=self.ambient)  # fmt: skip
+            return pie_files(
+                self.path, pattern=self.pattern, poses=dict(self.poses), ambient=self.ambient
+            )
         return manifest_files(self.path), []
 
     def subjects(self, table: pd.DataFrame | None = None) -> list[str]:
@@ -105,8 +106,15 @@ class DataSource:
         first = table.drop_duplicates("illumination").sort_values("illumination")
         for r in first.itertuples(index=False):
             a, e = float(r.azimuth), float(r.elevation)
-            d = None if r.kind == "ambient" else (
-                light_direction(a, e) if np.isfinite(a) and np.isfinite(e) else np.full(3, np.nan))
+            d = (
+                None
+                if r.kind == "ambient"
+                else (
+                    light_direction(a, e)
+                    if np.isfinite(a) and np.isfinite(e)
+                    else np.full(3, np.nan)
+                )
+            )
             ills[r.illumination] = Illumination(r.illumination, d, 0.0, 0.0, a, e, int(r.subset))
         return Rig(self.kind, poses, ills)
 
@@ -187,10 +195,16 @@ def _match(table: pd.DataFrame, rows: pd.DataFrame, spec) -> np.ndarray:
         index = {n: i for i, n in enumerate(names)}
         return np.array([index.get(Path(f).name.split(".")[0], -1) for f in rows["file"]])
     if {"subject", "pose"} <= set(table.columns):
-        index = {(str(s), str(p)): i for i, (s, p) in
-                 enumerate(zip(table["subject"], table["pose"], strict=True))}  # fmt: skip
-        return np.array([index.get((str(s), str(p)), -1)
-                         for s, p in zip(rows["subject"], rows["pose"], strict=True)])  # fmt: skip
+        index = {
+            (str(s), str(p)): i
+            for i, (s, p) in enumerate(zip(table["subject"], table["pose"], strict=True))
+        }
+        return np.array(
+            [
+                index.get((str(s), str(p)), -1)
+                for s, p in zip(rows["subject"], rows["pose"], strict=True)
+            ]
+        )
     raise ValueError(f"{spec}: expected a path, file or image_id column, or subject and pose")
 
 
@@ -233,22 +247,53 @@ def disk_table(source: DataSource) -> tuple[pd.DataFrame, list[dict]]:
     cols = ["path", "sha256", "height", "width", "landmarks", "landmark_set"]
     table = listing.iloc[keep].reset_index(drop=True)
     extra = pd.DataFrame(info, columns=cols)
-    table = pd.concat([table[[c for c in table.columns if not c.startswith(("lm_", "x", "y"))
-                              and c not in ("landmarks", "row")]], extra], axis=1)  # fmt: skip
+    table = pd.concat(
+        [
+            table[
+                [
+                    c
+                    for c in table.columns
+                    if not c.startswith(("lm_", "x", "y")) and c not in ("landmarks", "row")
+                ]
+            ],
+            extra,
+        ],
+        axis=1,
+    )
     if len(table):
         size = Counter(zip(table["height"], table["width"], strict=True)).most_common(1)[0][0]
         odd = (table["height"] != size[0]) | (table["width"] != size[1])
         odd_rows = table.loc[odd, ["file", "height", "width"]].itertuples(index=False)
-        skipped += [{"image": f, "reason": f"read: {h} x {w} pixels, the data set's images are "
-                     f"{size[0]} x {size[1]}"} for f, h, w in odd_rows]  # fmt: skip
+        skipped += [
+            {
+                "image": f,
+                "reason": f"read: {h} x {w} pixels, the data set's images are "
+                f"{size[0]} x {size[1]}",
+            }
+            for f, h, w in odd_rows
+        ]
         table = table[~odd]
     stems = table["file"].map(lambda f: Path(f).name.split(".")[0])
-    ids = stems if not stems.duplicated().any() else table["file"].map(
-        lambda f: str(Path(f).with_suffix("")).replace("\\", "/"))  # fmt: skip
-    table = table.assign(image_id=ids, seed=table["subject"].map(subjects).astype(int),
-                         rig=source.kind)  # fmt: skip
+    ids = (
+        stems
+        if not stems.duplicated().any()
+        else table["file"].map(lambda f: str(Path(f).with_suffix("")).replace("\\", "/"))
+    )
+    table = table.assign(
+        image_id=ids, seed=table["subject"].map(subjects).astype(int), rig=source.kind
+    )
     table = table.sort_values(["seed", "pose", "illumination"], kind="stable")
-    front = ["image_id", "subject", "seed", "pose", "illumination", "kind", "azimuth",
-             "elevation", "subset", "rig", "file"]  # fmt: skip
+    front = [
+        "image_id",
+        "subject",
+        "seed",
+        "pose",
+        "illumination",
+        "kind",
+        "azimuth",
+        "elevation",
+        "subset",
+        "rig",
+        "file",
+    ]
     return table[front + cols].reset_index(drop=True), skipped
-

@@ -39,8 +39,10 @@ __all__ = ["IMAGE_SUFFIXES", "PIE_PATTERN", "parse_yale_name", "pie_files", "yal
 IMAGE_SUFFIXES = (".pgm", ".png", ".jpg", ".jpeg", ".ppm", ".pnm", ".tif", ".tiff", ".bmp")
 #: Default PIE file-name pattern (matched against the whole stem).
 PIE_PATTERN = r"(?P<subject>\d+)_(?P<camera>\d+)_(?P<flash>\d+)"
-_YALE = re.compile(r"(?P<subject>yaleB\d{2})_(?P<pose>P\d{2})(?:A(?P<a>[+-]\d{3})E(?P<e>[+-]\d{2})"
-                   r"|_(?P<ambient>Ambient))")  # fmt: skip
+_YALE = re.compile(
+    r"(?P<subject>yaleB\d{2})_(?P<pose>P\d{2})(?:A(?P<a>[+-]\d{3})E(?P<e>[+-]\d{2})"
+    r"|_(?P<ambient>Ambient))"
+)
 COLUMNS = ["subject", "pose", "illumination", "kind", "azimuth", "elevation", "subset", "file"]
 
 
@@ -61,13 +63,23 @@ def parse_yale_name(name: str) -> dict | None:
         return None
     row = {"subject": m["subject"], "pose": m["pose"]}
     if m["ambient"]:
-        return row | {"illumination": "ambient", "kind": "ambient", "azimuth": np.nan,
-                      "elevation": np.nan, "subset": 0}  # fmt: skip
+        return row | {
+            "illumination": "ambient",
+            "kind": "ambient",
+            "azimuth": np.nan,
+            "elevation": np.nan,
+            "subset": 0,
+        }
     a, e = int(m["a"]), int(m["e"])
     ill = f"A{a:+04d}E{e:+03d}"
     known = get_rig("yaleb").illuminations.get(ill)
-    return row | {"illumination": ill, "kind": "single", "azimuth": float(a), "elevation": float(e),
-                  "subset": known.subset if known else -1}  # fmt: skip
+    return row | {
+        "illumination": ill,
+        "kind": "single",
+        "azimuth": float(a),
+        "elevation": float(e),
+        "subset": known.subset if known else -1,
+    }
 
 
 def yale_files(root: str | os.PathLike) -> tuple[pd.DataFrame, list[dict]]:
@@ -89,19 +101,33 @@ def yale_files(root: str | os.PathLike) -> tuple[pd.DataFrame, list[dict]]:
         if rel.suffix.lower() == ".bad":
             rejected.append({"image": name, "reason": "read: marked bad (.bad) in this copy"})
         elif row is None:
-            rejected.append({"image": name, "reason": "read: not a Yale B file name "
-                             "(yaleB<ss>_P<pp>A<+aaa>E<+ee>.pgm or yaleB<ss>_P<pp>_Ambient.pgm)"})
+            rejected.append(
+                {
+                    "image": name,
+                    "reason": "read: not a Yale B file name "
+                    "(yaleB<ss>_P<pp>A<+aaa>E<+ee>.pgm or yaleB<ss>_P<pp>_Ambient.pgm)",
+                }
+            )
         elif row["subset"] < 0:
-            rejected.append({"image": name, "reason": f"read: light {row['illumination']} is "
-                             "not one of the 64 Yale B lights"})  # fmt: skip
+            rejected.append(
+                {
+                    "image": name,
+                    "reason": f"read: light {row['illumination']} is "
+                    "not one of the 64 Yale B lights",
+                }
+            )
         else:
             rows.append(row | {"file": name})
     return pd.DataFrame(rows, columns=COLUMNS), rejected
 
 
-def pie_files(root: str | os.PathLike, *, pattern: str = PIE_PATTERN,
-              poses: Mapping[str, str] | None = None,
-              ambient: Sequence[str] = ("01",)) -> tuple[pd.DataFrame, list[dict]]:  # fmt: skip
+def pie_files(
+    root: str | os.PathLike,
+    *,
+    pattern: str = PIE_PATTERN,
+    poses: Mapping[str, str] | None = None,
+    ambient: Sequence[str] = ("01",),
+) -> tuple[pd.DataFrame, list[dict]]:
     """The CMU-PIE-style images under ``root`` (module docstring).
 
     Parameters
@@ -126,22 +152,35 @@ def pie_files(root: str | os.PathLike, *, pattern: str = PIE_PATTERN,
         raise ValueError(f"pattern: not a regular expression ({exc})") from None
     missing = {"subject", "camera", "flash"} - set(rx.groupindex)
     if missing:
-        raise ValueError(f"pattern: expected the named groups subject, camera and flash; "
-                         f"missing {sorted(missing)}")  # fmt: skip
+        raise ValueError(
+            f"pattern: expected the named groups subject, camera and flash; "
+            f"missing {sorted(missing)}"
+        )
     poses = {str(k): str(v) for k, v in (poses or {}).items()}
     amb = {str(a).lstrip("0") or "0" for a in ambient}
     rows, rejected = [], []
     for rel in _images(root):
         m = rx.fullmatch(rel.name.split(".")[0]) if rel.suffix.lower() != ".bad" else None
         if m is None:
-            why = "marked bad (.bad)" if rel.suffix.lower() == ".bad" else \
-                f"the file name does not match the pattern {pattern!r}"  # fmt: skip
+            why = (
+                "marked bad (.bad)"
+                if rel.suffix.lower() == ".bad"
+                else f"the file name does not match the pattern {pattern!r}"
+            )
             rejected.append({"image": rel.as_posix(), "reason": f"read: {why}"})
             continue
         cam, flash = m["camera"], m["flash"]
         is_amb = (flash.lstrip("0") or "0") in amb
-        rows.append({"subject": m["subject"], "pose": poses.get(cam, f"c{cam}"),
-                     "illumination": f"f{int(flash):02d}" if flash.isdigit() else f"f{flash}",
-                     "kind": "ambient" if is_amb else "single", "azimuth": np.nan,
-                     "elevation": np.nan, "subset": 0, "file": rel.as_posix()})  # fmt: skip
+        rows.append(
+            {
+                "subject": m["subject"],
+                "pose": poses.get(cam, f"c{cam}"),
+                "illumination": f"f{int(flash):02d}" if flash.isdigit() else f"f{flash}",
+                "kind": "ambient" if is_amb else "single",
+                "azimuth": np.nan,
+                "elevation": np.nan,
+                "subset": 0,
+                "file": rel.as_posix(),
+            }
+        )
     return pd.DataFrame(rows, columns=COLUMNS), rejected

@@ -59,8 +59,17 @@ from shbmm._util.validation import fail
 from shbmm.geometry.mesh import CANONICAL_LANDMARKS as _C
 from shbmm.geometry.mesh import FaceMesh, lateral_axis
 
-__all__ = ["DLIB5_IN_IBUG68", "IBUG68_CANONICAL", "IBUG68_NAMES", "LANDMARK_SETS",
-           "ibug_vertices", "landmark_model", "read_ibug_csv", "read_pts", "to_ibug68"]  # fmt: skip
+__all__ = [
+    "DLIB5_IN_IBUG68",
+    "IBUG68_CANONICAL",
+    "IBUG68_NAMES",
+    "LANDMARK_SETS",
+    "ibug_vertices",
+    "landmark_model",
+    "read_ibug_csv",
+    "read_pts",
+    "to_ibug68",
+]
 
 #: Names of the 68 points, ``ib01`` .. ``ib68`` (iBUG's own numbering).
 IBUG68_NAMES = tuple(f"ib{i:02d}" for i in range(1, 69))
@@ -81,17 +90,42 @@ def _canonical() -> np.ndarray:
         return (1 - t) * np.array(_C[a]) + t * np.array(_C[b])
 
     up = np.array([0.0, 1.5])  # the brow arches between its three anthropometric points
-    brow_r = [_C["br_out_r"], mid("br_out_r", "br_mid_r") + up, _C["br_mid_r"],
-              mid("br_mid_r", "br_in_r") + up, _C["br_in_r"]]  # fmt: skip
+    brow_r = [
+        _C["br_out_r"],
+        mid("br_out_r", "br_mid_r") + up,
+        _C["br_mid_r"],
+        mid("br_mid_r", "br_in_r") + up,
+        _C["br_in_r"],
+    ]
     brow_l = [np.array(p) * [-1, 1] for p in brow_r[::-1]]
     nose = [(0.0, 46.0), (0.0, 35.0), (0.0, 24.0), _C["prn"]]
     lower = [(-12.0, 3.0), (-6.0, 1.0), _C["sn"], (6.0, 1.0), (12.0, 3.0)]
     eye_r = [_C["ex_r"], (-37.0, 48.5), (-26.0, 48.5), _C["en_r"], (-26.0, 41.0), (-37.0, 41.0)]
     eye_l = [_C["en_l"], (26.0, 48.5), (37.0, 48.5), _C["ex_l"], (37.0, 41.0), (26.0, 41.0)]
-    outer = [_C["ch_r"], (-17.0, -17.0), (-7.0, -13.5), _C["ls"], (7.0, -13.5), (17.0, -17.0),
-             _C["ch_l"], (17.0, -30.0), (7.0, -33.0), _C["li"], (-7.0, -33.0), (-17.0, -30.0)]
-    inner = [(-22.0, -24.0), (-8.0, -21.5), (0.0, -21.0), (8.0, -21.5), (22.0, -24.0),
-             (8.0, -26.5), (0.0, -27.0), (-8.0, -26.5)]  # fmt: skip
+    outer = [
+        _C["ch_r"],
+        (-17.0, -17.0),
+        (-7.0, -13.5),
+        _C["ls"],
+        (7.0, -13.5),
+        (17.0, -17.0),
+        _C["ch_l"],
+        (17.0, -30.0),
+        (7.0, -33.0),
+        _C["li"],
+        (-7.0, -33.0),
+        (-17.0, -30.0),
+    ]
+    inner = [
+        (-22.0, -24.0),
+        (-8.0, -21.5),
+        (0.0, -21.0),
+        (8.0, -21.5),
+        (22.0, -24.0),
+        (8.0, -26.5),
+        (0.0, -27.0),
+        (-8.0, -26.5),
+    ]
     parts = [jaw, brow_r, brow_l, nose, lower, eye_r, eye_l, outer, inner]
     return np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in parts])
 
@@ -132,21 +166,29 @@ def landmark_model(model, landmark_set: str = "ibug68"):
         ``model`` itself.
     """
     if landmark_set not in LANDMARK_SETS:
-        raise ValueError(f"landmark_set: expected one of {list(LANDMARK_SETS)}, "
-                         f"got {landmark_set!r}")  # fmt: skip
+        raise ValueError(
+            f"landmark_set: expected one of {list(LANDMARK_SETS)}, got {landmark_set!r}"
+        )
     mesh = model.mesh
     is_ibug = list(mesh.landmarks) == list(IBUG68_NAMES)
     if landmark_set == "shbmm" and is_ibug:
-        raise ValueError("landmark_set: the model's landmarks are the iBUG 68 points; give "
-                         "landmarks in that layout (.pts, x0..x67 columns)")  # fmt: skip
+        raise ValueError(
+            "landmark_set: the model's landmarks are the iBUG 68 points; give "
+            "landmarks in that layout (.pts, x0..x67 columns)"
+        )
     if landmark_set == "shbmm" or is_ibug:
         return model
     if mesh.shape == (0, 0):
-        raise ValueError("landmark_set: this model has no grid mesh to place iBUG points on; "
-                         "import it with its 68 landmark vertices")  # fmt: skip
+        raise ValueError(
+            "landmark_set: this model has no grid mesh to place iBUG points on; "
+            "import it with its 68 landmark vertices"
+        )
     idx = _grid_vertices(model.resolution) if model.topology is None else ibug_vertices(mesh)
-    topo = dataclasses.replace(mesh, landmarks=dict(zip(IBUG68_NAMES, map(int, idx), strict=True)),
-                               contour=np.zeros(0, dtype=int))  # fmt: skip
+    topo = dataclasses.replace(
+        mesh,
+        landmarks=dict(zip(IBUG68_NAMES, map(int, idx), strict=True)),
+        contour=np.zeros(0, dtype=int),
+    )
     prov = dict(model.provenance) | {"landmarks": landmark_set}
     return dataclasses.replace(model, topology=topo, provenance=prov)
 
@@ -189,8 +231,11 @@ def read_pts(path: str | os.PathLike, *, origin: float = 0.0) -> np.ndarray:
     lines = [ln for ln in lines if ln]
     head = {k.strip(): v.strip() for k, _, v in (ln.partition(":") for ln in lines[:2])}
     if "n_points" not in head or "{" not in lines or "}" not in lines:
-        fail(None, str(path), "expected a .pts file: 'version: 1', 'n_points: N', '{', N lines "
-             "'x y', '}'")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            "expected a .pts file: 'version: 1', 'n_points: N', '{', N lines 'x y', '}'",
+        )
     body = lines[lines.index("{") + 1 : lines.index("}")]
     try:
         n = int(head["n_points"])
@@ -202,8 +247,9 @@ def read_pts(path: str | os.PathLike, *, origin: float = 0.0) -> np.ndarray:
     return to_ibug68(pts - origin, source=str(path))
 
 
-def read_ibug_csv(path: str | os.PathLike, *, image: str | os.PathLike | None = None,
-                  origin: float = 0.0) -> np.ndarray:  # fmt: skip
+def read_ibug_csv(
+    path: str | os.PathLike, *, image: str | os.PathLike | None = None, origin: float = 0.0
+) -> np.ndarray:
     """(68, 2) iBUG points of one image from a CSV with columns ``x0 .. x67, y0 .. y67`` (or 5
     points ``x0 .. x4, y0 .. y4``); the row is the one of ``image`` when the file has a ``path``
     or ``image_id`` column (:func:`shbmm.data.landmarks.read_landmarks`' rule). Empty cells
@@ -216,14 +262,20 @@ def read_ibug_csv(path: str | os.PathLike, *, image: str | os.PathLike | None = 
     cols = [f"{c}{i}" for i in range(n) for c in "xy"]
     missing = [c for c in cols if c not in df.columns]
     if missing:
-        fail(None, str(path), f"expected columns x0..x67, y0..y67 (or x0..x4, y0..y4); "
-             f"missing {missing[:4]}")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            f"expected columns x0..x67, y0..y67 (or x0..x4, y0..y4); missing {missing[:4]}",
+        )
     row, number = _manifest_row(path, df, image)
     import pandas as pd
 
     values = pd.to_numeric(row[cols], errors="coerce")
     bad = [c for c in cols if pd.isna(values[c]) and not pd.isna(row[c])]
     if bad:
-        fail(path, f"row {number}", f"{bad[0]}: expected a number or an empty cell, "
-             f"got {row[bad[0]]!r}")  # fmt: skip
+        fail(
+            path,
+            f"row {number}",
+            f"{bad[0]}: expected a number or an empty cell, got {row[bad[0]]!r}",
+        )
     return to_ibug68(values.to_numpy(dtype=float).reshape(n, 2) - origin, source=str(path))

@@ -130,8 +130,11 @@ def read_landmarks(
         return _name_table(path, df, names)
     cols = [f"lm_{n}_{c}" for n in names for c in ("u", "v")]
     if not any(c in df.columns for c in cols):
-        fail(None, str(path),
-             "expected columns name,u,v or manifest columns lm_<name>_u, lm_<name>_v")  # fmt: skip
+        fail(
+            None,
+            str(path),
+            "expected columns name,u,v or manifest columns lm_<name>_u, lm_<name>_v",
+        )
     row, number = _manifest_row(path, df, image)
     out = np.full((len(names), 2), np.nan)
     for i, n in enumerate(names):

@@ -78,6 +78,9 @@ def manifest_files(path: str | os.PathLike) -> pd.DataFrame:
     if dup.any():
         i = int(np.flatnonzero(dup)[0])
         fail(path, f"row {i + 2}", f"path: {out['file'][i]!r} listed twice")
-    extra = [c for c in df.columns if c.startswith("lm_") or c == "landmarks"
-             or (c[:1] in "xy" and c[1:].isdigit())]  # fmt: skip
+    extra = [
+        c
+        for c in df.columns
+        if c.startswith("lm_") or c == "landmarks" or (c[:1] in "xy" and c[1:].isdigit())
+    ]
     return pd.concat([out[["row", *COLUMNS]], df[extra].reset_index(drop=True)], axis=1)

@@ -134,8 +134,9 @@ def render_subject(
     shadows = None
     if (options or RenderOptions()).cast_shadows and cuts[-1]:
         dirs = np.concatenate([np.reshape(d, (-1, 3)) for d, _, _ in lights])
-        shadows = cast_shadow(geom.points, geom.normals, geom.vertices_cam,
-                              face.mesh.triangles, dirs)  # fmt: skip
+        shadows = cast_shadow(
+            geom.points, geom.normals, geom.vertices_cam, face.mesh.triangles, dirs
+        )
     out = []
     for ill, (d, e, amb), a, b in zip(illuminations, lights, cuts[:-1], cuts[1:], strict=True):
         cast = None if shadows is None else shadows[:, a:b]

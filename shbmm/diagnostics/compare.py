@@ -55,16 +55,20 @@ def _run(checkout: Path, experiment: Path, out: Path, cache: Path, workers) -> t
     cmd += ["--workers", str(workers)] if workers else []
     os.sync()  # the other side's files written out first: their write-back is not timed here
     t = time.perf_counter()
-    proc = subprocess.Popen(cmd, env=env, cwd=checkout, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, env=env, cwd=checkout, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace").strip().splitlines()
     proc.stderr.close()
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode:
-        fail(None, str(checkout), f"shbmm run failed ({proc.returncode}): "
-             f"{err[-1] if err else 'no message'}")  # fmt: skip
+        fail(
+            None,
+            str(checkout),
+            f"shbmm run failed ({proc.returncode}): {err[-1] if err else 'no message'}",
+        )
     return wall, usage.ru_maxrss / 1024.0
 
 
@@ -81,8 +85,13 @@ def _absolute_protocol(text: str, experiment: Path) -> str:
 def _check_imports(checkout: Path) -> None:
     """Refuse a checkout whose runs would import another checkout's shbmm."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
-    where = subprocess.run([sys.executable, "-c", "import shbmm; print(shbmm.__file__)"],
-                           env=env, cwd=checkout, capture_output=True, text=True)  # fmt: skip
+    where = subprocess.run(
+        [sys.executable, "-c", "import shbmm; print(shbmm.__file__)"],
+        env=env,
+        cwd=checkout,
+        capture_output=True,
+        text=True,
+    )
     got = Path(where.stdout.strip()).resolve()
     if where.returncode or Path(checkout).resolve() not in got.parents:
         fail(None, str(checkout), f"its shbmm is not the one imported ({got or where.stderr})")
@@ -98,8 +107,10 @@ def same_cells(a: dict, b: dict) -> tuple[int, int]:
         for c in a["recognizers"][name]["cells"]:
             total += 1
             o = cb.get(key(c))
-            equal += o is not None and (o["accuracy"], o["n_probes"]) == (c["accuracy"],
-                                                                          c["n_probes"])
+            equal += o is not None and (o["accuracy"], o["n_probes"]) == (
+                c["accuracy"],
+                c["n_probes"],
+            )
     return equal, total
 
 
@@ -111,9 +122,16 @@ def run_order(repeats: int) -> list[tuple[int, str]]:
     return [(r, k) for r in range(repeats) for k in (sides if r % 2 == 0 else sides[::-1])]
 
 
-def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = False,
-                 edit: tuple[str, str] | None = None, workers: int | None = None,
-                 root: str | os.PathLike | None = None) -> dict:  # fmt: skip
+def compare_runs(
+    experiment,
+    against: str,
+    *,
+    repeats: int = 3,
+    cold: bool = False,
+    edit: tuple[str, str] | None = None,
+    workers: int | None = None,
+    root: str | os.PathLike | None = None,
+) -> dict:
     """Run ``experiment`` with the code of ``against`` and of ``root``, alternating.
 
     Parameters
@@ -165,23 +183,29 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
             edited = scratch / experiment.name
             edited.write_text(_absolute_protocol(text.replace(*edit), experiment))
         sides = {"against": other, "this": here}
-        res = {k: {"label": label if k == "against" else f"this checkout ({here})",
-                   "wall_s": [], "peak_mb": []} for k in sides}  # fmt: skip
+        res = {
+            k: {
+                "label": label if k == "against" else f"this checkout ({here})",
+                "wall_s": [],
+                "peak_mb": [],
+            }
+            for k in sides
+        }
         try:
             for path in sides.values():
                 _check_imports(path)
             for k, path in sides.items():
                 if not cold:  # fill each side's cache once: that run is a cold one, kept apart
                     res[k]["first_s"], res[k]["first_peak_mb"] = _run(
-                        path, experiment, scratch / k / "out", scratch / k / "cache", workers)
+                        path, experiment, scratch / k / "out", scratch / k / "cache", workers
+                    )
             for r, k in run_order(repeats):
                 path = sides[k]
                 cache = scratch / k / ("cache" if not cold else f"cold{r}")
                 if edit is not None:  # a fresh copy of the filled cache: files hard-linked
                     cache = scratch / k / f"edit{r}"
                     shutil.copytree(scratch / k / "cache", cache, copy_function=os.link)
-                wall, peak = _run(path, edited or experiment, scratch / k / "out", cache,
-                                  workers)  # fmt: skip
+                wall, peak = _run(path, edited or experiment, scratch / k / "out", cache, workers)
                 res[k]["wall_s"].append(wall)
                 res[k]["peak_mb"].append(peak)
                 if cold or edit is not None:
@@ -189,13 +213,20 @@ def compare_runs(experiment, against: str, *, repeats: int = 3, cold: bool = Fal
             docs = [json.loads((scratch / k / "out" / "results.json").read_text()) for k in sides]
         finally:
             if not Path(against).is_dir():
-                subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force",
-                                str(other)], capture_output=True)  # fmt: skip
+                subprocess.run(
+                    ["git", "-C", str(root), "worktree", "remove", "--force", str(other)],
+                    capture_output=True,
+                )
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     for v in res.values():
         v["median_s"] = float(np.median(v["wall_s"]))
         v["median_peak_mb"] = float(np.median(v["peak_mb"]))
     mode = "cold" if cold else (f"rerun after {edit[0]!r} -> {edit[1]!r}" if edit else "warm")
-    return {**res, "ratio": res["against"]["median_s"] / res["this"]["median_s"],
-            "cells": same_cells(*docs), "mode": mode, "repeats": repeats}  # fmt: skip
+    return {
+        **res,
+        "ratio": res["against"]["median_s"] / res["this"]["median_s"],
+        "cells": same_cells(*docs),
+        "mode": mode,
+        "repeats": repeats,
+    }

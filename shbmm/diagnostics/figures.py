@@ -194,14 +194,27 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
     from shbmm.scene.faces import make_face
     from shbmm.scene.render import render_rig
 
-    cols = ("input", "E = I - bl", "E_cast (threshold)", "detected (red)", "true cast shadows",
-            "de-lit, Eq. 9", "de-lit, Eq. 13", "true albedo")  # fmt: skip
+    cols = (
+        "input",
+        "E = I - bl",
+        "E_cast (threshold)",
+        "detected (red)",
+        "true cast shadows",
+        "de-lit, Eq. 9",
+        "de-lit, Eq. 13",
+        "true albedo",
+    )
     fig, axes = new_figure(len(cases), len(cols), figsize=(1.5 * len(cols), 1.75 * len(cases)))
     axes = np.atleast_2d(axes)
     for i, (rig_name, s, pose, light) in enumerate(cases):
         rig = get_rig(rig_name)
-        r = render_rig(make_face(s, resolution=model.resolution), rig, pose, light,
-                       seed=image_seed(s, pose, light))  # fmt: skip
+        r = render_rig(
+            make_face(s, resolution=model.resolution),
+            rig,
+            pose,
+            light,
+            seed=image_seed(s, pose, light),
+        )
         f = fit_image(r.image, r.landmarks, model)
         fr = frame_of_fit(f, model, r.image.shape)
         shading = fr.draw(vertex_terms(f, model)["shading"], model.triangles)
@@ -221,11 +234,16 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
         )
         lim = max(float(np.nanpercentile(np.abs(err), 99)), 1.0)
         score = shadow_agreement(f, model, r.image, r, found=found)  # shbmm shadow-report's
-        panels = [(r.image, dict(vmin=0, vmax=255)),
-                  (err, dict(cmap="RdBu_r", vmin=-lim, vmax=lim)),
-                  (e_cast, dict(vmin=0, vmax=1)), (tint, {}), (truth, dict(vmin=0, vmax=1)),
-                  (d9, dict(vmin=0, vmax=top)), (d13, dict(vmin=0, vmax=top)),
-                  (albedo, dict(vmin=0, vmax=top))]  # fmt: skip
+        panels = [
+            (r.image, dict(vmin=0, vmax=255)),
+            (err, dict(cmap="RdBu_r", vmin=-lim, vmax=lim)),
+            (e_cast, dict(vmin=0, vmax=1)),
+            (tint, {}),
+            (truth, dict(vmin=0, vmax=1)),
+            (d9, dict(vmin=0, vmax=top)),
+            (d13, dict(vmin=0, vmax=top)),
+            (albedo, dict(vmin=0, vmax=top)),
+        ]
         for j, (img, kw) in enumerate(panels):
             _show(axes[i, j], img, cols[j] if i == 0 else "", **kw)
         axes[i, 3].contour(found.predicted, levels=[0.5], colors="yellow", linewidths=0.4)
@@ -235,7 +253,10 @@ def shadow_figure(path: str | os.PathLike, model, *, cases=SHADOW_FIGURE_CASES) 
             + f"IoU {score['iou']:.2f}, E_cast {score['iou_ecast']:.2f}",
             fontsize=6,
         )
-    fig.suptitle("cast shadows of fitted images (yellow: ray-cast prior); regenerate with "
-                 "`shbmm figure shadows`", fontsize=8)  # fmt: skip
+    fig.suptitle(
+        "cast shadows of fitted images (yellow: ray-cast prior); regenerate with "
+        "`shbmm figure shadows`",
+        fontsize=8,
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.96))
     return save_figure(fig, path)

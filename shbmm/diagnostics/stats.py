@@ -20,10 +20,16 @@ __all__ = ["REFERENCE_MEASURES", "anthropometry", "identity_spread", "image_spre
 
 #: Virdi, Wertheim & Naini (2019), first adult group of their Table 9: mean, SD (mm).
 REFERENCE_MEASURES = {
-    "en-en": (32.2, 1.9), "ex-ex": (98.2, 3.5), "al-al": (43.2, 3.8), "ch-ch": (55.9, 3.3),
-    "zy-zy": (133.8, 4.6), "go-go": (106.6, 5.9), "n-sn": (51.0, 1.9), "sn-me": (76.4, 3.6),
+    "en-en": (32.2, 1.9),
+    "ex-ex": (98.2, 3.5),
+    "al-al": (43.2, 3.8),
+    "ch-ch": (55.9, 3.3),
+    "zy-zy": (133.8, 4.6),
+    "go-go": (106.6, 5.9),
+    "n-sn": (51.0, 1.9),
+    "sn-me": (76.4, 3.6),
     "sn-sto": (25.5, 1.3),
-}  # fmt: skip
+}
 
 
 def anthropometry(seeds) -> pd.DataFrame:

@@ -82,8 +82,12 @@ def subject_lightings(
     face = make_face(seed, resolution=resolution)
     geom = prepare(face, rig_camera(rig, pose))
     names = list(rig.illuminations)
-    renders = {n: render_rig(face, rig, pose, n, options=options, geometry=geom,
-                             seed=image_seed(seed, pose, n)) for n in names}  # fmt: skip
+    renders = {
+        n: render_rig(
+            face, rig, pose, n, options=options, geometry=geom, seed=image_seed(seed, pose, n)
+        )
+        for n in names
+    }
     flashes = [n for n in names if rig.illuminations[n].direction is not None]
     amb = renders[rig.ambient].image
     images = [renders[n].image for n in names]
@@ -133,10 +137,14 @@ def delighting_variance(
     orig = float(images[:, mask].std(0).mean())
     out = float(scaled.std(0).mean())
     return {
-        "original": orig, "delit": out, "ratio": out / orig, "n_images": len(images),
-        "n_pixels": int(mask.sum()), "converged": int(sum(f.converged for f in fits)),
+        "original": orig,
+        "delit": out,
+        "ratio": out / orig,
+        "n_images": len(images),
+        "n_pixels": int(mask.sum()),
+        "converged": int(sum(f.converged for f in fits)),
         "paper": PAPER_DELIGHT,
-    }  # fmt: skip
+    }
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -202,22 +210,30 @@ def shadow_agreement(
     albedo = np.zeros(render.mask.shape)
     albedo[rows, cols] = g.albedo
     errs = {}
-    for name, cs, cm in (("eq9", False, None), ("eq13", True, None),
-                         ("eq13_mask", True, found.mask)):  # fmt: skip
+    for name, cs, cm in (
+        ("eq9", False, None),
+        ("eq13", True, None),
+        ("eq13_mask", True, found.mask),
+    ):
         d = delight(fit, model, image=image, cast_shadows=cs, cast_mask=cm)
         ok = seen & np.isfinite(d)
         x, y = d[ok], albedo[ok]
         c = (x @ y) / (x @ x)
         errs[f"albedo_error_{name}"] = float(np.linalg.norm(c * x - y) / np.linalg.norm(y))
     hit = int((det & t).sum())
-    return {"iou": _iou(det, t), "shadow_pixels": int(t.sum()),
-            "iou_visible": _iou(det, strong & seen),
-            "visible_shadow_pixels": int((strong & seen).sum()),
-            "precision": hit / det.sum() if det.any() else 1.0,
-            "recall": hit / t.sum() if t.any() else 1.0,
-            "iou_ecast": _iou(e_cast & seen, t),
-            "undetectable_share": float((faint & t).sum() / t.sum()) if t.any() else 0.0,
-            "light_error_deg": light_error, "shadow_s": found.seconds, **errs}  # fmt: skip
+    return {
+        "iou": _iou(det, t),
+        "shadow_pixels": int(t.sum()),
+        "iou_visible": _iou(det, strong & seen),
+        "visible_shadow_pixels": int((strong & seen).sum()),
+        "precision": hit / det.sum() if det.any() else 1.0,
+        "recall": hit / t.sum() if t.any() else 1.0,
+        "iou_ecast": _iou(e_cast & seen, t),
+        "undetectable_share": float((faint & t).sum() / t.sum()) if t.any() else 0.0,
+        "light_error_deg": light_error,
+        "shadow_s": found.seconds,
+        **errs,
+    }
 
 
 def shadow_report(model: SHBMM, subjects=(0, 1, 2), *, rig: str = "pie") -> pd.DataFrame:
@@ -249,12 +265,20 @@ def shadow_report(model: SHBMM, subjects=(0, 1, 2), *, rig: str = "pie") -> pd.D
         for pose in case["poses"]:
             geom = prepare(face, rig_camera(r_, pose))
             for ill in lights:
-                r = render_rig(face, r_, pose, ill, geometry=geom,
-                               seed=image_seed(int(s), pose, ill))  # fmt: skip
+                r = render_rig(
+                    face, r_, pose, ill, geometry=geom, seed=image_seed(int(s), pose, ill)
+                )
                 f = fit_image(r.image, r.landmarks, model)
                 group = ill if "lights" in case else f"subset {r_.illuminations[ill].subset}"
-                rows.append({"subject": int(s), "pose": pose, "light": ill, "group": group,
-                             **shadow_agreement(f, model, r.image, r)})  # fmt: skip
+                rows.append(
+                    {
+                        "subject": int(s),
+                        "pose": pose,
+                        "light": ill,
+                        "group": group,
+                        **shadow_agreement(f, model, r.image, r),
+                    }
+                )
     return pd.DataFrame(rows)
 
 
@@ -294,8 +318,15 @@ def fit_accuracy(
         for pose in poses:
             geom = prepare(face, rig_camera(rig, pose))
             for ill in illuminations:
-                r = render_rig(face, rig, pose, ill, options=options, geometry=geom,
-                               seed=image_seed(int(s), pose, ill))  # fmt: skip
+                r = render_rig(
+                    face,
+                    rig,
+                    pose,
+                    ill,
+                    options=options,
+                    geometry=geom,
+                    seed=image_seed(int(s), pose, ill),
+                )
                 lm = r.landmarks
                 if landmark_set != "shbmm":  # the model's landmark vertices, projected
                     idx = model.mesh.landmark_vertices
@@ -308,21 +339,35 @@ def fit_accuracy(
                 f = fit_image(r.image, lm, model, settings=settings)
                 dt = time.perf_counter() - t
                 normals = geom.normals_cam[f.visible]
-                rows.append({
-                    "subject": int(s), "pose": pose, "illumination": ill,
-                    "rotation_error": rotation_error(f.rotation, rig.rotation(pose)),
-                    "rotation_sd": f.pose.rotation_sd if f.pose else np.nan,
-                    "ell_error": lighting_error(f.ell, r.ell, normals=normals)[0]
-                    if len(normals) else np.nan,  # an unposed fit sees no vertex
-                    "ell_error_coef": lighting_error(f.ell, r.ell)[0],
-                    "residual_rms": f.residual_rms, "used_share": f.used_share,
-                    "converged": f.converged, "iterations": f.iterations, "fit_s": dt,
-                })  # fmt: skip
+                rows.append(
+                    {
+                        "subject": int(s),
+                        "pose": pose,
+                        "illumination": ill,
+                        "rotation_error": rotation_error(f.rotation, rig.rotation(pose)),
+                        "rotation_sd": f.pose.rotation_sd if f.pose else np.nan,
+                        "ell_error": lighting_error(f.ell, r.ell, normals=normals)[0]
+                        if len(normals)
+                        else np.nan,  # an unposed fit sees no vertex
+                        "ell_error_coef": lighting_error(f.ell, r.ell)[0],
+                        "residual_rms": f.residual_rms,
+                        "used_share": f.used_share,
+                        "converged": f.converged,
+                        "iterations": f.iterations,
+                        "fit_s": dt,
+                    }
+                )
     return pd.DataFrame(rows)
 
 
-FIT_COLUMNS = ("rotation_error", "rotation_sd", "ell_error", "ell_error_coef", "residual_rms",
-               "fit_s")  # fmt: skip
+FIT_COLUMNS = (
+    "rotation_error",
+    "rotation_sd",
+    "ell_error",
+    "ell_error_coef",
+    "residual_rms",
+    "fit_s",
+)
 
 
 def fit_accuracy_table(df: pd.DataFrame) -> pd.DataFrame:

@@ -75,17 +75,24 @@ def cells_frame(results: dict) -> pd.DataFrame:
     for name, rec in results["recognizers"].items():
         for c in rec["cells"]:
             v = c.get("verification", {})
-            rows.append({
-                "recognizer": name,
-                **{f"gallery_{k}": x for k, x in c["gallery"].items()},
-                **{f"probe_{k}": x for k, x in c["probe"].items()},
-                "accuracy": c["accuracy"], "ci95_low": c["ci95"][0], "ci95_high": c["ci95"][1],
-                "n_probes": c["n_probes"], "ms_per_probe": c["ms_per_probe"],
-                "eer": v.get("eer", float("nan")),
-                **{f"tar_at_far_{f:g}": v.get("tar_at_far", {}).get(f"{f:g}", float("nan"))
-                   for f in FAR_LEVELS},
-                "mcnemar_p": c.get("mcnemar", {}).get("p_value", float("nan")),
-            })  # fmt: skip
+            rows.append(
+                {
+                    "recognizer": name,
+                    **{f"gallery_{k}": x for k, x in c["gallery"].items()},
+                    **{f"probe_{k}": x for k, x in c["probe"].items()},
+                    "accuracy": c["accuracy"],
+                    "ci95_low": c["ci95"][0],
+                    "ci95_high": c["ci95"][1],
+                    "n_probes": c["n_probes"],
+                    "ms_per_probe": c["ms_per_probe"],
+                    "eer": v.get("eer", float("nan")),
+                    **{
+                        f"tar_at_far_{f:g}": v.get("tar_at_far", {}).get(f"{f:g}", float("nan"))
+                        for f in FAR_LEVELS
+                    },
+                    "mcnemar_p": c.get("mcnemar", {}).get("p_value", float("nan")),
+                }
+            )
     return pd.DataFrame(rows)
 
 
@@ -104,15 +111,26 @@ def load_run(folder: str | os.PathLike) -> Run:
         fail(folder, "results.json", "not found (not a finished `shbmm run` output folder)")
     results = json.loads(path.read_text(encoding="utf-8"))
     pp = folder / "per_probe.csv"
-    per_probe = (pd.read_csv(pp, dtype={"split": str, "probe": str, "subject": str,
-                                        "predicted": str}) if pp.is_file() else pd.DataFrame())
-    scores = (scores_frame(*load_scores(folder / SCORES_FILE))
-              if (folder / SCORES_FILE).is_file() else scores_frame([], pd.DataFrame()))
-    return Run(results, cells_frame(results), per_probe, scores, folder)  # fmt: skip
+    per_probe = (
+        pd.read_csv(pp, dtype={"split": str, "probe": str, "subject": str, "predicted": str})
+        if pp.is_file()
+        else pd.DataFrame()
+    )
+    scores = (
+        scores_frame(*load_scores(folder / SCORES_FILE))
+        if (folder / SCORES_FILE).is_file()
+        else scores_frame([], pd.DataFrame())
+    )
+    return Run(results, cells_frame(results), per_probe, scores, folder)
 
 
-def run(experiment, out: str | os.PathLike | None = None, *,
-        cache: str | os.PathLike | None = None, workers: int | None = None) -> Run:  # fmt: skip
+def run(
+    experiment,
+    out: str | os.PathLike | None = None,
+    *,
+    cache: str | os.PathLike | None = None,
+    workers: int | None = None,
+) -> Run:
     """Run an experiment and return its tables.
 
     Parameters

@@ -94,8 +94,11 @@ def _read_run(run: Path) -> dict:
     if not isinstance(doc, dict) or not isinstance(doc.get("recognizers"), dict):
         fail(path, "recognizers", "missing: not a shbmm results document")
     if not (run / SCORES_FILE).is_file():
-        fail(run, SCORES_FILE, "not found (the run was written before scores were kept: run "
-             "`shbmm run` again)")  # fmt: skip
+        fail(
+            run,
+            SCORES_FILE,
+            "not found (the run was written before scores were kept: run `shbmm run` again)",
+        )
     return doc
 
 
@@ -110,15 +113,22 @@ def _read_world(run: Path, conds: list[str]) -> pd.DataFrame | None:
         fail(path, "<file>", f"not a readable CSV ({type(exc).__name__}: {exc})")
     missing = sorted({"image_id", "subject", *conds} - set(world.columns))
     if missing:
-        fail(path, "<file>", f"expected the columns image_id, subject and {conds}; missing "
-             f"{missing}")  # fmt: skip
+        fail(
+            path, "<file>", f"expected the columns image_id, subject and {conds}; missing {missing}"
+        )
     return world.set_index("image_id")
 
 
 def _frame(ids, images: pd.DataFrame, conds: list[str]) -> pd.DataFrame:
     rows = images.loc[ids]
-    return pd.DataFrame({"key": ids, "subject_id": rows["subject"].to_numpy(),
-                         "template_id": ids, **{c: rows[c].to_numpy() for c in conds}})  # fmt: skip
+    return pd.DataFrame(
+        {
+            "key": ids,
+            "subject_id": rows["subject"].to_numpy(),
+            "template_id": ids,
+            **{c: rows[c].to_numpy() for c in conds},
+        }
+    )
 
 
 def _score_table(block, rows: np.ndarray, images: pd.DataFrame, conds: list[str]) -> pd.DataFrame:
@@ -126,16 +136,18 @@ def _score_table(block, rows: np.ndarray, images: pd.DataFrame, conds: list[str]
     probes, gallery = block.probe_ids[rows], block.gallery_ids
     p, g = len(probes), len(gallery)
     pi, gi = images.loc[np.repeat(probes, g)], images.loc[np.tile(gallery, p)]
-    return pd.DataFrame({
-        "probe_template_id": pi.index.to_numpy(),
-        "probe_subject_id": pi["subject"].to_numpy(),
-        "bio_ref_template_id": gi.index.to_numpy(),
-        "bio_ref_subject_id": gi["subject"].to_numpy(),
-        **{f"probe_{c}": pi[c].to_numpy() for c in conds},
-        **{f"bio_ref_{c}": gi[c].to_numpy() for c in conds},
-        "probe_key": pi.index.to_numpy(),
-        "score": block.scores[rows].ravel(),
-    })  # fmt: skip
+    return pd.DataFrame(
+        {
+            "probe_template_id": pi.index.to_numpy(),
+            "probe_subject_id": pi["subject"].to_numpy(),
+            "bio_ref_template_id": gi.index.to_numpy(),
+            "bio_ref_subject_id": gi["subject"].to_numpy(),
+            **{f"probe_{c}": pi[c].to_numpy() for c in conds},
+            **{f"bio_ref_{c}": gi[c].to_numpy() for c in conds},
+            "probe_key": pi.index.to_numpy(),
+            "score": block.scores[rows].ravel(),
+        }
+    )
 
 
 def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
@@ -193,20 +205,27 @@ def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
                 name = re.sub(r"[^A-Za-z0-9_.@+-]", "_", name)
                 if name not in result["protocols"]:
                     dev = out / experiment / name / "dev"
-                    atomic_write(dev / "for_enrolling.csv",
-                                 _frame(b.gallery_ids, images, conds).to_csv(index=False))
-                    atomic_write(dev / "for_probing.csv",
-                                 _frame(b.probe_ids[rows], images, conds).to_csv(index=False))
+                    atomic_write(
+                        dev / "for_enrolling.csv",
+                        _frame(b.gallery_ids, images, conds).to_csv(index=False),
+                    )
+                    atomic_write(
+                        dev / "for_probing.csv",
+                        _frame(b.probe_ids[rows], images, conds).to_csv(index=False),
+                    )
                     if world is not None:
-                        atomic_write(dev.parent / "norm" / "train_world.csv",
-                                     _frame(list(world.index), world, conds).to_csv(index=False))
-                    result["protocols"][name] = dev.parent  # fmt: skip
+                        atomic_write(
+                            dev.parent / "norm" / "train_world.csv",
+                            _frame(list(world.index), world, conds).to_csv(index=False),
+                        )
+                    result["protocols"][name] = dev.parent
                 table = _score_table(b, rows, images, conds)
                 folder = out.joinpath("scores", *parts)
                 four = table[["bio_ref_subject_id", "probe_subject_id", "probe_key", "score"]]
                 csv = atomic_write(folder / f"{name}.csv", table.to_csv(index=False))
-                txt = atomic_write(folder / f"{name}.txt",
-                                   four.to_csv(sep=" ", header=False, index=False))
+                txt = atomic_write(
+                    folder / f"{name}.txt", four.to_csv(sep=" ", header=False, index=False)
+                )
                 result["scores"][rec_name, name] = (csv, txt)
                 result["accuracy"][rec_name, name] = cell["accuracy"]
     return result

@@ -47,8 +47,15 @@ from shbmm.evaluation.splitting import image_table, splits
 from shbmm.model import cached_model_path, load_model
 from shbmm.recognize import RECOGNIZERS
 
-__all__ = ["LANDMARK_NOISE", "ROWS", "BudgetRow", "budget_table", "markdown_budget", "run_budget",
-           "variant"]  # fmt: skip
+__all__ = [
+    "LANDMARK_NOISE",
+    "ROWS",
+    "BudgetRow",
+    "budget_table",
+    "markdown_budget",
+    "run_budget",
+    "variant",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,20 +83,25 @@ class BudgetRow:
 ROWS = (
     BudgetRow("baseline", "as run: exact landmarks (the default), every stage fitted"),
     BudgetRow("true-pose", "true pose (scale, rotation, position)", oracle={"pose": True}),
-    BudgetRow("true-alpha", "true shape α (projected on the shape basis)",
-              oracle={"alpha": True}),
+    BudgetRow("true-alpha", "true shape α (projected on the shape basis)", oracle={"alpha": True}),
     BudgetRow("true-ell", "true lighting ℓ (order-2, camera frame)", oracle={"ell": True}),
-    BudgetRow("own-basis", "own SH basis (the identity outside the model's span)",
-              oracle={"own_basis": True}),
+    BudgetRow(
+        "own-basis",
+        "own SH basis (the identity outside the model's span)",
+        oracle={"own_basis": True},
+    ),
     BudgetRow("no-cast-shadows", "no cast shadows", render={"cast_shadows": False}),
     BudgetRow("band-limited", "band-limited (order-2) shading", render={"band_limited": True}),
     BudgetRow("no-noise", "no sensor noise", render={"noise": False}),
-)  # fmt: skip
+)
 
 
 #: Landmarks with 1 px of noise (``shbmm error-budget --rows landmark-noise``; not in ROWS).
-LANDMARK_NOISE = BudgetRow("landmark-noise", "landmarks with 1 px noise (exact landmarks are "
-                           "the baseline)", render={"landmark_noise": 1.0})  # fmt: skip
+LANDMARK_NOISE = BudgetRow(
+    "landmark-noise",
+    "landmarks with 1 px noise (exact landmarks are the baseline)",
+    render={"landmark_noise": 1.0},
+)
 
 
 def variant(exp, row: BudgetRow):
@@ -106,18 +118,30 @@ def _per_probe(exp, cache: Path, workers: int, progress=None) -> tuple[pd.DataFr
     model_path = diskrun.model_file(cache, exp.model, synthetic=cached_model_path)
     model = load_model(model_path)
     table = image_table(protocol)
-    feats = compute_features(table, model_path, settings=exp.fit, options=exp.render,
-                             cache=cache, workers=workers, oracles=exp.oracle,
-                             progress=progress, skip=unused_arrays(exp.recognizers))  # fmt: skip
+    feats = compute_features(
+        table,
+        model_path,
+        settings=exp.fit,
+        options=exp.render,
+        cache=cache,
+        workers=workers,
+        oracles=exp.oracle,
+        progress=progress,
+        skip=unused_arrays(exp.recognizers),
+    )
     per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=cache)
-    counts = {"images": len(feats.image_ids), "fits_cached": int(feats.cached.sum()),
-              "not_converged": int((~feats.converged).sum())}  # fmt: skip
+    counts = {
+        "images": len(feats.image_ids),
+        "fits_cached": int(feats.cached.sum()),
+        "not_converged": int((~feats.converged).sum()),
+    }
     return per_probe, counts
 
 
 def _cell_columns(protocol) -> list[str]:
-    return [f"gallery_{c}" for c in protocol.cells_rows] + [f"probe_{c}" for c in
-                                                            protocol.cells_cols]  # fmt: skip
+    return [f"gallery_{c}" for c in protocol.cells_rows] + [
+        f"probe_{c}" for c in protocol.cells_cols
+    ]
 
 
 def _paper(recognizer: str, key: tuple) -> float:
@@ -161,11 +185,21 @@ def budget_table(per_probe: dict, cells: list[str], *, paper: bool = True) -> pd
             subj = g.set_index("probe")["subject"].reindex(ref.index).to_numpy()
             lo, hi, _ = clustered_ci(mine, subj)
             acc = 100 * float(mine.mean())
-            out.append({"row": name, **dict(zip(keys, key, strict=True)), "n_probes": len(g),
-                        "accuracy": acc, "ci95_lo": 100 * lo, "ci95_hi": 100 * hi,
-                        "delta": acc - 100 * float(ref.mean()), "b": test["b"], "c": test["c"],
-                        "p_value": test["p_value"],
-                        "paper": _paper(key[0], key[1:]) if paper else np.nan})  # fmt: skip
+            out.append(
+                {
+                    "row": name,
+                    **dict(zip(keys, key, strict=True)),
+                    "n_probes": len(g),
+                    "accuracy": acc,
+                    "ci95_lo": 100 * lo,
+                    "ci95_hi": 100 * hi,
+                    "delta": acc - 100 * float(ref.mean()),
+                    "b": test["b"],
+                    "c": test["c"],
+                    "p_value": test["p_value"],
+                    "paper": _paper(key[0], key[1:]) if paper else np.nan,
+                }
+            )
     return pd.DataFrame(out)
 
 
@@ -185,28 +219,49 @@ def markdown_budget(df: pd.DataFrame, cells: list[str], labels: dict | None = No
         lines = []
         for name in dict.fromkeys(g["row"]):
             if name == "baseline":
-                vals = [f"{at[name, k].accuracy:.1f} [{at[name, k].ci95_lo:.1f}, "
-                        f"{at[name, k].ci95_hi:.1f}]" for k in order]  # fmt: skip
+                vals = [
+                    f"{at[name, k].accuracy:.1f} [{at[name, k].ci95_lo:.1f}, "
+                    f"{at[name, k].ci95_hi:.1f}]"
+                    for k in order
+                ]
             else:
-                vals = [f"{at[name, k].delta:+.1f}{'*' if at[name, k].p_value < 0.05 else ''}"
-                        for k in order]  # fmt: skip
+                vals = [
+                    f"{at[name, k].delta:+.1f}{'*' if at[name, k].p_value < 0.05 else ''}"
+                    for k in order
+                ]
             lines.append([labels.get(name, name), *vals])
         base = [at["baseline", k] for k in order]
         if any(np.isfinite(r.paper) for r in base):
-            lines.append(["paper", *[f"{r.paper:.2f}" if np.isfinite(r.paper) else "–"
-                                     for r in base]])  # fmt: skip
-            lines.append(["gap: paper − baseline",
-                          *[f"{r.paper - r.accuracy:+.1f}" if np.isfinite(r.paper) else "–"
-                            for r in base]])  # fmt: skip
+            lines.append(
+                ["paper", *[f"{r.paper:.2f}" if np.isfinite(r.paper) else "–" for r in base]]
+            )
+            lines.append(
+                [
+                    "gap: paper − baseline",
+                    *[
+                        f"{r.paper - r.accuracy:+.1f}" if np.isfinite(r.paper) else "–"
+                        for r in base
+                    ],
+                ]
+            )
         table = pd.DataFrame(lines, columns=["stage given the truth", *map(_cell_name, order)])
-        parts.append(f"**{rec}** (baseline: accuracy % [95 % interval]; other rows: points "
-                     "gained)\n\n" + markdown_table(table, index=False))  # fmt: skip
+        parts.append(
+            f"**{rec}** (baseline: accuracy % [95 % interval]; other rows: points "
+            "gained)\n\n" + markdown_table(table, index=False)
+        )
     return "\n\n".join(parts) + "\n"
 
 
-def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None = None,
-               workers: int | None = None, rows=ROWS, progress=None,
-               keep: bool = False) -> pd.DataFrame:  # fmt: skip
+def run_budget(
+    exp,
+    out: str | os.PathLike,
+    *,
+    cache: str | os.PathLike | None = None,
+    workers: int | None = None,
+    rows=ROWS,
+    progress=None,
+    keep: bool = False,
+) -> pd.DataFrame:
     """Run the baseline and every row of ``rows`` and write the budget under ``out``.
 
     Parameters
@@ -241,8 +296,12 @@ def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None =
         fail(None, "rows", "expected the baseline (no changes) first")
     for i, name in enumerate(exp.recognizers):
         if RECOGNIZERS[name.partition("/")[0]].learn is not None:
-            fail(exp.path, f"recognizers[{i}]", f"{name!r} learns on a world set; the error "
-                 "budget scores the plain recognizers only")  # fmt: skip
+            fail(
+                exp.path,
+                f"recognizers[{i}]",
+                f"{name!r} learns on a world set; the error "
+                "budget scores the plain recognizers only",
+            )
     variants = [(r, variant(exp, r)) for r in rows]  # every row checked before any fit
     cells = _cell_columns(exp.protocol)
     n_workers = workers or exp.workers
@@ -255,16 +314,28 @@ def run_budget(exp, out: str | os.PathLike, *, cache: str | os.PathLike | None =
             t = time.perf_counter()
             report = progress(row.name, len(image_table(exp.protocol))) if progress else None
             per_probe[row.name], counts = _per_probe(v, fit_cache, n_workers, report)
-            meta.append({"row": row.name, "label": row.label, "render": row.render,
-                         "oracle": row.oracle, **counts, "seconds": time.perf_counter() - t,
-                         "git": git_revision()})  # fmt: skip
+            meta.append(
+                {
+                    "row": row.name,
+                    "label": row.label,
+                    "render": row.render,
+                    "oracle": row.oracle,
+                    **counts,
+                    "seconds": time.perf_counter() - t,
+                    "git": git_revision(),
+                }
+            )
         df = budget_table(per_probe, cells, paper=exp.report["paper"] == "table1")
         if old and row.name == "baseline" and not _same_baseline(old["baseline"][0], df):
             old = {}  # another baseline: nothing is kept
         kept = [old[m["row"]][0] for m in meta if m.get("kept")]
         df = pd.concat([df, *kept], ignore_index=True)
-        df = df.sort_values("row", key=lambda c: c.map({r.name: i for i, r in enumerate(rows)}),
-                            kind="stable", ignore_index=True)  # fmt: skip
+        df = df.sort_values(
+            "row",
+            key=lambda c: c.map({r.name: i for i, r in enumerate(rows)}),
+            kind="stable",
+            ignore_index=True,
+        )
         _write(out, df, cells, exp, meta, n_workers)
     return df
 
@@ -276,14 +347,19 @@ def _previous(out: Path, exp, rows) -> dict:
     if not (csv.is_file() and doc.is_file()):
         return {}
     info = json.loads(doc.read_text())
-    if (info.get("config_sha256"), info.get("protocol_sha256")) != (exp.sha256,
-                                                                    exp.protocol.sha256):
+    if (info.get("config_sha256"), info.get("protocol_sha256")) != (
+        exp.sha256,
+        exp.protocol.sha256,
+    ):
         return {}
     lines = pd.read_csv(csv)
     want = {r.name: r for r in rows}
-    found = {m["row"]: (lines[lines["row"] == m["row"]], m | {"git": m.get("git", info["git"])})
-             for m in info.get("rows", []) if m["row"] in want
-             and (m["render"], m["oracle"]) == (want[m["row"]].render, want[m["row"]].oracle)}
+    found = {
+        m["row"]: (lines[lines["row"] == m["row"]], m | {"git": m.get("git", info["git"])})
+        for m in info.get("rows", [])
+        if m["row"] in want
+        and (m["render"], m["oracle"]) == (want[m["row"]].render, want[m["row"]].oracle)
+    }
     return found if "baseline" in found else {}
 
 
@@ -292,18 +368,26 @@ def _same_baseline(old: pd.DataFrame, new: pd.DataFrame) -> bool:
     key = ["recognizer", *[c for c in new.columns if c.startswith(("gallery_", "probe_"))]]
     a = old.set_index(key)[["n_probes", "accuracy"]].sort_index()
     b = new[new["row"] == "baseline"].set_index(key)[["n_probes", "accuracy"]].sort_index()
-    return a.index.equals(b.index) and np.allclose(a.to_numpy(float), b.to_numpy(float),
-                                                   atol=1e-3)  # fmt: skip
+    return a.index.equals(b.index) and np.allclose(a.to_numpy(float), b.to_numpy(float), atol=1e-3)
 
 
 def _write(out: Path, df: pd.DataFrame, cells, exp, meta, workers) -> None:
     labels = {m["row"]: m["label"] for m in meta}
     atomic_write(out / "error_budget.csv", df.to_csv(index=False, float_format="%.4f"))
-    head = (f"# Error budget of {exp.name} by oracle substitution\n\n"
-            f"Each row gives one stage the truth; its cells are the points it gains over the "
-            f"baseline (`*`: McNemar p < 0.05 on the same probes).\n\n")  # fmt: skip
+    head = (
+        f"# Error budget of {exp.name} by oracle substitution\n\n"
+        f"Each row gives one stage the truth; its cells are the points it gains over the "
+        f"baseline (`*`: McNemar p < 0.05 on the same probes).\n\n"
+    )
     atomic_write(out / "error_budget.md", head + markdown_budget(df, cells, labels))
-    doc = {"experiment": exp.name, "experiment_file": str(exp.path), "config_sha256": exp.sha256,
-           "protocol_sha256": exp.protocol.sha256, "git": git_revision(), "machine": machine(),
-           "workers": workers, "rows": meta}  # fmt: skip
+    doc = {
+        "experiment": exp.name,
+        "experiment_file": str(exp.path),
+        "config_sha256": exp.sha256,
+        "protocol_sha256": exp.protocol.sha256,
+        "git": git_revision(),
+        "machine": machine(),
+        "workers": workers,
+        "rows": meta,
+    }
     atomic_write(out / "error_budget.json", json.dumps(doc, indent=1))

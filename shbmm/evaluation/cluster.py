@@ -53,8 +53,9 @@ def _distributed():
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str, *, processes: bool = True,
-                timeout: str = "30s") -> Iterator[object]:  # fmt: skip
+def dask_client(
+    scheduler: str, *, processes: bool = True, timeout: str = "30s"
+) -> Iterator[object]:
     """A ``distributed.Client`` for ``scheduler`` (:func:`parse_scheduler`): a local cluster
     started here (``processes`` False: worker threads in this process, for tests) and closed on
     exit, or a connection to a running scheduler (closed on exit; the cluster stays up)."""
@@ -62,9 +63,15 @@ def dask_client(scheduler: str, *, processes: bool = True,
     distributed = _distributed()
     with contextlib.ExitStack() as stack:
         if kind == "local":
-            cluster = stack.enter_context(distributed.LocalCluster(
-                n_workers=value, threads_per_worker=1, processes=processes,
-                dashboard_address=":0", silence_logs=40))  # fmt: skip
+            cluster = stack.enter_context(
+                distributed.LocalCluster(
+                    n_workers=value,
+                    threads_per_worker=1,
+                    processes=processes,
+                    dashboard_address=":0",
+                    silence_logs=40,
+                )
+            )
             client = stack.enter_context(distributed.Client(cluster))
         else:
             try:
@@ -74,8 +81,9 @@ def dask_client(scheduler: str, *, processes: bool = True,
         yield client
 
 
-def map_items(func: Callable, items: Iterable[tuple], scheduler: str | object, *,
-              processes: bool = True) -> Iterator:  # fmt: skip
+def map_items(
+    func: Callable, items: Iterable[tuple], scheduler: str | object, *, processes: bool = True
+) -> Iterator:
     """``func(*item)`` of every item on the cluster, yielded as each finishes.
 
     Parameters
@@ -88,8 +96,11 @@ def map_items(func: Callable, items: Iterable[tuple], scheduler: str | object, *
         ``local:N``, an address, or a client to use as it is.
     """
     own = isinstance(scheduler, str)
-    with dask_client(scheduler, processes=processes) if own else \
-            contextlib.nullcontext(scheduler) as client:  # fmt: skip
+    with (
+        dask_client(scheduler, processes=processes)
+        if own
+        else contextlib.nullcontext(scheduler) as client
+    ):
         distributed = _distributed()
         futures = [client.submit(func, *item, pure=False) for item in items]
         for fut in distributed.as_completed(futures):
@@ -105,8 +116,9 @@ def check_scheduler(scheduler) -> None:
         parse_scheduler(scheduler)
 
 
-def run_items(func: Callable, items: list[tuple], *, workers: int = 1,
-              scheduler: str | object | None = None) -> Iterator:  # fmt: skip
+def run_items(
+    func: Callable, items: list[tuple], *, workers: int = 1, scheduler: str | object | None = None
+) -> Iterator:
     """``func(*item)`` of every item: in this process (``workers`` 1 or one item), on joblib
     processes (in order), or on a Dask cluster (:func:`map_items`, as they finish)."""
     if scheduler is not None and items:

@@ -29,8 +29,15 @@ from shbmm.evaluation import fitcache
 from shbmm.evaluation.fitcache import ENTRY_FORMAT, _fields, fit_store
 from shbmm.evaluation.stages import tick as _tick
 
-__all__ = ["annotate", "disk_compute", "disk_lookup", "is_disk", "lookup_item", "model_file",
-           "read_version"]  # fmt: skip
+__all__ = [
+    "annotate",
+    "disk_compute",
+    "disk_lookup",
+    "is_disk",
+    "lookup_item",
+    "model_file",
+    "read_version",
+]
 
 
 def is_disk(item: dict) -> bool:
@@ -56,8 +63,11 @@ def _source(item: dict, row: dict) -> tuple[dict, dict]:
     if row["kind"] != "multi":
         return {"sha256": row["sha256"]}, row
     names, amb = _by_name(item), _ambient(item)
-    return {"parents": [names[p]["sha256"] for p in row["parents"]], "ambient": amb["sha256"],
-            "weights": [float(w) for w in row["weights"]]}, amb  # fmt: skip
+    return {
+        "parents": [names[p]["sha256"] for p in row["parents"]],
+        "ambient": amb["sha256"],
+        "weights": [float(w) for w in row["weights"]],
+    }, amb
 
 
 def disk_lookup(item: dict, model, settings, cache, code) -> tuple[list, object]:
@@ -68,11 +78,21 @@ def disk_lookup(item: dict, model, settings, cache, code) -> tuple[list, object]
         recipe, lm_row = _source(item, row)
         lm = np.asarray(lm_row["landmarks"], dtype=float)
         variant = landmark_model(model, lm_row["landmark_set"])
-        keys.append(json_sha256({"entry": ENTRY_FORMAT, "disk": recipe,
-                                 "gamma": float(row.get("gamma") or 0.0),
-                                 "landmark_set": lm_row["landmark_set"], "model": variant.hash,
-                                 "fit": _fields(settings), "code": code, "read": read},
-                                np.ascontiguousarray(lm).tobytes()))  # fmt: skip
+        keys.append(
+            json_sha256(
+                {
+                    "entry": ENTRY_FORMAT,
+                    "disk": recipe,
+                    "gamma": float(row.get("gamma") or 0.0),
+                    "landmark_set": lm_row["landmark_set"],
+                    "model": variant.hash,
+                    "fit": _fields(settings),
+                    "code": code,
+                    "read": read,
+                },
+                np.ascontiguousarray(lm).tobytes(),
+            )
+        )
     shape = (int(item["rows"][0]["height"]), int(item["rows"][0]["width"]))
     return keys, fit_store(cache, model, settings, shape) if cache is not None else None
 
@@ -91,8 +111,9 @@ def model_file(cache, model: dict, *, synthetic) -> Path:
     return (cached_bfm_model_path if "bfm" in model else synthetic)(cache, **model)
 
 
-def lookup_item(item: dict, model, settings, options, cache, code,
-                oracles=None) -> tuple[list, object]:  # fmt: skip
+def lookup_item(
+    item: dict, model, settings, options, cache, code, oracles=None
+) -> tuple[list, object]:
     """An item's fit-cache keys and store: of its files' bytes (disk, :func:`disk_lookup`) or of its
     recipes (synthetic, :func:`shbmm.evaluation.fitcache.lookup`; ``oracles`` key oracle fits)."""
     if is_disk(item):
@@ -104,16 +125,23 @@ def annotate(results: dict, table, protocol, scheduler=None) -> None:
     """Add to a run's results.json document the files of a disk data set left out
     (``table.attrs["skipped"]``, first in ``skipped``, with their ``stage``), ``provenance.data``
     and ``provenance.scheduler`` (the run's ``local:N`` or address, or a client's address)."""
-    files = [{"image": str(d["image"]), "reason": str(d["reason"]),
-              "stage": d.get("stage", "read")} for d in table.attrs.get("skipped", [])]  # fmt: skip
+    files = [
+        {"image": str(d["image"]), "reason": str(d["reason"]), "stage": d.get("stage", "read")}
+        for d in table.attrs.get("skipped", [])
+    ]
     results["skipped"] = files + results["skipped"]
     if scheduler is not None:
-        results["provenance"]["scheduler"] = scheduler if isinstance(scheduler, str) else \
-            str(getattr(getattr(scheduler, "scheduler", None), "address", "client"))
+        results["provenance"]["scheduler"] = (
+            scheduler
+            if isinstance(scheduler, str)
+            else str(getattr(getattr(scheduler, "scheduler", None), "address", "client"))
+        )
     if protocol.data is not None:
         results["provenance"]["data"] = {
-            "kind": protocol.data.kind, "path": str(protocol.data.path),
-            "files_skipped": sum(f["stage"] == "read" for f in files)}  # fmt: skip
+            "kind": protocol.data.kind,
+            "path": str(protocol.data.path),
+            "files_skipped": sum(f["stage"] == "read" for f in files),
+        }
 
 
 def disk_compute(item: dict, todo: list, model, settings, store, entries, clock: dict) -> dict:
@@ -124,8 +152,17 @@ def disk_compute(item: dict, todo: list, model, settings, store, entries, clock:
 
     t = time.perf_counter()
     names, amb = _by_name(item), _ambient(item)
-    need = sorted({p for _, r, _ in todo for p in ((*r["parents"], amb["illumination"])
-                   if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
+    need = sorted(
+        {
+            p
+            for _, r, _ in todo
+            for p in (
+                (*r["parents"], amb["illumination"])
+                if r["kind"] == "multi"
+                else (r["illumination"],)
+            )
+        }
+    )
     pixels = {n: _image(names[n]) for n in need}
     _tick(clock, "render", t, len(pixels))  # the images' stage: read from their files
     groups: dict = {}
@@ -134,8 +171,11 @@ def disk_compute(item: dict, todo: list, model, settings, store, entries, clock:
         lm = np.asarray(lm_row["landmarks"], dtype=float)
         g = groups.setdefault((lm_row["landmark_set"], lm.tobytes()), (lm, []))
         if row["kind"] == "multi":
-            img = combine(np.stack([pixels[p] for p in row["parents"]]),
-                          pixels[amb["illumination"]], row["weights"])  # fmt: skip
+            img = combine(
+                np.stack([pixels[p] for p in row["parents"]]),
+                pixels[amb["illumination"]],
+                row["weights"],
+            )
         else:
             img = pixels[row["illumination"]]
         g[1].append((i, key, np.asarray(img, dtype=np.float32)))
@@ -150,4 +190,3 @@ def disk_compute(item: dict, todo: list, model, settings, store, entries, clock:
                 store.write(key, entry)
         _tick(clock, "store", t, len(members) if store is not None else 0)
     return out
-

@@ -29,8 +29,12 @@ DISTANCE_FORMAT = 1
 
 #: The code distances are a function of, besides the features: the feature builders and metrics,
 #: the recognizers, and the function that turns fits into feature matrices.
-DISTANCE_CODE = ("shbmm.recognize.features", "shbmm.recognize.neighbors",
-        "shbmm.recognize.harmonic", "shbmm.evaluation.results:_feature_matrices")  # fmt: skip
+DISTANCE_CODE = (
+    "shbmm.recognize.features",
+    "shbmm.recognize.neighbors",
+    "shbmm.recognize.harmonic",
+    "shbmm.evaluation.results:_feature_matrices",
+)
 
 _LOG = logging.getLogger("shbmm.cache")
 
@@ -47,16 +51,23 @@ def distance_key(name: str, params: dict, probe_keys, gallery_keys) -> str:
     probe_keys, gallery_keys : sequence of str
         Fit-cache keys of the probe rows / gallery columns.
     """
-    doc = {"format": DISTANCE_FORMAT, "recognizer": name, "params": params,
-           "code": code_version(*DISTANCE_CODE)}  # fmt: skip
-    return json_sha256(doc, "\0".join(probe_keys).encode(), b"\1",
-                       "\0".join(gallery_keys).encode())  # fmt: skip
+    doc = {
+        "format": DISTANCE_FORMAT,
+        "recognizer": name,
+        "params": params,
+        "code": code_version(*DISTANCE_CODE),
+    }
+    return json_sha256(doc, "\0".join(probe_keys).encode(), b"\1", "\0".join(gallery_keys).encode())
 
 
 def _store(cache: Path, shape: tuple) -> EntryStore:
     def check(path, arrays, skipped=frozenset()):  # always read whole
-        check_arrays(path, arrays, {"dist": ("float64", shape), "seconds": ("float64", ()),
-                                    "meta": ("U", ())}, no_inf=("dist",))  # fmt: skip
+        check_arrays(
+            path,
+            arrays,
+            {"dist": ("float64", shape), "seconds": ("float64", ()), "meta": ("U", ())},
+            no_inf=("dist",),
+        )
         if arrays["seconds"] < 0:
             fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
 

@@ -64,10 +64,26 @@ from shbmm.scene.render import RenderOptions
 
 __all__ = ["Experiment", "load_experiment", "model_and_fit"]
 
-_TOP = ("name", "description", "protocol", "recognizers", "model", "fit", "render", "report",
-        "run", "sweep", "oracle")  # fmt: skip  # [sweep]: read by shbmm.evaluation.stability
-_MODEL = {"exemplars": "n_exemplars", "resolution": "resolution", "order": "order",
-          "n_shape": "n_shape", "n_shb": "n_shb"}  # fmt: skip
+_TOP = (
+    "name",
+    "description",
+    "protocol",
+    "recognizers",
+    "model",
+    "fit",
+    "render",
+    "report",
+    "run",
+    "sweep",
+    "oracle",
+)  # [sweep]: read by shbmm.evaluation.stability
+_MODEL = {
+    "exemplars": "n_exemplars",
+    "resolution": "resolution",
+    "order": "order",
+    "n_shape": "n_shape",
+    "n_shb": "n_shb",
+}
 _REPORT = {
     "paper": (partial(check_choice, allowed=("table1", "lee2005", "none")), "table1"),
     "bootstrap": (partial(check_int, low=1), 1000),
@@ -151,8 +167,11 @@ def _model(path, doc, fit: FitSettings) -> dict:
         from shbmm.data.bfm import bfm_model_args
 
         model = bfm_model_args(path, doc["model"])
-        prov = {"order": model["order"], "n_shb": model["n_shb"] or model["n_exemplars"] - 1,
-                "n_shape": model["n_shape"] or model["n_exemplars"] - 1}  # fmt: skip
+        prov = {
+            "order": model["order"],
+            "n_shb": model["n_shb"] or model["n_exemplars"] - 1,
+            "n_shape": model["n_shape"] or model["n_exemplars"] - 1,
+        }
     else:
         table = check_table(path, "model", doc.get("model", {}), _MODEL)
         model = {_MODEL[k]: v for k, v in table.items()}
@@ -160,8 +179,11 @@ def _model(path, doc, fit: FitSettings) -> dict:
             prov = model_provenance(**model)
         except ConfigError as exc:
             raise exc.within(path, "model", rename={v: k for k, v in _MODEL.items()}) from None
-    limits = (("order", prov["order"], "SH order"), ("n_beta", prov["n_shb"], "n_shb"),
-              ("n_alpha", prov["n_shape"], "n_shape"))  # fmt: skip
+    limits = (
+        ("order", prov["order"], "SH order"),
+        ("n_beta", prov["n_shb"], "n_shb"),
+        ("n_alpha", prov["n_shape"], "n_shape"),
+    )
     for field, most, what in limits:
         value = getattr(fit, field)
         if value is not None and value > most:
@@ -192,12 +214,19 @@ def _world_recognizers(path, recognizers, protocol: Protocol) -> None:
         if spec.learn is None:
             continue
         if protocol.world is None:
-            fail(path, f"recognizers[{i}]", f"{name!r} learns on a world set; the protocol "
-                 f"{protocol.source} has no [world]")  # fmt: skip
+            fail(
+                path,
+                f"recognizers[{i}]",
+                f"{name!r} learns on a world set; the protocol {protocol.source} has no [world]",
+            )
         lacking = [p for p in protocol.gallery_poses if p not in protocol.world.poses]
         if spec.same_pose and lacking:
-            fail(path, f"recognizers[{i}]", f"{name!r} learns per gallery pose; the [world] of "
-                 f"{protocol.source} has no images in {lacking}")  # fmt: skip
+            fail(
+                path,
+                f"recognizers[{i}]",
+                f"{name!r} learns per gallery pose; the [world] of "
+                f"{protocol.source} has no images in {lacking}",
+            )
 
 
 def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment:
@@ -224,16 +253,19 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
     check_table(path, "", doc, _TOP + tuple(extra), required=("name", "protocol", "recognizers"))
     name = check_name(path, "name", doc["name"])
     description = check_str(path, "description", doc.get("description", ""))
-    recognizers = check_list(path, "recognizers", doc["recognizers"], item=_recognizer,
-                             min_len=1, unique=True)  # fmt: skip
+    recognizers = check_list(
+        path, "recognizers", doc["recognizers"], item=_recognizer, min_len=1, unique=True
+    )
     fit = _dataclass(path, doc, "fit", FitSettings)
     render = _dataclass(path, doc, "render", RenderOptions)
     oracle = _dataclass(path, doc, "oracle", Oracles)
     auto = isinstance(doc.get("model"), dict) and "auto" in doc["model"]  # a sweep's choice
     model = None if auto else _model(path, doc, fit)
     report = check_table(path, "report", doc.get("report", {}), _REPORT)
-    report = {k: check(path, f"report.{k}", report.get(k, default))
-              for k, (check, default) in _REPORT.items()}  # fmt: skip
+    report = {
+        k: check(path, f"report.{k}", report.get(k, default))
+        for k, (check, default) in _REPORT.items()
+    }
     run = check_table(path, "run", doc.get("run", {}), _RUN)
     workers = check_int(path, "run.workers", run.get("workers", 1), low=1)
     protocol = _protocol(path, doc["protocol"])
@@ -242,19 +274,34 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
 
         auto, model = parse_auto(path, doc, fit, render, protocol)
     if "bfm" in model and protocol.data is None:
-        fail(path, "model.bfm", "a BFM-built model fits images on disk; the protocol's dataset "
-             f"{protocol.dataset!r} renders synthetic faces on the grid mesh")  # fmt: skip
+        fail(
+            path,
+            "model.bfm",
+            "a BFM-built model fits images on disk; the protocol's dataset "
+            f"{protocol.dataset!r} renders synthetic faces on the grid mesh",
+        )
     if oracle.active and protocol.data is not None:
-        fail(path, "oracle", "oracle fits take their truth from synthetic renders; the protocol's "
-             f"dataset {protocol.dataset!r} is images on disk")  # fmt: skip
+        fail(
+            path,
+            "oracle",
+            "oracle fits take their truth from synthetic renders; the protocol's "
+            f"dataset {protocol.dataset!r} is images on disk",
+        )
     for key in ("image_size", "mesh"):
         if getattr(render, key) is not None and protocol.data is not None:
-            fail(path, f"render.{key}", "sets how synthetic faces are rendered; the protocol's "
-                 f"dataset {protocol.dataset!r} is images on disk")  # fmt: skip
+            fail(
+                path,
+                f"render.{key}",
+                "sets how synthetic faces are rendered; the protocol's "
+                f"dataset {protocol.dataset!r} is images on disk",
+            )
     own = model.get("resolution", 113)  # the model's mesh (build_model's default)
     if oracle.active and render.mesh not in (None, own):
-        fail(path, "render.mesh", "oracle fits take the truth on the model's own mesh "
-             f"({own} columns); leave it out")  # fmt: skip
+        fail(
+            path,
+            "render.mesh",
+            f"oracle fits take the truth on the model's own mesh ({own} columns); leave it out",
+        )
     _world_recognizers(path, recognizers, protocol)
     return Experiment(
         name=name,

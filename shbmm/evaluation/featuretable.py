@@ -87,9 +87,15 @@ class FeatureRows:
     (in ``<cache>/scratch``) whose pages are released as they fill, so memory stays flat.
     """
 
-    _ARRAYS: ClassVar = {"beta": "beta", "alpha": "alpha", "delit": "delit", "image": "raw",
-                         "samples": "samples", "inliers": "inliers",
-                         "ell": "ell"}  # entry key -> Features field
+    _ARRAYS: ClassVar = {
+        "beta": "beta",
+        "alpha": "alpha",
+        "delit": "delit",
+        "image": "raw",
+        "samples": "samples",
+        "inliers": "inliers",
+        "ell": "ell",
+    }  # entry key -> Features field
     _MAPPED: ClassVar = ("delit", "raw", "samples")  # the large ones
 
     def __init__(self, image_ids: list, cache: Path | None, skip=()):
@@ -107,16 +113,19 @@ class FeatureRows:
     def put(self, image_id: str, entry: dict, cached: bool, key: str) -> None:
         i = self.row[image_id]
         if not self.arrays:
-            big = sum(np.ravel(entry[k]).nbytes for k in ("delit", "image", "samples")
-                      if k in self.fields)  # fmt: skip
+            big = sum(
+                np.ravel(entry[k]).nbytes for k in ("delit", "image", "samples") if k in self.fields
+            )
             self.mapped = len(self.ids) * big > MEMMAP_BYTES
         for field, name in self.fields.items():
             a = np.ravel(entry[field])
             if name not in self.arrays:
                 shape = (len(self.ids), a.size)
-                self.arrays[name] = (scratch_array(shape, a.dtype, self.scratch)
-                                     if self.mapped and name in self._MAPPED
-                                     else np.empty(shape, a.dtype))  # fmt: skip
+                self.arrays[name] = (
+                    scratch_array(shape, a.dtype, self.scratch)
+                    if self.mapped and name in self._MAPPED
+                    else np.empty(shape, a.dtype)
+                )
             self.arrays[name][i] = a
         if "anchors" not in self.arrays:
             self.arrays["anchors"] = np.full((len(self.ids), 3, 2), np.nan, np.float32)
@@ -134,6 +143,13 @@ class FeatureRows:
         if self.done != len(self.ids):  # pragma: no cover - every item returns all its rows
             raise RuntimeError(f"{len(self.ids) - self.done} images have no features")
         arrays = {name: self.arrays.get(name) for name in (*self._ARRAYS.values(), "anchors")}
-        return Features(image_ids=self.ids, converged=self.converged, reasons=self.reasons,
-                        fit_seconds=self.seconds, cached=self.cached, repaired=repaired,
-                        keys=self.keys, **arrays)  # fmt: skip
+        return Features(
+            image_ids=self.ids,
+            converged=self.converged,
+            reasons=self.reasons,
+            fit_seconds=self.seconds,
+            cached=self.cached,
+            repaired=repaired,
+            keys=self.keys,
+            **arrays,
+        )

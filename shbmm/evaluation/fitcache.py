@@ -25,8 +25,17 @@ from shbmm.geometry.sh import n_terms
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
-__all__ = ["CODE", "ENTRY_FORMAT", "code_versions", "fit_key", "fit_store", "lookup", "oracle_doc",
-           "recipe", "recipe_key"]  # fmt: skip
+__all__ = [
+    "CODE",
+    "ENTRY_FORMAT",
+    "code_versions",
+    "fit_key",
+    "fit_store",
+    "lookup",
+    "oracle_doc",
+    "recipe",
+    "recipe_key",
+]
 
 #: Layout of a fit-cache entry (its keys and dtypes); part of every key.
 ENTRY_FORMAT = 5
@@ -35,16 +44,21 @@ ENTRY_FORMAT = 5
 #: :func:`shbmm._util.provenance.code_version`) and this module's functions that compose the
 #: images, run the fits and fill the entries. Each stage's version is part of every key.
 CODE = {
-    "render": ("shbmm.data.synthetic", "shbmm.data.multilight",
-               "shbmm.evaluation.runner:_compose"),
-    "fit": ("shbmm.fitting.fit", "shbmm.evaluation.runner:_compute",
-            "shbmm.evaluation.runner:_entries"),
+    "render": ("shbmm.data.synthetic", "shbmm.data.multilight", "shbmm.evaluation.runner:_compose"),
+    "fit": (
+        "shbmm.fitting.fit",
+        "shbmm.evaluation.runner:_compute",
+        "shbmm.evaluation.runner:_entries",
+    ),
     "delight": ("shbmm.fitting.lighting",),
-    "features": ("shbmm.evaluation.runner:_entries", "shbmm.evaluation.runner:_fill",
-                 "shbmm.evaluation.runner:_vertex_values",
-                 "shbmm.evaluation.runner:_anchors",
-                 "shbmm.fitting.anchors"),
-}  # fmt: skip
+    "features": (
+        "shbmm.evaluation.runner:_entries",
+        "shbmm.evaluation.runner:_fill",
+        "shbmm.evaluation.runner:_vertex_values",
+        "shbmm.evaluation.runner:_anchors",
+        "shbmm.fitting.anchors",
+    ),
+}
 
 
 def code_versions() -> dict[str, str]:
@@ -52,17 +66,28 @@ def code_versions() -> dict[str, str]:
     return {stage: code_version(*modules) for stage, modules in CODE.items()}
 
 
-def fit_key(image: np.ndarray, landmarks: np.ndarray, model_hash: str, settings: FitSettings, *,
-            code: dict | None = None) -> str:  # fmt: skip
+def fit_key(
+    image: np.ndarray,
+    landmarks: np.ndarray,
+    model_hash: str,
+    settings: FitSettings,
+    *,
+    code: dict | None = None,
+) -> str:
     """The cache key of a fit of a given image (one from disk): SHA-256 of its pixels (as
     float32) and shape, the landmarks, the model hash, the settings and the versions of the
     fit, de-lighting and feature code (``code``, default :data:`CODE`'s)."""
     code = code if code is not None else code_versions()
     img = np.ascontiguousarray(image, dtype=np.float32)
     lm = np.ascontiguousarray(landmarks, dtype=np.float64)
-    doc = {"entry": ENTRY_FORMAT, "shape": img.shape, "landmarks": lm.shape, "model": model_hash,
-           "fit": dataclasses.asdict(settings),
-           "code": {k: code[k] for k in ("fit", "delight", "features")}}  # fmt: skip
+    doc = {
+        "entry": ENTRY_FORMAT,
+        "shape": img.shape,
+        "landmarks": lm.shape,
+        "model": model_hash,
+        "fit": dataclasses.asdict(settings),
+        "code": {k: code[k] for k in ("fit", "delight", "features")},
+    }
     return json_sha256(doc, img.tobytes(), lm.tobytes())
 
 
@@ -73,27 +98,45 @@ def recipe(item: dict, row: dict, ambient: str, options: RenderOptions, resoluti
     the mesh the face is rendered on (``options.mesh`` or the model's); ``options.image_size``
     enters only when it sizes the rig's images otherwise (the same images, the same key)."""
     own = options.sized(rig := get_rig(item["rig"])) is rig  # not in the keys of the rig's size
-    render = {k: v for k, v in _fields(options).items()
-              if k != "mesh" and not (k == "image_size" and own)}  # fmt: skip
+    render = {
+        k: v for k, v in _fields(options).items() if k != "mesh" and not (k == "image_size" and own)
+    }
 
     def one(name):
-        return {"rig": str(item["rig"]), "seed": int(item["seed"]), "pose": str(item["pose"]),
-                "illumination": str(name), "render": render,
-                "noise_seed": 0, "resolution": int(resolution)}  # fmt: skip
+        return {
+            "rig": str(item["rig"]),
+            "seed": int(item["seed"]),
+            "pose": str(item["pose"]),
+            "illumination": str(name),
+            "render": render,
+            "noise_seed": 0,
+            "resolution": int(resolution),
+        }
 
     if row["kind"] == "multi":
-        return {"multi": {"parents": [one(p) for p in row["parents"]], "ambient": one(ambient),
-                          "weights": [float(w) for w in row["weights"]]}}  # fmt: skip
+        return {
+            "multi": {
+                "parents": [one(p) for p in row["parents"]],
+                "ambient": one(ambient),
+                "weights": [float(w) for w in row["weights"]],
+            }
+        }
     return one(row["illumination"])
 
 
-def recipe_key(recipe: dict, model_hash: str, settings: FitSettings, code: dict,
-               oracle: dict | None = None) -> str:  # fmt: skip
+def recipe_key(
+    recipe: dict, model_hash: str, settings: FitSettings, code: dict, oracle: dict | None = None
+) -> str:
     """The cache key of a synthetic image's fit: SHA-256 of its recipe, the model hash, the
     fit settings and every stage's code version; an oracle fit's also of ``oracle`` (its
     fields and code version, :func:`oracle_doc`; None, the plain fit, adds nothing)."""
-    doc = {"entry": ENTRY_FORMAT, "recipe": recipe, "model": model_hash,
-           "fit": _fields(settings), "code": code}  # fmt: skip
+    doc = {
+        "entry": ENTRY_FORMAT,
+        "recipe": recipe,
+        "model": model_hash,
+        "fit": _fields(settings),
+        "code": code,
+    }
     return json_sha256(doc | ({"oracle": oracle} if oracle else {}))
 
 
@@ -117,31 +160,45 @@ def fit_store(cache: Path, model, settings: FitSettings, shape) -> EntryStore:
     """The fit cache of ``cache`` for this model, these settings and images of ``shape``: every
     entry holds these arrays (dtype, shape; alpha any 1-D), finite β, α, ℓ, image and time
     (>= 0), and de-lit values that are numbers or NaN (a partial read: those of its arrays)."""
-    spec = {"beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
-            "alpha": ("float32", None), "ell": ("float64", (n_terms(settings.order),)),
-            "delit": ("float32", (model.n_vertices,)), "image": ("float32", tuple(shape)),
-            "samples": ("float32", (model.n_vertices,)), "inliers": ("bool", (model.n_vertices,)),
-            "anchors": ("float32", (3, 2)),
-            "converged": ("bool", ()), "reason": ("U", ()), "seconds": ("float64", ()),
-            "meta": ("U", ())}  # fmt: skip
+    spec = {
+        "beta": ("float32", (settings.n_beta or model.shb_basis.shape[1],)),
+        "alpha": ("float32", None),
+        "ell": ("float64", (n_terms(settings.order),)),
+        "delit": ("float32", (model.n_vertices,)),
+        "image": ("float32", tuple(shape)),
+        "samples": ("float32", (model.n_vertices,)),
+        "inliers": ("bool", (model.n_vertices,)),
+        "anchors": ("float32", (3, 2)),
+        "converged": ("bool", ()),
+        "reason": ("U", ()),
+        "seconds": ("float64", ()),
+        "meta": ("U", ()),
+    }
 
     def check(path, arrays, skipped=frozenset()):  # skipped: not read (EntryStore.read)
         want = {k: v for k, v in spec.items() if k not in skipped}
-        check_arrays(path, arrays, want,
-                     finite=[k for k in ("beta", "alpha", "ell", "image", "seconds") if k in want],
-                     no_inf=[k for k in ("delit", "samples", "anchors") if k in want])  # fmt: skip
+        check_arrays(
+            path,
+            arrays,
+            want,
+            finite=[k for k in ("beta", "alpha", "ell", "image", "seconds") if k in want],
+            no_inf=[k for k in ("delit", "samples", "anchors") if k in want],
+        )
         if "seconds" in want and arrays["seconds"] < 0:
             fail(path, "seconds", f"expected a time >= 0, got {arrays['seconds']}")
 
     return EntryStore(cache, "fits", ENTRY_FORMAT, check)
 
 
-def lookup(item: dict, model, settings, options, cache, code,
-           oracles=None) -> tuple[list, EntryStore | None]:  # fmt: skip
+def lookup(
+    item: dict, model, settings, options, cache, code, oracles=None
+) -> tuple[list, EntryStore | None]:
     """The keys of an item's rows and its fit cache (None without a cache); ``oracles``
     (:class:`shbmm.fitting.oracle.Oracles`) key oracle fits apart."""
     rig = options.sized(get_rig(item["rig"]))  # the images' size
     extra, mesh = oracle_doc(oracles), options.mesh or model.resolution
-    keys = [recipe_key(recipe(item, r, rig.ambient, options, mesh), model.hash,
-                        settings, code, extra) for r in item["rows"]]  # fmt: skip
+    keys = [
+        recipe_key(recipe(item, r, rig.ambient, options, mesh), model.hash, settings, code, extra)
+        for r in item["rows"]
+    ]
     return keys, fit_store(cache, model, settings, rig.shape) if cache is not None else None

@@ -49,8 +49,15 @@ from shbmm.evaluation.metrics import mcnemar
 __all__ = ["EXIT", "GateError", "check_results", "make_baseline"]
 
 #: Exit status of ``shbmm check`` by outcome (module docstring).
-EXIT = {"ok": 0, "regression": 1, "usage": 2, "invalid": 3, "incompatible": 4, "empty": 5,
-        "self_update": 6}  # fmt: skip
+EXIT = {
+    "ok": 0,
+    "regression": 1,
+    "usage": 2,
+    "invalid": 3,
+    "incompatible": 4,
+    "empty": 5,
+    "self_update": 6,
+}
 
 
 class GateError(ConfigError):
@@ -162,8 +169,11 @@ def _read(path, *, baseline: bool = False) -> dict:
     if not isinstance(doc["experiment"], str) or not doc["experiment"]:
         _invalid(path, "experiment", f"expected a non-empty string, {got(doc['experiment'])}")
     if "protocol_sha256" not in _table(path, "provenance", doc["provenance"]):
-        _invalid(path, "provenance.protocol_sha256", "missing required key (the gate compares "
-                 "it with the other file's)")  # fmt: skip
+        _invalid(
+            path,
+            "provenance.protocol_sha256",
+            "missing required key (the gate compares it with the other file's)",
+        )
     sha = doc["provenance"]["protocol_sha256"]
     if not (isinstance(sha, str) and len(sha) == 64 and set(sha) <= set("0123456789abcdef")):
         _invalid(path, "provenance.protocol_sha256", f"expected a SHA-256 hex digest, {got(sha)}")
@@ -208,8 +218,12 @@ def _per_probe(results_path: Path) -> pd.DataFrame | None:
     if pp["correct"].dtype != bool:
         _invalid(p, "correct", "expected True or False in every row")
     if (twice := _keys(pp).duplicated()).any():
-        _invalid(p, "probe", f"row {int(np.argmax(twice)) + 2} repeats a (recognizer, split, "
-                 "probe) of an earlier row")  # fmt: skip
+        _invalid(
+            p,
+            "probe",
+            f"row {int(np.argmax(twice)) + 2} repeats a (recognizer, split, "
+            "probe) of an earlier row",
+        )
     return pp
 
 
@@ -301,8 +315,11 @@ def _gate_interval(cell: dict, outcomes, subjects, path: Path, key: str) -> tupl
             return clustered_ci(outcomes, subjects)[0], "per-probe"
         note = " (per-probe outcomes of another accuracy)"
     if n is None:
-        _invalid(path, f"{key}.n_probes", "missing: the gate interval needs n_probes, "
-                 "ci95_wilson or per-probe outcomes")  # fmt: skip
+        _invalid(
+            path,
+            f"{key}.n_probes",
+            "missing: the gate interval needs n_probes, ci95_wilson or per-probe outcomes",
+        )
     return clustered_ci(np.arange(n) < round(acc * n), np.zeros(n))[0], "n_probes" + note
 
 

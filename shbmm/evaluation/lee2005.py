@@ -33,8 +33,7 @@ from shbmm._util.validation import fail
 __all__ = ["LEE_GROUPS", "LEE_ROWS", "lee_error_table", "write_lee_table"]
 
 #: Lee et al.'s columns: name -> the Yale subsets pooled in it.
-LEE_GROUPS = {"subsets 1 & 2": (1, 2), "subset 3": (3,), "subset 4": (4,),
-              "total": (1, 2, 3, 4)}  # fmt: skip
+LEE_GROUPS = {"subsets 1 & 2": (1, 2), "subset 3": (3,), "subset 4": (4,), "total": (1, 2, 3, 4)}
 
 #: Our preset -> the row of Lee et al.'s Table 2 it corresponds to (shown beside it): raw-pixel
 #: correlation; the harmonic subspace on all samples (its basis has no cast shadows, nor are
@@ -72,8 +71,12 @@ def lee_error_table(per_probe: pd.DataFrame, published: dict | None = None) -> p
     """
     for col in ("recognizer", "probe_subset", "correct"):
         if col not in per_probe:
-            fail(None, "per_probe", f"no column {col!r}: the Lee et al. table needs per-probe "
-                 "rows of a protocol with Yale subsets")  # fmt: skip
+            fail(
+                None,
+                "per_probe",
+                f"no column {col!r}: the Lee et al. table needs per-probe "
+                "rows of a protocol with Yale subsets",
+            )
     published = published or {}
     subset = pd.to_numeric(per_probe["probe_subset"], errors="coerce").to_numpy()
     wrong = ~per_probe["correct"].astype(bool).to_numpy()
@@ -97,15 +100,22 @@ def _formatted(table: pd.DataFrame) -> pd.DataFrame:
     out = {}
     for group in LEE_GROUPS:
         ours, pub = table[f"{group} error %"], table[f"{group} published %"]
-        out[group] = [("–" if np.isnan(o) else f"{o:.1f}") + ("" if np.isnan(p) else f" ({p:g})")
-                      for o, p in zip(ours, pub, strict=True)]  # fmt: skip
+        out[group] = [
+            ("–" if np.isnan(o) else f"{o:.1f}") + ("" if np.isnan(p) else f" ({p:g})")
+            for o, p in zip(ours, pub, strict=True)
+        ]
     out["published as"] = [m or "–" for m in table["published as"]]
     return pd.DataFrame(out, index=table.index)
 
 
-def write_lee_table(per_probe: pd.DataFrame, out: Path, *, stem: str, published: dict,
-                    published_table: pd.DataFrame | None = None,
-                    ) -> tuple[dict, pd.DataFrame]:  # fmt: skip
+def write_lee_table(
+    per_probe: pd.DataFrame,
+    out: Path,
+    *,
+    stem: str,
+    published: dict,
+    published_table: pd.DataFrame | None = None,
+) -> tuple[dict, pd.DataFrame]:
     """Write ``<stem>_lee2005.md`` and ``<stem>_lee2005.csv``.
 
     Parameters
@@ -128,14 +138,22 @@ def write_lee_table(per_probe: pd.DataFrame, out: Path, *, stem: str, published:
     table = lee_error_table(per_probe, published)
     shown = _formatted(table)
     n = {g: int(table[f"{g} probes"].max()) for g in LEE_GROUPS}
-    md = (f"# {stem}: error rate (%) by subset in the layout of Lee, Ho & Kriegman 2005, "
-          "Table 2 (published number in parentheses)\n\n" + markdown_table(shown) + "\n\n"
-          "Probes per column (a recognizer run on all of them): "
-          + ", ".join(f"{g} {k}" for g, k in n.items()) + ". Rank-1 errors, ties counted as "
-          "errors; the total pools the probes of subsets 1-4.\n")  # fmt: skip
+    md = (
+        f"# {stem}: error rate (%) by subset in the layout of Lee, Ho & Kriegman 2005, "
+        "Table 2 (published number in parentheses)\n\n" + markdown_table(shown) + "\n\n"
+        "Probes per column (a recognizer run on all of them): "
+        + ", ".join(f"{g} {k}" for g, k in n.items())
+        + ". Rank-1 errors, ties counted as "
+        "errors; the total pools the probes of subsets 1-4.\n"
+    )
     if published_table is not None:
-        md += ("\nPublished (Lee, Ho & Kriegman 2005, Table 2; real Yale B, 10 subjects):\n\n"
-               + markdown_table(published_table) + "\n")  # fmt: skip
-    paths = {"lee_md": atomic_write(Path(out) / f"{stem}_lee2005.md", md),
-             "lee_csv": atomic_write(Path(out) / f"{stem}_lee2005.csv", table.to_csv())}
+        md += (
+            "\nPublished (Lee, Ho & Kriegman 2005, Table 2; real Yale B, 10 subjects):\n\n"
+            + markdown_table(published_table)
+            + "\n"
+        )
+    paths = {
+        "lee_md": atomic_write(Path(out) / f"{stem}_lee2005.md", md),
+        "lee_csv": atomic_write(Path(out) / f"{stem}_lee2005.csv", table.to_csv()),
+    }
     return paths, shown

@@ -81,9 +81,16 @@ from shbmm._util.validation import check_int, fail
 from shbmm.evaluation.intervals import _as_bool, _correct_column, _labels
 
 __all__ = [
-    "accuracy_table", "cmc", "count_table", "evaluate", "mcnemar", "rank1", "subject_distances",
-    "true_rank", "validate"
-]  # fmt: skip
+    "accuracy_table",
+    "cmc",
+    "count_table",
+    "evaluate",
+    "mcnemar",
+    "rank1",
+    "subject_distances",
+    "true_rank",
+    "validate",
+]
 
 
 def validate(distances, gallery_labels, probe_labels=None):
@@ -171,8 +178,11 @@ def true_rank(distances, gallery_labels, probe_labels):
         fail(None, "probe_labels", f"not comparable with gallery_labels: {exc}")
     if not np.all(found):
         missing = np.unique(probes[~np.asarray(found, dtype=bool)])
-        fail(None, "probe_labels", f"{missing.size} subject(s) absent from the gallery, "
-             f"e.g. {missing[:5].tolist()}")  # fmt: skip
+        fail(
+            None,
+            "probe_labels",
+            f"{missing.size} subject(s) absent from the gallery, e.g. {missing[:5].tolist()}",
+        )
     true = dist[np.arange(dist.shape[0]), idx]
     return np.count_nonzero(dist <= true[:, None], axis=1).astype(np.int64)
 

@@ -67,9 +67,20 @@ from shbmm.geometry.sh import n_terms
 from shbmm.model import model_provenance
 from shbmm.scene.render import RenderOptions
 
-__all__ = ["AUTO_AXES", "AXES", "ModelSweep", "Setting", "auto_axes", "choose",
-           "load_model_sweep", "parameters", "parse_auto", "resolve_auto", "scene_pinned",
-           "sweep_table"]  # fmt: skip
+__all__ = [
+    "AUTO_AXES",
+    "AXES",
+    "ModelSweep",
+    "Setting",
+    "auto_axes",
+    "choose",
+    "load_model_sweep",
+    "parameters",
+    "parse_auto",
+    "resolve_auto",
+    "scene_pinned",
+    "sweep_table",
+]
 
 #: Axis -> the experiment-file keys (``table.key``) its value sets.
 AXES = {
@@ -123,8 +134,11 @@ class Setting:
     @property
     def key(self) -> str:
         """Identity of the (model, fit, render): the same for equal settings of two axes."""
-        doc = {"model": model_provenance(**self.model), "fit": dataclasses.asdict(self.fit),
-               "render": dataclasses.asdict(self.render)}  # fmt: skip
+        doc = {
+            "model": model_provenance(**self.model),
+            "fit": dataclasses.asdict(self.fit),
+            "render": dataclasses.asdict(self.render),
+        }
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
 
@@ -143,8 +157,11 @@ class ModelSweep:
 def _full(model: dict, fit: FitSettings) -> FitSettings:
     """``fit`` with component counts equal to the model's as None (the full model's key)."""
     prov = model_provenance(**model)
-    return dataclasses.replace(fit, n_beta=None if fit.n_beta == prov["n_shb"] else fit.n_beta,
-                               n_alpha=None if fit.n_alpha == prov["n_shape"] else fit.n_alpha)
+    return dataclasses.replace(
+        fit,
+        n_beta=None if fit.n_beta == prov["n_shb"] else fit.n_beta,
+        n_alpha=None if fit.n_alpha == prov["n_shape"] else fit.n_alpha,
+    )
 
 
 def _render(render: RenderOptions, rig) -> RenderOptions:
@@ -191,16 +208,28 @@ def load_model_sweep(path: str | os.PathLike) -> ModelSweep:
     if not axes:
         fail(path, "sweep", "expected at least one axis", list(AXES))
     if "image" in axes and exp.protocol.data is not None:
-        fail(path, "sweep.image", "sets how synthetic faces are rendered; the protocol's "
-             f"dataset {exp.protocol.dataset!r} is images on disk")  # fmt: skip
+        fail(
+            path,
+            "sweep.image",
+            "sets how synthetic faces are rendered; the protocol's "
+            f"dataset {exp.protocol.dataset!r} is images on disk",
+        )
     rig = protocol_rig(exp.protocol)
     base = Setting("", 0, exp.model, _full(exp.model, exp.fit), _render(exp.render, rig), True).key
     settings = []
     for axis, values in axes.items():
-        values = check_list(path, f"sweep.{axis}", values, min_len=1, unique=True,
-                            item=lambda s, k, v: check_int(s, k, v, low=0))  # fmt: skip
-        settings += [_setting(path, doc, axis, v, f"sweep.{axis}[{j}]", base, rig)
-                     for j, v in enumerate(values)]  # fmt: skip
+        values = check_list(
+            path,
+            f"sweep.{axis}",
+            values,
+            min_len=1,
+            unique=True,
+            item=lambda s, k, v: check_int(s, k, v, low=0),
+        )
+        settings += [
+            _setting(path, doc, axis, v, f"sweep.{axis}[{j}]", base, rig)
+            for j, v in enumerate(values)
+        ]
     return ModelSweep(exp, tuple(settings))
 
 
@@ -234,8 +263,9 @@ def _fit_ms(table, model_path, s: Setting, exp: Experiment, subjects: int) -> fl
     return 1e3 * float(np.median(feats.fit_seconds))
 
 
-def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progress,
-             time_subjects: int) -> list:  # fmt: skip
+def _measure(
+    exp: Experiment, s: Setting, table, sp, cache: Path, workers, progress, time_subjects: int
+) -> list:
     """Rows (one per recognizer) of one setting: size, accuracy with interval, times."""
     from shbmm.evaluation.results import recognise
     from shbmm.evaluation.runner import _model, compute_features
@@ -244,29 +274,49 @@ def _measure(exp: Experiment, s: Setting, table, sp, cache: Path, workers, progr
     e = dataclasses.replace(exp, model=s.model, fit=s.fit, render=s.render)
     model_path = cached_model_path(cache, **s.model)
     model = _model(str(model_path))
-    feats = compute_features(table, model_path, settings=s.fit, options=s.render, cache=cache,
-                             workers=workers or exp.workers,
-                             progress=progress(len(table)) if progress else None)  # fmt: skip
+    feats = compute_features(
+        table,
+        model_path,
+        settings=s.fit,
+        options=s.render,
+        cache=cache,
+        workers=workers or exp.workers,
+        progress=progress(len(table)) if progress else None,
+    )
     per_probe = recognise(e, sp, table, feats, model)
     size, label = parameters(model, s.fit), _label(model, s.fit, s.render)
-    scene = {"image_size": s.render.sized(protocol_rig(exp.protocol)).shape[1],
-             "scene_mesh": s.render.mesh or model.resolution}  # what the images are
+    scene = {
+        "image_size": s.render.sized(protocol_rig(exp.protocol)).shape[1],
+        "scene_mesh": s.render.mesh or model.resolution,
+    }  # what the images are
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
     if time_subjects:
         fit_ms = _fit_ms(table, model_path, s, exp, time_subjects)
     rows = []
     for name, g in per_probe.groupby("recognizer", sort=False):
         lo, hi = bootstrap_ci(g, n_boot=exp.report["bootstrap"], seed=exp.report["seed"])
-        rows.append({"setting": label, "parameters": size, "megabytes": 4e-6 * size,
-                     "recognizer": name, "accuracy": float(g["correct"].mean()),
-                     "ci_low": float(lo), "ci_high": float(hi), "n_probes": len(g),
-                     "fit_ms_per_image": fit_ms, "ms_per_probe": float(g["ms_per_probe"].mean()),
-                     "converged": float(np.mean(feats.converged)), **scene})  # fmt: skip
+        rows.append(
+            {
+                "setting": label,
+                "parameters": size,
+                "megabytes": 4e-6 * size,
+                "recognizer": name,
+                "accuracy": float(g["correct"].mean()),
+                "ci_low": float(lo),
+                "ci_high": float(hi),
+                "n_probes": len(g),
+                "fit_ms_per_image": fit_ms,
+                "ms_per_probe": float(g["ms_per_probe"].mean()),
+                "converged": float(np.mean(feats.converged)),
+                **scene,
+            }
+        )
     return rows
 
 
-def sweep_table(sweep: ModelSweep, *, cache=None, workers=None, progress=None,
-                time_subjects: int = 0) -> pd.DataFrame:  # fmt: skip
+def sweep_table(
+    sweep: ModelSweep, *, cache=None, workers=None, progress=None, time_subjects: int = 0
+) -> pd.DataFrame:
     """Measure every setting of a sweep (each distinct one once).
 
     Parameters
@@ -300,15 +350,12 @@ def sweep_table(sweep: ModelSweep, *, cache=None, workers=None, progress=None,
     rows = []
     for s in sweep.settings:
         if s.key not in done:
-            done[s.key] = _measure(exp, s, table, sp, fit_cache, workers, progress,
-                                   time_subjects)  # fmt: skip
-        rows += [{"axis": s.axis, "value": s.value, "default": s.default, **r}
-                 for r in done[s.key]]  # fmt: skip
+            done[s.key] = _measure(exp, s, table, sp, fit_cache, workers, progress, time_subjects)
+        rows += [{"axis": s.axis, "value": s.value, "default": s.default, **r} for r in done[s.key]]
     return pd.DataFrame(rows)
 
 
-def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
-           axes=None) -> dict:  # fmt: skip
+def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float, axes=None) -> dict:
     """The smallest setting of ``axes`` whose accuracy is within ``tolerance`` of their best.
 
     Parameters
@@ -336,28 +383,47 @@ def choose(table: pd.DataFrame, *, recognizer: str, tolerance: float,
     t = table[(table["recognizer"] == recognizer) & table["axis"].isin(list(axes))]
     t = t.drop_duplicates("setting")
     if recognizer not in set(table["recognizer"]):
-        fail(None, "recognizer", f"{recognizer!r} is not in the sweep",
-             list(pd.unique(table["recognizer"])))  # fmt: skip
+        fail(
+            None,
+            "recognizer",
+            f"{recognizer!r} is not in the sweep",
+            list(pd.unique(table["recognizer"])),
+        )
     if t.empty:
-        fail(None, "axes", f"the sweep has no setting of {list(axes)}",
-             list(pd.unique(table["axis"])))  # fmt: skip
+        fail(
+            None,
+            "axes",
+            f"the sweep has no setting of {list(axes)}",
+            list(pd.unique(table["axis"])),
+        )
     best = t.loc[t["accuracy"].idxmax()]
     ok = t[t["accuracy"] >= best["accuracy"] - tolerance - 1e-12]
-    pick = ok.sort_values(["parameters", "accuracy"], ascending=[True, False],
-                          kind="stable").iloc[0]  # fmt: skip
+    pick = ok.sort_values(["parameters", "accuracy"], ascending=[True, False], kind="stable").iloc[
+        0
+    ]
     default = t[t["default"]]
     return {
-        "recognizer": recognizer, "tolerance": tolerance,
-        "axis": str(pick["axis"]), "value": int(pick["value"]), "setting": str(pick["setting"]),
-        "parameters": int(pick["parameters"]), "accuracy": float(pick["accuracy"]),
+        "recognizer": recognizer,
+        "tolerance": tolerance,
+        "axis": str(pick["axis"]),
+        "value": int(pick["value"]),
+        "setting": str(pick["setting"]),
+        "parameters": int(pick["parameters"]),
+        "accuracy": float(pick["accuracy"]),
         "ci95": [float(pick["ci_low"]), float(pick["ci_high"])],
-        "best": {"setting": str(best["setting"]), "parameters": int(best["parameters"]),
-                 "accuracy": float(best["accuracy"])},
+        "best": {
+            "setting": str(best["setting"]),
+            "parameters": int(best["parameters"]),
+            "accuracy": float(best["accuracy"]),
+        },
         "margin": float(best["accuracy"] - pick["accuracy"]),
-        "default": None if default.empty else {
+        "default": None
+        if default.empty
+        else {
             "parameters": int(default["parameters"].iloc[0]),
-            "accuracy": float(default["accuracy"].iloc[0])},
-    }  # fmt: skip
+            "accuracy": float(default["accuracy"].iloc[0]),
+        },
+    }
 
 
 def scene_pinned(table: pd.DataFrame) -> bool:
@@ -392,15 +458,15 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
             fail(path, f"model.{k}", "set by model.auto (the sweep's choice); remove it")
     model = check_table(path, "model", doc["model"], ("auto",))
     auto = check_table(path, "model.auto", model["auto"], _AUTO, required=("sweep",))
-    file = Path(path).parent / check_str(path, "model.auto.sweep", auto["sweep"],
-                                         what="a path to a sweep file")  # fmt: skip
+    file = Path(path).parent / check_str(
+        path, "model.auto.sweep", auto["sweep"], what="a path to a sweep file"
+    )
     if not file.is_file():
         fail(path, "model.auto.sweep", f"no sweep file {str(file)!r}")
     sweep = load_model_sweep(file)
     axes = auto_axes(sweep.experiment.render.mesh is not None)
     if not any(s.axis in axes for s in sweep.settings):
-        fail(path, "model.auto.sweep", f"{file} sweeps none of the axes auto chooses from",
-             axes)  # fmt: skip
+        fail(path, "model.auto.sweep", f"{file} sweeps none of the axes auto chooses from", axes)
     names = sweep.experiment.recognizers
     tol = check_float(path, "model.auto.tolerance", auto.get("tolerance", 0.01), low=0, high=1)
     rec = _recognizer(path, "model.auto.recognizer", auto.get("recognizer", names[0]))
@@ -416,9 +482,13 @@ def parse_auto(path, doc: dict, fit: FitSettings, render, protocol) -> tuple[dic
         fail(path, "render", f"differs from the [render] of {file}, under which the sweep chooses")
     both = sorted(set(protocol.subjects) & set(sweep.experiment.protocol.subjects))
     if both:
-        fail(path, "model.auto.sweep", f"{len(both)} subjects (e.g. {both[:3]}) of "
-             f"{sweep.experiment.protocol.source} are test subjects of {protocol.source}: the "
-             "choice must be made on held-out subjects")  # fmt: skip
+        fail(
+            path,
+            "model.auto.sweep",
+            f"{len(both)} subjects (e.g. {both[:3]}) of "
+            f"{sweep.experiment.protocol.source} are test subjects of {protocol.source}: the "
+            "choice must be made on held-out subjects",
+        )
     return {"sweep": file, "tolerance": tol, "recognizer": rec}, dict(sweep.experiment.model)
 
 
@@ -435,9 +505,13 @@ def resolve_auto(exp: Experiment, *, cache=None, workers=None, progress=None):
     table = sweep_table(sweep, cache=cache, workers=workers, progress=progress)
     choice = choose(table, recognizer=exp.auto["recognizer"], tolerance=exp.auto["tolerance"])
     s = next(s for s in sweep.settings if (s.axis, s.value) == (choice["axis"], choice["value"]))
-    fit = dataclasses.replace(exp.fit, order=s.fit.order, n_beta=s.fit.n_beta,
-                              n_alpha=s.fit.n_alpha)  # fmt: skip
-    choice = {"sweep": str(sweep.path), "sweep_sha256": sweep.experiment.sha256,
-              "held_out_subjects": list(sweep.experiment.protocol.subjects), **choice}
+    fit = dataclasses.replace(
+        exp.fit, order=s.fit.order, n_beta=s.fit.n_beta, n_alpha=s.fit.n_alpha
+    )
+    choice = {
+        "sweep": str(sweep.path),
+        "sweep_sha256": sweep.experiment.sha256,
+        "held_out_subjects": list(sweep.experiment.protocol.subjects),
+        **choice,
+    }
     return dataclasses.replace(exp, model=dict(s.model), fit=fit), choice
-

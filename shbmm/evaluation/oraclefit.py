@@ -52,13 +52,22 @@ def render_truth(renders, rows, by_name: dict, ambient: str, order: int) -> Trut
     """
     geom = renders[0].geometry
     cam, face = geom.camera, geom.face
-    ells = [combine(np.stack([by_name[p].ell for p in r["parents"]]), by_name[ambient].ell,
-                    r["weights"]) if r["kind"] == "multi" else by_name[r["illumination"]].ell
-            for r in rows]  # fmt: skip
-    return Truth(scale=float(cam.scale), rotation=cam.rotation, t2d=cam.t2d,
-                 vertices=np.asarray(face.vertices, float),
-                 basis=sh.sh_basis(face.normals, order=order, albedo=face.albedo),
-                 ells=np.asarray(ells, float).reshape(len(rows), -1))  # fmt: skip
+    ells = [
+        combine(
+            np.stack([by_name[p].ell for p in r["parents"]]), by_name[ambient].ell, r["weights"]
+        )
+        if r["kind"] == "multi"
+        else by_name[r["illumination"]].ell
+        for r in rows
+    ]
+    return Truth(
+        scale=float(cam.scale),
+        rotation=cam.rotation,
+        t2d=cam.t2d,
+        vertices=np.asarray(face.vertices, float),
+        basis=sh.sh_basis(face.normals, order=order, albedo=face.albedo),
+        ells=np.asarray(ells, float).reshape(len(rows), -1),
+    )
 
 
 def _own_terms(fit: Fit, basis: np.ndarray) -> dict:
@@ -67,8 +76,9 @@ def _own_terms(fit: Fit, basis: np.ndarray) -> dict:
     return {"basis": b, "albedo": np.sqrt(4 * np.pi) * b[:, 0], "shading": b @ fit.ell_model}
 
 
-def oracle_entries(images, landmarks, model, settings, truth: Truth, oracles: Oracles, fill,
-                   clock: dict) -> list[dict]:  # fmt: skip
+def oracle_entries(
+    images, landmarks, model, settings, truth: Truth, oracles: Oracles, fill, clock: dict
+) -> list[dict]:
     """The cache entries of an item's images fitted with ``oracles``, filled by ``fill`` (the
     runner's ``_fill``, the arrays of a plain fit's entries); with ``own_basis`` the de-lit
     values (Eq. 13) come from the own basis."""
@@ -83,28 +93,41 @@ def oracle_entries(images, landmarks, model, settings, truth: Truth, oracles: Or
     return out
 
 
-def oracle_compute(item, todo, model, settings, options, oracles: Oracles, rig, store, clock,
-                   *, compose, fill) -> dict:  # fmt: skip
+def oracle_compute(
+    item, todo, model, settings, options, oracles: Oracles, rig, store, clock, *, compose, fill
+) -> dict:
     """``shbmm.evaluation.runner._compute`` with the oracle fit: render the rows ``todo``
     (``(index, row, key)``) need, read their truth, fit them with ``oracles`` and store their
     entries; returns index -> entry. ``compose`` and ``fill`` are the runner's."""
     if options.mesh not in (None, model.resolution):
-        fail(None, "render.mesh", f"oracle fits take the truth on the model's own mesh "
-             f"({model.resolution} columns), got {options.mesh}")  # fmt: skip
+        fail(
+            None,
+            "render.mesh",
+            f"oracle fits take the truth on the model's own mesh "
+            f"({model.resolution} columns), got {options.mesh}",
+        )
     t = time.perf_counter()
-    names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
-                    if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
-    renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
-                             resolution=model.resolution)  # fmt: skip
+    names = sorted(
+        {
+            p
+            for _, r, _ in todo
+            for p in (
+                (*r["parents"], rig.ambient) if r["kind"] == "multi" else (r["illumination"],)
+            )
+        }
+    )
+    renders = render_subject(
+        item["seed"], rig, item["pose"], names, options=options, resolution=model.resolution
+    )
     by_name = dict(zip(names, renders, strict=True))
     rows = [row for _, row, _ in todo]
     images = [compose(row, by_name, rig.ambient) for row in rows]
     truth = render_truth(renders, rows, by_name, rig.ambient, model.order)
-    landmarks = detected_landmarks(renders[0].landmarks, options, rig.name, item["seed"],
-                                   item["pose"])  # fmt: skip
+    landmarks = detected_landmarks(
+        renders[0].landmarks, options, rig.name, item["seed"], item["pose"]
+    )
     tick(clock, "render", t, len(images))
-    entries = oracle_entries(images, landmarks, model, settings, truth, oracles, fill,
-                             clock)  # fmt: skip
+    entries = oracle_entries(images, landmarks, model, settings, truth, oracles, fill, clock)
     t = time.perf_counter()
     out = {}
     for (i, _, key), entry in zip(todo, entries, strict=True):

@@ -75,14 +75,26 @@ from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = ["MultiLight", "Protocol", "World", "load_protocol", "parse_protocol", "protocol_rig"]
 
-DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb",
-            "synthetic-pie-yaw": "pie-yaw"} | {k: k for k in DISK_KINDS}  # fmt: skip
+DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb", "synthetic-pie-yaw": "pie-yaw"} | {
+    k: k for k in DISK_KINDS
+}
 ROW_COLUMNS = ("pose", "illumination")
 COL_COLUMNS = ("pose", "illumination", "kind", "subset")
 KINDS = ("single", "ambient", "multi")
 _KEYS = {
-    "": ("name", "description", "dataset", "subjects", "images", "multilight", "gallery",
-         "probes", "cells", "data", "world"),
+    "": (
+        "name",
+        "description",
+        "dataset",
+        "subjects",
+        "images",
+        "multilight",
+        "gallery",
+        "probes",
+        "cells",
+        "data",
+        "world",
+    ),
     "data": DATA_KEYS,
     "subjects": ("count", "list", "first"),
     "images": ("poses", "illuminations"),
@@ -91,7 +103,7 @@ _KEYS = {
     "probes": ("poses", "illuminations", "exclude_gallery"),
     "cells": ("rows", "cols"),
     "world": ("subjects", "poses", "illuminations", "multilight"),
-}  # fmt: skip
+}
 
 
 @dataclass(frozen=True)
@@ -240,8 +252,11 @@ def _subjects(src, sub) -> tuple[int, ...]:
     """``[subjects]``: ``count`` or ``list`` of identity seeds."""
     check_table(src, "subjects", sub, _KEYS["subjects"])
     if len(sub) - ("first" in sub) != 1 or ("first" in sub and "count" not in sub):
-        fail(src, "subjects", f"expected exactly one of count, list (first only with count), "
-             f"got {sorted(sub)}")  # fmt: skip
+        fail(
+            src,
+            "subjects",
+            f"expected exactly one of count, list (first only with count), got {sorted(sub)}",
+        )
     if "count" in sub:
         first = check_int(src, "subjects.first", sub.get("first", 0), low=0)
         return tuple(range(first, first + check_int(src, "subjects.count", sub["count"], low=2)))
@@ -319,28 +334,42 @@ def _world(src, wld, rig, info, poses, ills, multilight, subjects) -> World:
         if len(sub) != 1:
             fail(src, "world.subjects", f"expected list or first/count, got {sorted(sub)}")
         item = partial(check_int, low=0)
-        seeds = tuple(check_list(src, "world.subjects.list", sub["list"], item=item, min_len=2,
-                                 unique=True))  # fmt: skip
+        seeds = tuple(
+            check_list(src, "world.subjects.list", sub["list"], item=item, min_len=2, unique=True)
+        )
     else:
         if "count" not in sub:
             fail(src, "world.subjects", "expected {first = .., count = ..} or {list = [..]}")
         first = check_int(src, "world.subjects.first", sub.get("first", 0), low=0)
-        seeds = tuple(range(first, first + check_int(src, "world.subjects.count", sub["count"],
-                                                     low=2)))  # fmt: skip
+        seeds = tuple(
+            range(first, first + check_int(src, "world.subjects.count", sub["count"], low=2))
+        )
     both = sorted(set(seeds) & set(subjects))
     if both:
         shown = ", ".join(map(str, both[:5])) + (", ..." if len(both) > 5 else "")
-        fail(src, "world.subjects", f"{len(both)} seeds ({shown}) are also test subjects; a "
-             "world set must be other identities")  # fmt: skip
+        fail(
+            src,
+            "world.subjects",
+            f"{len(both)} seeds ({shown}) are also test subjects; a "
+            "world set must be other identities",
+        )
     w_poses = _pick(src, "world.poses", wld.get("poses", list(poses)), list(rig.poses))
-    w_ills = _illuminations(src, "world.illuminations", wld.get("illuminations", list(ills)),
-                            info, KINDS[:2])  # fmt: skip
+    w_ills = _illuminations(
+        src, "world.illuminations", wld.get("illuminations", list(ills)), info, KINDS[:2]
+    )
     n_multi = multilight.per_subject_pose if multilight else 0
     n_multi = check_int(src, "world.multilight", wld.get("multilight", n_multi), low=0)
     ml = None
     if n_multi:
-        base = {"lights": list(multilight.lights), "weights": list(multilight.weights),
-                "seed": multilight.seed} if multilight else {}  # fmt: skip
+        base = (
+            {
+                "lights": list(multilight.lights),
+                "weights": list(multilight.weights),
+                "seed": multilight.seed,
+            }
+            if multilight
+            else {}
+        )
         try:
             ml = _multilight(src, base | {"per_subject_pose": n_multi}, info, w_ills)
         except ValueError as exc:
@@ -377,8 +406,11 @@ def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
         base = Path(source).parent if Path(source).is_file() else Path.cwd()
         disk, rig, subjects = parse_data(src, dataset, top.get("data"), top.get("subjects"), base)
     elif "subjects" not in top or "data" in top:
-        fail(src, "subjects" if "data" not in top else "data",
-             "missing required key" if "data" not in top else "only for data sets on disk")
+        fail(
+            src,
+            "subjects" if "data" not in top else "data",
+            "missing required key" if "data" not in top else "only for data sets on disk",
+        )
     else:
         rig, subjects = get_rig(DATASETS[dataset]), _subjects(src, top["subjects"])
 
@@ -397,15 +429,41 @@ def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
     rows, cols = _cells(src, top.get("cells", {}), g_ill)
     world = None
     if "world" in top and disk is not None:
-        fail(src, "world", "a world set is rendered from synthetic identities; a data set on "
-             "disk has none (use its own training subjects as a separate protocol)")  # fmt: skip
+        fail(
+            src,
+            "world",
+            "a world set is rendered from synthetic identities; a data set on "
+            "disk has none (use its own training subjects as a separate protocol)",
+        )
     if "world" in top:
         world = _world(src, top["world"], rig, info, poses, ills, multilight, subjects)
 
     digest = hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()
-    return Protocol(name, description, dataset, rig.name, subjects, poses, ills, multilight,
-                    g_poses, g_ill, per_subject, g_seed, p_poses, p_ills, exclude, rows, cols,
-                    source, None, digest, disk, rig if disk else None, world)  # fmt: skip
+    return Protocol(
+        name,
+        description,
+        dataset,
+        rig.name,
+        subjects,
+        poses,
+        ills,
+        multilight,
+        g_poses,
+        g_ill,
+        per_subject,
+        g_seed,
+        p_poses,
+        p_ills,
+        exclude,
+        rows,
+        cols,
+        source,
+        None,
+        digest,
+        disk,
+        rig if disk else None,
+        world,
+    )
 
 
 def load_protocol(path: str | Path) -> Protocol:

@@ -43,14 +43,22 @@ __all__ = [
 #: The paper's Table 1 (per cent): recognizer -> (gallery pose, probe pose) -> rank-1 accuracy.
 PAPER_TABLE1 = {
     "beta-nn": {
-        ("frontal", "frontal"): 96.5, ("frontal", "side"): 94.58, ("frontal", "profile"): 78.75,
-        ("side", "frontal"): 93.91, ("side", "side"): 96.75, ("side", "profile"): 78.58,
-        ("profile", "frontal"): 81.83, ("profile", "side"): 81.5, ("profile", "profile"): 90.58,
+        ("frontal", "frontal"): 96.5,
+        ("frontal", "side"): 94.58,
+        ("frontal", "profile"): 78.75,
+        ("side", "frontal"): 93.91,
+        ("side", "side"): 96.75,
+        ("side", "profile"): 78.58,
+        ("profile", "frontal"): 81.83,
+        ("profile", "side"): 81.5,
+        ("profile", "profile"): 90.58,
     },
     "delit-nn": {
-        ("frontal", "frontal"): 99.25, ("side", "side"): 99.08, ("profile", "profile"): 98.75,
+        ("frontal", "frontal"): 99.25,
+        ("side", "side"): 99.08,
+        ("profile", "profile"): 98.75,
     },
-}  # fmt: skip
+}
 
 
 #: Lee, Ho & Kriegman 2005, Table 2: error rates (%) on real Yale B (10 subjects, frontal).
@@ -67,18 +75,25 @@ LEE2005_TABLE2 = {
 #: Lee et al.'s correlation as rank-1 accuracy (100 - error, %) beside our raw-pixel
 #: correlation, per (gallery pose, probe subset); their subsets 1 and 2 are reported together.
 PAPER_YALEB = {
-    "raw-pixels": {("frontal", 1): 100.0, ("frontal", 2): 100.0, ("frontal", 3): 76.7,
-                   ("frontal", 4): 26.4},
-}  # fmt: skip
+    "raw-pixels": {
+        ("frontal", 1): 100.0,
+        ("frontal", 2): 100.0,
+        ("frontal", 3): 76.7,
+        ("frontal", 4): 26.4,
+    },
+}
 
 
 def _published_table1() -> pd.DataFrame:
     names = {"beta-nn": "β-NN (SHB parameters)", "delit-nn": "de-lit NN (Eq. 13)"}
     cols = list(PAPER_TABLE1["beta-nn"])
-    rows = {names[k]: [f"{cells[c]:g}" if c in cells else "–" for c in cols]
-            for k, cells in PAPER_TABLE1.items()}  # fmt: skip
-    return pd.DataFrame.from_dict(rows, orient="index", columns=[f"{g} → {p}" for g, p in cols]
-                                  ).rename_axis("method")  # fmt: skip
+    rows = {
+        names[k]: [f"{cells[c]:g}" if c in cells else "–" for c in cols]
+        for k, cells in PAPER_TABLE1.items()
+    }
+    return pd.DataFrame.from_dict(
+        rows, orient="index", columns=[f"{g} → {p}" for g, p in cols]
+    ).rename_axis("method")
 
 
 def _published_lee() -> pd.DataFrame:
@@ -90,11 +105,17 @@ def _published_lee() -> pd.DataFrame:
 #: Published results by the name an experiment's ``[report] paper`` gives: (numbers beside
 #: ours, title of the published table, the published table itself).
 PAPERS = {
-    "table1": (PAPER_TABLE1, "Zhang, Wang & Samaras 2005, Table 1: rank-1 accuracy (%) on "
-               "CMU-PIE", _published_table1),
-    "lee2005": (PAPER_YALEB, "Lee, Ho & Kriegman 2005, Table 2: error rate (%) on Yale B",
-                _published_lee),
-}  # fmt: skip
+    "table1": (
+        PAPER_TABLE1,
+        "Zhang, Wang & Samaras 2005, Table 1: rank-1 accuracy (%) on CMU-PIE",
+        _published_table1,
+    ),
+    "lee2005": (
+        PAPER_YALEB,
+        "Lee, Ho & Kriegman 2005, Table 2: error rate (%) on Yale B",
+        _published_lee,
+    ),
+}
 
 
 def markdown_table(df: pd.DataFrame, *, floatfmt: str = "{:.3f}", index: bool = True) -> str:
@@ -158,9 +179,13 @@ def mcnemar_table(results: dict) -> pd.DataFrame:
     """Recognizer x cell table of McNemar p-values against the reference metric (may be empty)."""
     rows = {}
     for name, rec in results["recognizers"].items():
-        row = {rf.cell_label(c["gallery"], c["probe"]):
-               f"{c['mcnemar']['p_value']:.3g} ({c['mcnemar']['b']}/{c['mcnemar']['c']})"
-               for c in rec["cells"] if "mcnemar" in c}  # fmt: skip
+        row = {
+            rf.cell_label(
+                c["gallery"], c["probe"]
+            ): f"{c['mcnemar']['p_value']:.3g} ({c['mcnemar']['b']}/{c['mcnemar']['c']})"
+            for c in rec["cells"]
+            if "mcnemar" in c
+        }
         if row:
             rows[name] = row
     return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
@@ -181,11 +206,27 @@ def verification_table(results: dict) -> pd.DataFrame:
     return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
 
 
-_TEX = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
-        "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-        "→": r"$\to$", "–": "--", "↑": r"$\uparrow$", "↓": r"$\downarrow$", "β": r"$\beta$",
-        "α": r"$\alpha$", "<": r"\textless{}", ">": r"\textgreater{}",
-        "|": r"\textbar{}"}  # fmt: skip
+_TEX = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "→": r"$\to$",
+    "–": "--",
+    "↑": r"$\uparrow$",
+    "↓": r"$\downarrow$",
+    "β": r"$\beta$",
+    "α": r"$\alpha$",
+    "<": r"\textless{}",
+    ">": r"\textgreater{}",
+    "|": r"\textbar{}",
+}
 _TEX_RE = re.compile("|".join(map(re.escape, _TEX)))
 
 
@@ -240,10 +281,19 @@ def start_figure_worker() -> None:
     start_worker(("pandas", rf.__name__, "shbmm.evaluation.speed"))
 
 
-def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str,
-                 paper: dict | str | None = None, notes: str = "", cmc_rank: int = 10,
-                 order: list[str] | None = None, bootstrap: int = 1000,
-                 workers: int | None = None) -> dict[str, Path]:  # fmt: skip
+def write_tables(
+    results: dict,
+    per_probe: pd.DataFrame,
+    out: Path,
+    *,
+    stem: str,
+    paper: dict | str | None = None,
+    notes: str = "",
+    cmc_rank: int = 10,
+    order: list[str] | None = None,
+    bootstrap: int = 1000,
+    workers: int | None = None,
+) -> dict[str, Path]:
     """Write ``<stem>.md/.csv/.tex``, the figures ``cmc``, ``per_illumination``,
     ``speed_accuracy`` (:mod:`shbmm.evaluation.speed`), ``roc`` and ``det`` (``.png`` and
     ``.svg``; ROC and DET only when the cells have verification metrics), for
@@ -277,8 +327,9 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
     numbers, title, published = _paper(paper)
     table = cell_table(results, paper=numbers).rename_axis("recognizer")
     tests, ver = mcnemar_table(results), verification_table(results)
-    legend = ("rank-1 accuracy (%), [95 % subject-bootstrap interval]"
-              + (", (published) with ↑ beyond it, ↓ short of it" if numbers else ""))  # fmt: skip
+    legend = "rank-1 accuracy (%), [95 % subject-bootstrap interval]" + (
+        ", (published) with ↑ beyond it, ↓ short of it" if numbers else ""
+    )
     md = f"# {results['experiment']}: {legend}\n\n{markdown_table(table)}\n"
     md += f"\n{notes}\n" if notes else ""
     if not tests.empty:
@@ -288,11 +339,14 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
             "unlearned one (beta-wccn-nn, beta-lda-nn: beta-nn/cosine; delit-weighted-nn, "
             "delit-wccn-nn: delit-nn/correlation): "
             "p-value (probes right only with the reference / only with this one)\n\n"
-            + markdown_table(tests.rename_axis("recognizer")) + "\n"
+            + markdown_table(tests.rename_axis("recognizer"))
+            + "\n"
         )
     if not ver.empty:
-        md += ("\nVerification from the saved scores: EER % (TAR % at FAR 0.1 / 0.01 / 0.001)"
-               "\n\n" + markdown_table(ver.rename_axis("recognizer")) + "\n")  # fmt: skip
+        md += (
+            "\nVerification from the saved scores: EER % (TAR % at FAR 0.1 / 0.01 / 0.001)"
+            "\n\n" + markdown_table(ver.rename_axis("recognizer")) + "\n"
+        )
     paths = {
         "md": atomic_write(out / f"{stem}.md", md),
         "csv": atomic_write(out / f"{stem}.csv", table.to_csv()),
@@ -302,25 +356,35 @@ def write_tables(results: dict, per_probe: pd.DataFrame, out: Path, *, stem: str
     speed = speed_points(results, per_probe, n_boot=bootstrap, seed=seed)
     # this process draws from the front, the figure worker from the back: ROC and DET need
     # only results.json (no per-probe rows to send, no pandas to import there)
-    figs = {"cmc": (rf.cmc_figure, (results, per_probe, cmc_rank), {}),
-            "illumination": (rf.illumination_figure, (results, per_probe, order), {}),
-            "speed": (speed_accuracy_figure, (speed,), {"title": results["experiment"]})}
+    figs = {
+        "cmc": (rf.cmc_figure, (results, per_probe, cmc_rank), {}),
+        "illumination": (rf.illumination_figure, (results, per_probe, order), {}),
+        "speed": (speed_accuracy_figure, (speed,), {"title": results["experiment"]}),
+    }
     if not ver.empty:
         figs |= {"roc": (rf.roc_figure, (results,), {}), "det": (rf.det_figure, (results,), {})}
-    files = {"cmc": "cmc", "illumination": "per_illumination", "roc": "roc", "det": "det",
-             "speed": "speed_accuracy"}  # fmt: skip
+    files = {
+        "cmc": "cmc",
+        "illumination": "per_illumination",
+        "roc": "roc",
+        "det": "det",
+        "speed": "speed_accuracy",
+    }
     lee = None
     if paper == "lee2005" and "probe_subset" in per_probe:
-        lee_paths, lee = write_lee_table(per_probe, out, stem=stem, published=LEE2005_TABLE2,
-                                         published_table=_published_lee())  # fmt: skip
+        lee_paths, lee = write_lee_table(
+            per_probe, out, stem=stem, published=LEE2005_TABLE2, published_table=_published_lee()
+        )
         paths |= lee_paths
     png = {}
     drawn = draw_figures(figs, workers=workers, freeze=True, modules=(rf.__name__,))
     for key, (png[key], svg) in drawn.items():
         paths[key] = atomic_write(out / f"{files[key]}.png", png[key])
         paths[f"{key}_svg"] = atomic_write(out / f"{files[key]}.svg", svg)
-    paths["html"] = atomic_write(out / "report.html", _html(
-        results, table, legend, notes, tests, ver, png, title, published, lee))  # fmt: skip
+    paths["html"] = atomic_write(
+        out / "report.html",
+        _html(results, table, legend, notes, tests, ver, png, title, published, lee),
+    )
     return paths
 
 
@@ -333,8 +397,10 @@ def _html(results, table, legend, notes, tests, ver, png, title, published, lee=
         if key not in png:
             return ""
         data = base64.b64encode(png[key]).decode()
-        return (f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
-                f"<figcaption>{esc(caption)}</figcaption></figure>")  # fmt: skip
+        return (
+            f"<figure><img src='data:image/png;base64,{data}' alt='{esc(caption)}'>"
+            f"<figcaption>{esc(caption)}</figcaption></figure>"
+        )
 
     parts = [
         f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>shbmm · {name}"
@@ -347,22 +413,30 @@ def _html(results, table, legend, notes, tests, ver, png, title, published, lee=
         f"<p>{esc(notes)}</p>" if notes else "",
     ]
     if lee is not None:
-        parts += ["<h2>Error rate (%) by subset, as Lee, Ho &amp; Kriegman 2005, Table 2</h2>"
-                  "<p>Ours (published number of the corresponding method in parentheses); "
-                  "the total pools subsets 1-4.</p>", _html_table(lee)]  # fmt: skip
+        parts += [
+            "<h2>Error rate (%) by subset, as Lee, Ho &amp; Kriegman 2005, Table 2</h2>"
+            "<p>Ours (published number of the corresponding method in parentheses); "
+            "the total pools subsets 1-4.</p>",
+            _html_table(lee),
+        ]
     if published is not None:
         parts += [f"<h2>Published: {esc(title)}</h2>", _html_table(published())]
     if not tests.empty:
-        parts += ["<h2>McNemar's paired test against Euclidean distance</h2><p>p-value (probes "
-                  "right only with Euclidean / only with this metric), two-sided, on the same "
-                  "probes.</p>", _html_table(tests.rename_axis("recognizer"))]  # fmt: skip
+        parts += [
+            "<h2>McNemar's paired test against Euclidean distance</h2><p>p-value (probes "
+            "right only with Euclidean / only with this metric), two-sided, on the same "
+            "probes.</p>",
+            _html_table(tests.rename_axis("recognizer")),
+        ]
     if not ver.empty:
-        parts += ["<h2>Verification from the saved scores</h2><p>Every probe of a cell against "
-                  "every gallery image of its split; similarity, higher is more alike. EER % "
-                  "(TAR % at FAR 0.1 / 0.01 / 0.001).</p>",
-                  _html_table(ver.rename_axis("recognizer")),
-                  img("roc", "ROC per cell (dot: equal error rate)"),
-                  img("det", "DET per cell")]  # fmt: skip
+        parts += [
+            "<h2>Verification from the saved scores</h2><p>Every probe of a cell against "
+            "every gallery image of its split; similarity, higher is more alike. EER % "
+            "(TAR % at FAR 0.1 / 0.01 / 0.001).</p>",
+            _html_table(ver.rename_axis("recognizer")),
+            img("roc", "ROC per cell (dot: equal error rate)"),
+            img("det", "DET per cell"),
+        ]
     parts += [
         "<h2>Cumulative match characteristic</h2>",
         img("cmc", "CMC per cell: identification rate against rank"),

@@ -27,8 +27,18 @@ __all__ = [
     "roc_figure",
 ]
 
-_PALETTE = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2",
-            "#7f7f7f", "#bcbd22", "#17becf"]  # fmt: skip  (matplotlib's tab10, red second)
+_PALETTE = [
+    "#1f77b4",
+    "#d62728",
+    "#2ca02c",
+    "#ff7f0e",
+    "#9467bd",
+    "#8c564b",
+    "#e377c2",
+    "#7f7f7f",
+    "#bcbd22",
+    "#17becf",
+]  # matplotlib's tab10, red second
 
 
 def recognizer_colours(names) -> dict[str, str]:
@@ -59,8 +69,14 @@ def _cells(results: dict) -> list[tuple[dict, dict]]:
 def _grid(n: int, *, width: float = 3.0, height: float = 2.5, sharey: bool = True):
     cols = min(n, 3)
     rows = -(-n // cols)
-    fig, axes = new_figure(rows, cols, figsize=(width * cols + 0.4, height * rows + 0.9),
-                           squeeze=False, sharex=True, sharey=sharey)  # fmt: skip
+    fig, axes = new_figure(
+        rows,
+        cols,
+        figsize=(width * cols + 0.4, height * rows + 0.9),
+        squeeze=False,
+        sharex=True,
+        sharey=sharey,
+    )
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
     return fig, axes.ravel()
@@ -72,15 +88,26 @@ def _legend(fig, axes, title: str) -> None:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             handles.setdefault(lab, h)
     fig.suptitle(title, fontsize=11)
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(4, len(handles)),
-               fontsize=8, frameon=False)  # fmt: skip
+    fig.legend(
+        list(handles.values()),
+        list(handles),
+        loc="lower center",
+        ncol=min(4, len(handles)),
+        fontsize=8,
+        frameon=False,
+    )
     # margins in inches for the 8-pt labels, the legend's rows and the title: a fixed layout,
     # where tight_layout measured every tick label of every panel (half the report's time)
     w, h = fig.get_size_inches()
     legend_rows = -(-len(handles) // 4)
-    fig.subplots_adjust(left=0.62 / w, right=1 - 0.12 / w, top=1 - 0.55 / h,
-                        bottom=(0.5 + 0.2 * legend_rows) / h, wspace=0.32,
-                        hspace=0.5)  # fmt: skip
+    fig.subplots_adjust(
+        left=0.62 / w,
+        right=1 - 0.12 / w,
+        top=1 - 0.55 / h,
+        bottom=(0.5 + 0.2 * legend_rows) / h,
+        wspace=0.32,
+        hspace=0.5,
+    )
 
 
 def _select(text: dict, n: int, gallery: dict, probe: dict) -> np.ndarray:
@@ -145,8 +172,7 @@ def roc_figure(results: dict):
             for c in rec["cells"]:
                 if (c["gallery"], c["probe"]) == (gallery, probe) and (fr := _rates(c)):
                     eer = c["verification"]["eer"]
-                    ax.step(fr[0], fr[1], where="post", color=colours[name],
-                            label=name, lw=1.2)  # fmt: skip
+                    ax.step(fr[0], fr[1], where="post", color=colours[name], label=name, lw=1.2)
                     ax.plot([eer], [1 - eer], "o", ms=3, color=colours[name])
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
@@ -176,8 +202,14 @@ def det_figure(results: dict):
         for name, rec in results["recognizers"].items():
             for c in rec["cells"]:
                 if (c["gallery"], c["probe"]) == (gallery, probe) and (fr := _rates(c)):
-                    ax.step(clip(fr[0]), clip(1 - fr[1]), where="post", color=colours[name],
-                            label=name, lw=1.2)  # fmt: skip
+                    ax.step(
+                        clip(fr[0]),
+                        clip(1 - fr[1]),
+                        where="post",
+                        color=colours[name],
+                        label=name,
+                        lw=1.2,
+                    )
         ax.plot(clip(ticks), clip(ticks), color="#999", lw=0.6, ls=":")
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
@@ -206,8 +238,9 @@ def _subsets(per_probe: pd.DataFrame, cats: pd.Series) -> dict:
     """Category -> probe subset (of its last probe, as ``dict(zip(cats, subsets))``)."""
     import pandas as pd
 
-    last = pd.DataFrame({"cat": cats.to_numpy(), "subset": per_probe["probe_subset"].to_numpy()}
-                        ).drop_duplicates("cat", keep="last")  # fmt: skip
+    last = pd.DataFrame(
+        {"cat": cats.to_numpy(), "subset": per_probe["probe_subset"].to_numpy()}
+    ).drop_duplicates("cat", keep="last")
     return dict(zip(last["cat"], last["subset"], strict=True))
 
 
@@ -243,8 +276,15 @@ def illumination_figure(results: dict, per_probe: pd.DataFrame, order: list[str]
     for i, name in enumerate(recs):
         y = acc.xs(name, level="recognizer").reindex(names).to_numpy()
         n_cells = len(results["recognizers"][name]["cells"])
-        ax.plot(x + (i - (len(recs) - 1) / 2) * width, y, ls="none", marker="o", ms=4,
-                color=colours[name], label=f"{name} ({n_cells} cells)")  # fmt: skip
+        ax.plot(
+            x + (i - (len(recs) - 1) / 2) * width,
+            y,
+            ls="none",
+            marker="o",
+            ms=4,
+            color=colours[name],
+            label=f"{name} ({n_cells} cells)",
+        )
     if "probe_subset" in per_probe and per_probe["probe_subset"].gt(0).all():
         sub = _subsets(per_probe, cats)
         for i, n in enumerate(names):
@@ -255,8 +295,9 @@ def illumination_figure(results: dict, per_probe: pd.DataFrame, order: list[str]
             ax.text(np.mean(at), 1.08, f"subset {k}", ha="center", va="center", fontsize=8)
         ax.set_xlabel("probe light, by subset (shaded: subsets 2 and 4)", fontsize=9)
     else:
-        ax.set_xlabel("probe light (rig order; all weighted sums pooled as multi-light)",
-                      fontsize=9)  # fmt: skip
+        ax.set_xlabel(
+            "probe light (rig order; all weighted sums pooled as multi-light)", fontsize=9
+        )
     ax.set_xticks(x, names, rotation=90, fontsize=8)
     ax.set_xlim(-0.6, len(names) - 0.4)
     ax.set_ylim(-0.02, 1.14 if ax.texts else 1.02)

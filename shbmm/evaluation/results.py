@@ -40,9 +40,13 @@ __all__ = ["recognise", "unused_arrays"]
 
 #: The large fit-cache entry arrays (:data:`~shbmm.evaluation.featuretable.LARGE`) each feature
 #: kind reads in :func:`_feature_matrices` (and :mod:`shbmm.evaluation.world`); others: none.
-_KIND_ARRAYS = {"delit": ("delit",), "harmonic": ("samples", "inliers"),
-                "harmonic_all": ("samples",), "raw": ("image",),
-                **{kind: ("image",) for kind in CROP_KINDS}}  # fmt: skip
+_KIND_ARRAYS = {
+    "delit": ("delit",),
+    "harmonic": ("samples", "inliers"),
+    "harmonic_all": ("samples",),
+    "raw": ("image",),
+    **{kind: ("image",) for kind in CROP_KINDS},
+}
 
 #: Probes whose distances are computed together: at most ``PROBE_CHUNK``, and at most
 #: ``PROBE_CHUNK_BYTES`` of their features unless the gallery has more rows. This bounds the
@@ -81,8 +85,9 @@ def unused_arrays(names) -> frozenset:
     """The large fit-cache entry arrays that no recognizer of ``names`` (``"<preset>/<metric>"``)
     reads: a run of them need not read those from the cache (a Table-1 run of the paper's
     recognizers skips the vertex samples and inlier flags, a third of each entry)."""
-    used = {a for n in names for a in _KIND_ARRAYS.get(RECOGNIZERS[n.partition("/")[0]].features,
-                                                        ())}  # fmt: skip
+    used = {
+        a for n in names for a in _KIND_ARRAYS.get(RECOGNIZERS[n.partition("/")[0]].features, ())
+    }
     return frozenset(LARGE) - used
 
 
@@ -102,8 +107,10 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
         if kind == "beta":
             out[kind] = beta_features(feats.beta, model.shb_sigma)
         elif kind == "beta_alpha":
-            rows = [SimpleNamespace(beta=b, alpha=a) for b, a in zip(feats.beta, feats.alpha,
-                                                                     strict=True)]  # fmt: skip
+            rows = [
+                SimpleNamespace(beta=b, alpha=a)
+                for b, a in zip(feats.beta, feats.alpha, strict=True)
+            ]
             out[kind] = beta_alpha_features(rows, model.shb_sigma, model.shape_sigma)
         elif kind == "delit":
             out[kind] = delit_features(feats.delit)
@@ -117,9 +124,17 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
     return out
 
 
-def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, model, *,
-              cache=None, scores: list | None = None,
-              learned: dict | None = None) -> pd.DataFrame:  # fmt: skip
+def recognise(
+    exp: Experiment,
+    splits,
+    table: pd.DataFrame,
+    feats: Features,
+    model,
+    *,
+    cache=None,
+    scores: list | None = None,
+    learned: dict | None = None,
+) -> pd.DataFrame:
     """Per-probe results of every recognizer of ``exp`` on every split.
 
     Parameters
@@ -168,11 +183,11 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
         fit_ms = 1e3 * np.asarray(feats.fit_seconds, float) * info.needs_fit
         cost = {"features_ms": fit_ms + build_ms[info.features], "make": None}
         if isinstance(x, _Sides):
-            cost["make"] = partial(HarmonicSubspaceRecognizer, mean_shb=model.mean_shb,
-                                   shb_basis=model.shb_basis)  # fmt: skip
+            cost["make"] = partial(
+                HarmonicSubspaceRecognizer, mean_shb=model.mean_shb, shb_basis=model.shb_basis
+            )
         # β features are whitened by the PCA SDs already: Mahalanobis is Euclidean on them
-        params = ({"scale": np.ones(x.shape[1])} if metric == "mahalanobis" and info.whitened
-                  else {})  # fmt: skip
+        params = {"scale": np.ones(x.shape[1])} if metric == "mahalanobis" and info.whitened else {}
         jobs = []
         for sp in splits:
             probes = sp.probes
@@ -184,16 +199,27 @@ def recognise(exp: Experiment, splits, table: pd.DataFrame, feats: Features, mod
             out += _gallery_learned(f"{base}/{metric}", x, jobs, row_of, subj, scores, cost)
             continue
         if info.learn is None:
-            out += _recognise(f"{base}/{metric}", metric, params, x, jobs, row_of, subj,
-                              (feats.keys, cache), scores, cost)  # fmt: skip
+            out += _recognise(
+                f"{base}/{metric}",
+                metric,
+                params,
+                x,
+                jobs,
+                row_of,
+                subj,
+                (feats.keys, cache),
+                scores,
+                cost,
+            )
             continue
         for pose in dict.fromkeys(_learned_pose(info, sp) for sp, _ in jobs):
             key = (f"{base}/{metric}", pose)
             if learned is None or key not in learned:
                 fail(None, "learned", f"{name} learns on a world set; nothing learned for {key}")
             mine = [(sp, pr) for sp, pr in jobs if _learned_pose(info, sp) == pose]
-            out += _learned_rows(f"{base}/{metric}", learned[key], x, mine, row_of, subj, scores,
-                                 cost)  # fmt: skip
+            out += _learned_rows(
+                f"{base}/{metric}", learned[key], x, mine, row_of, subj, scores, cost
+            )
     return pd.concat(out, ignore_index=True) if out else pd.DataFrame()
 
 
@@ -210,7 +236,7 @@ def _take(x, rows):
     step = _TAKE_ROWS if scattered and any(is_mapped(m) for m in maps) else max(len(r), 1)
     parts = []
     for a in range(0, max(len(rows), 1), step):  # _Samples: both its matrices
-        parts.append(x[rows[a:a + step]])
+        parts.append(x[rows[a : a + step]])
         for m in maps:
             release(m)
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
@@ -224,17 +250,20 @@ def _learned_rows(name, rec, x, jobs, row_of, subj, scores, cost) -> list[pd.Dat
     """Per-probe rows of a learned recognizer ``rec`` on its ``jobs``: only the rows these
     splits compare are projected, and the projection counts in their features' time
     (``cost``). Learned features depend on what was learned: their distances are not cached."""
-    rows = sorted({row_of[i] for sp, pr in jobs
-                   for i in (*sp.gallery["image_id"], *pr["image_id"])})  # fmt: skip
+    rows = sorted(
+        {row_of[i] for sp, pr in jobs for i in (*sp.gallery["image_id"], *pr["image_id"])}
+    )
     t = time.perf_counter()
     learned_rows = rec.transform(_take(x, rows))
-    cost = cost | {"features_ms": cost["features_ms"]
-                   + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)}
+    cost = cost | {
+        "features_ms": cost["features_ms"] + 1e3 * (time.perf_counter() - t) / max(len(rows), 1)
+    }
     xt = np.full((len(x), learned_rows.shape[1]), np.nan, learned_rows.dtype)
     xt[rows] = learned_rows
     p = {k: v for k, v in rec.nn_params().items() if k != "metric"}
-    return _recognise(name, name.partition("/")[2], p, xt, jobs, row_of, subj, ([], None),
-                      scores, cost)
+    return _recognise(
+        name, name.partition("/")[2], p, xt, jobs, row_of, subj, ([], None), scores, cost
+    )
 
 
 def _gallery_learned(name, x, jobs, row_of, subj, scores, cost) -> list[pd.DataFrame]:
@@ -243,8 +272,9 @@ def _gallery_learned(name, x, jobs, row_of, subj, scores, cost) -> list[pd.DataF
     out = []
     for sp, probes in jobs:
         gallery = sp.gallery["image_id"]
-        rec = make_recognizer(base, metric).learn(_take(x, [row_of[i] for i in gallery]),
-                                                  subj.loc[gallery])  # fmt: skip
+        rec = make_recognizer(base, metric).learn(
+            _take(x, [row_of[i] for i in gallery]), subj.loc[gallery]
+        )
         out += _learned_rows(name, rec, x, [(sp, probes)], row_of, subj, scores, cost)
     return out
 
@@ -254,8 +284,9 @@ def _learned_pose(info, sp):
     return sp.gallery_conditions.get("pose") if info.same_pose else None
 
 
-def _recognise(name, metric, params, x, jobs, row_of, subj, cached, scores,
-               cost) -> list[pd.DataFrame]:  # fmt: skip
+def _recognise(
+    name, metric, params, x, jobs, row_of, subj, cached, scores, cost
+) -> list[pd.DataFrame]:
     """Per-probe rows of one recognizer (NN with ``metric`` and ``params`` on features ``x``,
     or ``cost["make"]()``) on its ``jobs`` (split, probes); ``cached`` as
     :func:`_shared_distances` takes it, ``scores`` (a list or None) receives each split's
@@ -286,16 +317,24 @@ def _recognise(name, metric, params, x, jobs, row_of, subj, cached, scores,
             timing = (shared.enrol_ms_per_image, shared.ms_per_pair, shared.cached)
         ranks = true_rank(dist, rec.labels_, subj.loc[probes["image_id"]].to_numpy())
         if scores is not None:
-            scores.append(ScoreBlock.from_distances(name, sp.name, probes["image_id"],
-                                                    sp.gallery["image_id"], dist))  # fmt: skip
+            scores.append(
+                ScoreBlock.from_distances(
+                    name, sp.name, probes["image_id"], sp.gallery["image_id"], dist
+                )
+            )
         ms = 1e3 * (time.perf_counter() - t) / len(pi)
         if shared is not None:
             ms += shared.ms_per_probe
         best = np.nanargmin(np.where(np.isnan(dist), np.inf, dist), axis=1)
-        out.append(_rows(name, sp, probes, rec.labels_[best], ranks,
-                         dist[np.arange(len(pi)), best], ms))  # fmt: skip
-        out[-1] = out[-1].assign(features_ms=cost["features_ms"][pi], enrol_ms_per_image=timing[0],
-                                 match_ms_per_pair=timing[1], distances_cached=timing[2])
+        out.append(
+            _rows(name, sp, probes, rec.labels_[best], ranks, dist[np.arange(len(pi)), best], ms)
+        )
+        out[-1] = out[-1].assign(
+            features_ms=cost["features_ms"][pi],
+            enrol_ms_per_image=timing[0],
+            match_ms_per_pair=timing[1],
+            distances_cached=timing[2],
+        )
     return out
 
 
@@ -303,8 +342,15 @@ class _Distances:
     """Distances from every probe of a recognizer's splits to every gallery image of them,
     computed once (the per-probe work of a NaN-aware metric is then done once, not per split)."""
 
-    def __init__(self, dist: np.ndarray, probes: list, gallery: list, seconds: float,
-                 enrol_seconds: float = 0.0, cached: bool = False):  # fmt: skip
+    def __init__(
+        self,
+        dist: np.ndarray,
+        probes: list,
+        gallery: list,
+        seconds: float,
+        enrol_seconds: float = 0.0,
+        cached: bool = False,
+    ):
         self.dist = dist
         self.p_row = {k: i for i, k in enumerate(probes)}
         self.g_col = {k: j for j, k in enumerate(gallery)}
@@ -320,8 +366,9 @@ class _Distances:
         return self.dist[np.ix_(rows, cols)]
 
 
-def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
-                      make=None) -> _Distances | None:  # fmt: skip
+def _shared_distances(
+    name, metric, params, x, jobs, row_of, subj, cached, make=None
+) -> _Distances | None:
     """:class:`_Distances` of one recognizer over all its splits, or None when its metric
     depends on the gallery (Mahalanobis scaled by the gallery's own SDs).
 
@@ -351,7 +398,7 @@ def _shared_distances(name, metric, params, x, jobs, row_of, subj, cached,
     def compute():  # probes in chunks: a memory-mapped matrix is read a chunk at a time
         out = np.empty((len(pi), len(gi)))
         for c in range(0, len(pi), step):
-            out[c:c + step] = rec.decision_distances(_take(xp, pi[c:c + step]))
+            out[c : c + step] = rec.decision_distances(_take(xp, pi[c : c + step]))
         return out
 
     keys, cache = cached
@@ -369,17 +416,19 @@ def _rows(name, sp, probes, predicted, ranks, distance, ms) -> pd.DataFrame:
     n = len(probes)
     cols = [k for k in ("pose", "illumination", "kind", "subset") if k in probes]
     ranks = np.asarray(ranks).astype(int)
-    return pd.DataFrame({
-        "recognizer": [name] * n,
-        "split": [sp.name] * n,
-        "group": [sp.group] * n,
-        **{f"gallery_{k}": [v] * n for k, v in sp.gallery_conditions.items()},
-        "probe": probes["image_id"].to_numpy(),
-        "subject": probes["subject"].to_numpy(),
-        **{f"probe_{k}": probes[k].to_numpy() for k in cols},
-        "predicted": np.asarray(predicted),
-        "rank": ranks,
-        "correct": ranks == 1,
-        "distance": np.asarray(distance, dtype=float),
-        "ms_per_probe": np.full(n, ms),
-    })  # fmt: skip
+    return pd.DataFrame(
+        {
+            "recognizer": [name] * n,
+            "split": [sp.name] * n,
+            "group": [sp.group] * n,
+            **{f"gallery_{k}": [v] * n for k, v in sp.gallery_conditions.items()},
+            "probe": probes["image_id"].to_numpy(),
+            "subject": probes["subject"].to_numpy(),
+            **{f"probe_{k}": probes[k].to_numpy() for k in cols},
+            "predicted": np.asarray(predicted),
+            "rank": ranks,
+            "correct": ranks == 1,
+            "distance": np.asarray(distance, dtype=float),
+            "ms_per_probe": np.full(n, ms),
+        }
+    )

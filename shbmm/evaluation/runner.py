@@ -69,6 +69,7 @@ __all__ = ["compute_features", "run_experiment", "work_items"]
 
 _LOG = logging.getLogger("shbmm.cache")
 
+
 @lru_cache(maxsize=2)
 def _model(path: str):
     return load_model(path)
@@ -106,20 +107,24 @@ def _fill(fits, images, model, seconds: float, terms=None) -> list[dict]:
             beta, ell, alpha = np.zeros_like(beta), np.zeros_like(ell), np.nan_to_num(alpha)
             ok, converged, reason = False, False, "fit: non-finite beta, alpha or ell"
         usable += [fit] if ok else []
-        out.append({
-            "beta": beta.astype(np.float32),
-            "alpha": alpha.astype(np.float32),
-            "ell": ell.astype(np.float64),
-            "delit": np.full(model.n_vertices, np.nan, np.float32),
-            "image": np.asarray(image, dtype=np.float32),
-            "samples": _vertex_values(fit.samples if ok else None, model.n_vertices, np.float32),
-            "inliers": _vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
-            "anchors": _anchors(fit.pose if ok else None, model, anchors),
-            "converged": np.bool_(converged),
-            "reason": np.array(reason),
-            "seconds": np.float64(seconds),
-            "_fit": fit if ok else None,
-        })
+        out.append(
+            {
+                "beta": beta.astype(np.float32),
+                "alpha": alpha.astype(np.float32),
+                "ell": ell.astype(np.float64),
+                "delit": np.full(model.n_vertices, np.nan, np.float32),
+                "image": np.asarray(image, dtype=np.float32),
+                "samples": _vertex_values(
+                    fit.samples if ok else None, model.n_vertices, np.float32
+                ),
+                "inliers": _vertex_values(fit.inliers if ok else None, model.n_vertices, np.bool_),
+                "anchors": _anchors(fit.pose if ok else None, model, anchors),
+                "converged": np.bool_(converged),
+                "reason": np.array(reason),
+                "seconds": np.float64(seconds),
+                "_fit": fit if ok else None,
+            }
+        )
     terms = iter(terms(usable) if terms is not None else vertex_terms_batch(usable, model))
     for entry in out:
         fit = entry.pop("_fit")
@@ -159,13 +164,27 @@ def _compute(item, todo, model, settings, options, rig, store, clock) -> dict:
     """Render what the rows ``todo`` (``(index, row, key)``) need, one raster for all, fit them
     together and store their entries; returns index -> entry. Stage times go to ``clock``."""
     t = time.perf_counter()
-    names = sorted({p for _, r, _ in todo for p in ((*r["parents"], rig.ambient)
-                    if r["kind"] == "multi" else (r["illumination"],))})  # fmt: skip
-    renders = render_subject(item["seed"], rig, item["pose"], names, options=options,
-                             resolution=options.mesh or model.resolution)  # the scene's mesh
+    names = sorted(
+        {
+            p
+            for _, r, _ in todo
+            for p in (
+                (*r["parents"], rig.ambient) if r["kind"] == "multi" else (r["illumination"],)
+            )
+        }
+    )
+    renders = render_subject(
+        item["seed"],
+        rig,
+        item["pose"],
+        names,
+        options=options,
+        resolution=options.mesh or model.resolution,
+    )  # the scene's mesh
     by_name = dict(zip(names, renders, strict=True))
-    landmarks = detected_landmarks(renders[0].landmarks, options, rig.name, item["seed"],
-                                   item["pose"])  # the same under every light
+    landmarks = detected_landmarks(
+        renders[0].landmarks, options, rig.name, item["seed"], item["pose"]
+    )  # the same under every light
     images = [_compose(row, by_name, rig.ambient) for _, row, _ in todo]
     _tick(clock, "render", t, len(images))
     entries = _entries(images, landmarks, model, settings, clock)
@@ -179,8 +198,16 @@ def _compute(item, todo, model, settings, options, rig, store, clock) -> dict:
     return out
 
 
-def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOptions, cache,
-          code: dict, have=(), oracles=None):  # fmt: skip
+def _work(
+    item: dict,
+    model_path: str,
+    settings: FitSettings,
+    options: RenderOptions,
+    cache,
+    code: dict,
+    have=(),
+    oracles=None,
+):
     """Features of the images of one (subject, pose) but rows ``have`` (read already): from the
     cache, else rendered and fitted (with ``oracles``: the oracle fit), under the item's lock.
 
@@ -211,13 +238,31 @@ def _work(item: dict, model_path: str, settings: FitSettings, options: RenderOpt
             if todo and disk:  # images read from their files here, in the worker
                 computed = diskrun.disk_compute(item, todo, model, settings, store, _entries, clock)
             elif todo and oracles is not None and oracles.active:
-                computed = oracle_compute(item, todo, model, settings, options, oracles, rig,
-                                          store, clock, compose=_compose, fill=_fill)
+                computed = oracle_compute(
+                    item,
+                    todo,
+                    model,
+                    settings,
+                    options,
+                    oracles,
+                    rig,
+                    store,
+                    clock,
+                    compose=_compose,
+                    fill=_fill,
+                )
             elif todo:
                 computed = _compute(item, todo, model, settings, options, rig, store, clock)
         clock["peak_mb"] = peak_rss_mb()
-        return [(rows[i]["image_id"], computed.get(i, found.get(i)), i not in computed, keys[i])
-                for i in range(len(rows)) if i not in have], repaired, clock  # fmt: skip
+        return (
+            [
+                (rows[i]["image_id"], computed.get(i, found.get(i)), i not in computed, keys[i])
+                for i in range(len(rows))
+                if i not in have
+            ],
+            repaired,
+            clock,
+        )
 
 
 def work_items(table: pd.DataFrame) -> list[dict]:
@@ -226,16 +271,32 @@ def work_items(table: pd.DataFrame) -> list[dict]:
     for (seed, pose), grp in table.groupby(["seed", "pose"], sort=True):
         rows = grp.to_dict("records")
         singles = sorted({p for r in rows for p in r.get("parents", (r["illumination"],))})
-        items.append({"seed": int(seed), "pose": str(pose), "rig": str(grp["rig"].iloc[0]),
-                      "singles": singles, "rows": rows})  # fmt: skip
+        items.append(
+            {
+                "seed": int(seed),
+                "pose": str(pose),
+                "rig": str(grp["rig"].iloc[0]),
+                "singles": singles,
+                "rows": rows,
+            }
+        )
     return items
 
 
-def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
-                     settings: FitSettings | None = None, options: RenderOptions | None = None,
-                     cache: str | os.PathLike | None = None, workers: int = 1,
-                     progress=None, clock: StageClock | None = None,
-                     scheduler=None, oracles=None, skip=()) -> Features:  # fmt: skip
+def compute_features(
+    table: pd.DataFrame,
+    model_path: str | os.PathLike,
+    *,
+    settings: FitSettings | None = None,
+    options: RenderOptions | None = None,
+    cache: str | os.PathLike | None = None,
+    workers: int = 1,
+    progress=None,
+    clock: StageClock | None = None,
+    scheduler=None,
+    oracles=None,
+    skip=(),
+) -> Features:
     """Render (or read), fit and featurise every image of an image table.
 
     Parameters
@@ -276,10 +337,14 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
     repaired, pending = [], []
     with clock.stage("cache reads"):
         for it in items:  # read here what is cached: a warm run starts no worker, waits for none
-            keys, store = diskrun.lookup_item(it, model, settings, options, cache_dir, code,
-                                              oracles)  # fmt: skip
-            have = {i: e for i, k in enumerate(keys)
-                    if store and (e := store.read(k, skip=skip)[0]) is not None}  # fmt: skip
+            keys, store = diskrun.lookup_item(
+                it, model, settings, options, cache_dir, code, oracles
+            )
+            have = {
+                i: e
+                for i, k in enumerate(keys)
+                if store and (e := store.read(k, skip=skip)[0]) is not None
+            }
             for i, e in have.items():
                 rows.put(it["rows"][i]["image_id"], e, True, keys[i])
             if len(have) < len(keys):
@@ -289,8 +354,9 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         progress(rows.done)
     args = (str(model_path), settings, options, cache_dir, code)
     jobs = [(it, *args, have, oracles) for it, have in pending]
-    chunks = cluster.run_items(_work, jobs, workers=workers,
-                               scheduler=scheduler)  # here, on joblib processes or on Dask
+    chunks = cluster.run_items(
+        _work, jobs, workers=workers, scheduler=scheduler
+    )  # here, on joblib processes or on Dask
     t = time.perf_counter()
     for chunk, problems, worker in chunks:
         for image_id, entry, cached, key in chunk:
@@ -306,8 +372,9 @@ def compute_features(table: pd.DataFrame, model_path: str | os.PathLike, *,
         return rows.features(repaired)
 
 
-def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: dict,
-                repaired: int) -> dict:  # fmt: skip
+def _provenance(
+    exp: Experiment, model, feats: Features, workers: int, seconds: dict, repaired: int
+) -> dict:
     """The ``provenance`` of results.json: versions, hashes, seeds, machine, counts, times."""
     protocol = exp.protocol
     return {
@@ -317,9 +384,12 @@ def _provenance(exp: Experiment, model, feats: Features, workers: int, seconds: 
         "protocol_sha256": protocol.sha256,
         "model_sha256": model.hash,
         "experiment_file": str(exp.path),
-        "seeds": {"bootstrap": exp.report["seed"], "subjects": list(protocol.subjects),
-                  "multilight": protocol.multilight.seed if protocol.multilight else None,
-                  "gallery": protocol.gallery_seed},
+        "seeds": {
+            "bootstrap": exp.report["seed"],
+            "subjects": list(protocol.subjects),
+            "multilight": protocol.multilight.seed if protocol.multilight else None,
+            "gallery": protocol.gallery_seed,
+        },
         "machine": machine(),
         "python": platform.python_version(),
         "workers": workers,
@@ -338,10 +408,16 @@ def _auto_note(choice) -> str:
     return "" if choice is None else auto_note(choice)
 
 
-def run_experiment(exp: Experiment, out: str | os.PathLike, *,
-                   cache: str | os.PathLike | None = None, workers: int | None = None,
-                   progress=None, clock: StageClock | None = None,
-                   scheduler=None) -> dict:  # fmt: skip
+def run_experiment(
+    exp: Experiment,
+    out: str | os.PathLike,
+    *,
+    cache: str | os.PathLike | None = None,
+    workers: int | None = None,
+    progress=None,
+    clock: StageClock | None = None,
+    scheduler=None,
+) -> dict:
     """Run an experiment end to end and write its results under ``out``.
 
     Builds or loads the model (cached), renders and fits every image of the protocol (fits
@@ -404,10 +480,19 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
             model_path = diskrun.model_file(fit_cache, exp.model, synthetic=build)
             model = _model(str(model_path))  # checked here, and shared with compute_features
         report = progress(len(everything)) if progress else None
-        feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
-                                 cache=fit_cache, workers=n_workers, clock=clock,
-                                 progress=report, scheduler=scheduler, oracles=exp.oracle,
-                                 skip=unused_arrays(exp.recognizers))  # fmt: skip
+        feats = compute_features(
+            everything,
+            model_path,
+            settings=exp.fit,
+            options=exp.render,
+            cache=fit_cache,
+            workers=n_workers,
+            clock=clock,
+            progress=report,
+            scheduler=scheduler,
+            oracles=exp.oracle,
+            skip=unused_arrays(exp.recognizers),
+        )
     finally:
         _LOG.removeFilter(count)
     t_fit = time.perf_counter() - t0
@@ -415,8 +500,16 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     with clock.stage("distances", len(exp.recognizers)):
         learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
         test_feats = select_features(feats, list(table["image_id"])) if world is not None else feats
-        per_probe = recognise(exp, splits(protocol, table), table, test_feats, model,
-                              cache=fit_cache, scores=blocks, learned=learned)  # fmt: skip
+        per_probe = recognise(
+            exp,
+            splits(protocol, table),
+            table,
+            test_feats,
+            model,
+            cache=fit_cache,
+            scores=blocks,
+            learned=learned,
+        )
     with clock.stage("metrics"):
         results = summarise(exp, protocol, per_probe, test_feats)
         keep_scores(results, blocks, table, per_probe, protocol, out)  # scores.npz, verification
@@ -434,13 +527,24 @@ def run_experiment(exp: Experiment, out: str | os.PathLike, *,
     (out / "results.json").unlink(missing_ok=True)
     with clock.stage("report"):
         atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
-        files = write_tables(results, per_probe, out, stem=exp.name, paper=exp.report["paper"],
-                             cmc_rank=exp.report["cmc_rank"], bootstrap=exp.report["bootstrap"],
-                             notes=_auto_note(choice), workers=1 if n_workers == 1 else None,
-                             order=list(protocol_rig(protocol).illuminations))  # fmt: skip
+        files = write_tables(
+            results,
+            per_probe,
+            out,
+            stem=exp.name,
+            paper=exp.report["paper"],
+            cmc_rank=exp.report["cmc_rank"],
+            bootstrap=exp.report["bootstrap"],
+            notes=_auto_note(choice),
+            workers=1 if n_workers == 1 else None,
+            order=list(protocol_rig(protocol).illuminations),
+        )
         if world is not None:  # who the learned recognizers learned on (Bob's train_world)
-            cols = [c for c in ("image_id", "subject", "pose", "illumination", "kind", "subset")
-                    if c in world]  # fmt: skip
+            cols = [
+                c
+                for c in ("image_id", "subject", "pose", "illumination", "kind", "subset")
+                if c in world
+            ]
             atomic_write(out / "world.csv", world[cols].to_csv(index=False))
         clock.counts["report"] = 2 + len(files)  # per_probe.csv, results.json and the tables
     seconds["total"] = time.perf_counter() - t0

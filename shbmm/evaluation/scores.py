@@ -89,8 +89,13 @@ class ScoreBlock:
         """The block of a (p, g) distance matrix (NaN becomes -inf)."""
         d = np.asarray(distances, dtype=np.float64)
         scores = np.where(np.isnan(d), -np.inf, -d)
-        return cls(str(recognizer), str(split), np.asarray(probe_ids, dtype=str),
-                   np.asarray(gallery_ids, dtype=str), scores)  # fmt: skip
+        return cls(
+            str(recognizer),
+            str(split),
+            np.asarray(probe_ids, dtype=str),
+            np.asarray(gallery_ids, dtype=str),
+            scores,
+        )
 
 
 class ScoreBlocks:
@@ -190,12 +195,18 @@ def load_scores(path: str | os.PathLike) -> tuple[list[ScoreBlock], pd.DataFrame
     z = load_checked_npz(path)
     if "polarity" not in z or str(z["polarity"]) != POLARITY:
         fail(path, "polarity", "not a shbmm scores file (no polarity statement)")
-    images = pd.DataFrame({"image_id": z["image_id"], "subject": z["subject"],
-                           **{c: z[f"cond_{c}"] for c in z["conditions"]}})  # fmt: skip
+    images = pd.DataFrame(
+        {
+            "image_id": z["image_id"],
+            "subject": z["subject"],
+            **{c: z[f"cond_{c}"] for c in z["conditions"]},
+        }
+    )
     ids = z["image_id"]
     blocks = [
-        ScoreBlock(str(r), str(s), ids[z[f"b{k}_probe"]], ids[z[f"b{k}_gallery"]],
-                   z[f"b{k}_scores"])
+        ScoreBlock(
+            str(r), str(s), ids[z[f"b{k}_probe"]], ids[z[f"b{k}_gallery"]], z[f"b{k}_scores"]
+        )
         for k, (r, s) in enumerate(zip(z["block_recognizer"], z["block_split"], strict=True))
     ]
     return blocks, images
@@ -217,13 +228,30 @@ def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame
         probe = np.repeat(b.probe_ids, g)
         gallery = np.tile(b.gallery_ids, p)
         ps, gs = subj.loc[probe].to_numpy(), subj.loc[gallery].to_numpy()
-        parts.append(pd.DataFrame({
-            "recognizer": b.recognizer, "split": b.split, "probe": probe, "probe_subject": ps,
-            "gallery": gallery, "gallery_subject": gs, "genuine": ps == gs,
-            "score": b.scores.ravel(),
-        }))  # fmt: skip
-    cols = ["recognizer", "split", "probe", "probe_subject", "gallery", "gallery_subject",
-            "genuine", "score"]  # fmt: skip
+        parts.append(
+            pd.DataFrame(
+                {
+                    "recognizer": b.recognizer,
+                    "split": b.split,
+                    "probe": probe,
+                    "probe_subject": ps,
+                    "gallery": gallery,
+                    "gallery_subject": gs,
+                    "genuine": ps == gs,
+                    "score": b.scores.ravel(),
+                }
+            )
+        )
+    cols = [
+        "recognizer",
+        "split",
+        "probe",
+        "probe_subject",
+        "gallery",
+        "gallery_subject",
+        "genuine",
+        "score",
+    ]
     return pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=cols)
 
 
@@ -274,8 +302,9 @@ def _cell_scores(blocks, subj: pd.Series, cell_of: pd.Series) -> dict:
     """:func:`cell_scores` given the images' subjects and the per-probe rows' cell keys."""
     out: dict = {}
     for b in blocks:
-        idx = pd.MultiIndex.from_arrays([[b.recognizer] * len(b.probe_ids),
-                                         [b.split] * len(b.probe_ids), b.probe_ids])  # fmt: skip
+        idx = pd.MultiIndex.from_arrays(
+            [[b.recognizer] * len(b.probe_ids), [b.split] * len(b.probe_ids), b.probe_ids]
+        )
         cells = cell_of.reindex(idx).to_numpy()
         same = subj.loc[b.probe_ids].to_numpy()[:, None] == subj.loc[b.gallery_ids].to_numpy()
         for key in pd.unique(cells[pd.notna(cells)]):

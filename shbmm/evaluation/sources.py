@@ -112,8 +112,11 @@ def disk_rows(protocol) -> pd.DataFrame:
     subjects, poses and illuminations; ``attrs["skipped"]`` lists every file of the data set
     left out (unreadable, no landmarks, another size, a name that does not parse)."""
     table, skipped = disk_table(protocol.data)
-    keep = (table["seed"].isin(protocol.subjects) & table["pose"].isin(protocol.images_poses)
-            & table["illumination"].isin(protocol.images_illuminations))  # fmt: skip
+    keep = (
+        table["seed"].isin(protocol.subjects)
+        & table["pose"].isin(protocol.images_poses)
+        & table["illumination"].isin(protocol.images_illuminations)
+    )
     table = table[keep].reset_index(drop=True)
     table["gamma"] = float(protocol.data.gamma or 0.0)  # 0: a linear camera
     table.attrs["skipped"] = skipped

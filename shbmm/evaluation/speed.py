@@ -34,8 +34,9 @@ _RADII = (5.0, 12.0, 22.0, 34.0, 48.0, 64.0)  # points
 _BOX = {"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.85}
 
 
-def speed_points(results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000,
-                 seed: int = 0) -> pd.DataFrame:  # fmt: skip
+def speed_points(
+    results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000, seed: int = 0
+) -> pd.DataFrame:
     """One row per recognizer of a run: what the chart plots.
 
     Parameters
@@ -63,11 +64,20 @@ def speed_points(results: dict, per_probe: pd.DataFrame, *, n_boot: int = 1000,
         t = rec["timing"]
         ms = t.get("ms_per_probe", t["fit_ms_per_image"] + t["match_ms_per_probe"])
         lo, hi = bootstrap_ci(g, n_boot=n_boot, seed=seed)
-        rows.append({"label": name, "recognizer": name, "ms_per_probe": float(ms),
-                     "accuracy": float(g["correct"].mean()), "lo": float(lo), "hi": float(hi),
-                     "n_probes": len(g)})  # fmt: skip
-    out = pd.DataFrame(rows, columns=["label", "recognizer", "ms_per_probe", "accuracy", "lo",
-                                      "hi", "n_probes"])  # fmt: skip
+        rows.append(
+            {
+                "label": name,
+                "recognizer": name,
+                "ms_per_probe": float(ms),
+                "accuracy": float(g["correct"].mean()),
+                "lo": float(lo),
+                "hi": float(hi),
+                "n_probes": len(g),
+            }
+        )
+    out = pd.DataFrame(
+        rows, columns=["label", "recognizer", "ms_per_probe", "accuracy", "lo", "hi", "n_probes"]
+    )
     fewer = out["n_probes"] < out["n_probes"].max()  # a same-pose recognizer on a cross-pose run
     out.loc[fewer, "label"] += [f" ({n} probes)" for n in out.loc[fewer, "n_probes"]]
     return out
@@ -149,14 +159,26 @@ def place_labels(ax, x, y, labels, *, fontsize: float = 8, colours=None) -> list
                 off = np.array([dx, dy], float) / np.hypot(dx, dy) * r
                 ha = "left" if dx > 0 else "right" if dx < 0 else "center"
                 va = "bottom" if dy > 0 else "top" if dy < 0 else "center"
-                ann = ax.annotate(labels[i], (x[i], y[i]), xytext=tuple(off),
-                                  textcoords="offset points", ha=ha, va=va, fontsize=fontsize,
-                                  color=None if colours is None else colours[i], zorder=5,
-                                  bbox=_BOX)  # fmt: skip
+                ann = ax.annotate(
+                    labels[i],
+                    (x[i], y[i]),
+                    xytext=tuple(off),
+                    textcoords="offset points",
+                    ha=ha,
+                    va=va,
+                    fontsize=fontsize,
+                    color=None if colours is None else colours[i],
+                    zorder=5,
+                    bbox=_BOX,
+                )
                 bb = ann.get_window_extent(renderer)
                 box = (bb.x0 - 1, bb.y0 - 1, bb.x1 + 1, bb.y1 + 1)
-                outside = (max(frame.x0 - box[0], 0) + max(box[2] - frame.x1, 0)
-                           + max(frame.y0 - box[1], 0) + max(box[3] - frame.y1, 0))  # fmt: skip
+                outside = (
+                    max(frame.x0 - box[0], 0)
+                    + max(box[2] - frame.x1, 0)
+                    + max(frame.y0 - box[1], 0)
+                    + max(box[3] - frame.y1, 0)
+                )
                 cost = _overlap(box, placed) + _overlap(box, markers) + 1e3 * outside
                 if best is None or cost < best[0]:
                     if best is not None:
@@ -171,11 +193,25 @@ def place_labels(ax, x, y, labels, *, fontsize: float = 8, colours=None) -> list
         _, ann, box, r = best
         if r > _RADII[0]:  # far from its point: the same text, with a leader line
             ann.remove()
-            ann = ax.annotate(ann.get_text(), (x[i], y[i]), xytext=ann.xyann,
-                              textcoords="offset points", ha=ann.get_ha(), va=ann.get_va(),
-                              fontsize=fontsize, color=ann.get_color(), zorder=5, bbox=_BOX,
-                              arrowprops={"arrowstyle": "-", "color": "#999999", "lw": 0.6,
-                                          "shrinkA": 0, "shrinkB": 2})  # fmt: skip
+            ann = ax.annotate(
+                ann.get_text(),
+                (x[i], y[i]),
+                xytext=ann.xyann,
+                textcoords="offset points",
+                ha=ann.get_ha(),
+                va=ann.get_va(),
+                fontsize=fontsize,
+                color=ann.get_color(),
+                zorder=5,
+                bbox=_BOX,
+                arrowprops={
+                    "arrowstyle": "-",
+                    "color": "#999999",
+                    "lw": 0.6,
+                    "shrinkA": 0,
+                    "shrinkB": 2,
+                },
+            )
         placed.append(box)
         out[i] = ann
     return out
@@ -198,8 +234,7 @@ def speed_accuracy_figure(points: pd.DataFrame, *, title: str = ""):
     fig, ax = new_figure(figsize=(7.5, 4.8))
     fig.set_dpi(DPI)
     if points.empty:
-        ax.text(0.5, 0.5, "no recognizer results", ha="center", va="center",
-                transform=ax.transAxes)  # fmt: skip
+        ax.text(0.5, 0.5, "no recognizer results", ha="center", va="center", transform=ax.transAxes)
         return fig
     key = points["recognizer"] if "recognizer" in points else points["label"]
     colours = recognizer_colours(key)
@@ -207,20 +242,38 @@ def speed_accuracy_figure(points: pd.DataFrame, *, title: str = ""):
     acc, lo, hi = (points[c].to_numpy(float) for c in ("accuracy", "lo", "hi"))
     for j in range(len(points)):
         c = colours[key.iloc[j]]
-        ax.errorbar(ms[j], acc[j], yerr=[[acc[j] - lo[j]], [hi[j] - acc[j]]], fmt="o", ms=5,
-                    color=c, ecolor=c, elinewidth=1, capsize=2, zorder=3)  # fmt: skip
+        ax.errorbar(
+            ms[j],
+            acc[j],
+            yerr=[[acc[j] - lo[j]], [hi[j] - acc[j]]],
+            fmt="o",
+            ms=5,
+            color=c,
+            ecolor=c,
+            elinewidth=1,
+            capsize=2,
+            zorder=3,
+        )
     front = pareto_front(ms, acc)
     fx, fy = ms[front], acc[front]
-    ax.step(np.r_[fx, fx[-1] * 3], np.r_[fy, fy[-1]], where="post", ls="--", lw=1,
-            color="#555555", zorder=2)  # fmt: skip
+    ax.step(
+        np.r_[fx, fx[-1] * 3],
+        np.r_[fy, fy[-1]],
+        where="post",
+        ls="--",
+        lw=1,
+        color="#555555",
+        zorder=2,
+    )
     ax.set_xscale("log")
     span = max(np.log10(ms.max() / ms.min()), 0.5)
     ax.set_xlim(ms.min() / 10 ** (0.25 * span), ms.max() * 10 ** (0.25 * span))
     low = max(0.0, float(lo.min()) - 0.12 * max(1.0 - lo.min(), 0.05))
     ax.set_ylim(low, 1.0 + 0.1 * (1.0 - low))
     ax.grid(alpha=0.3, which="both")
-    ax.set_xlabel("time per probe, ms (log): features (fit included where needed) + matching",
-                  fontsize=9)  # fmt: skip
+    ax.set_xlabel(
+        "time per probe, ms (log): features (fit included where needed) + matching", fontsize=9
+    )
     ax.set_ylabel("rank-1 accuracy, all probes (95 % CI)", fontsize=9)
     ax.set_title(f"{title or 'Speed against accuracy'} (dashed: Pareto front)", fontsize=10)
     fig.subplots_adjust(left=0.1, right=0.97, top=0.92, bottom=0.12)

@@ -199,7 +199,12 @@ def splits(protocol: Protocol, table: pd.DataFrame) -> list[Split]:
             group = ",".join(f"{k}={v}" for k, v in row.items()) or "all"
             out.append(Split(name, gallery, table.loc[mask], cond, group, row))
             table.attrs.setdefault("skipped", []).extend(
-                {"image": f"{a}/{b}/{c}", "reason": f"gallery: no readable image of {a}, {b}, "
-                 f"{c}; the subject is left out of split {name}", "stage": "gallery"}
-                for a, b, c in lost)  # fmt: skip
+                {
+                    "image": f"{a}/{b}/{c}",
+                    "reason": f"gallery: no readable image of {a}, {b}, "
+                    f"{c}; the subject is left out of split {name}",
+                    "stage": "gallery",
+                }
+                for a, b, c in lost
+            )
     return out

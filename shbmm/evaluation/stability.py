@@ -79,8 +79,21 @@ BINS = {
     "yaw_difference": "absolute yaw (°) between the gallery's and the probe's camera",
 }
 #: Columns of a sweep's result table.
-COLUMNS = ("sweep", "axis", "severity_label", "scale", "point", "severity", "recognizer",
-           "accuracy", "ci_low", "ci_high", "n_probes", "converged", "n_images")  # fmt: skip
+COLUMNS = (
+    "sweep",
+    "axis",
+    "severity_label",
+    "scale",
+    "point",
+    "severity",
+    "recognizer",
+    "accuracy",
+    "ci_low",
+    "ci_high",
+    "n_probes",
+    "converged",
+    "n_images",
+)
 
 
 @dataclass(frozen=True)
@@ -144,8 +157,9 @@ def _set_point(path: Path, base: Experiment, keys: dict, i: int) -> Experiment:
             for part in parts[:-1]:
                 node = node.setdefault(part, {})
                 if not isinstance(node, dict):
-                    fail(path, f"sweep.set.protocol.{dotted}",
-                         f"{part!r} of {pfile} is not a table")  # fmt: skip
+                    fail(
+                        path, f"sweep.set.protocol.{dotted}", f"{part!r} of {pfile} is not a table"
+                    )
             node[parts[-1]] = value
         try:
             protocol = parse_protocol(doc, source=str(pfile))
@@ -186,8 +200,9 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
         edges = check_list(path, "sweep.edges", sw["edges"], item=_number, min_len=2)
         if np.any(np.diff(edges) <= 0):
             fail(path, "sweep.edges", f"expected increasing edges, got {edges}")
-        return Sweep(base.name, path, axis, label, scale, base, ((float("nan"), base),), by,
-                     tuple(edges))  # fmt: skip
+        return Sweep(
+            base.name, path, axis, label, scale, base, ((float("nan"), base),), by, tuple(edges)
+        )
     if "edges" in sw:
         fail(path, "sweep.edges", "only for a binned sweep (with sweep.by)")
     if "values" not in sw:
@@ -195,21 +210,32 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     values = check_list(path, "sweep.values", sw["values"], item=_number, min_len=2)
     steps = np.diff(values)
     if not (np.all(steps > 0) or np.all(steps < 0)):
-        fail(path, "sweep.values", f"expected strictly increasing or decreasing severities, "
-             f"got {values}")  # fmt: skip
+        fail(
+            path,
+            "sweep.values",
+            f"expected strictly increasing or decreasing severities, got {values}",
+        )
     if scale == "log" and min(values) <= 0:
         fail(path, "sweep.scale", f"a log axis needs severities > 0, got {values}")
-    keys = check_table(path, "sweep.set", sw["set"], sw["set"] if isinstance(sw["set"], dict)
-                       else ())  # fmt: skip
+    keys = check_table(
+        path, "sweep.set", sw["set"], sw["set"] if isinstance(sw["set"], dict) else ()
+    )
     if not keys:
         fail(path, "sweep.set", "expected at least one key to set")
     for key, vals in keys.items():
         if key.partition(".")[0] not in ("render", "fit", "protocol") or "." not in key:
-            fail(path, f"sweep.set.{key}", "unknown key",
-                 ["render.<field>", "fit.<field>", "protocol.<dotted key>"])  # fmt: skip
+            fail(
+                path,
+                f"sweep.set.{key}",
+                "unknown key",
+                ["render.<field>", "fit.<field>", "protocol.<dotted key>"],
+            )
         if not isinstance(vals, list) or len(vals) != len(values):
-            fail(path, f"sweep.set.{key}", f"expected a list of {len(values)} values (one per "
-                 f"sweep.values), {got(vals)}")  # fmt: skip
+            fail(
+                path,
+                f"sweep.set.{key}",
+                f"expected a list of {len(values)} values (one per sweep.values), {got(vals)}",
+            )
     points = tuple((float(v), _set_point(path, base, keys, i)) for i, v in enumerate(values))
     return Sweep(base.name, path, axis, label, scale, base, points)
 
@@ -234,18 +260,26 @@ def _severities(by: str, per_probe: pd.DataFrame, protocol) -> np.ndarray:
     rig = protocol_rig(protocol)
     if by == "light_angle":
         ill = rig.illuminations
-        return np.array([ill[n].angle if n in ill else np.nan
-                         for n in per_probe["probe_illumination"]])  # fmt: skip
+        return np.array(
+            [ill[n].angle if n in ill else np.nan for n in per_probe["probe_illumination"]]
+        )
     if "gallery_pose" not in per_probe:
-        fail(protocol.source, "cells.rows", "yaw_difference needs the gallery pose of each split",
-             ["pose"])  # fmt: skip
+        fail(
+            protocol.source,
+            "cells.rows",
+            "yaw_difference needs the gallery pose of each split",
+            ["pose"],
+        )
     yaw = {p: v[0] for p, v in rig.poses.items()}
-    return np.abs(per_probe["probe_pose"].map(yaw).to_numpy(float)
-                  - per_probe["gallery_pose"].map(yaw).to_numpy(float))  # fmt: skip
+    return np.abs(
+        per_probe["probe_pose"].map(yaw).to_numpy(float)
+        - per_probe["gallery_pose"].map(yaw).to_numpy(float)
+    )
 
 
-def summarise_point(per_probe: pd.DataFrame, converged: pd.Series, recognizers, *,
-                    n_boot: int = 1000, seed: int = 0) -> list[dict]:  # fmt: skip
+def summarise_point(
+    per_probe: pd.DataFrame, converged: pd.Series, recognizers, *, n_boot: int = 1000, seed: int = 0
+) -> list[dict]:
     """Per recognizer: pooled rank-1 accuracy, its subject-bootstrap interval, probe count, and
     the convergence rate of the probe images.
 
@@ -277,8 +311,16 @@ def summarise_point(per_probe: pd.DataFrame, converged: pd.Series, recognizers, 
         else:
             acc = float(rows["correct"].mean())
             lo, hi = bootstrap_ci(rows, n_boot=n_boot, seed=seed)
-        out.append({"recognizer": name, "accuracy": acc, "ci_low": lo, "ci_high": hi,
-                    "n_probes": len(rows), "converged": rate})  # fmt: skip
+        out.append(
+            {
+                "recognizer": name,
+                "accuracy": acc,
+                "ci_low": lo,
+                "ci_high": hi,
+                "n_probes": len(rows),
+                "converged": rate,
+            }
+        )
     return out
 
 
@@ -293,13 +335,20 @@ def _per_probe(exp: Experiment, cache: Path, workers, progress) -> tuple[pd.Data
     everything = table if world is None else pd.concat([table, world], ignore_index=True)
     model_path = cached_model_path(cache, **exp.model)
     model = _model(str(model_path))
-    feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
-                             cache=cache, workers=workers or exp.workers,
-                             progress=progress(len(everything)) if progress else None,
-                             skip=unused_arrays(exp.recognizers))  # fmt: skip
+    feats = compute_features(
+        everything,
+        model_path,
+        settings=exp.fit,
+        options=exp.render,
+        cache=cache,
+        workers=workers or exp.workers,
+        progress=progress(len(everything)) if progress else None,
+        skip=unused_arrays(exp.recognizers),
+    )
     learned = fit_world(exp.recognizers, world, feats, model, poses=protocol.gallery_poses)
-    per_probe = recognise(exp, splits(protocol, table), table, feats, model, cache=cache,
-                          learned=learned)  # fmt: skip
+    per_probe = recognise(
+        exp, splits(protocol, table), table, feats, model, cache=cache, learned=learned
+    )
     return per_probe, pd.Series(np.asarray(feats.converged, bool), index=feats.image_ids)
 
 
@@ -324,8 +373,12 @@ def run_sweep(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.Da
     """
     fit_cache = check_output(cache_root(cache), key="cache")
     rows = []
-    meta = {"sweep": sweep.name, "axis": sweep.axis, "severity_label": sweep.severity_label,
-            "scale": sweep.scale}  # fmt: skip
+    meta = {
+        "sweep": sweep.name,
+        "axis": sweep.axis,
+        "severity_label": sweep.severity_label,
+        "scale": sweep.scale,
+    }
     for k, (severity, exp) in enumerate(sweep.points):
         per_probe, converged = _per_probe(exp, fit_cache, workers, progress)
         report = {"n_boot": exp.report["bootstrap"], "seed": exp.report["seed"]}
@@ -335,11 +388,14 @@ def run_sweep(sweep: Sweep, *, cache=None, workers=None, progress=None) -> pd.Da
             sev = _severities(sweep.by, per_probe, exp.protocol)
             bins = np.digitize(sev, sweep.edges) - 1  # NaN and outside the edges: no bin
             ok = np.isfinite(sev) & (bins >= 0) & (bins < len(sweep.edges) - 1)
-            groups = [(int(b), float(sev[ok & (bins == b)].mean()), per_probe[ok & (bins == b)])
-                      for b in np.unique(bins[ok])]  # fmt: skip
+            groups = [
+                (int(b), float(sev[ok & (bins == b)].mean()), per_probe[ok & (bins == b)])
+                for b in np.unique(bins[ok])
+            ]
         for point, value, group in groups:
             n_images = int(group["probe"].nunique())
             for rec in summarise_point(group, converged, exp.recognizers, **report):
-                rows.append({**meta, "point": point, "severity": value, **rec,
-                             "n_images": n_images})  # fmt: skip
+                rows.append(
+                    {**meta, "point": point, "severity": value, **rec, "n_images": n_images}
+                )
     return pd.DataFrame(rows, columns=list(COLUMNS))

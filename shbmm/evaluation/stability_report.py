@@ -55,8 +55,9 @@ def crossing(severity, accuracy, level: float) -> float | str:
     level = check_float(None, "level", level, low=0, high=1, low_open=True)
     s, a = np.asarray(severity, dtype=float), np.asarray(accuracy, dtype=float)
     if s.shape != a.shape or s.ndim != 1:
-        fail(None, "accuracy", f"expected one accuracy per severity, got shapes {s.shape}, "
-             f"{a.shape}")  # fmt: skip
+        fail(
+            None, "accuracy", f"expected one accuracy per severity, got shapes {s.shape}, {a.shape}"
+        )
     keep = np.isfinite(a)
     s, a = s[keep], a[keep]
     if not len(a):
@@ -96,8 +97,11 @@ def summary_table(points: pd.DataFrame, levels=LEVELS) -> pd.DataFrame:
         grp = grp.sort_values("point")
         s, a = grp["severity"].to_numpy(float), grp["accuracy"].to_numpy(float)
         ok = np.isfinite(a)
-        row = {"axis": grp["axis"].iloc[0], "severity": grp["severity_label"].iloc[0],
-               "recognizer": rec}  # fmt: skip
+        row = {
+            "axis": grp["axis"].iloc[0],
+            "severity": grp["severity_label"].iloc[0],
+            "recognizer": rec,
+        }
         if ok.any():
             first, last = np.flatnonzero(ok)[[0, -1]]
             row["mildest"] = f"{100 * a[first]:.1f} at {_fmt(s[first])}"
@@ -113,8 +117,9 @@ def summary_table(points: pd.DataFrame, levels=LEVELS) -> pd.DataFrame:
 def sweep_figure(points: pd.DataFrame):
     """Figure of one sweep: rank-1 accuracy (%) with its 95 % interval band per recognizer
     (the 90 % and 50 % levels dotted), and the fits' convergence rate, against severity."""
-    fig, (ax, bx) = new_figure(2, 1, figsize=(6.0, 4.6), sharex=True,
-                               gridspec_kw={"height_ratios": [3, 1.2]})  # fmt: skip
+    fig, (ax, bx) = new_figure(
+        2, 1, figsize=(6.0, 4.6), sharex=True, gridspec_kw={"height_ratios": [3, 1.2]}
+    )
     for i, (rec, grp) in enumerate(points.groupby("recognizer", sort=False)):
         grp = grp.sort_values("point")
         grp = grp[np.isfinite(grp["accuracy"].to_numpy(float))]
@@ -155,10 +160,13 @@ def write_stability(points: pd.DataFrame, out: str | os.PathLike, *, command: st
     table = summary_table(points)
     paths["points.csv"] = atomic_write(out / "points.csv", points.to_csv(index=False))
     paths["summary.csv"] = atomic_write(out / "summary.csv", table.to_csv(index=False))
-    md = ("# Stability: where each recognizer drops below 90 % and 50 % rank-1 accuracy\n\n"
-          + markdown_table(table, index=False) + "\n\n"
-          "Crossings interpolated linearly between sweep points; accuracy is pooled over each "
-          "point's probes (interval: subject bootstrap, `points.csv`).\n")  # fmt: skip
+    md = (
+        "# Stability: where each recognizer drops below 90 % and 50 % rank-1 accuracy\n\n"
+        + markdown_table(table, index=False)
+        + "\n\n"
+        "Crossings interpolated linearly between sweep points; accuracy is pooled over each "
+        "point's probes (interval: subject bootstrap, `points.csv`).\n"
+    )
     if command:
         md += f"\nRegenerate with `{command}`.\n"
     paths["summary.md"] = atomic_write(out / "summary.md", md)

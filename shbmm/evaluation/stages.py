@@ -19,10 +19,17 @@ __all__ = ["PARALLEL", "STAGES", "StageClock", "peak_rss_mb", "stage_table", "ti
 
 #: Stages in pipeline order, with what their count counts.
 STAGES = {
-    "model": "models", "cache reads": "entries", "render": "images", "fit": "images",
-    "de-light": "images", "store": "entries", "features": "images", "distances": "recognizers",
-    "metrics": "cells", "report": "files",
-}  # fmt: skip
+    "model": "models",
+    "cache reads": "entries",
+    "render": "images",
+    "fit": "images",
+    "de-light": "images",
+    "store": "entries",
+    "features": "images",
+    "distances": "recognizers",
+    "metrics": "cells",
+    "report": "files",
+}
 #: The stages timed in the workers, inside the parallel section ``images and fits``.
 PARALLEL = ("render", "fit", "de-light", "store")
 
@@ -101,11 +108,14 @@ class StageClock:
     def document(self) -> dict:
         """The ``provenance.stages`` of results.json."""
         wall = self.wall()
-        return {"wall_s": wall, "worker_s": {k: self.seconds[k] for k in PARALLEL
-                                              if k in self.seconds},
-                "counts": {k: self.counts.get(k, 0) for k in wall},
-                "peak_rss_mb": dict(self.peak_mb), "worker_peak_rss_mb": self.worker_peak_mb,
-                "parallel_wall_s": self.parallel_wall}  # fmt: skip
+        return {
+            "wall_s": wall,
+            "worker_s": {k: self.seconds[k] for k in PARALLEL if k in self.seconds},
+            "counts": {k: self.counts.get(k, 0) for k in wall},
+            "peak_rss_mb": dict(self.peak_mb),
+            "worker_peak_rss_mb": self.worker_peak_mb,
+            "parallel_wall_s": self.parallel_wall,
+        }
 
 
 def stage_table(doc: dict, total: float) -> list[list[str]]:
@@ -120,7 +130,14 @@ def stage_table(doc: dict, total: float) -> list[list[str]]:
         share = f"{100 * s / total:.1f} %" if total > 0 else ""
         rows.append([name, f"{s:.2f}", share, rate, peak])
     timed = sum(doc["wall_s"].values())
-    rows.append(["(other)", f"{max(total - timed, 0):.2f}",
-                 f"{100 * max(total - timed, 0) / total:.1f} %" if total > 0 else "", "", ""])
+    rows.append(
+        [
+            "(other)",
+            f"{max(total - timed, 0):.2f}",
+            f"{100 * max(total - timed, 0) / total:.1f} %" if total > 0 else "",
+            "",
+            "",
+        ]
+    )
     rows.append(["total", f"{total:.2f}", "100 %", "", ""])
     return rows

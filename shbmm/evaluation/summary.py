@@ -57,11 +57,21 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
     cols = [f"probe_{c}" for c in protocol.cells_cols]
     recs = {}
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
-    groups = [(spec, g, list(g.groupby(rows + cols, sort=False)))
-              for spec, g in per_probe.groupby("recognizer", sort=False)]  # fmt: skip
-    boot = iter(bootstrap_cis([(c["correct"].to_numpy(), c["subject"].to_numpy())
-                               for _, _, cells in groups for _, c in cells],
-                              n_boot=exp.report["bootstrap"], seed=exp.report["seed"]))  # fmt: skip
+    groups = [
+        (spec, g, list(g.groupby(rows + cols, sort=False)))
+        for spec, g in per_probe.groupby("recognizer", sort=False)
+    ]
+    boot = iter(
+        bootstrap_cis(
+            [
+                (c["correct"].to_numpy(), c["subject"].to_numpy())
+                for _, _, cells in groups
+                for _, c in cells
+            ],
+            n_boot=exp.report["bootstrap"],
+            seed=exp.report["seed"],
+        )
+    )
     for spec, g, grouped in groups:
         cells = []
         for key, c in grouped:

@@ -39,8 +39,14 @@ from shbmm.recognize import (
 if TYPE_CHECKING:
     from shbmm.evaluation.runner import Features
 
-__all__ = ["fit_world", "learned_recognizers", "select_features", "state_arrays",
-           "world_summary", "world_table"]
+__all__ = [
+    "fit_world",
+    "learned_recognizers",
+    "select_features",
+    "state_arrays",
+    "world_summary",
+    "world_table",
+]
 
 
 def world_table(protocol: Protocol) -> pd.DataFrame | None:
@@ -55,9 +61,14 @@ def world_table(protocol: Protocol) -> pd.DataFrame | None:
     w = protocol.world
     if w is None:
         return None
-    as_test = dataclasses.replace(protocol, subjects=w.subjects, images_poses=w.poses,
-                                  images_illuminations=w.illuminations,
-                                  multilight=w.multilight, world=None)  # fmt: skip
+    as_test = dataclasses.replace(
+        protocol,
+        subjects=w.subjects,
+        images_poses=w.poses,
+        images_illuminations=w.illuminations,
+        multilight=w.multilight,
+        world=None,
+    )
     return image_table(as_test)
 
 
@@ -89,8 +100,7 @@ def _world_matrix(kind: str, feats: Features, model) -> np.ndarray:
         return delit_features(feats.delit)
     if kind in CROP_KINDS:  # the 2-D baselines (Fisherfaces)
         return baseline_features(kind, feats.raw, feats.anchors)
-    fail(None, "features", f"no learner for feature kind {kind!r}", ["beta", "delit",
-         *CROP_KINDS])  # fmt: skip
+    fail(None, "features", f"no learner for feature kind {kind!r}", ["beta", "delit", *CROP_KINDS])
 
 
 def fit_world(names, world: pd.DataFrame, feats: Features, model, *, poses=None) -> dict:
@@ -159,13 +169,21 @@ def state_arrays(rec) -> dict[str, np.ndarray]:
     return walk(rec.learner_, "")
 
 
-def world_summary(protocol: Protocol, world: pd.DataFrame | None, feats: Features,
-                  learned: dict) -> dict | None:  # fmt: skip
+def world_summary(
+    protocol: Protocol, world: pd.DataFrame | None, feats: Features, learned: dict
+) -> dict | None:
     """``provenance.world`` of results.json: who the world set is and what was learned."""
     if world is None:
         return None
     conv = select_features(feats, list(world["image_id"])).converged
-    chosen = {f"{n}" + (f"@{p}" if p else ""): float(r.learner_.shrinkage_)
-              for (n, p), r in learned.items() if hasattr(r.learner_, "shrinkage_")}  # fmt: skip
-    return {"subjects": list(protocol.world.subjects), "images": len(world),
-            "not_converged": int((~conv).sum()), "shrinkage": chosen}
+    chosen = {
+        f"{n}" + (f"@{p}" if p else ""): float(r.learner_.shrinkage_)
+        for (n, p), r in learned.items()
+        if hasattr(r.learner_, "shrinkage_")
+    }
+    return {
+        "subjects": list(protocol.world.subjects),
+        "images": len(world),
+        "not_converged": int((~conv).sum()),
+        "shrinkage": chosen,
+    }

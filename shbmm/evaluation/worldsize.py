@@ -77,34 +77,58 @@ def world_size_curve(exp, sizes=SIZES, *, cache=None, workers=None, progress=Non
     if protocol.world is None:
         fail(src, "protocol", f"{protocol.source} has no [world] to vary")
     n_world = len(protocol.world.subjects)
-    sizes = check_list(None, "sizes", list(sizes), min_len=1, unique=True,
-                       item=lambda s, k, v: check_int(s, k, v, low=4, high=n_world))  # fmt: skip
+    sizes = check_list(
+        None,
+        "sizes",
+        list(sizes),
+        min_len=1,
+        unique=True,
+        item=lambda s, k, v: check_int(s, k, v, low=4, high=n_world),
+    )
     if "pose" not in protocol.cells_rows or "pose" not in protocol.cells_cols:
         fail(src, "protocol", "the world-size curve needs cells by gallery pose and probe pose")
     learned_names = learned_recognizers(exp.recognizers)
     if not learned_names:
-        fail(src, "recognizers", "no learned recognizer to vary the world of",
-             [n for n, s in RECOGNIZERS.items() if s.learn])  # fmt: skip
+        fail(
+            src,
+            "recognizers",
+            "no learned recognizer to vary the world of",
+            [n for n, s in RECOGNIZERS.items() if s.learn],
+        )
     table, world = image_table(protocol), world_table(protocol)
     fit_cache = check_output(cache_root(cache), key="cache")
     model_path = cached_model_path(fit_cache, **exp.model)
     model = _model(str(model_path))
     everything = pd.concat([table, world], ignore_index=True)
-    feats = compute_features(everything, model_path, settings=exp.fit, options=exp.render,
-                             cache=fit_cache, workers=workers or exp.workers,
-                             progress=progress(len(everything)) if progress else None)  # fmt: skip
+    feats = compute_features(
+        everything,
+        model_path,
+        settings=exp.fit,
+        options=exp.render,
+        cache=fit_cache,
+        workers=workers or exp.workers,
+        progress=progress(len(everything)) if progress else None,
+    )
     sp = splits(protocol, table)
     unlearned = list(dict.fromkeys(_reference(n) for n in learned_names))
-    ref = recognise(dataclasses.replace(exp, recognizers=tuple(unlearned)), sp, table, feats,
-                    model)  # fmt: skip
+    ref = recognise(dataclasses.replace(exp, recognizers=tuple(unlearned)), sp, table, feats, model)
     rows = [_cells(ref, 0, {})]
     for k in sorted(sizes):
         sub = world[world["seed"].isin(protocol.world.subjects[:k])]
         learned = fit_world(learned_names, sub, feats, model, poses=protocol.gallery_poses)
-        per_probe = recognise(dataclasses.replace(exp, recognizers=tuple(learned_names)), sp,
-                              table, feats, model, learned=learned)  # fmt: skip
-        shrink = {n: float(r.learner_.shrinkage_) for (n, _), r in learned.items()
-                  if hasattr(r.learner_, "shrinkage_")}  # fmt: skip
+        per_probe = recognise(
+            dataclasses.replace(exp, recognizers=tuple(learned_names)),
+            sp,
+            table,
+            feats,
+            model,
+            learned=learned,
+        )
+        shrink = {
+            n: float(r.learner_.shrinkage_)
+            for (n, _), r in learned.items()
+            if hasattr(r.learner_, "shrinkage_")
+        }
         rows.append(_cells(per_probe, k, shrink))
     return pd.concat(rows, ignore_index=True)
 
@@ -158,8 +182,7 @@ def world_size_figure(curve: pd.DataFrame, *, tol: float = 0.005) -> bytes:
         c = next(colours)
         ax.plot(row.index, 100 * row.to_numpy(), marker="o", ms=4, color=c, label=name)
         ax.plot([sat[name]], [100 * row.loc[sat[name]]], "o", ms=11, mfc="none", color=c)
-    for ls, ref in zip(("--", ":", "-."), dict.fromkeys(_reference(n) for n in sat),
-                       strict=False):  # fmt: skip
+    for ls, ref in zip(("--", ":", "-."), dict.fromkeys(_reference(n) for n in sat), strict=False):
         ax.axhline(100 * means.loc[ref, 0], color="0.4", ls=ls, lw=0.9, label=f"{ref} (no world)")
     sizes = sorted(k for k in means.columns if k > 0)
     ax.set_xscale("log", base=2)
@@ -172,29 +195,43 @@ def world_size_figure(curve: pd.DataFrame, *, tol: float = 0.005) -> bytes:
     return figure_png(fig)
 
 
-def write_world_size(curve: pd.DataFrame, out: str | os.PathLike, *, command: str = "",
-                     tol: float = 0.005) -> dict:  # fmt: skip
+def write_world_size(
+    curve: pd.DataFrame, out: str | os.PathLike, *, command: str = "", tol: float = 0.005
+) -> dict:
     """Write ``world_size.csv`` (every cell), ``world_size.md`` (means, saturation, shrinkage)
     and ``world_size.png`` under ``out``; returns their paths."""
     out = check_output(out, key="out")
     means, sat = _means(curve), saturation(curve, tol=tol)
     sizes = sorted(k for k in means.columns if k > 0)
-    table = pd.DataFrame({
-        "unlearned (no world)": [f"{100 * means.loc[_reference(n), 0]:.2f} ({_reference(n)})"
-                                 for n in sat],
-        **{f"world {k}": [f"{100 * means.loc[n, k]:.2f}" for n in sat] for k in sizes},
-        "saturates at": [sat[n] for n in sat],
-    }, index=list(sat))  # fmt: skip
-    shrink = curve[curve["world_size"] > 0].groupby(["recognizer", "world_size"], sort=False)[
-        "shrinkage"].first().unstack()  # fmt: skip
+    table = pd.DataFrame(
+        {
+            "unlearned (no world)": [
+                f"{100 * means.loc[_reference(n), 0]:.2f} ({_reference(n)})" for n in sat
+            ],
+            **{f"world {k}": [f"{100 * means.loc[n, k]:.2f}" for n in sat] for k in sizes},
+            "saturates at": [sat[n] for n in sat],
+        },
+        index=list(sat),
+    )
+    shrink = (
+        curve[curve["world_size"] > 0]
+        .groupby(["recognizer", "world_size"], sort=False)["shrinkage"]
+        .first()
+        .unstack()
+    )
     shrink = shrink.dropna(how="all")
-    md = ("# Accuracy against world size: mean rank-1 accuracy (%) over each recognizer's cells"
-          f"\n\n{markdown_table(table.rename_axis('recognizer'))}\n\n"
-          f"Saturation: the smallest world from which no larger one gains more than "
-          f"{100 * tol:.1f} points.\n")  # fmt: skip
+    md = (
+        "# Accuracy against world size: mean rank-1 accuracy (%) over each recognizer's cells"
+        f"\n\n{markdown_table(table.rename_axis('recognizer'))}\n\n"
+        f"Saturation: the smallest world from which no larger one gains more than "
+        f"{100 * tol:.1f} points.\n"
+    )
     if not shrink.empty:
-        md += ("\nShrinkage λ chosen on each world by leaving identities out:\n\n"
-               + markdown_table(shrink.rename_axis("recognizer"), floatfmt="{:g}") + "\n")
+        md += (
+            "\nShrinkage λ chosen on each world by leaving identities out:\n\n"
+            + markdown_table(shrink.rename_axis("recognizer"), floatfmt="{:g}")
+            + "\n"
+        )
     if command:
         md += f"\nRegenerate with `{command}`.\n"
     return {

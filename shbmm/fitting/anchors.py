@@ -19,10 +19,12 @@ __all__ = ["anchor_groups", "anchor_points"]
 _GROUPS = {
     "shbmm": (("ps_r",), ("ps_l",), ("sto",)),
     # iBUG 68 (1-based): 37-42 the subject's right eye, 43-48 the left, 61-68 the inner lips
-    "ibug68": (tuple(f"ib{i:02d}" for i in range(37, 43)),
-               tuple(f"ib{i:02d}" for i in range(43, 49)),
-               tuple(f"ib{i:02d}" for i in range(61, 69))),
-}  # fmt: skip
+    "ibug68": (
+        tuple(f"ib{i:02d}" for i in range(37, 43)),
+        tuple(f"ib{i:02d}" for i in range(43, 49)),
+        tuple(f"ib{i:02d}" for i in range(61, 69)),
+    ),
+}
 
 
 def anchor_groups(mesh) -> tuple[np.ndarray, ...]:
@@ -41,8 +43,12 @@ def anchor_groups(mesh) -> tuple[np.ndarray, ...]:
     for groups in _GROUPS.values():
         if all(n in names for g in groups for n in g):
             return tuple(np.array([names[n] for n in g]) for g in groups)
-    fail(None, "mesh.landmarks", "no eye and mouth landmarks to align crops with",
-         ["the model's own set (ps_r, ps_l, sto)", "iBUG 68 (ib37..ib68)"])  # fmt: skip
+    fail(
+        None,
+        "mesh.landmarks",
+        "no eye and mouth landmarks to align crops with",
+        ["the model's own set (ps_r, ps_l, sto)", "iBUG 68 (ib37..ib68)"],
+    )
 
 
 def anchor_points(pose, model) -> np.ndarray:

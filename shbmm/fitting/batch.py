@@ -69,7 +69,7 @@ class _Shared:
         left = np.vstack([self.mean.T, np.where(np.isfinite(ys), ys, 0.0)])  # (T + m, v)
         out = np.zeros((len(left), t * k))
         for a in range(0, v, _ROWS):
-            out += left[:, a: a + _ROWS] @ self.flat[a: a + _ROWS].astype(float)
+            out += left[:, a : a + _ROWS] @ self.flat[a : a + _ROWS].astype(float)
         self.C = out[:t].reshape(t, t, k)
         self.P = out[t:].reshape(len(ys), t, k)
 
@@ -382,13 +382,20 @@ def estimate_beta_ell_batch(
     final = sh.shading(np.stack([im.ell for im in imgs]), np.stack([im.beta for im in imgs]))
     for im, rendered in zip(imgs, final, strict=True):
         lhs = None if im.lhs is None or not conditions else null.T @ im.lhs @ null
-        out.append({
-            "beta": im.beta, "ell": im.ell, "inliers": im.inl, "rendered": rendered,
-            "iterations": im.it, "converged": im.converged and not im.reason,
-            "reason": im.reason, "cond_ell": _cond(im.n_ell if conditions else None, root=True),
-            "cond_beta": _cond(lhs),
-            "thresholds": (float(im.low), float(im.high)),
-        })  # fmt: skip
+        out.append(
+            {
+                "beta": im.beta,
+                "ell": im.ell,
+                "inliers": im.inl,
+                "rendered": rendered,
+                "iterations": im.it,
+                "converged": im.converged and not im.reason,
+                "reason": im.reason,
+                "cond_ell": _cond(im.n_ell if conditions else None, root=True),
+                "cond_beta": _cond(lhs),
+                "thresholds": (float(im.low), float(im.high)),
+            }
+        )
     return out
 
 

@@ -134,10 +134,30 @@ class Fit:
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything as arrays, for ``fit.npz``."""
-        out = {k: np.asarray(getattr(self, k)) for k in (
-            "alpha", "beta", "ell", "ell_model", "scale", "rotation", "t2d", "visible", "inliers",
-            "samples", "rendered", "residual_rms", "residual_rms_all", "used_share", "iterations",
-            "converged", "cond_ell", "cond_beta", "thresholds")}  # fmt: skip
+        out = {
+            k: np.asarray(getattr(self, k))
+            for k in (
+                "alpha",
+                "beta",
+                "ell",
+                "ell_model",
+                "scale",
+                "rotation",
+                "t2d",
+                "visible",
+                "inliers",
+                "samples",
+                "rendered",
+                "residual_rms",
+                "residual_rms_all",
+                "used_share",
+                "iterations",
+                "converged",
+                "cond_ell",
+                "cond_beta",
+                "thresholds",
+            )
+        }
         out["translation"] = np.asarray(self.t2d)  # Eq. 4's t2d under the name users expect
         out["rotation_sd"] = np.float64(self.pose.rotation_sd if self.pose else np.nan)
         out["reason"] = np.array(self.reason)
@@ -269,8 +289,12 @@ def fit_image(
     if sampling is None:
         t0 = time.perf_counter()
         if pose is None:  # as prepare_sampling would, but checked before the geometry
-            pose = fit_pose_shape(np.asarray(landmarks, float), model, n_shape=s.n_alpha,
-                                  landmark_sigma=s.landmark_sigma)  # fmt: skip
+            pose = fit_pose_shape(
+                np.asarray(landmarks, float),
+                model,
+                n_shape=s.n_alpha,
+                landmark_sigma=s.landmark_sigma,
+            )
         timings = {"pose": time.perf_counter() - t0}
         problem = fit_problem(landmarks, pose, model, img.shape)
         if problem:  # degenerate landmarks, most outside the image, implausible pose
@@ -423,8 +447,11 @@ def fit_images(
     else:
         check_sampling(sampling, imgs[todo[0]].shape, s)
     pose = sampling.pose
-    problem = f"pose: {pose.reason}" if pose_failed(pose) else fit_problem(
-        landmarks, pose, model, imgs[todo[0]].shape)  # fmt: skip
+    problem = (
+        f"pose: {pose.reason}"
+        if pose_failed(pose)
+        else fit_problem(landmarks, pose, model, imgs[todo[0]].shape)
+    )
     if problem:  # degenerate landmarks, most outside the images, implausible pose
         kept = pose if pose_failed(pose) or not np.isfinite(pose.scale) else None
         return [f or _failed(problem, model, s, kept, shared) for f in fits]
@@ -438,8 +465,13 @@ def fit_images(
     t0 = time.perf_counter()
     terms = _model_terms(model, idx, s)
     _, t, kb = terms["basis"].shape  # the settings' SH terms and β size
-    ests = estimate_beta_ell_batch(vals[:, idx], **terms, settings=s, conditions=conditions,
-                                   gram=sample_gram(model, idx, t, kb))  # fmt: skip
+    ests = estimate_beta_ell_batch(
+        vals[:, idx],
+        **terms,
+        settings=s,
+        conditions=conditions,
+        gram=sample_gram(model, idx, t, kb),
+    )
     t_solve = (time.perf_counter() - t0) / len(todo)
     for i, v, est in zip(todo, vals, ests, strict=True):
         times = shared | {"sample": shared["sample"] + t_sample, "solve": t_solve}

@@ -33,7 +33,7 @@ def whole_gram(model: SHBMM) -> np.ndarray:
         flat = model.shb_basis.reshape(model.n_vertices, -1)
         out = np.zeros((flat.shape[1],) * 2)
         for a in range(0, len(flat), 1024):
-            out += (blk := flat[a: a + 1024].astype(float)).T @ blk
+            out += (blk := flat[a : a + 1024].astype(float)).T @ blk
         _WHOLE[key] = out
         weakref.finalize(model, _WHOLE.pop, key, None)
     return _WHOLE[key]

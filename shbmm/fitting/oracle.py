@@ -49,8 +49,14 @@ from shbmm.fitting.solver import _robust_sd
 from shbmm.geometry import sh
 from shbmm.model import SHBMM
 
-__all__ = ["Oracles", "Truth", "beta_given_ell", "ell_given_basis", "fit_images_oracle",
-           "true_alpha"]  # fmt: skip
+__all__ = [
+    "Oracles",
+    "Truth",
+    "beta_given_ell",
+    "ell_given_basis",
+    "fit_images_oracle",
+    "true_alpha",
+]
 
 
 @dataclass(frozen=True)
@@ -84,8 +90,11 @@ class Oracles:
     def document(self) -> dict:
         """The fields that differ from the default (for cache keys and provenance)."""
         base = Oracles()
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if getattr(self, f.name) != getattr(base, f.name)}  # fmt: skip
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(base, f.name)
+        }
 
 
 @dataclass(frozen=True)
@@ -139,8 +148,9 @@ def _alpha_given_pose(landmarks, model: SHBMM, truth: Truth, s: FitSettings) -> 
     alpha = np.linalg.solve(jac.T @ jac + np.diag(prior), jac.T @ r)
     res = r - jac @ alpha
     rms = float(np.sqrt(np.sum(res**2) / max(len(vid), 1)))
-    return PoseShape(truth.scale, truth.rotation, truth.t2d, alpha, rms, len(vid), 0, True,
-                     rotation_sd=0.0)  # fmt: skip
+    return PoseShape(
+        truth.scale, truth.rotation, truth.t2d, alpha, rms, len(vid), 0, True, rotation_sd=0.0
+    )
 
 
 def _oracle_pose(landmarks, model: SHBMM, truth: Truth, o: Oracles, s: FitSettings):
@@ -148,15 +158,17 @@ def _oracle_pose(landmarks, model: SHBMM, truth: Truth, o: Oracles, s: FitSettin
     if o.pose and o.alpha:
         alpha = true_alpha(truth.vertices, model, s.n_alpha)
         n_used = int(np.isfinite(landmarks).all(1).sum())
-        return PoseShape(truth.scale, truth.rotation, truth.t2d, alpha, 0.0, n_used, 0, True,
-                         rotation_sd=0.0)  # fmt: skip
+        return PoseShape(
+            truth.scale, truth.rotation, truth.t2d, alpha, 0.0, n_used, 0, True, rotation_sd=0.0
+        )
     if o.pose:
         return _alpha_given_pose(landmarks, model, truth, s)
     if o.alpha:
         alpha = true_alpha(truth.vertices, model, s.n_alpha)
         held = dataclasses.replace(model, mean_shape=model.shape(alpha))
-        pose = fit_pose_shape(np.asarray(landmarks, float), held, n_shape=0,
-                              landmark_sigma=s.landmark_sigma)  # fmt: skip
+        pose = fit_pose_shape(
+            np.asarray(landmarks, float), held, n_shape=0, landmark_sigma=s.landmark_sigma
+        )
         return dataclasses.replace(pose, alpha=alpha)
     return None
 
@@ -174,9 +186,17 @@ def _usable(y: np.ndarray, s: FitSettings) -> np.ndarray:
     return (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
 
 
-def beta_given_ell(samples, mean_basis, basis, sigma, ell_model, *,
-                   settings: FitSettings | None = None, inliers=None,
-                   lit: np.ndarray | None = None) -> dict:  # fmt: skip
+def beta_given_ell(
+    samples,
+    mean_basis,
+    basis,
+    sigma,
+    ell_model,
+    *,
+    settings: FitSettings | None = None,
+    inliers=None,
+    lit: np.ndarray | None = None,
+) -> dict:
     """The MAP β of ``(b̄ + Bβ) ℓ = I`` with ℓ held (no gauge: ℓ fixes the scale).
 
     Parameters
@@ -226,13 +246,21 @@ def beta_given_ell(samples, mean_basis, basis, sigma, ell_model, *,
             break
         inl = new
     rendered = y0 - r0 + a @ beta
-    return {"beta": beta, "ell": ell, "inliers": inl, "rendered": rendered, "iterations": it,
-            "converged": bool(np.isfinite(beta).all()), "reason": "", "cond_ell": np.nan,
-            "cond_beta": float(np.linalg.cond(lhs)), "thresholds": thresholds}  # fmt: skip
+    return {
+        "beta": beta,
+        "ell": ell,
+        "inliers": inl,
+        "rendered": rendered,
+        "iterations": it,
+        "converged": bool(np.isfinite(beta).all()),
+        "reason": "",
+        "cond_ell": np.nan,
+        "cond_beta": float(np.linalg.cond(lhs)),
+        "thresholds": thresholds,
+    }
 
 
-def ell_given_basis(samples, basis, *, settings: FitSettings | None = None,
-                    ell=None) -> dict:  # fmt: skip
+def ell_given_basis(samples, basis, *, settings: FitSettings | None = None, ell=None) -> dict:
     """ℓ (T,) by least squares on a known per-vertex basis ``b`` (v, T), with the fit's shadow /
     highlight thresholds re-applied ``reweight_iter`` times (``ell`` given: held, only the
     thresholds are applied).
@@ -259,13 +287,25 @@ def ell_given_basis(samples, basis, *, settings: FitSettings | None = None,
         if np.array_equal(new, inl):
             break
         inl = new
-    return {"ell": ell, "inliers": inl, "rendered": b @ ell, "thresholds": thresholds,
-            "cond_ell": float(np.linalg.cond(b[inl])), "iterations": it}  # fmt: skip
+    return {
+        "ell": ell,
+        "inliers": inl,
+        "rendered": b @ ell,
+        "thresholds": thresholds,
+        "cond_ell": float(np.linalg.cond(b[inl])),
+        "iterations": it,
+    }
 
 
-def fit_images_oracle(images, landmarks: np.ndarray, model: SHBMM, truth: Truth, *,
-                      oracles: Oracles,
-                      settings: FitSettings | None = None) -> list[Fit]:  # fmt: skip
+def fit_images_oracle(
+    images,
+    landmarks: np.ndarray,
+    model: SHBMM,
+    truth: Truth,
+    *,
+    oracles: Oracles,
+    settings: FitSettings | None = None,
+) -> list[Fit]:
     """:func:`shbmm.fitting.fit.fit_images` with the stages ``oracles`` names given the truth.
 
     Parameters
@@ -317,8 +357,9 @@ def fit_images_oracle(images, landmarks: np.ndarray, model: SHBMM, truth: Truth,
             own = ell_given_basis(vals, truth.basis[idx, :t], settings=s, ell=given)
             given, inl = own["ell"], own["inliers"]
         lit = (bt @ given.astype(bt.dtype)).astype(float)  # (v, k): Σ_t ℓ_t B_t
-        est = beta_given_ell(vals, mean, None, model.shb_sigma[:kb], given, settings=s,
-                             inliers=inl, lit=lit)  # fmt: skip
+        est = beta_given_ell(
+            vals, mean, None, model.shb_sigma[:kb], given, settings=s, inliers=inl, lit=lit
+        )
         if oracles.own_basis:
             est |= {k: own[k] for k in ("rendered", "thresholds", "cond_ell")}
         new = _assemble(fit.pose, fit.visible, fit.samples, idx, est, model, s, fit.timings)

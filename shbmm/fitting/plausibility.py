@@ -171,8 +171,9 @@ def pose_problem(scale: float, rotation: np.ndarray) -> str:
     if not np.isfinite(rotation).all():
         return "implausible rotation: not finite"
     names = ("yaw", "pitch", "roll")
-    for name, angle, top in zip(names, angles_from_rotation(rotation),
-                                (MAX_YAW, MAX_PITCH, MAX_ROLL), strict=True):  # fmt: skip
+    for name, angle, top in zip(
+        names, angles_from_rotation(rotation), (MAX_YAW, MAX_PITCH, MAX_ROLL), strict=True
+    ):
         if abs(angle) > top:
             return f"implausible {name} {angle:+.1f}° (|{name}| at most {top:g}°)"
     return ""

@@ -236,8 +236,9 @@ def _as_float(value, name) -> np.ndarray:
         raise ValueError(f"{name}: expected numbers, got {value!r}") from None
 
 
-def _checked_args(landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol,
-                  method):  # fmt: skip
+def _checked_args(
+    landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol, method
+):
     """Validated arguments of :func:`fit_pose_shape`: ``(x_all, idx, ks, sigma_l, max_iter)``."""
     x_all = _as_float(landmarks, "landmarks")
     if x_all.ndim != 2 or x_all.shape[1] != 2:

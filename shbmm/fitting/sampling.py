@@ -54,8 +54,9 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     i00 = v0 * w + u0
     cols = np.stack([i00, i00 + 1, i00 + w, i00 + w + 1], axis=1).ravel()
     weights = np.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], axis=1)
-    mat = csr_array((weights.ravel(), cols, np.arange(0, 4 * len(uv) + 1, 4)),
-                    shape=(len(uv), h * w))  # fmt: skip
+    mat = csr_array(
+        (weights.ravel(), cols, np.arange(0, 4 * len(uv) + 1, 4)), shape=(len(uv), h * w)
+    )
     val = (mat @ img.reshape(-1, h * w).T).T  # (m, p)
     return np.where(ok, val, np.nan).reshape((*img.shape[:-2], len(uv)))
 
@@ -131,5 +132,3 @@ def check_sampling(sampling: Sampling, shape, s: FitSettings) -> None:
     for k in ("n_alpha", "landmark_sigma", "min_cos"):
         if getattr(sampling.settings, k) != getattr(s, k):
             raise ValueError(f"sampling: prepared with another settings.{k}")
-
-

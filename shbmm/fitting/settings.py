@@ -94,26 +94,32 @@ class FitSettings:
         """Check every field's type and range (ValueError ``<field>: <problem>``)."""
         positive = partial(check_float, low=0, low_open=True)
         non_negative, count = partial(check_float, low=0), partial(check_int, low=0)
-        check_fields(self, {
-            "order": partial(check_int, low=0, high=2),
-            "n_beta": partial(check_int, low=1, none=True),
-            "n_alpha": partial(count, none=True),
-            "noise_share": positive,
-            "prior_weight": non_negative,
-            "gauge": check_bool,
-            "max_iter": partial(check_int, low=1),
-            "xi_image": non_negative,
-            "xi_beta": non_negative,
-            "shadow_k": positive,
-            "highlight_k": positive,
-            "floor": non_negative,
-            "reweight_iter": count,
-            "shadow_ratio": partial(check_float, low=0, high=1),
-            "dark_level": check_float,
-            "saturation_level": check_float,
-            "min_cos": partial(check_float, low=-1, high=1),
-            "landmark_sigma": positive,
-        })  # fmt: skip
+        check_fields(
+            self,
+            {
+                "order": partial(check_int, low=0, high=2),
+                "n_beta": partial(check_int, low=1, none=True),
+                "n_alpha": partial(count, none=True),
+                "noise_share": positive,
+                "prior_weight": non_negative,
+                "gauge": check_bool,
+                "max_iter": partial(check_int, low=1),
+                "xi_image": non_negative,
+                "xi_beta": non_negative,
+                "shadow_k": positive,
+                "highlight_k": positive,
+                "floor": non_negative,
+                "reweight_iter": count,
+                "shadow_ratio": partial(check_float, low=0, high=1),
+                "dark_level": check_float,
+                "saturation_level": check_float,
+                "min_cos": partial(check_float, low=-1, high=1),
+                "landmark_sigma": positive,
+            },
+        )
         if self.saturation_level <= self.dark_level:
-            fail(None, "saturation_level", f"expected more than dark_level={self.dark_level}, "
-                 f"got {self.saturation_level}")  # fmt: skip
+            fail(
+                None,
+                "saturation_level",
+                f"expected more than dark_level={self.dark_level}, got {self.saturation_level}",
+            )

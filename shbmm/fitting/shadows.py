@@ -76,8 +76,9 @@ def _fibonacci(n: int) -> np.ndarray:
     i = np.arange(n) + 0.5
     polar = np.arccos(1.0 - 2.0 * i / n)
     azim = np.pi * (1.0 + 5.0**0.5) * i
-    return np.column_stack([np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar),
-                            np.cos(polar)])  # fmt: skip
+    return np.column_stack(
+        [np.cos(azim) * np.sin(polar), np.sin(azim) * np.sin(polar), np.cos(polar)]
+    )
 
 
 def _solve(ell: np.ndarray, gram: np.ndarray, dirs: np.ndarray):
@@ -335,7 +336,15 @@ def cast_shadow_mask(
     predicted = np.zeros(img.shape, dtype=bool)
     predicted[on] = cast_shadow(points[on], normals[on], vcam, tris, light.direction)[:, 0]
     mask, detectable = classify_shadows(
-        img, shading, loss, predicted, fit.thresholds[0] / fit.settings.shadow_k, depth=depth,
-        k_noise=k_noise, radius=radius, k_grow=k_grow, faint_share=faint_share,
-    )  # fmt: skip
+        img,
+        shading,
+        loss,
+        predicted,
+        fit.thresholds[0] / fit.settings.shadow_k,
+        depth=depth,
+        k_noise=k_noise,
+        radius=radius,
+        k_grow=k_grow,
+        faint_share=faint_share,
+    )
     return CastShadows(mask, predicted, detectable, loss, light, time.perf_counter() - t0)

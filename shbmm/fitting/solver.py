@@ -124,10 +124,17 @@ def estimate_beta_ell(
     if inl.sum() > t:
         ell = np.linalg.lstsq(b[inl], y[inl], rcond=None)[0]
     return {
-        "beta": beta, "ell": ell, "inliers": inl, "rendered": b @ ell, "iterations": it,
-        "converged": converged and not reason, "reason": reason, "cond_ell": cond_ell,
-        "cond_beta": cond_beta, "thresholds": (float(low), float(high)),
-    }  # fmt: skip
+        "beta": beta,
+        "ell": ell,
+        "inliers": inl,
+        "rendered": b @ ell,
+        "iterations": it,
+        "converged": converged and not reason,
+        "reason": reason,
+        "cond_ell": cond_ell,
+        "cond_beta": cond_beta,
+        "thresholds": (float(low), float(high)),
+    }
 
 
 def _null_space(gauge: np.ndarray | None, k: int) -> np.ndarray:

@@ -33,7 +33,6 @@ References
        Journal of Graphics Tools 2(1), 21–28. doi:10.1080/10867651.1997.10487468
 """
 
-
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,6 +49,7 @@ from shbmm.geometry._raster_core import (
 )
 
 __all__ = ["Raster", "interpolate", "rasterize"]
+
 
 @dataclass(frozen=True, eq=False)
 class Raster:

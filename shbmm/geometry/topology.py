@@ -19,12 +19,20 @@ from shbmm.geometry.mesh import FaceMesh
 
 __all__ = ["free_mesh", "mesh_arrays", "mesh_from_arrays"]
 
-_KEYS = ("mesh_triangles", "mesh_uv", "mesh_phi", "mesh_grid", "mesh_landmarks",
-         "mesh_contour", "mesh_info")  # fmt: skip
+_KEYS = (
+    "mesh_triangles",
+    "mesh_uv",
+    "mesh_phi",
+    "mesh_grid",
+    "mesh_landmarks",
+    "mesh_contour",
+    "mesh_info",
+)
 
 
-def free_mesh(vertices: np.ndarray, triangles: np.ndarray,
-              landmarks: Mapping[str, int] | None = None) -> FaceMesh:  # fmt: skip
+def free_mesh(
+    vertices: np.ndarray, triangles: np.ndarray, landmarks: Mapping[str, int] | None = None
+) -> FaceMesh:
     """A :class:`FaceMesh` of any triangles (no grid: ``grid`` zeros, ``shape`` (0, 0)).
 
     Parameters
@@ -50,9 +58,15 @@ def free_mesh(vertices: np.ndarray, triangles: np.ndarray,
     if bad:
         raise ValueError(f"landmarks: vertex index out of range for {bad[:3]}")
     centre = v - v.mean(0)
-    return FaceMesh(uv=v[:, :2].copy(), phi=np.arctan2(centre[:, 0], centre[:, 2]),
-                    triangles=tris.astype(np.int32), grid=np.zeros((len(v), 2), int),
-                    shape=(0, 0), spacing=float("nan"), landmarks=lm)  # fmt: skip
+    return FaceMesh(
+        uv=v[:, :2].copy(),
+        phi=np.arctan2(centre[:, 0], centre[:, 2]),
+        triangles=tris.astype(np.int32),
+        grid=np.zeros((len(v), 2), int),
+        shape=(0, 0),
+        spacing=float("nan"),
+        landmarks=lm,
+    )
 
 
 def mesh_arrays(mesh: FaceMesh | None) -> dict[str, np.ndarray]:
@@ -85,18 +99,30 @@ def mesh_from_arrays(path, data: Mapping[str, np.ndarray], n_vertices: int) -> F
     except (ValueError, KeyError, TypeError):
         fail(path, "mesh_info", "expected a JSON object with names, shape and spacing")
     tris, lm, contour = data["mesh_triangles"], data["mesh_landmarks"], data["mesh_contour"]
-    for key, a, cols in (("mesh_triangles", tris, 3), ("mesh_landmarks", lm, None),
-                         ("mesh_contour", contour, None)):  # fmt: skip
+    for key, a, cols in (
+        ("mesh_triangles", tris, 3),
+        ("mesh_landmarks", lm, None),
+        ("mesh_contour", contour, None),
+    ):
         ok = a.dtype.kind in "iu" and (a.ndim == 2 and a.shape[1] == cols if cols else a.ndim == 1)
         if not ok or (a.size and (a.min() < 0 or a.max() >= n_vertices)):
-            fail(path, key, f"expected vertex indices in [0, {n_vertices - 1}], got "
-                 f"{a.dtype} {a.shape}")  # fmt: skip
+            fail(
+                path,
+                key,
+                f"expected vertex indices in [0, {n_vertices - 1}], got {a.dtype} {a.shape}",
+            )
     if len(names) != len(lm):
         fail(path, "mesh_info", f"{len(names)} landmark names for {len(lm)} vertices")
     for key in ("mesh_uv", "mesh_phi", "mesh_grid"):
         if len(data[key]) != n_vertices:
             fail(path, key, f"expected {n_vertices} rows, got {len(data[key])}")
-    return FaceMesh(uv=data["mesh_uv"], phi=data["mesh_phi"], triangles=tris.astype(np.int32),
-                    grid=data["mesh_grid"], shape=shape, spacing=spacing,
-                    landmarks=dict(zip(names, map(int, lm), strict=True)),
-                    contour=contour.astype(int))  # fmt: skip
+    return FaceMesh(
+        uv=data["mesh_uv"],
+        phi=data["mesh_phi"],
+        triangles=tris.astype(np.int32),
+        grid=data["mesh_grid"],
+        shape=shape,
+        spacing=spacing,
+        landmarks=dict(zip(names, map(int, lm), strict=True)),
+        contour=contour.astype(int),
+    )

@@ -6,6 +6,18 @@ learned_delit), and the named presets (presets; paper Sec. 4.2)."""
 from shbmm._util.exports import lazy_exports
 
 __getattr__, __dir__, __all__ = lazy_exports(
-    __name__, ["align", "features", "neighbors", "presets", "learned", "learned_delit",
-               "harmonic", "photometric", "lbp", "opencv_face", "baselines"]
+    __name__,
+    [
+        "align",
+        "features",
+        "neighbors",
+        "presets",
+        "learned",
+        "learned_delit",
+        "harmonic",
+        "photometric",
+        "lbp",
+        "opencv_face",
+        "baselines",
+    ],
 )

@@ -32,6 +32,7 @@ CROP_SIZE = 64
 #: (the subject's right eye is on the image's left).
 CROP_ANCHORS = np.array([[0.30, 0.36], [0.70, 0.36], [0.50, 0.78]])
 
+
 def similarity_transform(src, dst) -> np.ndarray:
     """Least-squares similarity ``dst ≈ s R src + t`` (Umeyama [1]_, no reflection).
 
@@ -64,10 +65,15 @@ def similarity_transform(src, dst) -> np.ndarray:
 
 def crop_settings(size: int = CROP_SIZE) -> dict:
     """The crop's settings as results.json provenance records them."""
-    return {"size": int(size), "anchors": ["right eye", "left eye", "mouth"],
-            "positions": CROP_ANCHORS.tolist(), "transform": "similarity (least squares)",
-            "interpolation": "bilinear", "outside": 0.0,
-            "anchors_from": "fitted pose of the image's landmarks"}  # fmt: skip
+    return {
+        "size": int(size),
+        "anchors": ["right eye", "left eye", "mouth"],
+        "positions": CROP_ANCHORS.tolist(),
+        "transform": "similarity (least squares)",
+        "interpolation": "bilinear",
+        "outside": 0.0,
+        "anchors_from": "fitted pose of the image's landmarks",
+    }
 
 
 def aligned_crops(images, anchors, *, size: int = CROP_SIZE) -> np.ndarray:
@@ -93,12 +99,21 @@ def aligned_crops(images, anchors, *, size: int = CROP_SIZE) -> np.ndarray:
     images = np.asarray(images, dtype=np.float32)
     anchors = np.asarray(anchors, dtype=float)
     if images.ndim != 3 or anchors.shape != (len(images), 3, 2):
-        fail(None, "anchors", f"expected (m, H, W) images and (m, 3, 2) anchors, got "
-             f"{images.shape}, {anchors.shape}")  # fmt: skip
+        fail(
+            None,
+            "anchors",
+            f"expected (m, H, W) images and (m, 3, 2) anchors, got {images.shape}, {anchors.shape}",
+        )
     out = np.full((len(images), size, size), np.nan, np.float32)
     dst = CROP_ANCHORS * size
     for i in np.flatnonzero(np.isfinite(anchors).all(axis=(1, 2))):  # one warp per image
         m = similarity_transform(anchors[i], dst)
-        out[i] = cv2.warpAffine(images[i], m, (size, size), flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)  # fmt: skip
+        out[i] = cv2.warpAffine(
+            images[i],
+            m,
+            (size, size),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0.0,
+        )
     return out

@@ -59,8 +59,12 @@ def crops_of(raw, anchors, *, size: int = CROP_SIZE) -> np.ndarray:
     """
     raw = np.asarray(raw, dtype=np.float32)
     if anchors is None:
-        fail(None, "anchors", "the features have no alignment anchors (fit cache older than "
-             "format 4?): the 2-D baselines need them")  # fmt: skip
+        fail(
+            None,
+            "anchors",
+            "the features have no alignment anchors (fit cache older than "
+            "format 4?): the 2-D baselines need them",
+        )
     side = math.isqrt(raw.shape[1]) if raw.ndim == 2 else 0
     if raw.ndim != 2 or side * side != raw.shape[1]:
         fail(None, "raw", f"expected (m, H*W) rows of square images, got shape {raw.shape}")
@@ -106,15 +110,34 @@ def baseline_features(kind: str, raw, anchors, *, size: int = CROP_SIZE) -> np.n
 def baseline_settings(kinds=CROP_KINDS, *, size: int = CROP_SIZE) -> dict:
     """``provenance.crop`` of results.json: the crop and each kind's settings."""
     kinds = [check_choice(None, "kind", k, CROP_KINDS) for k in dict.fromkeys(kinds)]
-    each = {"crop": {}, "histeq": {"levels": "8-bit, cv2.equalizeHist"},
-            "tan_triggs": {"gamma": 0.2, "sigma0": 1.0, "sigma1": 2.0, "size": 5,
-                           "threshold": 10.0, "alpha": 0.1, "as": "bob.bio.face TanTriggs"},
-            "sqi": {"sigmas": list(SQI_SIGMAS), "radius": "ceil(2 sigma)",
-                    "weights": "majority side of the window mean", "fusion": "mean of logs"},
-            "lbp": {"points": LBP_POINTS, "radius": LBP_RADIUS, "grid": LBP_GRID,
-                    "patterns": "u2", "cell": "histogram / pixel count"},
-            "lbph": {"radius": 1, "neighbors": 8, "grid": [8, 8], "as": "cv2.face LBPH"}}
-    return crop_settings(size) | {"kinds": {k: each[k] for k in kinds}}  # fmt: skip
+    each = {
+        "crop": {},
+        "histeq": {"levels": "8-bit, cv2.equalizeHist"},
+        "tan_triggs": {
+            "gamma": 0.2,
+            "sigma0": 1.0,
+            "sigma1": 2.0,
+            "size": 5,
+            "threshold": 10.0,
+            "alpha": 0.1,
+            "as": "bob.bio.face TanTriggs",
+        },
+        "sqi": {
+            "sigmas": list(SQI_SIGMAS),
+            "radius": "ceil(2 sigma)",
+            "weights": "majority side of the window mean",
+            "fusion": "mean of logs",
+        },
+        "lbp": {
+            "points": LBP_POINTS,
+            "radius": LBP_RADIUS,
+            "grid": LBP_GRID,
+            "patterns": "u2",
+            "cell": "histogram / pixel count",
+        },
+        "lbph": {"radius": 1, "neighbors": 8, "grid": [8, 8], "as": "cv2.face LBPH"},
+    }
+    return crop_settings(size) | {"kinds": {k: each[k] for k in kinds}}
 
 
 def crop_provenance(names) -> dict | None:
@@ -131,7 +154,9 @@ def crop_provenance(names) -> dict | None:
     for name, spec in specs.items():
         learner = spec.learn or spec.gallery_learn
         if spec.features in CROP_KINDS and learner is not None:
-            out["kinds"][name] = {"learner": learner,
-                                  "trained_on": "world set" if spec.learn else "each gallery",
-                                  **make_learner(learner).get_params()}  # fmt: skip
+            out["kinds"][name] = {
+                "learner": learner,
+                "trained_on": "world set" if spec.learn else "each gallery",
+                **make_learner(learner).get_params(),
+            }
     return out

@@ -244,8 +244,10 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
     if metric == "chi2":
         for name, a in (("probes", x), ("gallery", y)):
             if (a < 0).any():
-                raise ValueError(f"Negative values in data passed to {name}: metric='chi2' "
-                                 "needs non-negative histograms")  # fmt: skip
+                raise ValueError(
+                    f"Negative values in data passed to {name}: metric='chi2' "
+                    "needs non-negative histograms"
+                )
 
     if not (x.size and y.size):
         return np.full((len(x), len(y)), np.nan)
@@ -261,8 +263,11 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
         return (a if unweighted else a * w) @ b.T
 
     shared_w = dot(fx, fy)
-    count = d if complete else (fx if fx is not None else mx.astype(dt)) @ (
-        fy if fy is not None else my.astype(dt)).T  # fmt: skip
+    count = (
+        d
+        if complete
+        else (fx if fx is not None else mx.astype(dt)) @ (fy if fy is not None else my.astype(dt)).T
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         if metric == "euclidean":
             centre = np.where(my, y, 0).sum(0) / np.maximum(my.sum(0), 1)
@@ -279,8 +284,11 @@ def pairwise_distances(probes, gallery, *, metric, scale=None, weights=None, min
             sxy, sxx, syy = dot(x0, y0), dot(x0**2, fy), dot(fx, y0**2)
             if metric == "correlation":
                 sx, sy = dot(x0, fy), dot(fx, y0)
-                sxy, sxx, syy = (sxy - sx * sy / shared_w, sxx - sx**2 / shared_w,
-                                 syy - sy**2 / shared_w)  # fmt: skip
+                sxy, sxx, syy = (
+                    sxy - sx * sy / shared_w,
+                    sxx - sx**2 / shared_w,
+                    syy - sy**2 / shared_w,
+                )
             norm = np.sqrt(sxx * syy)
             dist = np.where(norm > 0, np.clip(1 - sxy / norm, 0, 2), np.nan)
     return np.where((count >= min_overlap) & (shared_w > 0), dist, np.nan).astype(np.float64)

@@ -68,8 +68,11 @@ def harmonic_images(beta, mean_shb, shb_basis) -> np.ndarray:
     mean = np.asarray(mean_shb, dtype=np.float64)
     basis = np.asarray(shb_basis)
     if mean.ndim != 2 or basis.ndim != 2 or basis.shape[0] != mean.size:
-        fail(None, "shb_basis", f"expected (n, T) mean and (T n, kb) basis, got {mean.shape}, "
-             f"{basis.shape}")  # fmt: skip
+        fail(
+            None,
+            "shb_basis",
+            f"expected (n, T) mean and (T n, kb) basis, got {mean.shape}, {basis.shape}",
+        )
     if beta.ndim != 2 or beta.shape[1] > basis.shape[1]:
         fail(None, "beta", f"expected (g, k) with k <= {basis.shape[1]}, got {beta.shape}")
     if not np.isfinite(beta).all():
@@ -136,8 +139,11 @@ def harmonic_distances(y, images, *, min_overlap: int = 10, rcond: float = 1e-10
     y = y[None] if y.ndim == 1 else y
     b = np.asarray(images, dtype=np.float64)
     if b.ndim != 3 or y.ndim != 2 or b.shape[1] != y.shape[1]:
-        fail(None, "images", f"expected (g, n, T) images over the n = {y.shape[-1]} vertices "
-             f"of y, got {b.shape}")  # fmt: skip
+        fail(
+            None,
+            "images",
+            f"expected (g, n, T) images over the n = {y.shape[-1]} vertices of y, got {b.shape}",
+        )
     if not np.isfinite(b).all():
         fail(None, "images", "must be finite")
     if np.isinf(y).any():
@@ -263,5 +269,4 @@ class HarmonicSubspaceRecognizer(NearestNeighborRecognizer):
         from sklearn.utils.validation import check_is_fitted
 
         check_is_fitted(self, "images_")
-        return harmonic_distances(X, self.images_, min_overlap=self.min_overlap,
-                                  rcond=self.rcond)  # fmt: skip
+        return harmonic_distances(X, self.images_, min_overlap=self.min_overlap, rcond=self.rcond)

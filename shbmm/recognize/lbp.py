@@ -31,8 +31,7 @@ import numpy as np
 
 from shbmm._util.validation import check_float, check_int, fail
 
-__all__ = ["LBP_GRID", "LBP_POINTS", "LBP_RADIUS", "lbp_codes", "lbp_histograms",
-           "uniform_labels"]  # fmt: skip
+__all__ = ["LBP_GRID", "LBP_POINTS", "LBP_RADIUS", "lbp_codes", "lbp_histograms", "uniform_labels"]
 
 #: Ahonen et al.'s settings (REFERENCE.md "Baseline settings"): LBP^{u2}_{8,2} in a 7 × 7 grid.
 LBP_POINTS = 8
@@ -70,19 +69,22 @@ def lbp_codes(image, *, points: int = LBP_POINTS, radius: float = LBP_RADIUS) ->
     x = np.asarray(image, dtype=np.float64)
     b = int(np.ceil(radius))
     if x.ndim not in (2, 3) or min(x.shape[-2:]) <= 2 * b:
-        fail(None, "image", f"expected (H, W) or (m, H, W) larger than {2 * b} pixels, got "
-             f"shape {x.shape}")  # fmt: skip
+        fail(
+            None,
+            "image",
+            f"expected (H, W) or (m, H, W) larger than {2 * b} pixels, got shape {x.shape}",
+        )
     if not np.isfinite(x).all():
         fail(None, "image", "contains NaN or ±inf")
     h, w = x.shape[-2] - 2 * b, x.shape[-1] - 2 * b
-    centre = x[..., b:b + h, b:b + w]
+    centre = x[..., b : b + h, b : b + w]
     codes = np.zeros(centre.shape, np.int64)
     for p, (dy, dx) in enumerate(_offsets(points, radius)):  # one pass per neighbour
         y0, x0 = int(np.floor(dy)), int(np.floor(dx))
         fy, fx = dy - y0, dx - x0
 
         def at(oy, ox, _y0=y0, _x0=x0):
-            return x[..., b + _y0 + oy:b + _y0 + oy + h, b + _x0 + ox:b + _x0 + ox + w]
+            return x[..., b + _y0 + oy : b + _y0 + oy + h, b + _x0 + ox : b + _x0 + ox + w]
 
         val = (1 - fy) * (1 - fx) * at(0, 0)
         if fx:
@@ -118,8 +120,9 @@ def uniform_labels(points: int = LBP_POINTS) -> tuple[np.ndarray, int]:
     return lut, int(uniform.sum()) + 1
 
 
-def lbp_histograms(image, *, points: int = LBP_POINTS, radius: float = LBP_RADIUS,
-                   grid: int = LBP_GRID) -> np.ndarray:  # fmt: skip
+def lbp_histograms(
+    image, *, points: int = LBP_POINTS, radius: float = LBP_RADIUS, grid: int = LBP_GRID
+) -> np.ndarray:
     """Concatenated per-cell ``u2`` LBP histograms of each image (Ahonen et al. [1]_).
 
     Parameters

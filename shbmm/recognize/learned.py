@@ -336,12 +336,15 @@ class LDAProjection(_Linear):
 
 #: Learners by the name a preset's ``learn`` gives: ``module:class`` (the de-lit ones live in
 #: :mod:`shbmm.recognize.learned_delit`).
-LEARNERS = {"wccn": "learned:WCCN", "lda": "learned:LDAProjection",
-            "vertex-weights": "learned_delit:VertexWeights",
-            "delit-wccn": "learned_delit:DelitWCCN",
-            "cv2-eigen": "opencv_face:Eigenfaces",
-            "cv2-eigen-no3": "opencv_face:EigenfacesWithoutFirst3",
-            "cv2-fisher": "opencv_face:Fisherfaces"}  # fmt: skip
+LEARNERS = {
+    "wccn": "learned:WCCN",
+    "lda": "learned:LDAProjection",
+    "vertex-weights": "learned_delit:VertexWeights",
+    "delit-wccn": "learned_delit:DelitWCCN",
+    "cv2-eigen": "opencv_face:Eigenfaces",
+    "cv2-eigen-no3": "opencv_face:EigenfacesWithoutFirst3",
+    "cv2-fisher": "opencv_face:Fisherfaces",
+}
 
 
 def make_learner(kind: str, **params):
@@ -400,7 +403,8 @@ class WorldRecognizer(ClassifierMixin, BaseEstimator):
         """Keywords of the nearest-neighbour recognizer on the learned features."""
         w = getattr(self.learner_, "weights_", None)
         return {"metric": self.metric, "min_overlap": self.min_overlap} | (
-            {"weights": w} if w is not None else {})  # fmt: skip
+            {"weights": w} if w is not None else {}
+        )
 
     def fit(self, X, y):
         """Store the gallery ``X`` (g, d) of subjects ``y`` in learned features."""

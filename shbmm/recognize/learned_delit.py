@@ -153,8 +153,9 @@ class DelitWCCN(BaseEstimator):
         Fitted in the subspace; ``shrinkage_`` is its λ.
     """
 
-    def __init__(self, *, min_seen=0.8, n_components=400, shrinkage="auto", grid=SHRINKAGE_GRID,
-                 n_folds=5):  # fmt: skip
+    def __init__(
+        self, *, min_seen=0.8, n_components=400, shrinkage="auto", grid=SHRINKAGE_GRID, n_folds=5
+    ):
         self.min_seen = min_seen
         self.n_components = n_components
         self.shrinkage = shrinkage

@@ -128,8 +128,12 @@ class NearestNeighborRecognizer(ClassifierMixin, BaseEstimator):
 
     def _metric_params(self) -> dict:
         scale = self.scale_ if self.metric == "mahalanobis" else self.scale
-        return {"metric": self.metric, "scale": scale, "weights": self.weights,
-                "min_overlap": self.min_overlap}  # fmt: skip
+        return {
+            "metric": self.metric,
+            "scale": scale,
+            "weights": self.weights,
+            "min_overlap": self.min_overlap,
+        }
 
     def decision_distances(self, X):
         """Distances of each probe to each gallery image.

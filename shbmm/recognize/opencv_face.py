@@ -46,8 +46,14 @@ from sklearn.utils.validation import check_is_fitted
 
 from shbmm._util.validation import check_int, fail
 
-__all__ = ["Eigenfaces", "EigenfacesWithoutFirst3", "Fisherfaces", "lbph_distances",
-           "lbph_histograms", "subspace_distances"]  # fmt: skip
+__all__ = [
+    "Eigenfaces",
+    "EigenfacesWithoutFirst3",
+    "Fisherfaces",
+    "lbph_distances",
+    "lbph_histograms",
+    "subspace_distances",
+]
 
 
 def _images(X, name: str = "X") -> np.ndarray:
@@ -99,8 +105,11 @@ class _Subspace(TransformerMixin, BaseEstimator):
         x = x[ok]
         rows = self._train_rows(labels)
         if len(np.unique(labels[rows])) < 2 or len(rows) < 2:
-            fail(None, "y", f"expected at least 2 identities to train on, got "
-                 f"{len(np.unique(labels[rows]))}")  # fmt: skip
+            fail(
+                None,
+                "y",
+                f"expected at least 2 identities to train on, got {len(np.unique(labels[rows]))}",
+            )
         self.model_ = self._create()
         self.model_.train(list(x[rows]), labels[rows])
         self.mean_ = np.asarray(self.model_.getMean(), np.float64).ravel()
@@ -159,9 +168,10 @@ class Eigenfaces(_Subspace):
     def components_(self) -> np.ndarray:
         """(d, k − skip) projection."""
         if self.skip >= self.eigenvectors_.shape[1]:
-            fail(None, "skip", f"{self.skip} leaves none of {self.eigenvectors_.shape[1]} "
-                 "components")  # fmt: skip
-        return self.eigenvectors_[:, self.skip:]
+            fail(
+                None, "skip", f"{self.skip} leaves none of {self.eigenvectors_.shape[1]} components"
+            )
+        return self.eigenvectors_[:, self.skip :]
 
 
 class EigenfacesWithoutFirst3(Eigenfaces):
@@ -225,13 +235,14 @@ def subspace_distances(learner: _Subspace, X) -> np.ndarray:
     """
     check_is_fitted(learner)
     q = learner.transform(X)
-    g = np.vstack(learner.model_.getProjections()).astype(np.float64)[:, -q.shape[1]:]
+    g = np.vstack(learner.model_.getProjections()).astype(np.float64)[:, -q.shape[1] :]
     d2 = (q**2).sum(1)[:, None] + (g**2).sum(1)[None, :] - 2 * q @ g.T
     return np.sqrt(np.maximum(d2, 0))
 
 
-def lbph_histograms(images, *, radius: int = 1, neighbors: int = 8, grid_x: int = 8,
-                    grid_y: int = 8) -> np.ndarray:  # fmt: skip
+def lbph_histograms(
+    images, *, radius: int = 1, neighbors: int = 8, grid_x: int = 8, grid_y: int = 8
+) -> np.ndarray:
     """``getHistograms`` of a ``cv2.face.LBPHFaceRecognizer`` trained on these images.
 
     Parameters
@@ -248,8 +259,12 @@ def lbph_histograms(images, *, radius: int = 1, neighbors: int = 8, grid_x: int 
     import cv2
 
     x = _images(images, "images")
-    for k, v, lo in (("radius", radius, 1), ("neighbors", neighbors, 1), ("grid_x", grid_x, 1),
-                     ("grid_y", grid_y, 1)):  # fmt: skip
+    for k, v, lo in (
+        ("radius", radius, 1),
+        ("neighbors", neighbors, 1),
+        ("grid_x", grid_x, 1),
+        ("grid_y", grid_y, 1),
+    ):
         check_int(None, k, v, low=lo)
     ok = ~np.isnan(x).any(axis=(1, 2))
     out = np.full((len(x), grid_x * grid_y * 2**neighbors), np.nan, np.float32)

@@ -164,7 +164,7 @@ def weighted_gaussian(image, *, sigma: float, radius: int) -> np.ndarray:
     pad = np.pad(x, ((0, 0), (r, r), (r, r)), mode="symmetric")
     out = np.empty(x.shape)
     for a in range(0, len(x), _CHUNK):  # a few images at a time: the taps' sums stay in cache
-        out[a:a + _CHUNK] = _weighted_chunk(pad[a:a + _CHUNK], kern, r, x.shape[1:])
+        out[a : a + _CHUNK] = _weighted_chunk(pad[a : a + _CHUNK], kern, r, x.shape[1:])
     return out[0] if single else out
 
 
@@ -178,10 +178,10 @@ def _weighted_chunk(pad, kern, r, shape) -> np.ndarray:
     mean are the whole window's minus those above it."""
     h, w = shape
     taps = [(dy, dx) for dy in range(2 * r + 1) for dx in range(2 * r + 1)]
-    mean = sum(pad[:, dy:dy + h, dx:dx + w] for dy, dx in taps) / len(taps)
+    mean = sum(pad[:, dy : dy + h, dx : dx + w] for dy, dx in taps) / len(taps)
     n_above, total, num, den = (np.zeros(mean.shape) for _ in range(4))
     for dy, dx in taps:
-        tap = pad[:, dy:dy + h, dx:dx + w]
+        tap = pad[:, dy : dy + h, dx : dx + w]
         above = tap >= mean
         gt = kern[dy, dx] * tap
         n_above += above
@@ -207,8 +207,7 @@ def self_quotient(image, *, sigmas=SQI_SIGMAS) -> np.ndarray:
     ndarray of the input's shape, float64
         ``mean_s [log(I + 1) − log(F_s + 1)]``; 0 for a constant image.
     """
-    sig = [check_float(None, f"sigmas[{i}]", s, low=0, low_open=True)
-           for i, s in enumerate(sigmas)]  # fmt: skip
+    sig = [check_float(None, f"sigmas[{i}]", s, low=0, low_open=True) for i, s in enumerate(sigmas)]
     if not sig:
         fail(None, "sigmas", "expected at least one scale")
     x, single = _stack(image)

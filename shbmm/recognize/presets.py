@@ -123,48 +123,101 @@ class RecognizerSpec:
         return self.features != "raw" and self.features not in CROP_KINDS
 
 
-RECOGNIZERS = MappingProxyType({
-    "beta-nn": RecognizerSpec("beta", "cosine", "nearest neighbour on whitened SHB parameters β"),
-    "delit-nn": RecognizerSpec(
-        "delit", "correlation", "nearest neighbour on de-lit vertices, same pose", same_pose=True
-    ),
-    "delit-nn-any-pose": RecognizerSpec(
-        "delit", "correlation", "de-lit NN across poses, on the vertices seen in both images"
-    ),
-    "beta-alpha-nn": RecognizerSpec("beta_alpha", "cosine", "nearest neighbour on whitened β, α"),
-    "raw-pixels": RecognizerSpec("raw", "correlation", "nearest neighbour on raw pixels"),
-    "beta-wccn-nn": RecognizerSpec("beta", "cosine", "β whitened by the within-identity "
-                                   "covariance of a world set (WCCN)", learn="wccn",
-                                   unlearned="beta-nn"),
-    "beta-lda-nn": RecognizerSpec("beta", "cosine", "β in the Fisher discriminants of a world "
-                                  "set (LDA)", learn="lda", unlearned="beta-nn"),
-    "delit-weighted-nn": RecognizerSpec("delit", "correlation", "de-lit NN, per-vertex weights "
-                                        "from a world set, same pose", same_pose=True,
-                                        learn="vertex-weights", unlearned="delit-nn"),
-    "delit-wccn-nn": RecognizerSpec("delit", "cosine", "de-lit image in a world set's principal "
-                                    "subspace, whitened by its within-identity covariance, same "
-                                    "pose", same_pose=True, learn="delit-wccn",
-                                    unlearned="delit-nn"),
-    "harmonic-nn": RecognizerSpec("harmonic", "residual", "distance to the span of the gallery "
-                                  "face's nine harmonic images, on the probe's inlier samples",
-                                  metrics=("residual",)),
-    "harmonic-nn-all": RecognizerSpec("harmonic_all", "residual", "harmonic subspace on all the "
-                                      "probe's samples, cast shadows and highlights included",
-                                      metrics=("residual",)),
-    "crop-pixels": RecognizerSpec("crop", "correlation", "nearest neighbour on the pixels of "
-                                  "the similarity-aligned crop"),
-    "histeq-pixels": RecognizerSpec("histeq", "correlation", "histogram-equalised aligned crop"),
-    "tan-triggs-nn": RecognizerSpec("tan_triggs", "correlation", "Tan-Triggs-normalised crop"),
-    "sqi-nn": RecognizerSpec("sqi", "correlation", "multi-scale self-quotient image of the crop"),
-    "lbp-chi2": RecognizerSpec("lbp", "chi2", "u2 LBP histograms of the crop (Ahonen et al.)"),
-    "lbph": RecognizerSpec("lbph", "chi2", "cv2.face LBPH histograms of the crop"),
-    "eigenfaces": RecognizerSpec("crop", "euclidean", "cv2.face Eigenfaces of the crop, "
-                                 "trained on the gallery", gallery_learn="cv2-eigen"),
-    "eigenfaces-no3": RecognizerSpec("crop", "euclidean", "Eigenfaces without the first 3 "
-                                     "components", gallery_learn="cv2-eigen-no3"),
-    "fisherfaces": RecognizerSpec("crop", "euclidean", "cv2.face Fisherfaces of the crop, "
-                                  "trained on a world set", learn="cv2-fisher"),
-})  # fmt: skip
+RECOGNIZERS = MappingProxyType(
+    {
+        "beta-nn": RecognizerSpec(
+            "beta", "cosine", "nearest neighbour on whitened SHB parameters β"
+        ),
+        "delit-nn": RecognizerSpec(
+            "delit",
+            "correlation",
+            "nearest neighbour on de-lit vertices, same pose",
+            same_pose=True,
+        ),
+        "delit-nn-any-pose": RecognizerSpec(
+            "delit", "correlation", "de-lit NN across poses, on the vertices seen in both images"
+        ),
+        "beta-alpha-nn": RecognizerSpec(
+            "beta_alpha", "cosine", "nearest neighbour on whitened β, α"
+        ),
+        "raw-pixels": RecognizerSpec("raw", "correlation", "nearest neighbour on raw pixels"),
+        "beta-wccn-nn": RecognizerSpec(
+            "beta",
+            "cosine",
+            "β whitened by the within-identity covariance of a world set (WCCN)",
+            learn="wccn",
+            unlearned="beta-nn",
+        ),
+        "beta-lda-nn": RecognizerSpec(
+            "beta",
+            "cosine",
+            "β in the Fisher discriminants of a world set (LDA)",
+            learn="lda",
+            unlearned="beta-nn",
+        ),
+        "delit-weighted-nn": RecognizerSpec(
+            "delit",
+            "correlation",
+            "de-lit NN, per-vertex weights from a world set, same pose",
+            same_pose=True,
+            learn="vertex-weights",
+            unlearned="delit-nn",
+        ),
+        "delit-wccn-nn": RecognizerSpec(
+            "delit",
+            "cosine",
+            "de-lit image in a world set's principal "
+            "subspace, whitened by its within-identity covariance, same "
+            "pose",
+            same_pose=True,
+            learn="delit-wccn",
+            unlearned="delit-nn",
+        ),
+        "harmonic-nn": RecognizerSpec(
+            "harmonic",
+            "residual",
+            "distance to the span of the gallery "
+            "face's nine harmonic images, on the probe's inlier samples",
+            metrics=("residual",),
+        ),
+        "harmonic-nn-all": RecognizerSpec(
+            "harmonic_all",
+            "residual",
+            "harmonic subspace on all the probe's samples, cast shadows and highlights included",
+            metrics=("residual",),
+        ),
+        "crop-pixels": RecognizerSpec(
+            "crop", "correlation", "nearest neighbour on the pixels of the similarity-aligned crop"
+        ),
+        "histeq-pixels": RecognizerSpec(
+            "histeq", "correlation", "histogram-equalised aligned crop"
+        ),
+        "tan-triggs-nn": RecognizerSpec("tan_triggs", "correlation", "Tan-Triggs-normalised crop"),
+        "sqi-nn": RecognizerSpec(
+            "sqi", "correlation", "multi-scale self-quotient image of the crop"
+        ),
+        "lbp-chi2": RecognizerSpec("lbp", "chi2", "u2 LBP histograms of the crop (Ahonen et al.)"),
+        "lbph": RecognizerSpec("lbph", "chi2", "cv2.face LBPH histograms of the crop"),
+        "eigenfaces": RecognizerSpec(
+            "crop",
+            "euclidean",
+            "cv2.face Eigenfaces of the crop, trained on the gallery",
+            gallery_learn="cv2-eigen",
+        ),
+        "eigenfaces-no3": RecognizerSpec(
+            "crop",
+            "euclidean",
+            "Eigenfaces without the first 3 components",
+            gallery_learn="cv2-eigen-no3",
+        ),
+        "fisherfaces": RecognizerSpec(
+            "crop",
+            "euclidean",
+            "cv2.face Fisherfaces of the crop, trained on a world set",
+            learn="cv2-fisher",
+        ),
+    }
+)
 """Presets by name: :class:`RecognizerSpec` (feature kind, default metric, same pose only)."""
 
 

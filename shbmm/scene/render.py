@@ -125,19 +125,22 @@ class RenderOptions:
         positive = partial(check_float, low=0, low_open=True)
         non_negative = partial(check_float, low=0)
         switches = ("cast_shadows", "band_limited", "specular", "noise", "quantize", "saturate")
-        check_fields(self, {
-            **dict.fromkeys(switches, check_bool),
-            "gain": positive,
-            "gamma": partial(positive, none=True),
-            "read_noise": non_negative,
-            "shot_noise": non_negative,
-            "background": non_negative,
-            "shadow_strength": partial(non_negative, high=1),
-            "specular_strength": non_negative,
-            "landmark_noise": non_negative,
-            "image_size": partial(check_int, low=16, high=1024, none=True),
-            "mesh": partial(check_int, low=16, none=True),
-        })  # fmt: skip
+        check_fields(
+            self,
+            {
+                **dict.fromkeys(switches, check_bool),
+                "gain": positive,
+                "gamma": partial(positive, none=True),
+                "read_noise": non_negative,
+                "shot_noise": non_negative,
+                "background": non_negative,
+                "shadow_strength": partial(non_negative, high=1),
+                "specular_strength": non_negative,
+                "landmark_noise": non_negative,
+                "image_size": partial(check_int, low=16, high=1024, none=True),
+                "mesh": partial(check_int, low=16, none=True),
+            },
+        )
 
     def sized(self, rig: Rig) -> Rig:
         """The rig whose camera renders these images (:meth:`Rig.resized` to ``image_size``)."""
