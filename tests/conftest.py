@@ -93,8 +93,8 @@ def write_tiny(folder, *, gallery: str = "f08"):
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A finished run of the tiny experiment: (run folder, results document, cache folder)."""
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     tmp = tmp_path_factory.mktemp("tiny")
     cache = tmp / "cache"
@@ -105,8 +105,8 @@ def tiny_run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def tiny_each_run(tiny_run, tmp_path_factory):
     """The tiny experiment with the gallery rotated through every flash (same cache)."""
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     tmp = tmp_path_factory.mktemp("tiny_each")
     res = run_experiment(
@@ -155,8 +155,8 @@ def tiny_yale_run(tmp_path_factory):
     """A finished run of a tiny Yale-B-like experiment (3 subjects, one light of each subset
     1-4 as probes, harmonic recognizers, the Lee et al. report): (run folder, results, cache,
     experiment file)."""
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     tmp = tmp_path_factory.mktemp("tinyyale")
     (tmp / "tinyyale.toml").write_text(TINY_YALE_PROTOCOL)

@@ -12,7 +12,8 @@ import pandas as pd
 import pytest
 from conftest import write_tiny
 
-from shbmm.evaluation.api import cells_frame, load_run, run
+from shbmm.reporting.frames import cells_frame, load_run
+from shbmm.studies.run import run
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -118,18 +118,18 @@ def test_solve_psd_is_scipys_cholesky_and_least_squares_when_singular():
 def test_the_solvers_median_is_numpys_bit_for_bit():
     """The robust thresholds' median (one partition) gives numpy.median's number for finite
     arrays of odd and even length, with ties, numpy.nanmedian's with NaN, NaN when empty."""
-    from shbmm.fitting.solver import _median, _robust_sd
+    from shbmm.fitting.solver import fast_median, robust_sd
 
     rng = np.random.default_rng(7)
     for i in range(2000):
         n = int(rng.integers(1, 80))
         a = rng.integers(0, 4, n).astype(float) if i % 2 else rng.normal(size=n) * 10.0 ** (i % 7)
-        assert _median(a) == np.median(a)
+        assert fast_median(a) == np.median(a)
     a = rng.normal(size=10_322)
-    assert _robust_sd(a) == float(1.4826 * np.median(np.abs(a - np.median(a))))
+    assert robust_sd(a) == float(1.4826 * np.median(np.abs(a - np.median(a))))
     a[::7] = np.nan
-    assert _median(a) == np.nanmedian(a)
-    assert np.isnan(_median(np.array([]))) and _robust_sd(np.array([])) == 0.0
+    assert fast_median(a) == np.nanmedian(a)
+    assert np.isnan(fast_median(np.array([]))) and robust_sd(np.array([])) == 0.0
 
 
 def test_batch_takes_the_callers_gram_and_checks_its_shape():
@@ -150,12 +150,12 @@ def test_batch_takes_the_callers_gram_and_checks_its_shape():
 def test_gauged_solve_is_the_null_space_solve():
     """The bordered system gives the null-space projection's step, on the gauge's subspace."""
     from shbmm.fitting.batch import _gauged_solve
-    from shbmm.fitting.solver import _null_space
+    from shbmm.fitting.solver import null_space_basis
 
     rng = np.random.default_rng(5)
     x = rng.standard_normal((40, 12))
     m, c, g = x.T @ x, rng.standard_normal(12), rng.standard_normal(12)
-    null = _null_space(g, 12)
+    null = null_space_basis(g, 12)
     want = null @ np.linalg.solve(null.T @ m @ null, null.T @ c)
     got = _gauged_solve(m, c, g / np.linalg.norm(g))
     np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)

@@ -198,8 +198,8 @@ def test_an_experiment_builds_its_model_from_a_bfm_file_and_runs_a_disk_set(line
     sys.path.insert(0, str(Path(__file__).parent))
     import _disksets as D
 
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     write_2009(tmp_path / "bfm.mat", linear_model)
     (tmp_path / "lm.txt").write_text(" ".join(map(str, ibug_vertices(face_mesh(RES)))))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.bob import cell_name, export_bob
+from shbmm.reporting.bob import cell_name, export_bob
 
 
 def _rank1_four_column(path) -> tuple[int, int]:

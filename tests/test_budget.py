@@ -1,4 +1,4 @@
-"""The error budget (shbmm.evaluation.budget) on a tiny protocol: oracle rows through the runner
+"""The error budget (shbmm.studies.budget) on a tiny protocol: oracle rows through the runner
 and the fit cache, their keys, the paired table, the command and its errors."""
 
 from __future__ import annotations
@@ -10,12 +10,13 @@ import pandas as pd
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.budget import ROWS, budget_table, markdown_budget, run_budget
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.fitcache import lookup, oracle_doc
-from shbmm.evaluation.runner import work_items
-from shbmm.evaluation.splitting import image_table
+from shbmm.experiment.config import load_experiment
+from shbmm.experiment.splitting import image_table
 from shbmm.fitting.oracle import Oracles
+from shbmm.pipeline.fitcache import lookup
+from shbmm.pipeline.items import work_items
+from shbmm.pipeline.oracle import oracle_doc
+from shbmm.studies.budget import ROWS, budget_table, markdown_budget, run_budget
 
 PROTOCOL = """
 name = "tinybudget"
@@ -117,8 +118,8 @@ def test_oracles_change_the_fit_keys_and_no_oracle_keeps_them(budget, small_mode
 
 
 def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, monkeypatch):
-    import shbmm.evaluation.report as report
-    from shbmm.evaluation.runner import run_experiment
+    import shbmm.reporting.report as report
+    from shbmm.studies.run import run_experiment
 
     monkeypatch.setattr(report, "write_tables", lambda *a, **k: [])  # figures: not tested here
     exp = load_experiment(_files(tmp_path, "[oracle]\npose = true\n"))

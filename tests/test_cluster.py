@@ -2,7 +2,7 @@
 
 import pytest
 
-from shbmm.evaluation.cluster import parse_scheduler
+from shbmm.pipeline.cluster import parse_scheduler
 
 
 def test_scheduler_values():
@@ -54,9 +54,9 @@ def test_quick_protocol_on_a_local_cluster_gives_the_local_runs_numbers(tmp_path
     pytest.importorskip("distributed")
     from pathlib import Path
 
-    from shbmm.evaluation.cluster import dask_client
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.pipeline.cluster import dask_client
+    from shbmm.studies.run import run_experiment
 
     protocol = Path(__file__).resolve().parents[1] / "protocols" / "quick.toml"
     (tmp_path / "q.toml").write_text(QUICK_SMALL.format(protocol=protocol.as_posix()))
@@ -108,7 +108,7 @@ def test_run_scheduler_local_n_on_worker_processes(tmp_path):
 
 def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys):
     pytest.importorskip("distributed")
-    from shbmm.evaluation.cluster import dask_client
+    from shbmm.pipeline.cluster import dask_client
 
     with pytest.raises(ValueError, match="--scheduler: cannot reach the scheduler at tcp://127"):
         with dask_client("127.0.0.1:1", timeout="1s"):

@@ -15,8 +15,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import _disksets as D
 
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.runner import run_experiment
+from shbmm.experiment.config import load_experiment
+from shbmm.studies.run import run_experiment
 
 EXPERIMENT = """name = "{name}"
 protocol = "{protocol}"
@@ -92,7 +92,7 @@ def test_cropped_yale_folder_gives_the_subsets_table_with_the_corrupt_file_skipp
     assert (both["correct"] == both["correct_s"]).all()
     assert np.allclose(both["distance"], both["distance_s"], atol=1e-5)
     validator = pytest.importorskip("jsonschema").Draft202012Validator
-    from shbmm.evaluation.schema import results_schema
+    from shbmm.experiment.schema import results_schema
 
     doc = json.loads((tmp / "out-yale" / "results.json").read_text())
     assert not list(validator(results_schema()).iter_errors(doc))

@@ -1,4 +1,4 @@
-"""The distance cache (shbmm.evaluation.distcache): keys that see every input, entries read
+"""The distance cache (shbmm.pipeline.distcache): keys that see every input, entries read
 back exactly, damaged ones recomputed, and a rerun that changes one recognizer computes only
 that recognizer's distances."""
 
@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 
-from shbmm.evaluation.distcache import cached_distances, distance_key
+from shbmm.pipeline.distcache import cached_distances, distance_key
 
 PROBES, GALLERY = ["a" * 64, "b" * 64, "c" * 64], ["d" * 64, "e" * 64]
 

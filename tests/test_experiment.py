@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.gate import check_results, make_baseline
-from shbmm.evaluation.runner import run_experiment
+from shbmm.experiment.config import load_experiment
+from shbmm.reporting.gate import check_results, make_baseline
+from shbmm.studies.run import run_experiment
 
 PROTOCOL = """
 name = "tiny"
@@ -333,9 +333,9 @@ def test_a_good_file_loads_normalised(tmp_path):
 def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(
     tmp_path, monkeypatch, capsys
 ):
-    import shbmm.evaluation.runner as runner
     import shbmm.fitting.fit as fit
     import shbmm.model as model
+    import shbmm.pipeline.runner as runner
 
     def never(*args, **kwargs):
         raise AssertionError("nothing may be built, rendered or fitted for a bad experiment")

@@ -13,8 +13,8 @@ import pandas as pd
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.gate import EXIT, GateError, check_results, make_baseline
-from shbmm.evaluation.intervals import clustered_ci
+from shbmm.reporting.gate import EXIT, GateError, check_results, make_baseline
+from shbmm.scoring.intervals import clustered_ci
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "eval" / "baselines" / "quick.json"

@@ -161,7 +161,7 @@ def test_recognizer_identifies_probes_in_their_subjects_span(random_case):
 def test_experiment_file_refuses_another_metric_for_the_harmonic_recognizer(tmp_path):
     from conftest import write_tiny
 
-    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.experiment.config import load_experiment
 
     path = write_tiny(tmp_path)
     text = path.read_text()

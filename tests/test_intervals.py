@@ -1,5 +1,5 @@
-"""Confidence intervals (shbmm.evaluation.intervals); their conventions are tested through
-shbmm.evaluation.metrics, which re-exports them (tests/test_metrics.py)."""
+"""Confidence intervals (shbmm.scoring.intervals); their conventions are tested through
+shbmm.scoring.metrics, which re-exports them (tests/test_metrics.py)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.intervals import bootstrap_ci, bootstrap_cis
+from shbmm.scoring.intervals import bootstrap_ci, bootstrap_cis
 
 
 def test_bootstrap_cis_are_each_cells_bootstrap_ci_bit_for_bit():

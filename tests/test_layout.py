@@ -77,7 +77,7 @@ def test_no_import_from_a_higher_layer(path, name):
 
 def test_the_check_sees_an_upward_import(tmp_path):
     bad = tmp_path / "bad.py"
-    bad.write_text("def f():\n    from shbmm.evaluation.runner import compute_features\n")
+    bad.write_text("def f():\n    from shbmm.pipeline.runner import compute_features\n")
     assert [m for m in _imports(bad) if _layer(m) > LAYERS.index("fitting")]
 
 
@@ -98,7 +98,7 @@ def test_only_a_handful_of_top_level_modules():
 def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     code = (
         "import matplotlib; matplotlib.use('svg'); "
-        "import shbmm.diagnostics.figures, shbmm.evaluation.report, shbmm.cli; "
+        "import shbmm.diagnostics.figures, shbmm.reporting.report, shbmm.cli; "
         "import matplotlib as m; print(m.get_backend())"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from shbmm._util.validation import ConfigError
-from shbmm.evaluation.lee2005 import LEE_GROUPS, LEE_ROWS, lee_error_table
-from shbmm.evaluation.report import LEE2005_TABLE2
+from shbmm.reporting.lee2005 import LEE_GROUPS, LEE_ROWS, lee_error_table
+from shbmm.reporting.report import LEE2005_TABLE2
 
 
 def test_the_published_total_pools_the_subsets_by_their_probes():

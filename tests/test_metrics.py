@@ -1,4 +1,4 @@
-"""Tests for shbmm.evaluation.metrics against hand-made cases and slow reference implementations."""
+"""Tests for shbmm.scoring.metrics against hand-made cases and slow reference implementations."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from shbmm.evaluation.intervals import bootstrap_ci, clustered_ci
-from shbmm.evaluation.metrics import (
+from shbmm.scoring.intervals import bootstrap_ci, clustered_ci
+from shbmm.scoring.metrics import (
     accuracy_table,
     cmc,
     count_table,

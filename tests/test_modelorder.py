@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.modelorder import (
+from shbmm.experiment.config import load_experiment
+from shbmm.studies.modelorder import (
     auto_axes,
     choose,
     load_model_sweep,
@@ -183,9 +183,9 @@ def test_the_choice_is_the_smallest_within_tolerance(swept, tol):
 
 
 def test_a_second_sweep_fits_nothing(swept):
-    from shbmm.evaluation.runner import compute_features
-    from shbmm.evaluation.splitting import image_table
+    from shbmm.experiment.splitting import image_table
     from shbmm.model import cached_model_path
+    from shbmm.pipeline.runner import compute_features
 
     folder, _, cache = swept
     sweep = load_model_sweep(folder / "sweep.toml")
@@ -199,8 +199,8 @@ def test_a_second_sweep_fits_nothing(swept):
 def test_auto_chooses_on_held_out_subjects_and_says_so(swept, tmp_path):
     import jsonschema
 
-    from shbmm.evaluation.runner import run_experiment
-    from shbmm.evaluation.schema import results_schema
+    from shbmm.experiment.schema import results_schema
+    from shbmm.studies.run import run_experiment
 
     folder, table, cache = swept
     res = run_experiment(load_experiment(folder / "exp.toml"), tmp_path / "run", cache=cache)
@@ -436,9 +436,9 @@ def test_the_image_axis_sets_the_render_and_its_own_size_is_the_base(pinned):
 
 
 def test_the_image_axis_fits_the_smaller_images(pinned):
-    from shbmm.evaluation.runner import compute_features
-    from shbmm.evaluation.splitting import image_table
+    from shbmm.experiment.splitting import image_table
     from shbmm.model import cached_model_path
+    from shbmm.pipeline.runner import compute_features
 
     _, sweep, _, cache = pinned
     s = next(s for s in sweep.settings if s.axis == "image" and s.value == 32)

@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.modelorder import choose
-from shbmm.evaluation.modelorder_report import (
+from shbmm.studies.modelorder import choose
+from shbmm.studies.modelorder_report import (
     auto_note,
     model_order_figures,
     model_order_points,

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from shbmm.data.synthetic import render_subject
-from shbmm.evaluation.oraclefit import render_truth
 from shbmm.fitting.fit import fit_images
 from shbmm.fitting.oracle import (
     Oracles,
@@ -16,6 +15,7 @@ from shbmm.fitting.oracle import (
     fit_images_oracle,
     true_alpha,
 )
+from shbmm.pipeline.oracle import render_truth
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
 
@@ -104,9 +104,9 @@ def test_own_basis_delights_to_the_albedo(small_model):
     """Band-limited, shadow- and noise-free image: the own basis explains it up to the
     sampling of a coarse mesh, so ℓ is near the true one and the de-lit values near the
     albedo (the plain fit's are the albedo only up to the model's gauge and its span)."""
-    from shbmm.evaluation.oraclefit import _own_terms
     from shbmm.fitting.fit import lighting_error
     from shbmm.fitting.lighting import delight
+    from shbmm.pipeline.oracle import _own_terms
 
     rig = get_rig("pie")
     opts = RenderOptions.ideal(band_limited=True)

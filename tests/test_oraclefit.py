@@ -1,4 +1,4 @@
-"""The runner's oracle path (shbmm.evaluation.oraclefit): the truth read off the renders, the
+"""The runner's oracle path (shbmm.pipeline.oracle): the truth read off the renders, the
 landmark noise, and the code version that keys oracle fits."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from shbmm.data.synthetic import render_subject
-from shbmm.evaluation.oraclefit import oracle_code, render_truth
 from shbmm.geometry import sh
+from shbmm.pipeline.oracle import oracle_code, render_truth
 from shbmm.scene.rigs import get_rig
 
 

@@ -40,7 +40,7 @@ matplotlib.use("svg")
 import pandas as pd
 from shbmm._util.plotting import new_figure, save_figure
 from shbmm._util.plotting import figure_png, figure_svg
-from shbmm.evaluation.report_figures import cmc_figure
+from shbmm.reporting.figures import cmc_figure
 pp = pd.DataFrame({{"recognizer": ["a", "a"], "rank": [1, 3], "subject": ["s0", "s1"]}})
 cell = {{"gallery": {{}}, "probe": {{}}}}
 res = {{"experiment": "x", "recognizers": {{"a": {{"cells": [cell]}}}}}}

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shbmm.evaluation.protocol import MultiLight, Protocol, load_protocol, parse_protocol
-from shbmm.evaluation.splitting import image_table, splits
+from shbmm.experiment.protocol import MultiLight, Protocol, load_protocol, parse_protocol
+from shbmm.experiment.splitting import image_table, splits
 from shbmm.scene.rigs import PIE_FRONTAL
 
 PROTOCOLS = Path(__file__).resolve().parents[1] / "protocols"

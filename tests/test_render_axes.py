@@ -11,13 +11,13 @@ import cv2
 import numpy as np
 import pytest
 
-import shbmm.evaluation.fitcache as fitcache
+import shbmm.pipeline.fitcache as fitcache
 from shbmm.data.synthetic import render_subject, synthetic_table
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.runner import compute_features
+from shbmm.experiment.config import load_experiment
 from shbmm.fitting.fit import FitSettings, fit_image, lighting_error
 from shbmm.fitting.pose import rotation_error
 from shbmm.geometry.mesh import face_mesh
+from shbmm.pipeline.runner import compute_features
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
 from shbmm.scene.rigs import get_rig
@@ -119,7 +119,7 @@ def test_bad_sizes_in_an_experiment_file_are_one_line(tmp_path, protocol, extra,
 
 
 def test_a_sweep_of_the_image_size_of_images_on_disk_is_refused(tmp_path):
-    from shbmm.evaluation.modelorder import load_model_sweep
+    from shbmm.studies.modelorder import load_model_sweep
 
     (tmp_path / "p.toml").write_text(DISK)
     (tmp_path / "CY" / "yaleB01").mkdir(parents=True)

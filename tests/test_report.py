@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from shbmm._util.io import read_png
-from shbmm.evaluation.report import (
+from shbmm.reporting.report import (
     PAPER_TABLE1,
     cell_table,
     markdown_table,
@@ -220,7 +220,7 @@ def test_write_tables_writes_every_file_with_the_input_numbers(results, per_prob
 
 
 def test_latex_escapes_every_special_character():
-    from shbmm.evaluation.report import latex_escape
+    from shbmm.reporting.tables import latex_escape
 
     assert latex_escape("a_b & 5% $x$ #1 {y} ~ ^ \\ → –") == (
         r"a\_b \& 5\% \$x\$ \#1 \{y\} \textasciitilde{} \textasciicircum{} \textbackslash{} "
@@ -280,7 +280,7 @@ def test_the_figure_worker_writes_the_bytes_of_the_figures_drawn_here(tiny_run, 
 
     from shbmm._util import figworker
     from shbmm._util.plotting import figure_png, figure_svg
-    from shbmm.evaluation import report_figures as rf
+    from shbmm.reporting import figures as rf
 
     results, per_probe = tiny_run[1], pd.read_csv(tiny_run[0] / "per_probe.csv")
     figworker.start_worker()
@@ -320,7 +320,7 @@ def test_a_worker_started_ahead_is_warm_for_the_report(results, per_probe, tmp_p
     import logging
 
     from shbmm._util import figworker
-    from shbmm.evaluation.report import start_figure_worker
+    from shbmm.reporting.report import start_figure_worker
 
     figworker.stop_worker()
     start_figure_worker()  # returns at once

@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.report_figures import (
+from shbmm.reporting.figures import (
     cell_label,
     cmc_figure,
     det_figure,

@@ -6,9 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.featuretable import Features
-from shbmm.evaluation.results import _feature_matrices, recognise
-from shbmm.evaluation.splitting import Split
+from shbmm.experiment.splitting import Split
+from shbmm.pipeline.featuretable import Features
+from shbmm.pipeline.recognition import _feature_matrices, recognise
 from shbmm.recognize import RECOGNIZERS
 
 
@@ -100,8 +100,8 @@ def _built(kind, feats, model):
 
 
 def test_unused_arrays_are_exactly_those_no_recognizer_reads():
-    from shbmm.evaluation.featuretable import LARGE
-    from shbmm.evaluation.results import unused_arrays
+    from shbmm.pipeline.featuretable import LARGE
+    from shbmm.pipeline.recognition import unused_arrays
 
     m, side, n = 4, 32, 30
     rng = np.random.default_rng(1)
@@ -134,7 +134,7 @@ def test_rows_taken_from_a_memory_map_give_its_pages_back(tmp_path, monkeypatch)
     """_take copies the rows and releases the matrices it read (a memory map's, both of a
     harmonic recognizer's samples and inliers), a group of rows at a time: scattered rows map
     megabytes of a matrix."""
-    import shbmm.evaluation.results as R
+    import shbmm.pipeline.recognition as R
     from shbmm._util.io import scratch_array
 
     released = []

@@ -14,14 +14,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import shbmm.evaluation.featuretable as featuretable
-import shbmm.evaluation.fitcache as fitcache
-import shbmm.evaluation.runner as runner
+import shbmm.pipeline.featuretable as featuretable
+import shbmm.pipeline.fitcache as fitcache
+import shbmm.pipeline.runner as runner
 from shbmm._util.store import load_checked_arrays, save_checked_arrays
 from shbmm.data.synthetic import synthetic_table
-from shbmm.evaluation.fitcache import fit_key
-from shbmm.evaluation.runner import compute_features, work_items
 from shbmm.fitting.fit import FitSettings
+from shbmm.pipeline.fitcache import fit_key
+from shbmm.pipeline.runner import compute_features, work_items
 
 # ---------------------------------------------------------------- fit_key
 
@@ -441,7 +441,7 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     solver.write_text(text + "\nX = 1\n", encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) != before
-    one = ("shbmm.evaluation.runner:_fill",)
+    one = ("shbmm.pipeline.runner:_fill",)
     v = code_version(*one, root=root)
     path = root / "evaluation" / "runner.py"
     text = path.read_text(encoding="utf-8")
@@ -682,8 +682,8 @@ def _cells(res):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """A tiny experiment (30 images) run once from an empty cache, in this process."""
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     tmp = tmp_path_factory.mktemp("runs")
     exp_path = _run_files(tmp)
@@ -716,8 +716,8 @@ def _cli_run(exp_path, out, cache, workers=None):
 
 
 def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, tmp_path, caplog):
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     exp_path, cache, ref = reference
     copy = tmp_path / "cache"
@@ -737,9 +737,9 @@ def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, t
 def test_results_json_is_written_last_and_an_old_one_removed_first(
     reference, tmp_path, monkeypatch
 ):
-    import shbmm.evaluation.report as report
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    import shbmm.reporting.report as report
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     exp_path, cache, ref = reference
     out = tmp_path / "out"
@@ -791,8 +791,8 @@ def test_out_or_cache_that_is_a_file_fails_before_any_work(which, tmp_path, monk
 def test_kill_9_during_fitting_then_resume_gives_the_same_numbers(reference, tmp_path):
     import signal
 
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     exp_path, _, ref = reference
     n = ref["provenance"]["images"]
@@ -839,9 +839,9 @@ def test_two_concurrent_runs_on_one_cache_compute_each_fit_once(reference, tmp_p
 def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(
     reference, tmp_path, monkeypatch
 ):
-    from shbmm.evaluation import results
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.pipeline import recognition as results
+    from shbmm.studies.run import run_experiment
 
     exp_path, cache, ref = reference
     copy = tmp_path / "cache"
@@ -875,9 +875,9 @@ def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(
 def test_distances_of_other_fits_are_not_read_from_the_cache(reference, tmp_path, monkeypatch):
     """Other images (here: rendered without sensor noise) of the same table in the same cache
     get their own distances: the distance key holds every image's fit key."""
-    from shbmm.evaluation import results
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.pipeline import recognition as results
+    from shbmm.studies.run import run_experiment
 
     exp_path, cache, _ = reference
     copy = tmp_path / "cache"
@@ -939,7 +939,7 @@ def test_every_run_keeps_its_stage_times_and_bench_run_prints_them(reference, tm
 
 
 def test_memory_mapped_features_and_probe_chunks_give_the_same_numbers(tiny, monkeypatch):
-    from shbmm.evaluation import results
+    from shbmm.pipeline import recognition as results
 
     table, model_path, cache, cold, _ = tiny
     monkeypatch.setattr(featuretable, "MEMMAP_BYTES", 0)  # every run's matrices as maps
@@ -972,7 +972,7 @@ def test_probe_chunks_of_wide_features_are_bounded_in_bytes(tiny, monkeypatch):
     """A chunk holds at most PROBE_CHUNK_BYTES of probe features (the NaN-aware metrics'
     temporaries are a few chunk-sized arrays), or as many rows as the gallery has; the
     distances depend on it only by the rounding of float32 products."""
-    from shbmm.evaluation import results
+    from shbmm.pipeline import recognition as results
     from shbmm.recognize.neighbors import NearestNeighborRecognizer
 
     cold = tiny[3]
@@ -1022,9 +1022,9 @@ def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
 ):
     from conftest import write_tiny
 
-    from shbmm.evaluation import report
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.runner import run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.reporting import report
+    from shbmm.studies.run import run_experiment
 
     calls, real = [], report.write_tables
     monkeypatch.setattr(report, "start_figure_worker", lambda: calls.append("start"))

@@ -9,7 +9,7 @@ import pytest
 
 jsonschema = pytest.importorskip("jsonschema")
 
-from shbmm.evaluation.schema import RESULTS_SCHEMA_PATH, results_schema  # noqa: E402
+from shbmm.experiment.schema import RESULTS_SCHEMA_PATH, results_schema  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORTS = sorted(ROOT.glob("reports/*/results.json"))
@@ -252,11 +252,8 @@ bootstrap = 50
 
 
 def test_what_run_experiment_writes_follows_the_schema(tmp_path, validator):
-    try:
-        from shbmm.evaluation.runner import run_experiment
-    except ImportError:  # moving from experiment.py to runner.py
-        from shbmm.evaluation.experiment import run_experiment
-    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     (tmp_path / "p.toml").write_text(PROTOCOL)
     (tmp_path / "e.toml").write_text(EXPERIMENT)

@@ -9,7 +9,7 @@ import pytest
 from sklearn.metrics import roc_curve
 
 from shbmm._util.store import save_checked_npz
-from shbmm.evaluation.scores import (
+from shbmm.scoring.scores import (
     POLARITY,
     ScoreBlock,
     load_scores,
@@ -112,7 +112,7 @@ def test_eer_recomputed_from_saved_scores_by_an_independent_method(saved):
 def test_verification_added_one_recognizer_at_a_time_is_that_of_the_run(saved):
     """add_verification on the kept scores, blocks in reverse order, gives every cell the
     verification the run wrote (and none to a recognizer without blocks)."""
-    from shbmm.evaluation.scores import add_verification
+    from shbmm.scoring.scores import add_verification
 
     run, _, blocks, images, pp = saved
     res = json.loads((run / "results.json").read_text())
@@ -132,7 +132,7 @@ def test_verification_added_one_recognizer_at_a_time_is_that_of_the_run(saved):
 
 def test_results_with_verification_follow_the_schema(tiny_run):
     jsonschema = pytest.importorskip("jsonschema")
-    from shbmm.evaluation.schema import results_schema
+    from shbmm.experiment.schema import results_schema
 
     doc = json.loads((tiny_run[0] / "results.json").read_text())
     jsonschema.validate(doc, results_schema())
@@ -187,7 +187,7 @@ def test_blocks_past_the_limit_go_to_files_and_give_the_same_file_and_verificati
     """ScoreBlocks maps every block to a scratch file once they pass its limit (the earlier
     ones too); the verification and scores.npz from the mapped blocks are those of the blocks
     in memory, and each mapped block's pages are given back after it is read."""
-    import shbmm.evaluation.scores as S
+    import shbmm.scoring.scores as S
 
     run, res, blocks, images, pp = saved
     keys = ["gallery_pose", "probe_pose"]

@@ -8,7 +8,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 import _disksets as D
 
-from shbmm.evaluation.protocol import load_protocol, protocol_rig
+from shbmm.experiment.protocol import load_protocol, protocol_rig
 
 HEAD = 'name = "p"\ndataset = "{kind}"\n'
 GALLERY = '[gallery]\nillumination = "A+000E+00"\n'

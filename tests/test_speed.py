@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.speed import pareto_front, speed_accuracy_figure, speed_points
+from shbmm.reporting.speed import pareto_front, speed_accuracy_figure, speed_points
 
 
 def _brute_front(ms, acc):

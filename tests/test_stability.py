@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.stability import load_sweep, load_sweeps, summarise_point
 from shbmm.scene.rigs import get_rig
+from shbmm.studies.stability import load_sweep, load_sweeps, summarise_point
 
 PIE = """
 name = "tinypie"

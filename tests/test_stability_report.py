@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.stability_report import (
+from shbmm.studies.stability_report import (
     crossing,
     summary_table,
     sweep_figure,

@@ -1,10 +1,10 @@
-"""Stage clocks (shbmm.evaluation.stages): the arithmetic of the stage table."""
+"""Stage clocks (shbmm.pipeline.stages): the arithmetic of the stage table."""
 
 import time
 
 import pytest
 
-from shbmm.evaluation.stages import PARALLEL, STAGES, StageClock, stage_table
+from shbmm.pipeline.stages import PARALLEL, STAGES, StageClock, stage_table
 
 
 def test_parallel_stages_share_the_parallel_wall_time_by_worker_time():
@@ -55,7 +55,7 @@ def test_stage_table_rows_shares_and_rest():
 
 
 def test_tick_adds_a_workers_seconds_and_counts():
-    from shbmm.evaluation.stages import tick
+    from shbmm.pipeline.stages import tick
 
     clock = {"seconds": {}, "counts": {}}
     start = time.perf_counter() - 0.5

@@ -1,4 +1,4 @@
-"""results.json cells from per-probe rows (shbmm.evaluation.summary), recomputed here."""
+"""results.json cells from per-probe rows (shbmm.scoring.summary), recomputed here."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pandas as pd
 
-from shbmm.evaluation.intervals import bootstrap_ci, clustered_ci
-from shbmm.evaluation.metrics import mcnemar
-from shbmm.evaluation.summary import summarise
+from shbmm.scoring.intervals import bootstrap_ci, clustered_ci
+from shbmm.scoring.metrics import mcnemar
+from shbmm.scoring.summary import summarise
 
 
 def _rows(rng, name, p_right):

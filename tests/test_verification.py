@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import roc_curve
 
-from shbmm.evaluation.verification import (
+from shbmm.scoring.verification import (
     FAR_LEVELS,
     ROC_GRID,
     det,

@@ -9,12 +9,13 @@ import pandas as pd
 import pytest
 
 from shbmm.cli import main
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.protocol import load_protocol, parse_protocol
-from shbmm.evaluation.runner import Features, run_experiment
-from shbmm.evaluation.splitting import image_table, splits
-from shbmm.evaluation.world import fit_world, select_features, state_arrays, world_table
+from shbmm.experiment.config import load_experiment
+from shbmm.experiment.protocol import load_protocol, parse_protocol
+from shbmm.experiment.splitting import image_table, splits, world_table
+from shbmm.pipeline.runner import Features
+from shbmm.pipeline.world import fit_world, select_features, state_arrays
 from shbmm.scene.faces import make_face
+from shbmm.studies.run import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -262,7 +263,7 @@ def test_end_to_end_run_and_world_size(tmp_path, capsys):
     assert len(recs[NAMES[2]]["cells"]) == len(recs[NAMES[3]]["cells"]) == 2  # same pose only
     world = pd.read_csv(tmp_path / "out" / "world.csv")
     assert len(world) == 50 and set(world["subject"]).isdisjoint(per_probe["subject"])
-    from shbmm.evaluation.bob import export_bob
+    from shbmm.reporting.bob import export_bob
 
     info = export_bob(tmp_path / "out", tmp_path / "bob")
     for folder in info["protocols"].values():  # Bob's train_world group: the world, only it

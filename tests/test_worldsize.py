@@ -4,8 +4,8 @@ test_world.py)."""
 import pandas as pd
 import pytest
 
-from shbmm.evaluation.experiment import load_experiment
-from shbmm.evaluation.worldsize import saturation, world_size_curve, write_world_size
+from shbmm.experiment.config import load_experiment
+from shbmm.studies.worldsize import saturation, world_size_curve, write_world_size
 
 
 def _curve(means: dict) -> pd.DataFrame:

@@ -62,7 +62,7 @@ def _serve(fd: int, modules: tuple[str, ...]) -> None:  # pragma: no cover - the
     import traceback
     from multiprocessing.connection import Connection
 
-    from shbmm._util.plotting import _draw, figure_png, figure_svg, new_figure
+    from shbmm._util.plotting import draw_figure, figure_png, figure_svg, new_figure
 
     conn = Connection(fd)
     try:
@@ -79,7 +79,7 @@ def _serve(fd: int, modules: tuple[str, ...]) -> None:  # pragma: no cover - the
             try:  # unpickled here: a task naming what this process cannot import is an error
                 if (msg := pickle.loads(raw)) is None:
                     break
-                conn.send(("ok", _draw(*msg)))
+                conn.send(("ok", draw_figure(*msg)))
             except Exception:
                 conn.send(("error", traceback.format_exc(limit=6)))
     except (EOFError, OSError, KeyboardInterrupt):
@@ -129,7 +129,7 @@ class _Worker:
             return self.is_ready
 
     def draw(self, msg: tuple, timeout: float) -> tuple[bytes, bytes]:
-        """``_draw(*msg)`` in the worker."""
+        """``draw_figure(*msg)`` in the worker."""
         with self.lock:
             self.conn.send(msg)  # pickled first: an unpicklable task raises, nothing sent
             if not self.conn.poll(timeout):

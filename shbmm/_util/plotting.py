@@ -148,7 +148,7 @@ def freeze_ticks(fig) -> None:
                     axis.set_minor_formatter(formatter)
 
 
-def _draw(task, rc: dict | None = None, freeze: bool = False) -> tuple[bytes, bytes]:
+def draw_figure(task, rc: dict | None = None, freeze: bool = False) -> tuple[bytes, bytes]:
     """``(png, svg)`` of the figure ``maker(*args, **kwargs)`` of ``task``, under ``rc``, its
     ticks frozen first (:func:`freeze_ticks`) when ``freeze``."""
     maker, args, kwargs = task
@@ -156,7 +156,7 @@ def _draw(task, rc: dict | None = None, freeze: bool = False) -> tuple[bytes, by
         from matplotlib import rc_context
 
         with rc_context(rc):
-            return _draw(task, None, freeze)
+            return draw_figure(task, None, freeze)
     fig = maker(*args, **kwargs)
     if freeze:
         freeze_ticks(fig)
@@ -221,7 +221,7 @@ def draw_figures(
         cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         workers = min(2, cpus if isinstance(cpus, int) else len(cpus)) if os.name == "posix" else 1
     if workers < 2 or len(keys) < 2:
-        return {k: _draw(figures[k], None, freeze) for k in keys}
+        return {k: draw_figure(figures[k], None, freeze) for k in keys}
     out: dict[str, tuple[bytes, bytes]] = {}
     todo, lock, left = deque(keys), threading.Lock(), []
     rc, t0 = _rc_changes(), time.perf_counter()
@@ -270,12 +270,12 @@ def draw_figures(
                     break
                 key = todo.popleft()
             t = time.perf_counter()
-            out[key] = _draw(figures[key], None, freeze)
+            out[key] = draw_figure(figures[key], None, freeze)
             _LOG.debug("figure %s: %.3f-%.3f s, here", key, t - t0, time.perf_counter() - t0)
     finally:
         with lock:
             todo.clear()
         feeder.join()
     for key in left:
-        out[key] = _draw(figures[key], None, freeze)
+        out[key] = draw_figure(figures[key], None, freeze)
     return {k: out[k] for k in keys}

@@ -24,7 +24,7 @@ def add_commands(sub) -> None:
         default=None,
         metavar="ROW",
         help="budget rows to run besides the baseline (default those of "
-        "shbmm.evaluation.budget.ROWS; also landmark-noise)",
+        "shbmm.studies.budget.ROWS; also landmark-noise)",
     )
     eb.add_argument("--out", help="output folder (default reports/error_budget)")
     eb.add_argument(
@@ -43,8 +43,8 @@ def _cmd_error_budget(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
     from shbmm._util.validation import check_choice
-    from shbmm.evaluation.budget import LANDMARK_NOISE, ROWS, run_budget
-    from shbmm.evaluation.experiment import load_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.budget import LANDMARK_NOISE, ROWS, run_budget
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / "error_budget"

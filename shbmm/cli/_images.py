@@ -229,7 +229,7 @@ def _cmd_delight(args) -> int:
 
 def _cmd_fit_report(args) -> int:
     from shbmm.diagnostics.truth import fit_accuracy, fit_accuracy_table
-    from shbmm.evaluation.report import markdown_table
+    from shbmm.reporting.tables import markdown_table
     from shbmm.scene.render import RenderOptions
 
     model = load_model_arg(args)
@@ -258,7 +258,7 @@ def _cmd_fit_report(args) -> int:
 
 def _cmd_shadow_report(args) -> int:
     from shbmm.diagnostics.truth import shadow_report, shadow_summary
-    from shbmm.evaluation.report import markdown_table
+    from shbmm.reporting.tables import markdown_table
 
     model = load_model_arg(args)
     table, s = shadow_summary(shadow_report(model, range(args.subjects), rig=args.rig))

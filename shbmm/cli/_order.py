@@ -1,5 +1,5 @@
 """``shbmm model-order``: accuracy and time against model size, one axis at a time, on held-out
-subjects (:mod:`shbmm.evaluation.modelorder`)."""
+subjects (:mod:`shbmm.studies.modelorder`)."""
 
 from __future__ import annotations
 
@@ -47,8 +47,8 @@ def add_commands(sub) -> None:
 def _cmd_model_order(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.evaluation.modelorder import load_model_sweep, sweep_table
-    from shbmm.evaluation.modelorder_report import write_model_order
+    from shbmm.studies.modelorder import load_model_sweep, sweep_table
+    from shbmm.studies.modelorder_report import write_model_order
 
     sweep = load_model_sweep(args.sweep)
     out = Path(args.out) if args.out else Path("reports") / "model_order"

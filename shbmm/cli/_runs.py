@@ -54,7 +54,8 @@ def add_commands(sub) -> None:
 def _cmd_run(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.evaluation import load_experiment, run_experiment
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.run import run_experiment
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
@@ -62,7 +63,7 @@ def _cmd_run(args) -> int:
     check_output(cache_root(args.cache), key="--cache")
     check_workers(args.workers, exp.workers, force=args.force, source=args.experiment)
     if args.scheduler is not None:
-        from shbmm.evaluation.cluster import parse_scheduler
+        from shbmm.pipeline.cluster import parse_scheduler
 
         parse_scheduler(args.scheduler)
     t = time.perf_counter()
@@ -87,10 +88,10 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    """Exit status as :data:`shbmm.evaluation.gate.EXIT`: 0 pass, 1 regression, 3 to 6 a file
+    """Exit status as :data:`shbmm.reporting.gate.EXIT`: 0 pass, 1 regression, 3 to 6 a file
     refused (one line on stderr naming the file and key); argparse's usage errors are 2."""
-    from shbmm.evaluation.gate import GateError, check_results, make_baseline
-    from shbmm.evaluation.report import markdown_table
+    from shbmm.reporting.gate import GateError, check_results, make_baseline
+    from shbmm.reporting.tables import markdown_table
 
     try:
         if args.update:
@@ -128,9 +129,10 @@ def bench_run(args) -> int:
 
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root, machine
-    from shbmm.evaluation import load_experiment, run_experiment
-    from shbmm.evaluation.report import markdown_table
-    from shbmm.evaluation.stages import StageClock, peak_rss_mb, stage_table
+    from shbmm.experiment.config import load_experiment
+    from shbmm.pipeline.stages import StageClock, peak_rss_mb, stage_table
+    from shbmm.reporting.tables import markdown_table
+    from shbmm.studies.run import run_experiment
 
     if args.experiment is None:
         raise ValueError("bench run: expected an EXPERIMENT file (e.g. eval/table1.toml)")
@@ -228,7 +230,7 @@ def bench_compare(args) -> int:
 
 
 def _cmd_export(args) -> int:
-    from shbmm.evaluation.bob import export_bob
+    from shbmm.reporting.bob import export_bob
 
     info = export_bob(args.run, args.out)
     print(

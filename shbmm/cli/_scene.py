@@ -170,8 +170,8 @@ def _cmd_figure(args) -> int:
 
 def _cmd_stats(args) -> int:
     from shbmm.diagnostics.stats import anthropometry, identity_spread, image_spread, pca_shares
-    from shbmm.evaluation.report import markdown_table
     from shbmm.model import exemplar_vectors
+    from shbmm.reporting.tables import markdown_table
 
     seeds = range(args.subjects)
     print(f"## Anthropometry of {args.subjects} synthetic subjects (mm) beside the reference\n")

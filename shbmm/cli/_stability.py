@@ -37,8 +37,8 @@ def _cmd_stability(args) -> int:
 
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.evaluation.stability import load_sweeps, run_sweep
-    from shbmm.evaluation.stability_report import write_stability
+    from shbmm.studies.stability import load_sweeps, run_sweep
+    from shbmm.studies.stability_report import write_stability
 
     sweeps = load_sweeps(args.folder, args.only, key="--only")  # every file checked first
     out = Path(args.out) if args.out else Path("reports") / "stability"

@@ -35,8 +35,8 @@ def add_commands(sub) -> None:
 def _cmd_world_size(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.evaluation.experiment import load_experiment
-    from shbmm.evaluation.worldsize import SIZES, world_size_curve, write_world_size
+    from shbmm.experiment.config import load_experiment
+    from shbmm.studies.worldsize import SIZES, world_size_curve, write_world_size
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / "world_size"

@@ -1,7 +1,7 @@
 """Data sets on disk as image tables: every file read once, checked, hashed and kept by path.
 
 A :class:`DataSource` names a folder or manifest and how to read it (``[data]`` of a protocol,
-:mod:`shbmm.evaluation.protocol`); :meth:`DataSource.listing` lists its images from their names
+:mod:`shbmm.experiment.protocol`); :meth:`DataSource.listing` lists its images from their names
 only (:mod:`shbmm.data.folders`, :mod:`shbmm.data.manifest`), :meth:`DataSource.rig` gives the
 poses and illuminations a protocol is checked against, and :func:`disk_table` reads every
 listed file once, one at a time (no image is kept), into the rows the runner fits:
@@ -152,9 +152,9 @@ def _one_file(f: Path, names, image, origin) -> tuple[np.ndarray, str]:
 
 
 def _read_table(path: Path) -> pd.DataFrame:
-    from shbmm.data.landmarks import _read_csv
+    from shbmm.data.landmarks import read_csv_rows
 
-    return _read_csv(path)
+    return read_csv_rows(path)
 
 
 def _columns(table: pd.DataFrame, rows: pd.DataFrame, names, origin, spec):

@@ -254,10 +254,10 @@ def read_ibug_csv(
     points ``x0 .. x4, y0 .. y4``); the row is the one of ``image`` when the file has a ``path``
     or ``image_id`` column (:func:`shbmm.data.landmarks.read_landmarks`' rule). Empty cells
     are missing points."""
-    from shbmm.data.landmarks import _manifest_row, _read_csv
+    from shbmm.data.landmarks import manifest_row, read_csv_rows
 
     path = Path(path)
-    df = _read_csv(path)
+    df = read_csv_rows(path)
     n = 68 if {"x67", "y67"} <= set(df.columns) else 5
     cols = [f"{c}{i}" for i in range(n) for c in "xy"]
     missing = [c for c in cols if c not in df.columns]
@@ -267,7 +267,7 @@ def read_ibug_csv(
             str(path),
             f"expected columns x0..x67, y0..y67 (or x0..x4, y0..y4); missing {missing[:4]}",
         )
-    row, number = _manifest_row(path, df, image)
+    row, number = manifest_row(path, df, image)
     import pandas as pd
 
     values = pd.to_numeric(row[cols], errors="coerce")

@@ -22,7 +22,7 @@ __all__ = ["read_landmarks"]
 _KEYS = ("path", "image_id")  # manifest columns that name a row's image
 
 
-def _read_csv(path: Path) -> pd.DataFrame:
+def read_csv_rows(path: Path) -> pd.DataFrame:
     """The table of a CSV file; a missing, unreadable or duplicate-column file is an error."""
     try:
         df = pd.read_csv(path)
@@ -65,7 +65,7 @@ def _matches(value, key: str) -> bool:
     return Path(p).name == key or Path(p).stem == key or p == Path(key).stem
 
 
-def _manifest_row(path: Path, df: pd.DataFrame, image) -> tuple[pd.Series, int]:
+def manifest_row(path: Path, df: pd.DataFrame, image) -> tuple[pd.Series, int]:
     """The manifest row of ``image`` and its row number in the file (the header is row 1)."""
     if len(df) == 0:
         fail(None, str(path), "a manifest without rows")
@@ -124,7 +124,7 @@ def read_landmarks(
         repeated column, no row or several rows for the image, a row of another image.
     """
     path = Path(path)
-    df = _read_csv(path)
+    df = read_csv_rows(path)
     names = list(names)
     if {"name", "u", "v"} <= set(df.columns):
         return _name_table(path, df, names)
@@ -135,7 +135,7 @@ def read_landmarks(
             str(path),
             "expected columns name,u,v or manifest columns lm_<name>_u, lm_<name>_v",
         )
-    row, number = _manifest_row(path, df, image)
+    row, number = manifest_row(path, df, image)
     out = np.full((len(names), 2), np.nan)
     for i, n in enumerate(names):
         for j, c in enumerate("uv"):

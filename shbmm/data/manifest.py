@@ -44,10 +44,10 @@ def manifest_files(path: str | os.PathLike) -> pd.DataFrame:
         One line naming the manifest and the column or row: a missing required column, an
         empty required cell, an unknown kind, a number that is not one, a file listed twice.
     """
-    from shbmm.data.landmarks import _read_csv
+    from shbmm.data.landmarks import read_csv_rows
 
     path = Path(path)
-    df = _read_csv(path)
+    df = read_csv_rows(path)
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:
         fail(None, str(path), f"manifest lacks the column(s) {missing}", list(REQUIRED))

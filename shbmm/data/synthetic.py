@@ -4,7 +4,7 @@ One row per image with the columns every adapter provides (``image_id, subject, 
 illumination, kind``), the rig's light metadata (``azimuth, elevation, subset``), the subject's
 ``seed`` and, after rendering, ``path`` and the landmark columns ``lm_<name>_u``/``lm_<name>_v``
 (NaN where the landmark is hidden in that view). ``kind`` is ``single`` (one flash plus ambient)
-or ``ambient`` (no flash); multi-light rows are made by :mod:`shbmm.evaluation.splitting`.
+or ``ambient`` (no flash); multi-light rows are made by :mod:`shbmm.experiment.splitting`.
 
 Every image is a pure function of (subject seed, pose, illumination, render options, noise
 seed): the noise generator of each image is seeded from those names, so images come out the same

@@ -36,7 +36,7 @@ from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 
 from shbmm.fitting.settings import FitSettings
-from shbmm.fitting.solver import _median, _null_space, _robust_sd
+from shbmm.fitting.solver import fast_median, null_space_basis, robust_sd
 
 __all__ = ["estimate_beta_ell_batch"]
 
@@ -100,7 +100,7 @@ class _Image:
         self.y = y
         self.usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
         self.y0 = np.where(np.isfinite(y), y, 0.0)  # NaN samples are never inliers
-        noise = s.noise_share * _median(y[self.usable]) if self.usable.any() else 1.0
+        noise = s.noise_share * fast_median(y[self.usable]) if self.usable.any() else 1.0
         self.prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2  # diagonal
         self.prior_scale = np.linalg.norm(np.asarray(sigma, float))
         self.beta = np.zeros(sh.k)
@@ -240,7 +240,7 @@ def _gauged_solve(m: np.ndarray, c: np.ndarray, u: np.ndarray | None) -> np.ndar
     """``x`` of ``m x = c`` on the β with ``u·x = 0`` (``m`` symmetric, PSD; ``u`` unit or None).
 
     The same ``x`` as ``N (Nᵀ m N)⁻¹ Nᵀ c`` for a basis ``N`` of that subspace (the one-image
-    solver's, :func:`shbmm.fitting.solver._null_space`), from the bordered system
+    solver's, :func:`shbmm.fitting.solver.null_space_basis`), from the bordered system
     ``[m u; uᵀ 0] [x; λ] = [c; 0]`` by one LU (LAPACK's ``gesv``), without the two products
     that project ``m`` (k = 99: 55 µs of the step's 120 µs for these two lines)."""
     if u is None:
@@ -326,7 +326,7 @@ def estimate_beta_ell_batch(
     if gram is not None and np.shape(gram) != (t * k, t * k):
         raise ValueError(f"gram: expected shape ({t * k}, {t * k}), got {np.shape(gram)}")
     sh = _Shared(mean_basis, basis, ys, gram)
-    null = _null_space(gauge, k)
+    null = null_space_basis(gauge, k)
     u = None if null.shape[1] == k else gauge / np.linalg.norm(gauge)  # as the null space's
     imgs = [_Image(y, p, sh, s, sigma) for y, p in zip(ys, sh.P, strict=True)]
     need = max(3 * t, 20)
@@ -402,7 +402,7 @@ def estimate_beta_ell_batch(
 def _reweight(im: _Image, r: np.ndarray, s: FitSettings, sh: _Shared, b_at) -> None:
     """The shadow/highlight thresholds from the residuals ``r`` (v,) over the inliers;
     ``b_at`` (v, T) is ``B β`` at the image's β (None: β is 0)."""
-    sd = max(_robust_sd(r[im.inl]), 1e-6)
+    sd = max(robust_sd(r[im.inl]), 1e-6)
     im.low, im.high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
     lit = im.y0 >= s.shadow_ratio * (im.y0 - r)
     im.set_inliers(im.usable & (r > -im.low) & (r < im.high) & lit, sh, b_at)

@@ -280,7 +280,7 @@ def fit_image(
         residual. Raises ValueError for settings the model cannot meet and for landmarks of
         the wrong shape or type (:func:`shbmm.fitting.pose.fit_pose_shape`).
     """
-    s = _checked_settings(settings, model)
+    s = checked_settings(settings, model)
     timings: dict[str, float] = {}
     img = np.asarray(image, dtype=float)
     problem = _image_problem(img, s)
@@ -320,13 +320,13 @@ def fit_image(
         return _failed(NO_SAMPLES, model, s, None, timings)
     est = estimate_beta_ell(vals[idx], **_model_terms(model, idx, s), settings=s)
     timings["solve"] = time.perf_counter() - t0
-    return _assemble(pose, vis, vals, idx, est, model, s, timings)
+    return assemble_fit(pose, vis, vals, idx, est, model, s, timings)
 
 
 NO_SAMPLES = "sampling: no vertex of the fitted face is visible in the image"
 
 
-def _checked_settings(settings: FitSettings | None, model: SHBMM) -> FitSettings:
+def checked_settings(settings: FitSettings | None, model: SHBMM) -> FitSettings:
     s = settings or FitSettings()
     if s.order > model.order:
         raise ValueError(f"settings.order: the model has SH order {model.order}, got {s.order}")
@@ -350,7 +350,7 @@ def _model_terms(model: SHBMM, idx: np.ndarray, s: FitSettings) -> dict:
     }
 
 
-def _assemble(pose, vis, vals, idx, est: dict, model: SHBMM, s: FitSettings, timings) -> Fit:
+def assemble_fit(pose, vis, vals, idx, est: dict, model: SHBMM, s: FitSettings, timings) -> Fit:
     """A :class:`Fit` from the solver's result ``est`` on the samples ``vals[idx]``."""
     n = model.n_vertices
     samples = np.full(n, np.nan)
@@ -429,7 +429,7 @@ def fit_images(
         One per image, in order; ``timings`` share the batch's pose, sampling and solve time
         equally among its images.
     """
-    s = _checked_settings(settings, model)
+    s = checked_settings(settings, model)
     imgs = [np.asarray(im, dtype=float) for im in images]
     if not imgs:
         return []
@@ -475,5 +475,5 @@ def fit_images(
     t_solve = (time.perf_counter() - t0) / len(todo)
     for i, v, est in zip(todo, vals, ests, strict=True):
         times = shared | {"sample": shared["sample"] + t_sample, "solve": t_solve}
-        fits[i] = _assemble(pose, vis, v, idx, est, model, s, times)
+        fits[i] = assemble_fit(pose, vis, v, idx, est, model, s, times)
     return fits

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shbmm.fitting.fit import Fit
-from shbmm.fitting.solver import _median
+from shbmm.fitting.solver import fast_median
 from shbmm.geometry.camera import Camera, to_screen
 from shbmm.geometry.raster import interpolate, rasterize
 from shbmm.model import SHBMM
@@ -200,7 +200,7 @@ def delight(
         255 for an 8-bit picture.
     """
     terms = vertex_terms(fit, model) if terms is None else terms
-    dark = DARK_SHARE * _median(terms["shading"][fit.visible])
+    dark = DARK_SHARE * fast_median(terms["shading"][fit.visible])
     if image is not None and frame is None:
         fr = frame_of_fit(fit, model, np.shape(image))
         tris = model.triangles
@@ -242,7 +242,7 @@ def relight(
     """
     terms = vertex_terms(fit, model)
     new = terms["basis"] @ target.ell_model
-    dark = DARK_SHARE * _median(terms["shading"][fit.visible])
+    dark = DARK_SHARE * fast_median(terms["shading"][fit.visible])
     e_t = (
         np.nan_to_num(
             cast_error(target.error, target, vertex_terms(target, model)["shading"]), nan=0.0

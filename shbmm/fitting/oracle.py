@@ -41,11 +41,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from shbmm._util.validation import check_bool, check_fields
-from shbmm.fitting.fit import Fit, _assemble, _checked_settings, fit_images
+from shbmm.fitting.fit import Fit, assemble_fit, checked_settings, fit_images
 from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.fitting.sampling import prepare_sampling
 from shbmm.fitting.settings import FitSettings
-from shbmm.fitting.solver import _robust_sd
+from shbmm.fitting.solver import robust_sd
 from shbmm.geometry import sh
 from shbmm.model import SHBMM
 
@@ -176,7 +176,7 @@ def _oracle_pose(landmarks, model: SHBMM, truth: Truth, o: Oracles, s: FitSettin
 def _thresholds(y, rendered, usable, inl, s: FitSettings):
     """The fit's shadow / highlight test (:mod:`shbmm.fitting.batch`): new inliers, (low, high)."""
     r = y - rendered
-    sd = max(_robust_sd(r[inl]), 1e-6)
+    sd = max(robust_sd(r[inl]), 1e-6)
     low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
     lit = y >= s.shadow_ratio * rendered
     return usable & (r > -low) & (r < high) & lit, (float(low), float(high))
@@ -327,7 +327,7 @@ def fit_images_oracle(
         ``own_basis`` its ``rendered`` and ``inliers`` are the own basis's. A fit the plain
         fit could not pose or sample stays failed as it was.
     """
-    s = _checked_settings(settings, model)
+    s = checked_settings(settings, model)
     lm = np.asarray(landmarks, float)
     pose = _oracle_pose(lm, model, truth, oracles, s)
     sampling = None
@@ -362,7 +362,7 @@ def fit_images_oracle(
         )
         if oracles.own_basis:
             est |= {k: own[k] for k in ("rendered", "thresholds", "cond_ell")}
-        new = _assemble(fit.pose, fit.visible, fit.samples, idx, est, model, s, fit.timings)
+        new = assemble_fit(fit.pose, fit.visible, fit.samples, idx, est, model, s, fit.timings)
         if oracles.ell:
             new = dataclasses.replace(new, ell=np.array(truth.ells[i, :t], float))
         out.append(new)

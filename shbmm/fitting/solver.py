@@ -28,7 +28,7 @@ def gauge_vector(model: SHBMM, n_beta: int | None = None) -> np.ndarray:
     return np.sqrt(4 * np.pi) * b00.mean(0).astype(float)
 
 
-def _median(a: np.ndarray) -> float:
+def fast_median(a: np.ndarray) -> float:
     """``numpy.median`` of a 1-D float array, the same number, from one partition at the
     middle when ``a`` is finite (``numpy.median`` partitions at both middle elements and at
     the maximum, to find NaN: 121 µs against 20 µs for 10,322 values); ``numpy.nanmedian``'s
@@ -40,8 +40,8 @@ def _median(a: np.ndarray) -> float:
     return float(p[h] if n % 2 else (p[:h].max() + p[h]) / 2)  # as numpy.mean of the two
 
 
-def _robust_sd(r: np.ndarray) -> float:
-    return float(1.4826 * _median(np.abs(r - _median(r)))) if len(r) else 0.0
+def robust_sd(r: np.ndarray) -> float:
+    return float(1.4826 * fast_median(np.abs(r - fast_median(r)))) if len(r) else 0.0
 
 
 def estimate_beta_ell(
@@ -78,8 +78,8 @@ def estimate_beta_ell(
     y = np.asarray(samples, dtype=float)
     v, t, k = basis.shape
     usable = (y > s.dark_level) & (y < s.saturation_level) & np.isfinite(y)
-    null = _null_space(gauge, k)
-    noise = s.noise_share * _median(y[usable]) if usable.any() else 1.0
+    null = null_space_basis(gauge, k)
+    noise = s.noise_share * fast_median(y[usable]) if usable.any() else 1.0
     prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2  # in level² units
     prior = null.T @ (prec[:, None] * null)
     beta = np.zeros(k)
@@ -107,7 +107,7 @@ def estimate_beta_ell(
                 converged = True
                 break
         if it <= s.reweight_iter:  # thresholds: cast shadows below, highlights above
-            sd = max(_robust_sd(r[inl]), 1e-6)
+            sd = max(robust_sd(r[inl]), 1e-6)
             low, high = max(s.shadow_k * sd, s.floor), max(s.highlight_k * sd, s.floor)
             inl = usable & (r > -low) & (r < high) & (y >= s.shadow_ratio * (y - r))
         a = (ell.astype(by_term.dtype) @ by_term).reshape(v, k)[inl]  # (v', k), model dtype
@@ -137,7 +137,7 @@ def estimate_beta_ell(
     }
 
 
-def _null_space(gauge: np.ndarray | None, k: int) -> np.ndarray:
+def null_space_basis(gauge: np.ndarray | None, k: int) -> np.ndarray:
     """(k, k') basis N of the β allowed by the gauge: β = N γ spans {g·β = 0} (k' = k − 1), or
     the identity without a gauge."""
     if gauge is not None and np.linalg.norm(gauge) > 0:
@@ -158,7 +158,7 @@ def _beta_step(a, b, r, null, prior, beta):
     r : (v',) ndarray
         Residual δI there.
     null : (k, k') ndarray
-        Gauge null space (:func:`_null_space`).
+        Gauge null space (:func:`null_space_basis`).
     prior : (k', k') ndarray
         Prior precision in the null-space coordinates.
     beta : (k,) ndarray

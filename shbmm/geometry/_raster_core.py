@@ -15,10 +15,10 @@ _BARY_TOL = 1e-9
 _DEGENERATE_TOL = 1e-10
 _EPS_REL = 1e-3
 _CHUNK = 1 << 19
-_CELL_FACTOR = 0.5
+CELL_FACTOR = 0.5
 
 
-def _check_xyz(a, name, *, finite=False, rows=None):
+def check_xyz(a, name, *, finite=False, rows=None):
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3 or (rows is not None and len(a) != rows):
         raise ValueError(f"{name}: expected shape ({rows or 'n'}, 3), got {a.shape}")
@@ -27,7 +27,7 @@ def _check_xyz(a, name, *, finite=False, rows=None):
     return a
 
 
-def _check_triangles(triangles, n, name="triangles"):
+def check_triangles(triangles, n, name="triangles"):
     t = np.asarray(triangles)
     if t.ndim != 2 or t.shape[1] != 3:
         raise ValueError(f"{name}: expected shape (t, 3), got {t.shape}")
@@ -39,7 +39,7 @@ def _check_triangles(triangles, n, name="triangles"):
     return t
 
 
-def _check_shape(shape):
+def check_shape(shape):
     try:
         h, w = (operator.index(s) for s in shape)
     except (TypeError, ValueError):
@@ -49,7 +49,7 @@ def _check_shape(shape):
     return h, w
 
 
-def _check_directions(d, name):
+def check_directions(d, name):
     d = np.asarray(d, dtype=np.float64)
     if d.ndim not in (1, 2) or d.shape[-1] != 3:
         raise ValueError(f"{name}: expected shape (3,) or (k, 3), got {d.shape}")
@@ -59,7 +59,7 @@ def _check_directions(d, name):
     return d / norm
 
 
-def _check_eps(eps, vertices):
+def check_eps(eps, vertices):
     if eps is None:
         fin = vertices[np.isfinite(vertices[:, 0] + vertices[:, 1] + vertices[:, 2])]
         return _EPS_REL * float(np.linalg.norm(np.ptp(fin, axis=0))) if len(fin) else 0.0
@@ -69,19 +69,19 @@ def _check_eps(eps, vertices):
     return eps
 
 
-def _chunks(counts):
+def chunks(counts):
     """Consecutive slices of items holding about ``_CHUNK`` of ``counts`` each (or one item)."""
     cuts = np.flatnonzero(np.diff((np.cumsum(counts) - counts) // _CHUNK)) + 1
     return list(pairwise([0, *cuts, counts.size])) if counts.size else []
 
 
-def _expand(counts):
+def expand(counts):
     """For items with ``counts[i]`` members: the item of each member and its rank in the item."""
     item = np.repeat(np.arange(counts.size), counts)
     return item, np.arange(item.size) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
-def _geometry(xyh, triangles, keep):
+def triangle_geometry(xyh, triangles, keep):
     """Per-triangle barycentric maps in the (x, y) plane of vertex rows ``xyh`` (3, n).
 
     ``b1 = m0·(x−x0) + m1·(y−y0)``, ``b2 = m2·(x−x0) + m3·(y−y0)``, ``b0 = 1 − b1 − b2``; ``lo``
@@ -113,7 +113,7 @@ def _geometry(xyh, triangles, keep):
     )
 
 
-def _bary(g, t, px, py):
+def barycentric(g, t, px, py):
     """Barycentric weights (b0, b1, b2) and ``inside`` of points (px, py) in triangles ``t``."""
     du, dv = px - g.x0[t], py - g.y0[t]
     b1 = g.m[0][t] * du + g.m[1][t] * dv

@@ -14,16 +14,16 @@ References
 import numpy as np
 
 from shbmm.geometry._raster_core import (
-    _CELL_FACTOR,
-    _bary,
-    _check_directions,
-    _check_eps,
-    _check_shape,
-    _check_triangles,
-    _check_xyz,
-    _chunks,
-    _expand,
-    _geometry,
+    CELL_FACTOR,
+    barycentric,
+    check_directions,
+    check_eps,
+    check_shape,
+    check_triangles,
+    check_xyz,
+    chunks,
+    expand,
+    triangle_geometry,
 )
 
 __all__ = ["cast_shadow", "occluded", "visible_vertices"]
@@ -74,13 +74,13 @@ def occluded(points, vertices, triangles, direction, *, eps=None):
     incidence (|n·d̂| ≲ δ / eps) it may report self-occlusion. Rays from points on triangles
     facing away from d̂ enter the mesh and are occluded by its far side, as they physically are.
     """
-    points = _check_xyz(points, "points", finite=True)
-    vertices = _check_xyz(vertices, "vertices")
-    triangles = _check_triangles(triangles, len(vertices))
-    d = _check_directions(direction, "direction")
+    points = check_xyz(points, "points", finite=True)
+    vertices = check_xyz(vertices, "vertices")
+    triangles = check_triangles(triangles, len(vertices))
+    d = check_directions(direction, "direction")
     if d.ndim != 1:
         raise ValueError(f"direction: expected shape (3,), got {d.shape}")
-    return _occluded(points, vertices, triangles, d, _check_eps(eps, vertices))
+    return _occluded(points, vertices, triangles, d, check_eps(eps, vertices))
 
 
 def _occluded(points, vertices, triangles, d, eps):
@@ -100,11 +100,11 @@ def _occluded(points, vertices, triangles, d, eps):
         return box & (np.maximum.reduce(hs) > qh.min() + eps)
 
     with np.errstate(invalid="ignore", over="ignore"):
-        g = _geometry(frame @ (vertices - centre).T, triangles, near_points)
+        g = triangle_geometry(frame @ (vertices - centre).T, triangles, near_points)
     if not g.ids.size:
         return out
     # Uniform grid of about half a triangle per cell and at most ~16 cells per point.
-    cell = _CELL_FACTOR * np.array([np.median(g.hi[0] - g.lo[0]), np.median(g.hi[1] - g.lo[1])])
+    cell = CELL_FACTOR * np.array([np.median(g.hi[0] - g.lo[0]), np.median(g.hi[1] - g.lo[1])])
     cell = np.maximum(cell, extent / 4096)
     cell *= max(1.0, float(np.sqrt(np.prod(extent / cell) / (16 * len(points)))))
     nx, ny = (extent / cell).astype(np.int64) + 1
@@ -121,17 +121,17 @@ def _occluded(points, vertices, triangles, d, eps):
     cx0, cx1, cy0 = cells(g.lo[0], 0), cells(g.hi[0], 0), cells(g.lo[1], 1)
     nrow = cells(g.hi[1], 1) - cy0 + 1
     hit = np.zeros(len(points), dtype=bool)
-    for a, b in _chunks(nrow):
-        k, rank = _expand(nrow[a:b])
+    for a, b in chunks(nrow):
+        k, rank = expand(nrow[a:b])
         k += a
         row = (cy0[k] + rank) * nx
         first = start[row + cx0[k]]
         cnt = start[row + cx1[k] + 1] - first  # sorted points of this row of cells
-        for c0, c1 in _chunks(cnt):
+        for c0, c1 in chunks(cnt):
             n = cnt[c0:c1]
             t = np.repeat(k[c0:c1], n)
             j = np.arange(t.size) + np.repeat(first[c0:c1] - (np.cumsum(n) - n), n)
-            b0, b1, b2, inside = _bary(g, t, qx[j], qy[j])
+            b0, b1, b2, inside = barycentric(g, t, qx[j], qy[j])
             above = b0 * g.h[0][t] + b1 * g.h[1][t] + b2 * g.h[2][t] - qh[j] > eps
             hit[j[inside & above]] = True
     out[order] = hit
@@ -161,15 +161,15 @@ def visible_vertices(vertices, triangles, shape, *, normals=None, eps=None):
         True for finite vertices inside the image (−½ ≤ u < W−½, −½ ≤ v < H−½) whose ray toward
         +z meets no triangle and, when ``normals`` is given, that face the viewer.
     """
-    vertices = _check_xyz(vertices, "vertices")
-    triangles = _check_triangles(triangles, len(vertices))
-    h, w = _check_shape(shape)
-    eps = _check_eps(eps, vertices)
+    vertices = check_xyz(vertices, "vertices")
+    triangles = check_triangles(triangles, len(vertices))
+    h, w = check_shape(shape)
+    eps = check_eps(eps, vertices)
     u, v, z = vertices.T
     with np.errstate(invalid="ignore"):
         vis = (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5) & np.isfinite(z)
     if normals is not None:
-        vis &= _check_xyz(normals, "normals", rows=len(vertices))[:, 2] > 0
+        vis &= check_xyz(normals, "normals", rows=len(vertices))[:, 2] > 0
     idx = np.flatnonzero(vis)
     vis[idx] = ~_occluded(vertices[idx], vertices, triangles, np.array([0.0, 0.0, 1.0]), eps)
     return vis
@@ -199,12 +199,12 @@ def cast_shadow(points, normals, vertices, triangles, light_dirs, *, eps=None):
         True where the point faces the light (``n·l > 0``) but its ray toward the light meets the
         mesh. Points facing away (attached shadow) are False.
     """
-    points = _check_xyz(points, "points", finite=True)
-    normals = _check_xyz(normals, "normals", rows=len(points))
-    vertices = _check_xyz(vertices, "vertices")
-    triangles = _check_triangles(triangles, len(vertices))
-    lights = _check_directions(light_dirs, "light_dirs").reshape(-1, 3)
-    eps = _check_eps(eps, vertices)
+    points = check_xyz(points, "points", finite=True)
+    normals = check_xyz(normals, "normals", rows=len(points))
+    vertices = check_xyz(vertices, "vertices")
+    triangles = check_triangles(triangles, len(vertices))
+    lights = check_directions(light_dirs, "light_dirs").reshape(-1, 3)
+    eps = check_eps(eps, vertices)
     out = np.zeros((len(points), len(lights)), dtype=bool)
     for i, light in enumerate(lights):
         facing = np.flatnonzero(normals @ light > 0)

@@ -39,13 +39,13 @@ import numpy as np
 
 from shbmm.geometry import _raster_core
 from shbmm.geometry._raster_core import (
-    _bary,
-    _check_shape,
-    _check_triangles,
-    _check_xyz,
-    _chunks,
-    _expand,
-    _geometry,
+    barycentric,
+    check_shape,
+    check_triangles,
+    check_xyz,
+    chunks,
+    expand,
+    triangle_geometry,
 )
 
 __all__ = ["Raster", "interpolate", "rasterize"]
@@ -104,15 +104,15 @@ def rasterize(vertices, triangles, shape):
     tested with edge functions [1]_ in float64; the z-buffer is resolved with ``np.maximum.at``
     and ``np.minimum.at``, chunk by chunk. Coverage and tie rules: see the module docstring.
     """
-    vertices = _check_xyz(vertices, "vertices")
-    triangles = _check_triangles(triangles, len(vertices))
-    h, w = _check_shape(shape)
+    vertices = check_xyz(vertices, "vertices")
+    triangles = check_triangles(triangles, len(vertices))
+    h, w = check_shape(shape)
     zbuf, tbuf, bbuf = np.full(h * w, -np.inf), np.full(h * w, -1), np.zeros((3, h * w))
 
     def on_image(x0, x1, y0, y1, _):
         return (x1 >= 0) & (x0 <= w - 1) & (y1 >= 0) & (y0 <= h - 1)
 
-    g = _geometry(vertices.T, triangles, on_image)
+    g = triangle_geometry(vertices.T, triangles, on_image)
     c0 = np.clip(np.ceil(g.lo[0]), 0, w - 1).astype(np.int64)
     r0 = np.clip(np.ceil(g.lo[1]), 0, h - 1).astype(np.int64)
     ncol = np.clip(np.floor(g.hi[0]), 0, w - 1).astype(np.int64) - c0 + 1
@@ -120,18 +120,18 @@ def rasterize(vertices, triangles, shape):
     nrow[ncol <= 0] = 0
     # Tasks: bands of rows of a triangle, at most _CHUNK pixels (but at least one row) each.
     band = np.maximum(1, _raster_core._CHUNK // np.maximum(ncol, 1))
-    t_task, rank = _expand(np.where(nrow > 0, -(-nrow // band), 0))
+    t_task, rank = expand(np.where(nrow > 0, -(-nrow // band), 0))
     r0_task = r0[t_task] + rank * band[t_task]
     nr_task = np.minimum(band[t_task], r0[t_task] + nrow[t_task] - r0_task)
     nc_task = ncol[t_task]
-    for a, b in _chunks(nr_task * nc_task):
-        task, i = _expand(nr_task[a:b] * nc_task[a:b])
+    for a, b in chunks(nr_task * nc_task):
+        task, i = expand(nr_task[a:b] * nc_task[a:b])
         task += a
         t, nc = t_task[task], nc_task[task]
         r = i // nc
         c = c0[t] + (i - r * nc)
         r += r0_task[task]
-        b0, b1, b2, inside = _bary(g, t, c, r)
+        b0, b1, b2, inside = barycentric(g, t, c, r)
         keep = np.flatnonzero(inside)
         t, b0, b1, b2, pix = t[keep], b0[keep], b1[keep], b2[keep], r[keep] * w + c[keep]
         z = b0 * g.h[0][t] + b1 * g.h[1][t] + b2 * g.h[2][t]
@@ -180,7 +180,7 @@ def interpolate(raster, attributes, triangles, *, fill=0.0):
         raise ValueError(
             f"attributes must be numbers shaped (n,) or (n, c), got {attributes.shape}"
         )
-    triangles = _check_triangles(triangles, np.iinfo(np.int64).max)
+    triangles = check_triangles(triangles, np.iinfo(np.int64).max)
     if triangles.size and triangles.max() >= len(attributes):
         raise ValueError(f"attributes has {len(attributes)} rows, triangles use {triangles.max()}")
     mask = raster.mask

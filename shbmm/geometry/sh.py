@@ -167,7 +167,7 @@ def _check_order(order, name="order"):
     return int(order)
 
 
-def _as_vectors(a, name, dtype=None):
+def as_vectors(a, name, dtype=None):
     a = np.asarray(a)
     if dtype is None:
         dtype = np.float32 if a.dtype == np.float32 else np.float64
@@ -176,7 +176,7 @@ def _as_vectors(a, name, dtype=None):
     return a.astype(dtype, copy=False)
 
 
-def _order_of(coeffs, name):
+def order_of(coeffs, name):
     c = np.asarray(coeffs, dtype=np.float64)
     orders = {v: k for k, v in N_TERMS.items()}
     if c.ndim == 0 or c.shape[-1] not in orders:
@@ -184,7 +184,7 @@ def _order_of(coeffs, name):
     return c, orders[c.shape[-1]]
 
 
-def _eval(conv, normals, m):
+def eval_real_sh(conv, normals, m):
     """Evaluate the first m basis functions of ``conv`` (with kernel) at normals in our frame."""
     axes = []
     for spec in conv.frame:
@@ -221,8 +221,8 @@ def sh_basis(normals, *, order=2, albedo=None):
     0.4886025119029199
     """
     m = n_terms(order)
-    n = _as_vectors(normals, "normals")
-    out = _eval(CONVENTIONS["bj"], n, m)
+    n = as_vectors(normals, "normals")
+    out = eval_real_sh(CONVENTIONS["bj"], n, m)
     if albedo is not None:
         a = np.asarray(albedo)
         if a.shape != (n.shape[0],):
@@ -286,7 +286,7 @@ def radiance_to_ell(L):
     -------
     ell : (..., 1|4|9) ndarray
     """
-    L, order = _order_of(L, "L")
+    L, order = order_of(L, "L")
     return L * kernel_factors(order)
 
 
@@ -301,7 +301,7 @@ def ell_to_radiance(ell):
     -------
     (..., 1|4|9) ndarray
     """
-    ell, order = _order_of(ell, "ell")
+    ell, order = order_of(ell, "ell")
     return ell / kernel_factors(order)
 
 
@@ -379,13 +379,13 @@ def clamped_cosine(normals, directions):
     -------
     (n, k) ndarray
     """
-    n = _as_vectors(normals, "normals", np.float64)
+    n = as_vectors(normals, "normals", np.float64)
     d, _ = _directions(directions)
     return np.maximum(n @ d.T, 0.0)
 
 
 @lru_cache(maxsize=1)
-def _quadrature():
+def quadrature():
     """Gauss–Legendre (cos θ, 8 nodes) × uniform φ (16) rule; exact for degree ≤ 15 products."""
     mu, wmu = np.polynomial.legendre.leggauss(8)
     phi = np.arange(16) * (2 * _PI / 16)
@@ -436,7 +436,7 @@ def sh_rotation(R, *, order=2):
         raise ValueError("R: expected an orthogonal matrix (R.T @ R == I within 1e-6)")
     u, _, vt = np.linalg.svd(R)
     R = u @ vt
-    pts, w = _quadrature()
+    pts, w = quadrature()
     D = sh_basis(pts @ R.T).T @ (w[:, None] * sh_basis(pts))
     D[BAND_OF_TERM[:, None] != BAND_OF_TERM[None, :]] = 0.0
     return D[:m, :m]

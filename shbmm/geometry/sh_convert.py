@@ -13,11 +13,11 @@ import numpy as np
 
 from shbmm.geometry.sh import (
     CONVENTIONS,
-    _as_vectors,
-    _eval,
-    _order_of,
-    _quadrature,
+    as_vectors,
+    eval_real_sh,
     n_terms,
+    order_of,
+    quadrature,
     sh_basis,
 )
 
@@ -48,13 +48,13 @@ def convention_basis(normals, convention, *, order=2):
     (n, 1|4|9) ndarray
     """
     conv = _convention(convention, "convention")
-    return _eval(conv, _as_vectors(normals, "normals"), n_terms(order))
+    return eval_real_sh(conv, as_vectors(normals, "normals"), n_terms(order))
 
 
 @cache
 def _to_bj(name):
     """G with ``convention_basis(n, name) == sh_basis(n) @ G.T``; G.T maps coefficients to ℓ."""
-    pts, w = _quadrature()
+    pts, w = quadrature()
     return convention_basis(pts, name).T @ (w[:, None] * sh_basis(pts))
 
 
@@ -113,6 +113,6 @@ def convert_ell(ell, src, dst):
     -------
     (..., 1|4|9) ndarray
     """
-    ell, order = _order_of(ell, "ell")
+    ell, order = order_of(ell, "ell")
     m = n_terms(order)
     return ell @ conversion_matrix(src, dst)[:m, :m].T

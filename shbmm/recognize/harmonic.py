@@ -9,7 +9,7 @@ Conventions
   ``b(β) D(R)ᵀ`` (:func:`shbmm.geometry.sh.sh_rotation`), whose span is that of ``b(β)``: the
   subspace needs no pose, only the vertices the probe saw.
 - A **probe** is its per-vertex image samples ``y`` (:attr:`Features.samples
-  <shbmm.evaluation.featuretable.Features>`), NaN where the fit did not sample a vertex;
+  <shbmm.pipeline.featuretable.Features>`), NaN where the fit did not sample a vertex;
   :func:`probe_samples` also sets NaN the samples its last solve left out (cast shadows,
   highlights, saturation: ``Features.inliers``).
 - The **distance** is the relative residual ``min_c ‖y − b c‖ / ‖y‖`` over the probe's finite

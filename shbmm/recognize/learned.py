@@ -64,7 +64,7 @@ SHRINKAGE_GRID = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0)
 _EIG_FLOOR = 1e-10  # relative: eigenvalues of S below this times the largest are raised to it
 
 
-def _check_xy(X, y, *, nan: bool = False, min_classes: int = 2):
+def check_xy(X, y, *, nan: bool = False, min_classes: int = 2):
     """(m, d) float array and (m,) labels, at least ``min_classes`` identities."""
     x = np.asarray(X)
     x = x if x.dtype == np.float32 else np.asarray(X, dtype=np.float64)
@@ -99,7 +99,7 @@ def within_class_scatter(X, y):
     means : (C, d) ndarray
         Class means, classes sorted.
     """
-    x, classes, inv = _check_xy(X, y)
+    x, classes, inv = check_xy(X, y)
     if len(x) <= len(classes):
         fail(None, "X", f"expected more rows than identities ({len(classes)}), got {len(x)}")
     x = x.astype(np.float64)
@@ -119,7 +119,7 @@ def _transforms(kind: str, X, y, grid, n_components=None) -> list[tuple]:
     e, v = np.linalg.eigh(s_w)
     e = np.maximum(e, 0)
     if kind == "lda":
-        _, _, inv = _check_xy(X, y)
+        _, _, inv = check_xy(X, y)
         counts = np.bincount(inv).astype(float)
         c = means - mean
         s_b = (c * (counts / counts.sum())[:, None]).T @ c
@@ -202,7 +202,7 @@ def identity_auc(X, y, *, metric: str = "cosine") -> float:
         P(d(different) > d(same)) + ½ P(equal) over all pairs of distinct rows; 1 is perfect.
         Pairs without a distance (zero vectors under cosine) count as ties.
     """
-    x, _classes, inv = _check_xy(X, y)
+    x, _classes, inv = check_xy(X, y)
     dist = pairwise_distances(x, x, metric=metric)
     iu = np.triu_indices(len(x), 1)
     same = (inv[:, None] == inv[None, :])[iu]
@@ -236,7 +236,7 @@ def choose_shrinkage(X, y, kind: str = "wccn", *, grid=SHRINKAGE_GRID, n_folds: 
     scores : (len(grid),) ndarray
         Mean held-out AUC of each candidate.
     """
-    x, classes, inv = _check_xy(X, y, min_classes=4)
+    x, classes, inv = check_xy(X, y, min_classes=4)
     check_choice(None, "kind", kind, ["wccn", "lda"])
     y = np.asarray(y)
     grid = [check_float(None, f"grid[{i}]", g, low=0, high=1) for i, g in enumerate(grid)]
@@ -260,7 +260,7 @@ class _Linear(TransformerMixin, BaseEstimator):
 
     def fit(self, X, y):
         """Learn the transform on world rows ``X`` (m, d) of identities ``y`` (m,)."""
-        x, _, _ = _check_xy(X, y)
+        x, _, _ = check_xy(X, y)
         y = np.asarray(y)
         if isinstance(self.shrinkage, str):
             check_choice(None, "shrinkage", self.shrinkage, ["auto"])

@@ -33,7 +33,7 @@ from sklearn.utils.extmath import randomized_svd
 from sklearn.utils.validation import check_is_fitted
 
 from shbmm._util.validation import check_choice, check_float, check_int, fail
-from shbmm.recognize.learned import SHRINKAGE_GRID, WCCN, _check_xy
+from shbmm.recognize.learned import SHRINKAGE_GRID, WCCN, check_xy
 
 __all__ = ["DelitWCCN", "VertexWeights", "vertex_weights"]
 
@@ -72,7 +72,7 @@ def vertex_weights(X, y, *, kind: str = "fisher"):
     between, within : (n,) ndarray
         NaN where undefined.
     """
-    x, classes, inv = _check_xy(X, y, nan=True)
+    x, classes, inv = check_xy(X, y, nan=True)
     check_choice(None, "kind", kind, ["fisher", "inverse-within"])
     z = _standardise(x)
     seen = ~np.isnan(z)
@@ -164,7 +164,7 @@ class DelitWCCN(BaseEstimator):
 
     def fit(self, X, y):
         """Learn on world rows ``X`` (m, n), NaN where unseen, identities ``y`` (m,)."""
-        x, classes, _ = _check_xy(X, y, nan=True)
+        x, classes, _ = check_xy(X, y, nan=True)
         y = np.asarray(y)
         share = check_float(None, "min_seen", self.min_seen, low=0, high=1, low_open=True)
         k = check_int(None, "n_components", self.n_components, low=1)

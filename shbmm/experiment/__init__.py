@@ -1,0 +1,20 @@
+"""Experiment configuration: parse and validate, nothing else.
+
+Protocol files (protocol) and where their images come from (sources), image tables and
+gallery/probe splits (splitting), experiment files with the model-order sweep files that
+``[model] auto`` names (config), and the results.json schema (schema). Nothing here renders,
+fits or scores.
+"""
+
+from shbmm._util.exports import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    [
+        "protocol",
+        "sources",
+        "splitting",
+        "config",
+        "schema",
+    ],
+)

@@ -1,0 +1,21 @@
+"""Studies built on :func:`shbmm.pipeline.evaluate`.
+
+One experiment end to end (run), stress sweeps (stability, stability_report), model size
+against accuracy and ``[model] auto`` (modelorder, modelorder_report), world size (worldsize)
+and the error budget (budget). A new study is one module here.
+"""
+
+from shbmm._util.exports import lazy_exports
+
+__getattr__, __dir__, __all__ = lazy_exports(
+    __name__,
+    [
+        "modelorder",
+        "modelorder_report",
+        "run",
+        "stability",
+        "stability_report",
+        "worldsize",
+        "budget",
+    ],
+)
