@@ -94,7 +94,7 @@ def write_tiny(folder, *, gallery: str = "f08"):
 def tiny_run(tmp_path_factory):
     """A finished run of the tiny experiment: (run folder, results document, cache folder)."""
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     tmp = tmp_path_factory.mktemp("tiny")
     cache = tmp / "cache"
@@ -106,7 +106,7 @@ def tiny_run(tmp_path_factory):
 def tiny_each_run(tiny_run, tmp_path_factory):
     """The tiny experiment with the gallery rotated through every flash (same cache)."""
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     tmp = tmp_path_factory.mktemp("tiny_each")
     res = run_experiment(
@@ -156,7 +156,7 @@ def tiny_yale_run(tmp_path_factory):
     1-4 as probes, harmonic recognizers, the Lee et al. report): (run folder, results, cache,
     experiment file)."""
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     tmp = tmp_path_factory.mktemp("tinyyale")
     (tmp / "tinyyale.toml").write_text(TINY_YALE_PROTOCOL)

@@ -13,7 +13,7 @@ import pytest
 from conftest import write_tiny
 
 from shbmm.reporting.frames import cells_frame, load_run
-from shbmm.studies.run import run
+from shbmm.studies.runs import run
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -77,7 +77,7 @@ def test_the_callers_matplotlib_backend_and_pyplot_are_left_alone(tiny_run, tmp_
     code = f"""
 import sys, matplotlib
 matplotlib.use("svg")
-from shbmm.evaluation import run
+from shbmm.studies import run
 r = run({str(exp)!r}, out={str(tmp_path / "out")!r}, cache={str(tiny_run[2])!r})
 assert matplotlib.get_backend() == "svg", matplotlib.get_backend()
 assert "matplotlib.pyplot" not in sys.modules

@@ -111,7 +111,7 @@ def test_crop_provenance_names_what_each_baseline_saw():
 
 def test_a_run_with_every_baseline(tiny_run, tmp_path):
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
     from tests.conftest import write_tiny
 
     _, ref, cache = tiny_run

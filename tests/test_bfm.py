@@ -199,7 +199,7 @@ def test_an_experiment_builds_its_model_from_a_bfm_file_and_runs_a_disk_set(line
     import _disksets as D
 
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     write_2009(tmp_path / "bfm.mat", linear_model)
     (tmp_path / "lm.txt").write_text(" ".join(map(str, ibug_vertices(face_mesh(RES)))))

@@ -119,7 +119,7 @@ def test_oracles_change_the_fit_keys_and_no_oracle_keeps_them(budget, small_mode
 
 def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, monkeypatch):
     import shbmm.reporting.report as report
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     monkeypatch.setattr(report, "write_tables", lambda *a, **k: [])  # figures: not tested here
     exp = load_experiment(_files(tmp_path, "[oracle]\npose = true\n"))

@@ -311,13 +311,13 @@ UP_FRONT = [
 
 @pytest.mark.parametrize("case", range(len(UP_FRONT)), ids=UP_FRONT)
 def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, monkeypatch, case):
-    import shbmm.studies.run
+    import shbmm.studies.runs
 
     def no_work(*args, **kwargs):
         raise AssertionError("the work started before the arguments were checked")
 
     monkeypatch.chdir(Path(__file__).parents[1])  # eval/quick.toml
-    monkeypatch.setattr(shbmm.studies.run, "run_experiment", no_work)
+    monkeypatch.setattr(shbmm.studies.runs, "run_experiment", no_work)
     argv, start = _up_front_cases(tmp_path)[case]
     assert main(argv) == 2
     assert _one_error_line(capsys, argv[0]).startswith(start)
@@ -327,7 +327,7 @@ def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(
     tmp_path, capsys, monkeypatch
 ):
     import shbmm.cli._common as common
-    import shbmm.studies.run
+    import shbmm.studies.runs
 
     calls = []
 
@@ -336,7 +336,7 @@ def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(
         raise ValueError("stopped after the checks")
 
     monkeypatch.chdir(Path(__file__).parents[1])
-    monkeypatch.setattr(shbmm.studies.run, "run_experiment", fake_run)
+    monkeypatch.setattr(shbmm.studies.runs, "run_experiment", fake_run)
     monkeypatch.setattr(common, "cores", lambda: 1)
     args = ["run", "eval/quick.toml", "--out", str(tmp_path / "r"), "--cache", str(tmp_path)]
     assert main([*args, "--workers", "3"]) == 2 and not calls

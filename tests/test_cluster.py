@@ -56,7 +56,7 @@ def test_quick_protocol_on_a_local_cluster_gives_the_local_runs_numbers(tmp_path
 
     from shbmm.experiment.config import load_experiment
     from shbmm.pipeline.cluster import dask_client
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     protocol = Path(__file__).resolve().parents[1] / "protocols" / "quick.toml"
     (tmp_path / "q.toml").write_text(QUICK_SMALL.format(protocol=protocol.as_posix()))

@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import _disksets as D
 
 from shbmm.experiment.config import load_experiment
-from shbmm.studies.run import run_experiment
+from shbmm.studies.runs import run_experiment
 
 EXPERIMENT = """name = "{name}"
 protocol = "{protocol}"

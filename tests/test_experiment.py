@@ -9,7 +9,7 @@ import pytest
 from shbmm.cli import main
 from shbmm.experiment.config import load_experiment
 from shbmm.reporting.gate import check_results, make_baseline
-from shbmm.studies.run import run_experiment
+from shbmm.studies.runs import run_experiment
 
 PROTOCOL = """
 name = "tiny"

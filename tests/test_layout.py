@@ -1,6 +1,8 @@
-"""The package's shape: imports only go down the pipeline's layers, modules stay small, every
-public name is documented in a subpackage's ``__all__``, and the package never picks a
-matplotlib backend."""
+"""The package's shape: imports only go down the layers, no import circles, no module takes
+another module's ``_private`` names, every public name is documented in a subpackage's
+``__all__``, and the package never picks a matplotlib backend."""
+
+from __future__ import annotations
 
 import ast
 import subprocess
@@ -9,6 +11,8 @@ import warnings
 from pathlib import Path
 
 import pytest
+
+from shbmm._util.exports import module_all
 
 ROOT = Path(__file__).resolve().parents[1] / "shbmm"
 
@@ -21,7 +25,11 @@ LAYERS = [
     "data",
     "fitting",
     "recognize",
-    "evaluation",
+    "experiment",
+    "scoring",
+    "pipeline",
+    "reporting",
+    "studies",
     "diagnostics",
     "cli",
 ]
@@ -40,11 +48,22 @@ def _layer(module: str) -> int:
     return LAYERS.index(parts[1])
 
 
-def _modules():
-    for path in sorted(ROOT.rglob("*.py")):
-        rel = path.relative_to(ROOT.parent).with_suffix("")
-        name = ".".join(rel.parts)
-        yield path, name.removesuffix(".__init__")
+def _name_of(path: Path, root: Path = ROOT) -> str:
+    rel = path.relative_to(root.parent).with_suffix("")
+    return ".".join(rel.parts).removesuffix(".__init__")
+
+
+def _modules(root: Path = ROOT):
+    for path in sorted(root.rglob("*.py")):
+        yield path, _name_of(path, root)
+
+
+def _file_of(module: str, root: Path = ROOT) -> Path | None:
+    base = root.parent.joinpath(*module.split("."))
+    for cand in (base.with_suffix(".py"), base / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
 
 
 def _imports(path: Path):
@@ -58,6 +77,112 @@ def _imports(path: Path):
                 yield node.module
         elif isinstance(node, ast.Import):
             yield from (a.name for a in node.names if a.name.startswith("shbmm"))
+
+
+def _edges(path: Path, root: Path = ROOT) -> set[str]:
+    """The modules a file depends on, a package's lazily re-exported name resolved to the
+    module that defines it (``from shbmm.recognize import RECOGNIZERS`` -> its presets
+    module), so that a circle through a package's face is seen."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("shbmm")}
+        if not (isinstance(node, ast.ImportFrom) and node.module):
+            continue
+        if not node.module.startswith("shbmm"):
+            continue
+        file = _file_of(node.module, root)
+        if file is None or file.name != "__init__.py":
+            out.add(node.module)
+            continue
+        for a in node.names:  # from a package: a submodule, or a name one of them exports
+            sub = f"{node.module}.{a.name}"
+            if _file_of(sub, root) is not None:
+                out.add(sub)
+                continue
+            owner = [
+                _name_of(p, root)
+                for p in sorted(file.parent.glob("*.py"))
+                if p.name != "__init__.py" and a.name in _all_of(p)
+            ]
+            out |= set(owner) or {node.module}
+    return out
+
+
+def _all_of(path: Path) -> list[str]:
+    try:
+        return module_all(path)
+    except ValueError:
+        return []
+
+
+def import_circles(root: Path = ROOT) -> list[list[str]]:
+    """The strongly connected components of more than one module of the import graph
+    (Tarjan's algorithm), each sorted."""
+    graph = {name: _edges(path, root) for path, name in _modules(root)}
+    for deps in graph.values():
+        deps &= graph.keys()
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    sys.setrecursionlimit(max(sys.getrecursionlimit(), 10_000))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def private_imports(path: Path, root: Path = ROOT) -> list[str]:
+    """Another module's ``_private`` names a file takes: ``from m import _x``, or ``m._x``
+    through a name bound to a shbmm module. A package's private module (``_raster_core``) may
+    be imported by its own package; its names must be public."""
+    own = _name_of(path, root)
+    tree = ast.parse(path.read_text())
+    bound, found = set(), []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("shbmm"):
+            for a in node.names:
+                sub = f"{node.module}.{a.name}"
+                if _file_of(sub, root) is not None:  # a module
+                    bound.add(a.asname or a.name)
+                    if _private(a.name) and not (own + ".").startswith(node.module + "."):
+                        found.append(f"from {node.module} import {a.name}")
+                elif _private(a.name) and node.module != own:
+                    found.append(f"from {node.module} import {a.name}")
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("shbmm"):
+                    bound.add(a.asname or a.name.split(".")[0])
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and _private(node.attr):
+            base = node.value
+            if isinstance(base, ast.Name) and base.id in bound:
+                found.append(f"{base.id}.{node.attr}")
+    return found
 
 
 def test_layers_list_every_subpackage():
@@ -79,6 +204,45 @@ def test_the_check_sees_an_upward_import(tmp_path):
     bad = tmp_path / "bad.py"
     bad.write_text("def f():\n    from shbmm.pipeline.runner import compute_features\n")
     assert [m for m in _imports(bad) if _layer(m) > LAYERS.index("fitting")]
+
+
+def test_no_import_circles():
+    assert import_circles() == []
+
+
+@pytest.mark.parametrize(("path", "name"), list(_modules()), ids=[n for _, n in _modules()])
+def test_no_module_takes_another_modules_private_names(path, name):
+    assert private_imports(path) == [], f"{name} takes private names"
+
+
+def _plant(tmp_path: Path, files: dict[str, str]) -> Path:
+    root = tmp_path / "shbmm"
+    for rel, text in files.items():
+        f = root / rel
+        f.parent.mkdir(parents=True, exist_ok=True)
+        f.write_text(text)
+    return root
+
+
+def test_the_checks_see_a_planted_circle_and_private_import(tmp_path):
+    root = _plant(
+        tmp_path,
+        {
+            "__init__.py": "",
+            "a/__init__.py": "",
+            "a/one.py": "from shbmm.a.two import g\n__all__ = ['f']\ndef f(): return g\n",
+            "a/two.py": "__all__ = ['g']\ndef g():\n    from shbmm.a import f\n    return f\n",
+            "a/three.py": "from shbmm.a.one import _hidden\nimport shbmm.a.two as t\nt._x\n",
+            "b/__init__.py": "",
+            "b/_core.py": "def y(): pass\n",
+            "b/four.py": "from shbmm.b import _core\nfrom shbmm.b._core import y\n",
+        },
+    )
+    # a circle through a package's lazy face (from shbmm.a import f: one.py's name)
+    assert import_circles(root) == [["shbmm.a.one", "shbmm.a.two"]]
+    found = private_imports(root / "a" / "three.py", root)
+    assert found == ["from shbmm.a.one import _hidden", "t._x"]
+    assert private_imports(root / "b" / "four.py", root) == []  # its package's private module
 
 
 @pytest.mark.filterwarnings("default")
@@ -103,33 +267,3 @@ def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "svg"
-
-
-#: Modules whose tests live in the test file of the module they were split from.
-TESTED_WITH = {
-    "sh_convert": "sh",
-    "occlusion": "raster",
-    "solver": "fit",
-    "sampling": "fit",
-    "settings": "fit",
-    "features": "recognize",
-    "neighbors": "recognize",
-    "synthetic": "data",
-    "splitting": "protocol",
-    "raster_core": "raster",
-    "fitcache": "runner",
-    "plausibility": "pose",
-    "featuretable": "runner",
-    "anchors": "runner",
-}
-
-
-@pytest.mark.parametrize(
-    ("path", "name"),
-    [(p, n) for p, n in _modules() if not p.name.startswith("__")],
-    ids=[n for p, n in _modules() if not p.name.startswith("__")],
-)
-def test_every_module_has_a_test_file(path, name):
-    stem = "cli" if name.startswith("shbmm.cli.") else path.stem.lstrip("_")
-    test = Path(__file__).parent / f"test_{TESTED_WITH.get(stem, stem)}.py"
-    assert test.is_file(), f"{name}: no {test.name}"

@@ -200,7 +200,7 @@ def test_auto_chooses_on_held_out_subjects_and_says_so(swept, tmp_path):
     import jsonschema
 
     from shbmm.experiment.schema import results_schema
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     folder, table, cache = swept
     res = run_experiment(load_experiment(folder / "exp.toml"), tmp_path / "run", cache=cache)

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from shbmm._util import figworker
+from shbmm._util.figworker import draw_figures
 from shbmm._util.io import read_png
 from shbmm._util.plotting import (
     DPI,
-    draw_figures,
     figure_png,
     figure_svg,
     freeze_ticks,

@@ -133,22 +133,22 @@ def test_work_items_group_by_subject_and_pose_in_a_fixed_order():
     shuffled = table.sample(frac=1.0, random_state=3).reset_index(drop=True)
     for t in (table, shuffled):
         items = work_items(t)
-        assert [(it["seed"], it["pose"]) for it in items] == [
+        assert [(it.seed, it.pose) for it in items] == [
             (1, "frontal"),
             (1, "side"),
             (4, "frontal"),
             (4, "side"),
         ]
         for it in items:
-            assert it["rig"] == "pie"
-            rows = t[(t["seed"] == it["seed"]) & (t["pose"] == it["pose"])]
+            assert it.rig == "pie"
+            rows = t[(t["seed"] == it.seed) & (t["pose"] == it.pose)]
             # every row of the group, in the table's order
-            assert [r["image_id"] for r in it["rows"]] == list(rows["image_id"])
+            assert [r["image_id"] for r in it.rows] == list(rows["image_id"])
         # the renders an item needs: its single lights and every multi-light image's parents
-        by = {(it["seed"], it["pose"]): it["singles"] for it in items}
+        by = {(it.seed, it.pose): it.singles for it in items}
         assert by[1, "side"] == ["f02", "f05", "f08"]
         assert by[1, "frontal"] == by[4, "side"] == ["f05", "f08"]
-    assert sum(len(it["rows"]) for it in work_items(table)) == len(table) == 9
+    assert sum(len(it.rows) for it in work_items(table)) == len(table) == 9
 
 
 # ---------------------------------------------------------------- compute_features and the cache
@@ -331,7 +331,7 @@ def _keys(table, model_path, settings=None, options=None):
     code = fitcache.code_versions()
     by_id = {}
     for it in work_items(table):
-        for r in it["rows"]:
+        for r in it.rows:
             recipe = fitcache.recipe(it, r, "f01", options, model.resolution)
             by_id[r["image_id"]] = fitcache.recipe_key(recipe, model.hash, settings, code)
     return [by_id[i] for i in table["image_id"]]
@@ -683,7 +683,7 @@ def _cells(res):
 def reference(tmp_path_factory):
     """A tiny experiment (30 images) run once from an empty cache, in this process."""
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     tmp = tmp_path_factory.mktemp("runs")
     exp_path = _run_files(tmp)
@@ -717,7 +717,7 @@ def _cli_run(exp_path, out, cache, workers=None):
 
 def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, tmp_path, caplog):
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp_path, cache, ref = reference
     copy = tmp_path / "cache"
@@ -739,7 +739,7 @@ def test_results_json_is_written_last_and_an_old_one_removed_first(
 ):
     import shbmm.reporting.report as report
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp_path, cache, ref = reference
     out = tmp_path / "out"
@@ -792,7 +792,7 @@ def test_kill_9_during_fitting_then_resume_gives_the_same_numbers(reference, tmp
     import signal
 
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp_path, _, ref = reference
     n = ref["provenance"]["images"]
@@ -841,7 +841,7 @@ def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(
 ):
     from shbmm.experiment.config import load_experiment
     from shbmm.pipeline import recognition as results
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp_path, cache, ref = reference
     copy = tmp_path / "cache"
@@ -877,7 +877,7 @@ def test_distances_of_other_fits_are_not_read_from_the_cache(reference, tmp_path
     get their own distances: the distance key holds every image's fit key."""
     from shbmm.experiment.config import load_experiment
     from shbmm.pipeline import recognition as results
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp_path, cache, _ = reference
     copy = tmp_path / "cache"
@@ -1024,7 +1024,7 @@ def test_the_figure_worker_starts_with_the_run_only_beside_other_workers(
 
     from shbmm.experiment.config import load_experiment
     from shbmm.reporting import report
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     calls, real = [], report.write_tables
     monkeypatch.setattr(report, "start_figure_worker", lambda: calls.append("start"))

@@ -253,7 +253,7 @@ bootstrap = 50
 
 def test_what_run_experiment_writes_follows_the_schema(tmp_path, validator):
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     (tmp_path / "p.toml").write_text(PROTOCOL)
     (tmp_path / "e.toml").write_text(EXPERIMENT)

@@ -88,7 +88,7 @@ def test_a_run_times_every_stage_of_every_recognizer(tiny_yale_run):
 def test_a_warm_rerun_reports_the_times_of_the_cached_computations(tiny_yale_run, tmp_path):
     """Fits and distances read from the caches carry the times they took when computed."""
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     folder, cold, cache, exp = tiny_yale_run
     warm = run_experiment(load_experiment(exp), tmp_path / "warm", cache=cache)

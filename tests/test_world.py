@@ -15,7 +15,7 @@ from shbmm.experiment.splitting import image_table, splits, world_table
 from shbmm.pipeline.runner import Features
 from shbmm.pipeline.world import fit_world, select_features, state_arrays
 from shbmm.scene.faces import make_face
-from shbmm.studies.run import run_experiment
+from shbmm.studies.runs import run_experiment
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -6,15 +6,15 @@ a backend, never touches pyplot's global state (a notebook's ``%matplotlib inlin
 working) and needs no ``close``. PNGs are rendered by the Agg canvas that ``savefig`` picks for
 that format on any backend.
 
-:func:`draw_figures` draws several figures, each as PNG and SVG bytes. With ``workers >= 2``
-(or by default when a second CPU is idle) the *figure worker* of :mod:`shbmm._util.figworker`
-draws beside this process: a fresh interpreter, started once and kept, warm after its first
-second (:func:`~shbmm._util.figworker.start_worker` starts it ahead of need). This process
-takes the figures from the front of the list and the worker from the back, one at a time and
-only once it is ready, so a worker that starts late does less and never delays the rest. The
-bytes are the same as drawn here (the same code; matplotlib settings changed in this process
-are sent with each figure); a worker that fails, dies or exceeds the time limit is dropped
-with a warning on the ``shbmm`` log and its figure drawn here.
+:func:`shbmm._util.figworker.draw_figures` draws several figures, each as PNG and SVG bytes
+(:func:`draw_figure` each). With ``workers >= 2`` (or by default when a second CPU is idle) the
+*figure worker* of :mod:`shbmm._util.figworker` draws beside this process: a fresh interpreter,
+started once and kept, warm after its first second (:func:`~shbmm._util.figworker.start_worker`
+starts it ahead of need). This process takes the figures from the front of the list and the
+worker from the back, one at a time and only once it is ready, so a worker that starts late does
+less and never delays the rest. The bytes are the same as drawn here (the same code; matplotlib
+settings changed in this process are sent with each figure); a worker that fails, dies or
+exceeds the time limit is dropped with a warning on the ``shbmm`` log and its figure drawn here.
 """
 
 from __future__ import annotations
@@ -22,18 +22,10 @@ from __future__ import annotations
 import io
 import logging
 import os
-import sys
-import threading
-import time
-from collections import deque
-from collections.abc import Callable
 from pathlib import Path
-
-from shbmm._util import figworker
 
 __all__ = [
     "DPI",
-    "draw_figures",
     "figure_png",
     "figure_svg",
     "freeze_ticks",
@@ -45,8 +37,6 @@ __all__ = [
 DPI = 110
 
 _LOG = logging.getLogger(__name__)
-#: matplotlib settings that are the process's, not the drawing's (never sent to the worker).
-_PROCESS_RC = frozenset({"backend", "backend_fallback", "interactive", "webagg.port"})
 
 
 def new_figure(nrows: int = 1, ncols: int = 1, *, figsize: tuple[float, float], **kwargs):
@@ -161,121 +151,3 @@ def draw_figure(task, rc: dict | None = None, freeze: bool = False) -> tuple[byt
     if freeze:
         freeze_ticks(fig)
     return figure_png(fig), figure_svg(fig)
-
-
-def _rc_changes() -> dict:
-    """The matplotlib settings this process changed since it loaded them (none when it has
-    not imported matplotlib), without the process-wide ones (:data:`_PROCESS_RC`)."""
-    mpl = sys.modules.get("matplotlib")
-    if mpl is None or not hasattr(mpl, "rcParamsOrig"):
-        return {}
-    orig = mpl.rcParamsOrig
-    # dict's own items: RcParams' getter would resolve the backend (and import pyplot)
-    return {
-        k: v
-        for k, v in dict.items(mpl.rcParams)
-        if k not in _PROCESS_RC and not (k in orig and dict.__getitem__(orig, k) == v)
-    }
-
-
-def draw_figures(
-    figures: dict[str, tuple[Callable, tuple, dict]],
-    *,
-    workers: int | None = 1,
-    freeze: bool = False,
-    modules=(),
-    timeout: float = 120.0,
-) -> dict[str, tuple[bytes, bytes]]:
-    """PNG and SVG bytes of figures, drawn here and, when there is a CPU for it, in the figure
-    worker.
-
-    Parameters
-    ----------
-    figures : dict
-        name -> ``(maker, args, kwargs)``; ``maker(*args, **kwargs)`` returns the Figure. For
-        the worker, makers are module-level functions and their arguments picklable (a task
-        that is not is drawn here). This process draws from the front, the worker from the
-        back: put the figures whose arguments are cheapest to send last.
-    workers : int or None
-        Processes that draw: 1 only this one; 2 or more this one and the worker (one); None
-        the worker too when this process may use two CPUs (on POSIX) and, measured over
-        0.15 s while this one draws its first figure, at least half of another is idle
-        (:func:`~shbmm._util.figworker.idle_cpus`; a machine busy with other work draws
-        faster in one process).
-    freeze : bool
-        Freeze each figure's ticks before drawing it (:func:`freeze_ticks`; the same bytes
-        for figures whose limits are final when made).
-    modules : sequence of str
-        Imported by a worker started here (:func:`~shbmm._util.figworker.start_worker`).
-    timeout : float
-        Seconds a figure may take in the worker before the worker is dropped.
-
-    Returns
-    -------
-    dict
-        name -> ``(png, svg)``, in the order of ``figures``.
-    """
-    keys = list(figures)
-    auto = workers is None
-    if auto:  # the worker gets its socket by descriptor: POSIX only
-        cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        workers = min(2, cpus if isinstance(cpus, int) else len(cpus)) if os.name == "posix" else 1
-    if workers < 2 or len(keys) < 2:
-        return {k: draw_figure(figures[k], None, freeze) for k in keys}
-    out: dict[str, tuple[bytes, bytes]] = {}
-    todo, lock, left = deque(keys), threading.Lock(), []
-    rc, t0 = _rc_changes(), time.perf_counter()
-
-    def feed() -> None:  # in a thread: hands the worker the last figure left, one at a time
-        if auto and (idle := figworker.idle_cpus()) is not None and idle < 0.5:
-            return _LOG.debug("%.2f CPUs idle: every figure drawn here", idle)
-        try:
-            worker = figworker.running(modules)
-        except Exception as exc:  # no process can be started here: all drawn here
-            return _LOG.warning("no figure worker (%s); drawing serially", exc)
-        while True:
-            try:
-                if not worker.ready(0.02):
-                    with lock:
-                        if not todo:
-                            return
-                    continue
-            except (EOFError, OSError) as exc:
-                return figworker.drop(worker, exc)
-            with lock:
-                if not todo:
-                    return
-                key = todo.pop()
-            try:
-                t = time.perf_counter()
-                out[key] = worker.draw((figures[key], rc, freeze), timeout)
-                _LOG.debug(
-                    "figure %s: %.3f-%.3f s, in the worker", key, t - t0, time.perf_counter() - t0
-                )
-            except figworker.TaskError as exc:
-                _LOG.debug("figure %s failed in the worker: %s", key, exc)
-                left.append(key)
-            except (TimeoutError, EOFError, OSError) as exc:
-                left.append(key)
-                return figworker.drop(worker, exc)
-            except Exception:  # could not be sent (pickling): drawn here
-                left.append(key)
-
-    feeder = threading.Thread(target=feed, name="shbmm-figure-feeder", daemon=True)
-    feeder.start()
-    try:
-        while True:
-            with lock:
-                if not todo:
-                    break
-                key = todo.popleft()
-            t = time.perf_counter()
-            out[key] = draw_figure(figures[key], None, freeze)
-            _LOG.debug("figure %s: %.3f-%.3f s, here", key, t - t0, time.perf_counter() - t0)
-    finally:
-        with lock:
-            todo.clear()
-        feeder.join()
-    for key in left:
-        out[key] = draw_figure(figures[key], None, freeze)
-    return {k: out[k] for k in keys}

@@ -19,7 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["cache_root", "code_version", "git_revision", "json_sha256", "machine", "source_files"]
+__all__ = [
+    "cache_root",
+    "code_version",
+    "git_revision",
+    "json_sha256",
+    "machine",
+    "package_version",
+    "source_files",
+]
 
 #: The folder of the ``shbmm`` package.
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
@@ -217,6 +225,18 @@ def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
         name, _, func = spec.partition(":")
         code = _code_text(_function_source(_module_file(name, base), func))
         h.update(f"{spec}\0{code}\0".encode())
+    return h.hexdigest()
+
+
+def package_version(root: str | os.PathLike | None = None) -> str:
+    """SHA-256 of the code of every module of the package (as :func:`code_version` reads each:
+    comments, docstrings and layout left out): what a committed report was made with."""
+    base = Path(root) if root is not None else PACKAGE_ROOT
+    h = hashlib.sha256()
+    for path in sorted(base.rglob("*.py")):
+        st = path.stat()
+        h.update(f"{path.relative_to(base).as_posix()}\0".encode())
+        h.update(_file_code(path, (st.st_mtime_ns, st.st_size)).encode())
     return h.hexdigest()
 
 

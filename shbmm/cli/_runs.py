@@ -55,7 +55,7 @@ def _cmd_run(args) -> int:
     from shbmm._util.io import check_output
     from shbmm._util.provenance import cache_root
     from shbmm.experiment.config import load_experiment
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     exp = load_experiment(args.experiment)
     out = Path(args.out) if args.out else Path("reports") / exp.name
@@ -132,7 +132,7 @@ def bench_run(args) -> int:
     from shbmm.experiment.config import load_experiment
     from shbmm.pipeline.stages import StageClock, peak_rss_mb, stage_table
     from shbmm.reporting.tables import markdown_table
-    from shbmm.studies.run import run_experiment
+    from shbmm.studies.runs import run_experiment
 
     if args.experiment is None:
         raise ValueError("bench run: expected an EXPERIMENT file (e.g. eval/table1.toml)")

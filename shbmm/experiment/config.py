@@ -1,6 +1,6 @@
 """Experiment files: protocol + model + fit settings + recognizers + report.
 
-An experiment TOML (eval/*.toml)::
+An experiment TOML (``eval/*.toml``)::
 
     name = "quick"                            # letters, digits, _-. (the report's file name)
     protocol = "../protocols/quick.toml"     # relative to the experiment file

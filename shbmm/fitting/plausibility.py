@@ -13,9 +13,9 @@ The thresholds are set far from what the synthetic rigs produce, so that they re
 no view of a face gives. Measured on the PIE-like rig (subjects 0-11, frontal / side / profile,
 exact landmarks, default model): singular-value ratio of the landmarks 0.60-1.0, RMS spread
 31-38 px, nearest two landmarks 1.7-3.7 px apart, every visible landmark inside the 128 x 128
-image, fitted |yaw| <= 63°, |pitch| <= 1.5°, |roll| <= 0.9°, the face's RMS landmark radius
-0.21 of the image diagonal (``tests/test_pose.py`` and ``tests/test_fit.py`` check that no rig
-image is refused).
+image, fitted ``|yaw|`` <= 63°, ``|pitch|`` <= 1.5°, ``|roll|`` <= 0.9°, the face's RMS
+landmark radius 0.21 of the image diagonal (``tests/test_pose.py`` and ``tests/test_fit.py``
+check that no rig image is refused).
 """
 
 from __future__ import annotations
@@ -76,17 +76,17 @@ the picture, or the landmarks belong to another image or are shifted: the fit wo
 little or nothing of the face."""
 
 MAX_YAW = 95.0
-"""Largest |yaw| (degrees) of a fitted pose: a little beyond a full profile (90°), so that
+"""Largest ``|yaw|`` (degrees) of a fitted pose: a little beyond a full profile (90°), so that
 noisy profiles pass; a face turned further shows the back of the head, whose landmarks an
 image cannot have."""
 
 MAX_PITCH = 60.0
-"""Largest |pitch| (degrees). Beyond it the eyes are hidden under the brows (up) or the face
+"""Largest ``|pitch|`` (degrees). Beyond it the eyes are hidden under the brows (up) or the face
 under the forehead (down) and the landmarks crowd onto a band: such a pose is what a fit to
 near-collinear points returns (the reported -89.5°), not a view of a face."""
 
 MAX_ROLL = 60.0
-"""Largest |roll| (degrees, in the image plane). Roll is fully determined by landmarks, so it
+"""Largest ``|roll|`` (degrees, in the image plane). Roll is fully determined by landmarks, so it
 is not a degeneracy; the bound refuses u and v exchanged (roll near ±90°) and an upward v axis
 (near 180°) while keeping tilted heads (the pose tests cover ±45°)."""
 

@@ -353,9 +353,9 @@ def fit_pose_shape(
         vertices on a line, or image landmarks that are no face's (coincident, piled on one
         position, collinear, coordinates beyond ±1e6 px:
         :func:`shbmm.fitting.plausibility.landmark_problem`). A pose outside the plausible
-        ranges (:func:`shbmm.fitting.plausibility.pose_problem`: |yaw| <= 95°, |pitch| <= 60°,
-        |roll| <= 60°, positive scale) is returned as fitted with ``converged=False`` and a
-        reason starting ``implausible``.
+        ranges (:func:`shbmm.fitting.plausibility.pose_problem`: ``|yaw|`` <= 95°,
+        ``|pitch|`` <= 60°, ``|roll|`` <= 60°, positive scale) is returned as fitted with
+        ``converged=False`` and a reason starting ``implausible``.
 
     Raises
     ------

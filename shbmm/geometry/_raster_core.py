@@ -14,7 +14,7 @@ import numpy as np
 _BARY_TOL = 1e-9
 _DEGENERATE_TOL = 1e-10
 _EPS_REL = 1e-3
-_CHUNK = 1 << 19
+CHUNK = 1 << 19
 CELL_FACTOR = 0.5
 
 
@@ -70,8 +70,8 @@ def check_eps(eps, vertices):
 
 
 def chunks(counts):
-    """Consecutive slices of items holding about ``_CHUNK`` of ``counts`` each (or one item)."""
-    cuts = np.flatnonzero(np.diff((np.cumsum(counts) - counts) // _CHUNK)) + 1
+    """Consecutive slices of items holding about ``CHUNK`` of ``counts`` each (or one item)."""
+    cuts = np.flatnonzero(np.diff((np.cumsum(counts) - counts) // CHUNK)) + 1
     return list(pairwise([0, *cuts, counts.size])) if counts.size else []
 
 

@@ -70,8 +70,8 @@ def occluded(points, vertices, triangles, direction, *, eps=None):
 
     Points on the mesh (vertices, surface points under pixels) do not occlude themselves: their
     own and adjacent triangles meet the ray at t ≈ 0. A point a distance δ off its own triangle
-    (e.g. float32 rounding of a rasterised depth) meets it at t ≈ δ / |n·d̂|, so at grazing
-    incidence (|n·d̂| ≲ δ / eps) it may report self-occlusion. Rays from points on triangles
+    (e.g. float32 rounding of a rasterised depth) meets it at t ≈ δ / ``|n·d̂|``, so at grazing
+    incidence (``|n·d̂|`` ≲ δ / eps) it may report self-occlusion. Rays from points on triangles
     facing away from d̂ enter the mesh and are occluded by its far side, as they physically are.
     """
     points = check_xyz(points, "points", finite=True)

@@ -17,13 +17,13 @@ Conventions
   Triangles with a non-finite vertex are skipped, and so are degenerate ones: twice the area
   ≤ 1e-10 (``_DEGENERATE_TOL``) × the square of the longer side of the bounding box (so zero area).
 - **Z-buffer.** The largest z wins; exact ties go to the lowest triangle index.
-- **Occlusion.** A point p is occluded toward a direction d when the ray ``p + t·d̂`` (d̂ = d/|d|)
+- **Occlusion.** A point p is occluded toward a direction d when the ray ``p + t·d̂`` (``d̂ = d/|d|``)
   with ``t > eps`` meets a triangle, boundary included with the same tolerance. ``eps`` is in the
   mesh's length units; by default 1e-3 (``_EPS_REL``) × the diagonal of the bounding box of the
   finite vertices. Triangles seen edge-on from d̂ (degenerate in projection) are skipped.
 
 No step loops per pixel, vertex or triangle: candidate (triangle, pixel) and (triangle, point)
-pairs are enumerated with ``np.repeat``/``cumsum`` in chunks of about ``_CHUNK`` pairs.
+pairs are enumerated with ``np.repeat``/``cumsum`` in chunks of about ``CHUNK`` pairs.
 
 References
 ----------
@@ -100,7 +100,7 @@ def rasterize(vertices, triangles, shape):
 
     Notes
     -----
-    The pixels of each triangle's clipped bounding box (in row bands of at most ``_CHUNK``) are
+    The pixels of each triangle's clipped bounding box (in row bands of at most ``CHUNK``) are
     tested with edge functions [1]_ in float64; the z-buffer is resolved with ``np.maximum.at``
     and ``np.minimum.at``, chunk by chunk. Coverage and tie rules: see the module docstring.
     """
@@ -118,8 +118,8 @@ def rasterize(vertices, triangles, shape):
     ncol = np.clip(np.floor(g.hi[0]), 0, w - 1).astype(np.int64) - c0 + 1
     nrow = np.clip(np.floor(g.hi[1]), 0, h - 1).astype(np.int64) - r0 + 1
     nrow[ncol <= 0] = 0
-    # Tasks: bands of rows of a triangle, at most _CHUNK pixels (but at least one row) each.
-    band = np.maximum(1, _raster_core._CHUNK // np.maximum(ncol, 1))
+    # Tasks: bands of rows of a triangle, at most CHUNK pixels (but at least one row) each.
+    band = np.maximum(1, _raster_core.CHUNK // np.maximum(ncol, 1))
     t_task, rank = expand(np.where(nrow > 0, -(-nrow // band), 0))
     r0_task = r0[t_task] + rank * band[t_task]
     nr_task = np.minimum(band[t_task], r0[t_task] + nrow[t_task] - r0_task)

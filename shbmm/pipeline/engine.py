@@ -1,9 +1,9 @@
 """The engine's one entry point: :func:`evaluate` an experiment, get an :class:`Evaluation`.
 
 An evaluation builds or loads the experiment's model (cached), renders or reads and fits every
-image of its protocol, the world set's too (fits cached, :func:`shbmm.pipeline.runner.compute_features`),
-learns the learned recognizers on the world set (:func:`shbmm.pipeline.world.fit_world`) and
-recognises every split's probes with every recognizer
+image of its protocol, the world set's too (fits cached,
+:func:`shbmm.pipeline.runner.compute_features`), learns the learned recognizers on the world set
+(:func:`shbmm.pipeline.world.fit_world`) and recognises every split's probes with every recognizer
 (:func:`shbmm.pipeline.recognition.recognise`). Every study and ``shbmm run`` start here;
 :func:`recognise_with` runs other recognizers, or learns on part of the world, on the same
 features without fitting anything again.

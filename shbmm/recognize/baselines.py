@@ -2,7 +2,7 @@
 
 Every 2-D baseline sees :func:`~shbmm.recognize.align.aligned_crops` of the input image (the
 anchors come from the pose fitted to the image's landmarks, as for the SHBMM fit), then one
-normalisation or descriptor (:data:`CROP_KINDS`):
+normalisation or descriptor (:data:`~shbmm.recognize.presets.CROP_KINDS`):
 
 ==============  ==========================================================================
 kind            feature row of an image
@@ -34,12 +34,11 @@ from shbmm.recognize.align import CROP_SIZE, aligned_crops, crop_settings
 from shbmm.recognize.lbp import LBP_GRID, LBP_POINTS, LBP_RADIUS, lbp_histograms
 from shbmm.recognize.opencv_face import lbph_histograms
 from shbmm.recognize.photometric import SQI_SIGMAS, histeq, self_quotient, tan_triggs
-from shbmm.recognize.presets import RECOGNIZERS
+from shbmm.recognize.presets import CROP_KINDS, RECOGNIZERS
 
-__all__ = ["CROP_KINDS", "baseline_features", "baseline_settings", "crop_provenance", "crops_of"]
+__all__ = ["baseline_features", "baseline_settings", "crop_provenance", "crops_of"]
 
 #: Feature kinds computed from aligned crops (module table).
-CROP_KINDS = ("crop", "histeq", "tan_triggs", "sqi", "lbp", "lbph")
 
 
 def crops_of(raw, anchors, *, size: int = CROP_SIZE) -> np.ndarray:

@@ -62,7 +62,11 @@ from shbmm._util.validation import check_choice, check_str, fail
 from shbmm.recognize.features import METRICS
 from shbmm.recognize.neighbors import NearestNeighborRecognizer
 
-__all__ = ["RECOGNIZERS", "RecognizerSpec", "make_recognizer", "recognizer_name"]
+__all__ = ["CROP_KINDS", "RECOGNIZERS", "RecognizerSpec", "make_recognizer", "recognizer_name"]
+
+#: The feature kinds of the 2-D baselines: an aligned crop and its normalisation or descriptor
+#: (:mod:`shbmm.recognize.baselines` builds them).
+CROP_KINDS = ("crop", "histeq", "tan_triggs", "sqi", "lbp", "lbph")
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,7 @@ class RecognizerSpec:
     Attributes
     ----------
     features : {'beta', 'delit', 'beta_alpha', 'raw', 'harmonic', 'harmonic_all'} or a kind of
-        ``baselines.CROP_KINDS``
+        ``CROP_KINDS``
         Feature kind; built by :func:`~shbmm.recognize.features.beta_features`,
         ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module, or
         :func:`~shbmm.recognize.baselines.baseline_features`; the harmonic kinds are the
@@ -118,8 +122,6 @@ class RecognizerSpec:
         from the landmark pose fit (:mod:`shbmm.fitting.anchors`), which is not counted: a 2-D
         system aligns on its eye landmarks directly, at no cost worth counting, and shbmm fits
         the pose only so that a hidden eye still has a position."""
-        from shbmm.recognize.baselines import CROP_KINDS
-
         return self.features != "raw" and self.features not in CROP_KINDS
 
 

@@ -1,14 +1,13 @@
-"""The Python API for notebooks: run an experiment, get pandas DataFrames back.
+"""Finished runs as pandas DataFrames, for notebooks.
 
->>> from shbmm.evaluation import run                     # doctest: +SKIP
->>> r = run("eval/quick.toml")                           # doctest: +SKIP
+>>> from shbmm.reporting import load_run                 # doctest: +SKIP
+>>> r = load_run("reports/quick")                        # doctest: +SKIP
 >>> r.cells.pivot(index="recognizer", columns="probe_pose", values="eer")  # doctest: +SKIP
 
-:func:`run` runs an experiment file like ``shbmm run`` (same cache, same numbers) with the
-output folder optional: without one the reports are written to a temporary folder that is
-removed once everything is read back. :func:`load_run` reads a finished run folder. Both give a
-:class:`Run`. Figures are drawn without pyplot (:mod:`shbmm._util.plotting`), so the caller's
-matplotlib backend and pyplot state are left as they were.
+:func:`load_run` reads a finished run folder into a :class:`Run`;
+:func:`shbmm.studies.runs.run` runs an experiment and returns the same. Figures are drawn
+without pyplot (:mod:`shbmm._util.plotting`), so the caller's matplotlib backend and pyplot
+state are left as they were.
 """
 
 from __future__ import annotations

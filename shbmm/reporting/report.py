@@ -16,9 +16,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from shbmm._util.figworker import start_worker
+from shbmm._util.figworker import draw_figures, start_worker
 from shbmm._util.io import atomic_write
-from shbmm._util.plotting import draw_figures
 from shbmm._util.validation import check_int
 from shbmm.recognize import RECOGNIZERS
 from shbmm.reporting import figures as rf
@@ -268,7 +267,7 @@ def write_tables(
     bootstrap : int
         Replicates of the speed-accuracy chart's subject bootstrap (seed: the run's).
     workers : int, optional
-        Processes that draw the figures (:func:`shbmm._util.plotting.draw_figures`): 1 draws
+        Processes that draw the figures (:func:`shbmm._util.figworker.draw_figures`): 1 draws
         them all here; 2 or more also in the figure worker, the same bytes. Default: the
         worker too when a second CPU is idle.
     """

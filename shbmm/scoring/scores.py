@@ -13,7 +13,7 @@ File layout
 A checked ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle), not deflated:
 deflating Table 1's 1.07 M scores (9.3 MB to 6.5 MB) took 0.4 s, a twentieth of a rerun:
 
-================================  ==========================================================
+================================= ==========================================================
 ``polarity``                      the sentence above, as a string
 ``image_id, subject``             (m,) str: every image scored in the run
 ``cond_<name>``                   (m,) the images' conditions (pose, illumination, kind, …)
@@ -21,7 +21,7 @@ deflating Table 1's 1.07 M scores (9.3 MB to 6.5 MB) took 0.4 s, a twentieth of 
 ``block_recognizer, block_split`` (b,) str: recognizer and split of each block
 ``b<k>_scores``                   (p, g) float64: block k, row = probe, column = gallery image
 ``b<k>_probe, b<k>_gallery``      (p,), (g,) int32: rows of ``image_id``
-================================  ==========================================================
+================================= ==========================================================
 
 One block is one recognizer on one split (gallery and its probes; a same-pose recognizer keeps
 only the probes of the gallery's pose). :func:`load_scores` reads it back; :func:`scores_frame`

@@ -20,7 +20,6 @@ from shbmm.scoring.timing import timing_block
 
 if TYPE_CHECKING:
     from shbmm.experiment.config import Experiment
-    from shbmm.pipeline.featuretable import Features
 
 __all__ = ["REFERENCE_METRIC", "summarise"]
 
@@ -28,7 +27,7 @@ __all__ = ["REFERENCE_METRIC", "summarise"]
 REFERENCE_METRIC = "euclidean"
 
 
-def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Features) -> dict:
+def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict:
     """The results.json document (schema 1, ``results.schema.json``) from per-probe rows,
     without provenance.
 
@@ -40,8 +39,9 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats: Feature
         Its ``cells_rows`` / ``cells_cols`` make the cells.
     per_probe : pandas.DataFrame
         From :func:`recognise`.
-    feats : Features
-        For the fit times and the images not converged (``skipped``).
+    feats : shbmm.pipeline.featuretable.Features
+        Its ``fit_seconds``, ``image_ids``, ``reasons`` and ``converged``: the fit times and
+        the images not converged (``skipped``).
 
     Returns
     -------

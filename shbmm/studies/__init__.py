@@ -12,7 +12,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
     [
         "modelorder",
         "modelorder_report",
-        "run",
+        "runs",
         "stability",
         "stability_report",
         "worldsize",
