@@ -226,7 +226,7 @@ class SHBMM:
     @cached_property
     def _shape_basis64(self) -> np.ndarray:
         """``shape_basis`` in float64, made once: the product with a float64 α cast the whole
-        float32 matrix each call (23 ms of fresh pages in a worker, 1.8 ms without; same bits)."""
+        float32 matrix into fresh pages each call (same bits)."""
         return np.asarray(self.shape_basis, dtype=float)
 
     def shb(self, beta: np.ndarray | None = None) -> np.ndarray:

@@ -13,9 +13,8 @@ from shbmm.cli import main
 from shbmm.experiment.config import load_experiment
 from shbmm.experiment.splitting import image_table
 from shbmm.fitting.oracle import Oracles
-from shbmm.pipeline.fitcache import lookup
 from shbmm.pipeline.items import work_items
-from shbmm.pipeline.oracle import oracle_doc
+from shbmm.pipeline.oracle import OracleImages, oracle_doc
 from shbmm.studies.budget import ROWS, budget_table, markdown_budget, run_budget
 
 PROTOCOL = """
@@ -103,7 +102,7 @@ def test_oracles_change_the_fit_keys_and_no_oracle_keeps_them(budget, small_mode
     code = {"fit": "x"}
 
     def keys(oracles):
-        return lookup(item, small_model, exp.fit, exp.render, None, code, oracles)[0]
+        return OracleImages(exp.fit, exp.render, oracles).keys(item, small_model, None, code)[0]
 
     plain = keys(None)
     assert keys(Oracles()) == plain  # no oracle: the plain keys, bit for bit

@@ -335,16 +335,18 @@ def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(
 ):
     import shbmm.fitting.fit as fit
     import shbmm.model as model
-    import shbmm.pipeline.runner as runner
+    import shbmm.pipeline.entries as entries
+    import shbmm.pipeline.models as models
+    import shbmm.pipeline.synthetic as synthetic
 
     def never(*args, **kwargs):
         raise AssertionError("nothing may be built, rendered or fitted for a bad experiment")
 
     for mod, name in [
         (model, "build_model"),
-        (runner, "cached_model_path"),
-        (runner, "render_subject"),
-        (runner, "fit_images"),
+        (models, "cached_model_path"),
+        (synthetic, "render_subject"),
+        (entries, "fit_images"),
         (fit, "fit_image"),
         (fit, "fit_images"),
     ]:

@@ -20,7 +20,19 @@ NOT_YET_REEXPORTED: set[str] = set()
 
 
 def test_the_layout_has_its_subpackages():
-    expected = {"data", "diagnostics", "evaluation", "fitting", "geometry", "recognize", "scene"}
+    expected = {
+        "data",
+        "diagnostics",
+        "experiment",
+        "fitting",
+        "geometry",
+        "pipeline",
+        "recognize",
+        "reporting",
+        "scene",
+        "scoring",
+        "studies",
+    }
     assert expected <= set(PUBLIC)
     assert "_util" in SUBPACKAGES
 

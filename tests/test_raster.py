@@ -164,7 +164,7 @@ def test_rasterize_chunked_equals_unchunked(monkeypatch):
         [triangles, [[len(vertices) - 3, len(vertices) - 2, len(vertices) - 1]]]
     )
     ref = rasterize(vertices, triangles, (20, 24))
-    monkeypatch.setattr(_raster_core, "_CHUNK", 7)
+    monkeypatch.setattr(_raster_core, "CHUNK", 7)
     small = rasterize(vertices, triangles, (20, 24))
     np.testing.assert_array_equal(small.tri, ref.tri)
     np.testing.assert_array_equal(small.bary, ref.bary)
@@ -249,7 +249,7 @@ def test_occluded_chunked_and_eps(monkeypatch):
     points = rng.uniform([-1, -1, -0.6], [1, 1, 0.2], size=(200, 3))
     d = np.array([0.3, -0.2, 1.0])
     ref = occluded(points, vertices, triangles, d)
-    monkeypatch.setattr(_raster_core, "_CHUNK", 5)
+    monkeypatch.setattr(_raster_core, "CHUNK", 5)
     np.testing.assert_array_equal(occluded(points, vertices, triangles, d), ref)
     # The floating triangle is ~0.8 above the surface: a huge eps ignores every hit.
     assert not occluded(points, vertices, triangles, d, eps=10.0).any()

@@ -17,6 +17,7 @@ from shbmm.experiment.config import load_experiment
 from shbmm.fitting.fit import FitSettings, fit_image, lighting_error
 from shbmm.fitting.pose import rotation_error
 from shbmm.geometry.mesh import face_mesh
+from shbmm.pipeline.items import WorkItem
 from shbmm.pipeline.runner import compute_features
 from shbmm.scene.faces import make_face
 from shbmm.scene.render import RenderOptions, prepare, render_rig, rig_camera
@@ -137,15 +138,11 @@ def test_a_sweep_of_the_image_size_of_images_on_disk_is_refused(tmp_path):
 
 # --- fit-cache keys -------------------------------------------------------------------------
 def _keys(options, resolution, *, rig="pie", h="a" * 64):
-    item = {
-        "seed": 3,
-        "pose": "frontal",
-        "rig": rig,
-        "rows": [
-            {"kind": "single", "illumination": "f05"},
-            {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)},
-        ],
-    }
+    rows = (
+        {"kind": "single", "illumination": "f05"},
+        {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)},
+    )
+    item = WorkItem(3, "frontal", rig, ("f05", "f08"), rows)
     model = SimpleNamespace(resolution=resolution, hash=h)
     keys, store = fitcache.lookup(item, model, FitSettings(), options, None, {"render": "r"})
     assert store is None

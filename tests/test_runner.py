@@ -14,13 +14,18 @@ import numpy as np
 import pandas as pd
 import pytest
 
+import shbmm.pipeline.engine as engine
+import shbmm.pipeline.entries as entries
 import shbmm.pipeline.featuretable as featuretable
 import shbmm.pipeline.fitcache as fitcache
+import shbmm.pipeline.models as models
 import shbmm.pipeline.runner as runner
+import shbmm.pipeline.synthetic as synthetic
 from shbmm._util.store import load_checked_arrays, save_checked_arrays
 from shbmm.data.synthetic import synthetic_table
 from shbmm.fitting.fit import FitSettings
 from shbmm.pipeline.fitcache import fit_key
+from shbmm.pipeline.items import WorkItem
 from shbmm.pipeline.runner import compute_features, work_items
 
 # ---------------------------------------------------------------- fit_key
@@ -146,8 +151,8 @@ def test_work_items_group_by_subject_and_pose_in_a_fixed_order():
             assert [r["image_id"] for r in it.rows] == list(rows["image_id"])
         # the renders an item needs: its single lights and every multi-light image's parents
         by = {(it.seed, it.pose): it.singles for it in items}
-        assert by[1, "side"] == ["f02", "f05", "f08"]
-        assert by[1, "frontal"] == by[4, "side"] == ["f05", "f08"]
+        assert by[1, "side"] == ("f02", "f05", "f08")
+        assert by[1, "frontal"] == by[4, "side"] == ("f05", "f08")
     assert sum(len(it.rows) for it in work_items(table)) == len(table) == 9
 
 
@@ -269,8 +274,8 @@ def test_a_warm_run_renders_and_fits_nothing(tiny, monkeypatch):
     def never(*args, **kwargs):
         raise AssertionError("a warm run must not render or fit")
 
-    monkeypatch.setattr(runner, "render_subject", never)
-    monkeypatch.setattr(runner, "fit_images", never)
+    monkeypatch.setattr(synthetic, "render_subject", never)
+    monkeypatch.setattr(entries, "fit_images", never)
     monkeypatch.setattr(joblib, "Parallel", never)  # nor start a worker process
     done = []
     warm = compute_features(table, model_path, cache=cache, workers=2, progress=done.append)
@@ -308,13 +313,13 @@ def test_only_the_missing_images_are_rendered(tiny, tmp_path, monkeypatch):
     m00 = list(table["image_id"]).index("pie_s003_frontal_m00")
     (copy / "fits" / keys[m00][:2] / f"{keys[m00]}.arrays").unlink()
     rendered = []
-    real = runner.render_subject
+    real = synthetic.render_subject
 
     def spy(seed, rig, pose, names, **kwargs):
         rendered.append(list(names))
         return real(seed, rig, pose, names, **kwargs)
 
-    monkeypatch.setattr(runner, "render_subject", spy)
+    monkeypatch.setattr(synthetic, "render_subject", spy)
     again = compute_features(table, model_path, cache=copy)
     assert rendered == [["f01", "f05", "f08"]]  # the multi-light image's parents and ambient
     assert again.cached.tolist() == [i != m00 for i in range(len(table))]
@@ -343,7 +348,7 @@ def _keys(table, model_path, settings=None, options=None):
 def test_recipe_keys_change_with_every_part_of_the_recipe():
     from shbmm.scene.render import RenderOptions
 
-    item = {"seed": 3, "pose": "frontal", "rig": "pie"}
+    item = WorkItem(3, "frontal", "pie", (), ())
     single = {"kind": "single", "illumination": "f05"}
     multi = {"kind": "multi", "parents": ("f05", "f08"), "weights": (0.6, 0.4)}
     code = {"render": "r", "fit": "f", "delight": "d", "features": "x"}
@@ -355,9 +360,9 @@ def test_recipe_keys_change_with_every_part_of_the_recipe():
     base = key()
     assert key() == base and len(base) == 64
     variants = [
-        key(it=item | {"seed": 4}),
-        key(it=item | {"pose": "side"}),
-        key(it=item | {"rig": "yaleb"}),
+        key(it=dataclasses.replace(item, seed=4)),
+        key(it=dataclasses.replace(item, pose="side")),
+        key(it=dataclasses.replace(item, rig="yaleb")),
         key(row=single | {"illumination": "f08"}),
         key(opts=RenderOptions(cast_shadows=False)),
         key(opts=RenderOptions(gain=1.5)),
@@ -409,7 +414,7 @@ def test_code_stages_cover_the_modules_that_make_an_entry():
         "geometry/sh.py",
     } <= names["fit"]
     assert "fitting/lighting.py" in names["delight"]
-    assert "evaluation/runner.py" in names["features"]
+    assert {"pipeline/entries.py", "fitting/anchors.py"} <= names["features"]
     every = set().union(*names.values())
     assert not {n for n in every if n.startswith(("recognize/", "diagnostics/", "cli/"))}
     versions = fitcache.code_versions()
@@ -441,12 +446,12 @@ def test_code_version_follows_imports_to_any_depth(tmp_path):
     solver.write_text(text + "\nX = 1\n", encoding="utf-8")
     code_version.cache_clear()
     assert code_version(*fit, root=root) != before
-    one = ("shbmm.pipeline.runner:_fill",)
+    one = ("shbmm.pipeline.entries:fill_entries",)
     v = code_version(*one, root=root)
-    path = root / "evaluation" / "runner.py"
+    path = root / "pipeline" / "entries.py"
     text = path.read_text(encoding="utf-8")
     path.write_text(
-        text.replace("def work_items(", "def work_items(  # other code\n") + "\nY = 2\n", "utf-8"
+        text.replace("def fit_entries(", "def fit_entries(  # other code\n") + "\nY = 2\n", "utf-8"
     )
     code_version.cache_clear()
     assert code_version(*one, root=root) == v  # only that function's code counts
@@ -767,8 +772,13 @@ def test_out_or_cache_that_is_a_file_fails_before_any_work(which, tmp_path, monk
     def never(*args, **kwargs):
         raise AssertionError("nothing may be built, rendered or fitted")
 
-    for name in ("cached_model_path", "render_subject", "fit_images", "image_table"):
-        monkeypatch.setattr(runner, name, never)
+    for module, name in (
+        (models, "cached_model_path"),
+        (synthetic, "render_subject"),
+        (entries, "fit_images"),
+        (engine, "image_table"),
+    ):
+        monkeypatch.setattr(module, name, never)
     exp_path = _run_files(tmp_path)
     a_file = tmp_path / "taken.txt"
     a_file.write_text("keep me")

@@ -38,13 +38,13 @@ def _errors(validator, doc) -> list[tuple[str, ...]]:
 
 def test_schema_file_ships_inside_the_package():
     assert RESULTS_SCHEMA_PATH.name == "results.schema.json"
-    assert Path(str(RESULTS_SCHEMA_PATH)).parent == ROOT / "shbmm" / "evaluation"
+    assert Path(str(RESULTS_SCHEMA_PATH)).parent == ROOT / "shbmm" / "experiment"
     schema = results_schema()
     assert schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
     schema["title"] = "changed"  # callers get their own copy
     assert results_schema()["title"] != "changed"
     pyproject = (ROOT / "pyproject.toml").read_text()
-    assert 'shbmm = ["evaluation/*.json"]' in pyproject
+    assert 'shbmm = ["experiment/*.json"]' in pyproject
 
 
 def test_there_are_committed_reports_to_check():

@@ -43,11 +43,10 @@ __all__ = [
 MAX_IMAGE_SIDE = 4096
 """Largest width or height (pixels) of an image file read (:func:`read_png`); a larger one is
 refused from its header, before it is decoded. ``shbmm fit`` works at the image's full
-resolution (the fit's raster, the cast-shadow detection, the de-lit image and the figure):
-measured on a 128 px rig image scaled up, it peaked at 1.2 GB and 27 s at 2048 x 2048, 3.8 GB
-and 105 s at 4096 x 4096, and 14 GB and 8 minutes at 8192 x 8192, so 4096 is the largest size
-a shared machine survives. The synthetic rigs render 128 x 128, and a face needs no more than
-about 1000 px: downscale a larger photograph (and its landmarks) first."""
+resolution (the fit's raster, the cast-shadow detection, the de-lit image and the figure),
+so its memory and time grow with the image's area: 4096 is the largest size a shared machine
+survives. The synthetic rigs render 128 x 128, and a face needs no more than about 1000 px:
+downscale a larger photograph (and its landmarks) first."""
 
 MAX_IMAGE_BYTES = 512 << 20
 """Largest image file (bytes) read: twice an uncompressed 4096 x 4096 four-channel float32
@@ -106,9 +105,8 @@ def scratch_array(shape: tuple, dtype, folder: str | os.PathLike) -> np.ndarray:
 def no_hugepage_advice() -> None:
     """Stop numpy from advising the kernel to back large arrays with huge pages, in this process.
 
-    With transparent huge pages in ``madvise`` mode and ``defrag`` set to ``madvise`` (as on the
-    machines this was measured on), that advice makes the first touch of a fresh array wait for
-    memory compaction: filling a new 470 MB array took 1.41 s with it and 0.16–0.28 s without.
+    With transparent huge pages in ``madvise`` mode and ``defrag`` set to ``madvise``, that
+    advice makes the first touch of a fresh array wait for memory compaction.
     A run allocates many such arrays (features, distance temporaries); the CLI and the runner's
     workers call this. No effect where numpy has no such switch.
     """
@@ -123,8 +121,7 @@ def keep_freed_memory(mmap_threshold: int = 256 << 20, trim_threshold: int = 1 <
 
     A batch fit allocates and frees arrays of 1-40 MB (the sampled basis, ``B β`` of the batch,
     the de-lighting's products); above malloc's threshold each is a fresh ``mmap`` whose every
-    page faults and is zeroed on first touch: 1.69 million minor faults and 5.0 s of system
-    time in a cold Table-1 run's fits, 90,000 and 1.2 s with this. A worker's memory then stays
+    page faults and is zeroed on first touch, which this avoids. A worker's memory then stays
     near its largest batch's. Returns whether it was applied (not off glibc).
     """
     import ctypes
@@ -143,9 +140,10 @@ def no_leak_restart(limit: int = 4 << 30) -> None:
     held after its first task before loky calls it a leak and restarts it.
 
     With psutil installed, loky restarts a worker whose memory grew 300 MB past that reference.
-    A cold run's first task in each worker builds exemplar faces; its next ones hold the model
-    (~0.4 GB), so every worker was restarted once (a new process, its imports and the model read
-    again). The threshold is a private setting of loky's; where it is absent, nothing changes.
+    A cold run's first task in each worker builds exemplar faces; its next ones hold the model,
+    more than that, so every worker would be restarted once (a new process, its imports and the
+    model read again). The threshold is a private setting of loky's; where it is absent, nothing
+    changes.
     """
     from joblib.externals.loky import process_executor
 

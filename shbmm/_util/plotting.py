@@ -94,9 +94,9 @@ def freeze_ticks(fig) -> None:
     Each axis's major and minor ticks become a ``FixedLocator`` of the locations its locator
     gives inside the current view and a ``FixedFormatter`` of the labels (and offset text) its
     formatter gives them, as ``Axis`` computes them at every draw. A draw then makes no tick
-    objects for locations outside the view (a quarter of a report grid's ticks) and calls no
-    locator or formatter. Call it when limits and scales are final: the ticks no longer follow
-    a change of the limits. Axes other than rectilinear ones are left as they are.
+    objects for locations outside the view and calls no locator or formatter. Call it when
+    limits and scales are final: the ticks no longer follow a change of the limits. Axes other
+    than rectilinear ones are left as they are.
 
     Parameters
     ----------

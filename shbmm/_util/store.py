@@ -10,10 +10,9 @@ naming it; no pickle, and the file is opened here (no handle outlives the call).
   ``read`` and no per-array parsing, for the thousands of small cache entries a run reads. Each
   array has its own checksum, the CRC-32 of :func:`array_crc32`, so a reader can read and check
   only the arrays it needs (a Table-1 run needs neither the vertex samples nor the inlier flags
-  of the 195 KB fit entries). The check is against damage (a truncated, torn or bit-flipped
-  file), not against tampering: CRC-32 finds every burst of up to 32 bits and other damage but
-  for a chance of 2⁻³², at ~4× the speed of SHA-256 (hashing was most of the time a warm run
-  spent reading its 3600 Table-1 entries).
+  of the fit entries). The check is against damage (a truncated, torn or bit-flipped file), not
+  against tampering: CRC-32 finds every burst of up to 32 bits and other damage but for a
+  chance of 2⁻³², faster than SHA-256 (hashing dominated a warm run's reading of its entries).
 
 Writes go through the one atomic writer, :func:`shbmm._util.io.atomic_write`.
 """
@@ -445,9 +444,9 @@ class EntryStore:
             self.verify(path, key, payload)
         except ValueError:  # would not read back: not stored (the caller keeps its result)
             return False
-        # not deflated: 10 ms an entry to deflate (twice the fit), reading back twice as long
+        # not deflated: deflating costs more than the fit, and reading back takes longer
         save_checked_arrays(path, payload)
-        head = f".{path.name}."  # its temporaries, .<name>.*.tmp (not Path.glob: 0.5 ms a call)
+        head = f".{path.name}."  # its temporaries, .<name>.*.tmp (not Path.glob: slow per call)
         with os.scandir(path.parent) as found:
             for e in [e for e in found if e.name.startswith(head) and e.name.endswith(".tmp")]:
                 Path(e.path).unlink(missing_ok=True)

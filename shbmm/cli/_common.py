@@ -44,11 +44,11 @@ def cores() -> int:
 def check_workers(requested: int | None, from_file: int, *, force: bool, source: str) -> None:
     """Refuse ``--workers`` beyond the cores unless ``--force``; warn for the file's value.
 
-    Every worker is a process that loads the model and fits on its own (about 0.3 GB each
-    with the default model); more workers than cores add memory and no speed. A number given
-    on the command line is the user's own and is refused (exit 2) unless ``--force``; the
-    experiment file's ``[run] workers`` is shared between machines, so beyond this machine's
-    cores it only draws a one-line warning on stderr. Results do not depend on the number of
+    Every worker is a process that loads the model and fits on its own (its own copy of the
+    model in memory); more workers than cores add memory and no speed. A number given on the
+    command line is the user's own and is refused (exit 2) unless ``--force``; the experiment
+    file's ``[run] workers`` is shared between machines, so beyond this machine's cores it only
+    draws a one-line warning on stderr. Results do not depend on the number of
     workers (every draw is seeded from names).
     """
     n = cores()

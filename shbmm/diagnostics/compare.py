@@ -4,8 +4,8 @@
 git revision ``REV`` (a temporary ``git worktree``, or a checkout folder given as ``REV``) and
 with this checkout's code, in rounds A B, B A, A B ... (:func:`run_order`), so that a load on a
 shared machine falls on both and neither side always runs right after the other (a cold run
-right after one that wrote gigabytes of cache was 5-13 s slower). It prints the median wall
-time and the peak memory of each, their ratio, and whether the two gave the same cells. Both
+right after one that wrote gigabytes of cache is slower). It prints the median wall time
+and the peak memory of each, their ratio, and whether the two gave the same cells. Both
 sides read the same experiment and protocol files (this checkout's), each with caches of its own:
 
 - ``cold``: every run from an empty cache (the model build included);

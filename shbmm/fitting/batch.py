@@ -242,7 +242,7 @@ def _gauged_solve(m: np.ndarray, c: np.ndarray, u: np.ndarray | None) -> np.ndar
     The same ``x`` as ``N (Nᵀ m N)⁻¹ Nᵀ c`` for a basis ``N`` of that subspace (the one-image
     solver's, :func:`shbmm.fitting.solver.null_space_basis`), from the bordered system
     ``[m u; uᵀ 0] [x; λ] = [c; 0]`` by one LU (LAPACK's ``gesv``), without the two products
-    that project ``m`` (k = 99: 55 µs of the step's 120 µs for these two lines)."""
+    that project ``m`` (a large share of the β step's time)."""
     if u is None:
         return np.linalg.solve(m, c)
     k = len(c)

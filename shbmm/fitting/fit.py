@@ -421,7 +421,7 @@ def fit_images(
         From :func:`prepare_sampling` for these landmarks, model, settings and size.
     conditions : bool
         Compute each fit's ``cond_ell`` and ``cond_beta`` (two eigenvalue decompositions an
-        image, ~0.4 ms); False leaves them NaN (the runner, whose cache stores neither).
+        image); False leaves them NaN (the runner, whose cache stores neither).
 
     Returns
     -------

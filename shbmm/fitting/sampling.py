@@ -41,8 +41,8 @@ def bilinear_sample(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
     Notes
     -----
     The four weights of every position make one sparse (p, H W) matrix, applied to all the
-    images at once (4 ms for 40 images of 14,351 positions against 18 ms by four gathers
-    per image); a NaN pixel makes NaN every position it weighs in, as its product would.
+    images at once (faster than four gathers per image); a NaN pixel makes NaN every position
+    it weighs in, as its product would.
     """
     img = np.asarray(image, dtype=float)
     h, w = img.shape[-2:]

@@ -31,8 +31,7 @@ def gauge_vector(model: SHBMM, n_beta: int | None = None) -> np.ndarray:
 def fast_median(a: np.ndarray) -> float:
     """``numpy.median`` of a 1-D float array, the same number, from one partition at the
     middle when ``a`` is finite (``numpy.median`` partitions at both middle elements and at
-    the maximum, to find NaN: 121 µs against 20 µs for 10,322 values); ``numpy.nanmedian``'s
-    when not. NaN for an empty array."""
+    the maximum, to find NaN); ``numpy.nanmedian``'s when not. NaN for an empty array."""
     n, h = len(a), len(a) // 2
     if not n or not np.isfinite(a).all():
         return float(np.nanmedian(a)) if n else np.nan

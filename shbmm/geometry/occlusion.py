@@ -89,7 +89,7 @@ def _occluded(points, vertices, triangles, d, eps):
     if not len(points) or not len(triangles):
         return out
     frame = _frame(d)
-    rows = np.ascontiguousarray(points.T)  # (3, p): its row reductions 20× faster than axis 0
+    rows = np.ascontiguousarray(points.T)  # (3, p): its row reductions faster than axis 0's
     centre = (rows.min(axis=1) + rows.max(axis=1)) / 2
     qx, qy, qh = frame @ (points - centre).T
     lo = np.array([qx.min(), qy.min()])

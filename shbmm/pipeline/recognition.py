@@ -50,10 +50,8 @@ _KIND_ARRAYS = {
 
 #: Probes whose distances are computed together: at most ``PROBE_CHUNK``, and at most
 #: ``PROBE_CHUNK_BYTES`` of their features unless the gallery has more rows. This bounds the
-#: temporaries of NaN-aware metrics, about 6 arrays of a chunk's size: 2048 rows of 16,384 raw
-#: pixels were 6 × 134 MB. (Correlation of 2048 probes with 30 % NaN, 14,351 features, one
-#: thread: 900 gallery rows 4.4 / 4.1 / 5.1 s in chunks of 2048 / 1024 / 512; 360 rows 2.8 /
-#: 2.1 / 2.1 s.)
+#: temporaries of NaN-aware metrics, about 6 arrays of a chunk's size; a chunk is not cut
+#: below the gallery's rows, whose masks and centred rows every chunk redoes.
 PROBE_CHUNK = 2048
 PROBE_CHUNK_BYTES = 32 << 20
 
@@ -84,7 +82,7 @@ class _Sides(NamedTuple):
 def unused_arrays(names) -> frozenset:
     """The large fit-cache entry arrays that no recognizer of ``names`` (``"<preset>/<metric>"``)
     reads: a run of them need not read those from the cache (a Table-1 run of the paper's
-    recognizers skips the vertex samples and inlier flags, a third of each entry)."""
+    recognizers skips the vertex samples and inlier flags)."""
     used = {
         a for n in names for a in _KIND_ARRAYS.get(RECOGNIZERS[n.partition("/")[0]].features, ())
     }
@@ -226,10 +224,8 @@ def recognise(
 def _take(x, rows):
     """``x[rows]``, a copy; a memory-mapped matrix's pages are given back after it is read
     (:func:`~shbmm._util.io.release`), and scattered rows are read ``_TAKE_ROWS`` at a time,
-    released after each group: even a few scattered rows map megabytes of it (at 4× the
-    paper's size 120 gallery rows of the de-lit matrix mapped 235 MB, ~2 MB a row; at 10× the
-    900 of the raw-pixel matrix 1.2 GB, all at once). Rows spanning at most twice their number
-    (a chunk of probes) are read at once."""
+    released after each group: even a few scattered rows map megabytes of it. Rows spanning at
+    most twice their number (a chunk of probes) are read at once."""
     maps = [a for a in (getattr(x, "samples", x), getattr(x, "inliers", None)) if a is not None]
     r = np.asarray(rows, dtype=np.int64)
     scattered = len(r) > _TAKE_ROWS and int(r.max() - r.min()) + 1 > 2 * len(r)

@@ -21,8 +21,8 @@ Conventions
   NaN.
 - :class:`Fisherfaces` trains on at most ``per_identity`` images of each identity (evenly
   spaced through that identity's rows): OpenCV keeps ``N − C`` principal components before its
-  LDA and solves that LDA with a non-symmetric eigen-solver, whose time grows as ``(N − C)³``
-  (a 2560-image world of 40 identities took minutes; 4 per identity, seconds).
+  LDA and solves that LDA with a non-symmetric eigen-solver, whose time grows as ``(N − C)³``,
+  which the cap keeps small.
 
 References
 ----------

@@ -97,7 +97,7 @@ def _legend(fig, axes, title: str) -> None:
         frameon=False,
     )
     # margins in inches for the 8-pt labels, the legend's rows and the title: a fixed layout,
-    # where tight_layout measured every tick label of every panel (half the report's time)
+    # where tight_layout measured every tick label of every panel (slow)
     w, h = fig.get_size_inches()
     legend_rows = -(-len(handles) // 4)
     fig.subplots_adjust(
@@ -178,7 +178,7 @@ def roc_figure(results: dict):
         ax.grid(alpha=0.3)
     # the panels share their axes: scale, locators and limits are set once for all
     axes[0].set_xscale("log")
-    # no minor ticks: eight a decade in every panel took a third of the PNG's time
+    # no minor ticks: eight a decade in every panel are costly to draw
     axes[0].xaxis.set_minor_locator(NullLocator())
     axes[0].set_ylim(0, 1.01)
     for ax in axes[: len(cells)]:

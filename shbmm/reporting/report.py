@@ -223,9 +223,9 @@ def start_figure_worker() -> None:
 
     For a caller with other work to do before the report (:func:`run_experiment
     <shbmm.pipeline.runner.run_experiment>` reading its cache): the worker's start-up (an
-    interpreter, matplotlib, pandas and the figure modules, about a second of one CPU) then
-    overlaps that work, and at report time it is warm. Without this call, :func:`write_tables`
-    starts it when it needs it.
+    interpreter, matplotlib, pandas and the figure modules) then overlaps that work, and at
+    report time it is warm. Without this call, :func:`write_tables` starts it when it needs
+    it.
     """
     start_worker(("pandas", rf.__name__, "shbmm.reporting.speed"))
 

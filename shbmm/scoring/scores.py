@@ -10,8 +10,8 @@ probe gives exactly the ranks of per_probe.csv (:mod:`shbmm.scoring.metrics`).
 
 File layout
 -----------
-A checked ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle), not deflated:
-deflating Table 1's 1.07 M scores (9.3 MB to 6.5 MB) took 0.4 s, a twentieth of a rerun:
+A checked ``.npz`` (:func:`shbmm._util.store.save_checked_npz`, no pickle), not deflated
+(deflating slows a rerun more than the room it saves is worth):
 
 ================================= ==========================================================
 ``polarity``                      the sentence above, as a string
@@ -104,8 +104,7 @@ class ScoreBlocks:
     Once they total more than ``limit`` bytes, every block's scores are moved to a
     :func:`~shbmm._util.io.scratch_array` memory map in ``folder`` and its pages given back;
     the readers here (:func:`add_verification`, :func:`save_scores`) give them back again after
-    each block, so the scores held in memory stay at about one block however many are kept (at
-    10× the paper's size the 12 blocks are 1.03 GB of float64).
+    each block, so the scores held in memory stay at about one block however many are kept.
     """
 
     def __init__(self, folder: str | os.PathLike, limit: int = SCORES_IN_MEMORY):
@@ -320,8 +319,8 @@ def add_verification(results: dict, blocks, images, per_probe, keys) -> dict:
     every cell of a results document with both genuine and impostor scores, and the top-level
     ``scores`` entry (file name and polarity); returns ``results``.
 
-    One recognizer at a time: only its cells' genuine and impostor copies are held (at 10× the
-    paper's size all four recognizers' were 1 GB beside the 1 GB of scores)."""
+    One recognizer at a time: only its cells' genuine and impostor copies are held (all
+    recognizers' copies together are as large as the scores themselves)."""
     subj, cell_of = _subjects(images), _cell_keys(per_probe, keys)
     for name, rec in results["recognizers"].items():
         by_cell = _cell_scores([b for b in blocks if b.recognizer == name], subj, cell_of)

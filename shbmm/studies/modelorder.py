@@ -251,9 +251,10 @@ def resolve_auto(exp: Experiment, *, cache=None, workers=None, progress=None):
 
     Runs the sweep (:func:`sweep_table`; cached fits), takes :func:`choose`'s setting and
     returns ``(experiment, choice)``: the model and the fit's component counts and order of
-    the choice, every other field of ``exp`` as it was; ``choice`` as :func:`choose` returns
-    it, with ``sweep`` (file), ``sweep_sha256`` and ``held_out_subjects``. Only the sweep's
-    protocol is read: the experiment's own images play no part.
+    the choice (``auto`` None: the model is fixed), every other field of ``exp`` as it was;
+    ``choice`` as :func:`choose` returns it, with ``sweep`` (file), ``sweep_sha256`` and
+    ``held_out_subjects``. Only the sweep's protocol is read: the experiment's own images play
+    no part.
     """
     sweep = load_model_sweep(exp.auto["sweep"])
     table = sweep_table(sweep, cache=cache, workers=workers, progress=progress)
@@ -268,4 +269,4 @@ def resolve_auto(exp: Experiment, *, cache=None, workers=None, progress=None):
         "held_out_subjects": list(sweep.experiment.protocol.subjects),
         **choice,
     }
-    return dataclasses.replace(exp, model=dict(s.model), fit=fit), choice
+    return dataclasses.replace(exp, model=dict(s.model), fit=fit, auto=None), choice

@@ -35,8 +35,8 @@ from shbmm.pipeline.fitcache import code_versions
 from shbmm.pipeline.stages import StageClock
 from shbmm.pipeline.world import world_summary
 from shbmm.recognize.baselines import crop_provenance
+from shbmm.reporting import report
 from shbmm.reporting.frames import Run, load_run
-from shbmm.reporting.report import start_figure_worker, write_tables
 from shbmm.scoring.scores import keep_scores
 from shbmm.scoring.summary import summarise
 from shbmm.studies.modelorder import resolve_auto
@@ -143,7 +143,7 @@ def run_experiment(
     t0 = time.perf_counter()
     n_workers = workers or exp.workers
     if n_workers > 1:  # its start-up beside the run's: warm at report time
-        start_figure_worker()
+        report.start_figure_worker()
     choice = None
     if exp.auto is not None:  # [model] auto: chosen first, on the sweep's held-out subjects
         exp, choice = resolve_auto(exp, cache=fit_cache, workers=workers, progress=progress)
@@ -177,7 +177,7 @@ def run_experiment(
     (out / "results.json").unlink(missing_ok=True)
     with clock.stage("report"):
         atomic_write(out / "per_probe.csv", per_probe.to_csv(index=False))
-        files = write_tables(
+        files = report.write_tables(
             results,
             per_probe,
             out,
