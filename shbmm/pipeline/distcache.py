@@ -27,14 +27,12 @@ __all__ = ["DISTANCE_CODE", "DISTANCE_FORMAT", "cached_distances", "distance_key
 #: Layout of a distance entry; part of every key.
 DISTANCE_FORMAT = 1
 
-#: The code distances are a function of, besides the features: the feature builders and metrics,
-#: the recognizers, and the function that turns fits into feature matrices.
-DISTANCE_CODE = (
-    "shbmm.recognize.features",
-    "shbmm.recognize.neighbors",
-    "shbmm.recognize.harmonic",
-    "shbmm.pipeline.recognition:_feature_matrices",
-)
+#: The code distances are a function of, besides the features: the module that turns fits into
+#: feature matrices and compares them, and the world set's learning, each with every shbmm
+#: module it imports (:func:`shbmm._util.provenance.code_version`): every feature builder,
+#: metric, recognizer and 2-D baseline of :mod:`shbmm.recognize` is among them, so an edit to
+#: any of them is a new key.
+DISTANCE_CODE = ("shbmm.pipeline.recognition", "shbmm.pipeline.world")
 
 _LOG = logging.getLogger("shbmm.cache")
 

@@ -219,7 +219,12 @@ def recognise_with(
         exp = dataclasses.replace(exp, recognizers=tuple(recognizers))
     world = ev.world if world is None else world
     learned = fit_world(
-        exp.recognizers, world, ev.features, ev.model, poses=exp.protocol.gallery_poses
+        exp.recognizers,
+        world,
+        ev.features,
+        ev.model,
+        poses=exp.protocol.gallery_poses,
+        cache=ev.cache,
     )
     per_probe = recognise(
         exp,

@@ -37,7 +37,6 @@ References
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import rankdata
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
 from sklearn.utils.validation import check_is_fitted
 
@@ -209,9 +208,19 @@ def identity_auc(X, y, *, metric: str = "cosine") -> float:
     if not same.any():
         fail(None, "y", "expected an identity with at least 2 rows")
     d = np.nan_to_num(dist[iu], nan=np.nanmax(dist[iu]) if np.isfinite(dist[iu]).any() else 0)
-    ranks = rankdata(d)
-    n_same, n_diff = int(same.sum()), int((~same).sum())
-    return float((ranks[~same].sum() - n_diff * (n_diff + 1) / 2) / (n_same * n_diff))
+    return _pairs_auc(d[same], d[~same])
+
+
+def _pairs_auc(same: np.ndarray, diff: np.ndarray) -> float:
+    """Mann-Whitney AUC of ``diff`` above ``same`` (ties count half), by one sort of the few
+    same-identity distances and a binary search of the many others: the same rational number
+    as ranking all pairs, in integer counts."""
+    s = np.sort(same)
+    n = len(s)
+    lo = np.searchsorted(s, diff, "left")  # same-identity distances strictly below each
+    at = s[np.minimum(lo, n - 1)] == diff
+    ties = int((np.searchsorted(s, diff[at], "right") - lo[at]).sum()) if at.any() else 0
+    return float((int(lo.sum()) + 0.5 * ties) / (n * len(diff)))
 
 
 def choose_shrinkage(X, y, kind: str = "wccn", *, grid=SHRINKAGE_GRID, n_folds: int = 5):
