@@ -35,6 +35,12 @@ def add_commands(sub) -> None:
     ck.add_argument("--baseline", required=True, help="baseline JSON (eval/baselines/*.json)")
     ck.add_argument("--update", action="store_true", help="write the baseline from the results")
     ck.add_argument("--alpha", type=share, default=0.05, help="paired-test significance level")
+    ck.add_argument(
+        "--allow-config-change",
+        action="store_true",
+        help="gate results of another experiment file or model than the baseline's (exit 7 "
+        "without it); the change is printed",
+    )
     ck.set_defaults(func=_cmd_check)
 
     ex = sub.add_parser(
@@ -88,7 +94,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_check(args) -> int:
-    """Exit status as :data:`shbmm.reporting.gate.EXIT`: 0 pass, 1 regression, 3 to 6 a file
+    """Exit status as :data:`shbmm.reporting.gate.EXIT`: 0 pass, 1 regression, 3 to 7 a file
     refused (one line on stderr naming the file and key); argparse's usage errors are 2."""
     from shbmm.reporting.gate import GateError, check_results, make_baseline
     from shbmm.reporting.tables import markdown_table
@@ -100,7 +106,12 @@ def _cmd_check(args) -> int:
             check_output(args.baseline, key="--baseline", folder=False)
             print(f"wrote baseline {make_baseline(args.results, args.baseline)}")
             return 0
-        ok, table = check_results(args.results, args.baseline, alpha=args.alpha)
+        ok, table = check_results(
+            args.results,
+            args.baseline,
+            alpha=args.alpha,
+            allow_config_change=args.allow_config_change,
+        )
     except GateError as exc:
         print(f"shbmm check: error: {exc}", file=sys.stderr)
         return exc.status
@@ -110,6 +121,8 @@ def _cmd_check(args) -> int:
     shown.insert(0, "cell", parts.str[-1])
     shown.insert(0, "recognizer", parts.str[0])
     print(markdown_table(shown, index=False))
+    for change in table.attrs.get("config_changed", []):
+        print(f"CONFIG CHANGED (--allow-config-change): {change}")
     bad = int((~table["status"].isin(["ok", "new"])).sum())
     gated = int((table["status"] != "new").sum())
     if ok:

@@ -23,9 +23,12 @@ The gate never passes what it cannot read. Exit statuses of ``shbmm check`` (:da
 4     incompatible baseline: another ``experiment`` or ``provenance.protocol_sha256``
 5     empty baseline: no recognizers, or a recognizer without cells (it would gate nothing)
 6     ``--update`` onto its own input (the results file or the per_probe.csv beside it)
+7     another configuration under the same name: the results' ``provenance.config_sha256``
+      (the experiment file) or ``model_sha256`` is not the baseline's; an easier experiment
+      could hide a regression. ``--allow-config-change`` gates it anyway and says so
 ====  ===================================================================================
 
-Statuses 3–6 come with one line on stderr, ``<file>: <key>: <problem>``, raised here as
+Statuses 3–7 come with one line on stderr, ``<file>: <key>: <problem>``, raised here as
 :class:`GateError` (a ``ValueError``, the one error form of :mod:`shbmm._util.validation`).
 ``shbmm check --update`` writes the baseline from the results (with the per-probe outcomes of
 per_probe.csv beside them) after the same checks.
@@ -46,7 +49,7 @@ from shbmm._util.validation import ConfigError, check_float, check_int, got
 from shbmm.scoring.intervals import clustered_ci
 from shbmm.scoring.metrics import mcnemar
 
-__all__ = ["EXIT", "GateError", "check_results", "make_baseline"]
+__all__ = ["CONFIG_KEYS", "EXIT", "GateError", "check_results", "make_baseline"]
 
 #: Exit status of ``shbmm check`` by outcome (module docstring).
 EXIT = {
@@ -57,7 +60,11 @@ EXIT = {
     "incompatible": 4,
     "empty": 5,
     "self_update": 6,
+    "config_changed": 7,
 }
+
+#: The provenance hashes a baseline must share with the results unless a change is allowed.
+CONFIG_KEYS = ("config_sha256", "model_sha256")
 
 
 class GateError(ConfigError):
@@ -66,8 +73,8 @@ class GateError(ConfigError):
     Parameters
     ----------
     status : str
-        A key of :data:`EXIT`: ``"invalid"``, ``"incompatible"``, ``"empty"`` or
-        ``"self_update"``.
+        A key of :data:`EXIT`: ``"invalid"``, ``"incompatible"``, ``"empty"``,
+        ``"self_update"`` or ``"config_changed"``.
     source, key, problem
         As :class:`~shbmm._util.validation.ConfigError`: the file, the dotted key, the problem.
     """
@@ -275,8 +282,12 @@ def make_baseline(results_path: str | os.PathLike, baseline_path: str | os.PathL
     return atomic_write(baseline_path, json.dumps(base, indent=1, allow_nan=False))
 
 
-def _compatible(cur: dict, base: dict, results_path: Path, baseline_path: Path) -> None:
-    """Refuse a baseline of another experiment or protocol (status 4)."""
+def _compatible(
+    cur: dict, base: dict, results_path: Path, baseline_path: Path, *, allow_config_change=False
+) -> list[str]:
+    """Refuse a baseline of another experiment or protocol (status 4), or of another
+    configuration or model under the same name (status 7, unless ``allow_config_change``);
+    returns the changes allowed, one line each."""
     pairs = [("experiment", cur["experiment"], base["experiment"])]
     pairs += [
         (
@@ -293,6 +304,24 @@ def _compatible(cur: dict, base: dict, results_path: Path, baseline_path: Path) 
                 "for this one with --update"
             )
             raise GateError("incompatible", baseline_path, key, problem)
+    changed = []
+    for name in CONFIG_KEYS:
+        mine, theirs = cur["provenance"].get(name), base["provenance"].get(name)
+        if mine != theirs:
+            changed.append(
+                f"provenance.{name}: the baseline's {str(theirs)[:12]} is not the results' "
+                f"{str(mine)[:12]}"
+            )
+    if changed and not allow_config_change:
+        key, _, problem = changed[0].partition(": ")
+        raise GateError(
+            "config_changed",
+            baseline_path,
+            key,
+            f"{problem} ({results_path}): another configuration under the same name; "
+            "gate it anyway with --allow-config-change, or write a baseline with --update",
+        )
+    return changed
 
 
 def _gate_interval(cell: dict, outcomes, subjects, path: Path, key: str) -> tuple[float, str]:
@@ -347,7 +376,11 @@ class _Probes:
 
 
 def check_results(
-    results_path: str | os.PathLike, baseline_path: str | os.PathLike, *, alpha: float = 0.05
+    results_path: str | os.PathLike,
+    baseline_path: str | os.PathLike,
+    *,
+    alpha: float = 0.05,
+    allow_config_change: bool = False,
 ) -> tuple[bool, pd.DataFrame]:
     """Compare results with a baseline.
 
@@ -358,6 +391,9 @@ def check_results(
         results adds the paired test.
     alpha : float, default 0.05
         Significance level of McNemar's test.
+    allow_config_change : bool
+        Gate results of another experiment file or model under the same name (:data:`CONFIG_KEYS`)
+        instead of refusing them (status 7); the changes are in ``table.attrs["config_changed"]``.
 
     Returns
     -------
@@ -376,7 +412,9 @@ def check_results(
     """
     results_path, baseline_path = Path(results_path), Path(baseline_path)
     cur, base = _read(results_path), _read(baseline_path, baseline=True)
-    _compatible(cur, base, results_path, baseline_path)
+    changed = _compatible(
+        cur, base, results_path, baseline_path, allow_config_change=allow_config_change
+    )
     now = {_cell_id(r, c): c for r, rec in cur["recognizers"].items() for c in rec["cells"]}
     csv = results_path.parent / "per_probe.csv"
     probes = _Probes(_per_probe(results_path), cur, csv, base.get("per_probe"))
@@ -423,6 +461,7 @@ def check_results(
         if cid not in gated
     ]
     table = pd.DataFrame(rows)
+    table.attrs["config_changed"] = changed
     return bool(table["status"].isin(["ok", "new"]).all()), table
 
 
