@@ -38,7 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from shbmm import __version__
-from shbmm._util.provenance import cache_root
+from shbmm._util.provenance import cache_root, code_version
 from shbmm._util.store import (
     file_lock,
     load_checked_npz,
@@ -66,16 +66,17 @@ __all__ = [
 FORMAT_VERSION = 1
 
 
-def _generator_hash() -> str:
-    """SHA-256 of the sources that define the faces (mesh, faces, sh, the identities' seeding)."""
-    from shbmm._util import rng
-    from shbmm.geometry import mesh as m1
-    from shbmm.scene import faces as m2
-
-    h = hashlib.sha256()
-    for mod in (m1, m2, sh, rng):
-        h.update(Path(mod.__file__).read_bytes())
-    return h.hexdigest()
+def _generator_hash(root=None) -> str:
+    """The version of the code that defines the faces (mesh, faces, sh, the identities'
+    seeding, with what they import): :func:`shbmm._util.provenance.code_version`, so a comment,
+    a docstring or the layout leaves the model's identity, and every cache keyed by it, alone."""
+    return code_version(
+        "shbmm.geometry.mesh",
+        "shbmm.scene.faces",
+        "shbmm.geometry.sh",
+        "shbmm._util.rng",
+        root=root,
+    )
 
 
 def pca(data: np.ndarray, n_components: int | None = None):

@@ -120,18 +120,29 @@ def test_build_arguments_are_checked_in_the_one_form():
         pca(np.random.default_rng(0).normal(size=(5, 8)), 0)
 
 
-def test_generator_hash_covers_the_code_that_draws_faces(monkeypatch, tmp_path):
-    """Editing any module that draws an identity (its seeding included) changes the model key."""
-    from pathlib import Path
+@pytest.mark.parametrize(
+    "module", ["_util/rng.py", "geometry/mesh.py", "geometry/sh.py", "scene/faces.py"]
+)
+def test_generator_hash_covers_the_code_that_draws_faces(tmp_path, module):
+    """Editing the code of any module that draws an identity (its seeding included) changes the
+    model key; a comment or the layout does not (the fit cache's rule, code_version)."""
+    import shutil
 
-    from shbmm._util import rng
+    from shbmm._util.provenance import PACKAGE_ROOT, code_version
     from shbmm.model import _generator_hash
 
-    before = _generator_hash()
-    copy = tmp_path / "rng.py"
-    copy.write_text(Path(rng.__file__).read_text() + "\n# edited\n")
-    monkeypatch.setattr(rng, "__file__", str(copy))
-    assert _generator_hash() != before
+    root = tmp_path / "shbmm"
+    shutil.copytree(PACKAGE_ROOT, root, ignore=shutil.ignore_patterns("__pycache__"))
+    before = _generator_hash(root)
+    assert before == _generator_hash()  # the copy is the same code
+    path = root / module
+    text = path.read_text()
+    path.write_text("# edited\n" + text + "\n# edited too\n")
+    code_version.cache_clear()
+    assert _generator_hash(root) == before
+    path.write_text(text + "\n_PLANTED = 1\n")
+    code_version.cache_clear()
+    assert _generator_hash(root) != before
 
 
 # ---------------------------------------------------------------- checks on load, the model cache
@@ -298,6 +309,7 @@ def test_orthonormal_is_the_q_of_qr_with_a_positive_diagonal_and_keeps_zero_colu
     np.testing.assert_allclose(got[:, keep].T @ got[:, keep], np.eye(11), atol=1e-14)
 
 
+@pytest.mark.slow
 def test_exemplars_made_on_workers_give_the_same_model():
     one = build_model(5, resolution=21, order=1)
     two = build_model(5, resolution=21, order=1, workers=2)
