@@ -2,10 +2,39 @@
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from shbmm.scene.faces import make_face
+
+#: Fixtures that build the default model, run an experiment or start a process (here and in
+#: test files): every test using one, directly or through another fixture, is marked ``slow``.
+#: Tests that do so themselves carry ``@pytest.mark.slow`` (or a file's ``pytestmark``).
+SLOW_FIXTURES = {
+    "default_model",  # the 100-exemplar model (conftest)
+    "tiny_run",  # the tiny experiment, run (conftest)
+    "tiny_each_run",
+    "tiny_yale_run",
+    "runs",  # studies/test_runs.py: the tiny experiment with one and two workers
+    "reference",  # pipeline/test_runner.py: the tiny experiment from an empty cache
+    "budget",  # studies/test_budget.py: three rows of the error budget
+    "swept",  # studies/test_modelorder.py: a model-order sweep
+    "pinned",  # studies/test_modelorder.py: a sweep with the scene pinned
+    "tiny_stability",  # studies/test_stability.py: stress sweeps through the command
+    "yale",  # pipeline/test_disk.py: the tiny experiment on a CroppedYale folder
+    "shadowed",  # test_exports.py: a fresh interpreter imports every subpackage
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark ``slow`` every test that uses a fixture of ``SLOW_FIXTURES``."""
+    for item in items:
+        if SLOW_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
@@ -78,15 +107,55 @@ workers = 1
 """
 
 
-def write_tiny(folder, *, gallery: str = "f08"):
-    """A tiny experiment file (3 subjects, 2 poses, 30 images, a 12-exemplar model) in
-    ``folder``; ``gallery = "each"`` rotates the gallery through the flashes."""
-    from pathlib import Path
+def _toml(value) -> str:
+    """A TOML value written from a Python string, number, bool or list of them."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
 
+
+def with_keys(text: str, **changes) -> str:
+    """``text`` (a protocol or experiment file) with each named key's value replaced; a name
+    given ``None`` drops that key's line, or, for a table's name, the table with its keys.
+    Each name must be in ``text`` once, so that a variant says only how it differs."""
+    for name, value in changes.items():
+        table = re.compile(rf"^\[{re.escape(name)}\]\n(?:[^\[\n].*\n)*", re.M)
+        key = re.compile(rf"^{re.escape(name)} = (?:\[[^\]]*\]|.*)\n", re.M)
+        pattern = table if table.search(text) else key
+        if len(pattern.findall(text)) != 1:
+            raise KeyError(f"{name}: not once in the file")
+        if value is None:
+            text = pattern.sub("", text)
+        elif pattern is table:
+            raise ValueError(f"{name}: a table can only be dropped (None)")
+        else:
+            line = f"{name} = {_toml(value)}\n"
+            text = pattern.sub(lambda _, line=line: line, text)
+    return text
+
+
+def tiny_protocol(*, gallery: str = "f08", **changes) -> str:
+    """The tiny protocol (``TINY_PROTOCOL``), its keys changed by :func:`with_keys`."""
+    return with_keys(TINY_PROTOCOL.format(gallery=gallery), **changes)
+
+
+def tiny_experiment(**changes) -> str:
+    """The tiny experiment (``TINY_EXPERIMENT``), its keys changed by :func:`with_keys`."""
+    return with_keys(TINY_EXPERIMENT, **changes)
+
+
+def write_tiny(folder, *, gallery: str = "f08", **changes):
+    """A tiny experiment file (3 subjects, 2 poses, 30 images, a 12-exemplar model) in
+    ``folder``; ``gallery = "each"`` rotates the gallery through the flashes, ``changes``
+    change the experiment's keys (:func:`with_keys`: ``recognizers=[...]``)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "tiny.toml").write_text(TINY_PROTOCOL.format(gallery=gallery))
-    (folder / "exp.toml").write_text(TINY_EXPERIMENT)
+    (folder / "tiny.toml").write_text(tiny_protocol(gallery=gallery))
+    (folder / "exp.toml").write_text(tiny_experiment(**changes))
     return folder / "exp.toml"
 
 

@@ -115,6 +115,7 @@ def test_unknown_attributes_raise_attribute_error(name):
         exec(f"from shbmm.{name} import no_such_thing", {})
 
 
+@pytest.mark.slow
 def test_importing_a_subpackage_imports_none_of_its_modules():
     """Lazy: ``import shbmm.geometry`` alone loads no module of any subpackage (but _util's)."""
     code = (

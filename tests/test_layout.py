@@ -259,6 +259,7 @@ def test_only_a_handful_of_top_level_modules():
     assert top == ["__init__.py", "__main__.py", "model.py"]
 
 
+@pytest.mark.slow
 def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     code = (
         "import matplotlib; matplotlib.use('svg'); "
@@ -267,3 +268,78 @@ def test_importing_shbmm_leaves_the_matplotlib_backend_alone():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "svg"
+
+
+# --- the tests mirror the package: tests/<pkg>/test_<mod>.py for shbmm/<pkg>/<mod>.py ----------
+TESTS = Path(__file__).resolve().parent
+
+#: Modules tested in another module's file (named here), not in a file of their own.
+TESTED_WITH = {
+    "shbmm._util.exports": "tests/test_exports.py",
+    "shbmm.experiment.splitting": "tests/experiment/test_protocol.py",
+    "shbmm.fitting.plausibility": "tests/fitting/test_pose.py",
+    "shbmm.fitting.sampling": "tests/fitting/test_fit.py",
+    "shbmm.fitting.settings": "tests/fitting/test_fit.py",
+    "shbmm.fitting.solver": "tests/fitting/test_batch.py",
+    "shbmm.geometry._raster_core": "tests/geometry/test_raster.py",
+    "shbmm.geometry.occlusion": "tests/geometry/test_raster.py",
+    "shbmm.geometry.sh_convert": "tests/geometry/test_sh.py",
+    "shbmm.pipeline.engine": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.entries": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.featuretable": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.fitcache": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.items": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.models": "tests/pipeline/test_runner.py",
+    "shbmm.pipeline.synthetic": "tests/pipeline/test_runner.py",
+    "shbmm.recognize.neighbors": "tests/recognize/test_features.py",
+    "shbmm.reporting.tables": "tests/reporting/test_report.py",
+}
+#: Modules no test exercises at all (none today): each one is a gap to close, not a home.
+UNTESTED: set[str] = set()
+
+
+def _test_file_of(module: str) -> str:
+    """The test file a module's tests belong in: ``shbmm.pkg.mod`` -> tests/pkg/test_mod.py
+    (``_mod`` -> test_mod.py), ``shbmm.model`` -> tests/test_model.py, and the command's private
+    modules ``shbmm.cli._x`` -> tests/cli/test_cli.py."""
+    parts = module.split(".")[1:]
+    if parts[0] == "cli" and len(parts) == 2:
+        return "tests/cli/test_cli.py"
+    return "/".join(["tests", *parts[:-1], "test_" + parts[-1].lstrip("_") + ".py"])
+
+
+def _mirrored_modules(root: Path = ROOT) -> list[str]:
+    return [
+        name for path, name in _modules(root) if path.name not in ("__init__.py", "__main__.py")
+    ]
+
+
+def test_every_module_has_its_test_file():
+    missing = []
+    for module in _mirrored_modules():
+        if module in UNTESTED:
+            continue
+        want = TESTED_WITH.get(module, _test_file_of(module))
+        if not (TESTS.parent / want).is_file():
+            how = "its TESTED_WITH file" if module in TESTED_WITH else "no"
+            missing.append(f"{module}: {how} {want}")
+    assert missing == [], "modules without their test file (or a TESTED_WITH/UNTESTED entry)"
+
+
+def test_the_mirror_lists_name_real_modules_only_once():
+    modules = set(_mirrored_modules())
+    listed = set(TESTED_WITH) | UNTESTED
+    assert listed <= modules, f"not modules of shbmm: {sorted(listed - modules)}"
+    assert not set(TESTED_WITH) & UNTESTED
+    own = [m for m in TESTED_WITH if (TESTS.parent / _test_file_of(m)).is_file()]
+    assert own == [], f"tested in a file of their own now; drop from TESTED_WITH: {own}"
+
+
+def test_every_test_file_sits_in_a_folder_of_the_package():
+    folders = {p.name for p in ROOT.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    stray = [
+        str(p.relative_to(TESTS))
+        for p in TESTS.rglob("test_*.py")
+        if p.parent != TESTS and p.parent.name not in folders
+    ]
+    assert stray == [], "a test folder must mirror a subpackage of shbmm"

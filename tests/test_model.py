@@ -120,6 +120,7 @@ def test_build_arguments_are_checked_in_the_one_form():
         pca(np.random.default_rng(0).normal(size=(5, 8)), 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "module", ["_util/rng.py", "geometry/mesh.py", "geometry/sh.py", "scene/faces.py"]
 )
@@ -244,6 +245,7 @@ def _nan(p):
     _rewrite(p, lambda a: a["mean_shb"].__setitem__((0, 0), np.nan))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "damage",
     [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b"")],

@@ -25,7 +25,7 @@ product ``B β`` for all the batch's images at once.
 
 The decisions (thresholds, inlier sets, stopping rules) are those of ``estimate_beta_ell``;
 the arithmetic differs (normal equations instead of QR and least squares), so results agree to
-rounding, not bit for bit (``tests/test_batch.py`` measures the difference).
+rounding, not bit for bit (``tests/fitting/test_batch.py`` measures the difference).
 """
 
 from __future__ import annotations

@@ -407,7 +407,7 @@ def fit_images(
 
     The images share the landmarks, so the pose, the sampled vertices and what depends on the
     sampled basis alone are computed once (:func:`shbmm.fitting.batch.estimate_beta_ell_batch`).
-    Each result equals :func:`fit_image`'s to rounding (``tests/test_batch.py``).
+    Each result equals :func:`fit_image`'s to rounding (``tests/fitting/test_batch.py``).
 
     Parameters
     ----------

@@ -14,8 +14,8 @@ no view of a face gives. Measured on the PIE-like rig (subjects 0-11, frontal / 
 exact landmarks, default model): singular-value ratio of the landmarks 0.60-1.0, RMS spread
 31-38 px, nearest two landmarks 1.7-3.7 px apart, every visible landmark inside the 128 x 128
 image, fitted ``|yaw|`` <= 63°, ``|pitch|`` <= 1.5°, ``|roll|`` <= 0.9°, the face's RMS
-landmark radius 0.21 of the image diagonal (``tests/test_pose.py`` and ``tests/test_fit.py``
-check that no rig image is refused).
+landmark radius 0.21 of the image diagonal (``tests/fitting/test_pose.py`` and
+``tests/fitting/test_fit.py`` check that no rig image is refused).
 """
 
 from __future__ import annotations

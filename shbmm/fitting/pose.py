@@ -33,7 +33,7 @@ Identifiability
 Only ``f`` times the face size is observed; the prior decides how much size goes into ``alpha``,
 so ``scale`` is off by the subject's size relative to the mean. Depth trades against rotation out
 of the image plane, so with an imperfect shape model the rotation is off by a degree or two even
-for exact landmarks (``tests/test_pose.py`` states the measured figures).
+for exact landmarks (``tests/fitting/test_pose.py`` states the measured figures).
 
 References
 ----------

@@ -10,7 +10,7 @@ at the same path: a shared file system for a cluster of machines; the cache's pe
 and atomic writes make concurrent writers safe). Images travel as recipes or file paths,
 never as pixels: a worker reads only its own item's files, one item at a time, and the
 results come back as they finish. Every image's noise is seeded from its names, so the numbers
-equal a local run's (``tests/test_cluster.py``).
+equal a local run's (``tests/pipeline/test_cluster.py``).
 
 Dask is imported only here and only when a scheduler is given; without it installed,
 ``--scheduler`` fails with one line saying how to install it.

@@ -36,6 +36,7 @@ def copy_root(tmp_path_factory):
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", FEATURE_MODULES)
 def test_an_edit_to_any_feature_module_changes_the_distance_key(copy_root, module):
     before = code_version(*DISTANCE_CODE, root=copy_root)

@@ -1,0 +1,521 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shbmm._util.io import read_png
+from shbmm.cli import main
+from shbmm.model import load_model
+
+
+def test_model_command_builds_and_saves(tmp_path, capsys):
+    out = tmp_path / "m.npz"
+    assert main(["model", "--exemplars", "3", "--resolution", "21", "--out", str(out)]) == 0
+    m = load_model(out)
+    assert m.shb_basis.shape[1] == 2 and m.hash[:12] in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_:
+        main(["model", "--exemplars", "1", "--out", str(out)])
+    assert exit_.value.code == 2
+    assert "argument --exemplars: expected an integer >= 2, got 1" in capsys.readouterr().err
+
+
+def test_fit_and_relight_commands(tmp_path, default_model, capsys):
+    from shbmm.data.synthetic import write_synthetic
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f05", "f08"])
+    mpath = default_model.save(tmp_path / "m.npz")
+    img = str(data / "s003" / "pie_s003_frontal_f05.png")
+    man = str(data / "manifest.csv")
+    assert (
+        main(
+            ["fit", img, "--landmarks", man, "--model", str(mpath), "--out", str(tmp_path / "fit")]
+        )
+        == 0
+    )
+    with np.load(tmp_path / "fit" / "fit.npz") as z:
+        for k in (
+            "alpha",
+            "beta",
+            "ell",
+            "scale",
+            "rotation",
+            "translation",
+            "converged",
+            "residual_rms",
+        ):
+            assert k in z.files, k
+        assert bool(z["converged"]) and z["ell"].shape == (9,)
+        # the fitted light is the rig's f05 flash (camera frame = room frame when frontal)
+        from shbmm.scene.rigs import get_rig
+
+        d = get_rig("pie").lights("frontal", "f05")[0][0]
+        assert np.degrees(np.arccos(np.clip(z["light_direction"] @ d, -1, 1))) < 4.0
+        assert z["cast_shadow_mask"].shape == (128, 128) and z["cast_shadow_mask"].dtype == bool
+        assert 0 < z["rotation_sd"] < 2.0
+    assert "light az" in capsys.readouterr().out
+    for name in ("overview", "shadows", "delit"):
+        assert (tmp_path / "fit" / f"{name}.png").is_file(), name
+    target = str(data / "s003" / "pie_s003_frontal_f08.png")
+    assert (
+        main(
+            [
+                "relight",
+                img,
+                target,
+                "--landmarks",
+                man,
+                "--model",
+                str(mpath),
+                "--out",
+                str(tmp_path / "rl"),
+            ]
+        )
+        == 0
+    )
+    for name in ("delit_eq9", "delit_eq13", "relit_eq12", "relit_eq14", "relight"):
+        assert read_png(tmp_path / "rl" / f"{name}.png").max() > 50, name
+    capsys.readouterr()
+    assert (
+        main(
+            [
+                "fit",
+                img,
+                "--landmarks",
+                str(tmp_path / "none.csv"),
+                "--model",
+                str(mpath),
+                "--out",
+                str(tmp_path / "x"),
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "none.csv: landmark file not found" in err[0]
+
+
+def test_bench_fit_reports_stages_and_flops(default_model):
+    from shbmm.diagnostics.bench import bench_fit
+
+    res = bench_fit(1, model=default_model)
+    assert res["gemm_gflops"] > 0 and "cores" in res["machine"]
+    for case in ("frontal", "profile"):
+        row = res[case]
+        assert row["total_s"] >= row["solve_s"] > 0 and row["shadows_s"] > 0
+        assert row["in_batch_s"] > 0
+        assert row["samples"] > 1000 and 1 <= row["iterations"] <= 30
+        assert row["solve_gflop"] > 0.1
+        assert 0 < row["solve_share_of_gemm_rate"] < 1.5
+
+
+def test_solve_flops_counts_the_five_products_by_hand():
+    from shbmm.diagnostics.bench import solve_flops
+
+    v, t, k = 100, 9, 10  # b (2vtk) + A (2tvk) + AᵀA (2vk²) + QᵀA (2tvk) + QR (6vt²) + 4k³
+    per = 2 * 100 * 9 * 10 * 3 + 2 * 100 * 10 * 10 + 6 * 100 * 81 + 4 * 1000
+    assert solve_flops(v, t, k, 3) == 3 * per
+
+
+def test_fit_report_kinds_are_exclusive(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["fit-report", "--effects", "--band-limited"])
+    assert e.value.code == 2 and "not allowed with" in capsys.readouterr().err
+
+
+def test_fit_command_on_a_black_image_says_why_and_keeps_the_fit(tmp_path, default_model, capsys):
+    from shbmm._util.io import write_png
+    from shbmm.data.synthetic import write_synthetic
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f08"])
+    img = data / "s003" / "pie_s003_frontal_f08.png"
+    write_png(img, np.zeros((128, 128)))  # same file, so the manifest row still applies
+    mpath = default_model.save(tmp_path / "m.npz")
+    out = tmp_path / "fit"
+    args = ["fit", str(img), "--landmarks", str(data / "manifest.csv"), "--model", str(mpath)]
+    assert main([*args, "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "not fitted (image too dark" in err and err.count("\n") == 1
+    with np.load(out / "fit.npz") as z:
+        assert not bool(z["converged"]) and "too dark" in str(z["reason"])
+    assert not (out / "overview.png").exists()
+    target = str(data / "s003" / "pie_s003_frontal_f08.png")
+    rl = ["relight", str(img), target, "--landmarks", str(data / "manifest.csv")]
+    assert main([*rl, "--model", str(mpath), "--out", str(tmp_path / "rl")]) == 1
+    assert "not fitted (image too dark" in capsys.readouterr().err
+
+
+def test_bench_raster_and_pose_commands(capsys, default_model, tmp_path):
+    assert main(["bench", "raster", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| rasterize |" in out and "8100 vertices" in out and "cores" in out
+    mpath = default_model.save(tmp_path / "m.npz")
+    assert main(["bench", "pose", "--repeats", "1", "--model", str(mpath), "--noise", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| frontal |" in out and "| profile |" in out and "True" in out
+
+
+def test_bench_pose_fits_the_true_landmarks(default_model):
+    from shbmm.diagnostics.bench import bench_pose
+
+    res = bench_pose(1, model=default_model)
+    for pose in ("frontal", "profile"):
+        assert res[pose]["converged"] and res[pose]["seconds"] > 0
+        assert res[pose]["rotation_error"] < 3.0  # README: pose from landmarks, 0.3-2.8°
+    assert res["profile"]["landmarks"] < res["frontal"]["landmarks"]  # the far side is hidden
+
+
+BAD_ARGS = [
+    (["synth", "--subjects", "0", "--out", "x"], "--subjects", "expected an integer >= 1, got 0"),
+    (["bench", "--repeats", "-1"], "--repeats", "expected an integer >= 1, got -1"),
+    (["bench", "--model-repeats", "0"], "--model-repeats", "expected an integer >= 1, got 0"),
+    (["run", "e.toml", "--workers", "0"], "--workers", "expected an integer >= 1, got 0"),
+    (["run", "e.toml", "--workers", "two"], "--workers", "expected an integer >= 1, got 'two'"),
+    (["model", "--exemplars", "1"], "--exemplars", "expected an integer >= 2, got 1"),
+    (["model", "--resolution", "8"], "--resolution", "expected an integer >= 16, got 8"),
+    (["model", "--n-shb", "0"], "--n-shb", "expected an integer >= 1, got 0"),
+    (
+        ["check", "r.json", "--baseline", "b.json", "--alpha", "2"],
+        "--alpha",
+        "expected a number in (0, 1), got 2.0",
+    ),
+    (
+        ["check", "r.json", "--baseline", "b.json", "--alpha", "nan"],
+        "--alpha",
+        "expected a number in (0, 1), got nan",
+    ),
+    (["stats", "--subjects", "1"], "--subjects", "expected an integer >= 2, got 1"),
+    (["fit-report", "--noise", "-1"], "--noise", "expected a number >= 0, got -1.0"),
+    (["shadow-report", "--subjects", "0"], "--subjects", "expected an integer >= 1, got 0"),
+    (["delight-variance", "--subject", "-1"], "--subject", "expected an integer >= 0, got -1"),
+    (
+        ["fit", "i.png", "--landmarks", "l.csv", "--out", "o", "--gamma", "0"],
+        "--gamma",
+        "expected a number > 0, got 0.0",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "option", "problem"), BAD_ARGS, ids=[" ".join(a[:1] + a[-2:]) for a, _, _ in BAD_ARGS]
+)
+def test_bad_numeric_arguments_exit_2_naming_the_option(argv, option, problem, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == f"shbmm {argv[0]}: error: argument {option}: {problem}"
+
+
+@pytest.mark.slow
+def test_python_dash_m_runs_the_command():
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "shbmm.cli", "synth", "--subjects", "0", "--out", "x"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2
+    assert (
+        out.stderr == "shbmm synth: error: argument --subjects: expected an integer >= 1, got 0\n"
+    )
+
+
+def test_an_output_path_that_is_a_file_is_one_line(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("")
+    args = ["synth", "--subjects", "1", "--poses", "frontal", "--illuminations", "f08"]
+    assert main([*args, "--out", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("shbmm synth: error:") and "afile" in err
+
+
+# --- bad input checked before any work: one line, exit 2, no traceback ----------------------
+
+
+def _one_error_line(capsys, command: str) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    assert err[0].startswith(f"shbmm {command}: error: ")
+    return err[0].removeprefix(f"shbmm {command}: error: ")
+
+
+def _up_front_cases(tmp: Path):
+    """(argv, the start of the error) for outputs, images and workers refused before work."""
+    taken = tmp / "taken"
+    taken.write_text("x")
+    absurd = tmp / "absurd.png"  # a header claiming 100000 x 100000 pixels
+    absurd.write_bytes(
+        b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x01\x86\xa0\x00\x01\x86\xa0\x08\x00\x00\x00"
+        b"\x00\x00\x00\x00\x00"
+    )
+    missing_model = ["--model", str(tmp / "no-model.npz")]  # older code stops here, fast
+    fit = ["fit", "i.png", "--landmarks", "l.csv", *missing_model]
+    return [
+        ([*fit, "--out", str(taken)], f"--out: {taken} is an existing file, not a folder"),
+        ([*fit, "--out", str(taken / "sub")], f"--out: {taken / 'sub'} cannot be created"),
+        ([*fit, "--out", "/proc/shbmm-x"], "--out: /proc/shbmm-x is not writable"),
+        (
+            ["fit", str(absurd), "--landmarks", "l.csv", *missing_model, "--out", str(tmp / "o")],
+            f"{absurd}: image of 100000 x 100000 pixels (by its header), more than the 4096",
+        ),
+        (
+            [
+                "relight",
+                "a.png",
+                "b.png",
+                "--landmarks",
+                "l.csv",
+                *missing_model,
+                "--out",
+                str(taken),
+            ],
+            f"--out: {taken} is an existing file",
+        ),
+        (["synth", "--subjects", "1", "--out", str(taken)], f"--out: {taken} is an existing"),
+        (["model", "--exemplars", "2", "--out", str(tmp)], f"--out: {tmp} is an existing folder"),
+        (["figure", "scene", "--out", str(taken / "f.png")], f"--out: {taken / 'f.png'} cannot"),
+        (["run", "eval/quick.toml", "--out", str(taken)], f"--out: {taken} is an existing file"),
+        (
+            ["run", "eval/quick.toml", "--out", str(tmp / "r"), "--cache", str(taken)],
+            f"--cache: {taken} is an existing file",
+        ),
+        (
+            ["run", "eval/quick.toml", "--out", str(tmp / "r"), "--workers", "4096"],
+            "--workers: 4096 is more than the",
+        ),
+        (
+            ["check", "r.json", "--baseline", str(tmp), "--update"],
+            f"--baseline: {tmp} is an existing folder, not a file",
+        ),
+    ]
+
+
+UP_FRONT = [
+    "fit out=file",
+    "fit out under a file",
+    "fit out unwritable",
+    "fit absurd image",
+    "relight out=file",
+    "synth out=file",
+    "model out=folder",
+    "figure out under a file",
+    "run out=file",
+    "run cache=file",
+    "run workers",
+    "check baseline=folder",
+]
+
+
+@pytest.mark.parametrize("case", range(len(UP_FRONT)), ids=UP_FRONT)
+def test_bad_outputs_images_and_workers_fail_before_any_work(tmp_path, capsys, monkeypatch, case):
+    import shbmm.studies.runs
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the work started before the arguments were checked")
+
+    monkeypatch.chdir(Path(__file__).parents[2])  # eval/quick.toml
+    monkeypatch.setattr(shbmm.studies.runs, "run_experiment", no_work)
+    argv, start = _up_front_cases(tmp_path)[case]
+    assert main(argv) == 2
+    assert _one_error_line(capsys, argv[0]).startswith(start)
+
+
+def test_workers_beyond_the_cores_need_force_and_the_files_value_warns(
+    tmp_path, capsys, monkeypatch
+):
+    import shbmm.cli._common as common
+    import shbmm.studies.runs
+
+    calls = []
+
+    def fake_run(exp, out, *, cache=None, workers=None, progress=None):
+        calls.append(workers)
+        raise ValueError("stopped after the checks")
+
+    monkeypatch.chdir(Path(__file__).parents[2])
+    monkeypatch.setattr(shbmm.studies.runs, "run_experiment", fake_run)
+    monkeypatch.setattr(common, "cores", lambda: 1)
+    args = ["run", "eval/quick.toml", "--out", str(tmp_path / "r"), "--cache", str(tmp_path)]
+    assert main([*args, "--workers", "3"]) == 2 and not calls
+    assert "--workers: 3 is more than the 1 cores" in capsys.readouterr().err
+    assert main([*args, "--workers", "3", "--force"]) == 2 and calls == [3]
+    capsys.readouterr()
+    assert main(args) == 2 and calls == [3, None]  # the file says workers = 2: a warning
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == (
+        "shbmm run: warning: eval/quick.toml: run.workers = 2 is more than the 1 "
+        "cores here; running 2 processes (--workers N overrides)"
+    )
+
+
+@pytest.fixture(scope="module")
+def synth_data(tmp_path_factory, default_model):
+    """Two images of subject 3 with their manifest, and the default model saved."""
+    from shbmm.data.synthetic import write_synthetic
+
+    tmp = tmp_path_factory.mktemp("synth")
+    write_synthetic(tmp / "data", "pie", [3], poses=["frontal", "side"], illuminations=["f08"])
+    return tmp / "data", default_model.save(tmp / "m.npz")
+
+
+def test_bad_landmark_files_fail_before_the_fit(tmp_path, synth_data, capsys):
+    import pandas as pd
+
+    data, mpath = synth_data
+    img = str(data / "s003" / "pie_s003_frontal_f08.png")
+    man = pd.read_csv(data / "manifest.csv")
+    man[man.image_id == "pie_s003_side_f08"].to_csv(tmp_path / "other.csv", index=False)
+    (tmp_path / "twice.csv").write_text("name,u,v\nprn,60,70\nex_r,30,40\nprn,0,0\n")
+    out = tmp_path / "o"
+    for lm, start in (
+        ("other.csv", "other.csv: row 2: is another image (path 's003/pie_s003_side_f08.png'"),
+        ("twice.csv", "twice.csv: row 4: landmark 'prn' given twice (first in row 2)"),
+    ):
+        argv = ["fit", img, "--landmarks", str(tmp_path / lm), "--model", str(mpath)]
+        assert main([*argv, "--out", str(out)]) == 2  # before: fitted (yaw +31°; last row won)
+        assert _one_error_line(capsys, "fit").startswith(str(tmp_path / start))
+        assert not out.exists()
+
+
+def test_landmarks_off_the_image_are_not_fitted(tmp_path, synth_data, capsys):
+    import pandas as pd
+
+    data, mpath = synth_data
+    img = str(data / "s003" / "pie_s003_frontal_f08.png")
+    man = pd.read_csv(data / "manifest.csv")
+    row = man[man.image_id == "pie_s003_frontal_f08"].copy()
+    for c in row.columns:
+        if c.startswith("lm_") and c.endswith("_u"):
+            row[c] += 500.0
+    row.to_csv(tmp_path / "off.csv", index=False)
+    out = tmp_path / "o"
+    argv = ["fit", img, "--landmarks", str(tmp_path / "off.csv"), "--model", str(mpath)]
+    assert main([*argv, "--out", str(out)]) == 1  # before: exit 0, NaN residual, images
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "not fitted (landmarks: 49 of 49 usable landmarks lie outside" in err[0]
+    assert sorted(p.name for p in out.iterdir()) == ["fit.npz"]
+
+
+@pytest.mark.slow
+def test_version_and_python_dash_m_shbmm(capsys):
+    import subprocess
+    import sys
+
+    from shbmm import __version__
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0 and capsys.readouterr().out == f"shbmm {__version__}\n"
+    out = subprocess.run(
+        [sys.executable, "-m", "shbmm", "--version"], capture_output=True, text=True
+    )
+    assert out.returncode == 0 and out.stdout == f"shbmm {__version__}\n"
+
+
+def _commands():
+    import argparse
+
+    from shbmm.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices
+
+
+def test_every_command_has_a_description_and_every_flag_a_help():
+    for name, cmd in _commands().items():
+        assert cmd.description and len(cmd.description) > 15, name
+        for action in cmd._actions:
+            assert action.help, f"shbmm {name}: {action.option_strings or action.dest} has no help"
+
+
+def test_help_shows_the_defaults(capsys):
+    with pytest.raises(SystemExit):
+        main(["model", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "exemplar faces in the PCA (default: 100)" in text
+    assert "SH order (default: 2)" in text
+    assert "(default: None)" not in text and "(default: False)" not in text
+    # every option with a value other than None / False names its default
+    for name, cmd in _commands().items():
+        for a in cmd._actions:
+            if (
+                a.option_strings
+                and a.default not in (None, False, "==SUPPRESS==")
+                and a.dest != "help"
+            ):
+                assert "default" in cmd.formatter_class("x")._get_help_string(a), (name, a.dest)
+
+
+def test_progress_is_a_log_line_when_stderr_is_not_a_terminal(
+    tiny_run, tmp_path, capsys, monkeypatch
+):
+    from conftest import write_tiny
+
+    from shbmm.cli._common import Progress
+
+    monkeypatch.setattr(Progress, "INTERVAL", 0.0)  # a line at every report
+    exp = write_tiny(tmp_path)
+    args = ["run", str(exp), "--out", str(tmp_path / "r"), "--cache", str(tiny_run[2])]
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "images: 30/30 " in err and "eta" in err and "\r" not in err
+    assert main([*args, "--quiet"]) == 0 and capsys.readouterr().err == ""
+    from shbmm.cli import build_parser  # before or after the command, the same switch
+
+    assert build_parser().parse_args(["-q", "run", "x.toml"]).quiet
+    assert build_parser().parse_args(["run", "x.toml", "-v"]).verbose
+
+
+def test_progress_lines_are_periodic(capsys, monkeypatch):
+    import logging
+
+    from shbmm.cli import _common
+    from shbmm.cli._common import Progress, configure_logging
+
+    clock = iter(np.arange(0.0, 1000.0, 4.0))  # 4 s per item
+    monkeypatch.setattr(_common.time, "perf_counter", lambda: float(next(clock)))
+    configure_logging()
+    p = Progress(10, "images", interval=10)
+    for done in range(1, 11):
+        p(done)
+    lines = capsys.readouterr().err.splitlines()
+    # a line once 10 s have passed since the last (at 12, 24, 36 s), and the end (40 s)
+    assert [ln.split()[1] for ln in lines] == ["3/10", "6/10", "9/10", "10/10"]
+    assert lines[0] == "images: 3/10 12s eta 28s"
+    short = Progress(2, "images", interval=1e9)  # a job shorter than the interval: silent
+    short(1), short(2)
+    assert capsys.readouterr().err == ""
+    configure_logging(quiet=True)
+    Progress(2, "images", interval=0)(2)
+    assert capsys.readouterr().err == ""
+    configure_logging(verbose=True)
+    assert logging.getLogger("shbmm").isEnabledFor(logging.DEBUG)
+    configure_logging()
+
+
+def test_quiet_and_verbose_exclude_each_other(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["-q", "-v", "run", "x.toml"])
+    assert exit_.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+
+
+def test_the_printed_check_table_has_as_many_cells_as_headers(tiny_run, tmp_path, capsys):
+    import re
+
+    from shbmm.reporting.gate import make_baseline
+
+    res = tiny_run[0] / "results.json"
+    base = make_baseline(res, tmp_path / "base.json")
+    assert main(["check", str(res), "--baseline", str(base)]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("|")]
+    cells = [re.split(r"(?<!\\)\|", ln.strip()[1:-1]) for ln in lines]
+    assert {len(c) for c in cells} == {8}, lines[:3]
+    assert [c.strip() for c in cells[0][:3]] == ["recognizer", "cell", "baseline"]
+    n_cells = sum(len(r["cells"]) for r in tiny_run[1]["recognizers"].values())
+    assert len(lines) == 2 + n_cells
+    assert {c[0].strip() for c in cells[2:]} == set(tiny_run[1]["recognizers"])

@@ -1,0 +1,118 @@
+"""Fits on a Dask cluster: the same numbers as a local run (skipped without dask installed)."""
+
+import pytest
+
+from shbmm.pipeline.cluster import parse_scheduler
+
+
+def test_scheduler_values():
+    assert parse_scheduler("local:2") == ("local", 2)
+    assert parse_scheduler("tcp://10.0.0.5:8786") == ("address", "tcp://10.0.0.5:8786")
+    assert parse_scheduler("head:8786") == ("address", "tcp://head:8786")
+    for bad in ("local:0", "local", "8786", "", "local:two"):
+        with pytest.raises(ValueError, match="--scheduler: expected local:N"):
+            parse_scheduler(bad)
+
+
+QUICK_SMALL = """name = "quick"
+protocol = "{protocol}"
+recognizers = ["beta-nn/cosine", "delit-nn/correlation", "beta-alpha-nn/cosine",
+               "raw-pixels/correlation"]
+[model]
+exemplars = 12
+resolution = 41
+[report]
+paper = "table1"
+bootstrap = 200
+[run]
+workers = 1
+"""
+
+
+def _same_numbers(a_dir, b_dir):
+    """Every cell (accuracy, intervals, probe count) and per-probe row of two runs."""
+    import json
+
+    import pandas as pd
+
+    keys = ("gallery", "probe", "accuracy", "ci95", "ci95_wilson", "n_probes")
+    a, b = (json.loads((d / "results.json").read_text()) for d in (a_dir, b_dir))
+    assert list(a["recognizers"]) == list(b["recognizers"])
+    for rec in a["recognizers"]:
+        cells = [[{k: c[k] for k in keys} for c in r["recognizers"][rec]["cells"]] for r in (a, b)]
+        assert cells[0] == cells[1], rec
+    pa, pb = (pd.read_csv(d / "per_probe.csv") for d in (a_dir, b_dir))
+    cols = ["recognizer", "split", "probe", "predicted", "rank", "correct", "distance"]
+    pd.testing.assert_frame_equal(pa[cols], pb[cols])
+    return a, b
+
+
+@pytest.mark.slow
+def test_quick_protocol_on_a_local_cluster_gives_the_local_runs_numbers(tmp_path):
+    """eval/quick.toml's protocol (4 subjects, 3 poses, 96 images) with a small model, once in
+    this process and once on a two-worker Dask cluster (worker threads, to keep the test
+    short), each from an empty fit cache: every cell, interval and per-probe row is the same."""
+    pytest.importorskip("distributed")
+    from pathlib import Path
+
+    from shbmm.experiment.config import load_experiment
+    from shbmm.pipeline.cluster import dask_client
+    from shbmm.studies.runs import run_experiment
+
+    protocol = Path(__file__).resolve().parents[2] / "protocols" / "quick.toml"
+    (tmp_path / "q.toml").write_text(QUICK_SMALL.format(protocol=protocol.as_posix()))
+    exp = load_experiment(tmp_path / "q.toml")
+    run_experiment(exp, tmp_path / "local", cache=tmp_path / "c1")
+    with dask_client("local:2", processes=False) as client:
+        run_experiment(exp, tmp_path / "dask", cache=tmp_path / "c2", scheduler=client)
+    a, b = _same_numbers(tmp_path / "local", tmp_path / "dask")
+    assert b["provenance"]["scheduler"].startswith(("tcp://", "inproc://"))
+    assert b["provenance"]["fits_cached"] == 0 and a["provenance"]["images"] == 96
+
+
+TINY = """name = "tiny"
+dataset = "synthetic-pie"
+[subjects]
+count = 2
+[images]
+poses = ["frontal"]
+illuminations = ["f01", "f05", "f08"]
+[gallery]
+illumination = "f08"
+"""
+
+
+@pytest.mark.slow
+def test_run_scheduler_local_n_on_worker_processes(tmp_path):
+    """``shbmm run --scheduler local:2``: two worker processes fit, write their fits to the
+    shared cache (a rerun on it fits nothing) and give the local run's numbers."""
+    pytest.importorskip("distributed")
+    from shbmm.cli import main
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    (tmp_path / "e.toml").write_text(
+        QUICK_SMALL.replace("quick", "tiny")
+        .format(protocol="tiny.toml")
+        .replace('paper = "table1"', 'paper = "none"')
+    )
+    run = ["run", str(tmp_path / "e.toml")]
+    assert main([*run, "--out", str(tmp_path / "a"), "--cache", str(tmp_path / "c1")]) == 0
+    dask = [*run, "--cache", str(tmp_path / "c2"), "--scheduler", "local:2"]
+    assert main([*dask, "--out", str(tmp_path / "b")]) == 0
+    _, b = _same_numbers(tmp_path / "a", tmp_path / "b")
+    assert b["provenance"]["scheduler"] == "local:2" and b["provenance"]["fits_cached"] == 0
+    # the workers wrote the fits to the shared cache: a local run on it fits nothing
+    assert main([*run, "--out", str(tmp_path / "c"), "--cache", str(tmp_path / "c2")]) == 0
+    _, c = _same_numbers(tmp_path / "a", tmp_path / "c")
+    assert c["provenance"]["fits_cached"] == c["provenance"]["images"] == 6
+    assert main([*run, "--out", str(tmp_path / "d"), "--scheduler", "local:0"]) == 2
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_line(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    from shbmm.pipeline.cluster import dask_client
+
+    with pytest.raises(ValueError, match="--scheduler: cannot reach the scheduler at tcp://127"):
+        with dask_client("127.0.0.1:1", timeout="1s"):
+            pass
