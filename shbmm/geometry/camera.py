@@ -1,7 +1,7 @@
 """Rotations and the scaled-orthographic camera of the paper's Eq. 4.
 
 Conventions (stated once here; tested in ``tests/geometry/test_camera.py``)
-------------------------------------------------------------------
+---------------------------------------------------------------------------
 Model frame
     x to the face's left as seen by the camera (image right), y up, z out of the face toward a
     frontal camera. Units are millimetres.
