@@ -36,35 +36,32 @@ def copy_root(tmp_path_factory):
     return root
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("module", FEATURE_MODULES)
-def test_an_edit_to_any_feature_module_changes_the_distance_key(copy_root, module):
-    before = code_version(*DISTANCE_CODE, root=copy_root)
-    path = copy_root / module
+def _planted_edit_changes(root: Path, code: tuple, module: str) -> bool:
+    """Whether a line of code added to ``module`` of the package copy ``root`` changes the
+    version of ``code`` (the file restored after)."""
+    before = code_version(*code, root=root)
+    path = root / module
     text = path.read_text(encoding="utf-8")
     try:
         path.write_text(text + "\n_PLANTED = 1\n", encoding="utf-8")
         code_version.cache_clear()
-        assert code_version(*DISTANCE_CODE, root=copy_root) != before, module
+        return code_version(*code, root=root) != before
     finally:
         path.write_text(text, encoding="utf-8")
         code_version.cache_clear()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("module", FEATURE_MODULES)
+def test_an_edit_to_any_feature_module_changes_the_distance_key(copy_root, module):
+    assert _planted_edit_changes(copy_root, DISTANCE_CODE, module)
 
 
 @pytest.mark.parametrize(
     "module", ["recognize/learned.py", "recognize/learned_delit.py", "pipeline/world.py"]
 )
 def test_an_edit_to_the_learners_changes_the_learned_key(copy_root, module):
-    before = code_version(*LEARNED_CODE, root=copy_root)
-    path = copy_root / module
-    text = path.read_text(encoding="utf-8")
-    try:
-        path.write_text(text + "\n_PLANTED = 1\n", encoding="utf-8")
-        code_version.cache_clear()
-        assert code_version(*LEARNED_CODE, root=copy_root) != before, module
-    finally:
-        path.write_text(text, encoding="utf-8")
-        code_version.cache_clear()
+    assert _planted_edit_changes(copy_root, LEARNED_CODE, module)
 
 
 WORLD = "\n[world]\nsubjects = { first = 1000, count = 5 }\n"
