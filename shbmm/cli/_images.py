@@ -13,7 +13,11 @@ __all__ = ["add_commands"]
 
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
-    ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image")
+    status = (
+        "exit status: 0 every fit converged; 1 not fitted (nothing to pose); 2 bad input; "
+        "3 fitted and written, but a fit did not converge (one line each on stderr)"
+    )
+    ft = sub.add_parser("fit", help="fit (alpha, beta, ell) to one image", epilog=status)
     ft.add_argument("image", help="image file (PNG, JPEG, ...)")
     ft.add_argument(
         "--landmarks",
@@ -25,7 +29,7 @@ def add_commands(sub) -> None:
     ft.add_argument("--out", required=True, help="output folder")
     ft.set_defaults(func=_cmd_fit)
 
-    rl = sub.add_parser("relight", help="de-light INPUT and re-light it as TARGET")
+    rl = sub.add_parser("relight", help="de-light INPUT and re-light it as TARGET", epilog=status)
     rl.add_argument("input", help="image to de-light")
     rl.add_argument("target", help="image whose lighting INPUT takes")
     rl.add_argument("--landmarks", required=True, help="landmarks of INPUT (and TARGET)")
@@ -158,7 +162,23 @@ def _cmd_fit(args) -> int:
         f"{_light_line(found, why)} wrote {out / 'fit.npz'}, overview.png, delit.png"
         + (", shadows.png" if found is not None else "")
     )
-    return 0
+    return _converged_status([(args.image, fit)])
+
+
+#: Exit status of ``shbmm fit`` and ``shbmm relight`` when a fit was made and written but did
+#: not converge (1: not fitted at all; 2: bad input).
+NOT_CONVERGED = 3
+
+
+def _converged_status(fits) -> int:
+    """0 when every ``(name, fit)`` converged, else :data:`NOT_CONVERGED` with one line on
+    stderr per fit that did not (its files are written: the caller decides what to trust)."""
+    bad = [(name, f) for name, f in fits if not f.converged]
+    for name, f in bad:
+        print(
+            f"{name}: the fit did not converge ({f.reason or 'no reason given'})", file=sys.stderr
+        )
+    return NOT_CONVERGED if bad else 0
 
 
 def _cmd_relight(args) -> int:
@@ -204,7 +224,7 @@ def _cmd_relight(args) -> int:
         f"input converged={fit_s.converged}, target converged={fit_t.converged}; wrote "
         f"delit_eq9/13.png, relit_eq12/14.png, delit_frontal.png, relight.png to {out}"
     )
-    return 0
+    return _converged_status([(args.input, fit_s), (args.target, fit_t)])
 
 
 def _cmd_delight(args) -> int:

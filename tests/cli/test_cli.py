@@ -519,3 +519,36 @@ def test_the_printed_check_table_has_as_many_cells_as_headers(tiny_run, tmp_path
     n_cells = sum(len(r["cells"]) for r in tiny_run[1]["recognizers"].values())
     assert len(lines) == 2 + n_cells
     assert {c[0].strip() for c in cells[2:]} == set(tiny_run[1]["recognizers"])
+
+
+@pytest.mark.slow
+def test_fit_and_relight_exit_3_when_a_fit_did_not_converge(tmp_path, default_model, capsys):
+    """A fit that stops short of convergence is written, said on stderr, and is a non-zero exit
+    (a script that trusts exit 0 must not take it for a good fit)."""
+    import dataclasses
+
+    import shbmm.cli._images as images
+    from shbmm.data.synthetic import write_synthetic
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f05", "f08"])
+    mpath = str(default_model.save(tmp_path / "m.npz"))
+    img = str(data / "s003" / "pie_s003_frontal_f05.png")
+    other = str(data / "s003" / "pie_s003_frontal_f08.png")
+    man = str(data / "manifest.csv")
+    real = images._fit
+
+    def short(*args):
+        return dataclasses.replace(real(*args), converged=False, reason="max_iter reached")
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(images, "_fit", short)
+        fit_argv = ["fit", img, "--landmarks", man, "--model", mpath, "--out", str(tmp_path / "f")]
+        assert main(fit_argv) == images.NOT_CONVERGED == 3
+        err = capsys.readouterr().err.strip().splitlines()
+        assert err == [f"{img}: the fit did not converge (max_iter reached)"]
+        assert (tmp_path / "f" / "fit.npz").is_file()  # the work is kept
+        argv = ["relight", img, other, "--landmarks", man, "--model", mpath]
+        assert main([*argv, "--out", str(tmp_path / "r")]) == 3
+        assert len(capsys.readouterr().err.strip().splitlines()) == 2
+        assert (tmp_path / "r" / "relight.png").is_file()
