@@ -110,7 +110,9 @@ def no_hugepage_advice() -> None:
     A run allocates many such arrays (features, distance temporaries); the CLI and the runner's
     workers call this. No effect where numpy has no such switch.
     """
-    switch = getattr(getattr(np, "_core", np).multiarray, "_set_madvise_hugepage", None)
+    # numpy 2 keeps it in numpy._core; numpy 1.x in numpy.core (its numpy._core is a stub)
+    core = np._core if np.lib.NumpyVersion(np.__version__) >= "2.0.0" else np.core
+    switch = getattr(getattr(core, "multiarray", None), "_set_madvise_hugepage", None)
     if switch is not None:
         switch(False)
 

@@ -351,3 +351,27 @@ def test_keep_freed_memory_reuses_pages_instead_of_faulting_new_ones():
         )
         faults[mode] = int(out.stdout)
     assert faults["default"] > 50_000 and faults["keep"] < 1_000, faults
+
+
+@pytest.mark.parametrize("version", ["1.26.4", "2.4.6"])
+def test_no_hugepage_advice_finds_numpys_switch_in_either_layout(monkeypatch, version):
+    """numpy 1.x keeps the switch in numpy.core (its numpy._core is a stub without multiarray:
+    every command crashed there beside bob.bio.base's numpy pin); numpy 2 in numpy._core."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import shbmm._util.io as io_mod
+
+    calls = []
+    switch = SimpleNamespace(_set_madvise_hugepage=calls.append)
+    old = version.startswith("1.")
+    fake = SimpleNamespace(
+        __version__=version,
+        lib=SimpleNamespace(NumpyVersion=np.lib.NumpyVersion),
+        _core=SimpleNamespace() if old else SimpleNamespace(multiarray=switch),
+        core=SimpleNamespace(multiarray=switch) if old else SimpleNamespace(),
+    )
+    monkeypatch.setattr(io_mod, "np", fake)
+    io_mod.no_hugepage_advice()
+    assert calls == [False]
