@@ -13,11 +13,11 @@ Keys (``*`` required; defaults in brackets):
 ``images.illuminations`` ["all"]: "all" |
 list of names | ``{subsets = [..], kinds = [..]}`` (Yale-B subsets 1-5; kinds single, ambient);
 optional ``[multilight]``: ``per_subject_pose*`` (names ``m00``, ``m01``...), ``lights`` [[2, 4]]
-(inclusive flashes per image), ``weights`` [[0.2, 1.0]] (uniform raw weights, normalised to
-sum 1), ``seed`` [0]; ``gallery.poses`` ["all" = images.poses]; ``gallery.illumination*``: a
-name of images.illuminations | "each" | "random"; ``gallery.images_per_subject`` [1, > 1 only for
-"random"]; ``gallery.seed`` [0]; ``probes.poses`` ["all"]; ``probes.illuminations`` ["all"]: as
-images.illuminations plus multi-light names and kind "multi"; ``probes.exclude_gallery`` [true];
+(inclusive flashes per image), ``weights`` [[0.2, 1.0]] (uniform raw weights in [1e-6, 1e6],
+normalised to sum 1), ``seed`` [0]; ``gallery.poses`` ["all" = images.poses];
+``gallery.illumination*``: a name of images.illuminations | "each" | "random";
+``gallery.images_per_subject`` [1, > 1 only for "random"]; ``gallery.seed`` [0];
+``probes.poses`` ["all"]; ``probes.illuminations`` ["all"]: as images.illuminations plus multi-light names and kind "multi"; ``probes.exclude_gallery`` [true];
 ``cells.rows`` [["pose"]] from pose, illumination; ``cells.cols`` [["pose"]] from pose,
 illumination, kind, subset; optional ``[world]``, training identities that are never gallery
 or probe (:class:`World`): ``subjects*`` (``{first = .., count = ..}`` or ``{list = [..]}``,
@@ -73,7 +73,19 @@ from shbmm.data.disk import DataSource
 from shbmm.experiment.sources import DATA_KEYS, parse_data
 from shbmm.scene.rigs import Rig, get_rig
 
-__all__ = ["MultiLight", "Protocol", "World", "load_protocol", "parse_protocol", "protocol_rig"]
+__all__ = [
+    "WEIGHT_RANGE",
+    "MultiLight",
+    "Protocol",
+    "World",
+    "load_protocol",
+    "parse_protocol",
+    "protocol_rig",
+]
+
+#: Bounds of the raw multi-light weights (normalised to sum 1 afterwards, so only their ratio
+#: matters): finite and far from where drawing and summing them can overflow or underflow.
+WEIGHT_RANGE = (1e-6, 1e6)
 
 DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb", "synthetic-pie-yaw": "pie-yaw"} | {
     k: k for k in DISK_KINDS
@@ -277,8 +289,13 @@ def _multilight(src, ml, info, ills) -> MultiLight:
         msg = f"expected 1 <= low <= high <= {len(flashes)} ({len(flashes)} flashes)"
         fail(src, "multilight.lights", f"{msg}, got {list(lights)}")
     weights = _pair(src, "multilight.weights", ml.get("weights", [0.2, 1.0]), float)
-    if not 0 < weights[0] <= weights[1]:
-        fail(src, "multilight.weights", f"expected 0 < low <= high, got {list(weights)}")
+    if not (WEIGHT_RANGE[0] <= weights[0] <= weights[1] <= WEIGHT_RANGE[1]):
+        fail(
+            src,
+            "multilight.weights",
+            f"expected {WEIGHT_RANGE[0]:g} <= low <= high <= {WEIGHT_RANGE[1]:g}, "
+            f"got {list(weights)}",
+        )
     n_multi = check_int(src, "multilight.per_subject_pose", ml["per_subject_pose"], low=1)
     seed = check_int(src, "multilight.seed", ml.get("seed", 0), low=0)
     return MultiLight(n_multi, lights, weights, seed)
