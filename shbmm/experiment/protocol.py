@@ -17,7 +17,8 @@ optional ``[multilight]``: ``per_subject_pose*`` (names ``m00``, ``m01``...), ``
 normalised to sum 1), ``seed`` [0]; ``gallery.poses`` ["all" = images.poses];
 ``gallery.illumination*``: a name of images.illuminations | "each" | "random";
 ``gallery.images_per_subject`` [1, > 1 only for "random"]; ``gallery.seed`` [0];
-``probes.poses`` ["all"]; ``probes.illuminations`` ["all"]: as images.illuminations plus multi-light names and kind "multi"; ``probes.exclude_gallery`` [true];
+``probes.poses`` ["all"]; ``probes.illuminations`` ["all"]: as images.illuminations plus
+multi-light names and kind "multi"; ``probes.exclude_gallery`` [true];
 ``cells.rows`` [["pose"]] from pose, illumination; ``cells.cols`` [["pose"]] from pose,
 illumination, kind, subset; optional ``[world]``, training identities that are never gallery
 or probe (:class:`World`): ``subjects*`` (``{first = .., count = ..}`` or ``{list = [..]}``,
