@@ -30,6 +30,7 @@ import numpy as np
 
 __all__ = [
     "ConfigError",
+    "MAX_NAME",
     "arg_type",
     "check_bool",
     "check_choice",
@@ -217,13 +218,20 @@ def check_str(
     return value
 
 
+#: Longest name (it becomes file names with suffixes: a file system allows 255 bytes).
+MAX_NAME = 100
+
+
 def check_name(source, key: str, value) -> str:
-    """A name that may become a file name: letters, digits, ``_``, ``-`` and ``.`` only."""
+    """A name that may become a file name: letters, digits, ``_``, ``-`` and ``.`` only, at
+    most :data:`MAX_NAME` of them."""
     check_str(
         source, key, value, pattern=NAME_PATTERN, what="a name of letters, digits, '_', '-' or '.'"
     )
     if value in (".", ".."):
         fail(source, key, f"expected a name, not {value!r}")
+    if len(value) > MAX_NAME:
+        fail(source, key, f"expected a name of at most {MAX_NAME} characters, got {len(value)}")
     return value
 
 

@@ -212,3 +212,17 @@ def test_arg_type_for_argparse():
     assert share("0.05") == 0.05
     with pytest.raises(argparse.ArgumentTypeError, match=r"^expected a number in \(0, 1\)"):
         share("nan")
+
+
+def test_a_name_too_long_for_a_file_name_is_refused_before_any_work(tmp_path):
+    """A 300-character experiment name became report files the file system refuses, after every
+    fit; it is refused when the experiment is read."""
+    from conftest import write_tiny
+
+    from shbmm._util.validation import MAX_NAME, check_name
+    from shbmm.experiment.config import load_experiment
+
+    assert check_name(None, "name", "a" * MAX_NAME) == "a" * MAX_NAME
+    path = write_tiny(tmp_path, name="a" * 300)
+    with pytest.raises(ValueError, match=f"name: expected a name of at most {MAX_NAME} characters"):
+        load_experiment(path)
