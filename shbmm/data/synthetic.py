@@ -23,7 +23,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, write_png
 from shbmm._util.rng import image_seed, named_rng
-from shbmm._util.validation import check_choice, check_int, check_list
+from shbmm._util.validation import check_choice, check_int, check_list, fail
 from shbmm.geometry.occlusion import cast_shadow
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, rig_camera, shade
@@ -57,6 +57,8 @@ def _check_names(values, allowed, what: str) -> list[str]:
     values = [values] if isinstance(values, str) else list(values)
     for i, v in enumerate(values):
         check_choice(None, f"{what}[{i}]", v, list(allowed))
+        if v in values[:i]:  # one image and manifest row per name: a repeat would be two
+            fail(None, f"{what}[{i}]", f"{v!r} is listed twice")
     return values
 
 

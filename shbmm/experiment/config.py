@@ -68,6 +68,8 @@ from shbmm.scene.render import RenderOptions
 __all__ = [
     "AUTO_AXES",
     "AXES",
+    "REPORT_ENDINGS",
+    "RUN_FILES",
     "Experiment",
     "ModelSweep",
     "Setting",
@@ -79,6 +81,22 @@ __all__ = [
     "parse_dataclass",
     "parse_recognizer",
 ]
+
+#: The files a run writes under its own names, and the endings of those it names after the
+#: experiment (``<name>.md``, ...): a name whose report file is one of the run's own is refused.
+RUN_FILES = (
+    "results.json",
+    "per_probe.csv",
+    "scores.npz",
+    "world.csv",
+    "report.html",
+    *(
+        f"{fig}.{ext}"
+        for fig in ("cmc", "roc", "det", "per_illumination", "speed_accuracy")
+        for ext in ("png", "svg")
+    ),
+)
+REPORT_ENDINGS = (".md", ".csv", ".tex", "_lee2005.md", "_lee2005.csv")
 
 _TOP = (
     "name",
@@ -268,6 +286,9 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
     doc, raw = load_toml(path)
     check_table(path, "", doc, _TOP + tuple(extra), required=("name", "protocol", "recognizers"))
     name = check_name(path, "name", doc["name"])
+    clash = sorted({f"{name}{end}" for end in REPORT_ENDINGS} & set(RUN_FILES))
+    if clash:
+        fail(path, "name", f"{name!r} would name report files the run writes itself: {clash}")
     description = check_str(path, "description", doc.get("description", ""))
     recognizers = check_list(
         path, "recognizers", doc["recognizers"], item=parse_recognizer, min_len=1, unique=True

@@ -136,3 +136,17 @@ def test_render_subject_equals_one_render_per_illumination(cast):
         )
         assert np.array_equal(r.image, one.image) and np.array_equal(r.shadow, one.shadow)
     assert got[3].shadow.any() == cast  # f17, a side flash on a side view: some cast shadow
+
+
+def test_a_repeated_illumination_or_pose_is_refused_before_any_render(tmp_path, capsys):
+    """``shbmm synth --illuminations f01,f01`` wrote two manifest rows for one image."""
+    from shbmm.cli import main
+
+    with pytest.raises(ValueError, match=r"illuminations\[1\]: 'f01' is listed twice"):
+        synthetic_table("pie", [0], illuminations=["f01", "f01"])
+    with pytest.raises(ValueError, match=r"poses\[1\]: 'side' is listed twice"):
+        synthetic_table("pie", [0], poses=["side", "side"])
+    argv = ["synth", "--rig", "pie", "--subjects", "1", "--illuminations", "f01,f05,f01"]
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    assert "'f01' is listed twice" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

@@ -208,3 +208,14 @@ def test_a_bad_experiment_stops_the_run_before_any_model_render_or_fit(
     good = load_experiment(_experiment(tmp_path))
     with pytest.raises(ValueError, match=r"^workers: expected an integer >= 1 or None, got 0$"):
         run_experiment(good, tmp_path / "out", cache=tmp_path, workers=0)
+
+
+@pytest.mark.parametrize("name", ["per_probe", "world"])
+def test_a_name_whose_report_files_are_the_runs_own_is_refused(tmp_path, name):
+    """``name = "per_probe"`` made ``per_probe.csv`` both the per-probe rows and the table of
+    cells, one overwriting the other; every such name is refused when the file is read."""
+    from conftest import write_tiny
+
+    with pytest.raises(ValueError, match=rf"name: '{name}' would name report files the run"):
+        load_experiment(write_tiny(tmp_path, name=name))
+    assert load_experiment(write_tiny(tmp_path, name=f"{name}s")).name == f"{name}s"
