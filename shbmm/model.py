@@ -67,15 +67,18 @@ FORMAT_VERSION = 1
 
 
 def _generator_hash(root=None) -> str:
-    """The version of the code that defines the faces (mesh, faces, sh, the identities'
-    seeding, with what they import): :func:`shbmm._util.provenance.code_version`, so a comment,
-    a docstring or the layout leaves the model's identity, and every cache keyed by it, alone."""
+    """The version of the code that defines the faces: the mesh, the faces, the SH basis and the
+    identities' seeding (:func:`shbmm._util.provenance.code_version` of these four modules alone,
+    as the files were hashed before), so a comment, a docstring, the layout or a helper they
+    import for argument checks leaves the model's identity, and every cache and baseline keyed
+    by it, alone."""
     return code_version(
         "shbmm.geometry.mesh",
         "shbmm.scene.faces",
         "shbmm.geometry.sh",
         "shbmm._util.rng",
         root=root,
+        imports=False,
     )
 
 

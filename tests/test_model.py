@@ -144,6 +144,11 @@ def test_generator_hash_covers_the_code_that_draws_faces(tmp_path, module):
     path.write_text(text + "\n_PLANTED = 1\n")
     code_version.cache_clear()
     assert _generator_hash(root) != before
+    path.write_text(text)
+    helper = root / "_util" / "validation.py"  # imported for argument checks only
+    helper.write_text(helper.read_text() + "\n_PLANTED = 1\n")
+    code_version.cache_clear()
+    assert _generator_hash(root) == before  # the gate's baseline keeps its model
 
 
 # ---------------------------------------------------------------- checks on load, the model cache

@@ -198,7 +198,7 @@ def _function_source(path: Path, func: str) -> str:
 
 
 @lru_cache(maxsize=64)
-def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
+def code_version(*modules: str, root: str | os.PathLike | None = None, imports: bool = True) -> str:
     """SHA-256 of the source of a code path (computed once per process and arguments).
 
     Parameters
@@ -206,6 +206,9 @@ def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
     *modules, root
         As :func:`source_files`: whole modules with every ``shbmm`` module they import, and
         ``"module:function"`` for one function's source text alone.
+    imports : bool
+        False: the named modules alone, not what they import (an identity that must not change
+        with helper code it does not depend on for its result).
 
     Returns
     -------
@@ -217,7 +220,8 @@ def code_version(*modules: str, root: str | os.PathLike | None = None) -> str:
     base = Path(root) if root is not None else PACKAGE_ROOT
     h = hashlib.sha256()
     whole = [m for m in modules if ":" not in m]
-    for path in source_files(*whole, root=base) if whole else []:
+    files = source_files(*whole, root=base) if imports else [_module_file(m, base) for m in whole]
+    for path in files if whole else []:
         h.update(f"{path.relative_to(base).as_posix()}\0".encode())
         st = path.stat()
         h.update(_file_code(path, (st.st_mtime_ns, st.st_size)).encode())

@@ -29,8 +29,8 @@ from typing import Any, NoReturn
 import numpy as np
 
 __all__ = [
-    "ConfigError",
     "MAX_NAME",
+    "ConfigError",
     "arg_type",
     "check_bool",
     "check_choice",
