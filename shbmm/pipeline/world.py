@@ -171,7 +171,7 @@ def learned_key(name: str, pose, rec, keys, labels) -> str:
         "format": LEARNED_FORMAT,
         "recognizer": name,
         "pose": pose,
-        "params": repr(rec),
+        "params": json.dumps(rec.get_params(deep=True), default=repr, sort_keys=True),
         "code": code_version(*LEARNED_CODE),
         "labels": [str(v) for v in labels],
     }
