@@ -29,8 +29,8 @@ from shbmm.data.multilight import combine
 from shbmm.fitting.settings import FitSettings
 from shbmm.pipeline.entries import fit_entries, store_entries
 from shbmm.pipeline.fitcache import ENTRY_FORMAT, fit_store, settings_fields
-from shbmm.pipeline.items import WorkItem
-from shbmm.pipeline.stages import tick as _tick
+from shbmm.pipeline.items import WorkItem, lights_needed
+from shbmm.pipeline.stages import tick
 
 __all__ = ["DiskImages", "disk_compute", "disk_lookup", "read_version"]
 
@@ -98,19 +98,9 @@ def disk_compute(item: WorkItem, todo: list, model, settings, store, clock: dict
     times (reading as ``render``, ``store``; the fit's own from ``entries``) go to ``clock``."""
     t = time.perf_counter()
     names, amb = _by_name(item), _ambient(item)
-    need = sorted(
-        {
-            p
-            for _, r, _ in todo
-            for p in (
-                (*r["parents"], amb["illumination"])
-                if r["kind"] == "multi"
-                else (r["illumination"],)
-            )
-        }
-    )
+    need = lights_needed([r for _, r, _ in todo], amb["illumination"] if amb else None)
     pixels = {n: _image(names[n]) for n in need}
-    _tick(clock, "render", t, len(pixels))  # the images' stage: read from their files
+    tick(clock, "render", t, len(pixels))  # the images' stage: read from their files
     groups: dict = {}
     for i, row, key in todo:
         _, lm_row = _source(item, row)

@@ -11,7 +11,7 @@ import dataclasses
 
 import pandas as pd
 
-__all__ = ["WorkItem", "work_items"]
+__all__ = ["WorkItem", "lights_needed", "work_items"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -55,3 +55,15 @@ def work_items(table: pd.DataFrame) -> list[WorkItem]:
             WorkItem(int(seed), str(pose), str(grp["rig"].iloc[0]), tuple(singles), tuple(rows))
         )
     return items
+
+
+def lights_needed(rows, ambient: str) -> list[str]:
+    """The single-light images that ``rows`` are made of, sorted: a single-light or ambient
+    row's own illumination, a multi-light row's parents and the ``ambient`` image it adds to."""
+    return sorted(
+        {
+            p
+            for r in rows
+            for p in ((*r["parents"], ambient) if r["kind"] == "multi" else (r["illumination"],))
+        }
+    )

@@ -19,7 +19,7 @@ from shbmm.data.synthetic import detected_landmarks, render_subject
 from shbmm.fitting.settings import FitSettings
 from shbmm.pipeline import fitcache
 from shbmm.pipeline.entries import fit_entries, store_entries
-from shbmm.pipeline.items import WorkItem
+from shbmm.pipeline.items import WorkItem, lights_needed
 from shbmm.pipeline.stages import tick
 from shbmm.scene.render import RenderOptions
 from shbmm.scene.rigs import get_rig
@@ -47,15 +47,7 @@ def render_item(item: WorkItem, rows, options: RenderOptions, rig, resolution: i
         The renders, illumination -> render, and the (L, 2) landmarks the fit is given (the
         same under every light; noisy as ``options`` say).
     """
-    names = sorted(
-        {
-            p
-            for r in rows
-            for p in (
-                (*r["parents"], rig.ambient) if r["kind"] == "multi" else (r["illumination"],)
-            )
-        }
-    )
+    names = lights_needed(rows, rig.ambient)
     renders = render_subject(
         item.seed, rig, item.pose, names, options=options, resolution=resolution
     )
