@@ -1,6 +1,7 @@
 """Fits on a Dask cluster: the same numbers as a local run (skipped without dask installed)."""
 
 import pytest
+from conftest import tiny_experiment, tiny_protocol
 
 from shbmm.pipeline.cluster import parse_scheduler
 
@@ -14,19 +15,13 @@ def test_scheduler_values():
             parse_scheduler(bad)
 
 
-QUICK_SMALL = """name = "quick"
-protocol = "{protocol}"
-recognizers = ["beta-nn/cosine", "delit-nn/correlation", "beta-alpha-nn/cosine",
-               "raw-pixels/correlation"]
-[model]
-exemplars = 12
-resolution = 41
-[report]
-paper = "table1"
-bootstrap = 200
-[run]
-workers = 1
-"""
+#: The quick experiment's recognizers on the tiny experiment's small model.
+QUICK_RECOGNIZERS = [
+    "beta-nn/cosine",
+    "delit-nn/correlation",
+    "beta-alpha-nn/cosine",
+    "raw-pixels/correlation",
+]
 
 
 def _same_numbers(a_dir, b_dir):
@@ -60,7 +55,9 @@ def test_quick_protocol_on_a_local_cluster_gives_the_local_runs_numbers(tmp_path
     from shbmm.studies.runs import run_experiment
 
     protocol = Path(__file__).resolve().parents[2] / "protocols" / "quick.toml"
-    (tmp_path / "q.toml").write_text(QUICK_SMALL.format(protocol=protocol.as_posix()))
+    (tmp_path / "q.toml").write_text(
+        tiny_experiment(name="quick", protocol=protocol.as_posix(), recognizers=QUICK_RECOGNIZERS)
+    )
     exp = load_experiment(tmp_path / "q.toml")
     run_experiment(exp, tmp_path / "local", cache=tmp_path / "c1")
     with dask_client("local:2", processes=False) as client:
@@ -70,18 +67,6 @@ def test_quick_protocol_on_a_local_cluster_gives_the_local_runs_numbers(tmp_path
     assert b["provenance"]["fits_cached"] == 0 and a["provenance"]["images"] == 96
 
 
-TINY = """name = "tiny"
-dataset = "synthetic-pie"
-[subjects]
-count = 2
-[images]
-poses = ["frontal"]
-illuminations = ["f01", "f05", "f08"]
-[gallery]
-illumination = "f08"
-"""
-
-
 @pytest.mark.slow
 def test_run_scheduler_local_n_on_worker_processes(tmp_path):
     """``shbmm run --scheduler local:2``: two worker processes fit, write their fits to the
@@ -89,12 +74,17 @@ def test_run_scheduler_local_n_on_worker_processes(tmp_path):
     pytest.importorskip("distributed")
     from shbmm.cli import main
 
-    (tmp_path / "tiny.toml").write_text(TINY)
-    (tmp_path / "e.toml").write_text(
-        QUICK_SMALL.replace("quick", "tiny")
-        .format(protocol="tiny.toml")
-        .replace('paper = "table1"', 'paper = "none"')
+    (tmp_path / "tiny.toml").write_text(
+        tiny_protocol(
+            count=2,
+            poses=["frontal"],
+            illuminations=["f01", "f05", "f08"],
+            multilight=None,
+            probes=None,
+            cells=None,
+        )
     )
+    (tmp_path / "e.toml").write_text(tiny_experiment(recognizers=QUICK_RECOGNIZERS, paper="none"))
     run = ["run", str(tmp_path / "e.toml")]
     assert main([*run, "--out", str(tmp_path / "a"), "--cache", str(tmp_path / "c1")]) == 0
     dask = [*run, "--cache", str(tmp_path / "c2"), "--scheduler", "local:2"]
