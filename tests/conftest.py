@@ -232,3 +232,15 @@ def tiny_yale_run(tmp_path_factory):
     (tmp / "exp.toml").write_text(TINY_YALE_EXPERIMENT)
     res = run_experiment(load_experiment(tmp / "exp.toml"), tmp / "run", cache=tmp / "cache")
     return tmp / "run", res, tmp / "cache", tmp / "exp.toml"
+
+
+def run_cells(res: dict) -> dict:
+    """Recognizer -> its cells' (gallery, probe, accuracy, ci95, n_probes): what two runs of
+    one experiment must share."""
+    return {
+        name: [
+            (c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
+            for c in rec["cells"]
+        ]
+        for name, rec in res["recognizers"].items()
+    }

@@ -13,7 +13,7 @@ import joblib
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import tiny_experiment, tiny_protocol
+from conftest import run_cells, tiny_experiment, tiny_protocol
 
 import shbmm.pipeline.engine as engine
 import shbmm.pipeline.entries as entries
@@ -659,16 +659,6 @@ def _run_files(folder, workers=1):
     return path
 
 
-def _cells(res):
-    return {
-        name: [
-            (c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
-            for c in rec["cells"]
-        ]
-        for name, rec in res["recognizers"].items()
-    }
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """A tiny experiment (30 images) run once from an empty cache, in this process."""
@@ -719,7 +709,7 @@ def test_run_reports_repairs_in_provenance_and_gives_the_same_cells(reference, t
         res = run_experiment(load_experiment(exp_path), tmp_path / "out", cache=copy)
     assert res["provenance"]["cache_repaired"] == 2 == len(caplog.records)
     assert res["provenance"]["fits_cached"] == res["provenance"]["images"] - 1
-    assert _cells(res) == _cells(ref)
+    assert run_cells(res) == run_cells(ref)
     assert set(res["provenance"]["code_sha256"]) == {"render", "fit", "delight", "features"}
     assert ref["provenance"]["cache_repaired"] == 0
 
@@ -746,7 +736,7 @@ def test_results_json_is_written_last_and_an_old_one_removed_first(
     monkeypatch.undo()
     res = run_experiment(load_experiment(exp_path), out, cache=cache)
     files = sorted(out.iterdir(), key=lambda p: p.stat().st_mtime_ns)
-    assert files[-1].name == "results.json" and _cells(res) == _cells(ref)
+    assert files[-1].name == "results.json" and run_cells(res) == run_cells(ref)
     assert not [p for p in out.iterdir() if p.name.endswith(".tmp")]
 
 
@@ -810,7 +800,7 @@ def test_kill_9_during_fitting_then_resume_gives_the_same_numbers(reference, tmp
     res = run_experiment(load_experiment(exp_path), out, cache=cache)
     assert res["provenance"]["fits_cached"] == len(entries)
     assert res["provenance"]["cache_repaired"] == 0
-    assert _cells(res) == _cells(ref)
+    assert run_cells(res) == run_cells(ref)
     leftovers = [p for p in (*cache.rglob("*"), *out.rglob("*")) if p.name.endswith(".tmp")]
     assert leftovers == []  # a killed writer's temporary file went when its entry was written
 
@@ -825,7 +815,7 @@ def test_two_concurrent_runs_on_one_cache_compute_each_fit_once(reference, tmp_p
         _, err = p.communicate(timeout=300)
         assert p.returncode == 0, err.decode()
     docs = [json.loads((tmp_path / f"out{k}" / "results.json").read_text()) for k in (0, 1)]
-    assert _cells(docs[0]) == _cells(docs[1]) == _cells(ref)
+    assert run_cells(docs[0]) == run_cells(docs[1]) == run_cells(ref)
     fitted = [n - d["provenance"]["fits_cached"] for d in docs]
     assert sum(fitted) == n, fitted  # the lock: no fit was computed by both runs
     assert len(list((cache / "fits").rglob("*.arrays"))) == n
@@ -860,11 +850,11 @@ def test_a_rerun_with_one_recognizer_changed_computes_only_its_distances(
     assert len(set((copy / "distances").rglob("*.arrays")) - before) == 1
     assert res["provenance"]["fits_cached"] == res["provenance"]["images"]
     for name in ("delit-nn/correlation", "raw-pixels/correlation"):
-        assert _cells({"recognizers": {name: res["recognizers"][name]}}) == _cells(
+        assert run_cells({"recognizers": {name: res["recognizers"][name]}}) == run_cells(
             {"recognizers": {name: ref["recognizers"][name]}}
         )
     fresh = run_experiment(load_experiment(changed), tmp_path / "fresh", cache=tmp_path / "c2")
-    assert _cells(fresh) == _cells(res)  # the cache changes no number
+    assert run_cells(fresh) == run_cells(res)  # the cache changes no number
 
 
 def test_distances_of_other_fits_are_not_read_from_the_cache(reference, tmp_path, monkeypatch):

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import write_tiny
+from conftest import run_cells, write_tiny
 
 from shbmm.cli import main
 from shbmm.experiment.config import load_experiment
@@ -24,16 +24,6 @@ README = Path(__file__).resolve().parents[2] / "README.md"
 
 # --- end to end on the tiny protocol ---------------------------------------------------------
 RECOGNIZERS = ["beta-nn/cosine", "delit-nn/correlation", "raw-pixels/correlation"]
-
-
-def _cells(res):
-    return {
-        name: [
-            (c["gallery"], c["probe"], c["accuracy"], c["ci95"], c["n_probes"])
-            for c in rec["cells"]
-        ]
-        for name, rec in res["recognizers"].items()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +72,7 @@ def test_results_follow_schema_1(runs):
 
 def test_same_numbers_with_one_and_two_workers(runs):
     _, one, two, _ = runs
-    assert _cells(one) == _cells(two)
+    assert run_cells(one) == run_cells(two)
 
 
 def test_changing_the_metric_refits_nothing(runs):
