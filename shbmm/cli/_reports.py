@@ -105,7 +105,9 @@ def check_reports(names=(), manifest: str | Path = MANIFEST) -> list[str]:
     todo = _pick(reports, names, manifest)
     record = Path(manifest).parent / PROVENANCE
     done = json.loads(record.read_text()) if record.is_file() else {}
-    now = _stamp()["package_sha256"]
+    from shbmm._util.provenance import package_version
+
+    now = package_version()  # only the code is compared: no git, no fit-stage versions
     problems = []
     for name in todo:
         made = done.get(name)

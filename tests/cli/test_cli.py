@@ -552,3 +552,34 @@ def test_fit_and_relight_exit_3_when_a_fit_did_not_converge(tmp_path, default_mo
         assert main([*argv, "--out", str(tmp_path / "r")]) == 3
         assert len(capsys.readouterr().err.strip().splitlines()) == 2
         assert (tmp_path / "r" / "relight.png").is_file()
+
+
+@pytest.mark.slow
+def test_reports_regenerate_records_the_code_and_check_finds_other_code(tmp_path, monkeypatch):
+    """``shbmm reports regenerate`` runs a listed report's command and records the package's
+    code version; ``shbmm reports check`` passes it, and refuses one made by other code."""
+    import json
+
+    from shbmm.cli._reports import check_reports, load_manifest, regenerate
+
+    monkeypatch.chdir(tmp_path)
+    manifest = tmp_path / "reports" / "reports.toml"
+    manifest.parent.mkdir()
+    manifest.write_text(
+        '[[report]]\nname = "s"\ncommand = "synth --rig pie --subjects 1 --poses frontal '
+        '--illuminations f01 --out reports/s"\n'
+    )
+    assert list(load_manifest(manifest)) == ["s"]
+    with pytest.raises(ValueError, match="names: no report 'nope'"):
+        regenerate(["nope"], manifest)
+    assert check_reports(["s"], manifest) == [f"s: not in {manifest.parent / 'provenance.json'}"]
+    assert regenerate(["s"], manifest) == 0
+    assert (tmp_path / "reports" / "s" / "manifest.csv").is_file()
+    record = json.loads((manifest.parent / "provenance.json").read_text())
+    assert record["s"]["command"].startswith("shbmm synth") and record["s"]["seconds"] >= 0
+    assert check_reports(["s"], manifest) == []
+    record["s"]["package_sha256"] = "0" * 64
+    (manifest.parent / "provenance.json").write_text(json.dumps(record))
+    (problem,) = check_reports(["s"], manifest)
+    assert "by code 000000000000" in problem and "shbmm reports regenerate s" in problem
+    assert main(["reports", "check", "s", "--manifest", str(manifest)]) == 1
