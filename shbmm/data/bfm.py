@@ -10,20 +10,60 @@ each through :func:`shbmm.model.pca`. The model keeps the BFM's triangles and la
 vertices as its topology (:mod:`shbmm.geometry.topology`), so it fits images from disk; it
 renders no synthetic rig images (those are on the synthetic grid mesh).
 
-Layouts (checked; a wrong one is one line naming the file and the key):
+Layouts (checked; a wrong one is one line naming the file and the key). Both hold, per model
+(shape, colour), a mean, an **orthonormal** basis as stored (unit-norm, mutually orthogonal
+columns; the norms of all and the orthogonality of the leading 16 are checked) and the spread
+along each column, so a face is ``mean + basis · (sd ⊙ z)``; the unit conversion applies to the
+mean and the SDs only (scaling the basis too would scale the spread twice).
 
-* **BFM 2009** ``01_MorphableModel.mat`` (MATLAB, :func:`scipy.io.loadmat`): ``shapeMU``
-  (3n, 1), ``shapePC`` (3n, k), ``shapeEV`` (k, 1) standard deviations, ``texMU``, ``texPC``,
-  ``texEV`` likewise (RGB 0-255), ``tl`` (t, 3) triangles counted from 1. Coordinates are in
-  micrometres (converted to mm).
+* **BFM 2009** ``01_MorphableModel.mat`` (MATLAB <= 7.2, :func:`scipy.io.loadmat`; float32):
+  ``shapeMU`` (3n, 1), ``shapePC`` (3n, k) orthonormal, ``shapeEV`` (k, 1) **standard
+  deviations** (not variances), in **micrometres** (÷ 1000 → mm: a face about 1.5e5 wide);
+  ``texMU``, ``texPC``, ``texEV`` likewise, RGB on **0-255** (÷ 255 → 0-1); ``tl`` (t, 3)
+  integer triangles counted from 1. Other keys (``segbin``, ...) are not read. Read from
+  patrikhuber/eos ``share/scripts/convert-bfm2009-to-eos.py`` (``shapePC`` unit norm and
+  orthogonal, ``shapeEV``/``texEV`` "standard deviations, not eigenvalues", colour ÷ 255,
+  ``tl - 1``) and sicxu/Deep3DFaceRecon_pytorch ``util/load_mats.py`` (basis × EV used as the
+  scaled basis; ``shapeMU`` and basis ÷ 1e5 "to decimeter", i.e. the file is in µm).
 * **BFM 2017** ``model2017-1_*.h5`` (statismo HDF5, needs ``h5py``: ``pip install
-  'shbmm[bfm]'``): ``/shape/model/mean`` (3n,), ``/shape/model/pcaBasis`` (3n, k) orthonormal,
-  ``/shape/model/pcaVariance`` (k,) variances, ``/color/model/...`` likewise (RGB 0-1),
-  ``/shape/representer/cells`` (3, t) triangles counted from 0 (``(t, 3)`` accepted too). mm.
+  'shbmm[bfm]'``), per model group ``/shape``, ``/color``: ``model/mean`` (3n,),
+  ``model/pcaBasis`` (3n, k), ``model/pcaVariance`` (k,) **variances**, ``model/noiseVariance``;
+  ``representer/points`` (3, n), ``representer/cells`` (3, t) triangles counted from 0 (``(t,
+  3)`` accepted too). Shape in **mm**, colour RGB on **0-1** (no conversion). The basis is
+  orthonormal in files of statismo version 0.9 (and 1.x), as BFM 2017 is, but *scaled* (basis ×
+  SD) in version 0.8: ``/version/{majorVersion, minorVersion}`` decides (a 0.8 basis is divided
+  by the SDs); a file without ``/version`` is taken as whichever of the two its column norms
+  match. Read from statismo/statismo ``modules/core/include/StatismoIO.h`` (load: 0.8 "U*D",
+  0.9 "U"; save writes ``GetOrthonormalPCABasisMatrix()``) and
+  ``modules/core/include/StatisticalModel.hxx`` (the model is ``mean + U·diag(sqrt(variance))
+  · z``), ``modules/VTK/src/vtkStandardMeshRepresenter.cxx`` (``points``/``cells`` as
+  (3, n)/(3, t)), unibas-gravis/scalismo
+  ``src/main/scala/scalismo/io/statisticalmodel/StatismoIO.scala`` (the same version rule;
+  writes 0.9) and patrikhuber/eos ``share/scripts/convert-bfm2017-to-eos.py`` (``pcaBasis``
+  norm ~1, ``pcaVariance`` passed as variances, colour used as stored where 2009's is ÷ 255).
+
+A mean face not 30-1000 mm wide after the conversion (a file in another unit) or a colour mean
+off 0-1 (beyond -0.5..1.5, or all below 0.02: a 2009 colour already on 0-1, a 2017 one on
+0-255) is refused rather than sampled.
 
 Vectors are vertex-major ``(x1, y1, z1, x2, ...)`` in both. Colour becomes albedo as luminance
 (0.299 R + 0.587 G + 0.114 B) on a 0-1 scale. The triangles' winding is made to point the
-normals out of the face (flipped when most normals of the mean face point inward).
+normals out of the face (flipped when most normals of the mean face point inward; eos swaps
+the 2009 file's, which it calls wound the wrong way round).
+
+Landmark vertices (the BFM ships none in iBUG order; :func:`build_bfm_model` ``landmarks``):
+68 vertex indices in iBUG order (a sequence, or a text file of 68 whitespace-separated
+integers), a mapping name -> vertex, or an **eos landmark mapping file** (patrikhuber/eos
+``share/ibug_to_bfm2009.txt``, ``share/ibug_to_bfm2017-1_bfm_nomouth.txt``): TOML with a
+``[landmark_mappings]`` table of lines ``N = vertex`` (``N`` the iBUG point 1..68, ``vertex``
+counted from 0 as eos indexes the mesh with it in ``include/eos/core/LandmarkMapper.hpp``),
+``#`` comments and other tables (``[contour_landmarks]``) ignored. eos's files are
+**partial**: they omit the jaw contour 1-8 and 10-17 (eos fits those to the silhouette) and
+points not marked on the model (2009: 18 points; 2017: 26). A partial mapping gives a model
+with only those landmarks, named ``ibNN`` in iBUG order: a fit takes them by name (a
+``name, u, v`` CSV or a manifest's ``lm_ibNN_u/v`` columns); a 68-row ``.pts`` / ``x0..x67``
+file needs all 68 (:func:`shbmm.data.ibug.landmark_model` refuses the partial model). At
+least 4 landmarks are required (a pose needs 4 points).
 
 References
 ----------
@@ -38,6 +78,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
+import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,16 +110,23 @@ _LUMA = np.array([0.299, 0.587, 0.114])
 
 @dataclass(frozen=True)
 class MorphableModel:
-    """A linear face model read from a file (shape in mm, colour RGB on 0-1).
+    """A linear face model read from a file (shape in mm, colour RGB on 0-1): a face is
+    ``mean + basis @ (sd * z)``, ``z ~ N(0, I)``.
 
     Attributes
     ----------
     shape_mean : (n, 3) ndarray
+        mm.
     shape_basis : (3n, k) ndarray
+        Orthonormal columns (unitless), vertex-major rows.
     shape_sd : (k,) ndarray
+        Standard deviation along each column, mm.
     color_mean : (n, 3) ndarray
+        RGB on 0-1.
     color_basis : (3n, kc) ndarray
+        Orthonormal columns.
     color_sd : (kc,) ndarray
+        Standard deviation along each column, on 0-1.
     triangles : (t, 3) ndarray of int
         Counted from 0, wound so that normals point out of the face.
     version : str
@@ -102,6 +151,7 @@ class MorphableModel:
 
 
 def _mat(path: Path) -> dict:
+    """Arrays of a 2009 file: µm and 0-255, orthonormal bases, SDs (module docstring)."""
     from scipy.io import loadmat
 
     try:
@@ -114,16 +164,34 @@ def _mat(path: Path) -> dict:
         fail(None, str(path), f"not a BFM 2009 file: lacks {missing}", list(keys))
     arr = {k: np.asarray(data[k]) for k in keys}
     return {
-        "shape": (arr["shapeMU"], arr["shapePC"], arr["shapeEV"], False),
-        "color": (arr["texMU"], arr["texPC"], arr["texEV"], False),
+        "shape": (arr["shapeMU"], arr["shapePC"], arr["shapeEV"], False, "orthonormal"),
+        "color": (arr["texMU"], arr["texPC"], arr["texEV"], False, "orthonormal"),
         "cells": arr["tl"].astype(np.int64) - 1,
-        "scale": 1e-3,
+        "scale": 1e-3,  # µm -> mm
         "color_scale": 1 / 255,
-        "names": ("shapeMU", "shapePC", "shapeEV", "texMU", "texPC", "texEV", "tl"),
+        "units": ("µm", "0-255"),
+        "names": keys,
     }
 
 
+def _statismo_basis(path: Path, fh) -> str:
+    """How the file stores ``pcaBasis``: ``'orthonormal'`` (statismo 0.9, 1.x), ``'scaled'``
+    (0.8: basis times the SDs) or ``'infer'`` (no ``/version``: from the column norms)."""
+    if "version/majorVersion" not in fh or "version/minorVersion" not in fh:
+        return "infer"
+    try:
+        v = tuple(int(np.asarray(fh[f"version/{k}Version"]).ravel()[0]) for k in ("major", "minor"))
+    except (TypeError, ValueError, IndexError):
+        fail(path, "/version", "expected integer majorVersion and minorVersion")
+    if v == (0, 8):
+        return "scaled"
+    if v == (0, 9) or v[0] == 1:
+        return "orthonormal"
+    fail(path, "/version", f"unsupported statismo version {v[0]}.{v[1]} (0.8, 0.9 or 1.x)")
+
+
 def _h5(path: Path) -> dict:
+    """Arrays of a 2017 statismo file: mm and 0-1, bases per the statismo version, variances."""
     try:
         import h5py
     except ImportError:
@@ -150,20 +218,27 @@ def _h5(path: Path) -> dict:
         if missing:
             fail(None, str(path), f"not a BFM 2017 file: lacks /{missing[0]}", list(keys))
         a = {k: np.asarray(fh[k]) for k in keys}
+        layout = _statismo_basis(path, fh)
     cells = a["shape/representer/cells"].astype(np.int64)
     cells = cells.T if cells.ndim == 2 and cells.shape[0] == 3 and cells.shape[1] != 3 else cells
     return {
-        "shape": (a[keys[0]], a[keys[1]], a[keys[2]], True),
-        "color": (a[keys[3]], a[keys[4]], a[keys[5]], True),
+        "shape": (a[keys[0]], a[keys[1]], a[keys[2]], True, layout),
+        "color": (a[keys[3]], a[keys[4]], a[keys[5]], True, layout),
         "cells": cells,
         "scale": 1.0,
         "color_scale": 1.0,
+        "units": ("mm", "0-1"),
         "names": keys,
     }
 
 
-def _pcs(path, names, mean, basis, spread, variance: bool, scale: float):
-    """Mean (n, 3), basis (3n, k), SDs (k,) of one PCA model, checked and scaled."""
+def _unit_norm(norms: np.ndarray) -> bool:
+    return bool(np.all(np.abs(norms - 1.0) < 1e-2))
+
+
+def _pcs(path, names, mean, basis, spread, variance: bool, layout: str, scale: float):
+    """Mean (n, 3) and SDs (k,) scaled to mm / 0-1, and the orthonormal basis (3n, k) unscaled:
+    the spread is ``basis · sd``, so the unit scale goes on the SDs alone."""
     mean = np.asarray(mean, dtype=float).ravel()
     basis = np.asarray(basis, dtype=float)
     spread = np.asarray(spread, dtype=float).ravel()
@@ -179,17 +254,71 @@ def _pcs(path, names, mean, basis, spread, variance: bool, scale: float):
     if (spread < 0).any():
         fail(path, names[2], "expected variances or SDs >= 0")
     sd = np.sqrt(spread) if variance else spread
-    return mean.reshape(-1, 3) * scale, basis * scale, sd * scale
+    norms = np.sqrt(np.einsum("ij,ij->j", basis, basis))
+    live = sd > 0
+    if layout == "infer":  # no statismo version: whichever layout the column norms show
+        scaled = not _unit_norm(norms) and _unit_norm(norms[live] / sd[live])
+        layout = "scaled" if scaled else "orthonormal"
+    if layout == "scaled":  # statismo 0.8: U·D stored; undo D
+        basis = np.divide(basis, sd, out=np.zeros_like(basis), where=live)
+        norms = np.where(live, norms / np.where(live, sd, 1.0), 1.0)
+    if not _unit_norm(norms):
+        j = int(np.argmax(np.abs(norms - 1.0)))
+        fail(
+            path,
+            names[1],
+            f"expected orthonormal columns, column {j} has norm {norms[j]:.6g} "
+            "(a basis scaled by the SDs or the unit?)",
+        )
+    head = basis[:, : min(basis.shape[1], 16)]  # orthogonality of the leading columns
+    gram = head.T @ head - np.eye(head.shape[1])
+    if np.abs(gram).max() > 1e-2:
+        i, j = np.unravel_index(np.argmax(np.abs(gram)), gram.shape)
+        fail(path, names[1], f"expected orthonormal columns, columns {i} and {j} are not")
+    return mean.reshape(-1, 3) * scale, basis, sd * scale
+
+
+def _check_units(path, names, s_mean, c_mean, units) -> None:
+    """Refuse a file whose numbers are not in its layout's units: sampled faces would be
+    1000x too large or small, or colour 255x off, without any other sign."""
+    width = float(np.ptp(s_mean[:, 0]))
+    if not 30.0 <= width <= 1000.0:
+        fail(
+            path,
+            names[0],
+            f"mean face {width:.4g} mm wide after {units[0]} -> mm: expected about 150 "
+            "(is the file in another unit?)",
+        )
+    lo, hi = float(c_mean.min()), float(c_mean.max())
+    if lo < -0.5 or hi > 1.5 or hi < 0.02:  # 0.02: a 0-1 colour taken for 0-255 is <= 1/255
+        fail(
+            path,
+            names[3],
+            f"colour mean spans {lo:.4g}..{hi:.4g} after {units[1]} -> 0-1: expected 0-1 "
+            "(is the colour on another scale?)",
+        )
 
 
 def read_bfm(path: str | os.PathLike) -> MorphableModel:
     """Read a BFM 2009 ``.mat`` or 2017 ``.h5`` file (module docstring), by its suffix.
 
+    Parameters
+    ----------
+    path : path-like
+        ``.mat`` (2009: µm, RGB 0-255) or ``.h5`` (2017: mm, RGB 0-1).
+
+    Returns
+    -------
+    MorphableModel
+        Shape in mm and colour on 0-1 (means and SDs converted), bases orthonormal as stored
+        (a statismo 0.8 basis divided by its SDs).
+
     Raises
     ------
     ValueError
         One line naming the file and the key: missing, unreadable, of the wrong shape, NaN,
-        triangles outside the vertices; a 2017 file without h5py installed.
+        triangles outside the vertices, a basis that is not orthonormal, a mean face or colour
+        not in the layout's units, an unknown statismo version; a 2017 file without h5py.
     """
     path = Path(path)
     if not path.is_file():
@@ -201,6 +330,7 @@ def read_bfm(path: str | os.PathLike) -> MorphableModel:
     c_mean, c_basis, c_sd = _pcs(path, names[3:6], *raw["color"], raw["color_scale"])
     if len(c_mean) != len(s_mean):
         fail(path, names[3], f"colour of {len(c_mean)} vertices, shape of {len(s_mean)}")
+    _check_units(path, names, s_mean, c_mean, raw["units"])
     tris = raw["cells"]
     n = len(s_mean)
     if tris.ndim != 2 or tris.shape[1] != 3 or tris.min() < 0 or tris.max() >= n:
@@ -257,27 +387,62 @@ def bfm_exemplar_vectors(bfm: MorphableModel, n: int, *, order: int = 2, seed: i
     return shapes.reshape(n, -1), shbs
 
 
+_EOS_TABLE = re.compile(r"^\s*\[landmark_mappings\]", re.MULTILINE)
+_PLAIN = "expected 68 vertex indices (iBUG order), whitespace-separated"
+
+
+def _eos_mapping(path: Path, text: str) -> dict[str, int]:
+    """iBUG name -> vertex of an eos landmark mapping file (module docstring): the
+    ``[landmark_mappings]`` lines ``N = vertex``, N the iBUG point 1..68, vertex from 0."""
+    try:
+        table = tomllib.loads(text).get("landmark_mappings")
+    except tomllib.TOMLDecodeError as exc:
+        fail(None, str(path), f"not a readable eos landmark mapping (TOML: {exc})")
+    if not isinstance(table, dict) or not table:
+        fail(path, "landmark_mappings", "no lines 'N = vertex' (iBUG point N of 1..68)")
+    out = {}
+    for key, vertex in table.items():
+        if not (key.isdigit() and 1 <= int(key) <= 68):
+            fail(path, f"landmark_mappings.{key}", "expected an iBUG point number 1..68")
+        if isinstance(vertex, bool) or not isinstance(vertex, int):
+            fail(
+                path,
+                f"landmark_mappings.{key}",
+                f"expected a vertex index (counted from 0), got {vertex!r}; named landmark "
+                "definitions are not supported",
+            )
+        out[int(key)] = vertex
+    return {IBUG68_NAMES[k - 1]: out[k] for k in sorted(out)}
+
+
 def _landmarks(landmarks, n_vertices: int) -> dict[str, int]:
-    """Name -> vertex of the model's landmarks: 68 indices (iBUG order), a mapping, a text file
-    of 68 integers, or None (no landmarks: the model cannot fit a pose until given some)."""
+    """Name -> vertex of the model's landmarks, from 68 indices (iBUG order), a mapping, a text
+    file of 68 integers or an eos mapping file (module docstring; its points in iBUG order, the
+    unmapped ones absent), or None (no landmarks: the model cannot fit a pose until given some).
+    """
     if landmarks is None:
         return {}
     if isinstance(landmarks, str | os.PathLike):
         p = Path(landmarks)
         try:
-            landmarks = [int(x) for x in p.read_text().split()]
-        except (OSError, ValueError) as exc:
-            fail(
-                None,
-                str(p),
-                f"expected 68 vertex indices (iBUG order), whitespace-separated ({exc})",
-            )
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            fail(None, str(p), f"{_PLAIN}, or an eos [landmark_mappings] file ({exc})")
+        if _EOS_TABLE.search(text):
+            landmarks = _eos_mapping(p, text)
+        else:
+            try:
+                landmarks = [int(x) for x in text.split()]
+            except ValueError as exc:
+                fail(None, str(p), f"{_PLAIN}, or an eos [landmark_mappings] file ({exc})")
     if isinstance(landmarks, Mapping):
         out = {str(k): int(v) for k, v in landmarks.items()}
+        if len(out) < 4:
+            fail(None, "landmarks", f"{len(out)} landmarks: a pose needs at least 4")
     else:
         idx = list(np.asarray(landmarks).ravel())
         if len(idx) != 68:
-            fail(None, "landmarks", f"expected 68 vertex indices (iBUG order), got {len(idx)}")
+            fail(None, "landmarks", f"{_PLAIN}, got {len(idx)}")
         out = dict(zip(IBUG68_NAMES, map(int, idx), strict=True))
     bad = {k: v for k, v in out.items() if not 0 <= v < n_vertices}
     if bad:
@@ -308,8 +473,10 @@ def build_bfm_model(
     seed : int
         Of the exemplar draw (:func:`sample_faces`).
     landmarks : sequence of 68 int, mapping, path or None
-        The model's landmark vertices: iBUG-68 order (a sequence or a text file of 68
-        integers) or named; none leaves the model without landmarks.
+        The model's landmark vertices (counted from 0): iBUG-68 order (a sequence or a text
+        file of 68 integers), named, or an eos mapping file (``[landmark_mappings]``, iBUG
+        point -> vertex; its unmapped points are absent from the model, module docstring);
+        none leaves the model without landmarks.
 
     Returns
     -------
