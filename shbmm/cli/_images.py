@@ -6,9 +6,18 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from shbmm._util.validation import arg_type, check_int
 from shbmm.cli._common import count, load_model_arg, noise, positive
+from shbmm.fitting.settings import MAX_ITER, FitSettings
 
 __all__ = ["add_commands"]
+
+#: argparse type of ``--max-iter``: an integer from 1 to :data:`MAX_ITER`.
+_max_iter = arg_type(int, check_int, low=1, high=MAX_ITER)
+_MAX_ITER_HELP = (
+    "most iterations of the ell / beta alternation before the fit stops unconverged "
+    f"(1 to {MAX_ITER}; a hard fit, e.g. near profile, may need more)"
+)
 
 
 def add_commands(sub) -> None:
@@ -26,6 +35,7 @@ def add_commands(sub) -> None:
     )
     ft.add_argument("--model", help="model .npz (default: the cached default model)")
     ft.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
+    ft.add_argument("--max-iter", type=_max_iter, default=FitSettings.max_iter, help=_MAX_ITER_HELP)
     ft.add_argument("--out", required=True, help="output folder")
     ft.set_defaults(func=_cmd_fit)
 
@@ -36,6 +46,7 @@ def add_commands(sub) -> None:
     rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
     rl.add_argument("--model", help="model .npz (default: the cached default model)")
     rl.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
+    rl.add_argument("--max-iter", type=_max_iter, default=FitSettings.max_iter, help=_MAX_ITER_HELP)
     rl.add_argument("--out", required=True, help="output folder")
     rl.set_defaults(func=_cmd_relight)
 
@@ -101,10 +112,16 @@ def _read_inputs(args, pairs):
     return model, list(zip(images, lms, strict=True))
 
 
-def _fit(img, lms, model):
+def _settings(args) -> FitSettings:
+    """The fit settings of ``shbmm fit`` / ``relight``: the project's, with ``--max-iter``."""
+    return FitSettings(max_iter=args.max_iter)
+
+
+def _fit(img, lms, model, settings: FitSettings | None = None):
+    """Fit one image (:func:`shbmm.fitting.fit.fit_image`); ``settings`` default the project's."""
     from shbmm.fitting.fit import fit_image
 
-    return fit_image(img, lms, model)
+    return fit_image(img, lms, model, settings=settings)
 
 
 def _detect_shadows(fit, model, img):
@@ -137,7 +154,7 @@ def _cmd_fit(args) -> int:
     from shbmm.fitting.lighting import delight
 
     model, [(img, lms)] = _read_inputs(args, [(args.image, args.landmarks)])
-    fit = _fit(img, lms, model)
+    fit = _fit(img, lms, model, _settings(args))
     out = Path(args.out)
     arrays = fit.arrays()
     if not fit.posed:  # nothing to draw: say why, keep fit.npz
@@ -192,7 +209,8 @@ def _cmd_relight(args) -> int:
     model, [(img_s, lm_s), (img_t, lm_t)] = _read_inputs(
         args, [(args.input, args.landmarks), (args.target, lm_t)]
     )
-    fit_s, fit_t = _fit(img_s, lm_s, model), _fit(img_t, lm_t, model)
+    settings = _settings(args)
+    fit_s, fit_t = _fit(img_s, lm_s, model, settings), _fit(img_t, lm_t, model, settings)
     for name, f in ((args.input, fit_s), (args.target, fit_t)):
         if not f.posed:
             print(f"{name}: not fitted ({f.reason}); nothing written", file=sys.stderr)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from shbmm.cli._common import Progress, check_workers, count, share
 
-__all__ = ["add_commands", "bench_compare", "bench_run"]
+__all__ = ["add_commands", "bench_compare", "bench_run", "skipped_summary"]
 
 
 def add_commands(sub) -> None:
@@ -84,13 +84,47 @@ def _cmd_run(args) -> int:
     prov = res["provenance"]
     print(
         f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
-        f"{len(res['skipped'])} not converged, {time.perf_counter() - t:.1f} s; wrote {out}/"
+        f"{skipped_summary(res['skipped'])}, {time.perf_counter() - t:.1f} s; wrote {out}/"
         f"results.json, per_probe.csv, scores.npz, {exp.name}.md/.csv/.tex, cmc, roc, det, "
         f"per_illumination and speed_accuracy .png/.svg, report.html"
         + (f", {exp.name}_lee2005.md/.csv" if (out / f"{exp.name}_lee2005.md").is_file() else "")
     )
     print((out / f"{exp.name}.md").read_text())
     return 0
+
+
+def skipped_summary(skipped: list[dict]) -> str:
+    """What results.json's ``skipped`` holds, counted apart, for the run's summary line.
+
+    Parameters
+    ----------
+    skipped : list of dict
+        ``results["skipped"]`` (``results.schema.json``): a fit that did not converge has no
+        ``stage`` (its features are still used); a file of a data set on disk left out of the
+        image table has ``stage = "read"`` and a reason ``"<why>: ..."`` (``read``,
+        ``landmarks``); a subject left out of a split for want of its gallery image has
+        ``stage = "gallery"``.
+
+    Returns
+    -------
+    str
+        ``"K not converged, S skipped (reasons: 2 landmarks, 1 read)"``, the reasons by their
+        first word, most frequent first (none: no parenthesis), then ``", G left out of a split
+        (no gallery image)"`` when there are such entries.
+    """
+    from collections import Counter
+
+    fits = [d for d in skipped if "stage" not in d]
+    files = [d for d in skipped if d.get("stage") == "read"]
+    gallery = [d for d in skipped if d.get("stage") == "gallery"]
+    why = Counter(str(d.get("reason", "")).partition(":")[0].strip() or "unknown" for d in files)
+    text = f"{len(fits)} not converged, {len(files)} skipped"
+    if why:
+        ranked = sorted(why.items(), key=lambda kv: (-kv[1], kv[0]))
+        text += f" (reasons: {', '.join(f'{n} {reason}' for reason, n in ranked)})"
+    if gallery:
+        text += f", {len(gallery)} left out of a split (no gallery image)"
+    return text
 
 
 def _cmd_check(args) -> int:

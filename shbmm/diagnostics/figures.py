@@ -14,7 +14,10 @@ from shbmm.data.synthetic import render_subject, subject_name
 from shbmm.scene.rigs import get_rig
 
 __all__ = [
+    "FACE_MARGIN",
+    "face_box",
     "fit_overview",
+    "overview_figure",
     "relight_figure",
     "scene_figure",
     "shadow_figure",
@@ -93,16 +96,87 @@ def shadow_overlay(image: np.ndarray, mask: np.ndarray) -> np.ndarray:
     return tint
 
 
-def _show(ax, img, title, **kw):
+def _show(ax, img, title, box=None, **kw):
+    """``img`` on ``ax``; with ``box`` (:func:`face_box`) only that window of it, drawn at its
+    frame coordinates (so overlays in frame pixels land where they belong)."""
+    img = np.asarray(img)
+    if box is not None:
+        top, bottom, left, right = box
+        img = img[top:bottom, left:right]
+        kw["extent"] = (left - 0.5, right - 0.5, bottom - 0.5, top - 0.5)
     ax.imshow(np.ma.masked_invalid(img), cmap=kw.pop("cmap", "gray"), **kw)
     ax.set_title(title, fontsize=7)
     ax.axis("off")
 
 
-def fit_overview(image, landmarks, fit, model, path) -> Path:
-    """The paper's Figure 1 for one fit: input with landmarks; initial fit (mean face at the
-    fitted pose, over the input); the recovered SH basis images b00..b22o; the rendering
-    ``(b̄ + Bβ) ℓ`` in the input frame."""
+def _hold(ax, box) -> None:
+    """Keep ``ax`` on the window ``box`` (overlays outside it must not widen the axes)."""
+    top, bottom, left, right = box
+    ax.set_xlim(left - 0.5, right - 0.5)
+    ax.set_ylim(bottom - 0.5, top - 0.5)
+
+
+#: Margin of the face window of the fit overview on each side, as a share of the landmark box's
+#: larger side.
+FACE_MARGIN = 0.25
+
+
+def face_box(points, shape, *, margin: float = FACE_MARGIN) -> tuple[int, int, int, int]:
+    """The window of a frame that holds a face: the box of its 2-D landmarks grown by ``margin``
+    of the box's larger side on each side, clipped to the frame.
+
+    Parameters
+    ----------
+    points : (L, 2) array_like
+        Image ``(u, v)`` of the landmarks (columns, rows in pixels); rows with a NaN are left
+        out.
+    shape : (int, int)
+        ``(H, W)`` of the frame.
+    margin : float
+        Share (>= 0) of the box's larger side added on each side.
+
+    Returns
+    -------
+    (top, bottom, left, right) : tuple of int
+        Half-open pixel bounds, ``image[top:bottom, left:right]``; at least one pixel, inside
+        the frame. The whole frame when no landmark is finite or the box lies outside it.
+    """
+    h, w = (int(n) for n in shape[:2])
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if not len(pts) or not margin >= 0:
+        return 0, h, 0, w
+    (u0, v0), (u1, v1) = pts.min(axis=0), pts.max(axis=0)
+    pad = margin * max(u1 - u0, v1 - v0, 1.0)
+    left, right = max(int(np.floor(u0 - pad)), 0), min(int(np.ceil(u1 + pad)) + 1, w)
+    top, bottom = max(int(np.floor(v0 - pad)), 0), min(int(np.ceil(v1 + pad)) + 1, h)
+    if right <= left or bottom <= top:  # the landmarks are all outside the frame
+        return 0, h, 0, w
+    return top, bottom, left, right
+
+
+def overview_figure(image, landmarks, fit, model):
+    """The figure of :func:`fit_overview` (a :class:`matplotlib.figure.Figure`, not written).
+
+    Every image panel shows the face's window of the frame (:func:`face_box` of the given and
+    the fitted landmarks), and the figure has the same size in inches whatever the frame's
+    pixels: a 12-pixel face in a 1920 x 1080 photograph fills its panels as a cropped one does.
+
+    Parameters
+    ----------
+    image : (H, W) array_like
+        The fitted image, 0-255.
+    landmarks : (L, 2) array_like
+        The given landmarks ``(u, v)`` (NaN rows for missing ones).
+    fit : Fit
+    model : SHBMM
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Axes in order: input, initial fit, the T basis images, the rendering; each image panel
+        shows ``image[top:bottom, left:right]`` of the window (its array has that shape).
+    """
     from shbmm.fitting.lighting import frame_of_fit, vertex_terms
 
     img = np.asarray(image, dtype=float)
@@ -110,39 +184,53 @@ def fit_overview(image, landmarks, fit, model, path) -> Path:
     terms = vertex_terms(fit, model)
     seen = np.where(fit.visible, 0.0, np.nan)
     t = terms["basis"].shape[1]
+    lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+    proj = fr.screen[model.mesh.landmark_vertices, :2] if fit.pose is not None else None
+    box = face_box(lm if proj is None else np.vstack([lm, proj]), img.shape)
     fig, _ = new_figure(0, figsize=(2.0 * (3 + (t + 1) // 2 * 0.5 + 1), 4.4))
     grid = fig.add_gridspec(2, 3 + (t + 1) // 2 + 1)
     ax = fig.add_subplot(grid[:, 0])
-    _show(ax, img, "input + landmarks", vmin=0, vmax=255)
-    lm = np.asarray(landmarks, dtype=float)
+    _show(ax, img, "input + landmarks", box, vmin=0, vmax=255)
     ax.plot(lm[:, 0], lm[:, 1], "r.", ms=2)
+    _hold(ax, box)
     ax = fig.add_subplot(grid[:, 1])
     _show(
         ax,
         img,
         f"initial fit (pose {fit.pose.angles[0]:+.1f}° yaw)" if fit.pose else "fit",
+        box,
         vmin=0,
         vmax=255,
     )
     shape = fr.screen
     ax.plot(shape[fit.visible, 0][::7], shape[fit.visible, 1][::7], ",", color="lime", alpha=0.6)
-    if fit.pose is not None:
-        proj = fr.screen[model.mesh.landmark_vertices]
+    if proj is not None:
         ax.plot(proj[:, 0], proj[:, 1], "c+", ms=3)
+    _hold(ax, box)
     names = ("b00", "b10", "b11e", "b11o", "b20", "b21e", "b21o", "b22e", "b22o")
     for k in range(t):
         ax = fig.add_subplot(grid[k % 2, 2 + k // 2])
-        _show(ax, fr.draw(terms["basis"][:, k] + seen, model.triangles), names[k], cmap="RdBu_r")
+        basis = fr.draw(terms["basis"][:, k] + seen, model.triangles)
+        _show(ax, basis, names[k], box, cmap="RdBu_r")
     ax = fig.add_subplot(grid[:, -1])
     title = f"rendering (b̄+Bβ)ℓ\nresidual {fit.residual_rms:.1f} levels"
-    _show(ax, fr.draw(terms["shading"] + seen, model.triangles), title, vmin=0, vmax=255)
+    shading = fr.draw(terms["shading"] + seen, model.triangles)
+    _show(ax, shading, title, box, vmin=0, vmax=255)
     fig.suptitle(
         f"SHBMM fit: converged={fit.converged} {fit.reason} iterations={fit.iterations} "
         f"samples used {fit.used_share:.0%}",
         fontsize=8,
     )
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
+
+
+def fit_overview(image, landmarks, fit, model, path) -> Path:
+    """The paper's Figure 1 for one fit, written to ``path`` (PNG): input with landmarks;
+    initial fit (mean face at the fitted pose, over the input); the recovered SH basis images
+    b00..b22o; the rendering ``(b̄ + Bβ) ℓ`` in the input frame. Each panel shows the face's
+    window of the frame (:func:`overview_figure`)."""
+    return save_figure(overview_figure(image, landmarks, fit, model), path)
 
 
 def relight_figure(panels: dict[str, np.ndarray], path, *, title: str = "") -> Path:

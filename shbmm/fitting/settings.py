@@ -14,7 +14,11 @@ from shbmm._util.validation import (
     fail,
 )
 
-__all__ = ["FitSettings"]
+__all__ = ["MAX_ITER", "FitSettings"]
+
+#: Most iterations of the ℓ / β alternation a fit may be given (``max_iter``): far beyond any
+#: fit that converges (a hard one takes a few dozen), so a larger value is a typing error.
+MAX_ITER = 10_000
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,9 @@ class FitSettings:
     gauge : bool
         Hold the reconstruction's mean albedo at the mean face's (removes the scale ambiguity).
     max_iter : int
-        Iterations of the ℓ / β alternation.
+        Most iterations of the ℓ / β alternation (1 to :data:`MAX_ITER`); a fit that has not
+        met ``xi_image`` or ``xi_beta`` by then ends ``converged = False`` with the reason
+        ``no convergence in <max_iter> iterations``.
     xi_image, xi_beta : float
         Stopping thresholds ξ_I (relative change of the residual norm) and ξ_β (‖δβ‖ relative to
         the prior scale ‖σ_b‖).
@@ -66,9 +72,10 @@ class FitSettings:
     ValueError
         ``<field>: <problem>`` for a field of the wrong type (booleans are not numbers) or out of
         range: ``noise_share, shadow_k, highlight_k, landmark_sigma > 0``; ``prior_weight, xi_*,
-        floor >= 0``; ``n_beta, max_iter >= 1``; ``n_alpha, reweight_iter >= 0``; ``shadow_ratio``
-        in [0, 1], ``min_cos`` in [-1, 1]; ``dark_level < saturation_level``, all finite. Integer
-        values of float fields are stored as floats.
+        floor >= 0``; ``n_beta >= 1``; ``max_iter`` from 1 to :data:`MAX_ITER`; ``n_alpha,
+        reweight_iter >= 0``; ``shadow_ratio`` in [0, 1], ``min_cos`` in [-1, 1];
+        ``dark_level < saturation_level``, all finite. Integer values of float fields are stored
+        as floats.
     """
 
     order: int = 2
@@ -103,7 +110,7 @@ class FitSettings:
                 "noise_share": positive,
                 "prior_weight": non_negative,
                 "gauge": check_bool,
-                "max_iter": partial(check_int, low=1),
+                "max_iter": partial(check_int, low=1, high=MAX_ITER),
                 "xi_image": non_negative,
                 "xi_beta": non_negative,
                 "shadow_k": positive,

@@ -554,6 +554,135 @@ def test_fit_and_relight_exit_3_when_a_fit_did_not_converge(tmp_path, default_mo
         assert (tmp_path / "r" / "relight.png").is_file()
 
 
+def _one_image(tmp_path, model):
+    """A synthetic PIE image (and a second light), its manifest and ``model`` saved."""
+    from shbmm.data.synthetic import write_synthetic
+
+    data = tmp_path / "data"
+    write_synthetic(data, "pie", [3], poses=["frontal"], illuminations=["f05", "f08"])
+    folder = data / "s003"
+    return (
+        str(folder / "pie_s003_frontal_f05.png"),
+        str(folder / "pie_s003_frontal_f08.png"),
+        str(data / "manifest.csv"),
+        str(model.save(tmp_path / "m.npz")),
+    )
+
+
+def test_fit_max_iter_reaches_the_solver(tmp_path, small_model, capsys):
+    """``--max-iter 1`` is the fit's cap: the fit stops after one iteration, unconverged, says
+    so on stderr and exits 3 with its files written (issue 27: users could not raise the cap)."""
+    img, _, man, mpath = _one_image(tmp_path, small_model)
+    argv = ["fit", img, "--landmarks", man, "--model", mpath, "--out", str(tmp_path / "f")]
+    assert main([*argv, "--max-iter", "1"]) == 3
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == [
+        f"{img}: the fit did not converge (no convergence in 1 iterations)"
+    ]
+    assert "converged=False (no convergence in 1 iterations)" in out and " 1 iterations;" in out
+    with np.load(tmp_path / "f" / "fit.npz") as z:
+        assert int(z["iterations"]) == 1 and not bool(z["converged"])
+
+
+def test_fit_and_relight_pass_max_iter_to_every_fit(tmp_path, small_model, monkeypatch, capsys):
+    """The parsed ``--max-iter`` (default FitSettings' 30) is the settings of each fit made."""
+    from types import SimpleNamespace
+
+    import shbmm.cli._images as images
+    from shbmm.fitting.settings import FitSettings
+
+    img, other, man, mpath = _one_image(tmp_path, small_model)
+    seen = []
+
+    def record(img, lms, model, settings=None):  # no fit: an unposed stand-in, exit 1
+        seen.append(settings)
+        return SimpleNamespace(posed=False, reason="stub", arrays=dict)
+
+    monkeypatch.setattr(images, "_fit", record)
+    common = ["--landmarks", man, "--model", mpath, "--out", str(tmp_path / "o")]
+    assert main(["fit", img, *common, "--max-iter", "100"]) == 1
+    assert main(["relight", img, other, *common, "--max-iter", "36"]) == 1
+    assert main(["relight", img, other, *common]) == 1
+    assert [s.max_iter for s in seen] == [100, 36, 36, 30, 30]
+    assert all(s == FitSettings(max_iter=s.max_iter) for s in seen)  # nothing else changed
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("command", ["fit", "relight"])
+@pytest.mark.parametrize(
+    ("value", "problem"),
+    [
+        ("0", "expected an integer from 1 to 10000, got 0"),
+        ("10001", "expected an integer from 1 to 10000, got 10001"),
+        ("2.5", "expected an integer from 1 to 10000, got '2.5'"),
+        ("many", "expected an integer from 1 to 10000, got 'many'"),
+    ],
+)
+def test_bad_max_iter_is_one_line_before_any_work(command, value, problem, tmp_path, capsys):
+    images = ["i.png"] if command == "fit" else ["i.png", "t.png"]  # neither exists: not read
+    argv = [command, *images, "--landmarks", "l.csv", "--out", str(tmp_path / "o")]
+    with pytest.raises(SystemExit) as info:
+        main([*argv, "--max-iter", value])
+    assert info.value.code == 2 and not (tmp_path / "o").exists()
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last == f"shbmm {command}: error: argument --max-iter: {problem}"
+
+
+#: results.json ``skipped`` of a disk run: two fits that did not converge (features kept), three
+#: files left out (two without landmarks, one unreadable) and the subject one of them cost.
+SKIPPED = [
+    {"image": "yaleB01/a.pgm", "reason": "landmarks: no landmark file a.pts", "stage": "read"},
+    {"image": "yaleB01/b.pgm", "reason": "read: truncated file", "stage": "read"},
+    {"image": "yaleB02/c.pgm", "reason": "landmarks: no row for this image", "stage": "read"},
+    {"image": "yaleB02/P00/A+000E+00", "reason": "gallery: no readable image", "stage": "gallery"},
+    {"image": "yaleB03_P00A+010E+00", "reason": "no convergence in 30 iterations"},
+    {"image": "yaleB03_P00A-010E+00", "reason": "pose: yaw 95 outside the plausible range"},
+]
+
+
+@pytest.mark.parametrize(
+    ("skipped", "line"),
+    [
+        ([], "0 not converged, 0 skipped"),
+        (SKIPPED[4:], "2 not converged, 0 skipped"),
+        (SKIPPED[:1], "0 not converged, 1 skipped (reasons: 1 landmarks)"),
+        (
+            SKIPPED,
+            "2 not converged, 3 skipped (reasons: 2 landmarks, 1 read), "
+            "1 left out of a split (no gallery image)",
+        ),
+    ],
+)
+def test_skipped_summary_counts_fits_and_files_apart(skipped, line):
+    from shbmm.cli._runs import skipped_summary
+
+    assert skipped_summary(skipped) == line
+
+
+def test_run_summary_line_counts_skipped_files_apart_from_fits(tmp_path, monkeypatch, capsys):
+    """Issue 27: ``shbmm run`` said "5 not converged" for 2 fits and 3 files it never fitted."""
+    from conftest import write_tiny
+
+    import shbmm.studies.runs as runs
+
+    def fake_run(exp, out, **kwargs):  # the run's results.json document, no run
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{exp.name}.md").write_text("| table |\n")
+        return {"provenance": {"images": 28, "fits_cached": 4}, "skipped": SKIPPED}
+
+    monkeypatch.setattr(runs, "run_experiment", fake_run)
+    out = tmp_path / "out"
+    assert (
+        main(["run", str(write_tiny(tmp_path)), "--out", str(out), "--cache", str(tmp_path)]) == 0
+    )
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith(
+        "tiny: 28 images (4 fits from the cache), 2 not converged, 3 skipped (reasons: "
+        "2 landmarks, 1 read), 1 left out of a split (no gallery image), "
+    ), first
+    assert "5 not converged" not in first
+
+
 @pytest.mark.slow
 def test_reports_regenerate_records_the_code_and_check_finds_other_code(tmp_path, monkeypatch):
     """``shbmm reports regenerate`` runs a listed report's command and records the package's

@@ -91,7 +91,17 @@ BAD_EXPERIMENTS = [
     ({"fit": "smoothness = 3\n"}, "fit.smoothness", "unknown key; allowed: 'order', 'n_beta'"),
     ({"fit": "floor = -1\n"}, "fit.floor", "expected a number >= 0, got -1"),
     ({"fit": "gauge = 1\n"}, "fit.gauge", "expected true or false, got 1 (int)"),
-    ({"fit": "max_iter = 2.5\n"}, "fit.max_iter", "expected an integer >= 1, got 2.5 (float)"),
+    (
+        {"fit": "max_iter = 2.5\n"},
+        "fit.max_iter",
+        "expected an integer from 1 to 10000, got 2.5 (float)",
+    ),
+    ({"fit": "max_iter = 0\n"}, "fit.max_iter", "expected an integer from 1 to 10000, got 0"),
+    (
+        {"fit": "max_iter = 100000\n"},
+        "fit.max_iter",
+        "expected an integer from 1 to 10000, got 100000",
+    ),
     ({"fit": "shadow_ratio = 2\n"}, "fit.shadow_ratio", "expected a number from 0 to 1, got 2"),
     ({"fit": "noise_share = nan\n"}, "fit.noise_share", "expected a number > 0, got nan"),
     (
@@ -167,11 +177,12 @@ def test_a_good_file_loads_normalised(tmp_path):
     path = _experiment(
         tmp_path,
         recs='["beta-nn", "delit-nn/cosine"]',
-        fit="floor = 6\n",
+        fit="floor = 6\nmax_iter = 100\n",
         render="gain = 2\n",
         run="workers = 3\n",
     )
     exp = load_experiment(path)
+    assert exp.fit.max_iter == 100  # the cap a hard fit needs reaches the fit settings
     assert exp.recognizers == ("beta-nn/cosine", "delit-nn/cosine")
     assert exp.fit.floor == 6.0 and type(exp.fit.floor) is float and exp.render.gain == 2.0
     assert exp.model == {"n_exemplars": 12, "resolution": 41} and exp.workers == 3

@@ -102,6 +102,61 @@ def test_fit_key_depends_on_the_image_shape(key_inputs):
     assert fit_key(im.reshape(8, 24), lm, h, s) != fit_key(im, lm, h, s)
 
 
+def _other_value(field: str, value):
+    """A valid value of a FitSettings field other than ``value`` (the default's)."""
+    if field == "order":
+        return 1
+    if value is None:  # n_beta, n_alpha: all components -> a count
+        return 1
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        return value + 6  # max_iter 30 -> 36: what the near-profile fit of issue 27 needed
+    return min(value * 1.5 + 0.1, 1.0) if field in ("shadow_ratio", "min_cos") else value + 0.5
+
+
+SETTING_FIELDS = [f.name for f in dataclasses.fields(FitSettings)]
+
+
+@pytest.mark.parametrize("field", SETTING_FIELDS)
+def test_every_fit_setting_is_in_every_fit_key(field, small_model, key_inputs):
+    """A setting that can change the fit (max_iter: a fit that stopped at 30 converges at 36)
+    must change the key of a given image's, a synthetic image's and a disk image's fit, or a
+    cached fit of other settings would be returned."""
+    from shbmm.pipeline.disk import disk_lookup
+    from shbmm.scene.render import RenderOptions
+
+    base = FitSettings()
+    other = dataclasses.replace(base, **{field: _other_value(field, getattr(base, field))})
+    assert other != base
+    im, lm, h, _ = key_inputs
+    assert fit_key(im, lm, h, other) != fit_key(im, lm, h, base)
+    code = {"render": "r", "fit": "f", "delight": "d", "features": "x"}
+    recipe = fitcache.recipe(
+        WorkItem(3, "frontal", "pie", (), ()),
+        {"kind": "single", "illumination": "f05"},
+        "f01",
+        RenderOptions(),
+        41,
+    )
+    assert fitcache.recipe_key(recipe, h, other, code) != fitcache.recipe_key(recipe, h, base, code)
+    row = {
+        "image_id": "a",
+        "kind": "single",
+        "illumination": "f05",
+        "path": "/nowhere/a.png",
+        "sha256": "0" * 64,
+        "landmarks": np.zeros((len(small_model.mesh.landmark_names), 2)),
+        "landmark_set": "shbmm",
+        "height": 8,
+        "width": 8,
+        "gamma": 0.0,
+    }
+    item = WorkItem(0, "P00", "yaleb-folder", ("f05",), (row,))
+    keys = [disk_lookup(item, small_model, s, None, code)[0] for s in (base, other)]
+    assert keys[0] != keys[1]
+
+
 # ---------------------------------------------------------------- work_items
 
 
