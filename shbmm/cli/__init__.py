@@ -3,7 +3,8 @@
 Bad input ends with one line on stderr naming the file, row or key and what was expected, and
 exit status 2; finished files are never lost (every file is written atomically). The
 sub-commands live by topic: :mod:`shbmm.cli._scene` (synth, model, figure, stats, bench),
-:mod:`shbmm.cli._images` (fit, relight and the truth reports), :mod:`shbmm.cli._runs` (run,
+:mod:`shbmm.cli._images` (fit, relight and the truth reports), :mod:`shbmm.cli._landmarks`
+(landmarks: found by a detector), :mod:`shbmm.cli._runs` (run,
 check), :mod:`shbmm.cli._world` (world-size), :mod:`shbmm.cli._stability` (stability),
 :mod:`shbmm.cli._order` (model-order), :mod:`shbmm.cli._budget` (error-budget) and
 :mod:`shbmm.cli._reports` (reports: the committed reports regenerated and checked).
@@ -16,7 +17,17 @@ import sys
 
 from shbmm import __version__
 from shbmm._util.io import no_hugepage_advice
-from shbmm.cli import _budget, _images, _order, _reports, _runs, _scene, _stability, _world
+from shbmm.cli import (
+    _budget,
+    _images,
+    _landmarks,
+    _order,
+    _reports,
+    _runs,
+    _scene,
+    _stability,
+    _world,
+)
 from shbmm.cli._common import configure_logging
 
 __all__ = ["build_parser", "main"]
@@ -71,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="COMMAND",
         help="one of the commands below; `shbmm COMMAND --help` for its own",
     )
-    for part in (_scene, _images, _runs, _world, _stability, _order, _budget, _reports):
+    for part in (_scene, _images, _landmarks, _runs, _world, _stability, _order, _budget, _reports):
         part.add_commands(sub)
     helps = {a.dest: a.help for a in sub._choices_actions}
     for name, cmd in sub.choices.items():

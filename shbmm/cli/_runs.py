@@ -18,6 +18,10 @@ def add_commands(sub) -> None:
     rn.add_argument("--out", help="output folder (default reports/<name>)")
     rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
     rn.add_argument(
+        "--data",
+        help="a data set on disk: its folder (or manifest) in place of the protocol's [data] path",
+    )
+    rn.add_argument(
         "--workers",
         type=count(1),
         default=None,
@@ -63,7 +67,7 @@ def _cmd_run(args) -> int:
     from shbmm.experiment.config import load_experiment
     from shbmm.studies.runs import run_experiment
 
-    exp = load_experiment(args.experiment)
+    exp = load_experiment(args.experiment, data=args.data)
     out = Path(args.out) if args.out else Path("reports") / exp.name
     check_output(out)  # before anything is built, rendered or fitted
     check_output(cache_root(args.cache), key="--cache")

@@ -13,6 +13,19 @@ path, sha256, height, width, landmarks, landmark_set``
 ``subjects`` count and list refer to it); ``path`` is absolute; ``sha256`` is of the file's
 bytes, the image's identity in the fit cache; ``landmarks`` an (L, 2) array in the order of
 ``landmark_set`` (``shbmm``: the model's own names; ``ibug68``: :mod:`shbmm.data.ibug`).
+Only the files a protocol asks for (its subjects, poses and illuminations) are read.
+
+**Landmarks** come from the files named (``.pts`` beside each image, a CSV, a manifest's
+columns) or, with ``landmarks = "detect"``, from dlib's detector on each file read
+(:mod:`shbmm.data.detect`, kept in the cache by the file's hash). ``pooling = "subject-pose"``
+gives every image of a subject and pose the median of their landmarks: an archive's light
+sweep is one head position (Yale B's 64 flashes in about two seconds, PIE's 21 in under one),
+so the images are fitted as one batch sharing their sampled basis
+(:func:`shbmm.fitting.fit.fit_images`), and an image whose face the detector misses (a dark
+subset-5 light) takes its pose's landmarks from the others; a subject and pose where no image
+has landmarks is skipped. ``pooling = "image"`` fits each image with its own landmarks and
+skips one without. Counts of detections, misses, pooled images and outliers (landmarks farther
+than 0.2 of the face's size from their pose's median) are in ``table.attrs["landmarks"]``.
 
 **Nothing is dropped silently.** A file that cannot be read or decoded, has no landmarks, or is
 of another size than the others of its data set is left out of the table and returned in
@@ -23,8 +36,11 @@ writes to results.json; so are files whose names do not parse.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+import warnings
 from collections import Counter
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +48,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm._util.io import read_png
+from shbmm.data.detect import Detector, cached_detection
 from shbmm.data.folders import PIE_PATTERN, pie_files, yale_files
 from shbmm.data.ibug import read_ibug_csv, read_pts, to_ibug68
 from shbmm.data.landmarks import read_landmarks
@@ -39,10 +56,15 @@ from shbmm.data.manifest import manifest_files
 from shbmm.geometry.mesh import face_mesh
 from shbmm.scene.rigs import Illumination, Rig, get_rig, light_direction
 
-__all__ = ["KINDS", "DataSource", "disk_table"]
+__all__ = ["KINDS", "POOLING", "DataSource", "disk_table", "pool_landmarks"]
 
 #: Data-set kinds read from disk.
 KINDS = ("yaleb-folder", "pie-folder", "manifest")
+#: How images of one subject and pose share landmarks (module docstring).
+POOLING = ("image", "subject-pose")
+#: An image's landmarks this far from their pose's median (a share of the face's size) are an
+#: outlier: the detector placed them on something else, or the head moved.
+OUTLIER = 0.2
 
 
 @dataclass(frozen=True)
@@ -55,15 +77,20 @@ class DataSource:
     path : Path
         The folder (or the manifest CSV).
     landmarks : str or None
-        ``'pts'``: a ``<stem>.pts`` beside each image; else a CSV file (one row per image, by
-        ``path``/``image_id``/``file``, or per subject and pose, by ``subject, pose``) with
-        columns ``lm_<name>_u/v`` or ``x0 .. y67``; None: the manifest's own columns.
+        ``'pts'``: a ``<stem>.pts`` beside each image; ``'detect'``: found by ``detector``;
+        else a CSV file (one row per image, by ``path``/``image_id``/``file``, or per subject
+        and pose, by ``subject, pose``) with columns ``lm_<name>_u/v`` or ``x0 .. y67``; None:
+        the manifest's own columns.
     gamma : float or None
         Display gamma to undo (:func:`shbmm.data.images.read_image`).
     pattern, poses, ambient
         CMU-PIE style names (:func:`shbmm.data.folders.pie_files`); ``poses`` as pairs.
     origin : float
         Subtracted from iBUG coordinates (1 for files counted from 1).
+    detector : Detector or None
+        With ``landmarks = 'detect'``.
+    pooling : {'image', 'subject-pose'}
+        Landmarks per image, or the median of a subject and pose's (module docstring).
     """
 
     kind: str
@@ -74,6 +101,8 @@ class DataSource:
     poses: tuple[tuple[str, str], ...] = ()
     ambient: tuple[str, ...] = ("01",)
     origin: float = 0.0
+    detector: Detector | None = None
+    pooling: str = "image"
 
     @property
     def root(self) -> Path:
@@ -120,8 +149,11 @@ class DataSource:
 
 
 def _file_landmarks(src: DataSource, rows: pd.DataFrame, names: list[str]):
-    """Per row: ``(landmarks (L, 2), set)`` or ``(None, reason)``."""
+    """Per row: ``(landmarks (L, 2), set)`` or ``(None, reason)`` (``'detect'``: all None,
+    found as each file is read)."""
     spec, root = src.landmarks, src.root
+    if spec == "detect":
+        return [(None, "")] * len(rows)
     if spec == "pts" or (spec is None and "landmarks" in rows.columns):
         out = []
         for r in rows.itertuples(index=False):
@@ -175,6 +207,8 @@ def _columns(table: pd.DataFrame, rows: pd.DataFrame, names, origin, spec):
         at = np.arange(len(rows))
     else:
         at = _match(table, rows, spec)
+    # a detector's table (shbmm landmarks) says why a file has no points
+    why = table["reason"].fillna("").astype(str).to_numpy() if "reason" in cols else None
     out = []
     for i in at:
         if i < 0:
@@ -182,8 +216,12 @@ def _columns(table: pd.DataFrame, rows: pd.DataFrame, names, origin, spec):
             continue
         pts = vals[i].reshape(-1, 2)
         pts = to_ibug68(pts - origin) if ib else pts
-        ok = np.isfinite(pts).all(1).sum() >= 4
-        out.append((pts, lm_set) if ok else (None, "landmarks: fewer than 4 points given"))
+        if np.isfinite(pts).all(1).sum() >= 4:
+            out.append((pts, lm_set))
+        elif why is not None and why[i]:
+            out.append((None, f"landmarks: {why[i]} ({Path(spec).name})"))
+        else:
+            out.append((None, "landmarks: fewer than 4 points given"))
     return out
 
 
@@ -215,21 +253,90 @@ def _one_line(exc: Exception, path: Path) -> str:
     return re.sub(r"\[(ERROR|WARN)[^\]]*\]\s*(global \S+ \S+\s*)?", "", text).strip()
 
 
-def disk_table(source: DataSource) -> tuple[pd.DataFrame, list[dict]]:
-    """Every image of ``source`` read and checked once (module docstring).
+def _wanted(listing: pd.DataFrame, ranks: dict, subjects, poses, illuminations) -> pd.DataFrame:
+    """The listed files of the subjects (ranks), poses and illuminations asked for (None: all)."""
+    keep = np.ones(len(listing), dtype=bool)
+    if subjects is not None:
+        rank = np.array([ranks.get(str(x), -1) for x in listing["subject"]], dtype=int)
+        keep &= np.isin(rank, list(subjects))
+    if poses is not None:
+        keep &= listing["pose"].isin(list(poses)).to_numpy()
+    if illuminations is not None:
+        keep &= listing["illumination"].isin(list(illuminations)).to_numpy()
+    return listing[keep].reset_index(drop=True)
+
+
+def _face_size(points: np.ndarray) -> float:
+    """RMS distance of landmarks from their centroid, pixels (NaN: hidden points left out)."""
+    ok = np.isfinite(points).all(1)
+    return (
+        float(np.sqrt(((points[ok] - points[ok].mean(0)) ** 2).sum(1).mean())) if ok.any() else 0.0
+    )
+
+
+def pool_landmarks(marks: list) -> tuple[np.ndarray | None, int]:
+    """The median landmarks of one subject and pose's images and how many images are outliers.
+
+    Parameters
+    ----------
+    marks : list of (L, 2) ndarray or None
+        Each image's landmarks (None: none found).
+
+    Returns
+    -------
+    median : (L, 2) ndarray or None
+        Point by point over the images that have landmarks (NaN where none shows the point);
+        None when no image has any.
+    outliers : int
+        Images whose mean distance from the median exceeds :data:`OUTLIER` times the face's
+        size (:func:`_face_size` of the median).
+    """
+    have = [m for m in marks if m is not None]
+    if not have:
+        return None, 0
+    stack = np.stack(have)
+    with warnings.catch_warnings():  # a point hidden in every image stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(stack, axis=0)
+        dist = np.nanmean(np.linalg.norm(stack - med, axis=2), axis=1)
+    return med, int(np.sum(dist > OUTLIER * _face_size(med)))
+
+
+def disk_table(
+    source: DataSource,
+    *,
+    subjects: Collection[int] | None = None,
+    poses: Collection[str] | None = None,
+    illuminations: Collection[str] | None = None,
+    cache: str | os.PathLike | None = None,
+) -> tuple[pd.DataFrame, list[dict]]:
+    """Every image of ``source`` a protocol asks for, read and checked once (module docstring).
+
+    Parameters
+    ----------
+    source : DataSource
+    subjects, poses, illuminations : collections, optional
+        Subject ranks, pose and illumination names to read (None: all); files of others are
+        neither read nor reported.
+    cache : path-like, optional
+        Where detected landmarks are kept (:func:`shbmm.data.detect.cached_detection`).
 
     Returns
     -------
     table : pandas.DataFrame
-        The readable images with landmarks, sorted by subject, pose, illumination.
+        The readable images with landmarks, sorted by subject, pose, illumination;
+        ``attrs["landmarks"]`` counts where they came from.
     skipped : list of dict
         ``{"image": file, "reason": ...}``: every listed or named file not in ``table``.
     """
     listing, skipped = source.listing()
     names = face_mesh().landmark_names
-    subjects = {s: i for i, s in enumerate(source.subjects(listing))}
+    subjects_all = {s: i for i, s in enumerate(source.subjects(listing))}
+    listing = _wanted(listing, subjects_all, subjects, poses, illuminations)
     marks = _file_landmarks(source, listing, names) if len(listing) else []
-    keep, info = [], []
+    detect = source.landmarks == "detect"
+    counts = Counter()
+    read = []  # (row index, path, sha256, shape, landmarks or None, set or reason)
     for i, r in enumerate(listing.itertuples(index=False)):
         path = Path(r.file) if Path(r.file).is_absolute() else source.root / r.file
         try:
@@ -238,12 +345,26 @@ def disk_table(source: DataSource) -> tuple[pd.DataFrame, list[dict]]:
         except (OSError, ValueError) as exc:
             skipped.append({"image": r.file, "reason": f"read: {_one_line(exc, path)}"})
             continue
+        sha = hashlib.sha256(raw).hexdigest()
         lm, lm_set = marks[i]
+        if detect:
+            found = cached_detection(img, sha, source.detector, cache)
+            counts["detected" if found is not None else "not_found"] += 1
+            lm, lm_set = (
+                (to_ibug68(found.points), "ibug68")
+                if found is not None
+                else (None, f"landmarks: no face found by {source.detector.describe()}")
+            )
+        read.append((i, str(path.resolve()), sha, img.shape, lm, lm_set))
+    if source.pooling == "subject-pose":
+        read = _pooled(listing, read, counts)
+    keep, info = [], []
+    for i, path, sha, shape, lm, lm_set in read:
         if lm is None:
-            skipped.append({"image": r.file, "reason": lm_set})
+            skipped.append({"image": listing["file"].iloc[i], "reason": lm_set})
             continue
         keep.append(i)
-        info.append((str(path.resolve()), hashlib.sha256(raw).hexdigest(), *img.shape, lm, lm_set))
+        info.append((path, sha, *shape, lm, lm_set))
     cols = ["path", "sha256", "height", "width", "landmarks", "landmark_set"]
     table = listing.iloc[keep].reset_index(drop=True)
     extra = pd.DataFrame(info, columns=cols)
@@ -280,7 +401,7 @@ def disk_table(source: DataSource) -> tuple[pd.DataFrame, list[dict]]:
         else table["file"].map(lambda f: str(Path(f).with_suffix("")).replace("\\", "/"))
     )
     table = table.assign(
-        image_id=ids, seed=table["subject"].map(subjects).astype(int), rig=source.kind
+        image_id=ids, seed=table["subject"].map(subjects_all).astype(int), rig=source.kind
     )
     table = table.sort_values(["seed", "pose", "illumination"], kind="stable")
     front = [
@@ -296,4 +417,31 @@ def disk_table(source: DataSource) -> tuple[pd.DataFrame, list[dict]]:
         "rig",
         "file",
     ]
-    return table[front + cols].reset_index(drop=True), skipped
+    table = table[front + cols].reset_index(drop=True)
+    table.attrs["landmarks"] = {k: int(counts[k]) for k in sorted(counts)}
+    return table, skipped
+
+
+def _pooled(listing: pd.DataFrame, read: list, counts: Counter) -> list:
+    """``read`` with each subject and pose's landmarks replaced by their median
+    (:func:`pool_landmarks`); a group with none keeps its reasons."""
+    groups: dict = {}
+    for n, (i, *_) in enumerate(read):
+        key = (listing["subject"].iloc[i], listing["pose"].iloc[i])
+        groups.setdefault(key, []).append(n)
+    out = list(read)
+    for (subject, pose), members in groups.items():
+        sets = {read[n][5] for n in members if read[n][4] is not None}
+        if len(sets) > 1:  # one median needs one landmark layout
+            raise ValueError(f"subject {subject} pose {pose}: landmark sets {sorted(sets)} mixed")
+        med, outliers = pool_landmarks([read[n][4] for n in members])
+        counts["outliers"] += outliers
+        if med is None:
+            for n in members:
+                out[n] = (*read[n][:4], None, f"{read[n][5]} (nor in any image of its pose)")
+            continue
+        (lm_set,) = sets
+        for n in members:
+            counts["pooled"] += read[n][4] is None
+            out[n] = (*read[n][:4], med, lm_set)
+    return out

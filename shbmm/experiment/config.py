@@ -232,12 +232,12 @@ def model_and_fit(path, doc: dict) -> tuple[dict, FitSettings]:
     return _model(path, doc, fit), fit
 
 
-def _protocol(path: Path, value) -> Protocol:
+def _protocol(path: Path, value, data=None) -> Protocol:
     check_str(path, "protocol", value, what="a path to a protocol file")
     file = (path.parent / value).resolve()
     if not file.is_file():
         fail(path, "protocol", f"no protocol file {str(file)!r}")
-    return load_protocol(file)
+    return load_protocol(file, data=data)
 
 
 def _world_recognizers(path, recognizers, protocol: Protocol) -> None:
@@ -263,7 +263,9 @@ def _world_recognizers(path, recognizers, protocol: Protocol) -> None:
             )
 
 
-def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment:
+def load_experiment(
+    path: str | os.PathLike, *, extra: tuple = (), data: str | os.PathLike | None = None
+) -> Experiment:
     """Read and validate an experiment TOML file, and the protocol file it names.
 
     Parameters
@@ -271,6 +273,9 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
     path : path-like
     extra : tuple of str
         Further top-level keys allowed (a caller's own, validated by it: a sweep's ``sweep``).
+    data : path-like, optional
+        The data set's folder (or manifest) in place of the protocol's ``[data] path``
+        (:func:`shbmm.experiment.protocol.load_protocol`).
 
     Returns
     -------
@@ -305,7 +310,7 @@ def load_experiment(path: str | os.PathLike, *, extra: tuple = ()) -> Experiment
     }
     run = check_table(path, "run", doc.get("run", {}), _RUN)
     workers = check_int(path, "run.workers", run.get("workers", 1), low=1)
-    protocol = _protocol(path, doc["protocol"])
+    protocol = _protocol(path, doc["protocol"], data)
     if auto:
         auto, model = parse_auto(path, doc, fit, render, protocol)
     if "bfm" in model and protocol.data is None:

@@ -52,6 +52,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -484,8 +485,15 @@ def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
     )
 
 
-def load_protocol(path: str | Path) -> Protocol:
+def load_protocol(path: str | Path, *, data: str | os.PathLike | None = None) -> Protocol:
     """Read and validate a protocol TOML file.
+
+    Parameters
+    ----------
+    path : path-like
+    data : path-like, optional
+        The data set's folder (or manifest) in place of ``[data] path``, relative to the
+        working folder: a real archive where the user keeps it (``shbmm run --data``).
 
     Returns
     -------
@@ -493,6 +501,11 @@ def load_protocol(path: str | Path) -> Protocol:
         With ``path`` and ``sha256`` of the file bytes.
     """
     path = Path(path)
-    data, raw = load_toml(path)
-    proto = parse_protocol(data, source=str(path))
+    doc, raw = load_toml(path)
+    if data is not None:
+        if doc.get("dataset") not in DISK_KINDS:
+            fail(path, "dataset", f"--data is for data sets on disk {DISK_KINDS}, not this one")
+        table = doc.get("data") if isinstance(doc.get("data"), dict) else {}
+        doc = doc | {"data": table | {"path": str(Path(data).resolve())}}
+    proto = parse_protocol(doc, source=str(path))
     return dataclasses.replace(proto, path=path, sha256=hashlib.sha256(raw).hexdigest())

@@ -5,8 +5,13 @@
     dataset = "yaleb-folder"          # or "pie-folder", "manifest"
     [data]
     path = "CroppedYale"              # folder (manifest: the CSV), relative to the protocol file
-    landmarks = "pts"                 # a <stem>.pts beside each image, or a CSV file (optional
-                                      # for a manifest with landmark columns)
+    landmarks = "pts"                 # a <stem>.pts beside each image, "detect" (dlib's
+                                      # detector, pip install 'shbmm[detect]') or a CSV file
+                                      # (optional for a manifest with landmark columns)
+    detector = "hog"                  # "detect": dlib's "hog" (default) or "mmod" detector
+    upsample = 1                      # "detect": times the image is doubled first (0-3)
+    pooling = "subject-pose"          # the median landmarks of a subject and pose for all its
+                                      # images (default for "detect" on a folder), or "image"
     gamma = 2.2                       # display gamma to undo (optional)
     pattern = '(?P<subject>\\d+)_(?P<camera>\\d+)_(?P<flash>\\d+)'   # pie-folder only
     poses = { 27 = "frontal", 05 = "side", 22 = "profile" }         # pie-folder: camera -> pose
@@ -27,6 +32,7 @@ from pathlib import Path
 import pandas as pd
 
 from shbmm._util.validation import (
+    check_choice,
     check_float,
     check_int,
     check_list,
@@ -34,13 +40,25 @@ from shbmm._util.validation import (
     check_table,
     fail,
 )
-from shbmm.data.disk import DataSource, disk_table
+from shbmm.data.detect import DETECTORS, Detector, dlib_modules
+from shbmm.data.disk import POOLING, DataSource, disk_table
 from shbmm.data.folders import PIE_PATTERN
 from shbmm.scene.rigs import Rig
 
 __all__ = ["DATA_KEYS", "disk_rows", "parse_data"]
 
-DATA_KEYS = ("path", "landmarks", "gamma", "pattern", "poses", "ambient", "origin")
+DATA_KEYS = (
+    "path",
+    "landmarks",
+    "gamma",
+    "pattern",
+    "poses",
+    "ambient",
+    "origin",
+    "detector",
+    "upsample",
+    "pooling",
+)
 
 
 def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSource, Rig, tuple]:
@@ -58,11 +76,16 @@ def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSou
     lm = data.get("landmarks")
     if lm is not None:
         check_str(src, "data.landmarks", lm)
-        if lm != "pts" and not (base / lm).is_file() and not Path(lm).is_file():
-            fail(src, "data.landmarks", f"expected 'pts' or a CSV file, no file {lm!r}")
-        lm = lm if lm == "pts" else str(Path(lm) if Path(lm).is_absolute() else base / lm)
+        if lm not in ("pts", "detect") and not (base / lm).is_file() and not Path(lm).is_file():
+            fail(src, "data.landmarks", f"expected 'pts', 'detect' or a CSV file, no file {lm!r}")
+        if lm not in ("pts", "detect"):
+            lm = str(Path(lm) if Path(lm).is_absolute() else base / lm)
     elif kind != "manifest":
-        fail(src, "data.landmarks", "a folder needs landmarks: 'pts' or a CSV file")
+        fail(src, "data.landmarks", "a folder needs landmarks: 'pts', 'detect' or a CSV file")
+    detector = _detector(src, data, lm)
+    default = "subject-pose" if lm == "detect" and kind != "manifest" else "image"
+    pooling = check_str(src, "data.pooling", data.get("pooling", default))
+    check_choice(src, "data.pooling", pooling, POOLING)
     gamma = data.get("gamma")
     gamma = None if gamma is None else check_float(src, "data.gamma", gamma, low=0, low_open=True)
     pie = {k: data[k] for k in ("pattern", "poses", "ambient") if k in data}
@@ -75,7 +98,7 @@ def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSou
     poses = tuple((str(k), check_str(src, f"data.poses.{k}", v)) for k, v in poses.items())
     ambient = tuple(check_list(src, "data.ambient", data.get("ambient", ["01"]), item=check_str))
     origin = check_float(src, "data.origin", data.get("origin", 0.0))
-    source = DataSource(kind, path, lm, gamma, pattern, poses, ambient, origin)
+    source = DataSource(kind, path, lm, gamma, pattern, poses, ambient, origin, detector, pooling)
     try:
         listing, _ = source.listing()
     except ValueError as exc:
@@ -84,6 +107,24 @@ def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSou
         fail(src, "data.path", f"no {kind} image names found under {path}")
     names = source.subjects(listing)
     return source, source.rig(listing), _ranks(src, subjects, names)
+
+
+def _detector(src, data: dict, landmarks) -> Detector | None:
+    """The ``detector`` and ``upsample`` of ``landmarks = "detect"`` (refused otherwise); the
+    detector's package checked now, before any file is read."""
+    given = [k for k in ("detector", "upsample") if k in data]
+    if landmarks != "detect":
+        if given:
+            fail(src, f"data.{given[0]}", "only with landmarks = 'detect'")
+        return None
+    method = data.get("detector", "hog")
+    check_choice(src, "data.detector", method, DETECTORS)
+    upsample = check_int(src, "data.upsample", data.get("upsample", 1), low=0, high=3)
+    try:
+        dlib_modules()
+    except ImportError as exc:
+        fail(src, "data.landmarks", str(exc))
+    return Detector(method, upsample)
 
 
 def _ranks(src, sub, names: list[str]) -> tuple[int, ...]:
@@ -107,17 +148,20 @@ def _ranks(src, sub, names: list[str]) -> tuple[int, ...]:
     return tuple(out)
 
 
-def disk_rows(protocol) -> pd.DataFrame:
+def disk_rows(protocol, *, cache=None) -> pd.DataFrame:
     """The protocol's rows of its disk data set, read and checked (:func:`disk_table`): its
-    subjects, poses and illuminations; ``attrs["skipped"]`` lists every file of the data set
-    left out (unreadable, no landmarks, another size, a name that does not parse)."""
-    table, skipped = disk_table(protocol.data)
-    keep = (
-        table["seed"].isin(protocol.subjects)
-        & table["pose"].isin(protocol.images_poses)
-        & table["illumination"].isin(protocol.images_illuminations)
+    subjects, poses and illuminations, and only those files read. ``attrs["skipped"]`` lists
+    every one of them left out (unreadable, no landmarks, another size) and the data set's
+    names that do not parse, not the files it does not use (a Yale folder's ambient images
+    when no selection names them); ``attrs["landmarks"]`` counts detections (kept in
+    ``cache``)."""
+    table, skipped = disk_table(
+        protocol.data,
+        subjects=protocol.subjects,
+        poses=protocol.images_poses,
+        illuminations=protocol.images_illuminations,
+        cache=cache,
     )
-    table = table[keep].reset_index(drop=True)
     table["gamma"] = float(protocol.data.gamma or 0.0)  # 0: a linear camera
     table.attrs["skipped"] = skipped
     return table

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from shbmm._util.provenance import cache_root
 from shbmm._util.rng import named_rng
 from shbmm._util.validation import fail
 from shbmm.data.multilight import draw_combinations
@@ -75,8 +76,11 @@ def _flashes(protocol: Protocol) -> list[str]:
     return [n for n in protocol.images_illuminations if ills[n].kind == "single"]
 
 
-def image_table(protocol: Protocol) -> pd.DataFrame:
+def image_table(protocol: Protocol, *, cache=None) -> pd.DataFrame:
     """Every image a protocol needs: single, ambient and multi-light.
+
+    ``cache`` keeps the landmarks detected on a disk data set's files
+    (:func:`shbmm.experiment.sources.disk_rows`; default ``$SHBMM_CACHE``).
 
     Returns
     -------
@@ -91,7 +95,7 @@ def image_table(protocol: Protocol) -> pd.DataFrame:
     if protocol.data is not None:  # read and checked; unreadable files in attrs["skipped"]
         from shbmm.experiment.sources import disk_rows
 
-        base = disk_rows(protocol)
+        base = disk_rows(protocol, cache=cache_root(cache))
     else:
         base = synthetic_table(
             rig,
@@ -101,7 +105,7 @@ def image_table(protocol: Protocol) -> pd.DataFrame:
         )
     base["parents"] = pd.Series([(n,) for n in base["illumination"]], dtype=object)
     base["weights"] = pd.Series([(1.0,)] * len(base), dtype=object)
-    skipped = base.attrs.get("skipped", [])
+    skipped, counts = base.attrs.get("skipped", []), base.attrs.get("landmarks", {})
     if ml is None:
         return base
     pool, rows = _flashes(protocol), []
@@ -131,6 +135,7 @@ def image_table(protocol: Protocol) -> pd.DataFrame:
     order = np.lexsort((np.arange(len(table)), p_rank, s_rank))
     table = table.iloc[order].reset_index(drop=True)
     table.attrs["skipped"] = skipped
+    table.attrs["landmarks"] = counts
     return table
 
 
@@ -212,7 +217,7 @@ def splits(protocol: Protocol, table: pd.DataFrame) -> list[Split]:
     return out
 
 
-def world_table(protocol: Protocol) -> pd.DataFrame | None:
+def world_table(protocol: Protocol, *, cache=None) -> pd.DataFrame | None:
     """The image table of a protocol's world set (None without ``[world]``).
 
     Returns
@@ -232,7 +237,7 @@ def world_table(protocol: Protocol) -> pd.DataFrame | None:
         multilight=w.multilight,
         world=None,
     )
-    return image_table(as_test)
+    return image_table(as_test, cache=cache)
 
 
 def learned_recognizers(names) -> list[str]:

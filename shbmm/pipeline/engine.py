@@ -139,8 +139,10 @@ def evaluate(
     clock = clock if clock is not None else StageClock()
     t0 = time.perf_counter()
     protocol = exp.protocol
-    table = image_table(protocol)
-    world_images = world_table(protocol) if world else None  # never gallery or probe
+    table = image_table(protocol, cache=fit_cache)
+    world_images = (
+        world_table(protocol, cache=fit_cache) if world else None
+    )  # never gallery or probe
     everything = (
         table if world_images is None else pd.concat([table, world_images], ignore_index=True)
     )

@@ -21,6 +21,7 @@ import os
 import platform
 import tempfile
 import time
+from collections import Counter
 
 from shbmm import __version__
 from shbmm._util.io import atomic_write, check_output
@@ -75,14 +76,23 @@ def run_provenance(
     }
 
 
-def data_provenance(results: dict, table, protocol, scheduler=None) -> None:
+def data_provenance(results: dict, table, protocol, scheduler=None, world=None) -> None:
     """Add to a run's results.json document the files of a disk data set left out
-    (``table.attrs["skipped"]``, first in ``skipped``, with their ``stage``), ``provenance.data``
-    and ``provenance.scheduler`` (the run's ``local:N`` or address, or a client's address)."""
-    files = [
-        {"image": str(d["image"]), "reason": str(d["reason"]), "stage": d.get("stage", "read")}
-        for d in table.attrs.get("skipped", [])
-    ]
+    (``attrs["skipped"]`` of the test and the ``world`` table, first in ``skipped``, with their
+    ``stage``), ``provenance.data`` (with the landmark counts, ``attrs["landmarks"]``) and
+    ``provenance.scheduler`` (the run's ``local:N`` or address, or a client's address)."""
+    tables = [t for t in (table, world) if t is not None]
+    files, seen = [], set()
+    for d in (d for t in tables for d in t.attrs.get("skipped", [])):
+        if (str(d["image"]), str(d["reason"])) not in seen:  # a name that does not parse: twice
+            seen.add((str(d["image"]), str(d["reason"])))
+            files.append(
+                {
+                    "image": str(d["image"]),
+                    "reason": str(d["reason"]),
+                    "stage": d.get("stage", "read"),
+                }
+            )
     results["skipped"] = files + results["skipped"]
     if scheduler is not None:
         results["provenance"]["scheduler"] = (
@@ -96,6 +106,15 @@ def data_provenance(results: dict, table, protocol, scheduler=None) -> None:
             "path": str(protocol.data.path),
             "files_skipped": sum(f["stage"] == "read" for f in files),
         }
+        counts = Counter()
+        for t in tables:
+            counts.update(t.attrs.get("landmarks", {}))
+        if protocol.data.landmarks == "detect":
+            results["provenance"]["data"]["landmarks"] = {
+                "detector": protocol.data.detector.describe(),
+                "pooling": protocol.data.pooling,
+                **{k: int(counts[k]) for k in ("detected", "not_found", "pooled", "outliers")},
+            }
 
 
 def run_experiment(
@@ -166,7 +185,7 @@ def run_experiment(
     results["provenance"] = run_provenance(
         exp, ev.model, ev.features, n_workers, seconds, ev.repaired
     )
-    data_provenance(results, table, protocol, scheduler)  # files left out, the scheduler
+    data_provenance(results, table, protocol, scheduler, ev.world)  # files left out
     if ev.world is not None:
         results["provenance"]["world"] = world_summary(protocol, ev.world, ev.features, ev.learned)
     if choice is not None:

@@ -712,3 +712,43 @@ def test_reports_regenerate_records_the_code_and_check_finds_other_code(tmp_path
     (problem,) = check_reports(["s"], manifest)
     assert "by code 000000000000" in problem and "shbmm reports regenerate s" in problem
     assert main(["reports", "check", "s", "--manifest", str(manifest)]) == 1
+
+
+# --- shbmm landmarks ---------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_landmarks_writes_a_csv_the_data_reader_takes_and_scores_pts_files(tmp_path, capsys):
+    """Two renders (one lit from behind: no face) and a 300-W style .pts (counted from 1)
+    beside the front-lit one: the CSV has one row each, the error is printed."""
+    pytest.importorskip("dlib")
+    import _disksets as D
+    import pandas as pd
+
+    rs, _, truth = D.renders(0, "yaleb", "frontal", ["A+000E+00", "A-110E+65"])
+    D.write_pgm(tmp_path / "Y" / "yaleB01" / "yaleB01_P00A+000E+00.pgm", rs[0].image)
+    D.write_pgm(tmp_path / "Y" / "yaleB01" / "yaleB01_P00A-110E+65.pgm", rs[1].image)
+    D.write_pts(tmp_path / "Y" / "yaleB01" / "yaleB01_P00A+000E+00.pts", truth + 1.0)
+    out = tmp_path / "lm.csv"
+    argv = ["landmarks", str(tmp_path / "Y"), "--out", str(out), "--cache", str(tmp_path / "c")]
+    assert main(argv) == 0
+    said = capsys.readouterr()
+    assert said.out.startswith("2 images, 1 faces found, 1 not,")
+    assert "against the 1 .pts files beside the images: mean error" in said.out
+    share = float(said.out.split(" px, ")[1].split()[0])
+    assert share < 0.15  # of the inter-ocular distance
+    assert "yaleB01_P00A-110E+65.pgm: no face found by dlib hog detector" in said.err
+    table = pd.read_csv(out)
+    assert table["found"].tolist() == [True, False] and {"x67", "y67", "score"} <= set(table)
+    from shbmm.data.disk import DataSource, disk_table
+
+    rows, skipped = disk_table(DataSource("yaleb-folder", tmp_path / "Y", str(out)))
+    assert len(rows) == 1 and "no face found" in skipped[0]["reason"]
+
+
+def test_landmarks_refuses_a_folder_without_images_in_one_line(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert main(["landmarks", str(tmp_path / "empty"), "--out", str(tmp_path / "x.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no image files" in err[0]
+    assert not (tmp_path / "x.csv").exists()

@@ -1,5 +1,6 @@
 """Reading a data set on disk into table rows: each file once, hashed, problems listed."""
 
+import dataclasses
 import hashlib
 from pathlib import Path
 
@@ -78,3 +79,53 @@ def test_rig_of_a_listing():
     assert list(rig.poses) == ["p", "q"] and rig.ambient == "amb"
     assert rig.illuminations["l1"].kind == "single" and rig.illuminations["l1"].subset == 2
     assert src.root == Path(".")
+
+
+def test_pooled_landmarks_are_the_median_and_outliers_are_counted():
+    from shbmm.data.disk import pool_landmarks
+
+    base = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]])
+    marks = [base + 0.1, base - 0.1, base, None, base + 30.0, base + 0.2]  # a miss, an outlier
+    med, outliers = pool_landmarks(marks)
+    np.testing.assert_allclose(med, base + 0.1)  # median of -0.1, 0, 0.1, 0.2, 30 (per point)
+    assert outliers == 1  # 30 px off a face of size ~7 px
+    hidden = base.copy()
+    hidden[0] = np.nan
+    med, _ = pool_landmarks([hidden, hidden])
+    assert np.isnan(med[0]).all() and np.isfinite(med[1:]).all()  # hidden everywhere: hidden
+    assert pool_landmarks([None, None]) == (None, 0)
+
+
+def test_subject_pose_pooling_gives_every_image_of_a_pose_one_landmark_set(tmp_path):
+    """An image without its own .pts takes its pose's median (one batch to fit); a pose where
+    no image has landmarks is still skipped, with its reason."""
+    pie = D.pie_folder(tmp_path / "p", subjects=(0,))
+    from shbmm.data.ibug import read_pts
+
+    shift = {"01": 0.0, "05": 0.4, "08": -0.4, "11": 0.2}  # each image's landmarks a bit off
+    for flash, d in shift.items():
+        f = pie / f"04000_27_{flash}.pts"
+        D.write_pts(f, read_pts(f) + d)
+    (pie / "04000_27_14.pts").unlink()
+    for f in pie.glob("04000_05_*.pts"):
+        f.unlink()  # the side pose: no landmarks at all
+    src = DataSource("pie-folder", pie, "pts", poses=(("27", "frontal"), ("05", "side")))
+    alone, _ = disk_table(src)
+    pooled, skipped = disk_table(dataclasses.replace(src, pooling="subject-pose"))
+    assert len(alone) == 4 and len(pooled) == 5  # 04000_27_14 kept, with the pose's median
+    front = pooled[pooled["pose"] == "frontal"]
+    first = front["landmarks"].iloc[0]
+    assert all(np.array_equal(m, first, equal_nan=True) for m in front["landmarks"])
+    own = read_pts(pie / "04000_27_01.pts")
+    np.testing.assert_allclose(first, own + 0.1, atol=1e-9)  # median of 0, 0.4, -0.4, 0.2
+    assert pooled.attrs["landmarks"] == {"outliers": 0, "pooled": 1}
+    side = {s["image"]: s["reason"] for s in skipped if "04000_05_" in s["image"]}
+    assert len(side) == 5 and all("nor in any image of its pose" in r for r in side.values())
+
+
+def test_only_the_files_asked_for_are_read(pie):
+    """Subjects, poses and illuminations select files before they are read: the others are
+    neither read (the corrupt 04002 file is another subject's) nor reported."""
+    src = DataSource("pie-folder", pie, "pts", poses=(("27", "frontal"),))
+    table, skipped = disk_table(src, subjects=[0], poses=["frontal"], illuminations=["f08"])
+    assert table["image_id"].tolist() == ["04000_27_08"] and skipped == []

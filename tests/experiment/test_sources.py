@@ -48,7 +48,27 @@ def test_a_yale_folder_protocol_resolves_subjects_poses_and_subsets(root):
         (
             '[data]\npath = "Y"\nlandmarks = "lm.csv"\n',
             "data.landmarks",
-            "expected 'pts' or a CSV file, no file 'lm.csv'",
+            "expected 'pts', 'detect' or a CSV file, no file 'lm.csv'",
+        ),
+        (
+            '[data]\npath = "Y"\nlandmarks = "detect"\ndetector = "cnn"\n',
+            "data.detector",
+            "unknown value 'cnn'",
+        ),
+        (
+            '[data]\npath = "Y"\nlandmarks = "detect"\nupsample = 5\n',
+            "data.upsample",
+            "expected an integer",
+        ),
+        (
+            '[data]\npath = "Y"\nlandmarks = "pts"\nupsample = 1\n',
+            "data.upsample",
+            "only with landmarks = 'detect'",
+        ),
+        (
+            '[data]\npath = "Y"\nlandmarks = "pts"\npooling = "all"\n',
+            "data.pooling",
+            "unknown value 'all'",
         ),
         (
             '[data]\npath = "Y"\nlandmarks = "pts"\ngamma = -1\n',
@@ -99,3 +119,68 @@ def test_the_shipped_croppedyale_protocol_loads_on_a_folder_laid_out_as_the_data
     p = load_protocol(tmp_path / "protocols" / shipped.name)
     assert p.subjects == (0, 1) and p.images_poses == ("P00",)
     assert len(p.images_illuminations) == 64 and p.cells_cols == ("subset",)
+
+
+def test_files_no_selection_uses_are_not_reported_skipped(root):
+    """Issue 27: without landmarks anywhere ("pts", none written), only the files the
+    protocol would have fitted are listed as skipped; the Ambient images, the other subsets'
+    lights and yaleB02 (not a test subject) are not the run's business."""
+    from shbmm.experiment.sources import disk_rows
+
+    p = _load(
+        root,
+        HEAD.format(kind="yaleb-folder") + '[data]\npath = "Y"\nlandmarks = "pts"\n'
+        '[subjects]\nlist = ["yaleB03", "yaleB01"]\n[images]\n'
+        "illuminations = { subsets = [1] }\n" + GALLERY,
+    )
+    listing, _ = p.data.listing()
+    subset1 = set(p.images_illuminations)
+    chosen = listing["subject"].isin(["yaleB01", "yaleB03"]) & listing["illumination"].isin(subset1)
+    want = set(listing.loc[chosen, "file"])
+    assert want and not any("Ambient" in f or "yaleB02" in f for f in want)
+    skipped = disk_rows(p).attrs["skipped"]
+    assert {d["image"] for d in skipped} == want  # before: every file of the folder
+    assert all(d["reason"].startswith("landmarks: no landmark file") for d in skipped)
+
+
+def test_an_unreadable_file_the_protocol_uses_is_still_skipped(root):
+    """The corrupt yaleB02_P00A-050E+00.pgm (subset 3) is listed when subset 3 is selected."""
+    from shbmm.experiment.sources import disk_rows
+
+    text = (
+        HEAD.format(kind="yaleb-folder") + '[data]\npath = "Y"\nlandmarks = "Y/landmarks.csv"\n'
+        "[images]\nilluminations = { subsets = [%s] }\n" + GALLERY
+    )
+    used = disk_rows(_load(root, text % "1, 3")).attrs["skipped"]
+    assert [d["image"] for d in used] == ["yaleB02/yaleB02_P00A-050E+00.pgm"]
+    assert used[0]["reason"].startswith("read: ")
+    assert disk_rows(_load(root, text % "1")).attrs["skipped"] == []
+
+
+def test_detected_landmarks_are_pooled_per_pose_by_default_on_a_folder(root):
+    pytest.importorskip("dlib")
+    p = _load(
+        root,
+        HEAD.format(kind="yaleb-folder") + '[data]\npath = "Y"\nlandmarks = "detect"\n' + GALLERY,
+    )
+    assert p.data.landmarks == "detect" and p.data.pooling == "subject-pose"
+    assert (p.data.detector.method, p.data.detector.upsample) == ("hog", 1)
+    p = _load(
+        root, HEAD.format(kind="yaleb-folder") + '[data]\npath = "Y"\nlandmarks = "pts"\n' + GALLERY
+    )
+    assert p.data.pooling == "image" and p.data.detector is None  # landmarks given: as given
+
+
+def test_data_gives_the_folder_in_place_of_the_protocols_path(root, tmp_path):
+    """`shbmm run --data`: the archive where the user keeps it; the shipped path need not exist."""
+    text = HEAD.format(kind="yaleb-folder") + '[data]\npath = "nowhere"\nlandmarks = "pts"\n'
+    (tmp_path / "p.toml").write_text(text + GALLERY)
+    with pytest.raises(ValueError, match=r"data\.path: no folder"):
+        load_protocol(tmp_path / "p.toml")
+    p = load_protocol(tmp_path / "p.toml", data=root / "Y")
+    assert p.data.path == (root / "Y").resolve() and p.subjects == (0, 1, 2)
+    synth = 'name = "s"\ndataset = "synthetic-pie"\n[subjects]\ncount = 2\n'
+    synth += '[gallery]\nillumination = "f08"\n'
+    (tmp_path / "s.toml").write_text(synth)
+    with pytest.raises(ValueError, match=r"s\.toml: dataset: --data is for data sets on disk"):
+        load_protocol(tmp_path / "s.toml", data=root / "Y")
