@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm.data.ibug import ibug_vertices
-from shbmm.data.synthetic import landmark_columns, render_subject
+from shbmm.data.synthetic import landmark_columns, render_subject, write_archive
 from shbmm.geometry.mesh import face_mesh
 from shbmm.scene.rigs import get_rig
 
@@ -118,38 +118,22 @@ def manifest(root: Path, subjects=(0, 1, 2), *, corrupt="img/s001_side_f11.png")
 
 
 def cropped_yale_archive(root: Path, subjects=(0, 1, 2), lights=YALE_LIGHTS):
-    """A CroppedYale folder as the archive ships it, no landmarks: 192 x 168 PGMs named
-    yaleBss/yaleBss_P00A+aaaE+ee.pgm, the ambient image, a .bad copy (circulated archives mark
-    corrupt images so) and the archive's clutter (an .info file, a text file)."""
-    rig = get_rig("yaleb").resized(192)
+    """A CroppedYale folder as the archive ships it, no landmarks (write_archive: 192 x 168
+    PGMs, the ambient image), one image marked .bad (circulated copies mark corrupt images so)
+    and the archive's clutter (an .info file per subject, a text file)."""
+    write_archive(root, "croppedyale", subjects, illuminations=["ambient", *lights], resolution=RES)
     for s in subjects:
-        name = f"yaleB{s + 1:02d}"
-        rs = render_subject(s, rig, "frontal", ["ambient", *lights], resolution=RES)
-        for ill, r in zip(["ambient", *lights], rs, strict=True):
-            stem = f"{name}_P00_Ambient" if ill == "ambient" else f"{name}_P00{ill}"
-            write_pgm(root / name / f"{stem}.pgm", r.image[:, 12:180])  # 192 x 168
-        (root / name / f"{name}_P00.info").write_text(f"{name}_P00A+000E+00.pgm\n")
+        (root / f"yaleB{s + 1:02d}" / f"yaleB{s + 1:02d}_P00.info").write_text("yaleB_P00.pgm\n")
     bad = root / "yaleB01" / f"yaleB01_P00{lights[1]}.pgm"
     bad.rename(bad.with_name(bad.name + ".bad"))
     (root / "README.txt").write_text("The Extended Yale Face Database B, cropped.\n")
     return root
 
 
-#: CMU-PIE cameras of the paper's three poses.
-PIE_CAMERAS = {"frontal": "27", "side": "05", "profile": "22"}
-
-
 def pie_archive(root: Path, subjects=(0, 1, 2), lights=PIE_LIGHTS):
-    """A CMU-PIE-named folder, no landmarks: <subject>_<camera>_<flash>.jpg for cameras 27, 05
-    and 22 (JPEG, as the archive's), one file truncated."""
-    root.mkdir(parents=True, exist_ok=True)
-    for s in subjects:
-        for pose, cam in PIE_CAMERAS.items():
-            rs = render_subject(s, get_rig("pie"), pose, list(lights), resolution=RES)
-            for ill, r in zip(lights, rs, strict=True):
-                path = root / f"{4000 + s:05d}_{cam}_{ill[1:]}.jpg"
-                img = np.clip(np.rint(r.image), 0, 255).astype(np.uint8)
-                assert cv2.imwrite(str(path), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    """A CMU-PIE-named folder, no landmarks (write_archive: <subject>_<camera>_<flash>.jpg,
+    cameras 27, 05, 22), one file truncated."""
+    write_archive(root, "pie", subjects, illuminations=list(lights), resolution=RES)
     bad = root / f"{4001:05d}_27_{lights[2][1:]}.jpg"
     bad.write_bytes(bad.read_bytes()[:300])
     return root

@@ -36,6 +36,7 @@ __all__ = [
     "release",
     "scratch_array",
     "tune_worker",
+    "write_image",
     "write_npz",
     "write_png",
 ]
@@ -240,8 +241,18 @@ def check_output(path: str | os.PathLike, *, key: str = "--out", folder: bool = 
 
 def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     """Write an (H, W) or (H, W, 3) image on the 0-255 scale as an 8-bit PNG (rounded, clipped)."""
+    return write_image(path, image, suffix=".png")
+
+
+def write_image(
+    path: str | os.PathLike, image: np.ndarray, *, suffix: str | None = None, quality: int = 95
+) -> Path:
+    """Write an (H, W) or (H, W, 3) image on the 0-255 scale as 8 bits (rounded, clipped) in
+    the format of ``suffix`` (default the path's: ``.png``, ``.pgm``, ``.jpg`` at ``quality``)."""
     img = np.clip(np.round(np.asarray(image, dtype=float)), 0, 255).astype(np.uint8)
-    ok, buf = cv2.imencode(".png", img)
+    suffix = (suffix or Path(path).suffix).lower()
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if suffix in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(suffix, img, params)  # other formats take no quality (OpenCV warns)
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode an image of shape {img.shape}")
     return atomic_write(path, buf.tobytes())

@@ -31,7 +31,8 @@ def add_commands(sub) -> None:
     ft.add_argument(
         "--landmarks",
         required=True,
-        help="CSV: name,u,v rows or a synth manifest; or an iBUG .pts file",
+        help="CSV: name,u,v rows or a synth manifest; an iBUG .pts file; or 'detect' (dlib's "
+        "68 points on the largest face: pip install 'shbmm[detect]')",
     )
     ft.add_argument("--model", help="model .npz (default: the cached default model)")
     ft.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
@@ -42,7 +43,9 @@ def add_commands(sub) -> None:
     rl = sub.add_parser("relight", help="de-light INPUT and re-light it as TARGET", epilog=status)
     rl.add_argument("input", help="image to de-light")
     rl.add_argument("target", help="image whose lighting INPUT takes")
-    rl.add_argument("--landmarks", required=True, help="landmarks of INPUT (and TARGET)")
+    rl.add_argument(
+        "--landmarks", required=True, help="landmarks of INPUT (and TARGET), or 'detect'"
+    )
     rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
     rl.add_argument("--model", help="model .npz (default: the cached default model)")
     rl.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
@@ -99,17 +102,41 @@ def _read_inputs(args, pairs):
     for image, _ in pairs:
         check_image_file(image)
     images = [read_image(image, gamma=args.gamma) for image, _ in pairs]
+    detected = {image: _detected(image) for image, lm in pairs if lm == "detect"}
     model = load_model_arg(args)
-    if any(str(lm).lower().endswith(".pts") for _, lm in pairs):  # iBUG 68 / dlib 5 points
+    ibug = [lm == "detect" or str(lm).lower().endswith(".pts") for _, lm in pairs]
+    if any(ibug):  # iBUG 68 / dlib 5 points
         from shbmm.data.ibug import landmark_model, read_pts
 
         model = landmark_model(model, "ibug68")
     names = model.mesh.landmark_names
     lms = [
-        read_pts(lm) if str(lm).lower().endswith(".pts") else read_landmarks(lm, names, image=image)
+        detected[image]
+        if lm == "detect"
+        else read_pts(lm)
+        if str(lm).lower().endswith(".pts")
+        else read_landmarks(lm, names, image=image)
         for image, lm in pairs
     ]
     return model, list(zip(images, lms, strict=True))
+
+
+def _detected(image):
+    """``--landmarks detect``: the 68 iBUG points dlib finds on the image's largest face (one
+    line, exit 2, when it finds none: nothing is guessed)."""
+    from shbmm._util.io import read_png
+    from shbmm._util.validation import fail
+    from shbmm.data.detect import Detector, dlib_modules
+
+    try:
+        dlib_modules()
+    except ImportError as exc:
+        fail(None, "--landmarks", str(exc))
+    det = Detector()
+    found = det.detect(read_png(image))
+    if found is None:
+        fail(None, str(image), f"no face found by {det.describe()}; give --landmarks a file")
+    return found.points
 
 
 def _settings(args) -> FitSettings:

@@ -13,7 +13,9 @@ __all__ = ["add_commands"]
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
     s = sub.add_parser("synth", help="render a rig's images to PNG with a CSV manifest")
-    s.add_argument("--rig", choices=["pie", "yaleb"], default="pie", help="camera and light rig")
+    s.add_argument(
+        "--rig", choices=["pie", "yaleb"], help="camera and light rig (default pie; --layout's own)"
+    )
     s.add_argument("--subjects", type=count(1), default=4, help="number of subjects (seeds 0..N-1)")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--poses", help="comma-separated pose names (default all)")
@@ -21,7 +23,20 @@ def add_commands(sub) -> None:
     s.add_argument("--no-shadows", action="store_true", help="turn cast shadows off")
     s.add_argument("--specular", action="store_true", help="add specular highlights")
     s.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
-    s.add_argument("--truth", action="store_true", help="also write per-image ground truth .npz")
+    s.add_argument(
+        "--truth",
+        action="store_true",
+        help="also write per-image ground truth .npz (--layout: the true 68 landmarks as a CSV, "
+        "truth_landmarks.csv, in `shbmm landmarks`'s columns)",
+    )
+    s.add_argument(
+        "--layout",
+        choices=["manifest", "croppedyale", "pie"],
+        default="manifest",
+        help="files named and stored as this archive's, no landmarks (croppedyale: the yaleb "
+        "rig, 192 x 168 PGM; pie: the pie rig, <subject>_<camera>_<flash>.jpg), to try "
+        "eval/croppedyale.toml or eval/pie_folder.toml with --data",
+    )
     s.set_defaults(func=_cmd_synth)
 
     m = sub.add_parser("model", help="build an SHBMM from synthetic exemplars")
@@ -104,11 +119,14 @@ def _cmd_synth(args) -> int:
     )
     poses = args.poses.split(",") if args.poses else None
     ills = args.illuminations.split(",") if args.illuminations else None
-    total = len(synthetic_table(args.rig, args.subjects, poses=poses, illuminations=ills))
+    if args.layout != "manifest":
+        return _synth_archive(args, opts, ills)
+    rig = args.rig or "pie"
+    total = len(synthetic_table(rig, args.subjects, poses=poses, illuminations=ills))
     t = time.perf_counter()
     man = write_synthetic(
         args.out,
-        args.rig,
+        rig,
         args.subjects,
         poses=poses,
         illuminations=ills,
@@ -120,6 +138,44 @@ def _cmd_synth(args) -> int:
         f"wrote {len(man)} images and {Path(args.out) / 'manifest.csv'} "
         f"in {time.perf_counter() - t:.1f} s"
     )
+    return 0
+
+
+def _synth_archive(args, opts, ills) -> int:
+    """``shbmm synth --layout``: an archive's files (:func:`shbmm.data.synthetic.write_archive`)."""
+    import numpy as np
+    import pandas as pd
+
+    from shbmm._util.io import atomic_write
+    from shbmm._util.validation import fail
+    from shbmm.data.detect import landmark_columns
+    from shbmm.data.synthetic import PIE_CAMERAS, write_archive
+    from shbmm.scene.rigs import get_rig
+
+    rig = "yaleb" if args.layout == "croppedyale" else "pie"
+    if args.poses or args.rig not in (None, rig):
+        fail(None, "--layout", f"{args.layout} has the {rig} rig and its own poses")
+    views = args.subjects * (1 if args.layout == "croppedyale" else len(PIE_CAMERAS))
+    per_view = len(ills) if ills else len(get_rig(rig).illuminations)
+    t = time.perf_counter()
+    rows = write_archive(
+        args.out,
+        args.layout,
+        args.subjects,
+        illuminations=ills,
+        options=opts,
+        progress=Progress(views * per_view, "rendering"),
+    )
+    said = f"wrote {len(rows)} {args.layout} images under {args.out}"
+    if args.truth:  # the shbmm landmarks columns, counted from 0
+        pts = np.stack(rows["landmarks"].to_numpy())
+        xy = np.concatenate([pts[:, :, 0], pts[:, :, 1]], axis=1)
+        table = pd.DataFrame(xy, columns=landmark_columns(68))
+        table.insert(0, "path", rows["file"])
+        csv = table.to_csv(index=False, float_format="%.3f")
+        atomic_write(Path(args.out) / "truth_landmarks.csv", csv)
+        said += " and truth_landmarks.csv"
+    print(f"{said} in {time.perf_counter() - t:.1f} s")
     return 0
 
 

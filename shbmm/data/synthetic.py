@@ -21,20 +21,24 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from shbmm._util.io import atomic_write, write_png
+from shbmm._util.io import atomic_write, write_image, write_png
 from shbmm._util.rng import image_seed, named_rng
 from shbmm._util.validation import check_choice, check_int, check_list, fail
+from shbmm.data.ibug import ibug_vertices
+from shbmm.geometry.mesh import face_mesh
 from shbmm.geometry.occlusion import cast_shadow
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, rig_camera, shade
 from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = [
+    "ARCHIVES",
     "detected_landmarks",
     "landmark_columns",
     "render_subject",
     "subject_name",
     "synthetic_table",
+    "write_archive",
     "write_synthetic",
 ]
 
@@ -256,3 +260,80 @@ def _write_truth(path: Path, r: Rendering) -> None:
             linear=r.linear,
         ),
     )
+
+
+#: File layouts of the real archives :func:`write_archive` imitates.
+ARCHIVES = ("croppedyale", "pie")
+#: CMU-PIE's cameras of the paper's three poses.
+PIE_CAMERAS = {"frontal": "27", "side": "05", "profile": "22"}
+#: CroppedYale's image size, rows x columns.
+YALE_SIZE = (192, 168)
+
+
+def write_archive(
+    out: str | os.PathLike,
+    layout: str,
+    subjects: int | Iterable[int],
+    *,
+    illuminations: Sequence[str] | None = None,
+    options: RenderOptions | None = None,
+    resolution: int = 113,
+    progress=None,
+) -> pd.DataFrame:
+    """Render a rig's images named and stored as a real archive is, without landmarks, so the
+    disk adapters (:mod:`shbmm.data.disk`) and the shipped experiments
+    (``eval/croppedyale.toml``, ``eval/pie_folder.toml``) can be tried with known truth.
+
+    Parameters
+    ----------
+    out : path-like
+        The archive's folder.
+    layout : {'croppedyale', 'pie'}
+        ``croppedyale``: ``yaleB<ss>/yaleB<ss>_P00A<±aaa>E<±ee>.pgm`` and
+        ``yaleB<ss>_P00_Ambient.pgm``, 192 x 168 grey (the Yale-B rig at 192 px, the sides
+        cropped as the archive's crops are); ``pie``: ``<subject>_<camera>_<flash>.jpg``,
+        cameras 27, 05, 22 for the frontal, side and profile poses (:data:`PIE_CAMERAS`),
+        JPEG quality 95, 128 x 128.
+    subjects : int or iterable of int
+        Count (seeds 0..N-1) or seeds; archive subject ``s`` is seed ``s - 1`` (Yale) or
+        ``s - 4000`` (PIE).
+    illuminations : sequence of str, optional
+        Default: all the rig's, ambient included.
+    resolution : int
+        Face mesh resolution of the renders.
+    progress : callable, optional
+        Called with the number of images written after each subject and pose.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``file, seed, pose, illumination, landmarks``: each image's relative path, its view and
+        its true iBUG-68 points ((68, 2), NaN where hidden; for checking, never written).
+    """
+    check_choice(None, "layout", layout, ARCHIVES)
+    rig = get_rig("yaleb").resized(YALE_SIZE[0]) if layout == "croppedyale" else get_rig("pie")
+    ills = _check_names(illuminations, list(rig.illuminations), "illumination")
+    cut = (rig.shape[1] - YALE_SIZE[1]) // 2 if layout == "croppedyale" else 0
+    idx = ibug_vertices(face_mesh(resolution))
+    out, rows, done = Path(out), [], 0
+    poses = ["frontal"] if layout == "croppedyale" else list(PIE_CAMERAS)
+    for seed in _subjects(subjects):
+        for pose in poses:
+            renders = render_subject(seed, rig, pose, ills, options=options, resolution=resolution)
+            g = renders[0].geometry
+            truth = g.screen[idx, :2] - [cut, 0]
+            truth[~g.visible[idx]] = np.nan
+            for ill, r in zip(ills, renders, strict=True):
+                img = r.image[:, cut : r.image.shape[1] - cut]
+                if layout == "croppedyale":
+                    name = f"yaleB{seed + 1:02d}"
+                    tail = "_Ambient" if rig.illuminations[ill].kind == "ambient" else ill
+                    rel = Path(name) / f"{name}_P00{tail}.pgm"
+                else:
+                    rel = Path(f"{4000 + seed:05d}_{PIE_CAMERAS[pose]}_{ill[1:]}.jpg")
+                write_image(out / rel, img)
+                rows.append((rel.as_posix(), seed, pose, ill, truth))
+            done += len(ills)
+            if progress is not None:
+                progress(done)
+    return pd.DataFrame(rows, columns=["file", "seed", "pose", "illumination", "landmarks"])

@@ -752,3 +752,25 @@ def test_landmarks_refuses_a_folder_without_images_in_one_line(tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no image files" in err[0]
     assert not (tmp_path / "x.csv").exists()
+
+
+@pytest.mark.slow
+def test_fit_takes_detected_landmarks_and_refuses_an_image_without_a_face(tmp_path, capsys):
+    pytest.importorskip("dlib")
+    import _disksets as D
+
+    from shbmm.model import build_model
+
+    model = tmp_path / "m.npz"
+    build_model(n_exemplars=6, resolution=41).save(model)
+    rs, _, _ = D.renders(0, "yaleb", "frontal", ["A+000E+00", "A-110E+65"])
+    D.write_pgm(tmp_path / "lit.pgm", rs[0].image)
+    D.write_pgm(tmp_path / "dark.pgm", rs[1].image)
+    argv = ["fit", str(tmp_path / "lit.pgm"), "--landmarks", "detect", "--model", str(model)]
+    assert main([*argv, "--out", str(tmp_path / "a")]) in (0, 3)
+    assert (tmp_path / "a" / "fit.npz").is_file() and "yaw" in capsys.readouterr().out
+    argv[1] = str(tmp_path / "dark.pgm")
+    assert main([*argv, "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "dark.pgm: no face found by dlib hog detector" in err[0]
+    assert not (tmp_path / "b" / "fit.npz").exists()

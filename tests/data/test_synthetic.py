@@ -150,3 +150,32 @@ def test_a_repeated_illumination_or_pose_is_refused_before_any_render(tmp_path, 
     assert main([*argv, "--out", str(tmp_path / "o")]) == 2
     assert "'f01' is listed twice" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_an_archive_is_written_with_the_real_names_sizes_and_true_landmarks(tmp_path):
+    """write_archive: CroppedYale's names and 192 x 168 PGMs, the ambient image, and the true
+    landmarks in the cropped frame (the side columns cut: u moves by 12 px); PIE's names."""
+    from shbmm._util.io import read_png
+    from shbmm.data.folders import pie_files, yale_files
+    from shbmm.data.synthetic import write_archive
+
+    rows = write_archive(
+        tmp_path / "Y", "croppedyale", [1], illuminations=["ambient", "A+000E+00"], resolution=41
+    )
+    assert rows["file"].tolist() == [
+        "yaleB02/yaleB02_P00_Ambient.pgm",
+        "yaleB02/yaleB02_P00A+000E+00.pgm",
+    ]
+    img = read_png(tmp_path / "Y" / rows["file"][1])
+    assert img.shape == (192, 168) and img.max() > 50
+    listing, rejected = yale_files(tmp_path / "Y")
+    assert rejected == [] and set(listing["illumination"]) == {"ambient", "A+000E+00"}
+    lm = rows["landmarks"][1]
+    seen = lm[np.isfinite(lm).all(1)]
+    assert ((seen >= 0) & (seen < [168, 192])).all()  # inside the cropped frame
+    nose = seen[:, 0].mean()
+    assert abs(nose - 84) < 8  # the face in the middle of the 168 columns
+    pie = write_archive(tmp_path / "P", "pie", [0], illuminations=["f08"], resolution=41)
+    assert pie["file"].tolist() == ["04000_27_08.jpg", "04000_05_08.jpg", "04000_22_08.jpg"]
+    table, rejected = pie_files(tmp_path / "P", poses={"27": "frontal"})
+    assert rejected == [] and sorted(table["pose"]) == ["c05", "c22", "frontal"]
