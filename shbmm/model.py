@@ -61,6 +61,7 @@ __all__ = [
     "load_model",
     "model_provenance",
     "pca",
+    "provenance_key",
 ]
 
 FORMAT_VERSION = 1
@@ -405,28 +406,36 @@ def cached_model_path(
     on the ``shbmm.cache`` logger), removed and rebuilt. Concurrent callers build a model once
     (a lock beside it); temporary files that killed writers left in the folder are removed.
     """
-    prov = model_provenance(**kwargs)
-    key = hashlib.sha256(json.dumps(prov, sort_keys=True).encode()).hexdigest()[:16]
+    key = provenance_key(model_provenance(**kwargs))
     folder = cache_root(cache) / "models"
     path = folder / f"shbmm-{key}.npz"
     if folder.is_dir():
         remove_stale_temporaries(folder)
-    if _good(path):  # a shared cache may be read-only: no lock needed to read
+    if _good(path, key):  # a shared cache may be read-only: no lock needed to read
         return path
     with file_lock(folder / f".shbmm-{key}.lock"):
-        if not _good(path, report=True):  # not built meanwhile by another process
+        if not _good(path, key, report=True):  # not built meanwhile by another process
             path.unlink(missing_ok=True)
             build_model(**kwargs, workers=workers).save(path)
     return path
 
 
-def _good(path: Path, *, report: bool = False) -> bool:
+def provenance_key(provenance: dict) -> str:
+    """The 16 hex digits a cached model file is named by: of its provenance's canonical JSON."""
+    return hashlib.sha256(json.dumps(provenance, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _good(path: Path, key: str, *, report: bool = False) -> bool:
     """Whether ``path`` is a model file that passes every check of :func:`load_model` with its
-    checksum; with ``report``, a damaged one is reported (``shbmm.cache`` logger)."""
+    checksum and is the model its name says (its provenance's key: a file copied over another's
+    name would change every number); with ``report``, a bad one is reported (``shbmm.cache``
+    logger)."""
     if not path.is_file():
         return False
     try:
-        load_model(path, checksum=True)
+        held = provenance_key(load_model(path, checksum=True).provenance)
+        if held != key:
+            fail(path, "provenance", f"holds the model {held}, not the {key} of its name")
         return True
     except ValueError as exc:
         if report:

@@ -250,11 +250,18 @@ def _nan(p):
     _rewrite(p, lambda a: a["mean_shb"].__setitem__((0, 0), np.nan))
 
 
+def _other(p):
+    """Another good model copied over this one's name (issue 26: used without a word)."""
+    from shbmm.model import build_model
+
+    build_model(n_exemplars=3, resolution=21).save(p)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "damage",
-    [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b"")],
-    ids=["truncated", "flipped", "no-checksum", "nan", "empty"],
+    [_truncate, _flip, _legacy, _nan, lambda p: p.write_bytes(b""), _other],
+    ids=["truncated", "flipped", "no-checksum", "nan", "empty", "another-model"],
 )
 def test_a_damaged_cached_model_is_reported_once_and_rebuilt(damage, tmp_path, caplog):
     import logging

@@ -51,7 +51,10 @@ def add_commands(sub) -> None:
     )
     m.add_argument("--out", default="shbmm_model.npz", help="model file to write")
     m.add_argument("--bfm", help="sample the exemplars from a Basel Face Model file (.mat, .h5)")
-    m.add_argument("--bfm-landmarks", help="text file: the BFM's 68 iBUG landmark vertices")
+    m.add_argument(
+        "--bfm-landmarks",
+        help="the BFM's iBUG landmark vertices: 68 integers, or an eos mapping file (N = vertex)",
+    )
     m.add_argument("--seed", type=count(0), default=0, help="of the BFM exemplar draw")
     m.set_defaults(func=_cmd_model)
 

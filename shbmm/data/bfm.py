@@ -77,6 +77,7 @@ References
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import re
 import tomllib
@@ -587,17 +588,36 @@ def cached_bfm_model_path(
     folder = cache_root(cache) / "models"
     path = folder / f"bfm-{key}.npz"
 
-    def good() -> bool:
+    want = {  # what the file's provenance must say: the model of its name, not another
+        "bfm_sha256": hashlib.sha256(blobs[0]).hexdigest(),
+        "exemplars": {"draw": "bfm-exemplars", "seed": int(seed), "count": n_exemplars},
+        "order": order,
+    }
+
+    def good(report: bool = False) -> bool:
         try:
-            return path.is_file() and load_model(path, checksum=True) is not None
+            prov = load_model(path, checksum=True).provenance if path.is_file() else None
         except ValueError:
             return False
+        held = prov and {
+            "bfm_sha256": prov.get("bfm", {}).get("sha256"),
+            "exemplars": prov.get("exemplars"),
+            "order": prov.get("order"),
+        }
+        if prov and held != want:
+            if report:
+                odd = {k: held[k] for k in want if held[k] != want[k]}
+                logging.getLogger("shbmm.cache").warning(
+                    "shbmm: cache: %s: holds another model (%s); removed, rebuilding", path, odd
+                )
+            return False
+        return prov is not None
 
     if good():
         return path
     folder.mkdir(parents=True, exist_ok=True)
     with file_lock(folder / f".bfm-{key}.lock"):
-        if not good():
+        if not good(report=True):
             path.unlink(missing_ok=True)
             build_bfm_model(
                 bfm,

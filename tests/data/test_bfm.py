@@ -437,3 +437,22 @@ def test_an_experiment_builds_its_model_from_a_bfm_file_and_runs_a_disk_set(line
     (tmp_path / "e3.toml").write_text(exp_text.replace("bfm.mat", "none.mat"))
     with pytest.raises(ValueError, match=r"e3\.toml: model\.bfm: no file"):
         load_experiment(tmp_path / "e3.toml")
+
+
+def test_a_cached_bfm_model_is_the_one_its_name_says(linear_model, tmp_path, caplog):
+    """Issue 26 §3: another model copied over a cached file's name was used without a word;
+    now its provenance is checked against the request and it is rebuilt, said once."""
+    import logging
+
+    from shbmm.data.bfm import cached_bfm_model_path
+
+    f = write_2009(tmp_path / "01_MorphableModel.mat", linear_model)
+    path = cached_bfm_model_path(tmp_path / "c", bfm=f, n_exemplars=6, seed=0)
+    good = load_model(path).hash
+    other = cached_bfm_model_path(tmp_path / "c", bfm=f, n_exemplars=6, seed=1)
+    path.write_bytes(other.read_bytes())  # a good model file, of another draw
+    with caplog.at_level(logging.WARNING, logger="shbmm.cache"):
+        assert cached_bfm_model_path(tmp_path / "c", bfm=f, n_exemplars=6, seed=0) == path
+    assert load_model(path).hash == good
+    (record,) = caplog.records
+    assert "holds another model" in record.getMessage() and "'seed': 1" in record.getMessage()
