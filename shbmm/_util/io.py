@@ -27,6 +27,7 @@ __all__ = [
     "atomic_write",
     "check_image_file",
     "check_output",
+    "exif_orientation",
     "image_size",
     "is_mapped",
     "keep_freed_memory",
@@ -36,6 +37,7 @@ __all__ = [
     "release",
     "scratch_array",
     "tune_worker",
+    "upright",
     "write_image",
     "write_npz",
     "write_png",
@@ -423,17 +425,81 @@ def _decode(data: np.ndarray) -> tuple[np.ndarray | None, str]:
     return img, "; ".join(t for t in (text, error) if t)
 
 
+def exif_orientation(data: bytes) -> int:
+    """The EXIF orientation (1-8; 1 upright) a JPEG's bytes carry, 1 when they carry none.
+
+    Cameras store the sensor's pixels and say in this tag how to turn them: a portrait photograph
+    is usually stored sideways with orientation 6, and read as stored it is fitted sideways.
+    """
+    if data[:2] != b"\xff\xd8":
+        return 1
+    at = 2
+    while at + 4 <= len(data) and data[at] == 0xFF:
+        marker, size = data[at + 1], int.from_bytes(data[at + 2 : at + 4], "big")
+        if marker == 0xE1 and data[at + 4 : at + 10] == b"Exif\x00\x00":
+            return _tiff_orientation(data[at + 10 : at + 2 + size])
+        if marker in (0xDA, 0xD9):  # image data starts: no EXIF before it
+            return 1
+        at += 2 + size
+    return 1
+
+
+def _tiff_orientation(tiff: bytes) -> int:
+    """Tag 0x0112 of a TIFF header's first IFD (EXIF's layout), 1 when absent or malformed."""
+    order = {b"II": "little", b"MM": "big"}.get(tiff[:2])
+    if order is None or len(tiff) < 8:
+        return 1
+    ifd = int.from_bytes(tiff[4:8], order)
+    n = int.from_bytes(tiff[ifd : ifd + 2], order) if ifd + 2 <= len(tiff) else 0
+    for i in range(n):
+        e = tiff[ifd + 2 + 12 * i : ifd + 14 + 12 * i]
+        if len(e) == 12 and int.from_bytes(e[:2], order) == 0x0112:
+            value = int.from_bytes(e[8:10], order)
+            return value if 1 <= value <= 8 else 1
+    return 1
+
+
+def upright(image: np.ndarray, orientation: int) -> np.ndarray:
+    """The image as it is to be seen: EXIF ``orientation`` (1-8) undone.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) ndarray
+        As stored.
+
+    Returns
+    -------
+    (H, W) or (W, H) (and C) ndarray
+    """
+    turn = {
+        1: lambda a: a,
+        2: lambda a: a[:, ::-1],  # mirrored
+        3: lambda a: a[::-1, ::-1],  # upside down
+        4: lambda a: a[::-1],
+        5: lambda a: a.swapaxes(0, 1),  # transposed
+        6: lambda a: np.rot90(a, -1),  # stored turned 90° anticlockwise: turn clockwise
+        7: lambda a: a[::-1, ::-1].swapaxes(0, 1),
+        8: lambda a: np.rot90(a, 1),
+    }
+    return np.ascontiguousarray(turn[int(orientation)](image))
+
+
 def read_png(path: str | os.PathLike, *, max_side: int = MAX_IMAGE_SIDE) -> np.ndarray:
     """Read an image file as float32 grey levels (H, W); ValueError naming an unreadable file.
+
+    A JPEG's EXIF orientation is applied (:func:`upright`): the image is returned as it is to
+    be seen, not as the sensor stored it.
 
     The size is checked from the file's header before it is decoded
     (:func:`check_image_file`) and again after; OpenCV's and the codecs' complaints
     (``libpng error: ...``) become the one line of the file's error instead of being printed.
     """
     check_image_file(path, max_side=max_side)
-    img, said = _decode(np.fromfile(str(path), dtype=np.uint8))
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img, said = _decode(data)
     if img is None or img.size == 0:
         fail(None, str(path), "not a readable image file" + (f" ({said})" if said else ""))
+    img = upright(img, exif_orientation(data.tobytes()))
     _check_size(path, img.shape[1], img.shape[0], "decoded", max_side)
     if img.ndim == 3:
         img = cv2.cvtColor(img[..., :3], cv2.COLOR_BGR2GRAY)

@@ -127,6 +127,7 @@ def _detected(image):
     from shbmm._util.io import read_png
     from shbmm._util.validation import fail
     from shbmm.data.detect import Detector, dlib_modules
+    from shbmm.data.ibug import inner_points
 
     try:
         dlib_modules()
@@ -136,7 +137,7 @@ def _detected(image):
     found = det.detect(read_png(image))
     if found is None:
         fail(None, str(image), f"no face found by {det.describe()}; give --landmarks a file")
-    return found.points
+    return inner_points(found.points)  # the jaw line is on the silhouette (ibug.inner_points)
 
 
 def _settings(args) -> FitSettings:
@@ -176,7 +177,7 @@ def _light_line(found, why: str) -> str:
 def _cmd_fit(args) -> int:
     import numpy as np
 
-    from shbmm._util.io import atomic_write, write_png
+    from shbmm._util.io import atomic_write, exif_orientation, write_png
     from shbmm.diagnostics.figures import fit_overview, shadow_overlay
     from shbmm.fitting.lighting import delight
 
@@ -184,6 +185,8 @@ def _cmd_fit(args) -> int:
     fit = _fit(img, lms, model, _settings(args))
     out = Path(args.out)
     arrays = fit.arrays()
+    with open(args.image, "rb") as fh:  # as read: turned upright (recorded with the fit)
+        arrays["exif_orientation"] = np.int8(exif_orientation(fh.read(1 << 16)))
     if not fit.posed:  # nothing to draw: say why, keep fit.npz
         atomic_write(out / "fit.npz", lambda fh: np.savez(fh, **arrays))
         print(f"{args.image}: not fitted ({fit.reason}); wrote {out / 'fit.npz'}", file=sys.stderr)

@@ -17,10 +17,11 @@ Only the files a protocol asks for (its subjects, poses and illuminations) are r
 
 **Landmarks** come from the files named (``.pts`` beside each image, a CSV, a manifest's
 columns) or, with ``landmarks = "detect"``, from dlib's detector on each file read
-(:mod:`shbmm.data.detect`, kept in the cache by the file's hash). ``pooling = "subject-pose"``
-gives every image of a subject and pose the median of their landmarks: an archive's light
-sweep is one head position (Yale B's 64 flashes in about two seconds, PIE's 21 in under one),
-so the images are fitted as one batch sharing their sampled basis
+(:mod:`shbmm.data.detect`, kept in the cache by the file's hash); ``contour = false``, the
+default with ``"detect"``, hides the iBUG jaw line (:func:`~shbmm.data.ibug.inner_points`).
+``pooling = "subject-pose"`` gives every image of a subject and pose the median of their
+landmarks: an archive's light sweep is one head position (Yale B's 64 flashes in about two
+seconds, PIE's 21 in under one), so the images are fitted as one batch sharing their sampled basis
 (:func:`shbmm.fitting.fit.fit_images`), and an image whose face the detector misses (a dark
 subset-5 light) takes its pose's landmarks from the others; a subject and pose where no image
 has landmarks is skipped. ``pooling = "image"`` fits each image with its own landmarks and
@@ -50,7 +51,7 @@ import pandas as pd
 from shbmm._util.io import read_png
 from shbmm.data.detect import Detector, cached_detection
 from shbmm.data.folders import PIE_PATTERN, pie_files, yale_files
-from shbmm.data.ibug import read_ibug_csv, read_pts, to_ibug68
+from shbmm.data.ibug import inner_points, read_ibug_csv, read_pts, to_ibug68
 from shbmm.data.landmarks import read_landmarks
 from shbmm.data.manifest import manifest_files
 from shbmm.geometry.mesh import face_mesh
@@ -91,6 +92,10 @@ class DataSource:
         With ``landmarks = 'detect'``.
     pooling : {'image', 'subject-pose'}
         Landmarks per image, or the median of a subject and pose's (module docstring).
+    contour : bool
+        Whether iBUG-68 jaw points are used; False hides them
+        (:func:`shbmm.data.ibug.inner_points`: they are on the silhouette, not the model's
+        vertices).
     """
 
     kind: str
@@ -103,6 +108,7 @@ class DataSource:
     origin: float = 0.0
     detector: Detector | None = None
     pooling: str = "image"
+    contour: bool = True
 
     @property
     def root(self) -> Path:
@@ -355,6 +361,8 @@ def disk_table(
                 if found is not None
                 else (None, f"landmarks: no face found by {source.detector.describe()}")
             )
+        if lm is not None and lm_set == "ibug68" and not source.contour:
+            lm = inner_points(lm)
         read.append((i, str(path.resolve()), sha, img.shape, lm, lm_set))
     if source.pooling == "subject-pose":
         read = _pooled(listing, read, counts)

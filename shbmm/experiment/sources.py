@@ -12,6 +12,8 @@
     upsample = 1                      # "detect": times the image is doubled first (0-3)
     pooling = "subject-pose"          # the median landmarks of a subject and pose for all its
                                       # images (default for "detect" on a folder), or "image"
+    contour = false                   # iBUG jaw points used? (default: false with "detect",
+                                      # they lie on the silhouette; true for files given)
     gamma = 2.2                       # display gamma to undo (optional)
     pattern = '(?P<subject>\\d+)_(?P<camera>\\d+)_(?P<flash>\\d+)'   # pie-folder only
     poses = { 27 = "frontal", 05 = "side", 22 = "profile" }         # pie-folder: camera -> pose
@@ -32,6 +34,7 @@ from pathlib import Path
 import pandas as pd
 
 from shbmm._util.validation import (
+    check_bool,
     check_choice,
     check_float,
     check_int,
@@ -58,6 +61,7 @@ DATA_KEYS = (
     "detector",
     "upsample",
     "pooling",
+    "contour",
 )
 
 
@@ -86,6 +90,7 @@ def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSou
     default = "subject-pose" if lm == "detect" and kind != "manifest" else "image"
     pooling = check_str(src, "data.pooling", data.get("pooling", default))
     check_choice(src, "data.pooling", pooling, POOLING)
+    contour = check_bool(src, "data.contour", data.get("contour", lm != "detect"))
     gamma = data.get("gamma")
     gamma = None if gamma is None else check_float(src, "data.gamma", gamma, low=0, low_open=True)
     pie = {k: data[k] for k in ("pattern", "poses", "ambient") if k in data}
@@ -98,7 +103,9 @@ def parse_data(src: str, kind: str, data, subjects, base: Path) -> tuple[DataSou
     poses = tuple((str(k), check_str(src, f"data.poses.{k}", v)) for k, v in poses.items())
     ambient = tuple(check_list(src, "data.ambient", data.get("ambient", ["01"]), item=check_str))
     origin = check_float(src, "data.origin", data.get("origin", 0.0))
-    source = DataSource(kind, path, lm, gamma, pattern, poses, ambient, origin, detector, pooling)
+    source = DataSource(
+        kind, path, lm, gamma, pattern, poses, ambient, origin, detector, pooling, contour
+    )
     try:
         listing, _ = source.listing()
     except ValueError as exc:

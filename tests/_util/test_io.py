@@ -375,3 +375,52 @@ def test_no_hugepage_advice_finds_numpys_switch_in_either_layout(monkeypatch, ve
     monkeypatch.setattr(io_mod, "np", fake)
     io_mod.no_hugepage_advice()
     assert calls == [False]
+
+
+def _with_exif_orientation(jpeg: bytes, orientation: int, order: str = "big") -> bytes:
+    """A JPEG's bytes with an APP1 Exif segment whose IFD0 holds the orientation tag."""
+    b = "big" if order == "big" else "little"
+    head = b"MM" if order == "big" else b"II"
+    entry = (0x0112).to_bytes(2, b) + (3).to_bytes(2, b) + (1).to_bytes(4, b)
+    entry += orientation.to_bytes(2, b) + b"\x00\x00"
+    tiff = head + (42).to_bytes(2, b) + (8).to_bytes(4, b) + (1).to_bytes(2, b) + entry
+    tiff += (0).to_bytes(4, b)
+    body = b"Exif\x00\x00" + tiff
+    return jpeg[:2] + b"\xff\xe1" + (len(body) + 2).to_bytes(2, "big") + body + jpeg[2:]
+
+
+@pytest.mark.parametrize("orientation", [1, 2, 3, 4, 5, 6, 7, 8])
+@pytest.mark.parametrize("order", ["big", "little"])
+def test_a_jpeg_is_read_upright_whatever_its_exif_orientation(tmp_path, orientation, order):
+    """Issue 26 §4: a photograph stored sideways with orientation 6 was fitted sideways."""
+    import cv2
+
+    from shbmm._util.io import exif_orientation, read_png, upright
+
+    up = np.zeros((40, 64), np.uint8)
+    up[4:12, 4:24] = 255  # a bright block at the top left: any turn moves it
+    stored = {
+        1: up,
+        2: up[:, ::-1],
+        3: up[::-1, ::-1],
+        4: up[::-1],
+        5: up.T,
+        6: np.rot90(up, 1),
+        7: up[::-1, ::-1].T,
+        8: np.rot90(up, -1),
+    }[orientation]
+    np.testing.assert_array_equal(upright(stored, orientation), up)
+    ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(stored), [cv2.IMWRITE_JPEG_QUALITY, 100])
+    data = _with_exif_orientation(buf.tobytes(), orientation, order)
+    assert exif_orientation(data) == orientation
+    (tmp_path / "photo.jpg").write_bytes(data)
+    seen = read_png(tmp_path / "photo.jpg")
+    assert seen.shape == up.shape and np.abs(seen - up).mean() < 2.0
+
+
+def test_an_image_without_exif_is_as_stored():
+    from shbmm._util.io import exif_orientation
+
+    assert exif_orientation(b"\x89PNG\r\n\x1a\n") == 1
+    assert exif_orientation(b"\xff\xd8\xff\xdb\x00\x04\x00\x00\xff\xda") == 1  # no APP1
+    assert exif_orientation(b"\xff\xd8\xff\xe1\x00\x0aExif\x00\x00XX") == 1  # malformed

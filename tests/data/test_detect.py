@@ -1,5 +1,6 @@
 """dlib's face and landmark detector: settings, the cache, the error measure, and on renders."""
 
+import dataclasses
 import json
 from typing import ClassVar
 
@@ -116,3 +117,22 @@ def test_dlib_finds_a_front_lit_render_near_the_truth_and_misses_a_dark_one():
     inside = (truth[:, 0] > left - 5) & (truth[:, 0] < right + 5) & (truth[:, 1] > top - 5)
     assert inside[np.isfinite(truth).all(1)].mean() > 0.9
     assert Detector().detect(rs[1].image) is None  # lit from 110° behind: not found, not guessed
+
+
+def test_detected_landmarks_in_a_folder_are_pooled_per_pose_without_the_jaw(tmp_path):
+    """[data] landmarks = "detect": each file detected (here by a stand-in), the jaw line hidden
+    (contour = false, the default with detect), a dark image given its pose's median."""
+    root = tmp_path / "Y"
+    for ill, level in (("A+000E+00", 200.0), ("A+010E+00", 150.0), ("A-110E+65", 0.0)):
+        D.write_pgm(root / "yaleB01" / f"yaleB01_P00{ill}.pgm", np.full((16, 16), level))
+    src = DataSource("yaleb-folder", root, "detect", detector=_Counting(), pooling="subject-pose")
+    rows, skipped = disk_table(dataclasses.replace(src, contour=False), cache=tmp_path / "c")
+    assert skipped == [] and len(rows) == 3
+    assert rows.attrs["landmarks"] == {"detected": 2, "not_found": 1, "outliers": 0, "pooled": 1}
+    want = np.arange(136.0).reshape(68, 2)
+    want[:17] = np.nan
+    for lm in rows["landmarks"]:  # one set for the pose, the dark image's too
+        np.testing.assert_array_equal(lm, want)
+    alone, skipped = disk_table(dataclasses.replace(src, pooling="image"), cache=tmp_path / "c")
+    assert len(alone) == 2 and np.isfinite(alone["landmarks"][0]).all()  # contour kept
+    assert [s["image"] for s in skipped] == ["yaleB01/yaleB01_P00A-110E+65.pgm"]
