@@ -45,6 +45,7 @@ __all__ = [
     "cached_detection",
     "detect_files",
     "dlib_modules",
+    "dlib_versions",
     "image_files",
     "inter_ocular",
     "landmark_columns",
@@ -66,6 +67,18 @@ def dlib_modules():
     except ImportError as exc:
         raise ImportError(f"the landmark detector {_INSTALL} ({exc})") from None
     return dlib, face_recognition_models
+
+
+def dlib_versions() -> dict:
+    """The installed versions of dlib (``dlib-bin`` or ``dlib``) and of its models' package
+    (None: not installed): what a detection or a descriptor depends on."""
+    versions = {}
+    for dist in ("dlib-bin", "dlib", "face-recognition-models"):
+        try:
+            versions[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            versions[dist] = None
+    return versions
 
 
 @functools.cache
@@ -165,13 +178,7 @@ class Detector:
 
     def key(self) -> str:
         """What a detection depends on: the settings and the installed dlib and model versions."""
-        versions = {}
-        for dist in ("dlib-bin", "dlib", "face-recognition-models"):
-            try:
-                versions[dist] = metadata.version(dist)
-            except metadata.PackageNotFoundError:
-                versions[dist] = None
-        return json_sha256({"detector": asdict(self), "versions": versions, "format": 2})
+        return json_sha256({"detector": asdict(self), "versions": dlib_versions(), "format": 2})
 
     def detect(self, image: np.ndarray) -> Detection | None:
         """The largest face of an image and its landmarks, or None when none is found.

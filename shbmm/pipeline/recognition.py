@@ -19,12 +19,14 @@ from shbmm.pipeline.distcache import cached_distances, distance_key
 from shbmm.pipeline.featuretable import LARGE
 from shbmm.recognize import (
     CROP_KINDS,
+    DEEP_KINDS,
     RECOGNIZERS,
     HarmonicSubspaceRecognizer,
     NearestNeighborRecognizer,
     baseline_features,
     beta_alpha_features,
     beta_features,
+    deep_features,
     delit_features,
     make_recognizer,
     probe_samples,
@@ -45,7 +47,7 @@ _KIND_ARRAYS = {
     "harmonic": ("samples", "inliers"),
     "harmonic_all": ("samples",),
     "raw": ("image",),
-    **{kind: ("image",) for kind in CROP_KINDS},
+    **{kind: ("image",) for kind in (*CROP_KINDS, *DEEP_KINDS)},
 }
 
 #: Probes whose distances are computed together: at most ``PROBE_CHUNK``, and at most
@@ -117,6 +119,8 @@ def _feature_matrices(kinds, feats: Features, model) -> dict[str, np.ndarray]:
             out[kind] = _Sides(np.asarray(feats.beta, np.float64), _Samples(feats.samples, keep))
         elif kind in CROP_KINDS:  # the 2-D baselines, on similarity-aligned crops
             out[kind] = baseline_features(kind, feats.raw, feats.anchors)
+        elif kind in DEEP_KINDS:  # a pretrained descriptor on its own chip, by the same anchors
+            out[kind] = deep_features(kind, feats.raw, feats.anchors)
         else:  # the images, already flattened to rows as raw_pixel_features does
             out[kind] = np.asarray(feats.raw, dtype=np.float32)
     return out

@@ -1,7 +1,8 @@
 """Face recognizers: NaN-aware nearest neighbour (neighbors) on beta, de-lit images and the
 harmonic subspace (harmonic), 2-D baselines on aligned crops (align, photometric, lbp,
-opencv_face, baselines), metrics learned on a world set of other identities (learned,
-learned_delit), and the named presets (presets; paper Sec. 4.2)."""
+opencv_face, baselines), a deep baseline (deep: dlib's ResNet descriptor), metrics learned on a
+world set of other identities (learned, learned_delit), and the named presets (presets; paper
+Sec. 4.2)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -19,5 +20,6 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "lbp",
         "opencv_face",
         "baselines",
+        "deep",
     ],
 )

@@ -31,10 +31,11 @@ import numpy as np
 
 from shbmm._util.validation import check_choice, fail
 from shbmm.recognize.align import CROP_SIZE, aligned_crops, crop_settings
+from shbmm.recognize.deep import deep_settings
 from shbmm.recognize.lbp import LBP_GRID, LBP_POINTS, LBP_RADIUS, lbp_histograms
 from shbmm.recognize.opencv_face import lbph_histograms
 from shbmm.recognize.photometric import SQI_SIGMAS, histeq, self_quotient, tan_triggs
-from shbmm.recognize.presets import CROP_KINDS, RECOGNIZERS
+from shbmm.recognize.presets import CROP_KINDS, DEEP_KINDS, RECOGNIZERS
 
 __all__ = ["baseline_features", "baseline_settings", "crop_provenance", "crops_of"]
 
@@ -141,13 +142,15 @@ def baseline_settings(kinds=CROP_KINDS, *, size: int = CROP_SIZE) -> dict:
 
 def crop_provenance(names) -> dict | None:
     """``provenance.crop`` for the recognizers ``names`` (``"<preset>/<metric>"``): the crop,
-    the settings of their feature kinds and what their learners trained on; None if none of
-    them is a 2-D baseline."""
+    the settings of their feature kinds (a deep kind's: :func:`~shbmm.recognize.deep.deep_settings`)
+    and what their learners trained on; None if none of them is a 2-D or deep baseline."""
     specs = {n: RECOGNIZERS[n.partition("/")[0]] for n in names}
     kinds = [s.features for s in specs.values() if s.features in CROP_KINDS]
-    if not kinds:
+    deep = [s.features for s in specs.values() if s.features in DEEP_KINDS]
+    if not (kinds or deep):
         return None
     out = baseline_settings(kinds)
+    out["kinds"] |= {k: deep_settings() for k in deep}  # dlib's own chip, by the same anchors
     from shbmm.recognize.learned import make_learner
 
     for name, spec in specs.items():

@@ -38,9 +38,13 @@ name                   features        metric        what
 ``eigenfaces-no3``     ``crop``        euclidean     the same without the first 3 components
 ``fisherfaces``        ``crop``        euclidean     cv2.face Fisherfaces trained on the world
                                                      set (learned)
+``dlib-resnet``        ``dlib_         euclidean     dlib's 128-D ResNet face descriptor on its
+                       resnet``                      own 5-point chip (deep baseline,
+                                                     :mod:`~shbmm.recognize.deep`)
 =====================  ==============  ============  ===========================================
 
-The 2-D baselines (:mod:`shbmm.recognize.baselines`) see similarity-aligned crops; the
+The 2-D baselines (:mod:`shbmm.recognize.baselines`) see similarity-aligned crops, the deep
+baseline (:mod:`shbmm.recognize.deep`) dlib's own chip placed by the same anchors; the
 Eigenfaces presets (``gallery_learn``) learn their subspace on each split's gallery, as Lee et
 al. 2005 (Table 2) did.
 
@@ -62,11 +66,21 @@ from shbmm._util.validation import check_choice, check_str, fail
 from shbmm.recognize.features import METRICS
 from shbmm.recognize.neighbors import NearestNeighborRecognizer
 
-__all__ = ["CROP_KINDS", "RECOGNIZERS", "RecognizerSpec", "make_recognizer", "recognizer_name"]
+__all__ = [
+    "CROP_KINDS",
+    "DEEP_KINDS",
+    "RECOGNIZERS",
+    "RecognizerSpec",
+    "make_recognizer",
+    "recognizer_name",
+]
 
 #: The feature kinds of the 2-D baselines: an aligned crop and its normalisation or descriptor
 #: (:mod:`shbmm.recognize.baselines` builds them).
 CROP_KINDS = ("crop", "histeq", "tan_triggs", "sqi", "lbp", "lbph")
+#: The feature kinds of the deep baselines: a pretrained descriptor on its own alignment, from
+#: the image and its anchors (:mod:`shbmm.recognize.deep` builds them).
+DEEP_KINDS = ("dlib_resnet",)
 
 
 @dataclass(frozen=True)
@@ -79,7 +93,8 @@ class RecognizerSpec:
         ``CROP_KINDS``
         Feature kind; built by :func:`~shbmm.recognize.features.beta_features`,
         ``delit_features``, ``beta_alpha_features``, ``raw_pixel_features`` of that module, or
-        :func:`~shbmm.recognize.baselines.baseline_features`; the harmonic kinds are the
+        :func:`~shbmm.recognize.baselines.baseline_features`, or a kind of ``DEEP_KINDS``
+        (:func:`~shbmm.recognize.deep.deep_features`); the harmonic kinds are the
         gallery's β and the probes' (inlier / all) vertex samples (:mod:`shbmm.recognize.harmonic`).
     metric : str
         Default metric (one of :data:`~shbmm.recognize.features.METRICS`).
@@ -122,7 +137,7 @@ class RecognizerSpec:
         from the landmark pose fit (:mod:`shbmm.fitting.anchors`), which is not counted: a 2-D
         system aligns on its eye landmarks directly, at no cost worth counting, and shbmm fits
         the pose only so that a hidden eye still has a position."""
-        return self.features != "raw" and self.features not in CROP_KINDS
+        return self.features != "raw" and self.features not in (*CROP_KINDS, *DEEP_KINDS)
 
 
 RECOGNIZERS = MappingProxyType(
@@ -217,6 +232,11 @@ RECOGNIZERS = MappingProxyType(
             "euclidean",
             "cv2.face Fisherfaces of the crop, trained on a world set",
             learn="cv2-fisher",
+        ),
+        "dlib-resnet": RecognizerSpec(
+            "dlib_resnet",
+            "euclidean",
+            "dlib's ResNet face descriptor (128-D) on its 5-point aligned chip",
         ),
     }
 )

@@ -734,7 +734,8 @@ def test_landmarks_writes_a_csv_the_data_reader_takes_and_scores_pts_files(tmp_p
     assert main(argv) == 0
     said = capsys.readouterr()
     assert said.out.startswith("2 images, 1 faces found, 1 not,")
-    assert "against the 1 .pts files beside the images: mean error" in said.out
+    assert "against the 1 .pts files beside the images" in said.out
+    assert "1 of 1 found the annotated face; on those, mean error" in said.out
     share = float(said.out.split(" px, ")[1].split()[0])
     assert share < 0.15  # of the inter-ocular distance
     assert "yaleB01_P00A-110E+65.pgm: no face found by dlib hog detector" in said.err

@@ -30,6 +30,7 @@ def test_registry():
         "eigenfaces": ("crop", "euclidean"),
         "eigenfaces-no3": ("crop", "euclidean"),
         "fisherfaces": ("crop", "euclidean"),
+        "dlib-resnet": ("dlib_resnet", "euclidean"),  # deep baseline (test_deep.py)
     }
     assert recognizer_name("beta-nn") == "beta-nn/cosine"
     assert recognizer_name("delit-nn", "euclidean") == "delit-nn/euclidean"
