@@ -16,10 +16,12 @@ import pandas as pd
 from shbmm._util.io import is_mapped, release
 from shbmm._util.validation import fail
 from shbmm.pipeline.distcache import cached_distances, distance_key
+from shbmm.pipeline.featcache import cached_rows
 from shbmm.pipeline.featuretable import LARGE
 from shbmm.recognize import (
     CROP_KINDS,
     DEEP_KINDS,
+    DESCRIPTOR_SIZE,
     RECOGNIZERS,
     HarmonicSubspaceRecognizer,
     NearestNeighborRecognizer,
@@ -173,6 +175,16 @@ def recognise(
     specs = [(name, RECOGNIZERS[name.partition("/")[0]]) for name in exp.recognizers]
     features, build_ms = {}, {}
     for kind in dict.fromkeys(info.features for _, info in specs):  # each kind timed
+        if kind in DEEP_KINDS and cache is not None and feats.keys:  # dearer than the fit
+            features[kind], seconds = cached_rows(
+                kind,
+                lambda rows, kind=kind: deep_features(kind, feats.raw[rows], feats.anchors[rows]),
+                feats.keys,
+                DESCRIPTOR_SIZE,
+                cache,
+            )
+            build_ms[kind] = 1e3 * seconds  # what each row took when it was computed
+            continue
         t = time.perf_counter()
         features |= _feature_matrices([kind], feats, model)
         build_ms[kind] = 1e3 * (time.perf_counter() - t) / max(len(feats.image_ids), 1)
