@@ -411,6 +411,7 @@ def test_a_jpeg_is_read_upright_whatever_its_exif_orientation(tmp_path, orientat
     }[orientation]
     np.testing.assert_array_equal(upright(stored, orientation), up)
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(stored), [cv2.IMWRITE_JPEG_QUALITY, 100])
+    assert ok
     data = _with_exif_orientation(buf.tobytes(), orientation, order)
     assert exif_orientation(data) == orientation
     (tmp_path / "photo.jpg").write_bytes(data)
