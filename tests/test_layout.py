@@ -276,7 +276,6 @@ TESTS = Path(__file__).resolve().parent
 #: Modules tested in another module's file (named here), not in a file of their own.
 TESTED_WITH = {
     "shbmm._util.exports": "tests/test_exports.py",
-    "shbmm.experiment.splitting": "tests/experiment/test_protocol.py",
     "shbmm.fitting.plausibility": "tests/fitting/test_pose.py",
     "shbmm.fitting.sampling": "tests/fitting/test_fit.py",
     "shbmm.fitting.settings": "tests/fitting/test_fit.py",
@@ -284,7 +283,6 @@ TESTED_WITH = {
     "shbmm.geometry._raster_core": "tests/geometry/test_raster.py",
     "shbmm.geometry.occlusion": "tests/geometry/test_raster.py",
     "shbmm.geometry.sh_convert": "tests/geometry/test_sh.py",
-    "shbmm.pipeline.engine": "tests/pipeline/test_runner.py",
     "shbmm.pipeline.entries": "tests/pipeline/test_runner.py",
     "shbmm.pipeline.featuretable": "tests/pipeline/test_runner.py",
     "shbmm.pipeline.fitcache": "tests/pipeline/test_runner.py",

@@ -159,7 +159,11 @@ def splits(protocol: Protocol, table: pd.DataFrame) -> list[Split]:
     Raises
     ------
     ValueError
-        When the table lacks a column or a gallery image, or a split has no probes.
+        When the table lacks a column or a gallery image, a split has no probes, or every
+        probe of a split is one of its gallery images (``probes.exclude_gallery = false``
+        with probes that are the gallery: each probe matches itself, a rank-1 rate of 100 %
+        that measures nothing). Probes that are only partly the gallery are counted in the
+        results instead (:func:`shbmm.scoring.summary.gallery_probes`).
     """
     src, rows, ill_g = protocol.source, protocol.cells_rows, protocol.gallery_illumination
     need = ["image_id", "subject", "pose", "illumination"]
@@ -202,6 +206,14 @@ def splits(protocol: Protocol, table: pd.DataFrame) -> list[Split]:
             name = ",".join(f"{k}={v}" for k, v in cond.items())
             if not mask.any():
                 fail(src, "probes", f"no probe images left for the gallery {name}")
+            if table.loc[mask, "image_id"].isin(gallery["image_id"]).all():  # keep-gallery only
+                fail(
+                    src,
+                    "probes.exclude_gallery",
+                    f"false, and every probe of the gallery {name} is one of its gallery "
+                    "images: each would match itself, 100 % by construction; probe with "
+                    "other images",
+                )
             row = {k: cond[k] for k in rows}
             group = ",".join(f"{k}={v}" for k, v in row.items()) or "all"
             out.append(Split(name, gallery, table.loc[mask], cond, group, row))

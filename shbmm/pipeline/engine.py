@@ -146,6 +146,9 @@ def evaluate(
     everything = (
         table if world_images is None else pd.concat([table, world_images], ignore_index=True)
     )
+    # the splits before the model and the fits: a protocol whose splits cannot be made (no
+    # gallery image, no probe, probes that are only the gallery) is refused before any work
+    cut = splits(protocol, table)
     repairs: list = []
     count = lambda record: repairs.append(record) or True  # noqa: E731
     _LOG.addFilter(count)  # every repair this evaluation reports (model and fits)
@@ -177,7 +180,7 @@ def evaluate(
         experiment=exp,
         table=table,
         world=world_images,
-        splits=splits(protocol, table),
+        splits=cut,
         model_path=Path(model_path),
         model=model,
         features=feats,

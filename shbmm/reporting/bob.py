@@ -48,7 +48,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, check_output
 from shbmm._util.validation import check_name, fail
-from shbmm.scoring.scores import SCORES_FILE, load_scores
+from shbmm.scoring.scores import SCORES_FILE, load_scores, scores_checksum
 
 __all__ = ["cell_name", "export_bob"]
 
@@ -150,8 +150,118 @@ def _score_table(block, rows: np.ndarray, images: pd.DataFrame, conds: list[str]
     )
 
 
+def _rank1(block, rows: np.ndarray, subjects: pd.Series) -> int:
+    """Probes ``rows`` of a block right at rank 1 by bob.measure's rule (module docstring):
+    no impostor score ``>=`` the best genuine one."""
+    scores = block.scores[rows]
+    same = (
+        subjects.loc[block.probe_ids[rows]].to_numpy()[:, None]
+        == subjects.loc[block.gallery_ids].to_numpy()[None, :]
+    )
+    best = np.where(same, scores, -np.inf).max(axis=1, initial=-np.inf)
+    beaten = np.any(~same & (scores >= best[:, None]), axis=1)
+    return int(np.sum(same.any(axis=1) & ~beaten))
+
+
+def _plan(run: Path, doc: dict, blocks, images: pd.DataFrame, world) -> list:
+    """Every score file to write, ``(recognizer, name parts, cell, file name, block, rows)``,
+    after checking that results.json, scores.npz and world.csv are one run's.
+
+    The checks, each failing with one line naming the file that does not match results.json:
+    the checksum results.json records of its scores (``scores.sha256``, current runs); the
+    recognizers; per cell, its probe count and its rank-1 rate recomputed from the scores by
+    bob.measure's rule (files of runs that kept no checksum are still told apart); the world
+    set's image count (``provenance.world.images``). Two cells whose file names would be
+    equal are refused too: no file of the export overwrites another.
+    """
+    res_path, scores_path = run / "results.json", run / SCORES_FILE
+    other = "the two files are of different runs (copy both from one run, or run it again)"
+    kept = doc.get("scores")
+    want = kept.get("sha256") if isinstance(kept, dict) else None
+    have = scores_checksum(scores_path)
+    if want is not None and have != want:
+        fail(
+            scores_path,
+            "sha256",
+            f"its checksum {str(have)[:12]}… is not the {str(want)[:12]}… that {res_path} "
+            f"records: {other}",
+        )
+    if not doc["recognizers"]:
+        fail(res_path, "recognizers", "empty: the run has no result to export")
+    names = set(doc["recognizers"])
+    scored = set(b.recognizer for b in blocks)
+    if scored != names:
+        fail(
+            scores_path,
+            "block_recognizer",
+            f"scores the recognizers {sorted(scored)}, {res_path} has {sorted(names)}: {other}",
+        )
+    prov = doc.get("provenance")
+    of_world = prov.get("world") if isinstance(prov, dict) else None
+    learned_on = of_world.get("images") if isinstance(of_world, dict) else None
+    if world is not None and learned_on != len(world):
+        said = "no world set" if learned_on is None else f"a world set of {learned_on} images"
+        fail(
+            run / "world.csv",
+            "<file>",
+            f"lists {len(world)} world images; {res_path} records {said}",
+        )
+    subjects = images["subject"].astype(str)
+    plan, taken = [], {}
+    for rec_name, rec in doc["recognizers"].items():
+        parts = [check_name(res_path, "recognizers", p) for p in rec_name.split("/")]
+        mine = [b for b in blocks if b.recognizer == rec_name]
+        for cell in rec["cells"]:
+            g_keys, p_keys = list(cell["gallery"]), list(cell["probe"])
+            want_g = [str(v) for v in cell["gallery"].values()]
+            want_p = [str(v) for v in cell["probe"].values()]
+            hits = []
+            for b in mine:
+                split = _split_conditions(b.split)
+                if [split.get(k) for k in g_keys] != want_g:
+                    continue
+                probe_rows = images.loc[b.probe_ids]
+                rows = np.ones(len(b.probe_ids), bool)
+                for k, v in zip(p_keys, want_p, strict=True):
+                    rows &= probe_rows[k].astype(str).to_numpy() == v
+                if rows.any():
+                    hits.append((b, rows, split))
+            base = cell_name(cell["gallery"], cell["probe"])
+            n = sum(int(rows.sum()) for _, rows, _ in hits)
+            right = sum(_rank1(b, rows, subjects) for b, rows, _ in hits)
+            acc = right / n if n else float("nan")
+            if n != cell["n_probes"] or not np.isclose(acc, cell["accuracy"], rtol=0, atol=1e-9):
+                fail(
+                    scores_path,
+                    f"recognizers.{rec_name}",
+                    f"cell {base}: {n} probes, rank-1 {acc:.4f} from these scores; "
+                    f"{cell['n_probes']} probes, {cell['accuracy']:.4f} in {res_path}: {other}",
+                )
+            for b, rows, split in hits:
+                name = base if len(hits) == 1 else f"{base}@{split.get('illumination', b.split)}"
+                name = re.sub(r"[^A-Za-z0-9_.@+-]", "_", name)
+                if (rec_name, name) in taken:  # file names made safe: never one for two
+                    fail(
+                        res_path,
+                        f"recognizers.{rec_name}.cells",
+                        f"the scores of splits {taken[rec_name, name]!r} and {b.split!r} "
+                        f"would both be written as {name}",
+                    )
+                taken[rec_name, name] = b.split
+                plan.append((rec_name, parts, cell, name, b, rows))
+    if not plan:  # recognizers without cells: never "wrote 0 files" into a folder not made
+        fail(res_path, "recognizers", "no cell: the run has no result to export")
+    return plan
+
+
 def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
     """Write a run's splits and scores in bob.bio.base's formats (module docstring).
+
+    Everything is read and checked before the first file is written: results.json,
+    scores.npz and world.csv must be one run's (the checksum results.json records of its
+    scores; the recognizers; each cell's probe count and its rank-1 rate recomputed from the
+    scores, so that files of runs written before the checksum are told apart too; the world
+    set's size), no two score files may share a name, and the export is never empty.
 
     Parameters
     ----------
@@ -171,7 +281,10 @@ def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
     ------
     ConfigError
         ``<run>: results.json: not found ...``, ``<run>: scores.npz: not found ...``, or a
-        damaged scores file; ``--out: ...`` for an output that cannot be written.
+        damaged scores file; ``<run>/scores.npz: ...: ... the two files are of different
+        runs`` when results.json and the scores do not belong together (their checksum,
+        recognizers, a cell's probes or rank-1 rate), ``<run>/world.csv: ...`` for a world
+        file of another run; ``--out: ...`` for an output that cannot be written.
     """
     run, out = Path(run), check_output(out)
     doc = _read_run(run)
@@ -180,52 +293,30 @@ def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
     conds = [c for c in images.columns if c not in ("image_id", "subject")]
     images = images.set_index("image_id")
     world = _read_world(run, conds)
+    plan = _plan(run, doc, blocks, images, world)  # nothing is written before this passes
     result = {"protocols": {}, "scores": {}, "accuracy": {}}
-    for rec_name, rec in doc["recognizers"].items():
-        parts = [check_name(run / "results.json", "recognizers", p) for p in rec_name.split("/")]
-        mine = [b for b in blocks if b.recognizer == rec_name]
-        for cell in rec["cells"]:
-            g_keys, p_keys = list(cell["gallery"]), list(cell["probe"])
-            want_g = [str(v) for v in cell["gallery"].values()]
-            want_p = [str(v) for v in cell["probe"].values()]
-            hits = []
-            for b in mine:
-                split = _split_conditions(b.split)
-                if [split.get(k) for k in g_keys] != want_g:
-                    continue
-                probe_rows = images.loc[b.probe_ids]
-                rows = np.ones(len(b.probe_ids), bool)
-                for k, v in zip(p_keys, want_p, strict=True):
-                    rows &= probe_rows[k].astype(str).to_numpy() == v
-                if rows.any():
-                    hits.append((b, rows, split))
-            base = cell_name(cell["gallery"], cell["probe"])
-            for b, rows, split in hits:
-                name = base if len(hits) == 1 else f"{base}@{split.get('illumination', b.split)}"
-                name = re.sub(r"[^A-Za-z0-9_.@+-]", "_", name)
-                if name not in result["protocols"]:
-                    dev = out / experiment / name / "dev"
-                    atomic_write(
-                        dev / "for_enrolling.csv",
-                        _frame(b.gallery_ids, images, conds).to_csv(index=False),
-                    )
-                    atomic_write(
-                        dev / "for_probing.csv",
-                        _frame(b.probe_ids[rows], images, conds).to_csv(index=False),
-                    )
-                    if world is not None:
-                        atomic_write(
-                            dev.parent / "norm" / "train_world.csv",
-                            _frame(list(world.index), world, conds).to_csv(index=False),
-                        )
-                    result["protocols"][name] = dev.parent
-                table = _score_table(b, rows, images, conds)
-                folder = out.joinpath("scores", *parts)
-                four = table[["bio_ref_subject_id", "probe_subject_id", "probe_key", "score"]]
-                csv = atomic_write(folder / f"{name}.csv", table.to_csv(index=False))
-                txt = atomic_write(
-                    folder / f"{name}.txt", four.to_csv(sep=" ", header=False, index=False)
+    for rec_name, parts, cell, name, b, rows in plan:
+        if name not in result["protocols"]:
+            dev = out / experiment / name / "dev"
+            atomic_write(
+                dev / "for_enrolling.csv",
+                _frame(b.gallery_ids, images, conds).to_csv(index=False),
+            )
+            atomic_write(
+                dev / "for_probing.csv",
+                _frame(b.probe_ids[rows], images, conds).to_csv(index=False),
+            )
+            if world is not None:
+                atomic_write(
+                    dev.parent / "norm" / "train_world.csv",
+                    _frame(list(world.index), world, conds).to_csv(index=False),
                 )
-                result["scores"][rec_name, name] = (csv, txt)
-                result["accuracy"][rec_name, name] = cell["accuracy"]
+            result["protocols"][name] = dev.parent
+        table = _score_table(b, rows, images, conds)
+        folder = out.joinpath("scores", *parts)
+        four = table[["bio_ref_subject_id", "probe_subject_id", "probe_key", "score"]]
+        csv = atomic_write(folder / f"{name}.csv", table.to_csv(index=False))
+        txt = atomic_write(folder / f"{name}.txt", four.to_csv(sep=" ", header=False, index=False))
+        result["scores"][rec_name, name] = (csv, txt)
+        result["accuracy"][rec_name, name] = cell["accuracy"]
     return result

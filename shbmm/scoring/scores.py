@@ -38,7 +38,7 @@ import numpy as np
 import pandas as pd
 
 from shbmm._util.io import release, scratch_array
-from shbmm._util.store import load_checked_npz, save_checked_npz
+from shbmm._util.store import CHECKSUM_KEY, load_checked_npz, save_checked_npz
 from shbmm._util.validation import fail
 from shbmm.scoring.verification import verification_summary
 
@@ -53,6 +53,7 @@ __all__ = [
     "keep_scores",
     "load_scores",
     "save_scores",
+    "scores_checksum",
     "scores_frame",
 ]
 
@@ -211,6 +212,38 @@ def load_scores(path: str | os.PathLike) -> tuple[list[ScoreBlock], pd.DataFrame
     return blocks, images
 
 
+def scores_checksum(path: str | os.PathLike) -> str | None:
+    """The content checksum a scores file carries (:func:`~shbmm._util.store.save_checked_npz`'s
+    SHA-256 of its arrays), read without reading the scores; None for a file without one.
+
+    :func:`keep_scores` records it in results.json (``scores.sha256``), so a results.json and
+    a scores file can be told to belong to one run; :func:`load_scores` verifies it against
+    the arrays.
+
+    Parameters
+    ----------
+    path : path-like
+        A ``scores.npz``, or the run folder holding one.
+
+    Returns
+    -------
+    str or None
+        64 hexadecimal digits.
+
+    Raises
+    ------
+    ConfigError
+        ``<path>: <file>: not a readable .npz archive (...)``.
+    """
+    path = Path(path)
+    path = path / SCORES_FILE if path.is_dir() else path
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return str(z[CHECKSUM_KEY]) if CHECKSUM_KEY in z.files else None
+    except Exception as exc:  # BadZipFile, OSError, a .npy (no members), ...
+        fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
+
+
 def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame:
     """All scores as one long table.
 
@@ -339,8 +372,12 @@ def add_verification(results: dict, blocks, images, per_probe, keys) -> dict:
 
 def keep_scores(results: dict, blocks, table, per_probe, protocol, out) -> Path:
     """Write ``<out>/scores.npz`` and add the cells' verification metrics to ``results``
-    (:func:`add_verification`, cells by the protocol's ``cells_rows`` / ``cells_cols``)."""
+    (:func:`add_verification`, cells by the protocol's ``cells_rows`` / ``cells_cols``) and
+    the file's checksum (``results["scores"]["sha256"]``, :func:`scores_checksum`): what
+    ties the results to these scores."""
     keys = [f"gallery_{c}" for c in protocol.cells_rows]
     keys += [f"probe_{c}" for c in protocol.cells_cols]
     add_verification(results, blocks, table, per_probe, keys)
-    return save_scores(Path(out) / SCORES_FILE, blocks, table)
+    path = save_scores(Path(out) / SCORES_FILE, blocks, table)
+    results["scores"]["sha256"] = scores_checksum(path)
+    return path

@@ -4,10 +4,17 @@
 of results.json (schema 1; the contract is ``shbmm/experiment/results.schema.json``): accuracy,
 subject-bootstrap interval, the gate's Wilson interval on the effective number of probes and
 McNemar's paired test against :data:`REFERENCE_METRIC`.
+
+A protocol with ``probes.exclude_gallery = false`` probes with the gallery images too: each
+matches itself (distance 0), right at rank 1 by construction. Given the run's splits,
+:func:`summarise` counts them per cell (``gallery_probes``) and says so in one warning on the
+``shbmm.scoring`` logger, so a trivially right share is never read as recognition
+(:func:`shbmm.experiment.splitting.splits` refuses a split whose probes are only its gallery).
 """
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,13 +28,44 @@ from shbmm.scoring.timing import timing_block
 if TYPE_CHECKING:
     from shbmm.experiment.config import Experiment
 
-__all__ = ["REFERENCE_METRIC", "summarise"]
+__all__ = ["REFERENCE_METRIC", "gallery_probes", "summarise"]
+
+_LOG = logging.getLogger("shbmm.scoring")
 
 #: The paper's nearest-neighbour choice: plain Euclidean distance ("the closest").
 REFERENCE_METRIC = "euclidean"
 
 
-def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict:
+def gallery_probes(per_probe: pd.DataFrame, splits) -> np.ndarray:
+    """Which per-probe rows probe with one of their own split's gallery images.
+
+    Parameters
+    ----------
+    per_probe : pandas.DataFrame
+        Rows of :func:`~shbmm.pipeline.recognition.recognise` (``split``, ``probe``).
+    splits : sequence of Split
+        The run's splits (:func:`shbmm.experiment.splitting.splits`: ``name``, ``gallery``).
+
+    Returns
+    -------
+    (n,) ndarray of bool
+        True where the probe is a gallery image of its split: it matches itself, so it is right
+        at rank 1 whatever the recognizer (only with ``probes.exclude_gallery = false``).
+    """
+    gallery = {str(s.name): set(map(str, s.gallery["image_id"])) for s in splits}
+    return np.fromiter(
+        (
+            p in gallery.get(sp, ())
+            for sp, p in zip(
+                per_probe["split"].astype(str), per_probe["probe"].astype(str), strict=True
+            )
+        ),
+        dtype=bool,
+        count=len(per_probe),
+    )
+
+
+def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats, splits=None) -> dict:
     """The results.json document (schema 1, ``results.schema.json``) from per-probe rows,
     without provenance.
 
@@ -42,6 +80,10 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict
     feats : shbmm.pipeline.featuretable.Features
         Its ``fit_seconds``, ``image_ids``, ``reasons`` and ``converged``: the fit times and
         the images not converged (``skipped``).
+    splits : sequence of Split, optional
+        The run's splits: a cell with probes that are their split's own gallery images
+        (:func:`gallery_probes`) gets their count, ``gallery_probes``, and one warning says
+        how many probes of the run are such (module docstring). None: not looked for.
 
     Returns
     -------
@@ -51,10 +93,22 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict
         number of probes, :func:`~shbmm.scoring.intervals.clustered_ci`: the gate's interval),
         ``n_probes``, ``ms_per_probe`` and, for a metric other than :data:`REFERENCE_METRIC` of a
         preset that also ran with it, ``mcnemar`` (a learned preset: against its ``unlearned``
-        preset with that preset's default metric).
+        preset with that preset's default metric), and ``gallery_probes`` where some of its
+        probes are gallery images of their split.
     """
     rows = [f"gallery_{c}" for c in protocol.cells_rows]
     cols = [f"probe_{c}" for c in protocol.cells_cols]
+    own = gallery_probes(per_probe, splits) if splits is not None else None
+    if own is not None and own.any():
+        per_probe = per_probe.assign(_gallery_probe=own)
+        _LOG.warning(
+            "shbmm: %s: probes.exclude_gallery = false: %d of %d probe rows are their split's "
+            "own gallery images, right at rank 1 by construction (results.json: the cells' "
+            "gallery_probes)",
+            getattr(protocol, "source", "the protocol"),
+            int(own.sum()),
+            len(own),
+        )
     recs = {}
     fit_ms = 1e3 * float(np.median(feats.fit_seconds))
     groups = [
@@ -89,6 +143,8 @@ def summarise(exp: Experiment, protocol, per_probe: pd.DataFrame, feats) -> dict
                     "ms_per_probe": float(c["ms_per_probe"].mean()),
                 }
             )
+            if "_gallery_probe" in c and (k := int(c["_gallery_probe"].sum())):
+                cells[-1]["gallery_probes"] = k
         seen = list(pd.unique(g.filter(regex="^(gallery|probe)_").astype(str).to_numpy().ravel()))
         cells.sort(key=lambda c: _order([*c["gallery"].values(), *c["probe"].values()], seen))
         recs[spec] = {"cells": cells, "timing": timing_block(g, fit_ms)}

@@ -43,7 +43,10 @@ from shbmm.scoring.summary import summarise
 from shbmm.studies.modelorder import resolve_auto
 from shbmm.studies.modelorder_report import auto_note
 
-__all__ = ["data_provenance", "run", "run_experiment", "run_provenance"]
+__all__ = ["NO_SCHEDULER", "data_provenance", "run", "run_experiment", "run_provenance"]
+
+#: ``provenance.scheduler`` of a run given a scheduler that had nothing to fit.
+NO_SCHEDULER = "none: every fit from the cache"
 
 
 def run_provenance(
@@ -69,6 +72,7 @@ def run_provenance(
         "workers": workers,
         "images": len(feats.image_ids),
         "fits_cached": int(feats.cached.sum()),
+        "fits_computed": len(feats.image_ids) - int(feats.cached.sum()),
         "cache_repaired": repaired,
         "code_sha256": code_versions(),
         "seconds": seconds,
@@ -79,8 +83,15 @@ def run_provenance(
 def data_provenance(results: dict, table, protocol, scheduler=None, world=None) -> None:
     """Add to a run's results.json document the files of a disk data set left out
     (``attrs["skipped"]`` of the test and the ``world`` table, first in ``skipped``, with their
-    ``stage``), ``provenance.data`` (with the landmark counts, ``attrs["landmarks"]``) and
-    ``provenance.scheduler`` (the run's ``local:N`` or address, or a client's address)."""
+    ``stage``), ``provenance.data`` (with the landmark counts, ``attrs["landmarks"]``) and,
+    for a run given a ``scheduler``, what it did.
+
+    ``provenance.scheduler_asked`` is the scheduler the run was given (``local:N``, an
+    address, or a client's address); ``provenance.scheduler`` is what fitted the images: the
+    same, or :data:`NO_SCHEDULER` when ``provenance.fits_computed`` is 0 (every fit came from
+    the cache, so the cluster was never started or sent a task: :func:`shbmm.pipeline.cluster.
+    run_items` sends only the work items the cache does not hold).
+    """
     tables = [t for t in (table, world) if t is not None]
     files, seen = [], set()
     for d in (d for t in tables for d in t.attrs.get("skipped", [])):
@@ -95,11 +106,15 @@ def data_provenance(results: dict, table, protocol, scheduler=None, world=None) 
             )
     results["skipped"] = files + results["skipped"]
     if scheduler is not None:
-        results["provenance"]["scheduler"] = (
+        prov = results["provenance"]
+        asked = (
             scheduler
             if isinstance(scheduler, str)
             else str(getattr(getattr(scheduler, "scheduler", None), "address", "client"))
         )
+        computed = prov.get("fits_computed", prov["images"] - prov["fits_cached"])
+        prov["scheduler_asked"] = asked
+        prov["scheduler"] = asked if computed else NO_SCHEDULER
     if protocol.data is not None:
         results["provenance"]["data"] = {
             "kind": protocol.data.kind,
@@ -178,7 +193,7 @@ def run_experiment(
     )
     protocol, table, per_probe = exp.protocol, ev.table, ev.per_probe
     with clock.stage("metrics"):
-        results = summarise(exp, protocol, per_probe, ev.test_features)
+        results = summarise(exp, protocol, per_probe, ev.test_features, ev.splits)
         keep_scores(results, ev.scores, table, per_probe, protocol, out)  # verification too
         clock.counts["metrics"] = sum(len(r["cells"]) for r in results["recognizers"].values())
     seconds = {"images_and_fits": ev.fit_seconds, "total": time.perf_counter() - t0}

@@ -239,14 +239,50 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
 
 def load_sweeps(folder: str | os.PathLike, only=None, *, key: str = "only") -> list[Sweep]:
-    """Every sweep file ``*.toml`` of a folder, by file name; ``only``: names to keep (an
-    unknown one is an error naming ``key``)."""
+    """Every sweep file ``*.toml`` of a folder, by file name.
+
+    Parameters
+    ----------
+    folder : path-like
+        A folder of sweep files (``eval/stability``).
+    only : sequence of str, optional
+        Names (``name =`` of the files) to keep; an unknown one is an error naming ``key``.
+    key : str
+        The option named in the error of an unknown name (``--only``).
+
+    Returns
+    -------
+    list of Sweep
+        In file-name order.
+
+    Raises
+    ------
+    ConfigError
+        One line for the first bad file; ``<file>: name: ...`` naming both files when two
+        sweeps share a name, or names equal but for case: a sweep's name is the stem of its
+        figure files and its key in ``points.csv`` and the summary, so the two would merge
+        into one curve and one row (and overwrite each other's figure on a file system
+        that ignores case). Every file of the folder is checked, selected by ``only`` or not.
+    """
     folder = Path(folder)
     if not folder.is_dir():
         fail(folder, "<folder>", "not a folder of sweep files")
     sweeps = [load_sweep(p) for p in sorted(folder.glob("*.toml"))]
     if not sweeps:
         fail(folder, "<folder>", "holds no sweep file (*.toml)")
+    first: dict[str, Sweep] = {}
+    for sw in sweeps:
+        other = first.setdefault(sw.name.casefold(), sw)
+        if other is not sw:
+            same = (
+                "is also" if other.name == sw.name else f"differs only in case from {other.name!r},"
+            )
+            fail(
+                sw.path,
+                "name",
+                f"{sw.name!r} {same} the name of {other.path}: their figures "
+                f"({sw.name}.png/.svg) and summary rows would be one; give each sweep its own name",
+            )
     names = [s.name for s in sweeps]
     for i, name in enumerate(only or ()):
         check_choice(None, f"{key}[{i}]", name, names)

@@ -150,6 +150,12 @@ def test_a_repeated_illumination_or_pose_is_refused_before_any_render(tmp_path, 
     assert main([*argv, "--out", str(tmp_path / "o")]) == 2
     assert "'f01' is listed twice" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+    for layout, ills in (("pie", "f08,f08"), ("croppedyale", "A+000E+00,A+000E+00")):
+        argv = ["synth", "--layout", layout, "--subjects", "1", "--illuminations", ills]
+        assert main([*argv, "--out", str(tmp_path / layout)]) == 2  # an archive's files too
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "illumination[1]: " in err and "is listed twice" in err
+        assert not (tmp_path / layout).exists()
 
 
 def test_an_archive_is_written_with_the_real_names_sizes_and_true_landmarks(tmp_path):

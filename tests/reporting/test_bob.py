@@ -137,3 +137,88 @@ def test_a_bad_world_file_is_one_line(content, problem, tiny_run, tmp_path):
     with pytest.raises(ValueError, match=rf"^{re.escape(str(run / 'world.csv'))}: ") as info:
         export_bob(run, tmp_path / "b")
     assert problem in str(info.value) and "\n" not in str(info.value)
+
+
+def _mixed(tmp_path, results_of, scores_of, *, checksum=True):
+    """A run folder of one run's results.json beside another's scores.npz (``checksum``
+    False: results.json as written before it recorded the scores' checksum)."""
+    import shutil
+
+    run = tmp_path / "mixed"
+    run.mkdir()
+    doc = json.loads((results_of / "results.json").read_text())
+    if not checksum:
+        del doc["scores"]["sha256"]
+    (run / "results.json").write_text(json.dumps(doc))
+    shutil.copy(scores_of / "scores.npz", run / "scores.npz")
+    return run
+
+
+def test_results_json_records_the_checksum_of_its_scores(tiny_run):
+    from shbmm.scoring.scores import scores_checksum
+
+    assert tiny_run[1]["scores"]["sha256"] == scores_checksum(tiny_run[0])
+    assert len(tiny_run[1]["scores"]["sha256"]) == 64
+
+
+@pytest.mark.parametrize("checksum", [True, False], ids=["checksum", "before checksums"])
+def test_scores_of_another_run_are_refused_before_anything_is_written(
+    tiny_run, tiny_each_run, tmp_path, capsys, checksum
+):
+    """results.json of run A beside scores.npz of run B (one experiment name, one set of
+    recognizers, the gallery rotated in B) exported B's scores under A's cells; an
+    all-mismatched folder said it wrote 0 files into a folder it never created."""
+    run = _mixed(tmp_path, tiny_run[0], tiny_each_run[0], checksum=checksum)
+    out = tmp_path / "b"
+    assert main(["export", "bob", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"shbmm export: error: {run / 'scores.npz'}: ")
+    assert "the two files are of different runs" in err
+    assert ("sha256: its checksum" in err) == checksum
+    assert checksum or "probes, rank-1" in err  # told apart by the cells' numbers
+    assert not out.exists()
+
+
+def test_a_world_file_of_another_run_is_refused(tiny_run, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run[0], run)
+    (run / "world.csv").write_text(
+        "image_id,subject,pose,illumination,kind,subset\nw,s9,frontal,f08,single,1\n"
+    )
+    with pytest.raises(ValueError) as info:
+        export_bob(run, tmp_path / "b")
+    assert str(info.value) == (
+        f"{run / 'world.csv'}: <file>: lists 1 world images; {run / 'results.json'} records "
+        "no world set"
+    )
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize(
+    ("cells", "problem"),
+    [(False, "empty: the run has no result to export"), (True, "no cell: the run has no result")],
+    ids=["no recognizers", "no cells"],
+)
+def test_an_export_with_nothing_to_write_is_an_error_not_zero_files(
+    tiny_run, tmp_path, capsys, cells, problem
+):
+    run = _mixed(tmp_path, tiny_run[0], tiny_run[0])
+    doc = json.loads((run / "results.json").read_text())
+    recs = {k: {**v, "cells": []} for k, v in doc["recognizers"].items()} if cells else {}
+    (run / "results.json").write_text(json.dumps({**doc, "recognizers": recs}))
+    assert main(["export", "bob", str(run), "--out", str(tmp_path / "b")]) == 2
+    captured = capsys.readouterr()
+    assert f"results.json: recognizers: {problem}" in captured.err
+    assert "wrote" not in captured.out and not (tmp_path / "b").exists()
+
+
+def test_two_score_files_of_one_name_are_refused(tiny_run, tmp_path, monkeypatch):
+    """Cell names are made file-name safe; two that came out equal overwrote one file."""
+    import shbmm.reporting.bob as bob
+
+    monkeypatch.setattr(bob, "cell_name", lambda gallery, probe: "same")
+    with pytest.raises(ValueError, match=r"would both be written as same$"):
+        export_bob(tiny_run[0], tmp_path / "b")
+    assert not (tmp_path / "b").exists()

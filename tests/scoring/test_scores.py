@@ -14,6 +14,7 @@ from shbmm.scoring.scores import (
     ScoreBlock,
     load_scores,
     save_scores,
+    scores_checksum,
     scores_frame,
 )
 
@@ -27,11 +28,12 @@ def saved(tiny_run):
 
 
 def test_every_recognizer_and_split_is_kept_with_ids_and_conditions(saved):
-    _, res, blocks, images, pp = saved
+    run, res, blocks, images, pp = saved
     kept = {(b.recognizer, b.split) for b in blocks}
     assert kept == set(zip(pp["recognizer"], pp["split"], strict=True))
     assert {"pose", "illumination", "kind"} <= set(images.columns)
-    assert res["scores"] == {"file": "scores.npz", "polarity": POLARITY}
+    sha = scores_checksum(run)
+    assert res["scores"] == {"file": "scores.npz", "polarity": POLARITY, "sha256": sha}
     for b in blocks:
         assert b.scores.shape == (len(b.probe_ids), len(b.gallery_ids))
         assert b.scores.dtype == np.float64
@@ -168,6 +170,25 @@ def test_a_round_trip_keeps_every_number(tmp_path):
     assert back[0].scores.tolist() == blocks[0].scores.tolist()
     assert back[0].probe_ids.tolist() == ["c"] and back[0].gallery_ids.tolist() == ["a", "b"]
     assert images.set_index("image_id")["subset"].to_dict() == {"a": 1, "b": 2, "c": 3}
+
+
+def test_the_checksum_follows_the_scores_and_results_json_records_it(saved, tmp_path):
+    """results.json names the scores it was summarised with (``scores.sha256``): another run's
+    scores.npz beside it can be told apart (shbmm.reporting.bob refuses it)."""
+    run, res, blocks, images, _ = saved
+    assert res["scores"]["sha256"] == scores_checksum(run / "scores.npz") == scores_checksum(run)
+    save_scores(tmp_path / "same.npz", blocks, images)
+    assert scores_checksum(tmp_path / "same.npz") == res["scores"]["sha256"]  # content, not bytes
+    changed = [
+        ScoreBlock(b.recognizer, b.split, b.probe_ids, b.gallery_ids, b.scores + 1) for b in blocks
+    ]
+    save_scores(tmp_path / "other.npz", changed, images)
+    assert scores_checksum(tmp_path / "other.npz") != res["scores"]["sha256"]
+    np.savez(tmp_path / "plain.npz", x=np.zeros(2))
+    assert scores_checksum(tmp_path / "plain.npz") is None
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=r"bad\.npz: <file>: not a readable \.npz archive"):
+        scores_checksum(tmp_path / "bad.npz")
 
 
 def test_a_damaged_or_foreign_file_is_one_line_naming_it(tmp_path):

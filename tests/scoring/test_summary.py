@@ -9,7 +9,7 @@ import pandas as pd
 
 from shbmm.scoring.intervals import bootstrap_ci, clustered_ci
 from shbmm.scoring.metrics import mcnemar
-from shbmm.scoring.summary import summarise
+from shbmm.scoring.summary import gallery_probes, summarise
 
 
 def _rows(rng, name, p_right):
@@ -61,3 +61,40 @@ def test_cells_are_accuracy_intervals_and_the_paired_test_recomputed():
     assert cos["mcnemar"]["reference"] == "beta-nn/euclidean"
     assert (cos["mcnemar"]["b"], cos["mcnemar"]["c"]) == (t["b"], t["c"])
     assert "mcnemar" not in doc["recognizers"]["beta-nn/euclidean"]["cells"][0]
+
+
+def test_probes_that_are_their_splits_gallery_images_are_counted_and_warned(caplog):
+    """``exclude_gallery = false``: a probe that is a gallery image of its split matches itself;
+    the cells said nothing of it."""
+    import logging
+
+    rng = np.random.default_rng(2)
+    pp = _rows(rng, "beta-nn/cosine", 0.5)
+    gallery = pd.DataFrame({"image_id": ["p0", "p1", "p2", "p40", "x"]})  # p40: a side probe
+    split = SimpleNamespace(name="s", gallery=gallery)
+    own = gallery_probes(pp, [split])
+    assert own.tolist() == [p in ("p0", "p1", "p2", "p40") for p in pp["probe"]]
+    assert not gallery_probes(pp, [SimpleNamespace(name="other", gallery=gallery)]).any()
+    exp = SimpleNamespace(name="t", report={"bootstrap": 20, "seed": 4})
+    protocol = SimpleNamespace(cells_rows=("pose",), cells_cols=("pose",), source="t.toml")
+    feats = SimpleNamespace(
+        fit_seconds=np.ones(1), image_ids=["a"], reasons=[""], converged=np.array([True])
+    )
+    with caplog.at_level(logging.WARNING, logger="shbmm"):
+        doc = summarise(exp, protocol, pp, feats, [split])
+    frontal, side = doc["recognizers"]["beta-nn/cosine"]["cells"]
+    assert (frontal["gallery_probes"], side["gallery_probes"]) == (3, 1)
+    assert frontal["n_probes"] == side["n_probes"] == 30
+    (record,) = caplog.records
+    assert record.name.startswith("shbmm.") and record.levelno == logging.WARNING
+    assert record.getMessage() == (
+        "shbmm: t.toml: probes.exclude_gallery = false: 4 of 60 probe rows are their split's own "
+        "gallery images, right at rank 1 by construction (results.json: the cells' gallery_probes)"
+    )
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="shbmm"):
+        plain = summarise(
+            exp, protocol, pp, feats, [SimpleNamespace(name="s", gallery=gallery[4:])]
+        )
+    assert not caplog.records
+    assert all("gallery_probes" not in c for c in plain["recognizers"]["beta-nn/cosine"]["cells"])

@@ -186,3 +186,62 @@ def test_the_readme_notebook_example_runs(tiny_run, tmp_path, monkeypatch):
     exec(compile(code.replace('"eval/quick.toml"', repr(str(exp))), "README.md", "exec"), scope)
     r = scope["r"]
     assert r.path is None and not r.cells.empty and not r.scores.empty
+
+
+# --- provenance says what was done -----------------------------------------------------------
+def test_a_scheduler_with_nothing_to_fit_is_not_recorded_as_the_one_that_fitted(tiny_run, tmp_path):
+    """``--scheduler local:2`` on a warm cache: Dask ran nothing (no cluster is started for no
+    work item), yet provenance.scheduler said ``local:2``."""
+    from shbmm.studies.runs import NO_SCHEDULER
+
+    cold = tiny_run[1]["provenance"]
+    assert cold["fits_computed"] == cold["images"] - cold["fits_cached"] > 0
+    assert "scheduler" not in cold and "scheduler_asked" not in cold
+    exp = load_experiment(write_tiny(tmp_path))
+    warm = run_experiment(exp, tmp_path / "run", cache=tiny_run[2], scheduler="local:2")
+    prov = warm["provenance"]
+    assert prov["fits_cached"] == prov["images"] and prov["fits_computed"] == 0
+    assert prov["scheduler"] == NO_SCHEDULER == "none: every fit from the cache"
+    assert prov["scheduler_asked"] == "local:2"
+    assert json.loads((tmp_path / "run" / "results.json").read_text())["provenance"] == prov
+
+
+def test_the_scheduler_asked_is_the_scheduler_when_it_fitted():
+    from shbmm.studies.runs import data_provenance
+
+    class Protocol:
+        data = None
+
+    for computed, said in ((3, "tcp://head:8786"), (0, "none: every fit from the cache")):
+        doc = {"skipped": [], "provenance": {"images": 5, "fits_cached": 5 - computed}}
+        data_provenance(doc, pd.DataFrame(), Protocol(), "tcp://head:8786")
+        assert doc["provenance"]["scheduler"] == said
+        assert doc["provenance"]["scheduler_asked"] == "tcp://head:8786"
+
+
+def test_probes_that_are_gallery_images_are_flagged_in_results_json(tiny_run, tmp_path, caplog):
+    """``probes.exclude_gallery = false``: each gallery image probes too and matches itself,
+    its cells' 100 % reported as recognition."""
+    import logging
+
+    from conftest import tiny_protocol
+
+    exp_file = write_tiny(tmp_path)
+    keep = tiny_protocol().replace("[probes]\n", "[probes]\nexclude_gallery = false\n")
+    (tmp_path / "tiny.toml").write_text(keep)
+    with caplog.at_level(logging.WARNING, logger="shbmm"):
+        res = run_experiment(load_experiment(exp_file), tmp_path / "run", cache=tiny_run[2])
+    assert "are their split's own gallery images" in caplog.text
+    for name, rec in res["recognizers"].items():
+        for cell in rec["cells"]:
+            same = cell["gallery"]["pose"] == cell["probe"]["pose"]
+            assert cell.get("gallery_probes") == (3 if same else None), (name, cell)
+    assert all(
+        "gallery_probes" not in c for r in tiny_run[1]["recognizers"].values() for c in r["cells"]
+    )
+    jsonschema = pytest.importorskip("jsonschema")
+    from shbmm.experiment.schema import results_schema
+
+    jsonschema.validate(
+        json.loads((tmp_path / "run" / "results.json").read_text()), results_schema()
+    )

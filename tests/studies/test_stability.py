@@ -232,3 +232,21 @@ def test_bad_binned_sweeps_and_folders(tmp_path):
         "empty: <folder>: holds no sweep file (*.toml)"
     )
     assert "nowhere: <folder>: not a folder" in _error(load_sweeps, tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("other", ["noise", "Noise"])
+def test_two_sweeps_of_one_name_are_refused_before_any_work(tmp_path, capsys, other):
+    """Two files with ``name = "noise"`` (or names equal but for case: one figure file on a
+    file system that ignores case) merged into one summary row and one figure."""
+    twin = NOISE.replace('name = "noise"', f'name = "{other}"').replace("[0, 150]", "[0, 50]")
+    folder = _folder(tmp_path, {"a_noise": NOISE, "b_noise": twin})
+    message = _error(load_sweeps, folder)
+    assert message.startswith(f"{folder / 'b_noise.toml'}: name: '{other}' ")
+    assert str(folder / "a_noise.toml") in message and "\n" not in message
+    assert _error(load_sweeps, folder, ["noise"], key="--only") == message  # --only too
+    out = tmp_path / "out"
+    cache = tmp_path / "cache"
+    assert main(["stability", str(folder), "--out", str(out), "--cache", str(cache)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "a_noise.toml" in err and "b_noise.toml" in err
+    assert not out.exists() and not cache.exists()  # nothing rendered, fitted or written
