@@ -50,9 +50,12 @@ from shbmm.geometry import sh
 from shbmm.geometry.mesh import FaceMesh, face_mesh, vertex_normals
 from shbmm.geometry.topology import mesh_arrays, mesh_from_arrays
 from shbmm.scene.faces import EXEMPLAR, make_face
+from shbmm.scene.render import MAX_RESOLUTION
 
 __all__ = [
     "FORMAT_VERSION",
+    "MAX_EXEMPLARS",
+    "MAX_MODEL_SIZE",
     "SHBMM",
     "build_model",
     "cached_model",
@@ -65,6 +68,14 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+
+#: Most exemplar faces of a synthetic model (a hundred times the default's).
+MAX_EXEMPLARS = 10_000
+
+#: Most ``n_exemplars * resolution**2``: the build holds about 12 float64 values per exemplar
+#: and vertex (shape and SHB vectors, ~1.1 resolution² vertices), here about 1.8 GB; the
+#: default model (100 exemplars, 113 columns) is 1.3e6.
+MAX_MODEL_SIZE = 2**24
 
 
 def _generator_hash(root=None) -> str:
@@ -373,8 +384,15 @@ def model_provenance(
     Every argument is validated here (:mod:`shbmm._util.validation`; ``resolution`` by the rule
     of :func:`shbmm.geometry.mesh.face_mesh`), so a bad one fails before anything is built.
     """
-    n_exemplars = check_int(None, "n_exemplars", n_exemplars, low=2)
-    resolution = check_int(None, "resolution", resolution, low=16)
+    n_exemplars = check_int(None, "n_exemplars", n_exemplars, low=2, high=MAX_EXEMPLARS)
+    resolution = check_int(None, "resolution", resolution, low=16, high=MAX_RESOLUTION)
+    if n_exemplars * resolution**2 > MAX_MODEL_SIZE:
+        fail(
+            None,
+            "n_exemplars",
+            f"{n_exemplars} exemplars on a {resolution}-column mesh exceed "
+            f"exemplars x resolution^2 = {MAX_MODEL_SIZE:.0e}",
+        )
     order = int(check_choice(None, "order", order, sorted(sh.N_TERMS)))
     n_shape, n_shb = (
         check_int(None, name, k, low=1, high=n_exemplars - 1, none=True)

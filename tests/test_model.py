@@ -103,8 +103,14 @@ def test_bad_build_arguments():
 
 def test_build_arguments_are_checked_in_the_one_form():
     for kwargs, message in [
-        ({"n_exemplars": True}, "n_exemplars: expected an integer >= 2, got True (bool)"),
-        ({"n_exemplars": 3, "resolution": 8}, "resolution: expected an integer >= 16, got 8"),
+        (
+            {"n_exemplars": True},
+            "n_exemplars: expected an integer from 2 to 10000, got True (bool)",
+        ),
+        (
+            {"n_exemplars": 3, "resolution": 8},
+            "resolution: expected an integer from 16 to 1024, got 8",
+        ),
         ({"n_exemplars": 3, "order": 3}, "order: unknown value 3; allowed: 0, 1, 2"),
         ({"n_exemplars": 3, "n_shb": 3}, "n_shb: expected an integer from 1 to 2 or None, got 3"),
         (

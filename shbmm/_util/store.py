@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import re
+import stat
 import time
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -32,10 +33,12 @@ from pathlib import Path
 import numpy as np
 
 from shbmm._util.io import atomic_write, release, write_npz
-from shbmm._util.validation import fail
+from shbmm._util.validation import check_float, fail
 
 __all__ = [
     "CHECKSUM_KEY",
+    "LOCK_TIMEOUT",
+    "LOCK_TIMEOUT_ENV",
     "STALE_SECONDS",
     "EntryStore",
     "array_crc32",
@@ -44,6 +47,7 @@ __all__ = [
     "file_lock",
     "load_checked_arrays",
     "load_checked_npz",
+    "lock_timeout",
     "remove_stale_temporaries",
     "save_checked_arrays",
     "save_checked_npz",
@@ -336,13 +340,37 @@ def remove_stale_temporaries(
     return removed
 
 
+#: Environment variable: the most seconds :func:`file_lock` waits for a lock (default
+#: :data:`LOCK_TIMEOUT`).
+LOCK_TIMEOUT_ENV = "SHBMM_LOCK_TIMEOUT"
+
+#: Default wait for a lock, in seconds: far longer than any holder keeps one (a model build, a
+#: batch of fits), so only a lock held by a hung process (or over NFS, a lost one) times out.
+LOCK_TIMEOUT = 600.0
+
+
+def lock_timeout() -> float:
+    """Seconds :func:`file_lock` waits: ``$SHBMM_LOCK_TIMEOUT`` or :data:`LOCK_TIMEOUT`."""
+    text = os.environ.get(LOCK_TIMEOUT_ENV)
+    if text is None or not text.strip():
+        return LOCK_TIMEOUT
+    try:
+        value = float(text)
+    except ValueError:
+        value = text
+    return check_float(None, LOCK_TIMEOUT_ENV, value, low=0, low_open=True)
+
+
 @contextlib.contextmanager
-def file_lock(path: str | os.PathLike) -> Iterator[None]:
+def file_lock(path: str | os.PathLike, *, timeout: float | None = None) -> Iterator[None]:
     """Hold an exclusive advisory lock on ``path`` (created, with its folder) for the block.
 
     ``flock``: the kernel drops the lock when the holder exits, also when it is killed, so a
     crashed process never leaves a lock behind. Without ``fcntl`` (Windows), or where the lock
-    file cannot be created, this locks nothing.
+    file cannot be created, this locks nothing. A lock never hangs a run: the file is opened
+    without blocking and must be a regular file (a FIFO put in its place is refused, one line),
+    and the lock is waited for at most ``timeout`` seconds (default :func:`lock_timeout`), then
+    ``TimeoutError`` names the file and what to do.
     """
     try:
         import fcntl
@@ -350,14 +378,31 @@ def file_lock(path: str | os.PathLike) -> Iterator[None]:
         yield
         return
     path = Path(path)
+    wait = lock_timeout() if timeout is None else timeout
     try:  # flock needs no write access: a lock others created is usable read-only
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+        # O_NONBLOCK: opening a FIFO for reading would otherwise wait for a writer, forever
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT | os.O_NONBLOCK, 0o666)
     except OSError:  # a folder this user may not write: nothing to lock, writes fail anyway
         yield
         return
     try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            fail(path, "lock", "not a regular file (a FIFO or device in its place): remove it")
+        deadline, pause = time.monotonic() + wait, 0.01
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() >= deadline:
+                    raise TimeoutError(
+                        f"{path}: lock: held by another process for over {wait:g} s; if no "
+                        f"other shbmm run uses this cache, remove the file ({LOCK_TIMEOUT_ENV} "
+                        "sets the wait)"
+                    ) from None
+                time.sleep(min(pause, max(0.0, deadline - time.monotonic())))
+                pause = min(2 * pause, 0.5)
         yield
     finally:
         os.close(fd)  # closing releases the lock

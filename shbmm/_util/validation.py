@@ -12,7 +12,10 @@ argument's error as the error of the file and table it came from (``<file>: fit.
 
 Checks return the value normalised (``numpy`` integers to ``int``, integers to ``float`` where a
 number is expected), so a frozen dataclass can store what its ``__post_init__`` checked
-(:func:`check_fields`). Booleans are never numbers here: ``workers = true`` fails.
+(:func:`check_fields`). Booleans are never numbers here: ``workers = true`` fails. No number is
+unbounded, whatever bounds a check gives: integers are at most :data:`MAX_INT` and numbers
+:data:`MAX_FLOAT` in magnitude, never infinite or NaN, so a value read from a file cannot
+overflow later; a count that allocates memory has a tighter ``high`` of its own.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ from typing import Any, NoReturn
 import numpy as np
 
 __all__ = [
+    "MAX_FLOAT",
+    "MAX_INT",
     "MAX_NAME",
     "ConfigError",
     "arg_type",
@@ -48,6 +53,15 @@ __all__ = [
 
 #: Names that become file names: letters, digits, ``_``, ``-`` and ``.``.
 NAME_PATTERN = r"[A-Za-z0-9_.-]+"
+
+
+#: Largest magnitude of an integer checked without its own ``high`` (``low``): every value fits
+#: a C ``int`` and int64 sums of them, so no count or seed overflows or allocates without end.
+MAX_INT = 2**31 - 1
+
+#: Largest magnitude of a number checked without its own ``high`` (``low``): squares and
+#: products of a few of them stay far from float64's (and float32's) overflow.
+MAX_FLOAT = 1e9
 
 
 def _allowed_text(allowed) -> str | None:
@@ -132,7 +146,10 @@ def _bounds(low, high, low_open=False, high_open=False) -> str:
 
 
 def check_int(source, key: str, value, *, low=None, high=None, none: bool = False):
-    """An integer (not a bool) in ``[low, high]``.
+    """An integer (not a bool) in ``[low, high]``, and at most :data:`MAX_INT` in magnitude.
+
+    The magnitude bound holds for every integer, so a count or seed that a check left
+    unbounded can still not overflow or allocate without end.
 
     Parameters
     ----------
@@ -155,6 +172,9 @@ def check_int(source, key: str, value, *, low=None, high=None, none: bool = Fals
         fail(source, key, f"expected {what}, {got(value)}")
     if (low is not None and value < low) or (high is not None and value > high):
         fail(source, key, f"expected {what}, got {value!r}")
+    if abs(value) > MAX_INT:  # no bound of its own: the one of every integer
+        lo, hi = -MAX_INT if low is None else low, MAX_INT if high is None else high
+        fail(source, key, f"expected an integer from {lo} to {hi}, got {value!r}")
     return int(value)
 
 
@@ -169,7 +189,10 @@ def check_float(
     high_open: bool = False,
     none: bool = False,
 ):
-    """A finite real number (not a bool) within bounds.
+    """A finite real number (not a bool) within bounds, at most :data:`MAX_FLOAT` in magnitude.
+
+    Infinity and NaN are always refused (TOML writes them ``inf`` and ``nan``), and so is a
+    magnitude beyond :data:`MAX_FLOAT`, so no setting overflows where it is squared.
 
     Parameters
     ----------
@@ -199,6 +222,9 @@ def check_float(
         bad |= v >= high if high_open else v > high
     if bad:
         fail(source, key, f"expected {what}, got {value!r}")
+    if abs(v) > MAX_FLOAT:  # no bound of its own: the one of every number
+        lo, hi = -MAX_FLOAT if low is None else low, MAX_FLOAT if high is None else high
+        fail(source, key, f"expected a number from {lo:g} to {hi:g}, got {value!r}")
     return v
 
 

@@ -1,7 +1,8 @@
 """The ``shbmm`` command: argument parsing and printing only; the work is the library's.
 
 Bad input ends with one line on stderr naming the file, row or key and what was expected, and
-exit status 2; finished files are never lost (every file is written atomically). The
+exit status 2; Ctrl-C with ``shbmm: interrupted`` and exit status 130, the worker processes
+killed; finished files are never lost (every file is written atomically). The
 sub-commands live by topic: :mod:`shbmm.cli._scene` (synth, model, figure, stats, bench),
 :mod:`shbmm.cli._images` (fit, relight and the truth reports), :mod:`shbmm.cli._landmarks`
 (landmarks: found by a detector), :mod:`shbmm.cli._runs` (run,
@@ -13,7 +14,10 @@ check), :mod:`shbmm.cli._world` (world-size), :mod:`shbmm.cli._stability` (stabi
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 
 from shbmm import __version__
 from shbmm._util.io import no_hugepage_advice
@@ -108,13 +112,56 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``shbmm`` command; returns the exit status."""
+    """Entry point of the ``shbmm`` command; returns the exit status (2: bad input, one line;
+    130: interrupted by Ctrl-C, one line, no worker process left)."""
     args = build_parser().parse_args(argv)
     configure_logging(quiet=args.quiet, verbose=args.verbose)
     no_hugepage_advice()
+    interrupted, previous = _catch_interrupt()
     try:
         return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return _interrupted()
     except (ValueError, OSError, KeyError) as exc:  # OSError: a file or folder we cannot use
+        if interrupted:  # a worker's error of the same Ctrl-C (it reached the process group)
+            return _interrupted()
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"shbmm {args.command}: error: {msg}", file=sys.stderr)
         return 2
+    except Exception:
+        if interrupted:
+            return _interrupted()
+        raise
+    finally:
+        if previous is not None:  # main() called in a process of its own, e.g. a test's
+            signal.signal(signal.SIGINT, previous)
+
+
+def _catch_interrupt() -> tuple[list, object]:
+    """Note each SIGINT in the list returned (then raise KeyboardInterrupt, as Python does), so
+    that an error it caused in a worker counts as the interrupt; in the main thread only.
+    Returns the list and the handler replaced (None: none replaced)."""
+    seen: list = []
+    if threading.current_thread() is not threading.main_thread():
+        return seen, None
+
+    def on_sigint(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    try:
+        return seen, signal.signal(signal.SIGINT, on_sigint)
+    except (ValueError, OSError):
+        return seen, None
+
+
+def _interrupted() -> int:
+    """Ctrl-C: the workers killed (none left behind), one line, exit status 130 (128 + SIGINT).
+    Finished files are whole: every file is written atomically."""
+    with contextlib.suppress(ValueError):  # a second Ctrl-C does not cut the cleanup short
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from shbmm.pipeline.cluster import stop_workers
+
+    stop_workers()
+    print("shbmm: interrupted", file=sys.stderr)
+    return 130

@@ -94,7 +94,7 @@ from shbmm.data.ibug import IBUG68_NAMES
 from shbmm.geometry import sh
 from shbmm.geometry.mesh import vertex_normals
 from shbmm.geometry.topology import free_mesh
-from shbmm.model import FORMAT_VERSION, SHBMM, pca
+from shbmm.model import FORMAT_VERSION, MAX_EXEMPLARS, SHBMM, pca
 
 __all__ = [
     "MorphableModel",
@@ -540,7 +540,7 @@ def bfm_model_args(source, table) -> dict:
             if not f.is_file():
                 fail(source, f"model.{key}", f"no file {f}")
             files[key] = str(f)
-    m = check_int(source, "model.exemplars", table.get("exemplars", 100), low=2)
+    m = check_int(source, "model.exemplars", table.get("exemplars", 100), low=2, high=MAX_EXEMPLARS)
     return {
         "bfm": files["bfm"],
         "landmarks": files.get("bfm_landmarks"),

@@ -18,11 +18,12 @@ An experiment TOML (``eval/*.toml``)::
     [report]
     paper = "table1"                          # published numbers beside ours: "table1", "lee2005"
                                               # (Yale B, Lee, Ho & Kriegman 2005) or "none"
-    bootstrap = 1000                          # subject-bootstrap resamples per cell (>= 1)
+    bootstrap = 1000                          # subject-bootstrap resamples per cell (1 to
+                                              # MAX_BOOTSTRAP; x subjects <= MAX_BOOTSTRAP_DRAWS)
     seed = 0                                  # of the bootstrap (>= 0)
-    cmc_rank = 10                             # (>= 1)
+    cmc_rank = 10                             # (1 to MAX_CMC_RANK)
     [run]
-    workers = 2                               # joblib processes (>= 1)
+    workers = 2                               # joblib processes (1 to MAX_WORKERS)
 
 :func:`load_experiment` checks everything a run will need before any image is rendered: every
 key and value above, each recognizer ``"<preset>[/<metric>]"`` (preset and metric from
@@ -31,8 +32,11 @@ a learned recognizer against the protocol's ``[world]``, the ``[fit]`` and ``[re
 values by the dataclasses' own checks, the ``[model]`` values by
 :func:`shbmm.model.model_provenance`, the fit settings against that model (SH order and
 component counts), and the protocol file itself (:func:`~shbmm.experiment.protocol.load_protocol`).
-An error is one ``ValueError`` line naming the file and dotted key (``exp.toml: fit.floor:
-expected a number >= 0, got -1``; a protocol error names the protocol file).
+Every number is bounded then (integers to :data:`shbmm._util.validation.MAX_INT`, numbers finite
+and to ``MAX_FLOAT``; counts that allocate memory tighter), so nothing overflows or runs out of
+memory after the fits. An error is one ``ValueError`` line naming the file and dotted key
+(``exp.toml: fit.floor: expected a number >= 0, got -1``; a protocol error names the protocol
+file).
 :func:`shbmm.pipeline.runner.run_experiment` runs it.
 """
 
@@ -68,6 +72,10 @@ from shbmm.scene.render import RenderOptions
 __all__ = [
     "AUTO_AXES",
     "AXES",
+    "MAX_BOOTSTRAP",
+    "MAX_BOOTSTRAP_DRAWS",
+    "MAX_CMC_RANK",
+    "MAX_WORKERS",
     "REPORT_ENDINGS",
     "RUN_FILES",
     "Experiment",
@@ -118,11 +126,25 @@ _MODEL = {
     "n_shape": "n_shape",
     "n_shb": "n_shb",
 }
+#: Most subject-bootstrap resamples per cell (``[report] bootstrap``): 100 times the default;
+#: the replicate accuracies of every cell are held at once.
+MAX_BOOTSTRAP = 100_000
+
+#: Most resamples x subjects (``[report] bootstrap`` x the protocol's subjects): the
+#: multinomial draws of the bootstrap, which set its time (and, per chunk, its memory).
+MAX_BOOTSTRAP_DRAWS = 10**8
+
+#: Most ranks of the CMC curve (``[report] cmc_rank``).
+MAX_CMC_RANK = 1_000
+
+#: Most worker processes (``[run] workers``): each is a Python process holding the model.
+MAX_WORKERS = 1_024
+
 _REPORT = {
     "paper": (partial(check_choice, allowed=("table1", "lee2005", "none")), "table1"),
-    "bootstrap": (partial(check_int, low=1), 1000),
+    "bootstrap": (partial(check_int, low=1, high=MAX_BOOTSTRAP), 1000),
     "seed": (partial(check_int, low=0), 0),
-    "cmc_rank": (partial(check_int, low=1), 10),
+    "cmc_rank": (partial(check_int, low=1, high=MAX_CMC_RANK), 10),
 }
 _RUN = ("workers",)
 
@@ -309,8 +331,16 @@ def load_experiment(
         for k, (check, default) in _REPORT.items()
     }
     run = check_table(path, "run", doc.get("run", {}), _RUN)
-    workers = check_int(path, "run.workers", run.get("workers", 1), low=1)
+    workers = check_int(path, "run.workers", run.get("workers", 1), low=1, high=MAX_WORKERS)
     protocol = _protocol(path, doc["protocol"], data)
+    draws = report["bootstrap"] * len(protocol.subjects)
+    if draws > MAX_BOOTSTRAP_DRAWS:
+        fail(
+            path,
+            "report.bootstrap",
+            f"{report['bootstrap']} resamples of {len(protocol.subjects)} subjects make "
+            f"{draws} draws, more than {MAX_BOOTSTRAP_DRAWS}",
+        )
     if auto:
         auto, model = parse_auto(path, doc, fit, render, protocol)
     if "bfm" in model and protocol.data is None:

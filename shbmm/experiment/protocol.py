@@ -5,26 +5,24 @@ A protocol is a TOML file, data never code (annotated example: ``protocols/pie_t
 dotted keys; :mod:`shbmm.experiment.splitting` turns it into the image table (with the
 multi-light images of Zhang, Wang & Samaras [1]_ Sec. 5.2) and the gallery/probe splits.
 
-Keys (``*`` required; defaults in brackets):
-``name*`` (letters, digits, ``_-.``), ``description`` [""], ``dataset*`` (``synthetic-pie`` |
-``synthetic-yaleb`` | ``synthetic-pie-yaw``, the PIE flashes at yaws 0-90°);
-``subjects.count`` (>= 2, seeds first..first+count-1 with ``subjects.first`` [0]) or
-``subjects.list`` (>= 2 distinct seeds), exactly one; ``images.poses`` ["all"];
-``images.illuminations`` ["all"]: "all" |
-list of names | ``{subsets = [..], kinds = [..]}`` (Yale-B subsets 1-5; kinds single, ambient);
-optional ``[multilight]``: ``per_subject_pose*`` (names ``m00``, ``m01``...), ``lights`` [[2, 4]]
-(inclusive flashes per image), ``weights`` [[0.2, 1.0]] (uniform raw weights in [1e-6, 1e6],
-normalised to sum 1), ``seed`` [0]; ``gallery.poses`` ["all" = images.poses];
+Keys (``*`` required; defaults in brackets): ``name*`` (letters, digits, ``_-.``), ``description``
+[""], ``dataset*`` (``synthetic-pie`` | ``synthetic-yaleb`` | ``synthetic-pie-yaw``, the PIE
+flashes at yaws 0-90°); ``subjects.count`` (2 to :data:`MAX_SUBJECTS`, seeds first..first+count-1
+with ``subjects.first`` [0]) or ``subjects.list`` (2 to :data:`MAX_SUBJECTS` distinct seeds),
+exactly one; ``images.poses`` ["all"]; ``images.illuminations`` ["all"]: "all" | list of names |
+``{subsets = [..], kinds = [..]}`` (Yale-B subsets 1-5; kinds single, ambient); optional
+``[multilight]``: ``per_subject_pose*`` (1 to :data:`MAX_MULTILIGHT`; names ``m00``, ``m01``...),
+``lights`` [[2, 4]] (inclusive flashes per image), ``weights`` [[0.2, 1.0]] (uniform raw weights in
+[1e-6, 1e6], normalised to sum 1), ``seed`` [0]; ``gallery.poses`` ["all" = images.poses];
 ``gallery.illumination*``: a name of images.illuminations | "each" | "random";
-``gallery.images_per_subject`` [1, > 1 only for "random"]; ``gallery.seed`` [0];
-``probes.poses`` ["all"]; ``probes.illuminations`` ["all"]: as images.illuminations plus
-multi-light names and kind "multi"; ``probes.exclude_gallery`` [true];
-``cells.rows`` [["pose"]] from pose, illumination; ``cells.cols`` [["pose"]] from pose,
-illumination, kind, subset; optional ``[world]``, training identities that are never gallery
-or probe (:class:`World`): ``subjects*`` (``{first = .., count = ..}`` or ``{list = [..]}``,
-seeds that must not be test subjects), ``poses`` ["all" = images.poses], ``illuminations``
-["all" = images.illuminations], ``multilight`` [multilight.per_subject_pose, 0 without; drawn
-with the test set's lights, weights and seed].
+``gallery.images_per_subject`` [1, > 1 only for "random"]; ``gallery.seed`` [0]; ``probes.poses``
+["all"]; ``probes.illuminations`` ["all"]: as images.illuminations plus multi-light names and kind
+"multi"; ``probes.exclude_gallery`` [true]; ``cells.rows`` [["pose"]] from pose, illumination;
+``cells.cols`` [["pose"]] from pose, illumination, kind, subset (not both empty); optional
+``[world]``, training identities that are never gallery or probe (:class:`World`): ``subjects*``
+(``{first = .., count = ..}`` or ``{list = [..]}``, seeds that must not be test subjects),
+``poses`` ["all" = images.poses], ``illuminations`` ["all" = images.illuminations], ``multilight``
+[multilight.per_subject_pose, 0 without; drawn with the test set's lights, weights and seed].
 
 A data set on disk: ``dataset`` ``yaleb-folder`` | ``pie-folder`` | ``manifest`` with a
 ``[data]`` table and ``[subjects]`` optional (:mod:`shbmm.experiment.sources`).
@@ -37,6 +35,9 @@ Conventions
   "each" / "random" galleries: the PIE rig gives 21 "each" splits per gallery pose. Multi-light
   images need the ambient image, as they are ``A + Σ w_k (I_k − A)`` (:mod:`shbmm.data.multilight`).
 - Names resolve to the rig's order, whatever order a list gives.
+- Every number is bounded when the file is read (:mod:`shbmm._util.validation`: integers to
+  ``MAX_INT``, numbers finite), the image table to :data:`MAX_IMAGES` images, so a protocol
+  cannot exhaust memory or overflow once the work has started.
 - A validation error is one ``ValueError`` line (:mod:`shbmm._util.validation`):
   ``<file>: <dotted.key>: <problem>; allowed: ..``.
 
@@ -59,6 +60,7 @@ from pathlib import Path
 from typing import Any
 
 from shbmm._util.validation import (
+    MAX_INT,
     check_bool,
     check_choice,
     check_int,
@@ -76,6 +78,9 @@ from shbmm.experiment.sources import DATA_KEYS, parse_data
 from shbmm.scene.rigs import Rig, get_rig
 
 __all__ = [
+    "MAX_IMAGES",
+    "MAX_MULTILIGHT",
+    "MAX_SUBJECTS",
     "WEIGHT_RANGE",
     "MultiLight",
     "Protocol",
@@ -88,6 +93,17 @@ __all__ = [
 #: Bounds of the raw multi-light weights (normalised to sum 1 afterwards, so only their ratio
 #: matters): finite and far from where drawing and summing them can overflow or underflow.
 WEIGHT_RANGE = (1e-6, 1e6)
+
+#: Most synthetic identities of a test set (or a world set): 147 times PIE's 68; a split's
+#: distances grow with the square of the gallery, and each identity is rendered and fitted.
+MAX_SUBJECTS = 10_000
+
+#: Most multi-light images per subject and pose (the paper's 18 and far beyond).
+MAX_MULTILIGHT = 1_000
+
+#: Most images of the image table (test set, or world set): each is rendered and fitted, and
+#: the table, its fits and the probes' distances are held in memory.
+MAX_IMAGES = 1_000_000
 
 DATASETS = {"synthetic-pie": "pie", "synthetic-yaleb": "yaleb", "synthetic-pie-yaw": "pie-yaw"} | {
     k: k for k in DISK_KINDS
@@ -271,11 +287,23 @@ def _subjects(src, sub) -> tuple[int, ...]:
             "subjects",
             f"expected exactly one of count, list (first only with count), got {sorted(sub)}",
         )
+    return _seeds(src, "subjects", sub)
+
+
+def _seeds(src, key: str, sub: dict) -> tuple[int, ...]:
+    """Identity seeds of ``{first, count}`` or ``{list}``: at most :data:`MAX_SUBJECTS`, each
+    at most :data:`~shbmm._util.validation.MAX_INT` (checked before the range is made)."""
     if "count" in sub:
-        first = check_int(src, "subjects.first", sub.get("first", 0), low=0)
-        return tuple(range(first, first + check_int(src, "subjects.count", sub["count"], low=2)))
+        count = check_int(src, f"{key}.count", sub["count"], low=2, high=MAX_SUBJECTS)
+        high = MAX_INT - count + 1  # the last seed is an integer too
+        first = check_int(src, f"{key}.first", sub.get("first", 0), low=0, high=high)
+        return tuple(range(first, first + count))
     item = partial(check_int, low=0)
-    return tuple(check_list(src, "subjects.list", sub["list"], item=item, min_len=2, unique=True))
+    return tuple(
+        check_list(
+            src, f"{key}.list", sub["list"], item=item, min_len=2, max_len=MAX_SUBJECTS, unique=True
+        )
+    )
 
 
 def _multilight(src, ml, info, ills) -> MultiLight:
@@ -298,7 +326,9 @@ def _multilight(src, ml, info, ills) -> MultiLight:
             f"expected {WEIGHT_RANGE[0]:g} <= low <= high <= {WEIGHT_RANGE[1]:g}, "
             f"got {list(weights)}",
         )
-    n_multi = check_int(src, "multilight.per_subject_pose", ml["per_subject_pose"], low=1)
+    n_multi = check_int(
+        src, "multilight.per_subject_pose", ml["per_subject_pose"], low=1, high=MAX_MULTILIGHT
+    )
     seed = check_int(src, "multilight.seed", ml.get("seed", 0), low=0)
     return MultiLight(n_multi, lights, weights, seed)
 
@@ -340,6 +370,8 @@ def _cells(src, cel, g_ill) -> tuple:
     check_table(src, "cells", cel, _KEYS["cells"])
     rows = _pick(src, "cells.rows", cel.get("rows", ["pose"]), ROW_COLUMNS, every=False, empty=True)
     cols = _pick(src, "cells.cols", cel.get("cols", ["pose"]), COL_COLUMNS, every=False, empty=True)
+    if not rows and not cols:  # the results would have no cell to be counted in
+        fail(src, "cells", "rows and cols are both empty; name a column of either", COL_COLUMNS)
     if g_ill == "random" and "illumination" in rows:
         fail(src, "cells.rows", "a random gallery has no single illumination", ["pose"])
     return rows, cols
@@ -349,20 +381,11 @@ def _world(src, wld, rig, info, poses, ills, multilight, subjects) -> World:
     """``[world]``: other identities, never test subjects (refused with one line)."""
     check_table(src, "world", wld, _KEYS["world"], required=("subjects",))
     sub = check_table(src, "world.subjects", wld["subjects"], ("first", "count", "list"))
-    if "list" in sub:
-        if len(sub) != 1:
-            fail(src, "world.subjects", f"expected list or first/count, got {sorted(sub)}")
-        item = partial(check_int, low=0)
-        seeds = tuple(
-            check_list(src, "world.subjects.list", sub["list"], item=item, min_len=2, unique=True)
-        )
-    else:
-        if "count" not in sub:
-            fail(src, "world.subjects", "expected {first = .., count = ..} or {list = [..]}")
-        first = check_int(src, "world.subjects.first", sub.get("first", 0), low=0)
-        seeds = tuple(
-            range(first, first + check_int(src, "world.subjects.count", sub["count"], low=2))
-        )
+    if "list" in sub and len(sub) != 1:
+        fail(src, "world.subjects", f"expected list or first/count, got {sorted(sub)}")
+    if "list" not in sub and "count" not in sub:
+        fail(src, "world.subjects", "expected {first = .., count = ..} or {list = [..]}")
+    seeds = _seeds(src, "world.subjects", sub)
     both = sorted(set(seeds) & set(subjects))
     if both:
         shown = ", ".join(map(str, both[:5])) + (", ..." if len(both) > 5 else "")
@@ -377,7 +400,9 @@ def _world(src, wld, rig, info, poses, ills, multilight, subjects) -> World:
         src, "world.illuminations", wld.get("illuminations", list(ills)), info, KINDS[:2]
     )
     n_multi = multilight.per_subject_pose if multilight else 0
-    n_multi = check_int(src, "world.multilight", wld.get("multilight", n_multi), low=0)
+    n_multi = check_int(
+        src, "world.multilight", wld.get("multilight", n_multi), low=0, high=MAX_MULTILIGHT
+    )
     ml = None
     if n_multi:
         base = (
@@ -393,7 +418,21 @@ def _world(src, wld, rig, info, poses, ills, multilight, subjects) -> World:
             ml = _multilight(src, base | {"per_subject_pose": n_multi}, info, w_ills)
         except ValueError as exc:
             fail(src, "world.multilight", str(exc).split(": ", 2)[-1])
+    _table_size(src, "world.subjects", seeds, w_poses, len(w_ills) + n_multi)
     return World(seeds, w_poses, w_ills, ml)
+
+
+def _table_size(src, key: str, subjects, poses, per_pose: int) -> None:
+    """Refuse an image table of more than :data:`MAX_IMAGES` images (named by ``key``) now,
+    not when the renders or the fits run out of memory."""
+    n = len(subjects) * len(poses) * per_pose
+    if n > MAX_IMAGES:
+        fail(
+            src,
+            key,
+            f"{len(subjects)} subjects x {len(poses)} poses x {per_pose} illuminations make "
+            f"{n} images, more than {MAX_IMAGES}",
+        )
 
 
 def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
@@ -445,6 +484,7 @@ def parse_protocol(data: dict[str, Any], *, source: str = "<dict>") -> Protocol:
     multi = multilight.names if multilight else ()
     pinfo = {n: info[n] for n in ills} | {n: ("multi", 0) for n in multi}
     p_poses, p_ills, exclude = _probes(src, top.get("probes", {}), poses, pinfo)
+    _table_size(src, "subjects", subjects, poses, len(ills) + len(multi))
     rows, cols = _cells(src, top.get("cells", {}), g_ill)
     world = None
     if "world" in top and disk is not None:

@@ -24,7 +24,14 @@ from collections.abc import Callable, Iterable, Iterator
 
 from shbmm._util.validation import fail
 
-__all__ = ["check_scheduler", "dask_client", "map_items", "parse_scheduler", "run_items"]
+__all__ = [
+    "check_scheduler",
+    "dask_client",
+    "map_items",
+    "parse_scheduler",
+    "run_items",
+    "stop_workers",
+]
 
 _LOCAL = re.compile(r"local:(\d+)")
 _ADDRESS = re.compile(r"(?:(tcp|tls|inproc|ucx|ws|wss)://)?[A-Za-z0-9_.\-\[\]:]+:\d+(/\S*)?")
@@ -128,3 +135,16 @@ def run_items(
     from joblib import Parallel, delayed
 
     return Parallel(n_jobs=workers, return_as="generator")(delayed(func)(*it) for it in items)
+
+
+def stop_workers() -> None:
+    """Kill joblib's worker processes now, waiting until they are gone: an interrupted run
+    (Ctrl-C) leaves none behind, not even idle ones kept for reuse (:func:`run_items` and
+    :func:`shbmm.model.exemplar_vectors` share loky's one reusable executor)."""
+    import sys
+
+    module = sys.modules.get("joblib.externals.loky.reusable_executor")
+    executor = getattr(module, "_executor", None)  # loky keeps its one executor here
+    if executor is not None:
+        with contextlib.suppress(Exception):  # already broken or shut down: nothing to kill
+            executor.shutdown(wait=True, kill_workers=True)

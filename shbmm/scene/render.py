@@ -35,6 +35,7 @@ from shbmm.scene.faces import Face
 from shbmm.scene.rigs import Rig
 
 __all__ = [
+    "MAX_RESOLUTION",
     "Geometry",
     "RenderOptions",
     "Rendering",
@@ -46,6 +47,11 @@ __all__ = [
     "shade",
     "undo_gamma",
 ]
+
+#: Most grid columns of a mesh (a model's ``resolution``, a scene's ``mesh``): about 1.2 million
+#: vertices, 85 times the default's; every array of a face or a model grows with its square.
+#: (Here, not in :mod:`shbmm.geometry.mesh`: that module's code is part of every model's hash.)
+MAX_RESOLUTION = 1024
 
 
 @dataclass(frozen=True)
@@ -93,14 +99,15 @@ class RenderOptions:
         Side (pixels, 16-1024: a face needs no more) of the square images a rig renders, the
         scale changed in proportion (:meth:`sized`); None: the rig's own (128 at 0.58 px/mm).
     mesh : int or None
-        Mesh columns (>= 16) of the rendered faces; None: the fitted model's (the runner).
+        Mesh columns (16 to ``MAX_RESOLUTION``) of the rendered faces; None: the fitted
+        model's (the runner).
 
     Raises
     ------
     ValueError
         ``<field>: <problem>`` for a switch that is not true/false, or a number of the wrong type
         or range (``gain`` and ``gamma`` > 0, ``shadow_strength`` in [0, 1], the others >= 0;
-        all finite).
+        all finite and at most ``MAX_FLOAT``, :mod:`shbmm._util.validation`).
     """
 
     cast_shadows: bool = True
@@ -138,7 +145,7 @@ class RenderOptions:
                 "specular_strength": non_negative,
                 "landmark_noise": non_negative,
                 "image_size": partial(check_int, low=16, high=1024, none=True),
-                "mesh": partial(check_int, low=16, none=True),
+                "mesh": partial(check_int, low=16, high=MAX_RESOLUTION, none=True),
             },
         )
 

@@ -331,3 +331,51 @@ def test_file_lock_where_no_lock_file_can_be_made_locks_nothing(tmp_path):
     with file_lock(blocker / "x.lock"):
         pass  # no error: the write that follows reports the real problem
     assert blocker.read_text().startswith("a file")
+
+
+def test_a_lock_that_is_a_fifo_is_one_line_not_a_hang(tmp_path):
+    """A FIFO in a lock's place hung the run forever (opening it waited for a writer)."""
+    import subprocess
+    import sys
+
+    lock = tmp_path / "locks" / "fits-00.lock"
+    lock.parent.mkdir()
+    os.mkfifo(lock)
+    probe = (
+        "import sys\nfrom shbmm._util.store import file_lock\n"
+        "try:\n    with file_lock(sys.argv[1]):\n        print('locked')\n"
+        "except ValueError as exc:\n    print(exc)\n"
+    )
+    env = {**os.environ, "SHBMM_LOCK_TIMEOUT": "2"}
+    out = subprocess.run(
+        [sys.executable, "-c", probe, str(lock)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
+    assert (
+        out.stdout
+        == f"{lock}: lock: not a regular file (a FIFO or device in its place): remove it\n"
+    )
+
+
+def test_a_held_lock_times_out_with_one_line(tmp_path, monkeypatch):
+    from shbmm._util.store import file_lock
+
+    lock = tmp_path / "x.lock"
+    monkeypatch.setenv("SHBMM_LOCK_TIMEOUT", "0.3")
+    with file_lock(lock):  # flock: a second open file of this process waits like another's
+        t = time.monotonic()
+        with pytest.raises(TimeoutError) as info, file_lock(lock):
+            pass
+        assert 0.25 < time.monotonic() - t < 5
+    msg = str(info.value)
+    assert msg.startswith(f"{lock}: lock: held by another process for over 0.3 s; if no ")
+    assert "remove the file" in msg and "SHBMM_LOCK_TIMEOUT" in msg and "\n" not in msg
+    with file_lock(lock):  # released: taken at once
+        pass
+    monkeypatch.setenv("SHBMM_LOCK_TIMEOUT", "soon")
+    with pytest.raises(ValueError, match="SHBMM_LOCK_TIMEOUT: expected a number > 0, got 'soon'"):
+        with file_lock(lock):
+            pass

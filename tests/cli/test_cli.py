@@ -775,3 +775,74 @@ def test_fit_takes_detected_landmarks_and_refuses_an_image_without_a_face(tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "dark.pgm: no face found by dlib hog detector" in err[0]
     assert not (tmp_path / "b" / "fit.npz").exists()
+
+
+def _descendants(pid: int) -> list[int]:
+    """Living (not zombie) descendants of ``pid``, from ``/proc`` (no psutil needed)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():  # self, thread-self, meminfo, ...
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError, ValueError):
+            continue
+        if fields[0] != "Z":
+            children.setdefault(int(fields[1]), []).append(int(entry.name))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="lists processes in /proc")
+def test_ctrl_c_during_a_run_exits_130_with_one_line_and_no_worker_left(tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) while the workers run:
+    was a joblib traceback and workers left behind; now exit 130, ``shbmm: interrupted``."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import write_tiny
+
+    exp = write_tiny(tmp_path, workers=2)
+    out, cache = str(tmp_path / "run"), str(tmp_path / "cache")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "shbmm", "-q", "run", str(exp), "--out", out, "--cache", cache],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own process group, to signal as a terminal does
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while len(_descendants(proc.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)  # the two joblib workers (and loky's resource tracker)
+        workers = _descendants(proc.pid)
+        assert len(workers) >= 2 and proc.poll() is None, "the workers never started"
+        time.sleep(1.0)
+        workers = _descendants(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert err == "shbmm: interrupted\n"
+    deadline = time.monotonic() + 15  # loky's resource tracker ends when its pipe closes
+    while any(map(_alive, workers)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [p for p in workers if _alive(p)]
+    assert not (tmp_path / "run" / "results.json").exists()

@@ -86,8 +86,12 @@ BAD_EXPERIMENTS = [
     ({"model": "order = 3\n"}, "model.order", "unknown value 3; allowed: 0, 1, 2"),
     ({"model": "n_shb = 20\n"}, "model.n_shb", "expected an integer from 1 to 11 or None, got 20"),
     ({"model": "n_shape = true\n"}, "model.n_shape", "expected an integer from 1 to 11 or None"),
-    ({"model": "exemplars = 1\n"}, "model.exemplars", "expected an integer >= 2, got 1"),
-    ({"model": "resolution = 8\n"}, "model.resolution", "expected an integer >= 16, got 8"),
+    ({"model": "exemplars = 1\n"}, "model.exemplars", "expected an integer from 2 to 10000, got 1"),
+    (
+        {"model": "resolution = 8\n"},
+        "model.resolution",
+        "expected an integer from 16 to 1024, got 8",
+    ),
     ({"fit": "smoothness = 3\n"}, "fit.smoothness", "unknown key; allowed: 'order', 'n_beta'"),
     ({"fit": "floor = -1\n"}, "fit.floor", "expected a number >= 0, got -1"),
     ({"fit": "gauge = 1\n"}, "fit.gauge", "expected true or false, got 1 (int)"),
@@ -125,12 +129,24 @@ BAD_EXPERIMENTS = [
         "report.paper",
         "unknown value 'table2'; allowed: 'table1', 'lee2005', 'none'",
     ),
-    ({"report": "bootstrap = 0\n"}, "report.bootstrap", "expected an integer >= 1, got 0"),
+    (
+        {"report": "bootstrap = 0\n"},
+        "report.bootstrap",
+        "expected an integer from 1 to 100000, got 0",
+    ),
     ({"report": "seed = -1\n"}, "report.seed", "expected an integer >= 0, got -1"),
-    ({"report": "cmc_rank = true\n"}, "report.cmc_rank", "expected an integer >= 1, got True"),
+    (
+        {"report": "cmc_rank = true\n"},
+        "report.cmc_rank",
+        "expected an integer from 1 to 1000, got True",
+    ),
     ({"report": "colour = 1\n"}, "report.colour", "unknown key; allowed: 'paper', 'bootstrap'"),
-    ({"run": "workers = true\n"}, "run.workers", "expected an integer >= 1, got True (bool)"),
-    ({"run": "workers = 0\n"}, "run.workers", "expected an integer >= 1, got 0"),
+    (
+        {"run": "workers = true\n"},
+        "run.workers",
+        "expected an integer from 1 to 1024, got True (bool)",
+    ),
+    ({"run": "workers = 0\n"}, "run.workers", "expected an integer from 1 to 1024, got 0"),
     ({"run": "cores = 2\n"}, "run.cores", "unknown key; allowed: 'workers'"),
 ]
 
@@ -230,3 +246,191 @@ def test_a_name_whose_report_files_are_the_runs_own_is_refused(tmp_path, name):
     with pytest.raises(ValueError, match=rf"name: '{name}' would name report files the run"):
         load_experiment(write_tiny(tmp_path, name=name))
     assert load_experiment(write_tiny(tmp_path, name=f"{name}s")).name == f"{name}s"
+
+
+# --- every number bounded at load (issue 26 §7) ----------------------------------------------
+def _toml_value(v) -> str:
+    """A TOML value (``inf`` and ``nan`` as TOML writes them) of a number, string, list or
+    inline table."""
+    import json
+    import math
+
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    return repr(v)
+
+
+def _dump(doc: dict) -> str:
+    """A TOML file of a document of top-level values and tables."""
+    lines = [f"{k} = {_toml_value(v)}" for k, v in doc.items() if not isinstance(v, dict)]
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines += [f"[{k}]", *(f"{kk} = {_toml_value(vv)}" for kk, vv in v.items())]
+    return "\n".join(lines) + "\n"
+
+
+def _full_documents() -> tuple[dict, dict]:
+    """An experiment and a protocol that set every numeric key of the grammar to a good value:
+    every numeric field of ``FitSettings`` and ``RenderOptions`` (found from the dataclasses,
+    so a new field is walked too), and each of the files' own."""
+    import dataclasses
+
+    from shbmm.fitting.settings import FitSettings
+    from shbmm.scene.render import RenderOptions
+
+    given = {"n_beta": 5, "n_alpha": 5, "gamma": 2.2, "image_size": 64, "mesh": 41}
+
+    def numeric(cls) -> dict:
+        out = {}
+        for f in dataclasses.fields(cls):
+            kind = str(f.type).replace(" | None", "")
+            if kind in ("int", "float"):
+                out[f.name] = given.get(f.name, f.default)
+        return out
+
+    exp = {
+        "name": "walk",
+        "protocol": "walk.toml",
+        "recognizers": ["beta-nn/cosine"],
+        "model": {"exemplars": 12, "resolution": 41, "order": 2, "n_shape": 8, "n_shb": 8},
+        "fit": numeric(FitSettings),
+        "render": numeric(RenderOptions),
+        "report": {"bootstrap": 200, "seed": 0, "cmc_rank": 5},
+        "run": {"workers": 1},
+    }
+    proto = {
+        "name": "walk",
+        "dataset": "synthetic-pie",
+        "subjects": {"count": 3, "first": 0},
+        "images": {"poses": ["frontal"], "illuminations": ["f01", "f05", "f08", "f11"]},
+        "multilight": {"per_subject_pose": 1, "lights": [2, 3], "weights": [0.2, 1.0], "seed": 0},
+        "gallery": {"illumination": "f08", "images_per_subject": 1, "seed": 0},
+        "world": {"subjects": {"first": 100, "count": 3}, "multilight": 1},
+    }
+    return exp, proto
+
+
+def _numeric_leaves(doc: dict, prefix: str = ""):
+    """``(dotted key, path)`` of every number in ``doc`` (list items and inline tables too)."""
+    for k, v in doc.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            yield from _numeric_leaves(v, key)
+        elif isinstance(v, list):
+            for i, x in enumerate(v):
+                if isinstance(x, int | float) and not isinstance(x, bool):
+                    yield key, (*key.split("."), i)
+        elif isinstance(v, int | float) and not isinstance(v, bool):
+            yield key, tuple(key.split("."))
+
+
+def _set(doc: dict, path: tuple, value) -> None:
+    for step in path[:-1]:
+        doc = doc[step]
+    doc[path[-1]] = value
+
+
+_EXP, _PROTO = _full_documents()
+_WALK = [("exp", k, p) for k, p in _numeric_leaves(_EXP)] + [
+    ("protocol", k, p) for k, p in _numeric_leaves(_PROTO)
+]
+#: Beyond every bound: a huge integer (a count, the 10**9 of the issue and more), a huge
+#: number, and the infinities and NaN TOML can write.
+_HUGE = (10**12, 1e300, float("inf"), float("-inf"), float("nan"))
+
+
+def test_the_full_documents_load(tmp_path):
+    (tmp_path / "walk.toml").write_text(_dump(_PROTO))
+    (tmp_path / "exp.toml").write_text(_dump(_EXP))
+    exp = load_experiment(tmp_path / "exp.toml")
+    assert exp.protocol.world is not None and exp.render.mesh == 41
+    assert len(_WALK) > 40  # fit, render, model, report, run, subjects, multilight, world, ...
+
+
+@pytest.mark.parametrize("value", _HUGE, ids=["1e12", "1e300", "inf", "-inf", "nan"])
+def test_every_numeric_key_refuses_huge_and_non_finite_values_at_load(tmp_path, value):
+    """Each number of the experiment and protocol grammar, set beyond all reason, is one line
+    naming its file and key when the file is read: nothing overflows, runs out of memory or
+    fails after the fits."""
+    import copy
+
+    accepted = []
+    for which, key, path in _WALK:
+        exp, proto = copy.deepcopy(_EXP), copy.deepcopy(_PROTO)
+        _set(exp if which == "exp" else proto, path, value)
+        (tmp_path / "walk.toml").write_text(_dump(proto))
+        (tmp_path / "exp.toml").write_text(_dump(exp))
+        file = tmp_path / ("exp.toml" if which == "exp" else "walk.toml")
+        try:
+            load_experiment(tmp_path / "exp.toml")
+        except ValueError as exc:
+            msg = str(exc)
+            assert msg.startswith(f"{file}: {key}") and "\n" not in msg, (key, msg)
+        else:
+            accepted.append(key)
+    assert not accepted, f"accepted {value!r} for {accepted}"
+
+
+@pytest.mark.parametrize(
+    ("exp", "proto", "key", "message"),
+    [
+        ({"report": {"bootstrap": 1e11}}, {}, "report.bootstrap", "got 100000000000.0 (float)"),
+        ({"report": {"bootstrap": 10**11}}, {}, "report.bootstrap", "from 1 to 100000"),
+        ({}, {"subjects": {"count": 10**9}}, "subjects.count", "from 2 to 10000, got"),
+        ({}, {"subjects": {"list": list(range(10_001))}}, "subjects.list", "10000 items"),
+        (
+            {},
+            {"world": {"subjects": {"first": 100, "count": 10**9}}},
+            "world.subjects.count",
+            "from 2 to 10000",
+        ),
+        ({}, {"subjects": {"first": 2**31 - 2, "count": 3}}, "subjects.first", "to 2147483645"),
+        ({}, {"multilight": {"per_subject_pose": 10**9}}, "multilight.per_subject_pose", "1000"),
+        ({"model": {"exemplars": 5000, "resolution": 113}}, {}, "model.exemplars", "exceed"),
+    ],
+)
+def test_the_reported_sizes_are_refused_at_load(tmp_path, exp, proto, key, message):
+    """Issue 26 §7: ``bootstrap = 1e11`` (a MemoryError after every fit), ``count = 10**9``
+    (a MemoryError while reading the protocol), and their kin, each one line at load."""
+    e, p = {**_EXP}, {**_PROTO}
+    for doc, changes in ((e, exp), (p, proto)):
+        for table, values in changes.items():
+            doc[table] = {**doc[table], **values}
+            if table == "subjects" and "list" in values:
+                doc[table] = values
+    (tmp_path / "walk.toml").write_text(_dump(p))
+    (tmp_path / "exp.toml").write_text(_dump(e))
+    with pytest.raises(ValueError) as info:
+        load_experiment(tmp_path / "exp.toml")
+    msg = str(info.value)
+    assert f": {key}: " in msg and message in msg and "\n" not in msg, msg
+
+
+def test_bootstrap_draws_are_bounded_by_resamples_times_subjects(tmp_path):
+    e = {**_EXP, "report": {**_EXP["report"], "bootstrap": 100_000}}
+    p = {**_PROTO, "subjects": {"count": 2000, "first": 5000}}
+    (tmp_path / "walk.toml").write_text(_dump(p))
+    (tmp_path / "exp.toml").write_text(_dump(e))
+    with pytest.raises(ValueError, match=r"report\.bootstrap: 100000 resamples of 2000 subjects"):
+        load_experiment(tmp_path / "exp.toml")
+
+
+def test_cells_with_neither_rows_nor_cols_are_refused_at_load(tmp_path):
+    """``rows = []`` and ``cols = []`` together left the results no cell; the run failed with
+    ``No group keys passed!`` after every fit."""
+    p = {**_PROTO, "cells": {"rows": [], "cols": []}}
+    (tmp_path / "walk.toml").write_text(_dump(p))
+    (tmp_path / "exp.toml").write_text(_dump(_EXP))
+    with pytest.raises(ValueError, match=r"walk\.toml: cells: rows and cols are both empty"):
+        load_experiment(tmp_path / "exp.toml")
+    for one in ({"rows": []}, {"cols": []}, {}):  # one of them empty, or both left out: fine
+        (tmp_path / "walk.toml").write_text(_dump({**_PROTO, "cells": one}))
+        load_experiment(tmp_path / "exp.toml")

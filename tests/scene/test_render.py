@@ -354,8 +354,8 @@ def test_a_resized_rig_keeps_the_face_at_the_same_share_of_the_frame():
         ("image_size", 8, "image_size: expected an integer from 16 to 1024 or None, got 8"),
         ("image_size", 2048, "image_size: expected an integer from 16 to 1024 or None, got 2048"),
         ("image_size", 64.0, "image_size: expected an integer from 16 to 1024 or None, got 64.0"),
-        ("mesh", True, "mesh: expected an integer >= 16 or None, got True (bool)"),
-        ("mesh", 15, "mesh: expected an integer >= 16 or None, got 15"),
+        ("mesh", True, "mesh: expected an integer from 16 to 1024 or None, got True (bool)"),
+        ("mesh", 15, "mesh: expected an integer from 16 to 1024 or None, got 15"),
     ],
 )
 def test_the_sizes_are_checked(field, value, message):
@@ -393,7 +393,7 @@ DISK = (
         (
             SYNTH,
             '[render]\nmesh = "fine"',
-            "e.toml: render.mesh: expected an integer >= 16 or None",
+            "e.toml: render.mesh: expected an integer from 16 to 1024 or None",
         ),
         (
             SYNTH,
