@@ -62,11 +62,12 @@ from shbmm._util.validation import (
     fail,
     load_toml,
 )
+from shbmm.data.detect import dlib_modules
 from shbmm.experiment.protocol import Protocol, load_protocol, protocol_rig
 from shbmm.fitting.fit import FitSettings
 from shbmm.fitting.oracle import Oracles
 from shbmm.model import model_provenance
-from shbmm.recognize import METRICS, RECOGNIZERS
+from shbmm.recognize import DEEP_KINDS, METRICS, RECOGNIZERS
 from shbmm.scene.render import RenderOptions
 
 __all__ = [
@@ -262,6 +263,16 @@ def _protocol(path: Path, value, data=None) -> Protocol:
     return load_protocol(file, data=data)
 
 
+def _deep_recognizers(path, recognizers) -> None:
+    """A deep baseline needs dlib and its models: checked now, not after every fit."""
+    for i, name in enumerate(recognizers):
+        if RECOGNIZERS[name.partition("/")[0]].features in DEEP_KINDS:
+            try:
+                dlib_modules()
+            except ImportError as exc:
+                fail(path, f"recognizers[{i}]", f"{name!r}: {exc}")
+
+
 def _world_recognizers(path, recognizers, protocol: Protocol) -> None:
     """A learned recognizer needs the protocol's ``[world]`` (for a same-pose one, with the
     gallery poses)."""
@@ -373,6 +384,7 @@ def load_experiment(
             f"oracle fits take the truth on the model's own mesh ({own} columns); leave it out",
         )
     _world_recognizers(path, recognizers, protocol)
+    _deep_recognizers(path, recognizers)
     return Experiment(
         name=name,
         path=path,

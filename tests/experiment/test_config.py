@@ -434,3 +434,17 @@ def test_cells_with_neither_rows_nor_cols_are_refused_at_load(tmp_path):
     for one in ({"rows": []}, {"cols": []}, {}):  # one of them empty, or both left out: fine
         (tmp_path / "walk.toml").write_text(_dump({**_PROTO, "cells": one}))
         load_experiment(tmp_path / "exp.toml")
+
+
+def test_a_deep_baseline_without_dlib_is_refused_when_the_file_is_read(tmp_path, monkeypatch):
+    """Issue 27: a missing dlib was said at the recognition step, after every fit."""
+    import sys
+
+    from conftest import write_tiny
+
+    from shbmm.experiment.config import load_experiment
+
+    path = write_tiny(tmp_path, recognizers=["beta-nn/cosine", "dlib-resnet/euclidean"])
+    monkeypatch.setitem(sys.modules, "dlib", None)  # import dlib raises ImportError
+    with pytest.raises(ValueError, match=r"exp\.toml: recognizers\[1\]: 'dlib-resnet/euclidean'"):
+        load_experiment(path)
