@@ -151,7 +151,7 @@ def _synth_archive(args, opts, ills) -> int:
 
     from shbmm._util.io import atomic_write
     from shbmm._util.validation import fail
-    from shbmm.data.detect import landmark_columns
+    from shbmm.data.detect import ibug_columns
     from shbmm.data.synthetic import PIE_CAMERAS, write_archive
     from shbmm.scene.rigs import get_rig
 
@@ -173,7 +173,7 @@ def _synth_archive(args, opts, ills) -> int:
     if args.truth:  # the shbmm landmarks columns, counted from 0
         pts = np.stack(rows["landmarks"].to_numpy())
         xy = np.concatenate([pts[:, :, 0], pts[:, :, 1]], axis=1)
-        table = pd.DataFrame(xy, columns=landmark_columns(68))
+        table = pd.DataFrame(xy, columns=ibug_columns(68))
         table.insert(0, "path", rows["file"])
         csv = table.to_csv(index=False, float_format="%.3f")
         atomic_write(Path(args.out) / "truth_landmarks.csv", csv)

@@ -46,9 +46,9 @@ __all__ = [
     "detect_files",
     "dlib_modules",
     "dlib_versions",
+    "ibug_columns",
     "image_files",
     "inter_ocular",
-    "landmark_columns",
     "landmark_error",
     "to_uint8",
 ]
@@ -244,7 +244,7 @@ def image_files(folder: str | os.PathLike) -> list[Path]:
     return sorted(p for p in root.rglob("*") if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def landmark_columns(points: int) -> list[str]:
+def ibug_columns(points: int) -> list[str]:
     """``x0 .. x<P-1>, y0 .. y<P-1>``: the columns :mod:`shbmm.data.disk` reads."""
     return [f"x{i}" for i in range(points)] + [f"y{i}" for i in range(points)]
 
@@ -271,9 +271,9 @@ def detect_files(
     -------
     pandas.DataFrame
         ``path, found, reason, detector, score, faces, left, top, right, bottom`` and
-        :func:`landmark_columns` (empty for a file without a face).
+        :func:`ibug_columns` (empty for a file without a face).
     """
-    rows, cols = [], landmark_columns(detector.points)
+    rows, cols = [], ibug_columns(detector.points)
     for i, f in enumerate(files):
         row = {"path": f.relative_to(root).as_posix(), "found": False, "reason": ""}
         row["detector"] = detector.describe()

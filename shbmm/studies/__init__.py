@@ -2,7 +2,8 @@
 
 One experiment end to end (run), stress sweeps (stability, stability_report), model size
 against accuracy and ``[model] auto`` (modelorder, modelorder_report), world size (worldsize)
-and the error budget (budget). A new study is one module here.
+the error budget (budget) and the landmark detector against the truth (detection). A new study
+is one module here.
 """
 
 from shbmm._util.exports import lazy_exports
@@ -17,5 +18,6 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "stability_report",
         "worldsize",
         "budget",
+        "detection",
     ],
 )

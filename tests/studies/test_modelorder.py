@@ -512,7 +512,11 @@ def test_an_auto_experiment_must_render_the_sweeps_scene(pinned, tmp_path):
             "image = [8]",
             "sweep.toml: sweep.image[0]: expected an integer from 16 to 1024 or None, got 8",
         ),
-        ("mesh = 41", "mesh = 4", "sweep.toml: render.mesh: expected an integer >= 16 or None"),
+        (
+            "mesh = 41",
+            "mesh = 4",
+            "sweep.toml: render.mesh: expected an integer from 16 to 1024 or None",
+        ),
     ],
 )
 def test_bad_scene_axes_are_refused(tmp_path, old, new, message):

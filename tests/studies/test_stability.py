@@ -176,7 +176,7 @@ BAD = [
     (
         '"render.read_noise" = [0, 150]',
         '"protocol.subjects.count" = [3, 1]',
-        "sweep.set.protocol.subjects.count[1]: expected an integer >= 2, got 1",
+        "sweep.set.protocol.subjects.count[1]: expected an integer from 2 to 10000, got 1",
     ),
     ('severity = "read-noise SD"', 'severity = "sd"\nstrength = 2', "sweep.strength: unknown key"),
     (
