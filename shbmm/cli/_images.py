@@ -44,9 +44,16 @@ def add_commands(sub) -> None:
     rl.add_argument("input", help="image to de-light")
     rl.add_argument("target", help="image whose lighting INPUT takes")
     rl.add_argument(
-        "--landmarks", required=True, help="landmarks of INPUT (and TARGET), or 'detect'"
+        "--landmarks",
+        required=True,
+        help="landmarks of INPUT (as for fit); a manifest with a row per image also gives "
+        "TARGET's row, and 'detect' detects on each image",
     )
-    rl.add_argument("--target-landmarks", help="landmarks of TARGET if in another file")
+    rl.add_argument(
+        "--target-landmarks",
+        help="landmarks of TARGET; required unless --landmarks is 'detect' or a manifest with "
+        "a path or image_id column",
+    )
     rl.add_argument("--model", help="model .npz (default: the cached default model)")
     rl.add_argument("--gamma", type=positive, default=None, help="undo this display gamma first")
     rl.add_argument("--max-iter", type=_max_iter, default=FitSettings.max_iter, help=_MAX_ITER_HELP)
@@ -235,7 +242,7 @@ def _cmd_relight(args) -> int:
     from shbmm.diagnostics.figures import relight_figure
     from shbmm.fitting.lighting import delight, frontal_frame, relight
 
-    lm_t = args.target_landmarks or args.landmarks
+    lm_t = _target_landmarks(args)
     model, [(img_s, lm_s), (img_t, lm_t)] = _read_inputs(
         args, [(args.input, args.landmarks), (args.target, lm_t)]
     )
@@ -273,6 +280,33 @@ def _cmd_relight(args) -> int:
         f"delit_eq9/13.png, relit_eq12/14.png, delit_frontal.png, relight.png to {out}"
     )
     return _converged_status([(args.input, fit_s), (args.target, fit_t)])
+
+
+def _target_landmarks(args) -> str:
+    """The landmark source of ``relight``'s TARGET: ``--target-landmarks``, else ``--landmarks``
+    when it can legitimately hold TARGET's own points ('detect', or a manifest whose rows name
+    their images, so TARGET's row is looked up); otherwise one line, exit 2, since INPUT's
+    landmarks used for another image give a wrong pose and light without any error."""
+    from shbmm._util.io import check_output
+    from shbmm._util.validation import fail
+    from shbmm.data.landmarks import read_csv_rows
+
+    if args.target_landmarks:
+        return args.target_landmarks
+    lm = str(args.landmarks)
+    if lm == "detect":
+        return lm
+    check_output(args.out)  # the output's problems first, as for every command
+    if not lm.lower().endswith(".pts"):
+        columns = set(read_csv_rows(Path(lm)).columns)
+        if not {"name", "u", "v"} <= columns and columns & {"path", "image_id"}:
+            return lm  # a manifest: read_landmarks picks TARGET's own row (or says it has none)
+    fail(
+        None,
+        "--target-landmarks",
+        f"required: {lm} holds the landmarks of one image, not TARGET's "
+        "(give TARGET's file, a manifest with a row per image, or --landmarks detect)",
+    )
 
 
 def _cmd_delight(args) -> int:

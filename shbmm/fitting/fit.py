@@ -39,7 +39,7 @@ import numpy as np
 
 from shbmm.fitting.batch import estimate_beta_ell_batch
 from shbmm.fitting.gram import sample_gram
-from shbmm.fitting.plausibility import fit_problem
+from shbmm.fitting.plausibility import fit_problem, frame_problem
 from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.fitting.sampling import (
     Sampling,
@@ -274,7 +274,9 @@ def fit_image(
         Never raises on dark, saturated, flat or non-finite images or bad landmark sets:
         ``converged`` is False and ``reason`` says why. Landmarks that are no face's
         (coincident, collinear, piled on one position, more than half of the usable ones
-        outside the image) and poses outside the plausible ranges
+        outside the image, inconsistent with the fitted face or placing it mostly outside
+        the frame: :func:`shbmm.fitting.plausibility.consistency_problem`) and poses outside
+        the plausible ranges
         (:mod:`shbmm.fitting.plausibility`) give an unposed fit (``posed`` False) whose
         ``reason`` starts ``pose:`` or ``landmarks:``. A converged fit has finite β, ℓ and
         residual. Raises ValueError for settings the model cannot meet and for landmarks of
@@ -294,6 +296,7 @@ def fit_image(
                 model,
                 n_shape=s.n_alpha,
                 landmark_sigma=s.landmark_sigma,
+                reference_scale=s.landmark_reference_scale,
             )
         timings = {"pose": time.perf_counter() - t0}
         problem = fit_problem(landmarks, pose, model, img.shape)
@@ -318,6 +321,9 @@ def fit_image(
     idx = np.flatnonzero(vis)
     if not idx.size:  # nothing to solve on (and no empty means: NaN with warnings)
         return _failed(NO_SAMPLES, model, s, None, timings)
+    problem = frame_problem(sampling.screen, img.shape)
+    if problem:  # the landmarks put most of the face outside this image
+        return _failed(f"landmarks: {problem}", model, s, None, timings)
     est = estimate_beta_ell(vals[idx], **_model_terms(model, idx, s), settings=s)
     timings["solve"] = time.perf_counter() - t0
     return assemble_fit(pose, vis, vals, idx, est, model, s, timings)
@@ -462,6 +468,9 @@ def fit_images(
     t_sample = (time.perf_counter() - t0) / len(todo)
     if not idx.size:
         return [f or _failed(NO_SAMPLES, model, s, None, shared) for f in fits]
+    problem = frame_problem(sampling.screen, imgs[todo[0]].shape)
+    if problem:  # the landmarks put most of the face outside these images
+        return [f or _failed(f"landmarks: {problem}", model, s, None, shared) for f in fits]
     t0 = time.perf_counter()
     terms = _model_terms(model, idx, s)
     _, t, kb = terms["basis"].shape  # the settings' SH terms and β size

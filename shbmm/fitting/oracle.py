@@ -144,7 +144,7 @@ def _alpha_given_pose(landmarks, model: SHBMM, truth: Truth, s: FitSettings) -> 
     basis = np.asarray(model.shape_basis[rows, :k], float).reshape(len(vid), 3, k)
     jac = np.einsum("ij,ljk->lik", proj, basis).reshape(-1, k)  # (2L, k)
     r = (lm[used] - model.mean_shape[vid] @ proj.T - truth.t2d).ravel()
-    prior = s.landmark_sigma**2 / np.asarray(model.shape_sigma[:k], float) ** 2
+    prior = s.sigma_px(truth.scale) ** 2 / np.asarray(model.shape_sigma[:k], float) ** 2
     alpha = np.linalg.solve(jac.T @ jac + np.diag(prior), jac.T @ r)
     res = r - jac @ alpha
     rms = float(np.sqrt(np.sum(res**2) / max(len(vid), 1)))
@@ -167,7 +167,11 @@ def _oracle_pose(landmarks, model: SHBMM, truth: Truth, o: Oracles, s: FitSettin
         alpha = true_alpha(truth.vertices, model, s.n_alpha)
         held = dataclasses.replace(model, mean_shape=model.shape(alpha))
         pose = fit_pose_shape(
-            np.asarray(landmarks, float), held, n_shape=0, landmark_sigma=s.landmark_sigma
+            np.asarray(landmarks, float),
+            held,
+            n_shape=0,
+            landmark_sigma=s.landmark_sigma,
+            reference_scale=s.landmark_reference_scale,
         )
         return dataclasses.replace(pose, alpha=alpha)
     return None

@@ -28,15 +28,20 @@ __all__ = [
     "COINCIDENT_PX",
     "MAX_COORDINATE",
     "MAX_FACE_SHARE",
+    "MAX_LANDMARK_MEDIAN",
+    "MAX_LANDMARK_OUTLIER",
     "MAX_OUTSIDE_SHARE",
     "MAX_PILE_SHARE",
     "MAX_PITCH",
     "MAX_ROLL",
     "MAX_YAW",
     "MIN_ASPECT",
+    "MIN_FACE_IN_FRAME",
     "MIN_FACE_PX",
     "MIN_SPREAD_PX",
+    "consistency_problem",
     "fit_problem",
+    "frame_problem",
     "landmark_problem",
     "outside_problem",
     "pose_problem",
@@ -98,6 +103,91 @@ than that cannot have most of its landmarks in the image; the rig's faces are at
 MIN_FACE_PX = 1.0
 """Smallest RMS landmark radius (pixels) of the fitted face: below one pixel the scale is not a
 face's but a fit that collapsed."""
+
+
+MAX_LANDMARK_OUTLIER = 0.4
+"""Largest distance of one landmark from the fitted face's projection, as a share of the usable
+image landmarks' RMS radius about their centroid (the face's size, whatever the resolution).
+Measured with correct landmarks (default settings, 12 subjects of both rigs, every pose, 3 noise
+draws): at most 0.22 exact, 0.27 / 0.30 / 0.34 with 1 / 2 / 3 px noise on the rigs' 31-38 px
+radii; 0.13-0.26 on three photographs with hand-placed iBUG 68 points. One point moved by 0.6
+radii (30 % of the face's diameter) is refused in 89 % of cases exact, 83 % with 2 px noise
+(the rest the fit absorbs in pose and shape, and is near that correct fit)."""
+
+MAX_LANDMARK_MEDIAN = 0.25
+"""Largest median landmark distance from the fitted face (share of the RMS radius as for
+:data:`MAX_LANDMARK_OUTLIER`). The rigs measure at most 0.04 exact and 0.13 with 3 px noise,
+the photographs 0.04-0.09; beyond it most landmarks disagree with any face the model makes
+(points of two images mixed, or in another order)."""
+
+MIN_FACE_IN_FRAME = 0.5
+"""Smallest share of the fitted face's vertices whose projection lies inside the image. The
+rigs' faces lie wholly inside; below a half the fit would sample little of a face, or the
+landmarks place the face where the image has none (another image's, another scale's)."""
+
+
+def consistency_problem(landmarks: np.ndarray, residuals: np.ndarray | None) -> str:
+    """Why the fitted face disagrees with its landmarks, or ``""``: the robust reprojection test.
+
+    Parameters
+    ----------
+    landmarks : (L, 2) ndarray
+        Image landmarks (NaN rows unused).
+    residuals : (L,) ndarray or None
+        Distance (pixels) of each landmark from the fitted shape's projection
+        (:attr:`shbmm.fitting.pose.PoseShape.residuals`); None skips the test.
+
+    Returns
+    -------
+    str
+        ``"inconsistent with the image (...)"`` when the median distance exceeds
+        :data:`MAX_LANDMARK_MEDIAN` or the largest :data:`MAX_LANDMARK_OUTLIER` of the
+        landmarks' RMS radius (relative, so that the test is the same at every resolution),
+        else ``""``.
+    """
+    if residuals is None:
+        return ""
+    x = np.asarray(landmarks, dtype=float)
+    r = np.asarray(residuals, dtype=float)
+    ok = np.isfinite(x).all(1) & np.isfinite(r)
+    if ok.sum() < 4:
+        return ""
+    xc = x[ok] - x[ok].mean(0)
+    radius = float(np.sqrt(np.mean(np.sum(xc * xc, axis=1))))
+    if radius <= 0:
+        return ""
+    med = float(np.median(r[ok])) / radius
+    if med > MAX_LANDMARK_MEDIAN:
+        return (
+            f"inconsistent with the image (median landmark residual {med:.2f} of the "
+            f"landmarks' RMS radius, at most {MAX_LANDMARK_MEDIAN:g}: landmarks of another "
+            "face, or in another order?)"
+        )
+    k = int(np.nanargmax(np.where(ok, r, -np.inf)))
+    top = float(r[k]) / radius
+    if top > MAX_LANDMARK_OUTLIER:
+        return (
+            f"inconsistent with the image (landmark {k} lies {r[k]:.3g} px = {top:.2f} of the "
+            f"landmarks' RMS radius off the fitted face, at most {MAX_LANDMARK_OUTLIER:g}: "
+            "misplaced?)"
+        )
+    return ""
+
+
+def frame_problem(screen: np.ndarray, shape: tuple[int, int]) -> str:
+    """Why the fitted face (its vertices' screen positions ``screen`` (n, >=2)) lies mostly
+    outside an image of ``shape`` (H, W), or ``""``: fewer than :data:`MIN_FACE_IN_FRAME` of
+    the vertices inside ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``."""
+    uv = np.asarray(screen, dtype=float)[:, :2]
+    h, w = shape
+    inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5)
+    share = float(np.mean(inside & (uv[:, 1] <= h - 0.5))) if len(uv) else 0.0
+    if share < MIN_FACE_IN_FRAME:
+        return (
+            f"inconsistent with the image (only {share:.0%} of the fitted face inside the "
+            f"{w} x {h} frame, at least {MIN_FACE_IN_FRAME:.0%}): landmarks of another image?"
+        )
+    return ""
 
 
 def landmark_problem(x: np.ndarray) -> str:
@@ -213,12 +303,15 @@ def fit_problem(landmarks: np.ndarray, pose, model, shape: tuple[int, int]) -> s
     -------
     str
         ``"pose: <reason>"`` when the pose fit refused the landmarks or found no plausible
-        pose, ``"landmarks: <reason>"`` when most lie outside the image, else ``""``. A pose
-        that only ran out of iterations is not refused here.
+        pose, ``"landmarks: <reason>"`` when most lie outside the image, disagree with the
+        fitted face (:func:`consistency_problem`), else
+        ``""``. A pose that only ran out of iterations is not refused here.
     """
     if not np.isfinite(pose.scale) or pose.reason.startswith("implausible"):
         return f"pose: {pose.reason or 'no pose was fitted'}"
     problem = outside_problem(landmarks, shape)
+    if not problem and pose.reason.startswith("inconsistent"):
+        problem = pose.reason
     if problem:
         return f"landmarks: {problem}"
     y = np.asarray(model.mean_shape, dtype=float)[model.mesh.landmark_vertices]

@@ -45,13 +45,13 @@ References
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
 
 from shbmm._util.validation import check_int
-from shbmm.fitting.plausibility import landmark_problem, pose_problem
+from shbmm.fitting.plausibility import consistency_problem, landmark_problem, pose_problem
 from shbmm.geometry.camera import angles_from_rotation, to_screen
 
 __all__ = ["MIN_LANDMARKS", "PoseShape", "fit_pose_shape", "rotation_error"]
@@ -90,10 +90,17 @@ class PoseShape:
     rotation_sd : float
         Posterior SD (degrees) of the rotation angle, ``sqrt(trace)`` of the rotation block of
         the inverse Gauss-Newton Hessian (Laplace approximation, ``alpha`` marginalised under
-        its prior), at the *assumed* ``landmark_sigma`` (not the residual): how far landmarks
-        of that accuracy and the shape prior pin the pose down. At 1 px it is about 1 degree
-        frontally and 2-4 off-frontal on the synthetic scene (depth trades against yaw and
-        pitch). Infinite when the Hessian is not positive definite.
+        its prior), at the *assumed* landmark SD (:attr:`landmark_sigma`, not the residual):
+        how far landmarks of that accuracy and the shape prior pin the pose down. At 1 px it
+        is about 1 degree frontally and 2-4 off-frontal on the synthetic scene (depth trades
+        against yaw and pitch). Infinite when the Hessian is not positive definite.
+    landmark_sigma : float
+        The landmark SD (pixels) the fit weighed the data with: ``landmark_sigma`` as given, or
+        scaled with the face's size when ``reference_scale`` was given (NaN if no fit ran).
+    residuals : (L,) ndarray or None
+        Distance (pixels) of each landmark row from the fitted shape's projection (NaN for
+        unused rows), for the consistency test of
+        :func:`shbmm.fitting.plausibility.consistency_problem`; None when no pose was fitted.
     """
 
     scale: float
@@ -107,6 +114,8 @@ class PoseShape:
     reason: str = ""
     cond: float = float("nan")
     rotation_sd: float = float("nan")
+    landmark_sigma: float = float("nan")
+    residuals: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def angles(self) -> tuple[float, float, float]:
@@ -237,7 +246,15 @@ def _as_float(value, name) -> np.ndarray:
 
 
 def _checked_args(
-    landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol, method
+    landmarks,
+    model,
+    landmark_vertices,
+    n_shape,
+    landmark_sigma,
+    max_iter,
+    tol,
+    method,
+    reference_scale=None,
 ):
     """Validated arguments of :func:`fit_pose_shape`: ``(x_all, idx, ks, sigma_l, max_iter)``."""
     x_all = _as_float(landmarks, "landmarks")
@@ -264,6 +281,12 @@ def _checked_args(
         raise ValueError(f"landmark_sigma: expected a positive number, got {landmark_sigma!r}")
     sigma_l = float(sigma_l)
     max_iter = check_int(None, "max_iter", max_iter, low=1)
+    if reference_scale is not None:
+        ref = _as_float(reference_scale, "reference_scale")
+        if ref.ndim or not np.isfinite(ref) or ref <= 0:
+            raise ValueError(
+                f"reference_scale: expected a positive number or None, got {reference_scale!r}"
+            )
     if method not in ("joint", "alternate"):
         raise ValueError(f"method: expected 'joint' or 'alternate', got {method!r}")
     if _as_float(tol, "tol").ndim or not np.isfinite(tol) or tol < 0:
@@ -320,6 +343,7 @@ def fit_pose_shape(
     max_iter: int = 20,
     tol: float = 1e-4,
     method: str = "joint",
+    reference_scale: float | None = None,
 ) -> PoseShape:
     """Fit scale, rotation, 2D translation and shape parameters to image landmarks (Eq. 4-5).
 
@@ -344,6 +368,13 @@ def fit_pose_shape(
         Stop when the objective changes by less than this fraction.
     method : {'joint', 'alternate'}
         Joint damped Gauss-Newton, or the paper's alternation of pose and ``alpha``.
+    reference_scale : float, optional
+        Scale (px/mm) at which ``landmark_sigma`` is in pixels; the SD used is
+        ``landmark_sigma * f0 / reference_scale``, ``f0`` the scale of the mean shape's pose
+        (step 1). Landmark errors grow with the face's size in pixels, so a fixed pixel SD
+        would trust the landmarks of a large face more against the shape prior: with it the
+        fit is the same at every resolution (landmarks scaled, same pose and ``alpha``).
+        None: ``landmark_sigma`` is in image pixels whatever the face's size.
 
     Returns
     -------
@@ -355,7 +386,10 @@ def fit_pose_shape(
         :func:`shbmm.fitting.plausibility.landmark_problem`). A pose outside the plausible
         ranges (:func:`shbmm.fitting.plausibility.pose_problem`: ``|yaw|`` <= 95°,
         ``|pitch|`` <= 60°, ``|roll|`` <= 60°, positive scale) is returned as fitted with
-        ``converged=False`` and a reason starting ``implausible``.
+        ``converged=False`` and a reason starting ``implausible``; landmarks the fitted face
+        does not reproduce (a gross outlier or a median residual beyond the thresholds of
+        :func:`shbmm.fitting.plausibility.consistency_problem`) likewise, the reason starting
+        ``inconsistent``.
 
     Raises
     ------
@@ -378,7 +412,15 @@ def fit_pose_shape(
     (True, 30.0, 0.58)
     """
     x_all, idx, ks, sigma_l, max_iter = _checked_args(
-        landmarks, model, landmark_vertices, n_shape, landmark_sigma, max_iter, tol, method
+        landmarks,
+        model,
+        landmark_vertices,
+        n_shape,
+        landmark_sigma,
+        max_iter,
+        tol,
+        method,
+        reference_scale,
     )
     used = np.isfinite(x_all).all(1)
     n_used = int(used.sum())
@@ -411,6 +453,11 @@ def fit_pose_shape(
         for f, R, t in _affine_pose(x, mean)
     ]
     state, obj = min(fits, key=lambda c: c[1])[:2]
+    if reference_scale is not None and np.isfinite(state[0]) and state[0] > 0:
+        # the SD in pixels grows with the face (objective of step 1 is only rescaled by it)
+        sigma_l *= float(state[0]) / float(reference_scale)
+        obj *= sig2 / sigma_l**2
+        sig2 = sigma_l**2
     # 2. Pose and shape.
     if method == "joint":
         state, obj, it, converged = _levenberg_marquardt(
@@ -427,8 +474,13 @@ def fit_pose_shape(
     if not (np.isfinite([scale, rms]).all() and np.isfinite(R).all() and np.isfinite(alpha).all()):
         return failure("the pose fit gave non-finite values")
     late = "" if converged else f"max_iter={max_iter} reached before the objective settled"
-    reason = pose_problem(scale, R) or late  # e.g. pitch beyond 60°: not a view of a face
+    dist = np.full(len(x_all), np.nan)
+    dist[used] = np.sqrt(np.sum(r * r, axis=1))
+    # e.g. pitch beyond 60°: not a view of a face; a landmark far off any face the model makes
+    reason = pose_problem(scale, R) or consistency_problem(x_all, dist) or late
     converged = converged and not reason
     H, _ = _normal_equations(x, mean + basis @ alpha, basis, prior, sig2, state, r)
     sd = _rotation_sd(H)
-    return PoseShape(float(scale), R, t, alpha, rms, n_used, it, converged, reason, cond, sd)
+    return PoseShape(
+        float(scale), R, t, alpha, rms, n_used, it, converged, reason, cond, sd, sigma_l, dist
+    )

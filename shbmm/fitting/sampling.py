@@ -79,7 +79,8 @@ class Sampling:
     seconds : dict
         Time of the ``pose`` and ``sample`` (geometry) stages.
     settings : FitSettings
-        The settings it was prepared with (``n_alpha``, ``landmark_sigma``, ``min_cos`` matter).
+        The settings it was prepared with (``n_alpha``, ``landmark_sigma``,
+        ``landmark_reference_scale``, ``min_cos`` matter).
     """
 
     pose: PoseShape
@@ -110,7 +111,11 @@ def prepare_sampling(
     t0 = time.perf_counter()
     if pose is None:
         pose = fit_pose_shape(
-            np.asarray(landmarks, float), model, n_shape=s.n_alpha, landmark_sigma=s.landmark_sigma
+            np.asarray(landmarks, float),
+            model,
+            n_shape=s.n_alpha,
+            landmark_sigma=s.landmark_sigma,
+            reference_scale=s.landmark_reference_scale,
         )
     seconds = {"pose": time.perf_counter() - t0}
     shape = tuple(int(x) for x in shape)
@@ -129,6 +134,6 @@ def prepare_sampling(
 def check_sampling(sampling: Sampling, shape, s: FitSettings) -> None:
     if sampling.shape != tuple(shape):
         raise ValueError(f"sampling: prepared for images of {sampling.shape}, got {tuple(shape)}")
-    for k in ("n_alpha", "landmark_sigma", "min_cos"):
+    for k in ("n_alpha", "landmark_sigma", "landmark_reference_scale", "min_cos"):
         if getattr(sampling.settings, k) != getattr(s, k):
             raise ValueError(f"sampling: prepared with another settings.{k}")

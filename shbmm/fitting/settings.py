@@ -14,11 +14,17 @@ from shbmm._util.validation import (
     fail,
 )
 
-__all__ = ["MAX_ITER", "FitSettings"]
+__all__ = ["LANDMARK_REFERENCE_SCALE", "MAX_ITER", "FitSettings"]
 
 #: Most iterations of the ℓ / β alternation a fit may be given (``max_iter``): far beyond any
 #: fit that converges (a hard one takes a few dozen), so a larger value is a typing error.
 MAX_ITER = 10_000
+
+#: Face scale (px/mm) at which ``landmark_sigma`` is in pixels by default: the synthetic rigs'
+#: (:attr:`shbmm.scene.rigs.Rig.scale`, 128-pixel images; the face's landmark RMS radius is
+#: then about 38 px), so that the fits of the rigs' images weigh landmarks as before the SD
+#: became relative to the face's size.
+LANDMARK_REFERENCE_SCALE = 0.58
 
 
 @dataclass(frozen=True)
@@ -65,13 +71,20 @@ class FitSettings:
         Vertices whose camera-frame normal makes cos < ``min_cos`` with the view axis are not
         sampled (grazing silhouettes).
     landmark_sigma : float
-        Landmark noise SD (pixels) for the shape prior of stage 1.
+        Landmark noise SD for the shape prior of stage 1, in pixels of a face at
+        ``landmark_reference_scale`` (the SD used grows with the face: :meth:`sigma_px`).
+    landmark_reference_scale : float or None
+        Scale (px/mm) at which ``landmark_sigma`` is in pixels (default
+        :data:`LANDMARK_REFERENCE_SCALE`, the rigs'). Relative to the face's size, the same
+        photograph at twice the resolution gives the same pose, shape and light; None keeps
+        ``landmark_sigma`` in image pixels whatever the face's size (the former behaviour).
 
     Raises
     ------
     ValueError
         ``<field>: <problem>`` for a field of the wrong type (booleans are not numbers) or out of
-        range: ``noise_share, shadow_k, highlight_k, landmark_sigma > 0``; ``prior_weight, xi_*,
+        range: ``noise_share, shadow_k, highlight_k, landmark_sigma,
+        landmark_reference_scale > 0``; ``prior_weight, xi_*,
         floor >= 0``; ``n_beta >= 1``; ``max_iter`` from 1 to :data:`MAX_ITER`; ``n_alpha,
         reweight_iter >= 0``; ``shadow_ratio`` in [0, 1], ``min_cos`` in [-1, 1];
         ``dark_level < saturation_level``, all finite. Integer values of float fields are stored
@@ -96,6 +109,7 @@ class FitSettings:
     saturation_level: float = 254.5
     min_cos: float = 0.2
     landmark_sigma: float = 1.0
+    landmark_reference_scale: float | None = LANDMARK_REFERENCE_SCALE
 
     def __post_init__(self):
         """Check every field's type and range (ValueError ``<field>: <problem>``)."""
@@ -122,6 +136,7 @@ class FitSettings:
                 "saturation_level": check_float,
                 "min_cos": partial(check_float, low=-1, high=1),
                 "landmark_sigma": positive,
+                "landmark_reference_scale": partial(positive, none=True),
             },
         )
         if self.saturation_level <= self.dark_level:
@@ -130,3 +145,11 @@ class FitSettings:
                 "saturation_level",
                 f"expected more than dark_level={self.dark_level}, got {self.saturation_level}",
             )
+
+    def sigma_px(self, scale: float) -> float:
+        """The landmark SD (pixels) for a face of ``scale`` px/mm: ``landmark_sigma`` scaled by
+        ``scale / landmark_reference_scale`` (unscaled when that is None), since landmark errors
+        grow with the face's size in pixels."""
+        if self.landmark_reference_scale is None:
+            return self.landmark_sigma
+        return self.landmark_sigma * float(scale) / self.landmark_reference_scale

@@ -846,3 +846,57 @@ def test_ctrl_c_during_a_run_exits_130_with_one_line_and_no_worker_left(tmp_path
         time.sleep(0.1)
     assert not [p for p in workers if _alive(p)]
     assert not (tmp_path / "run" / "results.json").exists()
+
+
+def test_relight_needs_the_targets_own_landmarks(tmp_path, small_model, monkeypatch, capsys):
+    """Issue 26 §4: ``--landmarks`` of INPUT alone was used for TARGET too (a wrong pose and
+    light, exit 0). Now a one-image file needs ``--target-landmarks`` (one line, exit 2, no
+    fit); a manifest gives TARGET its own row."""
+    from types import SimpleNamespace
+
+    import pandas as pd
+
+    import shbmm.cli._images as images
+
+    img, other, man, mpath = _one_image(tmp_path, small_model)
+    seen = []
+
+    def record(img, lms, model, settings=None):  # no fit: an unposed stand-in, exit 1
+        seen.append(np.array(lms))
+        return SimpleNamespace(posed=False, reason="stub", arrays=dict)
+
+    monkeypatch.setattr(images, "_fit", record)
+    names = small_model.mesh.landmark_names
+    table = pd.read_csv(man)
+    row = table[table["path"].str.endswith(Path(img).name)].iloc[0]
+    single = tmp_path / "one.csv"  # name,u,v of INPUT only
+    pd.DataFrame(
+        {
+            "name": names,
+            "u": [row[f"lm_{n}_u"] for n in names],
+            "v": [row[f"lm_{n}_v"] for n in names],
+        }
+    ).to_csv(single, index=False)
+    pts = tmp_path / "one.pts"
+    pts.write_text("version: 1\nn_points: 68\n{\n" + "10 10\n" * 68 + "}\n")
+    for lm in (single, pts):
+        argv = ["relight", img, other, "--landmarks", str(lm), "--model", mpath]
+        assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(
+            "shbmm relight: error: --target-landmarks: required: "
+        ), err
+    assert seen == []  # refused before any fit
+    # a manifest: TARGET's own row (moved by 1 px here), not INPUT's
+    moved = table.copy()
+    hit = moved["path"].str.endswith(Path(other).name)
+    for n in names:
+        moved.loc[hit, f"lm_{n}_u"] += 1.0
+    moved.to_csv(man, index=False)
+    common = ["--landmarks", man, "--model", mpath, "--out", str(tmp_path / "o")]
+    assert main(["relight", img, other, *common]) == 1
+    np.testing.assert_allclose(seen[1][:, 0], seen[0][:, 0] + 1.0)
+    # --target-landmarks is taken as given
+    assert main(["relight", img, other, *common, "--target-landmarks", str(single)]) == 1
+    np.testing.assert_allclose(seen[3], seen[2])
+    capsys.readouterr()

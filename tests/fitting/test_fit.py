@@ -12,6 +12,7 @@ from shbmm.fitting.fit import (
     bilinear_sample,
     estimate_beta_ell,
     fit_image,
+    fit_images,
     gauge_vector,
     lighting_error,
 )
@@ -520,3 +521,94 @@ def test_a_pose_that_puts_the_face_off_the_image_is_not_fitted(default_model, pi
     f = fit_image(r.image, r.landmarks, default_model, pose=elsewhere)  # before: empty means
     assert not f.converged and f.reason.startswith("sampling: no vertex of the fitted face")
     assert not f.posed and np.isnan(f.residual_rms)
+
+
+# --- issue 26 §4: resolution, landmarks inconsistent with the image -----------------------
+
+
+def _resized(image, lm, factor):
+    """The image resized by ``factor`` (cv2) and its landmarks, pixel centres at integers:
+    ``u' = (u + 0.5) factor - 0.5``."""
+    import cv2
+
+    h, w = image.shape
+    size = (round(w * factor), round(h * factor))
+    how = cv2.INTER_AREA if factor < 1 else cv2.INTER_LINEAR
+    return cv2.resize(np.asarray(image, np.float32), size, interpolation=how), (
+        lm + 0.5
+    ) * factor - 0.5
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("rig", "pose", "ill", "noisy"),
+    [
+        ("pie", "side", "f05", False),
+        ("pie", "profile", "f11", True),
+        ("yaleb", "frontal", "A-050E+00", True),
+    ],
+)
+def test_light_and_pose_do_not_depend_on_the_resolution(default_model, rig, pose, ill, noisy):
+    """0.5x, 1x, 2x, 4x of one render: the same pose (to 0.01°) and light (irradiance on the
+    face within 4 % of the 1x fit over 0.5-4x, 1 % over 1-4x; measured 3.3 % / 0.5 %, the 0.5x
+    image being half the data). Before, with the landmark SD in image pixels, the rotation
+    moved 0.3-9° and the light up to 12 % (profile, 2 px landmark noise)."""
+    import _disksets as D
+
+    from shbmm.geometry.mesh import vertex_normals
+    from shbmm.scene.render import RenderOptions
+
+    r = D.renders(3, rig, pose, [ill])[0][0]
+    lm = r.landmarks
+    if noisy:  # the sensor's noise, 8 bits, and 2 px of landmark noise
+        from shbmm.data.synthetic import render_subject
+        from shbmm.scene.rigs import get_rig
+
+        opts = RenderOptions(landmark_noise=2.0)
+        r = render_subject(3, get_rig(rig), pose, [ill], options=opts, resolution=D.RES)[0]
+        lm = r.landmarks + np.random.default_rng(1).normal(0, 2.0, lm.shape)
+    fits = {k: fit_image(*_resized(r.image, lm, k), default_model) for k in (0.5, 1, 2, 4)}
+    one = fits[1]
+    normals = vertex_normals(default_model.shape(one.alpha), default_model.triangles)
+    n = (normals @ one.rotation.T)[one.visible]
+    for k, f in fits.items():
+        assert f.converged, (k, f.reason)
+        assert rotation_error(f.rotation, one.rotation) < 0.01, k
+        err = lighting_error(f.ell, one.ell, normals=n)[0]
+        assert err < (0.04 if k < 1 else 0.01), (k, err)
+
+
+@pytest.mark.slow
+def test_landmarks_inconsistent_with_the_image_are_refused(default_model, pie):
+    """One landmark 30 % of the face's diameter off: before, a converged fit (exit 0)."""
+    r = render_rig(make_face(4), pie, "side", "f08")
+    x = r.landmarks.copy()
+    k = 43  # radially outward; some moves (e.g. rows 8, 16, 20 here) pose and shape absorb
+    ok = np.isfinite(x).all(1)
+    radius = np.sqrt(np.mean(np.sum((x[ok] - x[ok].mean(0)) ** 2, 1)))
+    d = x[k] - x[ok].mean(0)
+    x[k] += 0.6 * radius * d / np.linalg.norm(d)
+    for f in (fit_image(r.image, x, default_model), *fit_images([r.image], x, default_model)):
+        assert not f.converged and not f.posed
+        assert f.reason.startswith(f"landmarks: inconsistent with the image (landmark {k} ")
+    assert fit_image(r.image, r.landmarks, default_model).converged
+
+
+@pytest.mark.slow
+def test_a_face_mostly_outside_the_frame_is_refused(default_model, pie):
+    from shbmm.fitting.pose import fit_pose_shape
+
+    r = render_rig(make_face(0), pie, "frontal", "f08")
+    shifted = fit_pose_shape(r.landmarks + np.array([75.0, 0.0]), default_model)
+    f = fit_image(r.image, r.landmarks, default_model, pose=shifted)
+    assert not f.converged and not f.posed
+    assert f.reason.startswith("landmarks: inconsistent with the image (only ")
+    assert "of the fitted face inside the 128 x 128 frame" in f.reason
+
+
+def test_frame_problem_counts_the_vertices_inside():
+    from shbmm.fitting.plausibility import frame_problem
+
+    uv = np.column_stack([np.linspace(0, 200, 101), np.full(101, 10.0)])  # 64 of 101 inside
+    assert frame_problem(uv, (128, 128)) == ""
+    assert "only 32% of the fitted face" in frame_problem(uv, (128, 64))

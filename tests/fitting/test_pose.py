@@ -398,3 +398,84 @@ def test_pose_fit_never_raises_and_never_converges_to_non_finite_or_odd_poses(mo
         assert abs(yaw) <= 95 and abs(pitch) <= 60 and abs(roll) <= 60
     else:
         assert fit.reason
+
+
+# --- issue 26 §4: landmarks checked against the fitted face; SD relative to the face ---------
+
+
+def _radius(x):
+    """RMS radius (px) of the usable landmarks about their centroid."""
+    x = x[np.isfinite(x).all(1)]
+    return float(np.sqrt(np.mean(np.sum((x - x.mean(0)) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("factor", [0.5, 2.0, 4.0])
+def test_landmark_sigma_relative_to_the_face_gives_one_fit_at_every_resolution(
+    model, landmarks, factor
+):
+    """Landmarks of the image resized by ``factor`` (pixel centres: u' = (u + 0.5) s - 0.5)
+    give the same rotation and shape; with the SD in image pixels (None) they did not: the
+    landmarks outweighed the shape prior 16 times more at 4x (measured 0.3-9° of rotation
+    between 0.5x and 4x on the rigs)."""
+    for name in ("side", "profile"):
+        x = landmarks[0, name] + np.random.default_rng(3).normal(0, 1.0, (49, 2))
+        y = (x + 0.5) * factor - 0.5
+        one = fit_pose_shape(x, model, reference_scale=0.58)
+        other = fit_pose_shape(y, model, reference_scale=0.58)
+        assert rotation_error(one.rotation, other.rotation) < 1e-3, name
+        np.testing.assert_allclose(other.alpha, one.alpha, atol=1e-4 * np.abs(one.alpha).max())
+        assert other.scale == pytest.approx(factor * one.scale, rel=1e-6)
+        assert other.landmark_sigma == pytest.approx(factor * one.landmark_sigma, rel=1e-6)
+        assert one.landmark_sigma == pytest.approx(1.0, rel=0.15)  # the rigs' scale: as before
+        absolute = fit_pose_shape(y, model)  # landmark_sigma in image pixels
+        assert absolute.landmark_sigma == 1.0
+        assert rotation_error(absolute.rotation, one.rotation) > 0.05, name
+
+
+def test_correct_noisy_landmarks_are_not_refused_as_inconsistent(model, landmarks):
+    """Up to 3 px of noise on every test face and camera (the rigs' 31-38 px radii): the
+    largest residual measured 0.34 radii against the 0.4 of MAX_LANDMARK_OUTLIER."""
+    rng = np.random.default_rng(26)
+    for (s, name), x in landmarks.items():
+        for noise in (0.0, 1.0, 2.0, 3.0):
+            fit = fit_pose_shape(x + rng.normal(0, noise, x.shape), model, reference_scale=0.58)
+            assert not fit.reason.startswith("inconsistent"), (s, name, noise, fit.reason)
+            assert np.isfinite(fit.residuals[np.isfinite(x).all(1)]).all()
+
+
+def test_one_grossly_misplaced_landmark_is_refused_with_its_row(model, landmarks):
+    """One point moved by 30 % of the face's diameter (0.6 RMS radii) away from the face's
+    centre: before, the fit converged and bent pose and shape toward it."""
+    x = landmarks[1, "frontal"].copy()
+    k = 12
+    d = x[k] - np.nanmean(x, 0)
+    x[k] += 0.6 * _radius(x) * d / np.linalg.norm(d)
+    fit = fit_pose_shape(x, model, reference_scale=0.58)
+    assert not fit.converged
+    assert fit.reason.startswith(f"inconsistent with the image (landmark {k} lies"), fit.reason
+    assert "RMS radius off the fitted face, at most 0.4" in fit.reason
+
+
+def test_landmarks_in_another_order_are_refused_by_the_median_residual(model, landmarks):
+    """Half of the rows exchanged among themselves (a mixed-up column order): no face the
+    model makes reproduces most of them (median 0.5 radii; 0.13 at most for 3 px noise)."""
+    x = landmarks[2, "frontal"].copy()
+    rng = np.random.default_rng(1)
+    rows = rng.permutation(len(x))[:25]
+    x[rows] = x[rng.permutation(rows)]
+    fit = fit_pose_shape(x, model, reference_scale=0.58)
+    assert not fit.converged and fit.reason.startswith("inconsistent with the image (median")
+
+
+def test_consistency_problem_is_relative_to_the_face_size():
+    from shbmm.fitting.plausibility import MAX_LANDMARK_OUTLIER, consistency_problem
+
+    x = np.random.default_rng(1).normal(0, 30.0, (20, 2))
+    r = np.full(20, 1.0)
+    r[5] = 1.01 * MAX_LANDMARK_OUTLIER * _radius(x)
+    assert "landmark 5 lies" in consistency_problem(x, r)
+    assert "landmark 5 lies" in consistency_problem(10 * x, 10 * r)  # any resolution
+    r[5] = 0.99 * MAX_LANDMARK_OUTLIER * _radius(x)
+    assert consistency_problem(x, r) == "" and consistency_problem(x, None) == ""
+    x[3] = np.nan  # unused rows are left out
+    assert consistency_problem(x, np.where(np.isfinite(x).all(1), r, np.nan)) == ""
