@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import sklearn
 from scipy.spatial.distance import cdist
 from sklearn.exceptions import NotFittedError
 from sklearn.metrics.pairwise import additive_chi2_kernel, nan_euclidean_distances
@@ -288,6 +289,9 @@ def test_mahalanobis_default_scale_is_gallery_sd():
     np.testing.assert_allclose(rec.decision_distances(gallery[:2]), want)
 
 
+_SKLEARN = tuple(int(x) for x in sklearn.__version__.split(".")[:2])
+
+
 def _expected_failures(est):
     if est.metric == "cosine":
         why = (
@@ -302,13 +306,21 @@ def _expected_failures(est):
 # mahalanobis (gallery-derived scale_; the euclidean path) and chi2 (positive-only input; the
 # broadcast path shared with cityblock). Correlation is left out: on the checks' two-feature data
 # every Pearson correlation is ±1 or undefined, which tests nothing about the estimator.
-@parametrize_with_checks(
-    [
-        NearestNeighborRecognizer(),
-        NearestNeighborRecognizer(metric="mahalanobis"),
-        NearestNeighborRecognizer(metric="chi2"),
-    ],
-    expected_failed_checks=_expected_failures,
-)
-def test_sklearn_estimator_checks(estimator, check):
-    check(estimator)
+if _SKLEARN >= (1, 6):  # expected_failed_checks is 1.6's; the package itself needs 1.3
+
+    @parametrize_with_checks(
+        [
+            NearestNeighborRecognizer(),
+            NearestNeighborRecognizer(metric="mahalanobis"),
+            NearestNeighborRecognizer(metric="chi2"),
+        ],
+        expected_failed_checks=_expected_failures,
+    )
+    def test_sklearn_estimator_checks(estimator, check):
+        check(estimator)
+
+else:
+
+    @pytest.mark.skip(reason="scikit-learn's estimator checks with expected failures need 1.6")
+    def test_sklearn_estimator_checks():
+        pass
