@@ -189,7 +189,7 @@ def save_checked_arrays(path: str | os.PathLike, arrays: Mapping[str, np.ndarray
     :func:`array_crc32`); zero padding to a multiple of 64 bytes; then each array's C-order
     bytes at its ``offset`` from there.
     """
-    payload = {str(k): np.array(v, order="C", copy=None) for k, v in arrays.items()}
+    payload = {str(k): np.asarray(v, order="C") for k, v in arrays.items()}  # copied if needed
     table, offset = [], 0
     for name, a in payload.items():
         if a.dtype.hasobject:

@@ -114,7 +114,9 @@ def uniform_labels(points: int = LBP_POINTS) -> tuple[np.ndarray, int]:
     points = check_int(None, "points", points, low=1, high=16)
     code = np.arange(2**points)
     rotated = (code >> 1) | ((code & 1) << (points - 1))  # bit p+1 moved to p, bit 0 to P-1
-    uniform = np.bitwise_count(code ^ rotated) <= 2  # circular 0/1 transitions
+    flips = code ^ rotated
+    # circular 0/1 transitions: set bits of the XOR (np.bitwise_count is numpy 2's; by bit here)
+    uniform = sum((flips >> b) & 1 for b in range(points)) <= 2
     lut = np.full(code.shape, int(uniform.sum()), np.int64)
     lut[uniform] = np.arange(int(uniform.sum()))
     return lut, int(uniform.sum()) + 1

@@ -297,7 +297,8 @@ def test_scratch_arrays_are_nameless_maps_whose_pages_can_be_released(tmp_path):
 def test_no_hugepage_advice_turns_numpys_switch_off():
     from shbmm._util.io import no_hugepage_advice
 
-    switch = np._core.multiarray._set_madvise_hugepage
+    core = np._core if np.lib.NumpyVersion(np.__version__) >= "2.0.0" else np.core  # 1.x: core
+    switch = core.multiarray._set_madvise_hugepage
     before = switch(True)
     try:
         no_hugepage_advice()
