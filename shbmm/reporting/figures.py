@@ -25,6 +25,8 @@ __all__ = [
     "illumination_figure",
     "recognizer_colours",
     "roc_figure",
+    "score_curves",
+    "verification_curves",
 ]
 
 _PALETTE = [
@@ -153,31 +155,176 @@ def cmc_figure(results: dict, per_probe: pd.DataFrame, k_max: int = 10):
     return fig
 
 
+def score_curves(results: dict, per_probe: pd.DataFrame, folder) -> dict | None:
+    """The ROC and DET of every cell from the run's kept scores (:func:`verification_curves`
+    of its genuine and impostor scores), or None when ``folder`` holds no scores of this
+    results document.
+
+    Why here: results.json keeps only a 17-point ROC grid; the curves need the scores, read
+    where the report is written and reduced to their corners before they go to the figure
+    worker.
+
+    Parameters
+    ----------
+    results : dict
+        A results.json document with ``scores`` (file name and, from newer runs, checksum).
+    per_probe : pandas.DataFrame
+        Its per-probe rows (``recognizer``, ``split``, ``probe`` and the cell columns): which
+        cell each scored probe counts in.
+    folder : path-like
+        The run folder holding the scores file.
+
+    Returns
+    -------
+    dict or None
+        As :func:`verification_curves`; None without a scores file, or with one whose
+        checksum is not the one results.json names (the scores of another run).
+    """
+    from pathlib import Path
+
+    from shbmm.scoring.scores import cell_scores, load_scores, scores_checksum
+
+    meta = results.get("scores")
+    path = Path(folder) / meta["file"] if meta else None
+    if path is None or not path.is_file():
+        return None
+    if meta.get("sha256") is not None and scores_checksum(path) != meta["sha256"]:
+        return None
+    cells = [c for rec in results["recognizers"].values() for c in rec["cells"]]
+    if not cells:
+        return {}
+    keys = [f"gallery_{k}" for k in cells[0]["gallery"]]
+    keys += [f"probe_{k}" for k in cells[0]["probe"]]
+    blocks, images = load_scores(path)
+    by_cell = cell_scores(blocks, images, per_probe, keys)
+    pairs = {}
+    for name, rec in results["recognizers"].items():
+        for c in rec["cells"]:
+            key = "\x1f".join(map(str, [*c["gallery"].values(), *c["probe"].values()]))
+            parts = by_cell.get((name, key), [])
+            gen = np.concatenate([g for _, g, _ in parts]) if parts else np.array([])
+            imp = np.concatenate([i for _, _, i in parts]) if parts else np.array([])
+            if gen.size and imp.size:
+                pairs[(name, cell_label(c["gallery"], c["probe"]))] = (gen, imp)
+    return verification_curves(pairs)
+
+
+def verification_curves(pairs: dict) -> dict:
+    """ROC and DET operating points of score sets, by scikit-learn, and their TAR at FAR
+    0.1 / 0.01 / 0.001.
+
+    Why: every operating point the scores have (corners only: collinear points dropped), so
+    the figures are the data's own staircase, small enough to send to the figure worker.
+
+    Parameters
+    ----------
+    pairs : dict
+        key -> ``(genuine, impostor)``, 1-D arrays of similarities (higher is more alike;
+        accepted when ``>=`` the threshold), both non-empty.
+
+    Returns
+    -------
+    dict
+        key -> ``{"roc": (far, tar), "det": (far, frr), "points": ((f, tar or None), ...)}``:
+        ``roc`` from :func:`sklearn.metrics.roc_curve` ((k,) arrays from FAR = TAR = 0),
+        ``det`` from :func:`sklearn.metrics.det_curve` ((m,) arrays, FAR decreasing, ending
+        at FRR 0 and at FAR 0), ``points`` the TAR at each of
+        :data:`~shbmm.scoring.verification.FAR_LEVELS` (:func:`~shbmm.scoring.verification.
+        tar_at_far`), None where not measurable.
+    """
+    from sklearn.metrics import det_curve, roc_curve
+
+    from shbmm.scoring.verification import FAR_LEVELS, tar_at_far
+
+    out = {}
+    for key, (gen, imp) in pairs.items():
+        gen, imp = np.asarray(gen, float).ravel(), np.asarray(imp, float).ravel()
+        y = np.r_[np.ones(gen.size, bool), np.zeros(imp.size, bool)]
+        s = np.r_[gen, imp]
+        far, tar, _ = roc_curve(y, s, drop_intermediate=True)
+        dfar, dfrr, _ = det_curve(y, s, drop_intermediate=True)
+        points = []
+        for f in FAR_LEVELS:
+            t = tar_at_far(gen, imp, f)
+            points.append((f, None if np.isnan(t) else t))
+        out[key] = {"roc": (far, tar), "det": (dfar, dfrr), "points": tuple(points)}
+    return out
+
+
 def _rates(cell: dict):
+    """The stored ROC grid of a cell, its unmeasurable points (null) left out; None without."""
     v = cell.get("verification")
     if v is None:
         return None
-    return np.asarray(v["roc"]["far"], float), np.asarray(v["roc"]["tar"], float)
+    far = np.asarray(v["roc"]["far"], float)
+    tar = np.array([np.nan if t is None else t for t in v["roc"]["tar"]], float)
+    keep = np.isfinite(tar)
+    return far[keep], tar[keep]
 
 
-def roc_figure(results: dict):
-    """ROC curves (TAR against FAR, log FAR), one panel per cell, from results.json."""
+def _stored_points(cell: dict) -> tuple:
+    """``((far level, tar or None), ...)`` of a cell's results.json ``tar_at_far``."""
+    return tuple((float(f), t) for f, t in cell["verification"]["tar_at_far"].items())
+
+
+def _panels(results: dict, curves: dict | None):
+    """(axes index, recognizer, cell, curve or None) of every curve to draw: from ``curves``
+    where given, else every cell with stored verification metrics."""
+    cells = _cells(results)
+    for k, (gallery, probe) in enumerate(cells):
+        label = cell_label(gallery, probe)
+        for name, rec in results["recognizers"].items():
+            for c in rec["cells"]:
+                if (c["gallery"], c["probe"]) != (gallery, probe) or "verification" not in c:
+                    continue
+                if curves is None:
+                    yield k, name, c, None
+                elif (name, label) in curves:
+                    yield k, name, c, curves[(name, label)]
+
+
+def roc_figure(results: dict, curves: dict | None = None):
+    """ROC curves (TAR against FAR, log FAR), one panel per cell, with the TAR at FAR 0.1 /
+    0.01 / 0.001 marked where measurable.
+
+    Parameters
+    ----------
+    results : dict
+        A results.json document (its cells, EERs and, without ``curves``, its ROC grid).
+    curves : dict, optional
+        (recognizer, :func:`cell_label`) -> the curves of :func:`verification_curves` (of
+        the kept scores: every operating point). Without, the coarse 17-point grid of
+        results.json is drawn as a staircase, its unmeasurable points left out.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     from matplotlib.ticker import NullLocator
 
     colours = recognizer_colours(results["recognizers"])
     cells = _cells(results)
     fig, axes = _grid(len(cells))
+    for k, name, c, cv in _panels(results, curves):
+        ax, col = axes[k], colours[name]
+        if cv is None:
+            fr = _rates(c)
+            ax.step(fr[0], fr[1], where="post", color=col, label=name, lw=1.2)
+            points = _stored_points(c)
+        else:  # corners joined by lines: the exact staircase (FAR 0 is masked on the log axis)
+            ax.plot(*cv["roc"], color=col, label=name, lw=1.2)
+            points = cv["points"]
+        ops = [(f, t) for f, t in points if t is not None]
+        if ops:
+            ax.plot(*zip(*ops, strict=True), ls="none", marker="s", ms=3.5, mfc="none", color=col)
+        eer = c["verification"]["eer"]
+        ax.plot([eer], [1 - eer], "o", ms=3, color=col)
     for ax, (gallery, probe) in zip(axes, cells, strict=False):
-        for name, rec in results["recognizers"].items():
-            for c in rec["cells"]:
-                if (c["gallery"], c["probe"]) == (gallery, probe) and (fr := _rates(c)):
-                    eer = c["verification"]["eer"]
-                    ax.step(fr[0], fr[1], where="post", color=colours[name], label=name, lw=1.2)
-                    ax.plot([eer], [1 - eer], "o", ms=3, color=colours[name])
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
-    # the panels share their axes: scale, locators and limits are set once for all
-    axes[0].set_xscale("log")
+    # the panels share their axes: scale, locators and limits are set once for all; FAR 0
+    # has no place on a log axis: masked, not clipped to a flat tail at the left edge
+    axes[0].set_xscale("log", nonpositive="mask")
     # no minor ticks: eight a decade in every panel are costly to draw
     axes[0].xaxis.set_minor_locator(NullLocator())
     axes[0].set_ylim(0, 1.01)
@@ -185,44 +332,85 @@ def roc_figure(results: dict):
         ax.set_xlabel("false accept rate", fontsize=8)
         ax.set_ylabel("true accept rate", fontsize=8)
         ax.tick_params(labelsize=8)
-    _legend(fig, axes, f"{results['experiment']}: ROC per cell (dot: equal error rate)")
+    _legend(
+        fig,
+        axes,
+        f"{results['experiment']}: ROC per cell (dot: EER; square: FAR 0.1 / 0.01 / 0.001)",
+    )
     return fig
 
 
-def det_figure(results: dict):
-    """DET curves (FRR against FAR on normal-deviate axes), one panel per cell."""
+#: Rates a DET axis may label (per cent), those inside its limits shown.
+_DET_TICKS = (1e-5, 1e-4, 1e-3, 1e-2, 0.05, 0.2, 0.5, 0.8, 0.95, 0.99, 0.999)
+
+
+def det_figure(results: dict, curves: dict | None = None):
+    """DET curves (FRR against FAR on normal-deviate axes, ticks in %), one panel per cell,
+    with the operating points at FAR 0.1 / 0.01 / 0.001 marked where measurable.
+
+    Why probit axes: two normal score distributions give a straight line, and the low-FAR
+    end, where verification is used, is not squeezed into a corner.
+
+    Parameters
+    ----------
+    results : dict
+        A results.json document.
+    curves : dict, optional
+        As :func:`roc_figure`. Each curve is drawn over its operating points with both rates
+        in (0, 1) only: a rate of 0 lies at minus infinity, so nothing is drawn beyond the
+        data. Without, the stored grid.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
     from scipy.special import ndtri  # the normal quantile, as scipy.stats.norm.ppf computes it
 
     colours = recognizer_colours(results["recognizers"])
     cells = _cells(results)
     fig, axes = _grid(len(cells))
-    ticks = np.array([1e-3, 1e-2, 0.05, 0.2, 0.5, 0.8, 0.95])
-    clip = lambda p: ndtri(np.clip(p, 5e-4, 1 - 5e-4))  # noqa: E731
+    lo, hi = 0.05, 0.95  # the rates the axes cover at least, widened to the data's
+    for k, name, c, cv in _panels(results, curves):
+        ax, col = axes[k], colours[name]
+        if cv is None:
+            far, tar = _rates(c)
+            far, frr, points = far, 1 - tar, _stored_points(c)
+        else:
+            (far, frr), points = cv["det"], cv["points"]
+        x, y = ndtri(np.asarray(far, float)), ndtri(np.asarray(frr, float))
+        keep = np.isfinite(x) & np.isfinite(y)
+        if cv is None:
+            ax.step(x[keep], y[keep], where="post", color=col, label=name, lw=1.2)
+        else:
+            ax.plot(x[keep], y[keep], color=col, label=name, lw=1.2)
+        ops = [(f, 1 - t) for f, t in points if t is not None and 0 < 1 - t < 1]
+        if ops:
+            f, r = np.array(ops).T
+            ax.plot(ndtri(f), ndtri(r), ls="none", marker="s", ms=3.5, mfc="none", color=col)
+        rates = np.r_[np.asarray(far)[keep], np.asarray(frr)[keep]]
+        if rates.size:
+            lo, hi = min(lo, rates.min()), max(hi, rates.max())
+    ticks = np.array([t for t in _DET_TICKS if lo <= t <= hi] or [0.5])
     for ax, (gallery, probe) in zip(axes, cells, strict=False):
-        for name, rec in results["recognizers"].items():
-            for c in rec["cells"]:
-                if (c["gallery"], c["probe"]) == (gallery, probe) and (fr := _rates(c)):
-                    ax.step(
-                        clip(fr[0]),
-                        clip(1 - fr[1]),
-                        where="post",
-                        color=colours[name],
-                        label=name,
-                        lw=1.2,
-                    )
-        ax.plot(clip(ticks), clip(ticks), color="#999", lw=0.6, ls=":")
+        ax.plot(ndtri(ticks[[0, -1]]), ndtri(ticks[[0, -1]]), color="#999", lw=0.6, ls=":")
         ax.set_title(cell_label(gallery, probe), fontsize=9, y=1.0)  # y given: no auto-placing
         ax.grid(alpha=0.3)
-    # the panels share their axes: ticks and limits are set once for all
-    axes[0].set_xticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
-    axes[0].set_yticks(clip(ticks), [f"{100 * t:g}" for t in ticks])
-    axes[0].set_xlim(clip(5e-4), clip(0.99))
-    axes[0].set_ylim(clip(5e-4), clip(0.99))
+    # the panels share their axes: ticks and limits are set once for all, in probit units
+    limits = (ndtri(lo) - 0.25, ndtri(hi) + 0.25)
+    axes[0].set_xticks(ndtri(ticks), [f"{100 * t:g}" for t in ticks])
+    axes[0].set_yticks(ndtri(ticks), [f"{100 * t:g}" for t in ticks])
+    axes[0].set_xlim(*limits)
+    axes[0].set_ylim(*limits)
     for ax in axes[: len(cells)]:
         ax.set_xlabel("false accept rate (%)", fontsize=8)
         ax.set_ylabel("false reject rate (%)", fontsize=8)
         ax.tick_params(labelsize=7)
-    _legend(fig, axes, f"{results['experiment']}: DET per cell (dotted: FAR = FRR)")
+    _legend(
+        fig,
+        axes,
+        f"{results['experiment']}: DET per cell (dotted: FAR = FRR; square: FAR 0.1 / 0.01 / "
+        "0.001)",
+    )
     return fig
 
 

@@ -53,6 +53,12 @@ class Run:
     path: Path | None = None
 
 
+def _number(value) -> float:
+    """A results.json number as a float: NaN for an undefined one (null: a TAR at a FAR below
+    1/n_impostor, :func:`shbmm.scoring.verification.far_measurable`) or a missing one."""
+    return float("nan") if value is None else float(value)
+
+
 def cells_frame(results: dict) -> pd.DataFrame:
     """The cells of a results document as a table.
 
@@ -85,7 +91,7 @@ def cells_frame(results: dict) -> pd.DataFrame:
                     "ms_per_probe": c["ms_per_probe"],
                     "eer": v.get("eer", float("nan")),
                     **{
-                        f"tar_at_far_{f:g}": v.get("tar_at_far", {}).get(f"{f:g}", float("nan"))
+                        f"tar_at_far_{f:g}": _number(v.get("tar_at_far", {}).get(f"{f:g}"))
                         for f in FAR_LEVELS
                     },
                     "mcnemar_p": c.get("mcnemar", {}).get("p_value", float("nan")),

@@ -21,12 +21,14 @@ EER
     ``min_t max(FAR, FRR)``.
 TAR at FAR
     ``tar_at_far(g, i, f)`` is the largest TAR over operating points with ``FAR <= f`` (no
-    interpolation: an achievable threshold). With fewer than ``1 / f`` impostor scores the only
-    such point may be FAR = 0: read it with ``n_impostor``.
+    interpolation: an achievable threshold). It is **undefined** (NaN; None in results.json)
+    when ``f < 1 / n_impostor``: the smallest FAR above 0 that ``n_impostor`` scores can show
+    is ``1 / n_impostor``, so below it the only point left is FAR = 0 and its TAR says nothing
+    about ``f`` (:func:`far_measurable`).
 
 Functions
 ---------
-`roc`, `det`, `eer`, `tar_at_far`, `verification_summary`.
+`roc`, `det`, `eer`, `far_measurable`, `tar_at_far`, `verification_summary`.
 
 References
 ----------
@@ -42,11 +44,21 @@ from scipy import stats
 
 from shbmm._util.validation import check_float, fail
 
-__all__ = ["FAR_LEVELS", "ROC_GRID", "det", "eer", "roc", "tar_at_far", "verification_summary"]
+__all__ = [
+    "FAR_LEVELS",
+    "ROC_GRID",
+    "det",
+    "eer",
+    "far_measurable",
+    "roc",
+    "tar_at_far",
+    "verification_summary",
+]
 
 #: FARs at which results.json reports the TAR.
 FAR_LEVELS = (1e-1, 1e-2, 1e-3)
-#: FARs at which results.json keeps the ROC (TAR at each, as :func:`tar_at_far`).
+#: FARs at which results.json keeps the ROC (TAR at each, as :func:`tar_at_far`; None where
+#: not measurable).
 ROC_GRID = tuple(float(f"{x:.3g}") for x in np.logspace(-4, 0, 17))
 
 
@@ -131,6 +143,31 @@ def _eer(far: np.ndarray, tar: np.ndarray) -> float:
     return float(far[k - 1] + w * (far[k] - far[k - 1]))
 
 
+def far_measurable(far_level, n_impostor: int) -> bool:
+    """Whether a TAR at ``far_level`` can be measured on ``n_impostor`` impostor scores.
+
+    Why: below ``1 / n_impostor`` no threshold has a FAR between 0 and ``far_level``, so the
+    "largest TAR at FAR <= far_level" silently becomes the TAR at FAR 0.
+
+    Parameters
+    ----------
+    far_level : float in [0, 1]
+    n_impostor : int
+        Impostor scores (>= 1).
+
+    Returns
+    -------
+    bool
+        ``far_level * n_impostor >= 1`` (up to rounding: 0.001 with 1000 pairs is measurable).
+
+    Examples
+    --------
+    >>> far_measurable(0.1, 10), far_measurable(0.01, 10), far_measurable(0.001, 1000)
+    (True, False, True)
+    """
+    return float(far_level) * int(n_impostor) >= 1.0 - 1e-9
+
+
 def tar_at_far(genuine, impostor, far_level) -> float:
     """The largest TAR of an operating point whose FAR is at most ``far_level``.
 
@@ -142,11 +179,25 @@ def tar_at_far(genuine, impostor, far_level) -> float:
 
     Returns
     -------
-    float in [0, 1]
+    float in [0, 1], or NaN
+        NaN when ``far_level < 1 / n_impostor`` (:func:`far_measurable`): not measurable.
     """
     level = check_float(None, "far_level", far_level, low=0, high=1)
     far, tar, _ = roc(genuine, impostor)
+    n_i = _scores(impostor, "impostor").size
+    return _best_tar(far, tar, level, n_i)
+
+
+def _best_tar(far: np.ndarray, tar: np.ndarray, level: float, n_impostor: int) -> float:
+    """:func:`tar_at_far` from the operating points of :func:`roc` (NaN if not measurable)."""
+    if not far_measurable(level, n_impostor):
+        return float("nan")
     return float(tar[far <= level].max())
+
+
+def _json(x: float) -> float | None:
+    """NaN as None: results.json's null (JSON has no NaN)."""
+    return None if np.isnan(x) else x
 
 
 def verification_summary(genuine, impostor) -> dict:
@@ -162,15 +213,16 @@ def verification_summary(genuine, impostor) -> dict:
     dict
         ``n_genuine``, ``n_impostor``, ``eer``, ``tar_at_far`` (``{"0.1": …, "0.01": …,
         "0.001": …}``, :data:`FAR_LEVELS`) and ``roc`` (``far``: :data:`ROC_GRID`, ``tar``: the
-        TAR at each).
+        TAR at each); a TAR that cannot be measured (FAR below ``1 / n_impostor``,
+        :func:`far_measurable`) is None.
     """
     g, i = _scores(genuine, "genuine"), _scores(impostor, "impostor")
     far, tar, _ = roc(g, i)
-    best = [float(tar[far <= f].max()) for f in ROC_GRID]
+    best = [_json(_best_tar(far, tar, f, i.size)) for f in ROC_GRID]
     return {
         "n_genuine": int(g.size),
         "n_impostor": int(i.size),
         "eer": _eer(far, tar),  # of the same operating points: one sort of the scores
-        "tar_at_far": {f"{f:g}": float(tar[far <= f].max()) for f in FAR_LEVELS},
+        "tar_at_far": {f"{f:g}": _json(_best_tar(far, tar, f, i.size)) for f in FAR_LEVELS},
         "roc": {"far": list(ROC_GRID), "tar": best},
     }

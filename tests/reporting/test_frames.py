@@ -35,3 +35,21 @@ def test_cells_frame_columns_and_load_run(tiny_run):
 def test_load_run_of_a_folder_without_a_run_is_one_line(tmp_path):
     with pytest.raises(ValueError, match=r": results\.json: not found \(not a finished"):
         load_run(tmp_path)
+
+
+def test_an_undefined_tar_is_nan_in_a_float_column():
+    """A TAR at a FAR below 1/n_impostor is null in results.json: NaN here, the column float."""
+    from shbmm.reporting.frames import cells_frame
+
+    cell = {
+        "gallery": {"pose": "frontal"},
+        "probe": {"pose": "side"},
+        "accuracy": 0.5,
+        "ci95": [0.2, 0.8],
+        "n_probes": 4,
+        "ms_per_probe": 1.0,
+        "verification": {"eer": 0.25, "tar_at_far": {"0.1": 0.75, "0.01": None, "0.001": None}},
+    }
+    frame = cells_frame({"recognizers": {"beta-nn/cosine": {"cells": [cell]}}})
+    assert frame["tar_at_far_0.1"].tolist() == [0.75]
+    assert frame["tar_at_far_0.001"].dtype == float and frame["tar_at_far_0.001"].isna().all()
