@@ -70,8 +70,19 @@ def git_revision() -> str:
 
 def cache_root(cache: str | os.PathLike | None = None) -> Path:
     """The cache folder of models and fits: ``cache``, else ``$SHBMM_CACHE``, else
-    ``~/.cache/shbmm``."""
-    return Path(cache or os.environ.get("SHBMM_CACHE") or Path.home() / ".cache" / "shbmm")
+    ``$XDG_CACHE_HOME/shbmm``, else ``~/.cache/shbmm``.
+
+    The XDG base-directory rule, so a user (or a cluster) that moves every cache moves ours
+    too; an empty or relative ``$XDG_CACHE_HOME`` is ignored, as the specification says. No
+    platformdirs: on Linux this is all it would do.
+    """
+    if cache:
+        return Path(cache)
+    if env := os.environ.get("SHBMM_CACHE"):
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and Path(xdg).is_absolute() else Path.home() / ".cache"
+    return base / "shbmm"
 
 
 def _module_file(name: str, root: Path) -> Path | None:

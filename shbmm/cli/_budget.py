@@ -33,7 +33,10 @@ def add_commands(sub) -> None:
         help="keep the rows of the budget already in "
         "--out (same experiment, same baseline) instead of running them again",
     )
-    eb.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    eb.add_argument(
+        "--cache",
+        help="cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm)",
+    )
     eb.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     eb.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     eb.set_defaults(func=_cmd_error_budget)

@@ -37,7 +37,11 @@ def add_commands(sub) -> None:
         default=1.0,
         help="the .pts files' first pixel centre (1: 300-W and menpo's, counted from 1)",
     )
-    lm.add_argument("--cache", help="keep detections here (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    lm.add_argument(
+        "--cache",
+        help="keep detections here (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, "
+        "else ~/.cache/shbmm)",
+    )
     lm.set_defaults(func=_cmd_landmarks)
 
     lr = sub.add_parser(

@@ -25,7 +25,10 @@ def add_commands(sub) -> None:
         help="a sweep file (an experiment file with a [sweep] table, e.g. eval/model_order.toml)",
     )
     mo.add_argument("--out", help="output folder (default reports/model_order)")
-    mo.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    mo.add_argument(
+        "--cache",
+        help="cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm)",
+    )
     mo.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     mo.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     mo.add_argument(

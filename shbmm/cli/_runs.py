@@ -8,15 +8,59 @@ from pathlib import Path
 
 from shbmm.cli._common import Progress, check_workers, count, share
 
-__all__ = ["add_commands", "bench_compare", "bench_run", "skipped_summary"]
+__all__ = [
+    "CHECK_STATUS",
+    "RUN_STATUS",
+    "add_commands",
+    "bench_compare",
+    "bench_run",
+    "skipped_summary",
+]
+
+
+#: ``shbmm check``'s exit statuses by :data:`shbmm.reporting.gate.EXIT` name, for its
+#: ``--help`` (here, not imported from the gate: ``--help`` should not load pandas).
+CHECK_STATUS = {
+    "ok": (0, "pass: every baseline cell is present and none fails"),
+    "regression": (1, "regression: a cell below its interval, a paired drop, or missing"),
+    "usage": (2, "bad arguments"),
+    "invalid": (3, "an unreadable or invalid results, baseline or per_probe.csv file"),
+    "incompatible": (4, "the baseline is of another experiment or protocol"),
+    "empty": (5, "the baseline gates nothing (no recognizer or no cell)"),
+    "self_update": (6, "--update onto its own input"),
+    "config_changed": (
+        7,
+        "another experiment file or model than the baseline's, unless --allow-config-change",
+    ),
+}
+
+#: ``shbmm run``'s exit statuses, for its ``--help``.
+RUN_STATUS = (
+    (0, "the run finished and its files are written"),
+    (1, "an unexpected error (a traceback on stderr)"),
+    (2, "bad input: one line on stderr naming the file, key or argument"),
+    (130, "interrupted (Ctrl-C): the workers stopped, the files written so far whole"),
+)
+
+
+def _epilog(statuses) -> str:
+    """``exit status: 0 ...; 1 ...`` as one paragraph (argparse re-wraps an epilog)."""
+    return "exit status: " + "; ".join(f"{code} {text}" for code, text in statuses)
 
 
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
-    rn = sub.add_parser("run", help="run an experiment file (eval/*.toml) end to end")
+    rn = sub.add_parser(
+        "run",
+        help="run an experiment file (eval/*.toml) end to end",
+        epilog=_epilog(RUN_STATUS) + "; with -q nothing on stdout (the tables are in the files)",
+    )
     rn.add_argument("experiment", help="experiment file (TOML)")
     rn.add_argument("--out", help="output folder (default reports/<name>)")
-    rn.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    rn.add_argument(
+        "--cache",
+        help="cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm)",
+    )
     rn.add_argument(
         "--data",
         help="a data set on disk: its folder (or manifest) in place of the protocol's [data] path",
@@ -34,7 +78,11 @@ def add_commands(sub) -> None:
     )
     rn.set_defaults(func=_cmd_run)
 
-    ck = sub.add_parser("check", help="compare results.json with a baseline")
+    ck = sub.add_parser(
+        "check",
+        help="compare results.json with a baseline",
+        epilog=_epilog(sorted(CHECK_STATUS.values())),
+    )
     ck.add_argument("results", help="results.json of a run")
     ck.add_argument("--baseline", required=True, help="baseline JSON (eval/baselines/*.json)")
     ck.add_argument("--update", action="store_true", help="write the baseline from the results")
@@ -85,11 +133,14 @@ def _cmd_run(args) -> int:
         progress=lambda n: Progress(n, "images"),
         **({"scheduler": args.scheduler} if args.scheduler else {}),
     )
+    if getattr(args, "quiet", False):  # the tables are in the files; warnings went to stderr
+        return 0
     prov = res["provenance"]
     print(
         f"{exp.name}: {prov['images']} images ({prov['fits_cached']} fits from the cache), "
         f"{skipped_summary(res['skipped'])}, {time.perf_counter() - t:.1f} s; wrote {out}/"
-        f"results.json, per_probe.csv, scores.npz, {exp.name}.md/.csv/.tex, cmc, roc, det, "
+        f"results.json, per_probe.csv, scores.npz, {exp.name}.md/.csv/.tex, "
+        f"{exp.name}_cells.csv, cmc, roc, det, "
         f"per_illumination and speed_accuracy .png/.svg, report.html"
         + (f", {exp.name}_lee2005.md/.csv" if (out / f"{exp.name}_lee2005.md").is_file() else "")
     )

@@ -89,7 +89,11 @@ def add_commands(sub) -> None:
         action="store_true",
         help="bench run from an empty temporary cache (model build included)",
     )
-    b.add_argument("--cache", help="bench run: cache folder (default $SHBMM_CACHE)")
+    b.add_argument(
+        "--cache",
+        help="bench run: cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, "
+        "else ~/.cache/shbmm)",
+    )
     b.add_argument("--out", help="bench run: output folder (default a temporary one)")
     b.add_argument("--workers", type=count(1), default=None, help="bench run: joblib workers")
     b.add_argument(

@@ -26,7 +26,10 @@ def add_commands(sub) -> None:
         help="run only these sweeps (by the name = of their file)",
     )
     st.add_argument("--out", help="output folder (default reports/stability)")
-    st.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    st.add_argument(
+        "--cache",
+        help="cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm)",
+    )
     st.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     st.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     st.set_defaults(func=_cmd_stability)

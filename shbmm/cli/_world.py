@@ -26,7 +26,10 @@ def add_commands(sub) -> None:
         help="world sizes (default 5 10 20 40 80), at most the protocol's world",
     )
     ws.add_argument("--out", help="output folder (default reports/world_size)")
-    ws.add_argument("--cache", help="cache folder (default $SHBMM_CACHE or ~/.cache/shbmm)")
+    ws.add_argument(
+        "--cache",
+        help="cache folder (default $SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm)",
+    )
     ws.add_argument("--workers", type=count(1), default=None, help="override [run] workers")
     ws.add_argument("--force", action="store_true", help="allow --workers beyond the cores")
     ws.set_defaults(func=_cmd_world_size)

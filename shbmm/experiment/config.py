@@ -105,7 +105,7 @@ RUN_FILES = (
         for ext in ("png", "svg")
     ),
 )
-REPORT_ENDINGS = (".md", ".csv", ".tex", "_lee2005.md", "_lee2005.csv")
+REPORT_ENDINGS = (".md", ".csv", "_cells.csv", ".tex", "_lee2005.md", "_lee2005.csv")
 
 _TOP = (
     "name",

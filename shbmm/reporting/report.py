@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import base64
 import html
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -23,13 +24,14 @@ from shbmm.recognize import RECOGNIZERS
 from shbmm.reporting import figures as rf
 from shbmm.reporting.lee2005 import write_lee_table
 from shbmm.reporting.speed import speed_accuracy_figure, speed_points
-from shbmm.reporting.tables import latex_escape, markdown_table
+from shbmm.reporting.tables import latex_table, markdown_table
 
 __all__ = [
     "LEE2005_TABLE2",
     "PAPERS",
     "PAPER_TABLE1",
     "PAPER_YALEB",
+    "cell_rows",
     "cell_table",
     "mcnemar_table",
     "start_figure_worker",
@@ -138,8 +140,7 @@ def cell_table(results: dict, *, paper: dict | str | None = None) -> pd.DataFram
     paper = _paper(paper)[0] or {}
     rows = {}
     for name, rec in results["recognizers"].items():
-        base = name.split("/")[0]
-        base = getattr(RECOGNIZERS.get(base), "unlearned", None) or base  # learned: the paper's
+        base = _paper_base(name)
         row = {}
         for c in rec["cells"]:
             lo, hi = 100 * c["ci95"][0], 100 * c["ci95"][1]
@@ -147,11 +148,82 @@ def cell_table(results: dict, *, paper: dict | str | None = None) -> pd.DataFram
             key = (next(iter(c["gallery"].values()), None), next(iter(c["probe"].values()), None))
             ref = paper.get(base, {}).get(key)
             if ref is not None:
-                mark = " ↑" if ref < round(lo, 1) else " ↓" if ref > round(hi, 1) else ""
+                mark = {"beyond": " ↑", "short": " ↓"}.get(_mark(ref, lo, hi), "")
                 txt += f" ({ref:g}){mark}"
             row[rf.cell_label(c["gallery"], c["probe"])] = txt
         rows[name] = row
     return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
+
+
+def _mark(ref: float, lo: float, hi: float) -> str:
+    """``beyond`` (published below our interval), ``short`` (above it) or ``inside``; per cent,
+    the interval as the tables print it (one decimal), so every file marks alike."""
+    return "beyond" if ref < round(lo, 1) else "short" if ref > round(hi, 1) else "inside"
+
+
+def _paper_base(name: str) -> str:
+    """The recognizer whose published numbers ``name`` is compared with (a learned one: the
+    paper's unlearned one)."""
+    base = name.split("/")[0]
+    return getattr(RECOGNIZERS.get(base), "unlearned", None) or base
+
+
+def cell_rows(results: dict, *, paper: dict | str | None = None) -> pd.DataFrame:
+    """The numbers of :func:`cell_table`, one row per recognizer x cell, as numbers.
+
+    The display table's cells are strings for people (``94.02 [91.6, 96.2] (96.5) ↓``); this
+    is the same table for pandas, R or a spreadsheet, without parsing.
+
+    Parameters
+    ----------
+    results : dict
+        A results.json document (schema 1).
+    paper : dict or str, optional
+        As :func:`cell_table`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``recognizer``, ``gallery_<condition>`` and ``probe_<condition>`` (one column
+        per condition key of any cell, empty where a cell has none), ``accuracy``,
+        ``ci95_low``, ``ci95_high`` (subject bootstrap), ``wilson_low``, ``wilson_high``
+        (fractions as in results.json, empty when absent), ``n_probes``, ``paper`` (the
+        published rank-1 accuracy as a fraction, empty without one) and ``mark`` (``beyond``,
+        ``short``, ``inside`` as :func:`cell_table`'s ``↑``, ``↓``, nothing; empty without a
+        published number).
+    """
+    paper = _paper(paper)[0] or {}
+    rows = []
+    for name, rec in results["recognizers"].items():
+        base = _paper_base(name)
+        for c in rec["cells"]:
+            lo, hi = c["ci95"]
+            wilson = c.get("ci95_wilson") or (None, None)
+            key = (next(iter(c["gallery"].values()), None), next(iter(c["probe"].values()), None))
+            ref = paper.get(base, {}).get(key)
+            rows.append(
+                {
+                    "recognizer": name,
+                    **{f"gallery_{k}": v for k, v in c["gallery"].items()},
+                    **{f"probe_{k}": v for k, v in c["probe"].items()},
+                    "accuracy": c["accuracy"],
+                    "ci95_low": lo,
+                    "ci95_high": hi,
+                    "wilson_low": wilson[0],
+                    "wilson_high": wilson[1],
+                    "n_probes": c["n_probes"],
+                    "paper": None if ref is None else round(ref / 100, 10),  # 0.9391, not ...99
+                    "mark": "" if ref is None else _mark(ref, 100 * lo, 100 * hi),
+                }
+            )
+    frame = pd.DataFrame(rows, dtype=object)  # conditions as given: an int stays an int
+    numbers = ["accuracy", "ci95_low", "ci95_high", "wilson_low", "wilson_high"]
+    frame[[*numbers, "paper"]] = frame[[*numbers, "paper"]].astype(float)
+    frame["n_probes"] = frame["n_probes"].astype(int)
+    conds = [c for c in frame.columns if c.startswith(("gallery_", "probe_"))]
+    conds.sort(key=lambda c: not c.startswith("gallery_"))  # gallery before probe, stable
+    order = ["recognizer", *conds, *numbers, "n_probes", "paper", "mark"]
+    return frame.reindex(columns=order)
 
 
 def mcnemar_table(results: dict) -> pd.DataFrame:
@@ -172,27 +244,46 @@ def mcnemar_table(results: dict) -> pd.DataFrame:
 
 def verification_table(results: dict) -> pd.DataFrame:
     """Recognizer x cell table of the verification metrics from the saved scores (may be empty):
-    ``EER (TAR at FAR 0.1 / 0.01 / 0.001)``, per cent."""
+    ``EER (TAR at FAR 0.1 / 0.01 / 0.001)``, per cent; ``–`` for a TAR that cannot be measured
+    (null: FAR below 1 / n_impostor)."""
     rows = {}
     for name, rec in results["recognizers"].items():
         row = {}
         for c in rec["cells"]:
             if (v := c.get("verification")) is not None:
-                tar = " / ".join(f"{100 * t:.1f}" for t in v["tar_at_far"].values())
+                tar = " / ".join(
+                    "–" if t is None else f"{100 * t:.1f}" for t in v["tar_at_far"].values()
+                )
                 row[rf.cell_label(c["gallery"], c["probe"])] = f"{100 * v['eer']:.2f} ({tar})"
         if row:
             rows[name] = row
     return pd.DataFrame.from_dict(rows, orient="index").fillna("–")
 
 
-def _latex(df: pd.DataFrame) -> str:
-    cols = "l" + "c" * len(df.columns)
-    head = " & ".join(["recognizer", *map(latex_escape, df.columns)]) + r" \\"
-    lines = [rf"\begin{{tabular}}{{{cols}}}", r"\hline", head, r"\hline"]
-    rows = zip(df.index, df.values, strict=True)
-    lines += [" & ".join([latex_escape(i), *map(latex_escape, r)]) + r" \\" for i, r in rows]
-    lines += [r"\hline", r"\end{tabular}"]
-    return "\n".join(lines) + "\n"
+_CELL = re.compile(r"(\S+) (\[[^\]]*\])(?: (.+))?")
+
+
+def _cell_lines(text: str) -> list[str]:
+    """A display cell on up to three lines (accuracy, interval, published and mark) and a
+    header ``gallery → probe`` on two: columns a third as wide, so the table fits a page."""
+    if m := _CELL.fullmatch(text):
+        return [g for g in m.groups() if g]
+    gallery, arrow, probe = text.partition(" → ")
+    return [gallery, f"→ {probe}"] if arrow else [text]
+
+
+def _latex(df: pd.DataFrame, *, stem: str, caption: str, experiment_file: str = "") -> str:
+    """The accuracy table as a LaTeX float ``tab:<stem>`` (:func:`latex_table`)."""
+    again = f"; regenerate with `shbmm run {experiment_file}`" if experiment_file else ""
+    return latex_table(
+        df,
+        caption=caption,
+        label=f"tab:{stem}",
+        comment=f"{stem}.tex: written by shbmm{again}",
+        index_name="recognizer",
+        lines=_cell_lines,
+        max_columns=4,  # 3 stacked cells of Table 1 and the recognizer fit 345 pt unscaled
+    )
 
 
 def _html_table(df: pd.DataFrame) -> str:
@@ -238,14 +329,16 @@ def write_tables(
     stem: str,
     paper: dict | str | None = None,
     notes: str = "",
+    description: str = "",
     cmc_rank: int = 10,
     order: list[str] | None = None,
     bootstrap: int = 1000,
     workers: int | None = None,
 ) -> dict[str, Path]:
-    """Write ``<stem>.md/.csv/.tex``, the figures ``cmc``, ``per_illumination``,
-    ``speed_accuracy`` (:mod:`shbmm.reporting.speed`), ``roc`` and ``det`` (``.png`` and
-    ``.svg``; ROC and DET only when the cells have verification metrics), for
+    """Write ``<stem>.md/.csv/.tex`` and ``<stem>_cells.csv`` (:func:`cell_rows`), the figures
+    ``cmc``, ``per_illumination``, ``speed_accuracy`` (:mod:`shbmm.reporting.speed`), ``roc``
+    and ``det`` (``.png`` and ``.svg``; ROC and DET only when the cells have verification
+    metrics), for
     ``paper = "lee2005"`` also ``<stem>_lee2005.md/.csv`` (:mod:`shbmm.reporting.lee2005`),
     and ``report.html``.
 
@@ -260,6 +353,9 @@ def write_tables(
         Published numbers (:func:`cell_table`); a name of :data:`PAPERS` also adds the
         published table to the report.
     notes : str
+    description : str
+        What the experiment is (its file's ``description``): the LaTeX table's caption, before
+        what the numbers are (default the experiment's name).
     cmc_rank : int
         Ranks of the CMC curves.
     order : list of str, optional
@@ -299,19 +395,34 @@ def write_tables(
     paths = {
         "md": atomic_write(out / f"{stem}.md", md),
         "csv": atomic_write(out / f"{stem}.csv", table.to_csv()),
-        "tex": atomic_write(out / f"{stem}.tex", _latex(table)),
+        "cells": atomic_write(
+            out / f"{stem}_cells.csv", cell_rows(results, paper=numbers).to_csv(index=False)
+        ),
+        "tex": atomic_write(
+            out / f"{stem}.tex",
+            _latex(
+                table,
+                stem=stem,
+                caption=f"{description or results['experiment']}: {legend}.",
+                experiment_file=str(results.get("provenance", {}).get("experiment_file", "")),
+            ),
+        ),
     }
     seed = results.get("provenance", {}).get("seeds", {}).get("bootstrap", 0)
     speed = speed_points(results, per_probe, n_boot=bootstrap, seed=seed)
     # this process draws from the front, the figure worker from the back: ROC and DET need
-    # only results.json (no per-probe rows to send, no pandas to import there)
+    # only results.json and their curves' corners from scores.npz (no per-probe rows to send)
     figs = {
         "cmc": (rf.cmc_figure, (results, per_probe, cmc_rank), {}),
         "illumination": (rf.illumination_figure, (results, per_probe, order), {}),
         "speed": (speed_accuracy_figure, (speed,), {"title": results["experiment"]}),
     }
     if not ver.empty:
-        figs |= {"roc": (rf.roc_figure, (results,), {}), "det": (rf.det_figure, (results,), {})}
+        curves = rf.score_curves(results, per_probe, out)  # None without scores: the grid
+        figs |= {
+            "roc": (rf.roc_figure, (results, curves), {}),
+            "det": (rf.det_figure, (results, curves), {}),
+        }
     files = {
         "cmc": "cmc",
         "illumination": "per_illumination",

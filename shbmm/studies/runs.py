@@ -216,6 +216,7 @@ def run_experiment(
             per_probe,
             out,
             stem=exp.name,
+            description=exp.description,
             paper=exp.report["paper"],
             cmc_rank=exp.report["cmc_rank"],
             bootstrap=exp.report["bootstrap"],
@@ -255,7 +256,8 @@ def run(
         Keep the run's files (reports, results.json, scores.npz) in this folder; without it
         nothing is kept but the fit cache.
     cache : path-like, optional
-        The fit cache (default ``$SHBMM_CACHE`` or ``~/.cache/shbmm``).
+        The fit cache (default ``$SHBMM_CACHE``, else ``$XDG_CACHE_HOME/shbmm``, else
+        ``~/.cache/shbmm``).
     workers : int, optional
         Overrides the experiment's ``[run] workers``.
 

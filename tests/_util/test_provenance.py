@@ -15,6 +15,7 @@ def home(tmp_path, monkeypatch):
     h = tmp_path / "home"
     h.mkdir()
     monkeypatch.setenv("HOME", str(h))
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)  # the home fallback, wherever run
     return h
 
 
@@ -122,3 +123,19 @@ def test_source_files_follow_imports_nested_in_any_block(tmp_path):
     )
     names = {p.name for p in source_files("shbmm.top", root=root)}
     assert {f"m{i}.py" for i in range(7)} <= names
+
+
+def test_cache_root_honours_xdg_cache_home(tmp_path, home, monkeypatch):
+    monkeypatch.delenv("SHBMM_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root() == tmp_path / "xdg" / "shbmm"
+    monkeypatch.setenv("SHBMM_CACHE", str(tmp_path / "env"))  # ours before the XDG one
+    assert cache_root() == tmp_path / "env"
+    assert cache_root(tmp_path / "arg") == tmp_path / "arg"
+
+
+@pytest.mark.parametrize("xdg", ["", "relative/cache"])
+def test_cache_root_ignores_an_empty_or_relative_xdg_cache_home(home, monkeypatch, xdg):
+    monkeypatch.delenv("SHBMM_CACHE", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", xdg)  # the XDG spec: such a value is to be ignored
+    assert cache_root() == home / ".cache" / "shbmm"

@@ -900,3 +900,76 @@ def test_relight_needs_the_targets_own_landmarks(tmp_path, small_model, monkeypa
     assert main(["relight", img, other, *common, "--target-landmarks", str(single)]) == 1
     np.testing.assert_allclose(seen[3], seen[2])
     capsys.readouterr()
+
+
+@pytest.mark.parametrize("where", ["before", "after", None])
+def test_run_quiet_prints_nothing_on_stdout(tmp_path, monkeypatch, capsys, where):
+    """Issue 28 §6: ``shbmm -q run`` still printed the tables (they are in the files)."""
+    from conftest import write_tiny
+
+    import shbmm.studies.runs as runs
+
+    def fake_run(exp, out, **kwargs):  # the run's results.json document, no run
+        out.mkdir(parents=True, exist_ok=True)
+        (out / f"{exp.name}.md").write_text("| table |\n")
+        return {"provenance": {"images": 28, "fits_cached": 4}, "skipped": []}
+
+    monkeypatch.setattr(runs, "run_experiment", fake_run)
+    args = [
+        "run",
+        str(write_tiny(tmp_path)),
+        "--out",
+        str(tmp_path / "o"),
+        "--cache",
+        str(tmp_path),
+    ]
+    argv = {"before": ["-q", *args], "after": [*args, "-q"], None: args}[where]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    if where is None:  # without -q as before: the summary line, then the table
+        assert out.splitlines()[0].startswith("tiny: 28 images") and "| table |" in out
+        assert "tiny_cells.csv" in out.splitlines()[0]
+    else:
+        assert out == ""
+
+
+def _help(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as info:
+        main([*argv, "--help"])
+    assert info.value.code == 0
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_check_help_lists_every_exit_status_of_the_gate(capsys):
+    from shbmm.cli._runs import CHECK_STATUS
+    from shbmm.reporting.gate import EXIT
+
+    assert {k: code for k, (code, _) in CHECK_STATUS.items()} == EXIT  # none left out
+    text = _help(["check"], capsys)
+    epilog = text[text.index("exit status:") :]
+    for name, (code, what) in CHECK_STATUS.items():
+        assert f"{code} {what}" in epilog, name
+    assert "; 7 another experiment file or model" in epilog
+
+
+def test_run_help_lists_its_exit_statuses(capsys):
+    text = _help(["run"], capsys)
+    epilog = text[text.index("exit status:") :]
+    for code in (0, 1, 2, 130):
+        assert f" {code} " in f" {epilog} ", code
+    assert "-q nothing on stdout" in epilog
+
+
+def test_every_cache_option_names_the_xdg_rule():
+    """Every ``--cache`` help says what :func:`shbmm._util.provenance.cache_root` does."""
+    from shbmm.cli import build_parser
+
+    seen = 0
+    for name, cmd in build_parser()._subparsers._group_actions[0].choices.items():
+        for a in cmd._actions:
+            if "--cache" in a.option_strings:
+                seen += 1
+                assert "$SHBMM_CACHE, else $XDG_CACHE_HOME/shbmm, else ~/.cache/shbmm" in (
+                    " ".join(a.help.split())
+                ), name
+    assert seen >= 7

@@ -1,5 +1,6 @@
 """Reports for people: Markdown tables and the table files written from a results document."""
 
+import io
 import re
 
 import numpy as np
@@ -9,11 +10,13 @@ import pytest
 from shbmm._util.io import read_png
 from shbmm.reporting.report import (
     PAPER_TABLE1,
+    cell_rows,
     cell_table,
     markdown_table,
     mcnemar_table,
     write_tables,
 )
+from shbmm.reporting.tables import LATEX_PACKAGES, latex_table
 
 
 def _rows(md: str) -> list[list[str]]:
@@ -192,6 +195,7 @@ def test_write_tables_writes_every_file_with_the_input_numbers(results, per_prob
     names = {
         "hand.md",
         "hand.csv",
+        "hand_cells.csv",
         "hand.tex",
         "cmc.png",
         "per_illumination.png",
@@ -210,8 +214,8 @@ def test_write_tables_writes_every_file_with_the_input_numbers(results, per_prob
     assert len(body) == 2  # the accuracy table and the McNemar table
     assert "93.75 [87.5, 100.0] (96.5)" in body[0] and "0.375 (4/1)" in body[1]
     tex = paths["tex"].read_text()
-    assert r"\begin{tabular}{lcc}" in tex and r"frontal $\to$ side" in tex
-    assert "93.75 [87.5, 100.0] (96.5)" in tex
+    assert r"\begin{tabular}{lcc}" in tex and r"frontal\\{}$\to$ side" in tex
+    assert r"93.75\\{}[87.5, 100.0]\\{}(96.5)" in tex  # stacked: a third as wide
     html = paths["html"].read_text()
     assert "hand&lt;made&gt;" in html and "<made>" not in html  # names are escaped
     assert "Skipped images: 1" in html and "eval/x.toml" in html
@@ -332,3 +336,147 @@ def test_a_worker_started_ahead_is_warm_for_the_report(results, per_probe, tmp_p
         paths = write_tables(results, per_probe, tmp_path, stem="hand", workers=2)
     assert figworker._WORKER is worker and "in the worker" in caplog.text  # it was used
     assert paths["speed_svg"].read_bytes().startswith(b"<?xml")
+
+
+def test_cell_rows_are_the_numbers_of_results_json(results):
+    """Issue 28 §5: the display CSV's cells are strings; <name>_cells.csv holds the numbers."""
+    results["recognizers"]["beta-nn/cosine"]["cells"][0]["ci95_wilson"] = [0.7, 0.99]
+    rows = cell_rows(results, paper=PAPER_TABLE1)
+    assert list(rows.columns) == [
+        "recognizer",
+        "gallery_pose",
+        "probe_pose",
+        "accuracy",
+        "ci95_low",
+        "ci95_high",
+        "wilson_low",
+        "wilson_high",
+        "n_probes",
+        "paper",
+        "mark",
+    ]
+    back = pd.read_csv(io.StringIO(rows.to_csv(index=False)), keep_default_na=False, na_values=[""])
+    assert len(back) == sum(len(c) for c in ACC.values())
+    for r in back.itertuples():
+        c = next(
+            c
+            for c in results["recognizers"][r.recognizer]["cells"]
+            if (c["gallery"]["pose"], c["probe"]["pose"]) == (r.gallery_pose, r.probe_pose)
+        )
+        assert (r.accuracy, r.ci95_low, r.ci95_high) == (c["accuracy"], *c["ci95"])
+        assert r.n_probes == c["n_probes"]
+        if "ci95_wilson" in c:
+            assert (r.wilson_low, r.wilson_high) == tuple(c["ci95_wilson"])
+        else:
+            assert np.isnan(r.wilson_low) and np.isnan(r.wilson_high)
+    for col in ("accuracy", "ci95_low", "ci95_high", "wilson_low", "wilson_high", "paper"):
+        assert back[col].dtype == float, col
+    beta = back[back.recognizer == "beta-nn/cosine"].set_index("probe_pose")
+    assert beta.loc["frontal", "paper"] == 0.965 and beta.loc["frontal", "mark"] == "inside"
+    assert beta.loc["side", "paper"] == 0.9458 and beta.loc["side", "mark"] == "short"
+    raw = back[back.recognizer == "raw-pixels/correlation"]
+    assert raw["paper"].isna().all() and (raw["mark"].fillna("") == "").all()  # no paper: empty
+
+
+def test_cell_rows_mark_as_the_display_table(results):
+    table = _parse(cell_table(results, paper=PAPER_TABLE1))
+    arrow = {"beyond": " ↑", "short": " ↓", "inside": ""}
+    for r in cell_rows(results, paper=PAPER_TABLE1).itertuples():
+        shown = cell_table(results, paper=PAPER_TABLE1).loc[
+            r.recognizer, f"{r.gallery_pose} → {r.probe_pose}"
+        ]
+        assert shown.endswith(")" + arrow[r.mark]) if r.mark else "(" not in shown, shown
+        assert table[r.recognizer][f"{r.gallery_pose} → {r.probe_pose}"][0] == pytest.approx(
+            100 * r.accuracy, abs=0.005
+        )
+
+
+def test_write_tables_writes_a_latex_float_and_the_numeric_csv(
+    results, per_probe, tmp_path, monkeypatch
+):
+    """Issue 28 §5: the .tex was a bare tabular with \\hline, no caption, 845 pt too wide."""
+    import shbmm.reporting.report as report
+
+    monkeypatch.setattr(report, "draw_figures", lambda figs, **kw: {})  # the tables only
+    results["experiment"] = "hand_made"
+    paths = write_tables(
+        results,
+        per_probe,
+        tmp_path,
+        stem="hand",
+        paper=PAPER_TABLE1,
+        description="Zhang et al. 2005 & 100% of #1",
+        bootstrap=10,
+        workers=1,
+    )
+    tex = paths["tex"].read_text()
+    assert tex.startswith("% hand.tex: written by shbmm; regenerate with `shbmm run eval/x.toml`")
+    assert r"% needs \usepackage{booktabs,graphicx}" in tex
+    for bit in (r"\begin{table}", r"\toprule", r"\midrule", r"\bottomrule", r"\end{table}"):
+        assert tex.count(bit) >= 1, bit
+    assert r"\hline" not in tex and r"\resizebox{" in tex and r"\label{tab:hand}" in tex
+    caption = re.search(r"\\caption\{(.*)\}\n", tex).group(1)
+    assert caption.startswith(r"Zhang et al. 2005 \& 100\% of \#1: rank-1 accuracy (\%)")
+    assert r"$\downarrow$" in caption and "↓" not in tex  # escaped with latex_escape
+    back = pd.read_csv(paths["cells"])
+    assert back["accuracy"].tolist() == [
+        c["accuracy"] for r in results["recognizers"].values() for c in r["cells"]
+    ]
+    assert paths["cells"].name == "hand_cells.csv"
+    display = pd.read_csv(paths["csv"], index_col=0, keep_default_na=False)  # as before
+    _close(_parse(display), _expected(True))
+    no_description = write_tables(
+        results, per_probe, tmp_path / "b", stem="hand", bootstrap=10, workers=1
+    )
+    assert r"\caption{hand\_made: rank-1 accuracy" in no_description["tex"].read_text()
+
+
+# LaTeX tables (shbmm.reporting.tables): a captioned, labelled booktabs float that fits
+# the page, every cell escaped
+
+
+def _tex_df(n: int = 2) -> pd.DataFrame:
+    cols = {f"c_{i} → p{i}": ["1.0 [0.5, 2.0] (3) ↓", "–"] for i in range(n)}
+    return pd.DataFrame(cols, index=["a_b & 5%", "z"]).rename_axis("recognizer")
+
+
+def test_latex_table_is_a_captioned_labelled_booktabs_float():
+    tex = latex_table(_tex_df(), caption="What #1 & 50% mean", label="tab:t1", comment="one\ntwo")
+    lines = tex.splitlines()
+    assert lines[:3] == ["% one", "% two", f"% needs {LATEX_PACKAGES} in the preamble"]
+    assert LATEX_PACKAGES == r"\usepackage{booktabs,graphicx}"
+    assert lines[3] == r"\begin{table}[htbp]" and lines[-1] == r"\end{table}"
+    assert r"\caption{What \#1 \& 50\% mean}" in lines and r"\label{tab:t1}" in lines
+    for rule in (r"\toprule", r"\midrule", r"\bottomrule"):
+        assert lines.count(rule) == 1, rule
+    assert r"\hline" not in tex
+    assert r"\resizebox{\ifdim\width>\linewidth\linewidth\else\width\fi}{!}{%" in lines
+    assert r"\begin{tabular}{lcc}" in lines
+    assert (
+        r"a\_b \& 5\% & 1.0 [0.5, 2.0] (3) $\downarrow$ & 1.0 [0.5, 2.0] (3) $\downarrow$ \\"
+        in lines
+    )
+    assert (
+        r"z & -- & -- \\" in lines
+        and "recognizer & c\\_0 $\\to$ p0 & c\\_1 $\\to$ p1 \\\\" in lines
+    )
+    assert tex.endswith("\\end{table}\n")
+
+
+def test_latex_table_stacks_cells_and_splits_wide_tables():
+    tex = latex_table(
+        _tex_df(9), caption="c", label="tab:wide", lines=lambda t: t.split(" ", 1), max_columns=4
+    )
+    assert tex.count(r"\begin{table}") == 1 and tex.count(r"\caption{") == 1
+    assert tex.count(r"\toprule") == 3 and tex.count(r"\resizebox{") == 3  # 9 = 3 + 3 + 3
+    assert tex.count(r"\begin{tabular}{lccc}") == 3 and tex.count(r"\par\medskip") == 2
+    # a line starting with '[' after '\\' would be the row skip's argument: '{}' between
+    assert r"\begin{tabular}[t]{@{}c@{}}1.0\\{}[0.5, 2.0] (3) $\downarrow$\end{tabular}" in tex
+    assert tex.count(r"\addlinespace") == 3  # between the two rows of each part
+    assert tex.count("recognizer &") == 3  # each part repeats the index
+
+
+@pytest.mark.parametrize("label", ["tab:a b", "tab:{x}", "", "tab:a\\b"])
+def test_latex_table_refuses_a_label_latex_would_misread(label):
+    with pytest.raises(ValueError, match="label"):
+        latex_table(_tex_df(), caption="c", label=label)
