@@ -226,13 +226,14 @@ def verification_curves(pairs: dict) -> dict:
     -------
     dict
         key -> ``{"roc": (far, tar), "det": (far, frr), "points": ((f, tar or None), ...)}``:
-        ``roc`` from :func:`sklearn.metrics.roc_curve` ((k,) arrays from FAR = TAR = 0),
-        ``det`` from :func:`sklearn.metrics.det_curve` ((m,) arrays, FAR decreasing, ending
-        at FRR 0 and at FAR 0), ``points`` the TAR at each of
+        ``roc`` from :func:`sklearn.metrics.roc_curve` ((k,) arrays from FAR = TAR = 0, its
+        corners), ``det`` the same corners as ``(far, 1 - tar)``, FAR decreasing (what
+        ``det_curve`` gives, whose ``drop_intermediate`` needs scikit-learn 1.7; the declared
+        minimum is 1.3), ``points`` the TAR at each of
         :data:`~shbmm.scoring.verification.FAR_LEVELS` (:func:`~shbmm.scoring.verification.
         tar_at_far`), None where not measurable.
     """
-    from sklearn.metrics import det_curve, roc_curve
+    from sklearn.metrics import roc_curve
 
     from shbmm.scoring.verification import FAR_LEVELS, tar_at_far
 
@@ -242,7 +243,7 @@ def verification_curves(pairs: dict) -> dict:
         y = np.r_[np.ones(gen.size, bool), np.zeros(imp.size, bool)]
         s = np.r_[gen, imp]
         far, tar, _ = roc_curve(y, s, drop_intermediate=True)
-        dfar, dfrr, _ = det_curve(y, s, drop_intermediate=True)
+        dfar, dfrr = far[::-1], 1.0 - tar[::-1]
         points = []
         for f in FAR_LEVELS:
             t = tar_at_far(gen, imp, f)

@@ -111,14 +111,15 @@ def test_roc_is_drawn_from_the_scores_as_roc_curve_gives_it():
     assert list(mx) == [0.1] and list(my) == [0.75]
 
 
-def test_det_is_det_curve_on_probit_axes_labelled_in_per_cent():
+def test_det_is_the_rocs_corners_on_probit_axes_labelled_in_per_cent():
     from scipy.stats import norm
-    from sklearn.metrics import det_curve
+    from sklearn.metrics import roc_curve
 
     res, curves = _planted()
     gen, imp = PLANTED
     y_true, score = np.r_[np.ones(4), np.zeros(10)], np.r_[gen, imp]
-    fpr, fnr, _ = det_curve(y_true, score, drop_intermediate=True)  # corners, as the ROC's
+    far, tar, _ = roc_curve(y_true, score, drop_intermediate=True)
+    fpr, fnr = far[::-1], 1 - tar[::-1]  # det_curve's rates (its drop_intermediate is 1.7's)
     fig = det_figure(res, curves)
     ((_, _, _, x, y),) = _lines(fig)
     keep = (fpr > 0) & (fpr < 1) & (fnr > 0) & (fnr < 1)  # rates of 0 are at minus infinity
