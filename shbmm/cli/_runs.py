@@ -209,7 +209,8 @@ def _cmd_check(args) -> int:
     shown = table.drop(columns="cell")
     shown.insert(0, "cell", parts.str[-1])
     shown.insert(0, "recognizer", parts.str[0])
-    print(markdown_table(shown, index=False))
+    if not getattr(args, "quiet", False):  # -q: the verdict line alone (and the exit status)
+        print(markdown_table(shown, index=False))
     for change in table.attrs.get("config_changed", []):
         print(f"CONFIG CHANGED (--allow-config-change): {change}")
     bad = int((~table["status"].isin(["ok", "new"])).sum())

@@ -973,3 +973,17 @@ def test_every_cache_option_names_the_xdg_rule():
                     " ".join(a.help.split())
                 ), name
     assert seen >= 7
+
+
+def test_check_quiet_prints_the_verdict_line_alone(tiny_run, tmp_path, capsys):
+    """Issue 28 §6: ``shbmm -q check`` printed its whole table too."""
+    results = str(tiny_run[0] / "results.json")
+    baseline = str(tmp_path / "b.json")
+    assert main(["check", results, "--baseline", baseline, "--update"]) == 0
+    capsys.readouterr()
+    for argv in (["-q", "check", results], ["check", results, "-q"]):
+        assert main([*argv, "--baseline", baseline]) == 0
+        out = capsys.readouterr().out.splitlines()
+        assert len(out) == 1 and out[0].startswith("OK: none of ")
+    assert main(["check", results, "--baseline", baseline]) == 0
+    assert len(capsys.readouterr().out.splitlines()) > 3  # without -q: the table too
