@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from shbmm.data.ibug import ibug_vertices
-from shbmm.data.synthetic import landmark_columns, render_subject, write_archive
+from shbmm.data.synthetic import landmark_columns, render_subject, true_ibug_points, write_archive
 from shbmm.geometry.mesh import face_mesh
 from shbmm.scene.rigs import get_rig
 
@@ -34,11 +33,7 @@ PIE_LIGHTS = ["f01", "f05", "f08", "f11", "f14"]
 def renders(subject: int, rig: str, pose: str, lights):
     """Renders of one subject and pose, and its own and 68-point landmarks."""
     rs = render_subject(subject, get_rig(rig), pose, list(lights), resolution=RES)
-    g = rs[0].geometry
-    idx = ibug_vertices(face_mesh(RES))
-    ib = g.screen[idx, :2].copy()
-    ib[~g.visible[idx]] = np.nan
-    return rs, rs[0].landmarks, ib
+    return rs, rs[0].landmarks, true_ibug_points(rs[0].geometry)
 
 
 def write_pgm(path: Path, image: np.ndarray) -> None:

@@ -133,13 +133,10 @@ def _detected(image):
     line, exit 2, when it finds none: nothing is guessed)."""
     from shbmm._util.io import read_png
     from shbmm._util.validation import fail
-    from shbmm.data.detect import Detector, dlib_modules
+    from shbmm.data.detect import Detector, require_dlib
     from shbmm.data.ibug import inner_points
 
-    try:
-        dlib_modules()
-    except ImportError as exc:
-        fail(None, "--landmarks", str(exc))
+    require_dlib(None, "--landmarks")
     det = Detector()
     found = det.detect(read_png(image))
     if found is None:

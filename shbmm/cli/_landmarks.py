@@ -66,17 +66,14 @@ def add_commands(sub) -> None:
 def _cmd_landmarks_report(args) -> int:
     from shbmm._util.io import atomic_write, check_output
     from shbmm._util.validation import check_int
-    from shbmm.data.detect import Detector, dlib_modules
+    from shbmm.data.detect import Detector, require_dlib
     from shbmm.reporting.tables import markdown_table
     from shbmm.studies.detection import detection_accuracy, detection_summary
 
     check_int(None, "--subjects", args.subjects, low=1, high=1000)
     check_int(None, "--side", args.side, low=64, high=2048)
     out = check_output(args.out, folder=False) if args.out else None
-    try:
-        dlib_modules()
-    except ImportError as exc:
-        fail(None, "landmarks-report", str(exc))
+    require_dlib(None, "landmarks-report")
     det = Detector(args.detector, args.upsample)
     rows = detection_accuracy(args.rig, subjects=range(args.subjects), detector=det, side=args.side)
     by = ("pose", "subset") if args.rig == "yaleb" else ("pose",)
@@ -93,7 +90,7 @@ def _cmd_landmarks(args) -> int:
 
     from shbmm._util.io import atomic_write, check_output
     from shbmm._util.provenance import cache_root
-    from shbmm.data.detect import Detector, detect_files, dlib_modules, image_files
+    from shbmm.data.detect import Detector, detect_files, image_files, require_dlib
     from shbmm.data.detect import landmark_error as error
     from shbmm.data.ibug import read_pts
 
@@ -104,10 +101,7 @@ def _cmd_landmarks(args) -> int:
     files = image_files(folder)
     if not files:
         fail(None, args.folder, f"no image files ({', '.join(('.png', '.pgm', '.jpg'))}, ...)")
-    try:
-        dlib_modules()
-    except ImportError as exc:
-        fail(None, "landmarks", str(exc))
+    require_dlib(None, "landmarks")
     det = Detector(args.detector, args.upsample, args.points)
     t = time.perf_counter()
     table = detect_files(files, folder, det, cache=cache_root(args.cache))

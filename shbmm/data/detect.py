@@ -35,7 +35,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, read_png
 from shbmm._util.provenance import json_sha256
-from shbmm._util.validation import check_choice, check_int
+from shbmm._util.validation import check_choice, check_int, fail
 from shbmm.data.folders import IMAGE_SUFFIXES
 
 __all__ = [
@@ -50,6 +50,7 @@ __all__ = [
     "image_files",
     "inter_ocular",
     "landmark_error",
+    "require_dlib",
     "to_uint8",
 ]
 
@@ -79,6 +80,15 @@ def dlib_versions() -> dict:
         except metadata.PackageNotFoundError:
             versions[dist] = None
     return versions
+
+
+def require_dlib(source, key: str, what: str = "") -> None:
+    """Refuse, before any work, what needs dlib where it is not installed: one line
+    ``<source>: <key>: <what><the extra to install>``."""
+    try:
+        dlib_modules()
+    except ImportError as exc:
+        fail(source, key, f"{what}{exc}")
 
 
 @functools.cache

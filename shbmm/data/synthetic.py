@@ -25,7 +25,6 @@ from shbmm._util.io import atomic_write, write_image, write_png
 from shbmm._util.rng import image_seed, named_rng
 from shbmm._util.validation import check_choice, check_int, check_list, fail
 from shbmm.data.ibug import ibug_vertices
-from shbmm.geometry.mesh import face_mesh
 from shbmm.geometry.occlusion import cast_shadow
 from shbmm.scene.faces import SUBJECT, make_face
 from shbmm.scene.render import Rendering, RenderOptions, prepare, rig_camera, shade
@@ -38,6 +37,7 @@ __all__ = [
     "render_subject",
     "subject_name",
     "synthetic_table",
+    "true_ibug_points",
     "write_archive",
     "write_synthetic",
 ]
@@ -270,6 +270,26 @@ PIE_CAMERAS = {"frontal": "27", "side": "05", "profile": "22"}
 YALE_SIZE = (192, 168)
 
 
+def true_ibug_points(geometry) -> np.ndarray:
+    """The iBUG-68 points of a rendered view: each point's model vertex
+    (:func:`shbmm.data.ibug.ibug_vertices`) projected, NaN where the head hides it.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        ``Rendering.geometry`` of the view.
+
+    Returns
+    -------
+    (68, 2) ndarray
+        Image ``u, v`` in pixels.
+    """
+    idx = ibug_vertices(geometry.face.mesh)
+    out = np.array(geometry.screen[idx, :2], dtype=float)
+    out[~geometry.visible[idx]] = np.nan
+    return out
+
+
 def write_archive(
     out: str | os.PathLike,
     layout: str,
@@ -314,15 +334,12 @@ def write_archive(
     rig = get_rig("yaleb").resized(YALE_SIZE[0]) if layout == "croppedyale" else get_rig("pie")
     ills = _check_names(illuminations, list(rig.illuminations), "illumination")
     cut = (rig.shape[1] - YALE_SIZE[1]) // 2 if layout == "croppedyale" else 0
-    idx = ibug_vertices(face_mesh(resolution))
     out, rows, done = Path(out), [], 0
     poses = ["frontal"] if layout == "croppedyale" else list(PIE_CAMERAS)
     for seed in _subjects(subjects):
         for pose in poses:
             renders = render_subject(seed, rig, pose, ills, options=options, resolution=resolution)
-            g = renders[0].geometry
-            truth = g.screen[idx, :2] - [cut, 0]
-            truth[~g.visible[idx]] = np.nan
+            truth = true_ibug_points(renders[0].geometry) - [cut, 0]
             for ill, r in zip(ills, renders, strict=True):
                 img = r.image[:, cut : r.image.shape[1] - cut]
                 if layout == "croppedyale":

@@ -62,7 +62,7 @@ from shbmm._util.validation import (
     fail,
     load_toml,
 )
-from shbmm.data.detect import dlib_modules
+from shbmm.data.detect import require_dlib
 from shbmm.experiment.protocol import Protocol, load_protocol, protocol_rig
 from shbmm.fitting.fit import FitSettings
 from shbmm.fitting.oracle import Oracles
@@ -267,10 +267,7 @@ def _deep_recognizers(path, recognizers) -> None:
     """A deep baseline needs dlib and its models: checked now, not after every fit."""
     for i, name in enumerate(recognizers):
         if RECOGNIZERS[name.partition("/")[0]].features in DEEP_KINDS:
-            try:
-                dlib_modules()
-            except ImportError as exc:
-                fail(path, f"recognizers[{i}]", f"{name!r}: {exc}")
+            require_dlib(path, f"recognizers[{i}]", f"{name!r}: ")
 
 
 def _world_recognizers(path, recognizers, protocol: Protocol) -> None:

@@ -43,7 +43,7 @@ from shbmm._util.validation import (
     check_table,
     fail,
 )
-from shbmm.data.detect import DETECTORS, Detector, dlib_modules
+from shbmm.data.detect import DETECTORS, Detector, require_dlib
 from shbmm.data.disk import POOLING, DataSource, disk_table
 from shbmm.data.folders import PIE_PATTERN
 from shbmm.scene.rigs import Rig
@@ -127,10 +127,7 @@ def _detector(src, data: dict, landmarks) -> Detector | None:
     method = data.get("detector", "hog")
     check_choice(src, "data.detector", method, DETECTORS)
     upsample = check_int(src, "data.upsample", data.get("upsample", 1), low=0, high=3)
-    try:
-        dlib_modules()
-    except ImportError as exc:
-        fail(src, "data.landmarks", str(exc))
+    require_dlib(src, "data.landmarks")
     return Detector(method, upsample)
 
 

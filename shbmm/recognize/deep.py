@@ -44,7 +44,7 @@ from functools import lru_cache
 import numpy as np
 
 from shbmm._util.validation import check_float, check_int, fail
-from shbmm.data.detect import dlib_modules, dlib_versions, to_uint8
+from shbmm.data.detect import dlib_modules, dlib_versions, require_dlib, to_uint8
 from shbmm.data.ibug import DLIB5_IN_IBUG68, IBUG68_CANONICAL
 from shbmm.recognize.align import similarity_transform
 
@@ -126,10 +126,8 @@ def dlib_points(anchors) -> np.ndarray:
 @lru_cache(maxsize=1)
 def _descriptor():
     """dlib and its ResNet face descriptor, loaded once per process."""
-    try:
-        dlib, models = dlib_modules()
-    except ImportError as err:
-        fail(None, "dlib-resnet", str(err))
+    require_dlib(None, "dlib-resnet")
+    dlib, models = dlib_modules()
     return dlib, dlib.face_recognition_model_v1(models.face_recognition_model_location())
 
 

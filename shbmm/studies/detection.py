@@ -19,9 +19,7 @@ import pandas as pd
 
 from shbmm.data.detect import Detector, inter_ocular, landmark_error
 from shbmm.data.disk import pool_landmarks
-from shbmm.data.ibug import ibug_vertices
-from shbmm.data.synthetic import render_subject
-from shbmm.geometry.mesh import face_mesh
+from shbmm.data.synthetic import render_subject, true_ibug_points
 from shbmm.scene.rigs import get_rig
 
 __all__ = ["detection_accuracy", "detection_summary"]
@@ -66,14 +64,11 @@ def detection_accuracy(
     r = get_rig(rig).resized(side)
     poses = list(poses or r.poses)
     ills = [n for n in (illuminations or r.illuminations) if r.illuminations[n].kind != "ambient"]
-    idx = ibug_vertices(face_mesh(resolution))
     rows = []
     for s in subjects:
         for pose in poses:
             renders = render_subject(s, r, pose, ills, resolution=resolution)
-            g = renders[0].geometry
-            truth = g.screen[idx, :2].copy()
-            truth[~g.visible[idx]] = np.nan
+            truth = true_ibug_points(renders[0].geometry)
             found_points = []
             for ill, rendering in zip(ills, renders, strict=True):
                 t = time.perf_counter()
