@@ -38,6 +38,7 @@ import numpy as np
 import scipy.linalg
 
 from shbmm import __version__
+from shbmm._util.io import children_ignore_ctrl_c
 from shbmm._util.provenance import cache_root, code_version
 from shbmm._util.store import (
     file_lock,
@@ -162,10 +163,13 @@ def exemplar_vectors(
     if (n := min(workers, len(seeds := [int(s) for s in seeds]))) > 1:  # no empty chunk
         from joblib import Parallel, delayed  # a run's workers, started here, reused by its fits
 
-        parts = Parallel(n_jobs=n)(
-            delayed(exemplar_vectors)(c, resolution=resolution, order=order, namespace=namespace)
-            for c in np.array_split(seeds, n)
-        )
+        with children_ignore_ctrl_c():  # Ctrl-C stops them from here (shbmm.cli)
+            parts = Parallel(n_jobs=n)(
+                delayed(exemplar_vectors)(
+                    c, resolution=resolution, order=order, namespace=namespace
+                )
+                for c in np.array_split(seeds, n)
+            )
         return tuple(np.concatenate(p) for p in zip(*parts, strict=True))
     faces = [make_face(int(s), namespace=namespace, resolution=resolution) for s in seeds]
     shapes = np.stack([f.vertices.ravel() for f in faces])

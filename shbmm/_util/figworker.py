@@ -117,8 +117,10 @@ class _Worker:
         import subprocess
         from multiprocessing.connection import Connection
 
+        from shbmm._util.io import children_ignore_ctrl_c  # here: the worker needs no cv2
+
         ours, theirs = socket.socketpair()
-        with ours, theirs:
+        with ours, theirs, children_ignore_ctrl_c():  # this process stops it (atexit)
             args = json.dumps({"path": sys.path, "fd": theirs.fileno(), "modules": modules})
             self.proc = subprocess.Popen(
                 [sys.executable, "-c", _COMMAND, args],

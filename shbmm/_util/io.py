@@ -8,6 +8,7 @@ side read; downscale it first``).
 
 from __future__ import annotations
 
+import contextlib
 import mmap
 import os
 import struct
@@ -154,6 +155,29 @@ def no_leak_restart(limit: int = 4 << 30) -> None:
 
     if isinstance(getattr(process_executor, "_MAX_MEMORY_LEAK_SIZE", None), int):
         process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE, limit)
+
+
+@contextlib.contextmanager
+def children_ignore_ctrl_c():
+    """Start worker processes inside this block: they inherit SIGINT blocked, so a Ctrl-C at
+    the terminal (sent to the whole process group) reaches this process alone, which stops
+    them; a worker caught in its imports printed a traceback of its own. Threads started in
+    the block (joblib's executor manager, which restarts workers) inherit the mask too; this
+    thread's mask is restored after. A no-op where signal masks are not available."""
+    import signal
+
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:
+        yield
+        return
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()  # its start unblocks SIGINT (Python 3.11); started first
+    previous = block(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        block(signal.SIG_SETMASK, previous)
 
 
 def tune_worker() -> None:

@@ -19,9 +19,14 @@ Dask is imported only here and only when a scheduler is given; without it instal
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
+import os
 import re
+import signal
+import threading
 from collections.abc import Callable, Iterable, Iterator
 
+from shbmm._util.io import children_ignore_ctrl_c
 from shbmm._util.validation import fail
 
 __all__ = [
@@ -134,17 +139,29 @@ def run_items(
         return (func(*item) for item in items)
     from joblib import Parallel, delayed
 
-    return Parallel(n_jobs=workers, return_as="generator")(delayed(func)(*it) for it in items)
+    with children_ignore_ctrl_c():  # the first tasks are sent, so the workers started, here
+        return Parallel(n_jobs=workers, return_as="generator")(delayed(func)(*it) for it in items)
 
 
-def stop_workers() -> None:
+def stop_workers(timeout: float = 10.0) -> None:
     """Kill joblib's worker processes now, waiting until they are gone: an interrupted run
     (Ctrl-C) leaves none behind, not even idle ones kept for reuse (:func:`run_items` and
-    :func:`shbmm.model.exemplar_vectors` share loky's one reusable executor)."""
+    :func:`shbmm.model.exemplar_vectors` share loky's one reusable executor). Waits at most
+    ``timeout`` seconds for the executor, then kills the processes left itself."""
     import sys
 
     module = sys.modules.get("joblib.externals.loky.reusable_executor")
     executor = getattr(module, "_executor", None)  # loky keeps its one executor here
     if executor is not None:
-        with contextlib.suppress(Exception):  # already broken or shut down: nothing to kill
-            executor.shutdown(wait=True, kill_workers=True)
+
+        def shutdown():
+            with contextlib.suppress(Exception):  # already broken or shut down: nothing to kill
+                executor.shutdown(wait=True, kill_workers=True)
+
+        stopper = threading.Thread(target=shutdown, daemon=True)
+        stopper.start()
+        stopper.join(timeout)  # bounded: an executor stuck mid-Ctrl-C must not hang the exit
+    for child in multiprocessing.active_children():  # whatever is left (loky's workers too)
+        with contextlib.suppress(OSError):  # gone already (loky's processes have no kill())
+            os.kill(child.pid, signal.SIGKILL)
+        child.join(timeout)

@@ -828,17 +828,16 @@ def test_ctrl_c_during_a_run_exits_130_with_one_line_and_no_worker_left(tmp_path
     )
     try:
         deadline = time.monotonic() + 120
-        while len(_descendants(proc.pid)) < 2 and time.monotonic() < deadline:
-            time.sleep(0.1)  # the two joblib workers (and loky's resource tracker)
+        while len(_descendants(proc.pid)) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)  # the two joblib workers and a resource tracker, as they start
         workers = _descendants(proc.pid)
         assert len(workers) >= 2 and proc.poll() is None, "the workers never started"
-        time.sleep(1.0)
-        workers = _descendants(proc.pid)
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)  # a worker may be mid-import: it printed a traceback
         _, err = proc.communicate(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.kill()
+        if proc.poll() is None:  # the whole group: a worker holding the pipes ends too
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.communicate(timeout=30)  # no pipe left open for a later test's collection
     assert proc.returncode == 130, err
     assert err == "shbmm: interrupted\n"
     deadline = time.monotonic() + 15  # loky's resource tracker ends when its pipe closes

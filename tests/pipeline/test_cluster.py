@@ -15,6 +15,39 @@ def test_scheduler_values():
             parse_scheduler(bad)
 
 
+def _sigint_blocked() -> bool:
+    """Whether SIGINT is blocked in this process's main thread (``/proc``'s signal mask)."""
+    import signal
+    from pathlib import Path
+
+    mask = next(
+        line.split()[1]
+        for line in Path("/proc/self/status").read_text().splitlines()
+        if line.startswith("SigBlk:")
+    )
+    return bool(int(mask, 16) >> (signal.SIGINT - 1) & 1)
+
+
+@pytest.mark.skipif(not hasattr(__import__("signal"), "pthread_sigmask"), reason="POSIX masks")
+def test_joblib_workers_start_with_ctrl_c_blocked_and_the_callers_mask_is_restored():
+    """A Ctrl-C at a terminal reaches the whole process group: a worker still importing printed
+    a traceback beside ``shbmm: interrupted`` (the CLI stops the workers itself). Python's own
+    resource tracker unblocked SIGINT as it started; that no longer reaches the workers."""
+    import pathlib
+
+    from shbmm.pipeline.cluster import run_items, stop_workers
+
+    if not pathlib.Path("/proc/self/status").exists():
+        pytest.skip("reads signal masks from /proc")
+    stop_workers()  # fresh workers, started by this call
+    try:
+        blocked = list(run_items(_sigint_blocked, [()] * 4, workers=2))
+    finally:
+        stop_workers()
+    assert blocked == [True] * 4
+    assert not _sigint_blocked()  # the caller's own mask is back
+
+
 #: The quick experiment's recognizers on the tiny experiment's small model.
 QUICK_RECOGNIZERS = [
     "beta-nn/cosine",
