@@ -18,6 +18,17 @@ replaced by the truth of a synthetic render, and compare. The stages a fit can b
     gauge constraint is dropped, ℓ's scale being known (so β also holds the face's overall
     albedo, which the lighting-scale ambiguity otherwise hides). The fit returns exactly the
     given ℓ.
+``ell_visible``
+    ℓ as the fit would find it if it knew the identity: the robust least-squares fit of the
+    subject's own harmonic images to the image on the visible samples (the fit's thresholds),
+    the best order-2 ℓ for this image rather than the SH projection of the lights over the
+    whole sphere; β and the de-lit image as for ``ell`` (the model's span, ℓ held). Separates
+    "the true ℓ is not the order-2 ℓ of the visible face" from "ℓ is known".
+``ell_gauge``
+    With ``ell`` or ``ell_visible``: the given ℓ in the fit's gauge, scaled by the subject's
+    mean albedo over the model's (the mean ``b00`` of its own harmonic images over the model's
+    mean's), and β solved with the gauge constraint (:func:`shbmm.fitting.solver.gauge_vector`),
+    as the plain fit does: β then holds no overall albedo, which the fitted ℓ absorbs.
 ``own_basis``
     The subject's own harmonic images ``albedo · Y(n)`` (model frame) instead of the model's
     span ``b̄ + Bβ``: ℓ is the robust least-squares fit on them (same thresholds), the
@@ -40,12 +51,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shbmm._util.validation import check_bool, check_fields
+from shbmm._util.validation import check_bool, check_fields, fail
 from shbmm.fitting.fit import Fit, assemble_fit, checked_settings, fit_images
 from shbmm.fitting.pose import PoseShape, fit_pose_shape
 from shbmm.fitting.sampling import prepare_sampling
 from shbmm.fitting.settings import FitSettings
-from shbmm.fitting.solver import robust_sd
+from shbmm.fitting.solver import gauge_vector, null_space_basis, robust_sd
 from shbmm.geometry import sh
 from shbmm.model import SHBMM
 
@@ -77,10 +88,18 @@ class Oracles:
     alpha: bool = False
     ell: bool = False
     own_basis: bool = False
+    ell_visible: bool = False
+    ell_gauge: bool = False
 
     def __post_init__(self):
-        """Check every field (ValueError ``<field>: <problem>``)."""
-        check_fields(self, dict.fromkeys(("pose", "alpha", "ell", "own_basis"), check_bool))
+        """Check every field (ValueError ``<field>: <problem>``), and the ℓ oracles' one rule:
+        one source of ℓ (``ell_visible`` fits its own), a gauge only for a given ℓ."""
+        names = ("pose", "alpha", "ell", "own_basis", "ell_visible", "ell_gauge")
+        check_fields(self, dict.fromkeys(names, check_bool))
+        if self.ell_visible and (self.ell or self.own_basis):
+            fail(None, "ell_visible", "expected it without ell and own_basis (one source of ℓ)")
+        if self.ell_gauge and not (self.ell or self.ell_visible):
+            fail(None, "ell_gauge", "expected ell or ell_visible with it (the ℓ it scales)")
 
     @property
     def active(self) -> bool:
@@ -200,8 +219,9 @@ def beta_given_ell(
     settings: FitSettings | None = None,
     inliers=None,
     lit: np.ndarray | None = None,
+    gauge: np.ndarray | None = None,
 ) -> dict:
-    """The MAP β of ``(b̄ + Bβ) ℓ = I`` with ℓ held (no gauge: ℓ fixes the scale).
+    """The MAP β of ``(b̄ + Bβ) ℓ = I`` with ℓ held (no gauge by default: ℓ fixes the scale).
 
     Parameters
     ----------
@@ -219,6 +239,8 @@ def beta_given_ell(
         Hold this sample set (else the thresholds are re-applied ``reweight_iter`` times).
     lit : (v, k) ndarray, optional
         ``Σ_t ℓ_t B_t`` if already computed (then ``basis`` may be None).
+    gauge : (k,) ndarray, optional
+        Hold ``gauge·β = 0`` (:func:`shbmm.fitting.solver.gauge_vector`), as the plain fit does.
 
     Returns
     -------
@@ -236,12 +258,14 @@ def beta_given_ell(
     noise = s.noise_share * float(np.median(y[usable])) if usable.any() else 1.0
     prec = s.prior_weight * noise**2 / np.asarray(sigma, float) ** 2
     inl = usable.copy() if inliers is None else np.asarray(inliers, bool) & usable
-    thresholds, it, lhs = (np.inf, np.inf), 0, np.diag(prec)
+    null = null_space_basis(gauge, a.shape[1])  # (k, k'): β = N γ
+    prior = null.T @ (prec[:, None] * null)
+    thresholds, it, lhs = (np.inf, np.inf), 0, prior
     beta = np.zeros(a.shape[1])
     for it in range(1, (0 if inliers is not None else s.reweight_iter) + 2):
-        ai = a[inl]
-        lhs = ai.T @ ai + np.diag(prec)
-        beta = np.linalg.solve(lhs, ai.T @ r0[inl])
+        ai = a[inl] @ null
+        lhs = ai.T @ ai + prior
+        beta = null @ np.linalg.solve(lhs, ai.T @ r0[inl])
         rendered = y0 - r0 + a @ beta
         if inliers is not None or it > s.reweight_iter:
             break
@@ -338,11 +362,15 @@ def fit_images_oracle(
     if pose is not None and len(images):
         sampling = prepare_sampling(lm, model, np.shape(images[0]), settings=s, pose=pose)
     fits = fit_images(images, lm, model, settings=s, sampling=sampling)
-    if not (oracles.ell or oracles.own_basis):
+    if not (oracles.ell or oracles.own_basis or oracles.ell_visible):
         return fits
     t = sh.n_terms(s.order)
     kb = model.shb_basis.shape[1] if s.n_beta is None else s.n_beta
     b3 = model.shb_basis.reshape(model.n_vertices, model.n_terms, -1)
+    gauge, albedo = None, 1.0
+    if oracles.ell_gauge:  # the fit's gauge: ℓ holds the face's albedo over the model's mean
+        gauge = gauge_vector(model, kb)
+        albedo = float(np.mean(truth.basis[:, 0]) / np.mean(model.mean_shb[:, 0]))
     out, shared = [], {}
     for i, fit in enumerate(fits):
         if not fit.visible.any() or fit.pose is None:
@@ -357,17 +385,27 @@ def fit_images_oracle(
         d = sh.sh_rotation(fit.rotation, order=s.order)
         given = d.T @ truth.ells[i, :t] if oracles.ell else None
         inl = None
-        if oracles.own_basis:
+        if oracles.own_basis or oracles.ell_visible:
             own = ell_given_basis(vals, truth.basis[idx, :t], settings=s, ell=given)
-            given, inl = own["ell"], own["inliers"]
+            given = own["ell"]
+            inl = own["inliers"] if oracles.own_basis else None
+        given = given * albedo
         lit = (bt @ given.astype(bt.dtype)).astype(float)  # (v, k): Σ_t ℓ_t B_t
         est = beta_given_ell(
-            vals, mean, None, model.shb_sigma[:kb], given, settings=s, inliers=inl, lit=lit
+            vals,
+            mean,
+            None,
+            model.shb_sigma[:kb],
+            given,
+            settings=s,
+            inliers=inl,
+            lit=lit,
+            gauge=gauge,
         )
         if oracles.own_basis:
             est |= {k: own[k] for k in ("rendered", "thresholds", "cond_ell")}
         new = assemble_fit(fit.pose, fit.visible, fit.samples, idx, est, model, s, fit.timings)
-        if oracles.ell:
+        if oracles.ell and not oracles.ell_gauge:
             new = dataclasses.replace(new, ell=np.array(truth.ells[i, :t], float))
         out.append(new)
     return out

@@ -66,14 +66,19 @@ class BudgetRow:
         Short key (CSV ``row``).
     label : str
         What the row is, for the tables.
-    render, oracle : dict
-        Field changes of the experiment's ``RenderOptions`` and ``Oracles``.
+    render, oracle, fit : dict
+        Field changes of the experiment's ``RenderOptions``, ``Oracles`` and ``FitSettings``.
     """
 
     name: str
     label: str
     render: dict = dataclasses.field(default_factory=dict)
     oracle: dict = dataclasses.field(default_factory=dict)
+    fit: dict = dataclasses.field(default_factory=dict)
+
+    def changes(self) -> dict:
+        """What the row changes (provenance; the rows a kept budget may reuse)."""
+        return {"render": self.render, "oracle": self.oracle, "fit": self.fit}
 
 
 #: The baseline, then one stage at a time (module docstring). The baseline's landmarks are exact
@@ -91,6 +96,40 @@ ROWS = (
     BudgetRow("no-cast-shadows", "no cast shadows", render={"cast_shadows": False}),
     BudgetRow("band-limited", "band-limited (order-2) shading", render={"band_limited": True}),
     BudgetRow("no-noise", "no sensor noise", render={"noise": False}),
+    # issue 29: the rows that separate the causes of the paradoxical ones (docs: error budget)
+    BudgetRow(
+        "true-ell-gauge",
+        "true ℓ in the fit's gauge (× the face's mean albedo / the model's; β gauged)",
+        oracle={"ell": True, "ell_gauge": True},
+    ),
+    BudgetRow(
+        "ell-visible",
+        "ℓ fitted on the own basis over the visible samples (the best order-2 ℓ)",
+        oracle={"ell_visible": True},
+    ),
+    BudgetRow(
+        "ell-visible-gauge",
+        "ℓ fitted on the own basis over the visible samples, in the fit's gauge",
+        oracle={"ell_visible": True, "ell_gauge": True},
+    ),
+    BudgetRow(
+        "true-ell-band-limited",
+        "true ℓ on band-limited (order-2) shading",
+        render={"band_limited": True},
+        oracle={"ell": True},
+    ),
+    BudgetRow(
+        "true-pose-alpha",
+        "true pose and true shape α together",
+        oracle={"pose": True, "alpha": True},
+    ),
+    BudgetRow(
+        "prior-weak", "MAP prior of β 16× weaker (noise_share 0.075)", fit={"noise_share": 0.075}
+    ),
+    BudgetRow(
+        "prior-strong", "MAP prior of β 16× stronger (noise_share 1.2)", fit={"noise_share": 1.2}
+    ),
+    BudgetRow("no-prior", "no MAP prior on β (prior_weight 0)", fit={"prior_weight": 0.0}),
 )
 
 
@@ -107,7 +146,8 @@ def variant(exp, row: BudgetRow):
     dataclasses' own checks)."""
     render = dataclasses.replace(exp.render, **row.render)
     oracle = dataclasses.replace(exp.oracle, **row.oracle)
-    return dataclasses.replace(exp, render=render, oracle=oracle)
+    fit = dataclasses.replace(exp.fit, **row.fit)
+    return dataclasses.replace(exp, render=render, oracle=oracle, fit=fit)
 
 
 def _per_probe(exp, cache: Path, workers: int, progress=None) -> tuple[pd.DataFrame, dict]:
@@ -283,7 +323,7 @@ def run_budget(
     """
     out = check_output(out, key="out")
     fit_cache = check_output(cache_root(cache), key="cache")
-    if not rows or rows[0].render or rows[0].oracle:
+    if not rows or any(rows[0].changes().values()):
         fail(None, "rows", "expected the baseline (no changes) first")
     for i, name in enumerate(exp.recognizers):
         if RECOGNIZERS[name.partition("/")[0]].learn is not None:
@@ -309,8 +349,7 @@ def run_budget(
                 {
                     "row": row.name,
                     "label": row.label,
-                    "render": row.render,
-                    "oracle": row.oracle,
+                    **row.changes(),
                     **counts,
                     "seconds": time.perf_counter() - t,
                     "git": git_revision(),
@@ -349,7 +388,7 @@ def _previous(out: Path, exp, rows) -> dict:
         m["row"]: (lines[lines["row"] == m["row"]], m | {"git": m.get("git", info["git"])})
         for m in info.get("rows", [])
         if m["row"] in want
-        and (m["render"], m["oracle"]) == (want[m["row"]].render, want[m["row"]].oracle)
+        and {k: m.get(k, {}) for k in ("render", "oracle", "fit")} == want[m["row"]].changes()
     }
     return found if "baseline" in found else {}
 

@@ -144,3 +144,74 @@ def test_document_and_active():
     assert not Oracles().active and Oracles().document() == {}
     o = Oracles(ell=True, own_basis=True)
     assert o.active and o.document() == {"ell": True, "own_basis": True}
+
+
+def test_beta_given_ell_holds_the_gauge():
+    """With the fit's gauge, a face inside the span whose β obeys it comes back, and every
+    solution obeys it (the overall albedo is then the lighting's)."""
+    rng = np.random.default_rng(2)
+    v, t, k = 400, 9, 5
+    mean, basis = rng.uniform(0.2, 1, (v, t)), rng.normal(0, 0.05, (v, t, k))
+    gauge = rng.normal(0, 1, k)
+    beta = rng.normal(0, 1, k)
+    beta -= gauge * (gauge @ beta) / (gauge @ gauge)  # inside the gauge
+    ell = np.array([60, 10, -5, 3, 1, 0.5, 0.2, -0.3, 0.1])
+    y = (mean + basis @ beta) @ ell
+    est = beta_given_ell(y, mean, basis, np.full(k, 1e6), ell, gauge=gauge)
+    np.testing.assert_allclose(est["beta"], beta, rtol=1e-6, atol=1e-8)
+    off = beta_given_ell(1.3 * y, mean, basis, np.full(k, 1e6), ell, gauge=gauge)
+    assert abs(gauge @ off["beta"]) < 1e-9 * np.abs(off["beta"]).max()
+
+
+def test_ell_gauge_scales_the_true_ell_by_the_faces_albedo(scene, small_model):
+    images, lm, truth, _ = scene
+    from shbmm.fitting.solver import gauge_vector
+
+    fits = fit_images_oracle(
+        images, lm, small_model, truth, oracles=Oracles(ell=True, ell_gauge=True)
+    )
+    ratio = np.mean(truth.basis[:, 0]) / np.mean(small_model.mean_shb[:, 0])
+    assert abs(ratio - 1) > 0.01  # this face's albedo is not the mean's: the scale matters
+    g = gauge_vector(small_model)
+    for fit, ell in zip(fits, truth.ells, strict=True):
+        np.testing.assert_allclose(fit.ell, ratio * ell, rtol=1e-6, atol=1e-6)
+        assert abs(g @ fit.beta) < 1e-6 * np.abs(fit.beta).max()
+
+
+def test_ell_visible_is_the_true_ell_only_when_the_shading_is_band_limited(small_model):
+    """The best order-2 ℓ of the visible face (own basis, least squares) is the SH projection
+    of the lights when the shading is order 2; under a point light's clamped cosine it is not:
+    the analytic reason a true-ℓ oracle can be a wrong one for the fit."""
+    from shbmm.fitting.fit import lighting_error
+
+    rig = get_rig("pie")
+    errors = {}
+    for band in (True, False):
+        opts = RenderOptions.ideal(band_limited=band)
+        r = render_subject(
+            1, rig, "frontal", ["f05"], options=opts, resolution=small_model.resolution
+        )
+        rows = [{"kind": "single", "illumination": "f05"}]
+        truth = render_truth(r, rows, {"f05": r[0]}, rig.ambient, small_model.order)
+        fit = fit_images_oracle(
+            [r[0].image],
+            r[0].landmarks,
+            small_model,
+            truth,
+            oracles=Oracles(pose=True, alpha=True, ell_visible=True),
+        )[0]
+        errors[band] = lighting_error(fit.ell, truth.ells[0])[1]
+    assert errors[True] < 0.05 < errors[False]
+
+
+@pytest.mark.parametrize(
+    "fields",
+    [
+        {"ell": True, "ell_visible": True},
+        {"own_basis": True, "ell_visible": True},
+        {"ell_gauge": True},
+    ],
+)
+def test_the_ell_oracles_do_not_combine(fields):
+    with pytest.raises(ValueError, match=r"^(ell_visible|ell_gauge): expected"):
+        Oracles(**fields)

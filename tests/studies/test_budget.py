@@ -117,7 +117,7 @@ def test_run_experiment_records_the_oracle_and_reads_its_fits(budget, tmp_path, 
 
 
 def test_unknown_oracle_key_fails_in_one_line(tmp_path):
-    allowed = "'pose', 'alpha', 'ell', 'own_basis'"
+    allowed = "'pose', 'alpha', 'ell', 'own_basis', 'ell_visible', 'ell_gauge'"
     with pytest.raises(
         ValueError,
         match=rf"exp\.toml: oracle\.truth: unknown key; allowed: "
