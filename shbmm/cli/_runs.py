@@ -50,12 +50,19 @@ def _epilog(statuses) -> str:
 
 def add_commands(sub) -> None:
     """Register this part's sub-commands on an argparse sub-parser set."""
+    ls = sub.add_parser(
+        "list",
+        help="the experiments and sweeps that ship with shbmm (shbmm run NAME runs one)",
+    )
+    ls.set_defaults(func=_cmd_list)
     rn = sub.add_parser(
         "run",
-        help="run an experiment file (eval/*.toml) end to end",
+        help="run an experiment file (eval/*.toml), or a shipped one by name, end to end",
         epilog=_epilog(RUN_STATUS) + "; with -q nothing on stdout (the tables are in the files)",
     )
-    rn.add_argument("experiment", help="experiment file (TOML)")
+    rn.add_argument(
+        "experiment", help="experiment file (TOML), or a shipped experiment's name (shbmm list)"
+    )
     rn.add_argument("--out", help="output folder (default reports/<name>)")
     rn.add_argument(
         "--cache",
@@ -340,4 +347,18 @@ def _cmd_export(args) -> int:
         f"wrote {len(info['protocols'])} protocols (bob.bio.base CSVDatabase) and "
         f"{2 * len(info['scores'])} score files under {args.out}/"
     )
+    return 0
+
+
+def _cmd_list(args) -> int:
+    from shbmm.experiment.shipped import shipped_experiments, shipped_root
+
+    found = shipped_experiments()
+    if not found:
+        print("shbmm list: error: no shipped experiments in this installation", file=sys.stderr)
+        return 2
+    width = max(len(s.name) for s in found)
+    for s in found:
+        print(f"{s.name:<{width}}  {s.kind:<10}  {s.description}")
+    print(f"({len(found)} files in {shipped_root() / 'eval'}; protocols beside them)")
     return 0

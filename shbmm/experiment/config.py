@@ -64,6 +64,7 @@ from shbmm._util.validation import (
 )
 from shbmm.data.detect import require_dlib
 from shbmm.experiment.protocol import Protocol, load_protocol, protocol_rig
+from shbmm.experiment.shipped import resolve_experiment
 from shbmm.fitting.fit import FitSettings
 from shbmm.fitting.oracle import Oracles
 from shbmm.model import model_provenance
@@ -301,6 +302,8 @@ def load_experiment(
     Parameters
     ----------
     path : path-like
+        The file, or the name of a shipped experiment (``shbmm list``:
+        :func:`shbmm.experiment.shipped.resolve_experiment`).
     extra : tuple of str
         Further top-level keys allowed (a caller's own, validated by it: a sweep's ``sweep``).
     data : path-like, optional
@@ -317,7 +320,7 @@ def load_experiment(
         One line, ``<file>: <dotted.key>: <problem>[; allowed: ...]``, for the first problem
         found in the experiment file (or in its protocol file, which the line then names).
     """
-    path = Path(path)
+    path = resolve_experiment(path)  # a path, or a shipped experiment's name: "quick"
     doc, raw = load_toml(path)
     check_table(path, "", doc, _TOP + tuple(extra), required=("name", "protocol", "recognizers"))
     name = check_name(path, "name", doc["name"])
@@ -519,7 +522,7 @@ def load_model_sweep(path: str | os.PathLike) -> ModelSweep:
         One line ``<file>: <key>: <problem>`` for the first problem (``sweep.<axis>[i]`` for a
         value the experiment-file checks refuse, e.g. ``n_beta`` above the model's ``n_shb``).
     """
-    path = Path(path)
+    path = resolve_experiment(path)  # or a shipped one's name: "model_order"
     doc, _ = load_toml(path)
     model = doc.get("model") if isinstance(doc.get("model"), dict) else {}
     if "auto" in model:

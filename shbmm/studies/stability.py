@@ -65,6 +65,7 @@ from shbmm._util.validation import (
 )
 from shbmm.experiment.config import Experiment, load_experiment
 from shbmm.experiment.protocol import parse_protocol, protocol_rig
+from shbmm.experiment.shipped import resolve_experiment
 from shbmm.pipeline.engine import evaluate
 from shbmm.scoring.intervals import bootstrap_ci
 
@@ -177,7 +178,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     ValueError
         One line ``<file>: <dotted.key>: <problem>[; allowed: ...]`` for the first problem.
     """
-    path = Path(path)
+    path = resolve_experiment(path)  # or a shipped one's name: "stability/noise"
     base = load_experiment(path)
     doc = load_toml(path)[0]
     if "sweep" not in doc:
