@@ -47,6 +47,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import tomllib
 from functools import partial
 from pathlib import Path
 
@@ -84,11 +85,13 @@ __all__ = [
     "ModelSweep",
     "Setting",
     "auto_axes",
+    "experiment_from",
     "load_experiment",
     "load_model_sweep",
     "model_and_fit",
     "parse_auto",
     "parse_dataclass",
+    "parse_experiment",
     "parse_recognizer",
 ]
 
@@ -322,6 +325,46 @@ def load_experiment(
     """
     path = resolve_experiment(path)  # a path, or a shipped experiment's name: "quick"
     doc, raw = load_toml(path)
+    return parse_experiment(doc, raw, path, extra=extra, data=data)
+
+
+def experiment_from(
+    source: str | dict, *, folder: str | os.PathLike | None = None, data=None
+) -> Experiment:
+    """An experiment from a TOML text or a dict of its tables (a notebook's, built in code).
+
+    Parameters
+    ----------
+    source : str or dict
+        The experiment file's text, or the dict ``tomllib`` would read from it.
+    folder : path-like, optional
+        Where its relative paths (``protocol``) start (default the working directory).
+    data : path-like, optional
+        As for :func:`load_experiment`.
+
+    Raises
+    ------
+    ValueError
+        One line as :func:`load_experiment`'s, naming ``<string>`` or ``<dict>`` as the file.
+    """
+    base = Path(folder) if folder is not None else Path.cwd()
+    if isinstance(source, str):
+        path, raw = base / "<string>", source.encode("utf-8")
+        try:
+            doc = tomllib.loads(source)
+        except tomllib.TOMLDecodeError as exc:
+            fail(path, "<file>", f"not valid TOML: {exc}")
+    elif isinstance(source, dict):
+        path, doc = base / "<dict>", source
+        raw = json.dumps(doc, sort_keys=True, default=str).encode("utf-8")  # its identity
+    else:
+        fail(None, "experiment", f"expected TOML text or a dict, got {type(source).__name__}")
+    return parse_experiment(doc, raw, path, data=data)
+
+
+def parse_experiment(doc: dict, raw: bytes, path: Path, *, extra: tuple = (), data=None):
+    """Validate an experiment's tables ``doc`` (read from ``path``, its bytes ``raw``) and read
+    the protocol it names: :func:`load_experiment` after the file is read."""
     check_table(path, "", doc, _TOP + tuple(extra), required=("name", "protocol", "recognizers"))
     name = check_name(path, "name", doc["name"])
     clash = sorted({f"{name}{end}" for end in REPORT_ENDINGS} & set(RUN_FILES))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import platform
 import tempfile
@@ -27,7 +28,7 @@ from shbmm import __version__
 from shbmm._util.io import atomic_write, check_output
 from shbmm._util.provenance import cache_root, git_revision, machine
 from shbmm._util.validation import check_int, check_name
-from shbmm.experiment.config import Experiment, load_experiment
+from shbmm.experiment.config import Experiment, experiment_from, load_experiment
 from shbmm.experiment.protocol import protocol_rig
 from shbmm.pipeline import cluster
 from shbmm.pipeline.engine import evaluate
@@ -42,6 +43,8 @@ from shbmm.scoring.scores import keep_scores
 from shbmm.scoring.summary import summarise
 from shbmm.studies.modelorder import resolve_auto
 from shbmm.studies.modelorder_report import auto_note
+
+_LOG = logging.getLogger("shbmm")
 
 __all__ = ["NO_SCHEDULER", "data_provenance", "run", "run_experiment", "run_provenance"]
 
@@ -244,13 +247,16 @@ def run(
     *,
     cache: str | os.PathLike | None = None,
     workers: int | None = None,
+    progress=None,
 ) -> Run:
     """Run an experiment and return its tables.
 
     Parameters
     ----------
-    experiment : path-like or Experiment
-        An experiment file (``eval/*.toml``) or a loaded
+    experiment : path-like, str, dict or Experiment
+        An experiment file (``eval/*.toml``) or a shipped one's name (``"quick"``); its TOML
+        text (a string with a line break) or a dict of its tables, relative paths from the
+        working directory (:func:`~shbmm.experiment.config.experiment_from`); or a loaded
         :class:`~shbmm.experiment.config.Experiment`.
     out : path-like, optional
         Keep the run's files (reports, results.json, scores.npz) in this folder; without it
@@ -260,16 +266,60 @@ def run(
         ``~/.cache/shbmm``).
     workers : int, optional
         Overrides the experiment's ``[run] workers``.
+    progress : bool or callable, optional
+        True: a bar per stage of images (``tqdm.auto`` where installed: a widget in Jupyter),
+        else a log line now and then (:mod:`logging`, ``shbmm`` logger); a callable:
+        ``progress(n_images)`` returns the callable the fits report their count to.
 
     Returns
     -------
     Run
     """
-    exp = experiment if isinstance(experiment, Experiment) else load_experiment(experiment)
+    if isinstance(experiment, dict) or (isinstance(experiment, str) and "\n" in experiment):
+        exp = experiment_from(experiment)
+    elif isinstance(experiment, Experiment):
+        exp = experiment
+    else:
+        exp = load_experiment(experiment)
+    progress = _reporter(progress)
     if out is not None:
-        run_experiment(exp, out, cache=cache, workers=workers)
+        run_experiment(exp, out, cache=cache, workers=workers, progress=progress)
         return load_run(out)
     with tempfile.TemporaryDirectory(prefix="shbmm-run-") as tmp:
-        run_experiment(exp, tmp, cache=cache, workers=workers)
+        run_experiment(exp, tmp, cache=cache, workers=workers, progress=progress)
         done = load_run(tmp)
     return dataclasses.replace(done, path=None)
+
+
+def _reporter(progress):
+    """``run``'s ``progress`` as :func:`run_experiment` takes it (None: silent)."""
+    if progress is None or progress is False:
+        return None
+    if callable(progress):
+        return progress
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        tqdm = None
+
+    def start(n: int):
+        if tqdm is not None:
+            bar = tqdm(total=n, desc="images", unit="img")
+
+            def report(done: int) -> None:
+                bar.update(done - bar.n)
+                if done >= n:
+                    bar.close()
+
+            return report
+        t0, last = time.monotonic(), [time.monotonic()]
+
+        def report(done: int) -> None:
+            now = time.monotonic()
+            if done >= n or now - last[0] >= 10:
+                last[0] = now
+                _LOG.info("images: %d/%d %.0fs", done, n, now - t0)
+
+        return report
+
+    return start

@@ -245,3 +245,29 @@ def test_probes_that_are_gallery_images_are_flagged_in_results_json(tiny_run, tm
     jsonschema.validate(
         json.loads((tmp_path / "run" / "results.json").read_text()), results_schema()
     )
+
+
+def test_run_takes_toml_text_a_dict_and_reports_progress(tiny_run, tmp_path, monkeypatch):
+    """Issue 28 §2: an experiment built in a notebook (text or dict, relative paths from the
+    working directory) gives the file's numbers; ``progress`` sees every image counted."""
+    import tomllib
+
+    folder = write_tiny(tmp_path / "exp").parent
+    text = (folder / "exp.toml").read_text()
+    monkeypatch.chdir(folder)
+    seen = []
+
+    def progress(n):
+        seen.append([n])
+        return seen[-1].append
+
+    cols = ["recognizer", "gallery_pose", "probe_pose", "accuracy", "n_probes"]
+    by_file = run(folder / "exp.toml", cache=tiny_run[2]).cells[cols]
+    by_text = run(text, cache=tiny_run[2], progress=progress).cells[cols]
+    by_dict = run(tomllib.loads(text), cache=tiny_run[2]).cells[cols]
+    assert by_text.equals(by_file) and by_dict.equals(by_file)
+    assert seen and all(s[-1] == s[0] for s in seen)  # each stage counted to its total
+    with pytest.raises(ValueError, match=r"<string>: <file>: not valid TOML"):
+        run("name = \n[", cache=tiny_run[2])
+    with pytest.raises(ValueError, match=r"<dict>: recognizers: missing"):
+        run({"name": "x", "protocol": "tiny.toml"}, cache=tiny_run[2])
