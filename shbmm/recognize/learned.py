@@ -38,11 +38,12 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin, TransformerMixin, clone
+from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted
 
 from shbmm._util.validation import check_choice, check_float, check_int, fail
 from shbmm.recognize.features import pairwise_distances
-from shbmm.recognize.neighbors import NearestNeighborRecognizer
+from shbmm.recognize.neighbors import NearestNeighborRecognizer, validate_data
 
 __all__ = [
     "LEARNERS",
@@ -365,7 +366,7 @@ def make_learner(kind: str, **params):
     return getattr(importlib.import_module(f"shbmm.recognize.{module}"), cls)(**params)
 
 
-class WorldRecognizer(ClassifierMixin, BaseEstimator):
+class WorldRecognizer(ClassifierMixin, TransformerMixin, BaseEstimator):
     """A learner fitted on a world set, then nearest neighbour on its features.
 
     Parameters
@@ -397,15 +398,42 @@ class WorldRecognizer(ClassifierMixin, BaseEstimator):
         self.metric = metric
         self.min_overlap = min_overlap
 
+    def _allow_nan(self) -> bool:
+        """Whether the learner takes NaN features (the de-lit ones: unseen vertices)."""
+        tags = getattr(self.learner, "__sklearn_tags__", None)
+        if tags is not None:
+            return bool(tags().input_tags.allow_nan)
+        return bool(getattr(self.learner, "_more_tags", dict)().get("allow_nan", False))
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = self._allow_nan()
+        return tags
+
+    def _more_tags(self):  # scikit-learn < 1.6
+        return {"allow_nan": self._allow_nan()}
+
     def learn(self, X_world, y_world):
         """Fit the learner on the world set ``X_world`` (m, d), identities ``y_world``."""
         self.learner_ = clone(self.learner).fit(X_world, y_world)
+        self.world_ = True
+        self._features_from(X_world)
         return self
+
+    def _features_from(self, X) -> None:
+        """``n_features_in_`` from feature rows (m, d); none from images (m, h, w), which a
+        cv2 learner also takes flattened, so no count is checked for them."""
+        if np.ndim(X) == 2:
+            self.n_features_in_ = np.shape(X)[1]
+        elif hasattr(self, "n_features_in_"):
+            del self.n_features_in_
 
     def transform(self, X):
         """Learned features of rows ``X``."""
         if not hasattr(self, "learner_"):
             fail(None, "learner", "not learned yet: call learn(X_world, y_world) first")
+        finite = "allow-nan" if self._allow_nan() else True
+        X = validate_data(self, X, reset=False, ensure_all_finite=finite, allow_nd=True)
         return self.learner_.transform(X)
 
     def nn_params(self) -> dict:
@@ -416,7 +444,19 @@ class WorldRecognizer(ClassifierMixin, BaseEstimator):
         )
 
     def fit(self, X, y):
-        """Store the gallery ``X`` (g, d) of subjects ``y`` in learned features."""
+        """Store the gallery ``X`` (g, d) of subjects ``y`` in learned features; without a
+        :meth:`learn` before, the learner is fitted on the gallery itself (what a plain
+        scikit-learn Pipeline or ``check_estimator`` does: no world set there)."""
+        if not getattr(self, "world_", False):
+            finite = "allow-nan" if self._allow_nan() else True
+            X, y = validate_data(
+                self, X, y, ensure_min_samples=2, ensure_all_finite=finite, allow_nd=True
+            )
+            self._features_from(X)
+            check_classification_targets(y)
+            if len(np.unique(y)) < 2:
+                fail(None, "y", "expected 2 classes or more to learn from (no world set given)")
+            self.learner_ = clone(self.learner).fit(X, y)
         x = self.transform(X)
         self.nn_ = NearestNeighborRecognizer(**self.nn_params()).fit(x, y)
         self.classes_ = self.nn_.classes_

@@ -112,6 +112,14 @@ class VertexWeights(BaseEstimator):
     n_features_in_ : int
     """
 
+    def __sklearn_tags__(self):  # de-lit features have NaN where a vertex is unseen
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = True
+        return tags
+
+    def _more_tags(self):  # scikit-learn < 1.6
+        return {"allow_nan": True}
+
     def __init__(self, *, kind="fisher"):
         self.kind = kind
 
@@ -152,6 +160,14 @@ class DelitWCCN(BaseEstimator):
     wccn_ : WCCN
         Fitted in the subspace; ``shrinkage_`` is its λ.
     """
+
+    def __sklearn_tags__(self):  # de-lit features have NaN where a vertex is unseen
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = True
+        return tags
+
+    def _more_tags(self):  # scikit-learn < 1.6
+        return {"allow_nan": True}
 
     def __init__(
         self, *, min_seen=0.8, n_components=400, shrinkage="auto", grid=SHRINKAGE_GRID, n_folds=5

@@ -152,7 +152,7 @@ def test_make_recognizer_gives_world_recognizers_for_learned_presets():
         (lambda x, y: choose_shrinkage(x[:9], y[:9]), "at least 4 identities"),
         (lambda x, y: choose_shrinkage(x, y, grid=()), "grid: expected at"),
         (lambda x, y: choose_shrinkage(x, y, "pca"), "kind: unknown"),
-        (lambda x, y: WorldRecognizer(WCCN()).fit(x, y), "call learn(X_world, y_world) first"),
+        (lambda x, y: WorldRecognizer(WCCN()).transform(x), "call learn(X_world, y_world) first"),
         (lambda x, y: within_class_scatter(x[:8], np.arange(8)), "more rows than identities"),
     ],
 )
@@ -163,3 +163,45 @@ def test_bad_input_is_one_clear_line(call, message):
         call(x, y)
     text = str(info.value)
     assert message in text and "\n" not in text
+
+
+_SKLEARN_VERSION = tuple(int(x) for x in __import__("sklearn").__version__.split(".")[:2])
+
+
+@pytest.mark.skipif(
+    _SKLEARN_VERSION < (1, 6), reason="check_estimator's transformer tags are 1.6's"
+)
+def test_world_recognizer_passes_scikit_learns_estimator_checks():
+    """Issue 28 §2: it raised at check_estimator (a transformer without transformer tags) and
+    could not fit without learn(); now, without a world set, fit learns on the gallery (a plain
+    Pipeline's case) and every check of the default learner passes, none expected to fail."""
+    import warnings
+
+    from sklearn.exceptions import SkipTestWarning
+    from sklearn.utils.estimator_checks import check_estimator
+
+    from shbmm.recognize.learned import WCCN, WorldRecognizer
+
+    with warnings.catch_warnings():
+        warnings.simplefilter(
+            "ignore", SkipTestWarning
+        )  # the array-API check needs SCIPY_ARRAY_API
+        checks = check_estimator(WorldRecognizer(WCCN(shrinkage=0.1)), on_fail=None)
+    failed = [
+        (c["check_name"], str(c["exception"])[:200]) for c in checks if c["status"] == "failed"
+    ]
+    assert len(checks) > 50 and failed == []
+
+
+def test_a_world_learned_recognizer_keeps_its_world_learner_when_fitted():
+    """fit after learn() stores the gallery only: the learner stays the world set's."""
+    from shbmm.recognize.learned import WCCN, WorldRecognizer
+
+    rng = np.random.default_rng(3)
+    world = rng.normal(size=(40, 3)) + np.repeat(rng.normal(size=(8, 3)), 5, 0)
+    rec = WorldRecognizer(WCCN(shrinkage=0.1)).learn(world, np.repeat(np.arange(8), 5))
+    learned = rec.learner_
+    rec.fit(rng.normal(size=(4, 3)), ["a", "b", "c", "d"])
+    assert rec.learner_ is learned
+    fresh = WorldRecognizer(WCCN(shrinkage=0.1)).fit(world, np.repeat(np.arange(8), 5))
+    np.testing.assert_allclose(fresh.learner_.components_, learned.components_)
