@@ -347,6 +347,8 @@ def _cmd_export(args) -> int:
         f"wrote {len(info['protocols'])} protocols (bob.bio.base CSVDatabase) and "
         f"{2 * len(info['scores'])} score files under {args.out}/"
     )
+    if info["original_directory"] is not None:
+        print(f"their path column is relative to original_directory={info['original_directory']}")
     return 0
 
 

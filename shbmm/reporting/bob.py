@@ -7,7 +7,12 @@ Layout written under ``DIR``
     One protocol of bob.bio.base's ``CSVDatabase`` per cell (``dataset_protocols_path =
     DIR/<experiment>``, ``protocol = <cell>``): the cell's gallery images (enrolled) and its
     probes, one row per image with ``key, subject_id, template_id`` and the condition columns
-    (``pose, illumination, kind, subset``). Every image is its own template (``template_id =
+    (``pose, illumination, kind, subset``); for images read from disk also ``path``, the
+    file relative to the run's data folder (results.json's ``provenance.data.path``, or the
+    manifest's folder), extension included: a Bob pipeline reads the same images with
+    ``original_directory`` = that folder and ``original_extension = ""``, and its scores can be
+    compared with these (:func:`export_bob` returns the folder as ``original_directory``).
+    Every image is its own template (``template_id =
     key = image_id``): the harness compares images, and a subject's score is its best image's.
 ``<experiment>/<cell>/norm/train_world.csv``
     For a run with a world set (its ``world.csv``): the world images the learned recognizers
@@ -121,9 +126,11 @@ def _read_world(run: Path, conds: list[str]) -> pd.DataFrame | None:
 
 def _frame(ids, images: pd.DataFrame, conds: list[str]) -> pd.DataFrame:
     rows = images.loc[ids]
+    files = {"path": rows["file"].to_numpy()} if "file" in rows.columns else {}
     return pd.DataFrame(
         {
             "key": ids,
+            **files,
             "subject_id": rows["subject"].to_numpy(),
             "template_id": ids,
             **{c: rows[c].to_numpy() for c in conds},
@@ -290,11 +297,15 @@ def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
     doc = _read_run(run)
     experiment = check_name(run / "results.json", "experiment", doc.get("experiment"))
     blocks, images = load_scores(run / SCORES_FILE)
-    conds = [c for c in images.columns if c not in ("image_id", "subject")]
+    conds = [c for c in images.columns if c not in ("image_id", "subject", "file")]
     images = images.set_index("image_id")
     world = _read_world(run, conds)
     plan = _plan(run, doc, blocks, images, world)  # nothing is written before this passes
-    result = {"protocols": {}, "scores": {}, "accuracy": {}}
+    data = doc.get("provenance", {}).get("data") or {}
+    root = Path(data["path"]) if "path" in data else None
+    if root is not None and data.get("kind") == "manifest":
+        root = root.parent  # a manifest's files are relative to its folder
+    result = {"protocols": {}, "scores": {}, "accuracy": {}, "original_directory": root}
     for rec_name, parts, cell, name, b, rows in plan:
         if name not in result["protocols"]:
             dev = out / experiment / name / "dev"

@@ -146,7 +146,8 @@ def save_scores(path: str | os.PathLike, blocks: list[ScoreBlock], table: pd.Dat
         Usually ``<out>/scores.npz``.
     blocks : list of ScoreBlock
     table : pandas.DataFrame
-        The image table (``image_id``, ``subject`` and the condition columns).
+        The image table (``image_id``, ``subject``, the condition columns; ``file`` kept when
+        there, for images on disk).
     """
     ids = [np.concatenate([b.probe_ids, b.gallery_ids]) for b in blocks]
     used = pd.unique(np.concatenate(ids)) if ids else np.array([], str)
@@ -164,6 +165,8 @@ def save_scores(path: str | os.PathLike, blocks: list[ScoreBlock], table: pd.Dat
     for c in conds:
         col = rows[c].to_numpy()
         arrays[f"cond_{c}"] = col.astype(str) if col.dtype == object else col
+    if "file" in rows.columns:  # images on disk: their files, relative to the data folder
+        arrays["file"] = rows["file"].astype(str).str.replace("\\", "/").to_numpy().astype(str)
     for k, b in enumerate(blocks):
         arrays[f"b{k}_scores"] = b.scores
         arrays[f"b{k}_probe"] = row_of.loc[b.probe_ids].to_numpy()
@@ -183,7 +186,8 @@ def load_scores(path: str | os.PathLike) -> tuple[list[ScoreBlock], pd.DataFrame
     -------
     blocks : list of ScoreBlock
     images : pandas.DataFrame
-        One row per image: ``image_id``, ``subject`` and the condition columns.
+        One row per image: ``image_id``, ``subject``, the condition columns and, for images
+        read from disk, ``file`` (relative to the data folder, ``/``-separated).
 
     Raises
     ------
@@ -200,6 +204,7 @@ def load_scores(path: str | os.PathLike) -> tuple[list[ScoreBlock], pd.DataFrame
             "image_id": z["image_id"],
             "subject": z["subject"],
             **{c: z[f"cond_{c}"] for c in z["conditions"]},
+            **({"file": z["file"]} if "file" in z else {}),
         }
     )
     ids = z["image_id"]

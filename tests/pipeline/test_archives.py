@@ -56,6 +56,23 @@ def test_croppedyale_runs_on_the_archive_with_detected_landmarks(yale):
     assert "Published (Lee, Ho & Kriegman 2005, Table 2" in lee  # the published table beside
 
 
+def test_the_bob_export_names_each_image_file_under_the_data_folder(yale):
+    """Issue 28 §7: Bob's protocol files had image ids only; now a ``path`` column relative
+    to the run's data folder (its ``original_directory``), so Bob can read the same images."""
+    from shbmm.reporting.bob import export_bob
+
+    tmp, exp, _ = yale
+    info = export_bob(tmp / "out", tmp / "bob")
+    root = info["original_directory"]
+    assert root == exp.protocol.data.path
+    for folder in info["protocols"].values():
+        for name in ("for_enrolling.csv", "for_probing.csv"):
+            rows = pd.read_csv(folder / "dev" / name)
+            assert len(rows) and all((root / p).is_file() for p in rows["path"])
+            stems = rows["path"].map(lambda p: Path(p).name.split(".")[0])
+            assert (stems == rows["key"]).all()  # the row's own image
+
+
 def test_a_rerun_detects_nothing_again(yale, monkeypatch):
     tmp, exp, res = yale
     from shbmm.data import detect
