@@ -88,6 +88,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     for part in (_scene, _images, _landmarks, _runs, _world, _stability, _order, _budget, _reports):
         part.add_commands(sub)
+    comp = sub.add_parser(
+        "completion",
+        help='print a shell completion script: eval "$(shbmm completion bash)"',
+    )
+    comp.add_argument(
+        "shell", choices=["bash"], help="the shell (bash; zsh reads it too via bashcompinit)"
+    )
+    comp.set_defaults(func=_cmd_completion)
     helps = {a.dest: a.help for a in sub._choices_actions}
     for name, cmd in sub.choices.items():
         cmd.formatter_class = fmt
@@ -135,6 +143,14 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if previous is not None:  # main() called in a process of its own, e.g. a test's
             signal.signal(signal.SIGINT, previous)
+
+
+def _cmd_completion(args) -> int:
+    from shbmm.cli._completion import bash_script
+    from shbmm.experiment.shipped import shipped_experiments
+
+    print(bash_script(build_parser(), [e.name for e in shipped_experiments()]), end="")
+    return 0
 
 
 def _catch_interrupt() -> tuple[list, object]:
