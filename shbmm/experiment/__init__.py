@@ -2,7 +2,8 @@
 
 Protocol files (protocol) and where their images come from (sources), image tables and
 gallery/probe splits (splitting), experiment files with the model-order sweep files that
-``[model] auto`` names (config), and the results.json schema (schema). Nothing here renders,
+``[model] auto`` names (config), the experiments that ship with the package, by name
+(shipped), and the results.json schema (schema). Nothing here renders,
 fits or scores.
 """
 
@@ -15,6 +16,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
         "sources",
         "splitting",
         "config",
+        "shipped",
         "schema",
     ],
 )

@@ -3,7 +3,8 @@ refuse landmarks and poses no face gives (plausibility), the sampled vertices (s
 beta/ell alternation of one image (solver) and of a batch sharing its samples (batch) with
 its Gram matrix (gram), the settings (settings), the fit of an image or a batch (fit), de- and
 re-lighting (lighting, Eq. 9-14), cast shadows (shadows), the fitted eyes and mouth (anchors)
-and fits given part of the truth (oracle)."""
+fits given part of the truth (oracle) and the scikit-learn transformer from images to β
+(estimator)."""
 
 from shbmm._util.exports import lazy_exports
 
@@ -12,6 +13,7 @@ __getattr__, __dir__, __all__ = lazy_exports(
     [
         "anchors",
         "batch",
+        "estimator",
         "fit",
         "gram",
         "lighting",
