@@ -17,6 +17,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from shbmm._util.validation import fail
@@ -71,7 +72,9 @@ def cells_frame(results: dict) -> pd.DataFrame:
     -------
     pandas.DataFrame
         One row per (recognizer, cell): ``recognizer``, ``gallery_<condition>`` and
-        ``probe_<condition>`` columns, ``accuracy``, ``ci95_low``, ``ci95_high``, ``n_probes``,
+        ``probe_<condition>`` columns, ``accuracy``, ``ci95_low``, ``ci95_high`` (the subject
+        bootstrap), ``wilson_low``, ``wilson_high`` (Wilson on the effective probes), ``n_probes``,
+        ``n_genuine``, ``n_impostor`` (the pairs the verification metrics count),
         ``ms_per_probe``, ``eer``, ``tar_at_far_0.1`` / ``0.01`` / ``0.001`` (NaN where the cell
         has no verification metrics) and ``mcnemar_p`` (NaN without the paired test).
     """
@@ -87,7 +90,11 @@ def cells_frame(results: dict) -> pd.DataFrame:
                     "accuracy": c["accuracy"],
                     "ci95_low": c["ci95"][0],
                     "ci95_high": c["ci95"][1],
+                    "wilson_low": (c.get("ci95_wilson") or [np.nan, np.nan])[0],
+                    "wilson_high": (c.get("ci95_wilson") or [np.nan, np.nan])[1],
                     "n_probes": c["n_probes"],
+                    "n_genuine": v.get("n_genuine", np.nan),
+                    "n_impostor": v.get("n_impostor", np.nan),
                     "ms_per_probe": c["ms_per_probe"],
                     "eer": v.get("eer", float("nan")),
                     **{

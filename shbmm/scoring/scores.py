@@ -255,10 +255,14 @@ def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame
     Returns
     -------
     pandas.DataFrame
-        One row per (block, probe, gallery image): ``recognizer, split, probe, probe_subject,
-        gallery, gallery_subject, genuine, score`` (similarity, higher is more alike).
+        One row per (block, probe, gallery image), tidy: ``recognizer, split, probe,
+        probe_subject, probe_<condition>..., gallery, gallery_subject, gallery_<condition>...,
+        genuine, score`` (similarity, higher is more alike), so one cell's scores are a filter
+        on the condition columns, no join.
     """
-    subj = images.set_index("image_id")["subject"]
+    table = images.set_index("image_id")
+    subj = table["subject"]
+    conds = [c for c in table.columns if c not in ("subject", "file")]
     parts = []
     for b in blocks:
         p, g = b.scores.shape
@@ -272,8 +276,10 @@ def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame
                     "split": b.split,
                     "probe": probe,
                     "probe_subject": ps,
+                    **{f"probe_{c}": table[c].loc[probe].to_numpy() for c in conds},
                     "gallery": gallery,
                     "gallery_subject": gs,
+                    **{f"gallery_{c}": table[c].loc[gallery].to_numpy() for c in conds},
                     "genuine": ps == gs,
                     "score": b.scores.ravel(),
                 }
@@ -284,8 +290,10 @@ def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame
         "split",
         "probe",
         "probe_subject",
+        *[f"probe_{c}" for c in conds],
         "gallery",
         "gallery_subject",
+        *[f"gallery_{c}" for c in conds],
         "genuine",
         "score",
     ]

@@ -85,11 +85,9 @@ def _independent_eer(gen, imp):
 
 
 def test_eer_recomputed_from_saved_scores_by_an_independent_method(saved):
-    run, _, blocks, images, pp = saved
+    run, _, blocks, images, _ = saved
     res = json.loads((run / "results.json").read_text())
-    long = scores_frame(blocks, images)
-    cond = pp[["recognizer", "split", "probe", "gallery_pose", "probe_pose"]]
-    long = long.merge(cond, on=["recognizer", "split", "probe"])
+    long = scores_frame(blocks, images)  # tidy: the conditions are its own columns, no join
     n = 0
     for name, rec in res["recognizers"].items():
         for cell in rec["cells"]:

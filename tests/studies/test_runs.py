@@ -271,3 +271,20 @@ def test_run_takes_toml_text_a_dict_and_reports_progress(tiny_run, tmp_path, mon
         run("name = \n[", cache=tiny_run[2])
     with pytest.raises(ValueError, match=r"<dict>: recognizers: missing"):
         run({"name": "x", "protocol": "tiny.toml"}, cache=tiny_run[2])
+
+
+def test_cells_and_scores_are_tidy_one_cell_is_a_filter(tiny_run):
+    """Issue 28 §2: scores carried only a split column (a cell needed a join with per_probe)
+    and cells lacked the pair counts and the Wilson interval."""
+    from shbmm.reporting.frames import load_run
+
+    r = load_run(tiny_run[0])
+    assert {"n_genuine", "n_impostor", "wilson_low", "wilson_high"} <= set(r.cells.columns)
+    for c in r.cells.itertuples(index=False):
+        s = r.scores[
+            (r.scores["recognizer"] == c.recognizer)
+            & (r.scores["gallery_pose"] == c.gallery_pose)
+            & (r.scores["probe_pose"] == c.probe_pose)
+        ]
+        assert s["genuine"].sum() == c.n_genuine and (~s["genuine"]).sum() == c.n_impostor
+        assert c.wilson_low <= c.accuracy <= c.wilson_high
