@@ -11,11 +11,18 @@ share of the workers' time. ``shbmm bench run EXPERIMENT`` prints the table
 from __future__ import annotations
 
 import contextlib
+import logging
 import resource
 import sys
+import threading
 import time
 
-__all__ = ["PARALLEL", "STAGES", "StageClock", "peak_rss_mb", "stage_table", "tick"]
+__all__ = ["ANNOUNCE_S", "PARALLEL", "STAGES", "StageClock", "peak_rss_mb", "stage_table", "tick"]
+
+_LOG = logging.getLogger("shbmm")
+
+#: A stage still running after this many seconds says so (and its seconds when it ends).
+ANNOUNCE_S = 5.0
 
 #: Stages in pipeline order, with what their count counts.
 STAGES = {
@@ -72,13 +79,22 @@ class StageClock:
 
     @contextlib.contextmanager
     def stage(self, name: str, count: int = 0):
-        """Time the block as stage ``name`` (added to earlier blocks of that stage)."""
+        """Time the block as stage ``name`` (added to earlier blocks of that stage). A block
+        still running after :data:`ANNOUNCE_S` seconds says so on the ``shbmm`` logger, and
+        says its seconds when it ends: no stage of a run is silent for long."""
         t = time.perf_counter()
+        timer = threading.Timer(ANNOUNCE_S, _LOG.info, ("%s: running ...", name))
+        timer.daemon = True
+        timer.start()
         try:
             yield
         finally:
-            self.add(name, time.perf_counter() - t, count)
+            timer.cancel()
+            seconds = time.perf_counter() - t
+            self.add(name, seconds, count)
             self.peak_mb[name] = peak_rss_mb()
+            if seconds >= ANNOUNCE_S:
+                _LOG.info("%s: done in %.0f s", name, seconds)
 
     def add(self, name: str, seconds: float, count: int = 0) -> None:
         """Add ``seconds`` and ``count`` to stage ``name`` (one of :data:`STAGES`)."""

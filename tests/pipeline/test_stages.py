@@ -65,3 +65,23 @@ def test_tick_adds_a_workers_seconds_and_counts():
     merged = StageClock()
     merged.merge({**clock, "peak_mb": 1.0})
     assert merged.counts["fit"] == 5 and merged.seconds["fit"] == clock["seconds"]["fit"]
+
+
+def test_a_long_stage_says_it_is_running_and_how_long_it_took(monkeypatch, caplog):
+    """Issue 28 §6: a cold run was silent for its last minute (metrics, report); now a stage
+    past ANNOUNCE_S seconds says so once and its seconds at the end; a short one says nothing."""
+    import logging
+    import time
+
+    from shbmm.pipeline import stages
+
+    monkeypatch.setattr(stages, "ANNOUNCE_S", 0.05)
+    clock = stages.StageClock()
+    with caplog.at_level(logging.INFO, logger="shbmm"):
+        with clock.stage("metrics"):
+            time.sleep(0.3)
+        with clock.stage("report"):
+            pass
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines[0] == "metrics: running ..." and lines[1].startswith("metrics: done in ")
+    assert not [m for m in lines if m.startswith("report")]
