@@ -451,6 +451,7 @@ AXES = {
     "n_beta": ("fit.n_beta",),
     "n_alpha": ("fit.n_alpha",),
     "resolution": ("model.resolution",),
+    "exemplars": ("model.exemplars",),
     "image": ("render.image_size",),
 }
 

@@ -85,7 +85,9 @@ def _label(model, fit: FitSettings, render: RenderOptions) -> str:
     kb = model.shb_basis.shape[1] if fit.n_beta is None else fit.n_beta
     ka = model.shape_basis.shape[1] if fit.n_alpha is None else fit.n_alpha
     image = "" if render.image_size is None else f", image {render.image_size}"
-    return f"order {fit.order}, beta {kb}, alpha {ka}, mesh {model.resolution}{image}"
+    count = model.provenance.get("exemplars", {}).get("count", 100)
+    exemplars = "" if count == 100 else f", exemplars {count}"
+    return f"order {fit.order}, beta {kb}, alpha {ka}{exemplars}, mesh {model.resolution}{image}"
 
 
 def _fit_ms(table, model_path, s: Setting, exp: Experiment, subjects: int) -> float:

@@ -24,7 +24,14 @@ __all__ = [
 ]
 
 #: How a point's label names its setting's axis.
-_SHORT = {"order": "order", "n_beta": "β", "n_alpha": "α", "resolution": "mesh", "image": "image"}
+_SHORT = {
+    "order": "order",
+    "n_beta": "β",
+    "n_alpha": "α",
+    "resolution": "mesh",
+    "exemplars": "exemplars",
+    "image": "image",
+}
 
 
 def auto_note(choice: dict) -> str:

@@ -524,3 +524,27 @@ def test_bad_scene_axes_are_refused(tmp_path, old, new, message):
     with pytest.raises(ValueError) as err:
         load_model_sweep(tmp_path / "sweep.toml")
     assert message in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_exemplars_axis_builds_each_model_with_every_component_it_allows(tmp_path):
+    """Issue 29 §4: the sweep answered from above: more exemplars, and β and α up to what
+    each model allows (exemplars - 1), labelled with the count; never chosen by auto."""
+    from shbmm.experiment.config import auto_axes
+
+    sweep_text = SWEEP.replace("order = [0, 2]\nn_beta = [3, 11]", "exemplars = [8, 12, 16]")
+    folder = _files(tmp_path, sweep=sweep_text)
+    sweep = load_model_sweep(folder / "sweep.toml")
+    got = [
+        (s.axis, s.value, s.model.get("n_exemplars"), s.fit.n_beta, s.default)
+        for s in sweep.settings
+    ]
+    assert got == [
+        ("exemplars", 8, 8, None, False),
+        ("exemplars", 12, 12, None, True),
+        ("exemplars", 16, 16, None, False),
+    ]
+    table = sweep_table(sweep, cache=folder / "cache")
+    rows = table.drop_duplicates("value").set_index("value")
+    assert rows.loc[16, "setting"] == "order 2, beta 15, alpha 15, exemplars 16, mesh 41"
+    assert rows.loc[8, "parameters"] < rows.loc[12, "parameters"] < rows.loc[16, "parameters"]
+    assert "exemplars" not in auto_axes(True)
