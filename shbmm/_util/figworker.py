@@ -120,7 +120,7 @@ class _Worker:
         from shbmm._util.io import children_ignore_ctrl_c  # here: the worker needs no cv2
 
         ours, theirs = socket.socketpair()
-        with ours, theirs, children_ignore_ctrl_c():  # this process stops it (atexit)
+        with ours, theirs, children_ignore_ctrl_c(loky=False):  # this process stops it (atexit)
             args = json.dumps({"path": sys.path, "fd": theirs.fileno(), "modules": modules})
             self.proc = subprocess.Popen(
                 [sys.executable, "-c", _COMMAND, args],

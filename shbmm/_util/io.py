@@ -158,12 +158,14 @@ def no_leak_restart(limit: int = 4 << 30) -> None:
 
 
 @contextlib.contextmanager
-def children_ignore_ctrl_c():
+def children_ignore_ctrl_c(*, loky: bool = True):
     """Start worker processes inside this block: they inherit SIGINT blocked, so a Ctrl-C at
     the terminal (sent to the whole process group) reaches this process alone, which stops
     them; a worker caught in its imports printed a traceback of its own. Threads started in
     the block (joblib's executor manager, which restarts workers) inherit the mask too; this
-    thread's mask is restored after. A no-op where signal masks are not available."""
+    thread's mask is restored after. A no-op where signal masks are not available. ``loky``:
+    also start joblib's own resource tracker first (for joblib workers; not for a plain
+    subprocess)."""
     import signal
 
     block = getattr(signal, "pthread_sigmask", None)
@@ -173,6 +175,10 @@ def children_ignore_ctrl_c():
     from multiprocessing import resource_tracker
 
     resource_tracker.ensure_running()  # its start unblocks SIGINT (Python 3.11); started first
+    if loky:  # so does loky's (joblib 1.3), started by the first worker's launch otherwise
+        from joblib.externals.loky.backend import resource_tracker as loky_tracker
+
+        loky_tracker.ensure_running()
     previous = block(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
