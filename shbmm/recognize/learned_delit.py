@@ -98,7 +98,19 @@ def vertex_weights(X, y, *, kind: str = "fisher"):
     return w / w[w > 0].mean(), between, within
 
 
-class VertexWeights(BaseEstimator):
+class _AllowsNaN:
+    """The tags of a learner of de-lit features, which have NaN where a vertex is unseen."""
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.allow_nan = True
+        return tags
+
+    def _more_tags(self):  # scikit-learn < 1.6
+        return {"allow_nan": True}
+
+
+class VertexWeights(_AllowsNaN, BaseEstimator):
     """Per-vertex weights of de-lit images, learned on a world set (:func:`vertex_weights`).
 
     Parameters
@@ -111,14 +123,6 @@ class VertexWeights(BaseEstimator):
     between_, within_ : (n,) ndarray
     n_features_in_ : int
     """
-
-    def __sklearn_tags__(self):  # de-lit features have NaN where a vertex is unseen
-        tags = super().__sklearn_tags__()
-        tags.input_tags.allow_nan = True
-        return tags
-
-    def _more_tags(self):  # scikit-learn < 1.6
-        return {"allow_nan": True}
 
     def __init__(self, *, kind="fisher"):
         self.kind = kind
@@ -135,7 +139,7 @@ class VertexWeights(BaseEstimator):
         return X
 
 
-class DelitWCCN(BaseEstimator):
+class DelitWCCN(_AllowsNaN, BaseEstimator):
     """De-lit images in a world subspace, whitened by the within-identity covariance there.
 
     Parameters
@@ -160,14 +164,6 @@ class DelitWCCN(BaseEstimator):
     wccn_ : WCCN
         Fitted in the subspace; ``shrinkage_`` is its λ.
     """
-
-    def __sklearn_tags__(self):  # de-lit features have NaN where a vertex is unseen
-        tags = super().__sklearn_tags__()
-        tags.input_tags.allow_nan = True
-        return tags
-
-    def _more_tags(self):  # scikit-learn < 1.6
-        return {"allow_nan": True}
 
     def __init__(
         self, *, min_seen=0.8, n_components=400, shrinkage="auto", grid=SHRINKAGE_GRID, n_folds=5

@@ -53,7 +53,7 @@ import pandas as pd
 
 from shbmm._util.io import atomic_write, check_output
 from shbmm._util.validation import check_name, fail
-from shbmm.scoring.scores import SCORES_FILE, load_scores, scores_checksum
+from shbmm.scoring.scores import SCORES_FILE, condition_columns, load_scores, scores_checksum
 
 __all__ = ["cell_name", "export_bob"]
 
@@ -297,7 +297,7 @@ def export_bob(run: str | os.PathLike, out: str | os.PathLike) -> dict:
     doc = _read_run(run)
     experiment = check_name(run / "results.json", "experiment", doc.get("experiment"))
     blocks, images = load_scores(run / SCORES_FILE)
-    conds = [c for c in images.columns if c not in ("image_id", "subject", "file")]
+    conds = condition_columns(images)
     images = images.set_index("image_id")
     world = _read_world(run, conds)
     plan = _plan(run, doc, blocks, images, world)  # nothing is written before this passes

@@ -82,6 +82,7 @@ def cells_frame(results: dict) -> pd.DataFrame:
     for name, rec in results["recognizers"].items():
         for c in rec["cells"]:
             v = c.get("verification", {})
+            wilson = c.get("ci95_wilson") or (np.nan, np.nan)
             rows.append(
                 {
                     "recognizer": name,
@@ -90,8 +91,8 @@ def cells_frame(results: dict) -> pd.DataFrame:
                     "accuracy": c["accuracy"],
                     "ci95_low": c["ci95"][0],
                     "ci95_high": c["ci95"][1],
-                    "wilson_low": (c.get("ci95_wilson") or [np.nan, np.nan])[0],
-                    "wilson_high": (c.get("ci95_wilson") or [np.nan, np.nan])[1],
+                    "wilson_low": wilson[0],
+                    "wilson_high": wilson[1],
                     "n_probes": c["n_probes"],
                     "n_genuine": v.get("n_genuine", np.nan),
                     "n_impostor": v.get("n_impostor", np.nan),

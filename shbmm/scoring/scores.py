@@ -50,6 +50,7 @@ __all__ = [
     "ScoreBlocks",
     "add_verification",
     "cell_scores",
+    "condition_columns",
     "keep_scores",
     "load_scores",
     "save_scores",
@@ -249,6 +250,12 @@ def scores_checksum(path: str | os.PathLike) -> str | None:
         fail(path, "<file>", f"not a readable .npz archive ({type(exc).__name__}: {exc})")
 
 
+def condition_columns(images: pd.DataFrame) -> list[str]:
+    """The condition columns of :func:`load_scores`' image table (not the id, the subject or a
+    disk image's file)."""
+    return [c for c in images.columns if c not in ("image_id", "subject", "file")]
+
+
 def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame:
     """All scores as one long table.
 
@@ -262,7 +269,7 @@ def scores_frame(blocks: list[ScoreBlock], images: pd.DataFrame) -> pd.DataFrame
     """
     table = images.set_index("image_id")
     subj = table["subject"]
-    conds = [c for c in table.columns if c not in ("subject", "file")]
+    conds = condition_columns(images)
     parts = []
     for b in blocks:
         p, g = b.scores.shape

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 import platform
 import tempfile
@@ -26,6 +25,7 @@ from collections import Counter
 
 from shbmm import __version__
 from shbmm._util.io import atomic_write, check_output
+from shbmm._util.progress import Progress
 from shbmm._util.provenance import cache_root, git_revision, machine
 from shbmm._util.validation import check_int, check_name
 from shbmm.experiment.config import Experiment, experiment_from, load_experiment
@@ -43,8 +43,6 @@ from shbmm.scoring.scores import keep_scores
 from shbmm.scoring.summary import summarise
 from shbmm.studies.modelorder import resolve_auto
 from shbmm.studies.modelorder_report import auto_note
-
-_LOG = logging.getLogger("shbmm")
 
 __all__ = ["NO_SCHEDULER", "data_provenance", "run", "run_experiment", "run_provenance"]
 
@@ -268,7 +266,8 @@ def run(
         Overrides the experiment's ``[run] workers``.
     progress : bool or callable, optional
         True: a bar per stage of images (``tqdm.auto`` where installed: a widget in Jupyter),
-        else a log line now and then (:mod:`logging`, ``shbmm`` logger); a callable:
+        else the CLI's progress line (:class:`shbmm._util.progress.Progress`: a log line now
+        and then on the ``shbmm.progress`` logger); a callable:
         ``progress(n_images)`` returns the callable the fits report their count to.
 
     Returns
@@ -303,22 +302,14 @@ def _reporter(progress):
         tqdm = None
 
     def start(n: int):
-        if tqdm is not None:
-            bar = tqdm(total=n, desc="images", unit="img")
-
-            def report(done: int) -> None:
-                bar.update(done - bar.n)
-                if done >= n:
-                    bar.close()
-
-            return report
-        t0, last = time.monotonic(), [time.monotonic()]
+        if tqdm is None:
+            return Progress(n, "images")  # the CLI's line: a log line now and then
+        bar = tqdm(total=n, desc="images", unit="img")
 
         def report(done: int) -> None:
-            now = time.monotonic()
-            if done >= n or now - last[0] >= 10:
-                last[0] = now
-                _LOG.info("images: %d/%d %.0fs", done, n, now - t0)
+            bar.update(done - bar.n)
+            if done >= n:
+                bar.close()
 
         return report
 
